@@ -21,7 +21,7 @@ import sys
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 COMMANDS = {
-    "train": "controllers.ann.train_cli",
+    "train": "experiments.training.cli",
     "compare": "experiments.compare",
     "montecarlo": "experiments.montecarlo",
     "calibrate": "experiments.calibrate",
@@ -46,7 +46,7 @@ def scenario_parser() -> argparse.ArgumentParser:
 
 
 def list_scenarios() -> None:
-    from experiments.scenario import load_scenario, scenario_names
+    from simulation.scenario import load_scenario, scenario_names
 
     for name in scenario_names():
         s = load_scenario(name)
@@ -63,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.serve and args.no_meshcat:
         parser.error("--serve keeps the Meshcat page open; it cannot go with --no-meshcat")
-    from experiments.scenario import DEFAULT_SCENARIO
+    from simulation.scenario import DEFAULT_SCENARIO
 
     try:
         if args.list:

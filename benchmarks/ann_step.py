@@ -27,7 +27,7 @@ def main() -> int:
     args = p.parse_args()
     from controllers.ann.checkpoint import load_checkpoint
     from experiments.compare import time_laws
-    from experiments.scenario import load_scenario
+    from simulation.scenario import load_scenario
 
     _, meta = load_checkpoint(args.checkpoint)
     base = load_scenario(meta["provenance"]["config"]["scenario"])

@@ -23,10 +23,10 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from diagrams.servo import add_arm, add_joint_rate_control, build_servo_diagram
-from experiments.build import make_law, resolve_task
-from experiments.scenario import load_scenario
 from models.kinematics import PumaKinematics
+from simulation.build import make_law, resolve_task
+from simulation.scenario import load_scenario
+from simulation.servo import add_arm, add_joint_rate_control, build_servo_diagram
 
 
 def floor_simulator(task):

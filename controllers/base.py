@@ -1,9 +1,9 @@
 """The contract every visual-servo law shares: what it observes, what it returns.
 
 A *law* is plain Python (no Drake systems): it maps one camera frame's observation and a
-small memory vector to a joint-rate command. `controllers.system.VisualServoController`
+small memory vector to a joint-rate command. `diagrams.servo_controller.VisualServoController`
 wraps any law in a LeafSystem with the same ports, so scenarios swap laws by name, and the
-kinematic fast path (`experiments.kinematic_loop`) calls the very same law objects.
+kinematic fast path (`simulation.kinematic_loop`) calls the very same law objects.
 
 Units: pixels (px), metres (m), radians (rad), seconds (s).
 """

@@ -457,15 +457,19 @@ def free_camera_rollout(
 
     Each frame: project p_WP (N, 3) m with law.camera (points in front count as visible; the
     image bounds are ignored), estimate F with the loop's estimator
-    (diagrams.epipolar_estimator.estimate_epipolar), ask law.camera_twist, and integrate
+    (vision.epipolar_estimate.estimate_epipolar), ask law.camera_twist, and integrate
     R_WC <- R_WC exp([w_C]x T) (exact), p_WC <- p_WC + R_WC v_C T (first order, as EGT).
     Returns per-frame arrays: X_WC (K, 4, 4), V_C (K, 6), pose_error (K, 6), phase (K,),
     feature_error_px (K,), faults (K,), phi1_norm (K,) (NaN-free; 0 when F is invalid),
     memory (K, m).
     """
-    from diagrams.epipolar_estimator import estimate_epipolar
-    from diagrams.pose_error import camera_pose_error
-    from vision.transforms import invert_pose, rotation_from_axis_angle, transform_points
+    from vision.epipolar_estimate import estimate_epipolar
+    from vision.transforms import (
+        camera_pose_error,
+        invert_pose,
+        rotation_from_axis_angle,
+        transform_points,
+    )
 
     cam = law.camera
     uv_d, _ = cam.project(transform_points(invert_pose(X_WCd), p_WP))

@@ -16,36 +16,8 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
-from diagrams.ports import EPIPOLAR_STATUS, declare_state_slices, require_finite
-from vision.epipolar import epipoles, estimate_fundamental
-
-MIN_POINTS = 8
-
-
-def estimate_epipolar(
-    uv: np.ndarray, uv_desired: np.ndarray, visible: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """F (3, 3), e_current (3,), e_desired (3,), status (4,) from (N, 2) px correspondences.
-
-    Only visible marks are used. Fewer than 8, or degenerate geometry, gives F = 0, zero
-    epipoles and status valid = 0.
-    """
-    m = np.asarray(visible, dtype=bool)
-    status = np.zeros(len(EPIPOLAR_STATUS))
-    status[EPIPOLAR_STATUS.index("num_points")] = np.count_nonzero(m)
-    zeros = (np.zeros((3, 3)), np.zeros(3), np.zeros(3))
-    if np.count_nonzero(m) < MIN_POINTS:
-        status[EPIPOLAR_STATUS.index("degeneracy")] = 1.0
-        return (*zeros, status)
-    est = estimate_fundamental(uv[m], uv_desired[m], raise_on_degenerate=False)
-    status[EPIPOLAR_STATUS.index("degeneracy")] = est.degeneracy
-    if est.degenerate:
-        return (*zeros, status)
-    F = est.F
-    ep = epipoles(F)
-    status[EPIPOLAR_STATUS.index("valid")] = 1.0
-    status[EPIPOLAR_STATUS.index("residual_px")] = est.residual  # RMS Sampson distance
-    return F, ep.e1, ep.e2, status
+from diagrams.ports import declare_state_slices, require_finite
+from vision.epipolar_estimate import EPIPOLAR_STATUS, estimate_epipolar
 
 
 class EpipolarEstimator(LeafSystem):

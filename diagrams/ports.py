@@ -5,14 +5,6 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import Context, InputPort, LeafSystem
 
-# The EpipolarEstimator's `status` output, one float each.
-EPIPOLAR_STATUS: tuple[str, ...] = (
-    "valid",  # 1 when F was estimated from enough non-degenerate correspondences
-    "degeneracy",  # vision.epipolar degeneracy measure in [0, 1] (near 1: degenerate)
-    "residual_px",  # RMS Sampson distance of the correspondences (px)
-    "num_points",  # correspondences used (visible in the current frame)
-)
-
 
 class NonFiniteInputError(RuntimeError):
     """A LeafSystem received NaN or inf on an input port."""

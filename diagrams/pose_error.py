@@ -13,19 +13,12 @@ from __future__ import annotations
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.math import RigidTransform
 from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
 from diagrams.ports import camera_pose_from_body_poses
-
-
-def camera_pose_error(X_WC: np.ndarray, X_WCd: np.ndarray) -> np.ndarray:
-    """[p_CdC_C (3) m, theta*u of R_CdC (3) rad] from two 4x4 poses."""
-    R_WC, R_WCd = X_WC[:3, :3], X_WCd[:3, :3]
-    p_CdC_C = R_WC.T @ (X_WC[:3, 3] - X_WCd[:3, 3])
-    aa = RotationMatrix(R_WCd.T @ R_WC).ToAngleAxis()
-    return np.concatenate([p_CdC_C, aa.angle() * aa.axis()])
+from vision.transforms import camera_pose_error
 
 
 class CameraPoseError(LeafSystem):

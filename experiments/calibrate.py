@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.scenario import DEFAULT_SCENARIO, Scenario, ScenarioError
 from models.kinematics import PumaKinematics
+from simulation.scenario import DEFAULT_SCENARIO, Scenario, ScenarioError
 from vision.calibration import (
     decompose_projection_matrix,
     estimate_projection_matrix,
@@ -117,7 +117,7 @@ def calibration_views(
 
     Raises ScenarioError if no posture near task.desired_q sees the whole rig.
     """
-    from experiments.build import true_camera
+    from simulation.build import true_camera
 
     cal = s.calibration
     poses = cal.poses if poses is None else int(poses)
@@ -162,7 +162,7 @@ def calibrated_camera(s: Scenario, kinematics: PumaKinematics | None = None) -> 
 
     Deterministic from the scenario (its seed and `calibration` section).
     """
-    from experiments.build import true_camera
+    from simulation.build import true_camera
 
     kin = kinematics or PumaKinematics()
     return intrinsics_from_views(calibration_views(s, kin), true_camera(s))
@@ -184,7 +184,7 @@ def noise_sweep(s: Scenario, kin: PumaKinematics, poses: int, trials: int, seed:
     """{method: {noise: {error: [values over trials x views]}}} for both methods."""
     from tqdm import tqdm
 
-    from experiments.build import true_camera
+    from simulation.build import true_camera
 
     camera = true_camera(s)
     out: dict = {}
@@ -304,9 +304,9 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from experiments.build import true_camera
-    from experiments.io import atomic_savefig, atomic_write_json, atomic_write_text
-    from experiments.scenario import load_scenario
+    from common.io import atomic_savefig, atomic_write_json, atomic_write_text
+    from simulation.build import true_camera
+    from simulation.scenario import load_scenario
 
     args = parse_args(list(sys.argv[1:] if argv is None else argv))
     items = list(args.overrides)

@@ -6,7 +6,7 @@
 Held-out tasks come from a seed stream disjoint from training's (EVAL_STREAM), drawn from
 the checkpoint's own training ranges. Every task is run twice in the kinematic loop from the
 same start: once by the teacher law, once by the network. The case study also runs in the
-Drake loop (experiments.simulate.simulate_task) with both laws.
+Drake loop (simulation.simulate.simulate_task) with both laws.
 
 Metrics (compare.json, atomic, and printed):
   convergence_rate            network below converge_px at the end, held-out tasks in range
@@ -26,16 +26,16 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers.ann.patterns import (
+from common.paths import PROJECT_ROOT
+from experiments.training.patterns import (
     TaskRanges,
     make_teacher,
     run_jobs,
     sample_task,
     task_rng,
 )
-from experiments.scenario import Scenario, load_scenario
+from simulation.scenario import Scenario, load_scenario
 
-PROJECT_ROOT = Path(__file__).resolve().parent.parent
 EVAL_STREAM = 1000  # training uses streams 0 (teacher) and 100 * form + round (DAgger)
 ITERATIONS = 60  # the chapter's window for Figs. 10 and 14
 
@@ -68,9 +68,9 @@ def _ann_law(path: str, task, kin):
 
 def eval_job(job: EvalJob) -> dict:
     """Teacher and network from the same start; per-frame arrays of both."""
-    from controllers.ann.patterns import FrameRecorder, _kinematics
-    from experiments.build import resolve_task
-    from experiments.kinematic_loop import rollout
+    from experiments.training.patterns import FrameRecorder, _kinematics
+    from simulation.build import resolve_task
+    from simulation.kinematic_loop import rollout
 
     kin = _kinematics()
     if job.case_study:
@@ -154,9 +154,9 @@ def time_laws(checkpoint: str, base: Scenario, teacher_name: str, batch: int = 1
 
     from controllers.ann.checkpoint import load_checkpoint
     from controllers.ann.controller import AnnLaw
-    from experiments.build import resolve_task
-    from experiments.kinematic_loop import rollout
     from models.kinematics import PumaKinematics
+    from simulation.build import resolve_task
+    from simulation.kinematic_loop import rollout
     from vision.camera import interaction_matrix
 
     torch.set_num_threads(1)
@@ -237,8 +237,8 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str]) -> int:
     args = parser().parse_args(argv)
+    from common.io import atomic_write_json
     from controllers.ann.checkpoint import CheckpointError, load_checkpoint
-    from experiments.io import atomic_write_json
 
     try:
         _, meta = load_checkpoint(args.checkpoint)
@@ -327,9 +327,9 @@ def main(argv: list[str]) -> int:
 def drake_case_study(checkpoint: str, base: Scenario, teacher: str) -> dict:
     """The case study in the Drake loop (dynamics, torque control) with the net and teacher."""
     from controllers.ann.controller import AnnLaw
-    from experiments.build import resolve_task
-    from experiments.simulate import simulate_task
     from models.kinematics import PumaKinematics
+    from simulation.build import resolve_task
+    from simulation.simulate import simulate_task
 
     kin = PumaKinematics()
     task = resolve_task(base, kin)

@@ -43,7 +43,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from experiments.scenario import CONTROLLERS, DEFAULT_SCENARIO, Scenario, ScenarioError, validate
+from simulation.scenario import CONTROLLERS, DEFAULT_SCENARIO, Scenario, ScenarioError, validate
 
 # Keys a scalar sweep / --set value gives a Monte Carlo meaning to (see the module docstring).
 INTRINSICS_KEY = "faults.intrinsics_error"
@@ -108,8 +108,8 @@ def draw_trial_scenario(
     Redraws (deterministically, from the same stream) until the desired view and the start
     view see every mark. Returns (scenario, the drawn values for the trial row).
     """
-    from experiments.build import resolve_task, start_configuration
     from models.puma560 import JOINT_LIMITS_RAD
+    from simulation.build import resolve_task, start_configuration
     from vision.transforms import invert_pose
 
     rng = trial_rng(seed, trial, TASK_STREAM)
@@ -138,7 +138,7 @@ def draw_trial_scenario(
         except (ScenarioError, ValueError) as e:  # desired view does not see every mark
             last_error = str(e)
             continue
-        from diagrams.feature_projector import observe_marks
+        from vision.marks import observe_marks
 
         _, _, vis = observe_marks(task.camera, kinematics.X_WC(task.q0), task.X_WT0, task.p_TM)
         if not np.all(vis):
@@ -227,7 +227,7 @@ def run_trial(job: Job) -> dict:
            "trial": job.trial}
     t0 = time.perf_counter()
     try:
-        from experiments.build import make_law, resolve_task
+        from simulation.build import make_law, resolve_task
 
         s, drawn = draw_trial_scenario(job.config.scenario, job.family, job.seed, job.trial, kin)
         row.update(drawn)
@@ -254,8 +254,8 @@ SETTLED_STATUSES = ("converged", "not_converged")
 def true_feature_error_px(task, kin, q: np.ndarray, t: float) -> float:
     """RMS pixel error (px) of the marks seen without noise from posture q (6,) rad at time
     t (s): the servo's real accuracy, which pixel noise hides from the measured error."""
-    from diagrams.feature_projector import observe_marks
-    from experiments.metrics import feature_error_px
+    from simulation.metrics import feature_error_px
+    from vision.marks import observe_marks
 
     uv, _, vis = observe_marks(task.camera, kin.X_WC(q), task.X_WT(t), task.p_TM)
     return float(feature_error_px(uv.reshape(1, -1), task.uv_desired, vis[None])[0])
@@ -268,7 +268,7 @@ def _judge(task, kin, status: str, q_end: np.ndarray, t_end: float) -> dict:
 
 
 def _run_drake(task, law, kin, stop_after: float) -> dict:
-    from experiments.simulate import simulate_task
+    from simulation.simulate import simulate_task
 
     r = simulate_task(task, law, stop_after_converged_s=stop_after, kinematics=kin)
     m = r.metrics
@@ -292,7 +292,7 @@ def _run_drake(task, law, kin, stop_after: float) -> dict:
 
 def _run_kinematic(task, law, kin) -> dict:
     from controllers.base import DIAG_INDEX
-    from experiments.metrics import first_fault_times, time_to_converge
+    from simulation.metrics import first_fault_times, time_to_converge
 
     r = _rollout(task, law, kin)
     err = r.feature_error_px() if len(r.t) else np.array([np.inf])
@@ -317,7 +317,7 @@ def _run_kinematic(task, law, kin) -> dict:
 
 
 def _rollout(task, law, kin):
-    from experiments.kinematic_loop import rollout
+    from simulation.kinematic_loop import rollout
 
     return rollout(task, law, kin, stop_when_converged=True)
 
@@ -414,7 +414,7 @@ def rows_to_csv(rows: list[dict]) -> str:
 
 
 def write_outputs(out_dir: Path, rows: list[dict], summary: dict, final: bool) -> None:
-    from experiments.io import atomic_write_json, atomic_write_text
+    from common.io import atomic_write_json, atomic_write_text
     from experiments.report_montecarlo import format_table
 
     rows = sorted(rows, key=lambda r: (r["config"], r["controller"], r["trial"]))
@@ -446,7 +446,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--stop-after", type=float, default=0.2,
                    help="stop a trial once the error stayed below converge_px this long (s)")
     p.add_argument("--kinematic", action="store_true",
-                   help="dynamics-free fast path (experiments.kinematic_loop; pixel noise only)")
+                   help="dynamics-free fast path (simulation.kinematic_loop; pixel noise only)")
     p.add_argument("--out", default="out/montecarlo")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
@@ -511,7 +511,7 @@ def _yaml_value(v) -> str:
 def make_config(scenario_name: str, base_items: list[str], duration_s: float | None, label: str,
                 sweep: tuple[str, object] | None = None) -> Config:
     """Load and validate one configuration's scenario (errors name the --set / --sweep)."""
-    from experiments.scenario import load_scenario
+    from simulation.scenario import load_scenario
 
     generic, special = split_special(base_items, "--set")
     key = value = None
@@ -541,8 +541,8 @@ def make_configs(args: argparse.Namespace) -> list[Config]:
 
 def check_controllers(names: list[str], config: Config) -> dict[str, str]:
     """{name: error message} for the controllers that cannot be built on the baseline task."""
-    from experiments.build import make_law, resolve_task
     from models.kinematics import PumaKinematics
+    from simulation.build import make_law, resolve_task
 
     kin = PumaKinematics()
     errors = {}

@@ -10,12 +10,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from diagrams.target import MARK_COLORS  # noqa: E402
-from diagrams.task import ServoTask  # noqa: E402
-from experiments.io import atomic_savefig  # noqa: E402
-from experiments.metrics import feature_error_px  # noqa: E402
+from common.io import atomic_savefig  # noqa: E402
 from models.kinematics import PumaKinematics  # noqa: E402
 from models.puma560 import EFFORT_LIMITS  # noqa: E402
+from models.target import MARK_COLORS  # noqa: E402
+from simulation.metrics import feature_error_px  # noqa: E402
+from simulation.task import ServoTask  # noqa: E402
 
 POSE_LABELS = ("x (m)", "y (m)", "z (m)", r"$\theta u_x$ (rad)", r"$\theta u_y$ (rad)",
                r"$\theta u_z$ (rad)")

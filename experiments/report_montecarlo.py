@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from experiments.io import atomic_savefig  # noqa: E402
+from common.io import atomic_savefig  # noqa: E402
 
 COLUMNS = (
     ("trials", "trials", "{:d}"),

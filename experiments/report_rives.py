@@ -1,7 +1,7 @@
 """RIVES-specific metrics and figures: the epipolar error with its phase switch, and the
 current/desired images with their epipolar lines (the chapter's Fig. 4 style).
 
-Everything is recomputed from the run's logs (experiments.simulate.collect_logs): each
+Everything is recomputed from the run's logs (simulation.simulate.collect_logs): each
 logged feature row uv[k] (frame k) gives F through the loop's estimator and, where that is
 degenerate, the law's calibrated pencil estimate (controllers.rives.normalized_fundamental).
 """
@@ -16,14 +16,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from common.io import atomic_savefig  # noqa: E402
 from controllers.base import DIAG_INDEX  # noqa: E402
 from controllers.rives import normalized_fundamental, rotation_error  # noqa: E402
-from diagrams.epipolar_estimator import estimate_epipolar  # noqa: E402
-from diagrams.task import ServoTask  # noqa: E402
-from experiments.io import atomic_savefig  # noqa: E402
 from experiments.report import mark_color  # noqa: E402
+from simulation.task import ServoTask  # noqa: E402
 from vision.camera import PinholeCamera  # noqa: E402
 from vision.epipolar import epipolar_lines, epipolar_lines_in_first  # noqa: E402
+from vision.epipolar_estimate import estimate_epipolar  # noqa: E402
 
 
 def phase_times(logs: dict, period_s: float) -> dict:

@@ -5,13 +5,13 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from experiments.build import make_law, resolve_task
-from experiments.io import atomic_savez, atomic_write_json, atomic_write_text
-from experiments.metrics import camera_positions
+from common.io import atomic_savez, atomic_write_json, atomic_write_text
 from experiments.report import format_summary, write_run_figures
-from experiments.scenario import Scenario, load_scenario, resolve_scenario_path
-from experiments.simulate import RunResult, simulate_task
 from models.kinematics import PumaKinematics
+from simulation.build import make_law, resolve_task
+from simulation.metrics import camera_positions
+from simulation.scenario import Scenario, load_scenario, resolve_scenario_path
+from simulation.simulate import RunResult, simulate_task
 
 
 def scenario_label(name_or_path: str) -> str:
@@ -36,7 +36,7 @@ def run_scenario(
         "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
     })
     if meshcat is not None:
-        from diagrams.visualization import frame_the_scene
+        from simulation.visualization import frame_the_scene
 
         frame_the_scene(meshcat, task.X_WT0[:3, 3])
     result = simulate_task(task, law, meshcat=meshcat, progress=progress, kinematics=kin)
@@ -51,7 +51,7 @@ def run_scenario(
         if figures:
             write_rives_figures(out_dir, task, result.logs, label, law.camera)
     if meshcat is not None:
-        from diagrams.visualization import draw_trail
+        from simulation.visualization import draw_trail
 
         q = result.logs["state"][:, :6]
         draw_trail(meshcat, camera_positions(kin, q, stride=4))

@@ -25,18 +25,19 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from experiments.build import PROJECT_ROOT, resolve_task  # noqa: E402
-from experiments.io import atomic_savefig, atomic_write_json  # noqa: E402
-from experiments.metrics import camera_positions
+from common.io import atomic_savefig, atomic_write_json  # noqa: E402
+from common.paths import project_path  # noqa: E402
 from experiments.report import plot_feature_paths  # noqa: E402
-from experiments.scenario import (  # noqa: E402
+from models.kinematics import PumaKinematics  # noqa: E402
+from simulation.build import resolve_task  # noqa: E402
+from simulation.metrics import camera_positions
+from simulation.scenario import (  # noqa: E402
     CONTROLLERS,
     Scenario,
     ScenarioError,
     load_scenario,
     resolve_scenario_path,
 )
-from models.kinematics import PumaKinematics  # noqa: E402
 
 DEFAULT_CONTROLLERS = "ibvs,rives"
 LINESTYLES = ("-", "--", "-.", ":")
@@ -94,9 +95,7 @@ def check_available(controller: str, scenario: Scenario) -> None:
     """Fail early, with what to do, if `controller` cannot be built (the ann checkpoint)."""
     if controller != "ann":
         return
-    path = Path(scenario.controller.ann.checkpoint)
-    if not path.is_absolute():
-        path = PROJECT_ROOT / path
+    path = project_path(scenario.controller.ann.checkpoint)
     if not path.is_file():
         raise VersusError(
             f"controller ann: checkpoint {path} (controller.ann.checkpoint) does not exist; "

@@ -18,13 +18,13 @@ def kin():
 
 @pytest.fixture(scope="session")
 def case_study():
-    from experiments.scenario import load_scenario
+    from simulation.scenario import load_scenario
 
     return load_scenario("case_study")
 
 
 @pytest.fixture(scope="session")
 def case_task(case_study, kin):
-    from experiments.build import resolve_task
+    from simulation.build import resolve_task
 
     return resolve_task(case_study, kin)

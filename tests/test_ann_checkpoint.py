@@ -12,8 +12,8 @@ from controllers.ann.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
+from controllers.ann.inputs import make_layout
 from controllers.ann.network import AnnNetwork
-from controllers.ann.patterns import make_layout
 
 
 def tiny(form="structured", n_points=8):

@@ -9,10 +9,10 @@ import pytest
 from controllers.ann.checkpoint import CheckpointError
 from controllers.ann.controller import AnnLaw
 from controllers.base import DIAG_INDEX, Fault
-from experiments.build import make_law, resolve_task
-from experiments.kinematic_loop import rollout
-from experiments.scenario import load_scenario
 from models.kinematics import PumaKinematics
+from simulation.build import make_law, resolve_task
+from simulation.kinematic_loop import rollout
+from simulation.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT = ROOT / "controllers" / "ann" / "default.pt"
@@ -23,7 +23,7 @@ def setup():
     kin = PumaKinematics()
     s = load_scenario("ann")
     task = resolve_task(s, kin)
-    law = make_law(s, task, kin)  # experiments.build's ann branch -> AnnLaw.from_checkpoint
+    law = make_law(s, task, kin)  # simulation.build's ann branch -> AnnLaw.from_checkpoint
     return kin, s, task, law
 
 
@@ -45,7 +45,7 @@ def test_shipped_checkpoint_servoes_case_study_kinematic_loop(setup):
 
 
 def test_shipped_checkpoint_servoes_case_study_drake_loop(setup):
-    from experiments.simulate import simulate_task
+    from simulation.simulate import simulate_task
 
     kin, _, task, law = setup
     res = simulate_task(task, law, kinematics=kin, stop_after_converged_s=0.2)
@@ -54,7 +54,7 @@ def test_shipped_checkpoint_servoes_case_study_drake_loop(setup):
 
 
 def test_ports_match_ibvs_controller(setup):
-    from diagrams.servo import build_servo_diagram
+    from simulation.servo import build_servo_diagram
 
     kin, s, task, law = setup
     ibvs = make_law(dataclasses.replace(

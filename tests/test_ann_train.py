@@ -6,25 +6,25 @@ import time
 import numpy as np
 import pytest
 
-from controllers.ann.patterns import (
+from experiments.training.patterns import (
     TaskRanges,
     generate_patterns,
     load_dataset,
     sample_task,
     task_rng,
 )
-from controllers.ann.train import (
+from experiments.training.train import (
     NetworkParams,
     OptimParams,
     TrainConfig,
     load_train_config,
     train_pipeline,
 )
-from experiments.scenario import load_scenario
+from simulation.scenario import load_scenario
 
 
 def test_default_training_config_parses():
-    from controllers.ann.train import TRAINING_DIR
+    from experiments.training.train import TRAINING_DIR
 
     cfg = load_train_config(TRAINING_DIR / "default.yaml")
     assert cfg.teacher in ("rives", "ibvs") and cfg.form in cfg.forms
@@ -70,8 +70,8 @@ def test_train_small_network_and_servo_a_near_task(tmp_path):
     assert set(np.unique(table["form"])) == {-1, 0}  # teacher patterns and DAgger patterns
 
     from controllers.ann.controller import AnnLaw
-    from controllers.ann.patterns import _kinematics
-    from experiments.kinematic_loop import rollout
+    from experiments.training.patterns import _kinematics
+    from simulation.kinematic_loop import rollout
 
     kin = _kinematics()
     base = load_scenario("case_study")
@@ -86,10 +86,10 @@ def test_train_small_network_and_servo_a_near_task(tmp_path):
 
 def test_teacher_jacobian_matches_the_analytic_ibvs_map_at_the_goal():
     """At e = 0 the IBVS command's local map is -lambda T J_C^-1 L^+ diag(fx, fy, ...)."""
-    from controllers.ann.patterns import make_teacher, teacher_jacobian
-    from experiments.build import resolve_task
-    from experiments.kinematic_loop import rollout
+    from experiments.training.patterns import make_teacher, teacher_jacobian
     from models.kinematics import PumaKinematics
+    from simulation.build import resolve_task
+    from simulation.kinematic_loop import rollout
     from vision.camera import interaction_matrix
 
     kin = PumaKinematics()
@@ -109,7 +109,7 @@ def test_teacher_jacobian_matches_the_analytic_ibvs_map_at_the_goal():
 
 
 def test_consistent_gain_maps_e_to_dq_with_the_smallest_change():
-    from controllers.ann.patterns import consistent_gain
+    from experiments.training.patterns import consistent_gain
 
     rng = np.random.default_rng(3)
     G, e, dq = rng.normal(size=(4, 6, 16)), rng.normal(size=(4, 16)), rng.normal(size=(4, 6))

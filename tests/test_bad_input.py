@@ -19,17 +19,17 @@ from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.analysis import Simulator
 
 import run
+from common.io import atomic_write_text
 from controllers.ann.checkpoint import CheckpointError, save_checkpoint
 from controllers.ann.network import AnnNetwork
 from controllers.ibvs import IbvsLaw
-from controllers.system import VisualServoController
 from diagrams.epipolar_estimator import EpipolarEstimator
 from diagrams.feature_projector import CameraFeatureProjector
 from diagrams.ports import NonFiniteInputError
-from experiments.build import make_law, resolve_task
-from experiments.io import atomic_write_text
-from experiments.scenario import ScenarioError, load_scenario
+from diagrams.servo_controller import VisualServoController
 from models.puma560 import camera_mount
+from simulation.build import make_law, resolve_task
+from simulation.scenario import ScenarioError, load_scenario
 
 
 # ----------------------------------------------------------------------------- scenario files
@@ -289,7 +289,7 @@ def test_interrupted_run_keeps_its_files_and_says_how_it_ended(tmp_path, kin, mo
 
 
 def test_an_interrupted_write_leaves_the_old_file(tmp_path):
-    from experiments.io import atomic_write
+    from common.io import atomic_write
 
     p = atomic_write_text(tmp_path / "metrics.json", '{"status": "converged"}')
 

@@ -7,7 +7,6 @@ import json
 import numpy as np
 import pytest
 
-from experiments.build import controller_camera, make_law, resolve_task, true_camera
 from experiments.calibrate import (
     INTRINSICS,
     calibrated_camera,
@@ -15,8 +14,9 @@ from experiments.calibrate import (
     main,
     rig_points,
 )
-from experiments.scenario import ScenarioError, load_scenario
-from experiments.simulate import simulate_task
+from simulation.build import controller_camera, make_law, resolve_task, true_camera
+from simulation.scenario import ScenarioError, load_scenario
+from simulation.simulate import simulate_task
 
 
 def test_rig_is_two_orthogonal_planes_not_coplanar():

@@ -8,8 +8,8 @@ from pydrake.systems.analysis import Simulator
 
 from controllers.base import DIAG_INDEX, Fault, Observation
 from controllers.ibvs import IbvsLaw
-from controllers.system import VisualServoController
-from diagrams.feature_projector import observe_marks
+from diagrams.servo_controller import VisualServoController
+from vision.marks import observe_marks
 
 PORTS_IN = ["uv", "uv_desired", "depth", "visible", "fundamental", "epipolar_status",
             "robot_state", "camera_pose_error"]

@@ -6,11 +6,11 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from diagrams.epipolar_estimator import EpipolarEstimator
-from diagrams.feature_projector import observe_marks
-from diagrams.ports import EPIPOLAR_STATUS
-from diagrams.target import box_corners, target_marks
+from models.target import box_corners, target_marks
 from vision.camera import PinholeCamera
 from vision.epipolar import epipoles, fundamental_from_poses
+from vision.epipolar_estimate import EPIPOLAR_STATUS
+from vision.marks import observe_marks
 from vision.transforms import make_pose, rotation_from_rpy
 
 CAM = PinholeCamera(800.0, 800.0, 320.0, 240.0, 640, 480)

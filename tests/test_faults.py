@@ -1,6 +1,6 @@
 """Runtime faults: each ends or degrades a run with a named cause and its time, never NaN.
 
-Closed-loop cases run the Drake loop (experiments.simulate.simulate_task) on short variants
+Closed-loop cases run the Drake loop (simulation.simulate.simulate_task) on short variants
 of the case study; the references are independent (the logged visibility, the effort limits,
 the joint limits, singular values of J_C, x^T F x from poses).
 """
@@ -14,12 +14,12 @@ import pytest
 
 from controllers.base import DIAG_INDEX, Command, Fault, Observation
 from controllers.ibvs import IbvsLaw
-from diagrams.feature_projector import observe_marks
-from experiments.build import make_law, resolve_task
-from experiments.scenario import load_scenario
-from experiments.simulate import DIVERGENCE_RATIO, simulate_task
 from models.puma560 import DH_TABLE, EFFORT_LIMITS, VELOCITY_LIMITS
+from simulation.build import make_law, resolve_task
+from simulation.scenario import load_scenario
+from simulation.simulate import DIVERGENCE_RATIO, simulate_task
 from vision.epipolar import fundamental_from_poses
+from vision.marks import observe_marks
 from vision.transforms import make_pose, rotation_from_rpy
 
 LOGGED = ("state", "command", "diagnostics", "uv", "torque", "fundamental", "epipolar_status")

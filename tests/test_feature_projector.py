@@ -9,9 +9,10 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.analysis import Simulator
 
-from diagrams.feature_projector import CameraFeatureProjector, measure_marks, observe_marks
+from diagrams.feature_projector import CameraFeatureProjector
 from models.puma560 import add_puma560, camera_mount
 from vision.camera import PinholeCamera
+from vision.marks import measure_marks, observe_marks
 
 CAM = PinholeCamera(800.0, 780.0, 320.0, 240.0, 640, 480)
 

@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from experiments.scenario import Scenario, ScenarioError, load_scenario, validate
+from simulation.scenario import Scenario, ScenarioError, load_scenario, validate
 from vision import (
     PinholeCamera,
     VisionError,

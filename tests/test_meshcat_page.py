@@ -10,7 +10,7 @@ import numpy as np
 from matplotlib.image import imread
 
 from experiments.runner import run_scenario
-from experiments.scenario import load_scenario
+from simulation.scenario import load_scenario
 
 CHROMIUM_FLAGS = [
     "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",

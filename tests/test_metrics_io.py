@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 import run
+from common.io import atomic_write, atomic_write_json
 from controllers.base import DIAG_INDEX, DIAGNOSTICS, Fault
-from experiments.io import atomic_write, atomic_write_json
-from experiments.metrics import (
+from simulation.metrics import (
     feature_error_px,
     first_fault_times,
     growing_run,

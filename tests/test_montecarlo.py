@@ -8,11 +8,11 @@ import json
 import numpy as np
 import pytest
 
-from diagrams.feature_projector import observe_marks
 from experiments import montecarlo as mc
-from experiments.build import resolve_task
-from experiments.scenario import load_scenario
 from models.puma560 import JOINT_LIMITS_RAD
+from simulation.build import resolve_task
+from simulation.scenario import load_scenario
+from vision.marks import observe_marks
 
 
 def test_trial_draws_are_seeded_valid_and_within_the_family(case_study, kin):
@@ -133,9 +133,9 @@ def test_results_do_not_depend_on_the_worker_count(tmp_path):
     assert st["trials"] == 3 and st["convergence_rate"] == 1.0 and st["nan_count"] == 0
     assert s1["meta"]["status"] == "finished" and s1["meta"]["workers"] == 1
     # The Drake trial is the runner's: re-simulate trial 1 by hand and compare.
-    from experiments.build import make_law
-    from experiments.simulate import simulate_task
     from models.kinematics import PumaKinematics
+    from simulation.build import make_law
+    from simulation.simulate import simulate_task
 
     kin = PumaKinematics()
     base = load_scenario("case_study", ["duration_s=2.0", "faults.pixel_noise_px=0.5"])

@@ -125,7 +125,7 @@ def test_egt_demo_free_camera_vision_variant_converges():
 
 def test_pencil_estimate_recovers_E_for_exact_box_corners():
     """The 8 corners of a box: the 8-point design matrix has rank 7 for every view pair."""
-    from diagrams.target import box_corners
+    from models.target import box_corners
 
     X0, Xd, _ = egt_demo()
     p_WP = box_corners([0.4, 0.3, 0.2]) + np.array([1.0, 2.0, 0.5])
@@ -142,9 +142,9 @@ def test_pencil_estimate_recovers_E_for_exact_box_corners():
 
 @pytest.fixture(scope="module")
 def rives_case():
-    from experiments.build import make_law, resolve_task
-    from experiments.scenario import load_scenario
     from models.kinematics import PumaKinematics
+    from simulation.build import make_law, resolve_task
+    from simulation.scenario import load_scenario
 
     kin = PumaKinematics()
     s = load_scenario("rives")
@@ -154,7 +154,7 @@ def rives_case():
 
 @pytest.mark.parametrize("baseline_m", [0.0, 1e-9])
 def test_identical_views_and_tiny_baselines_fall_back_without_nan(rives_case, baseline_m):
-    from diagrams.epipolar_estimator import estimate_epipolar
+    from vision.epipolar_estimate import estimate_epipolar
 
     s, task, kin, law = rives_case
     X_WCd = kin.X_WC(task.q_desired)
@@ -226,7 +226,7 @@ def test_command_maps_the_twist_like_ibvs(rives_case):
 
 
 def test_closed_puma_loop_converges(rives_case):
-    from experiments.simulate import simulate_task
+    from simulation.simulate import simulate_task
 
     s, task, kin, law = rives_case
     task.duration_s = 3.0
@@ -255,8 +255,8 @@ def test_phase_times_from_diagnostics_log():
 def test_a_stalled_phase_2_hands_over_to_ibvs(rives_case):
     """Phase 2 that stops making progress (e.g. under noise) latches the IBVS finish."""
     from controllers.rives import FINAL_BY_STALL, STALL_FRAMES
-    from diagrams.epipolar_estimator import estimate_epipolar
-    from diagrams.feature_projector import observe_marks
+    from vision.epipolar_estimate import estimate_epipolar
+    from vision.marks import observe_marks
 
     s, task, kin, law = rives_case
     X_WCd = task.X_WT0 @ task.X_TCd

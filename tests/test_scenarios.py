@@ -5,12 +5,12 @@ from __future__ import annotations
 import pytest
 
 import run
-from experiments.scenario import ScenarioError, load_scenario, scenario_names
+from simulation.scenario import ScenarioError, load_scenario, scenario_names
 
 
 @pytest.mark.parametrize("name", scenario_names())
 def test_shipped_scenarios_load_and_resolve(name, kin):
-    from experiments.build import resolve_task
+    from simulation.build import resolve_task
 
     s = load_scenario(name)
     assert s.description, f"{name} needs a description for --list"

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from experiments.build import make_law, resolve_task
-from experiments.metrics import feature_error_px
-from experiments.scenario import ScenarioError, load_scenario
-from experiments.simulate import simulate_task
 from models.puma560 import EFFORT_LIMITS, JOINT_LIMITS_RAD
+from simulation.build import make_law, resolve_task
+from simulation.metrics import feature_error_px
+from simulation.scenario import ScenarioError, load_scenario
+from simulation.simulate import simulate_task
 
 
 def test_ibvs_case_study_converges_within_limits(case_study, case_task, kin):
@@ -29,7 +29,7 @@ def test_ibvs_case_study_converges_within_limits(case_study, case_task, kin):
 
 
 def test_diagram_has_the_named_parts(case_study, case_task, kin):
-    from diagrams.servo import build_servo_diagram
+    from simulation.servo import build_servo_diagram
 
     servo = build_servo_diagram(case_task, make_law(case_study, case_task, kin))
     names = {s.get_name() for s in servo.diagram.GetSystems()}
@@ -76,7 +76,7 @@ def test_bad_scenario_file_names_key_and_file(tmp_path):
 
 def test_frame_logs_are_aligned_with_frame_times(case_study, case_task, kin):
     """Row k of a camera-rate log is the frame taken at k T from the posture at k T."""
-    from diagrams.feature_projector import observe_marks
+    from vision.marks import observe_marks
 
     task = resolve_task(load_scenario("case_study", ["duration_s=0.3"]), kin)
     result = simulate_task(task, make_law(case_study, task, kin), kinematics=kin)
@@ -96,7 +96,7 @@ def test_frame_logs_are_aligned_with_frame_times(case_study, case_task, kin):
     i = int(np.flatnonzero(np.isclose(logs["state_t"], k * T))[0])
     uv = logs["uv"][k].reshape(-1, 2)
     q = logs["state"][i, :6]
-    from diagrams.feature_projector import observe_marks as om
+    from vision.marks import observe_marks as om
 
     _, Z, vis = om(task.camera, kin.X_WC(q), task.X_WT0, task.p_TM)
     # The controller reads the arm state 1 ms after the frame; use that posture.
@@ -108,7 +108,7 @@ def test_frame_logs_are_aligned_with_frame_times(case_study, case_task, kin):
 
 def test_kinematic_loop_agrees_with_the_drake_loop(case_study, case_task, kin):
     """The dynamics-free fast path and the torque-controlled loop reach the goal alike."""
-    from experiments.kinematic_loop import rollout
+    from simulation.kinematic_loop import rollout
 
     law = make_law(case_study, case_task, kin)
     fast = rollout(case_task, law, kin, steps=int(case_study.duration_s * case_task.rate_hz))

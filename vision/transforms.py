@@ -205,3 +205,13 @@ def axis_angle_from_rotation(R: np.ndarray) -> np.ndarray:
     sign = np.where(np.einsum("...i,...i->...", axis, vee) < 0, -1.0, 1.0)
     w_large = axis * (sign * theta)[..., None]
     return np.where((theta > 0.5 * np.pi)[..., None], w_large, w_small)
+
+
+def camera_pose_error(X_WC: np.ndarray, X_WCd: np.ndarray) -> np.ndarray:
+    """[p_CdC expressed in C (3) m, theta*u of R_CdC (3) rad] from two 4x4 poses.
+
+    The 6-D error of camera C against its desired pose Cd (the chapter's Fig. 12).
+    """
+    R_WC, R_WCd = X_WC[:3, :3], X_WCd[:3, :3]
+    p_CdC_C = R_WC.T @ (X_WC[:3, 3] - X_WCd[:3, 3])
+    return np.concatenate([p_CdC_C, axis_angle_from_rotation(R_WCd.T @ R_WC)])

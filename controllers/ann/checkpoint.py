@@ -7,7 +7,7 @@ A checkpoint is ``torch.save`` of a plain dict (tensors, dicts, lists, strings, 
     format_version  FORMAT_VERSION
     network         AnnNetwork.config(): n_in, n_err, form, hidden, activation
     state_dict      weights and the normalization buffers (in_mean, in_std, out_mean, out_scale)
-    input_layout    [[block, size], ...] (controllers.ann.patterns.INPUT_BLOCKS)
+    input_layout    [[block, size], ...] (controllers.ann.inputs.INPUT_BLOCKS)
     num_points      N, the number of image features the network was trained on
     teacher         "rives" | "ibvs";  form: "direct" | "structured"
     period_s        control period T of the patterns (dq = qdot T)
@@ -23,8 +23,8 @@ from pathlib import Path
 
 import torch
 
+from controllers.ann.inputs import check_layout, layout_width
 from controllers.ann.network import FORMS, AnnNetwork
-from controllers.ann.patterns import check_layout, layout_width
 
 FORMAT = "puma-ibvs-ann"
 FORMAT_VERSION = 1
@@ -47,7 +47,7 @@ def checkpoint_dict(model: AnnNetwork, meta: dict) -> dict:
 
 def save_checkpoint(path: Path | str, model: AnnNetwork, meta: dict) -> Path:
     """Write the checkpoint atomically; returns the path."""
-    from experiments.io import atomic_write
+    from common.io import atomic_write
 
     d = checkpoint_dict(model, meta)
     validate(d, "<in memory>")  # never write a file that would not load

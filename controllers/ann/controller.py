@@ -19,8 +19,8 @@ import numpy as np
 import torch
 
 from controllers.ann.checkpoint import CheckpointError, load_checkpoint
+from controllers.ann.inputs import build_inputs
 from controllers.ann.network import AnnNetwork
-from controllers.ann.patterns import build_inputs
 from controllers.base import (
     DIAG_INDEX,
     Command,

@@ -16,9 +16,9 @@ import shutil
 import sys
 from pathlib import Path
 
-from controllers.ann.train import TRAINING_DIR
+from common.paths import PROJECT_ROOT
+from experiments.training.train import TRAINING_DIR
 
-PROJECT_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_CHECKPOINT = PROJECT_ROOT / "controllers" / "ann" / "default.pt"
 
 
@@ -42,7 +42,7 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str]) -> int:
     args = parser().parse_args(argv)
-    from controllers.ann.train import check_config, load_train_config, train_pipeline
+    from experiments.training.train import check_config, load_train_config, train_pipeline
 
     try:
         cfg = load_train_config(args.config)
@@ -67,7 +67,7 @@ def main(argv: list[str]) -> int:
     print(format_train_summary(s))
     if args.install:
         dest = Path(args.install)
-        from experiments.io import atomic_write
+        from common.io import atomic_write
 
         atomic_write(dest, lambda p: shutil.copyfile(s["checkpoint"], p))
         print(f"installed           {dest} ({dest.stat().st_size / 1024:.0f} kB)")

@@ -1,7 +1,7 @@
 """The kinematic fast path: the same laws and kinematics as the Drake loop, without dynamics.
 
 Each camera frame: project the marks from X_WC(q) (models.kinematics), estimate F
-(diagrams.epipolar_estimator.estimate_epipolar), ask the law (any ServoLaw) for qdot, and
+(vision.epipolar_estimate.estimate_epipolar), ask the law (any ServoLaw) for qdot, and
 integrate q <- q + qdot T, as if the arm tracked its joint-rate command perfectly. It is
 used for training patterns, the network-vs-teacher comparison and quick sweeps. It models
 pixel noise; latency, dropout and torque limits need the Drake loop.
@@ -14,11 +14,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from controllers.base import DIAG_INDEX, Fault, Observation, ServoLaw
-from diagrams.epipolar_estimator import estimate_epipolar
-from diagrams.feature_projector import measure_marks
-from diagrams.pose_error import camera_pose_error
-from diagrams.task import ServoTask
 from models.kinematics import PumaKinematics
+from simulation.task import ServoTask
+from vision.epipolar_estimate import estimate_epipolar
+from vision.marks import measure_marks
+from vision.transforms import camera_pose_error
 
 
 @dataclass

@@ -1,7 +1,7 @@
-"""Training patterns for the neural visual servo (chapter Fig. 6) and the network's input layout.
+"""Training patterns for the neural visual servo (chapter Fig. 6).
 
 A *pattern* is one control step of a teacher law (rives or ibvs) run in the kinematic fast
-path (`experiments.kinematic_loop.rollout`, the same kinematics, projection, F estimation and
+path (`simulation.kinematic_loop.rollout`, the same kinematics, projection, F estimation and
 law code as the Drake loop): the inputs the network will see at that step and the teacher's
 joint change dq_k = qdot_k T (rad).
 
@@ -10,16 +10,7 @@ the target's pose in the desired camera frame and the start displacement q0 - q*
 uniformly in configurable ranges, from a seed per task, so a dataset does not depend on the
 number of worker processes.
 
-Input layout (`INPUT_BLOCKS`): a list of named blocks, concatenated in order. All image
-quantities are normalized image coordinates x = K^-1 [u v 1] of the controller's camera:
-
-    dq_prev   6    rad    previous joint change dq_{k-1} = qdot_{k-1} T
-    e         2N   -      feature error s - s*, rows (x1, y1, x2, y2, ...)
-    e_dir     2N   -      e / ||e||  (zeros when ||e|| = 0)
-    e_norm    1    -      ||e||
-    s         2N   -      current features s
-    s_desired 2N   -      desired features s*
-    q         6    rad    joint positions
+The network's input layout is `controllers.ann.inputs`.
 """
 
 
@@ -29,101 +20,20 @@ import multiprocessing as mp
 import os
 import subprocess
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
+from common.paths import PROJECT_ROOT
+from controllers.ann.inputs import EPS_ERROR
 from controllers.base import DIAG_INDEX, Command, Fault, Observation, ServoLaw
-from diagrams.feature_projector import observe_marks
-from diagrams.task import ServoTask
-from experiments.scenario import Scenario, load_scenario
 from models.kinematics import PumaKinematics
-
-PROJECT_ROOT = Path(__file__).resolve().parents[2]
-EPS_ERROR = 1e-12  # ||e|| (normalized units) below which the error direction is zero
-
-INPUT_BLOCKS: dict[str, str] = {
-    "dq_prev": "previous joint change dq_{k-1} = qdot_{k-1} T (6, rad)",
-    "e": "feature error s - s* in normalized image coordinates (2N)",
-    "e_dir": "feature error direction e / ||e||, zero at e = 0 (2N)",
-    "e_norm": "feature error norm ||e|| in normalized image coordinates (1)",
-    "s": "current features s in normalized image coordinates (2N)",
-    "s_desired": "desired features s* in normalized image coordinates (2N)",
-    "q": "joint positions (6, rad)",
-}
-DEFAULT_LAYOUTS: dict[str, tuple[str, ...]] = {
-    "direct": ("dq_prev", "e", "s", "q"),  # the chapter's inputs
-    "structured": ("dq_prev", "e_dir", "s", "q"),
-}
-
-
-def block_size(name: str, num_points: int) -> int:
-    if name not in INPUT_BLOCKS:
-        raise ValueError(f"unknown input block {name!r}: expected one of {list(INPUT_BLOCKS)}")
-    if name in ("dq_prev", "q"):
-        return 6
-    if name == "e_norm":
-        return 1
-    return 2 * num_points
-
-
-def make_layout(names: Sequence[str], num_points: int) -> list[list]:
-    """[[name, size], ...] for the block names (the form stored in datasets and checkpoints)."""
-    if len(names) == 0:
-        raise ValueError("input layout is empty")
-    if len(set(names)) != len(names):
-        raise ValueError(f"input layout {list(names)} repeats a block")
-    return [[str(n), block_size(n, num_points)] for n in names]
-
-
-def check_layout(layout: object, num_points: int, source: str) -> list[list]:
-    """Validate a stored layout against the block definitions; ValueError naming `source`."""
-    if not isinstance(layout, list | tuple) or not layout:
-        raise ValueError(f"{source}: input layout must be a non-empty list, got {layout!r}")
-    out = []
-    for item in layout:
-        if not (isinstance(item, list | tuple) and len(item) == 2):
-            raise ValueError(f"{source}: layout entry {item!r} is not [name, size]")
-        name, size = item
-        if name not in INPUT_BLOCKS:
-            raise ValueError(f"{source}: layout block {name!r} is unknown to this code "
-                             f"(known: {list(INPUT_BLOCKS)})")
-        want = block_size(name, num_points)
-        if int(size) != want:
-            raise ValueError(f"{source}: layout block {name!r} has size {size}, but {want} "
-                             f"for {num_points} features")
-        out.append([str(name), int(size)])
-    return out
-
-
-def layout_width(layout: Sequence[Sequence]) -> int:
-    return int(sum(int(s) for _, s in layout))
-
-
-def build_inputs(
-    layout: Sequence[Sequence],
-    dq_prev: np.ndarray,
-    s: np.ndarray,
-    s_desired: np.ndarray,
-    q: np.ndarray,
-) -> np.ndarray:
-    """Network inputs (B, n_in) from batches dq_prev (B, 6) rad, s, s* (B, 2N), q (B, 6) rad."""
-    dq_prev, s, s_desired, q = (np.atleast_2d(np.asarray(a, float))
-                                for a in (dq_prev, s, s_desired, q))
-    e = s - s_desired
-    norm = np.linalg.norm(e, axis=1, keepdims=True)
-    e_dir = np.where(norm > EPS_ERROR, e / np.maximum(norm, EPS_ERROR), 0.0)
-    blocks = {"dq_prev": dq_prev, "e": e, "e_dir": e_dir, "e_norm": norm, "s": s,
-              "s_desired": s_desired, "q": q}
-    return np.concatenate([blocks[name] for name, _ in layout], axis=1)
-
-
-def error_vector(s: np.ndarray, s_desired: np.ndarray) -> np.ndarray:
-    """e = s - s* (B, 2N), normalized image coordinates."""
-    return np.atleast_2d(s) - np.atleast_2d(s_desired)
+from simulation.scenario import Scenario, load_scenario
+from simulation.task import ServoTask
+from vision.marks import observe_marks
 
 
 # ----------------------------------------------------------------------------- task sampling
@@ -161,7 +71,7 @@ def sample_task(
     Tasks whose desired or start view does not show all marks, or whose postures leave the
     joint limits, are re-drawn (from the same generator, so the result is seeded).
     """
-    from experiments.build import resolve_task
+    from simulation.build import resolve_task
 
     bt = base.task
     for _ in range(max_tries):
@@ -192,8 +102,8 @@ def sample_task(
 
 def make_teacher(base: Scenario, teacher: str, task: ServoTask,
                  kinematics: PumaKinematics) -> ServoLaw:
-    """The teacher law exactly as `run.py` would build it (experiments.build.make_law)."""
-    from experiments.build import make_law
+    """The teacher law exactly as `run.py` would build it (simulation.build.make_law)."""
+    from simulation.build import make_law
 
     if teacher not in ("ibvs", "rives"):
         raise ValueError(f"teacher {teacher!r}: expected rives or ibvs")
@@ -215,11 +125,11 @@ def teacher_jacobian(law: ServoLaw, obs: Observation, memory: np.ndarray, camera
     (2 x 2N extra law calls; forward differences are not accurate enough in RIVES's epipolar
     phases, whose command is strongly curved at the 0.1 px scale).
 
-    Each perturbed frame re-estimates F (diagrams.epipolar_estimator.estimate_epipolar) as the
+    Each perturbed frame re-estimates F (vision.epipolar_estimate.estimate_epipolar) as the
     loop would; depths, q and qdot_prev are kept. Returns None when a perturbed call changes
     the law's phase or fault flags (the map is not differentiable there) or is not finite.
     """
-    from diagrams.epipolar_estimator import estimate_epipolar
+    from vision.epipolar_estimate import estimate_epipolar
 
     base = law.command(obs, memory).diagnostics
     keys = (DIAG_INDEX["phase"], DIAG_INDEX["faults"])
@@ -393,7 +303,7 @@ def task_rng(seed: int, stream: int, index: int) -> np.random.Generator:
 
 def run_job(job: RolloutJob) -> dict:
     """Run one rollout job and return its recorded arrays and the task's description."""
-    from experiments.kinematic_loop import rollout
+    from simulation.kinematic_loop import rollout
 
     kin = _kinematics()
     task, info = sample_task(job.base, job.ranges, task_rng(job.seed, job.stream, job.index), kin,
@@ -557,7 +467,7 @@ def code_version() -> str:
 
 def save_dataset(path: Path | str, table: dict[str, np.ndarray], provenance: dict) -> Path:
     """Write the pattern table and its provenance (JSON string) atomically as .npz."""
-    from experiments.io import atomic_savez, to_jsonable
+    from common.io import atomic_savez, to_jsonable
 
     return atomic_savez(path, provenance=np.array(json.dumps(to_jsonable(provenance))), **table)
 

@@ -2,17 +2,14 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
+from common.paths import project_path
 from controllers.base import ServoLaw
-from diagrams.task import ServoTask, make_task
-from experiments.scenario import Scenario
 from models.kinematics import PumaKinematics
+from simulation.scenario import Scenario
+from simulation.task import ServoTask, make_task
 from vision.camera import PinholeCamera
-
-PROJECT_ROOT = Path(__file__).resolve().parent.parent
 
 
 def true_camera(s: Scenario) -> PinholeCamera:
@@ -93,9 +90,7 @@ def make_law(s: Scenario, task: ServoTask, kinematics: PumaKinematics | None = N
     if ctl.name == "ann":
         from controllers.ann.controller import AnnLaw
 
-        path = Path(ctl.ann.checkpoint)
-        if not path.is_absolute():
-            path = PROJECT_ROOT / path
+        path = project_path(ctl.ann.checkpoint)
         return AnnLaw.from_checkpoint(path, camera=cam, kinematics=kin, period_s=task.period_s,
                                       num_points=task.num_points,
                                       ood_threshold=ctl.ann.ood_threshold)

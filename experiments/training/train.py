@@ -18,23 +18,21 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from common.paths import PROJECT_ROOT
 from controllers.ann.checkpoint import save_checkpoint, state_for_workers
+from controllers.ann.inputs import DEFAULT_LAYOUTS, EPS_ERROR, build_inputs, make_layout
 from controllers.ann.network import FORMS, AnnNetwork
-from controllers.ann.patterns import (
-    DEFAULT_LAYOUTS,
-    EPS_ERROR,
+from experiments.training.patterns import (
     TaskRanges,
-    build_inputs,
     code_version,
     concat_tables,
     consistent_gain,
     generate_patterns,
-    make_layout,
     save_dataset,
 )
-from experiments.scenario import Scenario, load_scenario
+from simulation.scenario import Scenario, load_scenario
 
-TRAINING_DIR = Path(__file__).resolve().parents[2] / "scenarios" / "training"
+TRAINING_DIR = PROJECT_ROOT / "scenarios" / "training"
 
 
 @dataclass
@@ -342,7 +340,7 @@ def train_pipeline(cfg: TrainConfig, out_dir: Path, workers: int | None = None,
     Writes out_dir/{dataset.npz, ann_<form>.pt, learning_curve.png, train.json}. Returns the
     summary dict (also in train.json), with checkpoint paths and timings.
     """
-    from experiments.io import atomic_write_json
+    from common.io import atomic_write_json
 
     check_config(cfg, "<config>")
     workers = cfg.workers if workers is None else workers
@@ -433,7 +431,7 @@ def train_pipeline(cfg: TrainConfig, out_dir: Path, workers: int | None = None,
     summary["default_form"] = cfg.form
     summary["checkpoint"] = summary["forms"][cfg.form]["checkpoint"]
     prov = {"teacher": cfg.teacher, "config": config_as_dict(cfg), "seed": cfg.seed,
-            "code_version": code_version(), "input_blocks": "controllers.ann.patterns",
+            "code_version": code_version(), "input_blocks": "experiments.training.patterns",
             "layouts": {f: summary["forms"][f]["layout"] for f in cfg.forms},
             "created": time.strftime("%Y-%m-%dT%H:%M:%S")}
     all_tabs = [dict(_per_pattern(table0), form=np.full(len(table0["dq"]), -1, np.int64))]

@@ -1,7 +1,7 @@
 """`ServoTask`: everything one servo run needs, resolved to numbers (no Drake systems).
 
-Both the Drake diagram (`diagrams.servo`) and the kinematic fast path
-(`experiments.kinematic_loop`) run a `ServoTask`, so the two can never disagree on the
+Both the Drake diagram (`simulation.servo`) and the kinematic fast path
+(`simulation.kinematic_loop`) run a `ServoTask`, so the two can never disagree on the
 camera, the marks, the goal or the start.
 """
 
@@ -11,10 +11,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from diagrams.feature_projector import observe_marks
-from diagrams.target import target_marks
 from models.kinematics import PumaKinematics
+from models.target import target_marks
 from vision.camera import PinholeCamera
+from vision.marks import observe_marks
 from vision.transforms import invert_pose, make_pose, rotation_from_rpy
 
 

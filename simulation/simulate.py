@@ -17,9 +17,9 @@ from pydrake.systems.framework import EventStatus
 from tqdm import tqdm
 
 from controllers.base import DIAG_INDEX, Fault, ServoLaw
-from diagrams.servo import ServoDiagram, build_servo_diagram
-from diagrams.task import ServoTask
-from experiments.metrics import (
+from models.kinematics import PumaKinematics
+from models.puma560 import EFFORT_LIMITS, JOINT_LIMITS_RAD, VELOCITY_LIMITS
+from simulation.metrics import (
     camera_positions,
     event_times,
     feature_error_px,
@@ -28,8 +28,8 @@ from experiments.metrics import (
     path_length,
     time_to_converge,
 )
-from models.kinematics import PumaKinematics
-from models.puma560 import EFFORT_LIMITS, JOINT_LIMITS_RAD, VELOCITY_LIMITS
+from simulation.servo import ServoDiagram, build_servo_diagram
+from simulation.task import ServoTask
 
 # Statuses a run can end with.
 CONVERGED = "converged"

@@ -34,16 +34,16 @@ from pydrake.systems.primitives import (
 )
 
 from controllers.base import ServoLaw
-from controllers.system import VisualServoController
 from diagrams.epipolar_estimator import EpipolarEstimator
 from diagrams.feature_projector import CameraFeatureProjector
 from diagrams.pose_error import CameraPoseError
-from diagrams.target import TargetPose, target_pose_trajectory
-from diagrams.task import ServoTask
-from diagrams.visualization import add_camera_frustum, add_desired_pose_marker, add_pedestal
+from diagrams.servo_controller import VisualServoController
+from diagrams.target_pose import TargetPose, target_pose_trajectory
 from models.puma560 import EFFORT_LIMITS, add_puma560, camera_mount
+from simulation.task import ServoTask
+from simulation.visualization import add_camera_frustum, add_desired_pose_marker, add_pedestal
 
-# Loggers sampled at the camera rate (experiments.simulate.collect_logs aligns them to frames).
+# Loggers sampled at the camera rate (simulation.simulate.collect_logs aligns them to frames).
 FRAME_LOGGERS = ("uv", "visible", "command", "diagnostics", "epipolar_status", "fundamental",
                  "pose_error")
 

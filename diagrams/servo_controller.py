@@ -25,7 +25,8 @@ from controllers.base import (
     add_fault,
     finite_or_zero,
 )
-from diagrams.ports import EPIPOLAR_STATUS, declare_state_slices, require_finite
+from diagrams.ports import declare_state_slices, require_finite
+from vision.epipolar_estimate import EPIPOLAR_STATUS
 
 
 class VisualServoController(LeafSystem):

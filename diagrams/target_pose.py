@@ -1,4 +1,4 @@
-"""The servo target: a box with 8 coloured marks at its corners, static or moving.
+"""`TargetPose`: the servo target (models.target) as SceneGraph geometry, static or moving.
 
 The target is kinematic geometry (a SceneGraph source, not a plant body): its pose X_WT(t)
 comes from a `TrajectorySource` over a PiecewisePolynomial of [p_WT (m), rpy_WT (rad)].
@@ -21,55 +21,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.framework import Context, LeafSystem
 from pydrake.trajectories import PiecewisePolynomial
 
-# One colour per mark (RGBA), so the marks can be told apart in Meshcat and in figures.
-MARK_COLORS = np.array(
-    [
-        [0.90, 0.10, 0.10, 1.0],
-        [0.10, 0.65, 0.10, 1.0],
-        [0.10, 0.30, 0.90, 1.0],
-        [0.95, 0.75, 0.05, 1.0],
-        [0.80, 0.10, 0.80, 1.0],
-        [0.05, 0.80, 0.80, 1.0],
-        [0.95, 0.45, 0.05, 1.0],
-        [0.45, 0.25, 0.10, 1.0],
-    ]
-)
-TARGET_COLOR = np.array([0.15, 0.15, 0.18, 0.35])
-
-
-# Fixed, irregular displacement of each mark from its box corner, as a fraction of the corner
-# vector. The 8 corners of an exact box are a critical configuration for the 8-point
-# algorithm: they satisfy x^2 = a^2, y^2 = b^2 and z^2 = c^2, so they impose only 7 conditions
-# on the quadrics through them, a quadric through both camera centres always exists, and
-# the 8x9 design matrix has rank 7 for EVERY pair of views (F is never determined).
-MARK_JITTER = np.array(
-    [
-        [0.00, 0.00, 0.00],
-        [0.20, 0.00, 0.10],
-        [0.00, -0.25, 0.00],
-        [-0.10, 0.10, -0.30],
-        [0.15, 0.10, 0.00],
-        [0.00, 0.00, 0.25],
-        [-0.20, 0.00, -0.10],
-        [0.10, -0.15, 0.15],
-    ]
-)
-
-
-def box_corners(size_m: np.ndarray) -> np.ndarray:
-    """The 8 corners (8, 3) m of a box of edge lengths size_m centred at the target origin."""
-    h = 0.5 * np.asarray(size_m, dtype=float)
-    signs = np.array([[sx, sy, sz] for sz in (-1, 1) for sy in (-1, 1) for sx in (-1, 1)])
-    return signs * h
-
-
-def target_marks(size_m: np.ndarray) -> np.ndarray:
-    """The 8 marks (8, 3) m in T: the box's corners, each pushed off by MARK_JITTER.
-
-    Non-coplanar and not on a critical surface, so the fundamental matrix between two views
-    of them is determined (see MARK_JITTER).
-    """
-    return box_corners(size_m) * (1.0 + MARK_JITTER)
+from models.target import MARK_COLORS, TARGET_COLOR
 
 
 def target_pose_trajectory(
