@@ -7,14 +7,9 @@ import numpy as np
 from common.paths import project_path
 from controllers.base import ServoLaw
 from models.kinematics import PumaKinematics
-from simulation.scenario import Scenario
+from simulation.scenario import Scenario, true_camera
 from simulation.task import ServoTask, make_task
 from vision.camera import PinholeCamera
-
-
-def true_camera(s: Scenario) -> PinholeCamera:
-    c = s.camera
-    return PinholeCamera(c.fx, c.fy, c.cx, c.cy, c.width, c.height)
 
 
 def start_configuration(s: Scenario) -> np.ndarray:
@@ -58,7 +53,7 @@ def controller_camera(s: Scenario, task: ServoTask) -> PinholeCamera:
     """The intrinsics the controller believes: the truth with the scenario's error applied."""
     cam = task.camera
     if s.controller.intrinsics == "calibrated":
-        from experiments.calibrate import calibrated_camera
+        from simulation.calibration import calibrated_camera
 
         cam = calibrated_camera(s)
     return cam.with_intrinsics_error(np.asarray(s.faults.intrinsics_error, float))

@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 from pydrake.common.yaml import yaml_dump, yaml_load, yaml_load_typed
 
+from vision.camera import PinholeCamera
+
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 DEFAULT_SCENARIO = "case_study"
 CONTROLLERS = ("ibvs", "rives", "ann")
@@ -403,3 +405,9 @@ def validate(s: Scenario, source: str = "<scenario>") -> None:
     _require(s.divergence_frames >= 2, source, "divergence_frames", "must be >= 2 frames")
     _require(s.target.radius_m >= 0, source, "target.radius_m", "must be >= 0 m")
     _require(s.torque_control.ki >= 0, source, "torque_control.ki", "must be >= 0")
+
+
+def true_camera(s: Scenario) -> PinholeCamera:
+    """The scenario's true camera (the projector's and the renderer's intrinsics)."""
+    c = s.camera
+    return PinholeCamera(c.fx, c.fy, c.cx, c.cy, c.width, c.height)

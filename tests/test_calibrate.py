@@ -7,15 +7,15 @@ import json
 import numpy as np
 import pytest
 
-from experiments.calibrate import (
+from experiments.calibrate import main
+from simulation.build import controller_camera, make_law, resolve_task
+from simulation.calibration import (
     INTRINSICS,
     calibrated_camera,
     calibration_views,
-    main,
     rig_points,
 )
-from simulation.build import controller_camera, make_law, resolve_task, true_camera
-from simulation.scenario import ScenarioError, load_scenario
+from simulation.scenario import ScenarioError, load_scenario, true_camera
 from simulation.simulate import simulate_task
 
 
