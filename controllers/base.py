@@ -15,6 +15,9 @@ from enum import IntFlag
 from typing import Protocol
 
 import numpy as np
+from pydrake.common.containers import namedview
+
+from vision.epipolar_estimate import EPIPOLAR_STATUS, estimate_epipolar
 
 
 class Fault(IntFlag):
@@ -43,6 +46,9 @@ DIAGNOSTICS: tuple[str, ...] = (
     "faults",  # Fault bit flags, as a float
 )
 DIAG_INDEX = {name: i for i, name in enumerate(DIAGNOSTICS)}
+Diagnostics = namedview("Diagnostics", DIAGNOSTICS)
+# The epipolar status vector a law reads (vision.epipolar_estimate.EPIPOLAR_STATUS).
+EpipolarStatus = namedview("EpipolarStatus", EPIPOLAR_STATUS)
 
 
 @dataclass
@@ -85,6 +91,34 @@ class Observation:
             return float("inf")
         d = np.linalg.norm(self.uv[m] - self.uv_desired[m], axis=1)
         return float(np.sqrt(np.mean(d**2)))
+
+
+def frame_observation(
+    uv: np.ndarray,
+    uv_desired: np.ndarray,
+    Z: np.ndarray,
+    visible: np.ndarray,
+    q: np.ndarray,
+    *,
+    t: float = 0.0,
+    qdot_prev: np.ndarray | None = None,
+    camera_pose_error: np.ndarray | None = None,
+) -> Observation:
+    """An Observation of one frame, with F estimated from uv against uv_desired exactly as the
+    diagram's EpipolarEstimator does (vision.epipolar_estimate.estimate_epipolar)."""
+    F, _, _, status = estimate_epipolar(uv, uv_desired, visible)
+    return Observation(
+        uv=uv, uv_desired=uv_desired, Z=Z, visible=np.asarray(visible, dtype=bool),
+        q=np.array(q, dtype=float), F=F, epipolar_valid=bool(EpipolarStatus(status).valid > 0.5),
+        camera_pose_error=np.zeros(6) if camera_pose_error is None else camera_pose_error,
+        t=t, qdot_prev=np.zeros(6) if qdot_prev is None else qdot_prev,
+    )
+
+
+def with_features(obs: Observation, uv: np.ndarray) -> Observation:
+    """`obs` with features uv (N, 2) px and F re-estimated from them (a perturbed frame)."""
+    return frame_observation(uv, obs.uv_desired, obs.Z, obs.visible, obs.q, t=obs.t,
+                             qdot_prev=obs.qdot_prev, camera_pose_error=obs.camera_pose_error)
 
 
 @dataclass

@@ -41,6 +41,7 @@ from __future__ import annotations
 import copy
 
 import numpy as np
+from pydrake.common.containers import namedview
 
 from controllers.base import (
     DIAG_INDEX,
@@ -49,6 +50,7 @@ from controllers.base import (
     Observation,
     add_fault,
     empty_diagnostics,
+    frame_observation,
 )
 from controllers.ibvs import IbvsLaw
 from controllers.joint_mapping import task_function
@@ -82,6 +84,7 @@ MEMORY = (
     "best_error_px",  # phase 2: lowest feature error so far (px)
     "best_frame",  # phase 2: frame of the last 1 % improvement
 )
+RivesMemory = namedview("RivesMemory", MEMORY)
 MEM = {name: i for i, name in enumerate(MEMORY)}
 FINAL_BY_ERROR = 1.0
 FINAL_BY_INVALID_F = 2.0
@@ -302,11 +305,11 @@ class RivesLaw:
         return len(MEMORY)
 
     def initial_memory(self) -> np.ndarray:
-        m = np.zeros(len(MEMORY))
-        m[MEM["phase"]] = 1.0
-        m[MEM["switch_time_s"]] = m[MEM["switch_iteration"]] = m[MEM["final_time_s"]] = -1.0
-        m[MEM["best_error_px"]] = np.finfo(float).max
-        return m
+        m = RivesMemory.Zero()
+        m.phase = 1.0
+        m.switch_time_s = m.switch_iteration = m.final_time_s = -1.0
+        m.best_error_px = np.finfo(float).max
+        return np.asarray(m)
 
     def command(self, obs: Observation, memory: np.ndarray) -> Command:
         diag = empty_diagnostics()
@@ -316,10 +319,10 @@ class RivesLaw:
 
     # -- the free-camera law -------------------------------------------------------------
 
-    def _enter_final(self, mem: np.ndarray, t: float, reason: float) -> None:
-        mem[MEM["phase"]] = 3.0
-        mem[MEM["final_time_s"]] = t
-        mem[MEM["final_reason"]] = reason
+    def _enter_final(self, mem: RivesMemory, t: float, reason: float) -> None:
+        mem.phase = 3.0
+        mem.final_time_s = t
+        mem.final_reason = reason
 
     def camera_twist(
         self, obs: Observation, memory: np.ndarray, diag: np.ndarray
@@ -329,23 +332,23 @@ class RivesLaw:
         Fills diag (feature error, n_visible, phase, epipolar_valid, faults). None means too
         few marks (TARGET_LOST). Never returns a non-finite twist.
         """
-        mem = np.array(memory, dtype=float, copy=True)
-        k = int(mem[MEM["frame"]])
-        mem[MEM["frame"]] = k + 1
+        mem = RivesMemory(np.array(memory, dtype=float, copy=True))
+        k = int(mem.frame)
+        mem.frame = k + 1
         m = np.asarray(obs.visible, dtype=bool)
         n_vis = int(np.count_nonzero(m))
         err = obs.feature_error_px()
         Fn, source = normalized_fundamental(obs.F, obs.epipolar_valid, obs.uv, obs.uv_desired,
                                             m, self.camera)
         valid = Fn is not None
-        mem[MEM["pencil_frames"]] += float(source == "pencil")
-        mem[MEM["e_norm"]] = mem[MEM["phi1_norm"]] = 0.0
+        mem.pencil_frames += float(source == "pencil")
+        mem.e_norm = mem.phi1_norm = 0.0
         diag[DIAG_INDEX["epipolar_valid"]] = float(valid)
         if not valid:
             add_fault(diag, Fault.EPIPOLAR_DEGENERATE)
-        if mem[MEM["recovering"]] > 0.5:
+        if mem.recovering > 0.5:
             add_fault(diag, Fault.SPURIOUS_EQUILIBRIUM)
-        phase = int(round(mem[MEM["phase"]]))
+        phase = int(round(mem.phase))
         if phase < 3 and not valid:
             self._enter_final(mem, obs.t, FINAL_BY_INVALID_F)
         elif phase == 2 and err < self.final_px:
@@ -354,12 +357,12 @@ class RivesLaw:
             # Under pixel noise phase 2 can settle a few px above final_px (its translation
             # estimate is then as noisy as the error it regulates): IBVS finishes instead.
             self._enter_final(mem, obs.t, FINAL_BY_STALL)
-        phase = int(round(mem[MEM["phase"]]))
+        phase = int(round(mem.phase))
         diag[DIAG_INDEX["phase"]] = phase
         if phase == 3:
             if valid:
                 self._record_epipolar(mem, Fn, self.camera.to_normalized(obs.uv[m]))
-            return self.ibvs.twist(obs, diag), mem  # sets n_visible, feature error, faults
+            return self.ibvs.twist(obs, diag), mem[:]  # sets n_visible, feature error, faults
 
         diag[DIAG_INDEX["n_visible"]] = n_vis
         diag[DIAG_INDEX["feature_error_px"]] = err
@@ -370,33 +373,33 @@ class RivesLaw:
         if phase == 1:
             V_C = self._phase1(obs, mem, diag, Fn, xy, phi1, k)
             if V_C is not None:
-                return V_C, mem
+                return V_C, mem[:]
         diag[DIAG_INDEX["phase"]] = 2
         if self.variant == "egt":
             grad_v = egt_translation_gradient(obs.camera_pose_error)
         else:
             grad_v = vision_translation_gradient(
                 obs.uv[m], obs.uv_desired[m], self.depth_scale * obs.Z[m], self.camera)
-        return rives_twist(phi1, grad_v, self.gain, self.translation_gain), mem
+        return rives_twist(phi1, grad_v, self.gain, self.translation_gain), mem[:]
 
     @staticmethod
-    def _stalled(mem: np.ndarray, err: float, k: int) -> bool:
+    def _stalled(mem: RivesMemory, err: float, k: int) -> bool:
         """Track phase 2's best error; True after STALL_FRAMES frames without 1 % progress."""
-        if err < 0.99 * mem[MEM["best_error_px"]]:
-            mem[MEM["best_error_px"]] = err
-            mem[MEM["best_frame"]] = k
-        return k - mem[MEM["best_frame"]] >= STALL_FRAMES
+        if err < 0.99 * mem.best_error_px:
+            mem.best_error_px = err
+            mem.best_frame = k
+        return k - mem.best_frame >= STALL_FRAMES
 
-    def _record_epipolar(self, mem: np.ndarray, Fn: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    def _record_epipolar(self, mem: RivesMemory, Fn: np.ndarray, xy: np.ndarray) -> np.ndarray:
         phi1, e, _ = rotation_error(Fn, xy, self.rows)
-        mem[MEM["e_norm"]] = float(np.linalg.norm(e))
-        mem[MEM["phi1_norm"]] = float(np.linalg.norm(phi1))
+        mem.e_norm = float(np.linalg.norm(e))
+        mem.phi1_norm = float(np.linalg.norm(phi1))
         return phi1
 
     def _phase1(self, obs, mem, diag, Fn, xy, phi1, k) -> np.ndarray | None:
         """Rotation phase; returns None once it has latched phase 2 this frame."""
         xy_d = self.camera.to_normalized(obs.uv_desired[np.asarray(obs.visible, bool)])
-        if mem[MEM["recovering"]] > 0.5:
+        if mem.recovering > 0.5:
             try:
                 R, _ = rotation_from_fundamental(Fn, xy, xy_d)
             except VisionError:
@@ -405,7 +408,7 @@ class RivesLaw:
                 return self.ibvs.twist(obs, diag)
             theta_u = axis_angle_from_rotation(R)
             if np.linalg.norm(theta_u) < self.recover_angle:
-                mem[MEM["recovering"]] = 0.0
+                mem.recovering = 0.0
             return -self.gain * task_function(W_ROTATION, theta_u, np.zeros(6), 0.0)
         if np.linalg.norm(phi1) >= self.switch_threshold:
             return rotation_twist(phi1, self.gain)
@@ -416,15 +419,15 @@ class RivesLaw:
         except VisionError:
             angle = 0.0  # cannot tell; the switch proceeds (F was valid, so rarely reached)
         if angle > self.spurious_angle:
-            mem[MEM["recovering"]] = 1.0
-            mem[MEM["spurious_detections"]] += 1.0
+            mem.recovering = 1.0
+            mem.spurious_detections += 1.0
             add_fault(diag, Fault.SPURIOUS_EQUILIBRIUM)
             return -self.gain * task_function(
                 W_ROTATION, axis_angle_from_rotation(R), np.zeros(6), 0.0)
-        mem[MEM["phase"]] = 2.0
-        mem[MEM["switch_time_s"]] = obs.t
-        mem[MEM["switch_iteration"]] = k
-        mem[MEM["best_frame"]] = k
+        mem.phase = 2.0
+        mem.switch_time_s = obs.t
+        mem.switch_iteration = k
+        mem.best_frame = k
         return None
 
 
@@ -463,7 +466,6 @@ def free_camera_rollout(
     feature_error_px (K,), faults (K,), phi1_norm (K,) (NaN-free; 0 when F is invalid),
     memory (K, m).
     """
-    from vision.epipolar_estimate import estimate_epipolar
     from vision.transforms import (
         camera_pose_error,
         invert_pose,
@@ -486,14 +488,12 @@ def free_camera_rollout(
         p_CP = transform_points(invert_pose(X), p_WP)
         uv, Z = cam.project(p_CP)
         vis = Z > 1e-6
-        F, _, _, status = estimate_epipolar(uv, uv_d, vis)
-        obs = Observation(uv=uv, uv_desired=uv_d, Z=Z, visible=vis, q=np.zeros(6), F=F,
-                          epipolar_valid=bool(status[0] > 0.5),
-                          camera_pose_error=camera_pose_error(X, X_WCd), t=k * T)
+        obs = frame_observation(uv, uv_d, Z, vis, np.zeros(6), t=k * T,
+                                camera_pose_error=camera_pose_error(X, X_WCd))
         diag = empty_diagnostics()
         V_C, memory = law.camera_twist(obs, memory, diag)
         V_C = np.zeros(6) if V_C is None else V_C
-        phi = memory[MEM["phi1_norm"]]
+        phi = RivesMemory(memory).phi1_norm
         for key, val in (("X_WC", X.copy()), ("V_C", V_C), ("pose_error", obs.camera_pose_error),
                          ("phase", diag[DIAG_INDEX["phase"]]),
                          ("feature_error_px", diag[DIAG_INDEX["feature_error_px"]]),

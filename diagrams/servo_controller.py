@@ -6,7 +6,7 @@ inputs   uv (2N px), uv_desired (2N px), depth (N m), visible (N, 0/1),
          fundamental (9, row-major F with uv_desired^T F uv = 0), epipolar_status (4),
          robot_state (12: q rad, v rad/s), camera_pose_error (6, ground truth)
 outputs  joint_velocity_command (6 rad/s, held between frames), diagnostics (see
-         controllers.base.DIAGNOSTICS)
+         controllers.base.DIAGNOSTICS), memory (the law's memory_size() floats)
 
 The law runs in a periodic discrete update at the camera rate. Its offset defaults to one
 plant step after the camera's sample, so the command uses the frame just taken.
@@ -19,6 +19,7 @@ from pydrake.systems.framework import BasicVector, Context, DiscreteValues, Leaf
 
 from controllers.base import (
     DIAGNOSTICS,
+    EpipolarStatus,
     Fault,
     Observation,
     ServoLaw,
@@ -52,13 +53,13 @@ class VisualServoController(LeafSystem):
         x0 = np.concatenate([np.zeros(6), law.initial_memory(), np.zeros(self._d)])
         self._state = self.DeclareDiscreteState(BasicVector(x0))
         self.DeclarePeriodicDiscreteUpdateEvent(law.period_s, offset_s, self._update)
-        # Both outputs are slices of the discrete state [qdot | memory | diagnostics].
-        self.command_port = declare_state_slices(
-            self, self._state, {"joint_velocity_command": 6}
-        )["joint_velocity_command"]
-        self.diagnostics_port = declare_state_slices(
-            self, self._state, {"diagnostics": self._d}, start=6 + self._m
-        )["diagnostics"]
+        # The outputs are slices of the discrete state [qdot | memory | diagnostics]; the
+        # memory (e.g. RIVES's phase and epipolar error) is logged for the reports.
+        ports = declare_state_slices(self, self._state, {
+            "joint_velocity_command": 6, "memory": self._m, "diagnostics": self._d})
+        self.command_port = ports["joint_velocity_command"]
+        self.memory_port = ports["memory"]
+        self.diagnostics_port = ports["diagnostics"]
         self._input_ports = [
             self.uv_port, self.uv_desired_port, self.depth_port, self.visible_port,
             self.fundamental_port, self.epipolar_status_port, self.robot_state_port,
@@ -81,7 +82,7 @@ class VisualServoController(LeafSystem):
             q=x[:6],
             v=x[6:],
             F=vals["fundamental"].reshape(3, 3),
-            epipolar_valid=bool(status[EPIPOLAR_STATUS.index("valid")] > 0.5),
+            epipolar_valid=bool(EpipolarStatus(status).valid > 0.5),
             camera_pose_error=vals["camera_pose_error"],
             t=context.get_time(),
             qdot_prev=context.get_discrete_state(self._state).get_value()[:6].copy(),

@@ -94,7 +94,8 @@ def figure_joints(task: ServoTask, logs: dict, title: str):
     axes[0].legend(fontsize=8, ncol=6)
     tau = logs["torque"]
     for j in range(6):
-        axes[1].plot(logs["torque_t"], tau[:, j] / (EFFORT_LIMITS[j] * task.torque_limit_scale),
+        limit = EFFORT_LIMITS[j] * task.faults.torque_limit_scale
+        axes[1].plot(logs["torque_t"], tau[:, j] / limit,
                      label=f"tau{j + 1}", lw=0.8)
     axes[1].set_ylabel("torque / effort limit")
     axes[1].set_xlabel("t (s)")

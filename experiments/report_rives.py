@@ -1,9 +1,9 @@
 """RIVES-specific metrics and figures: the epipolar error with its phase switch, and the
 current/desired images with their epipolar lines (the chapter's Fig. 4 style).
 
-Everything is recomputed from the run's logs (simulation.simulate.collect_logs): each
-logged feature row uv[k] (frame k) gives F through the loop's estimator and, where that is
-degenerate, the law's calibrated pencil estimate (controllers.rives.normalized_fundamental).
+Everything comes from the run's logs (simulation.simulate.collect_logs): the law's memory
+(its phase and epipolar error per frame) and the loop's F estimate per frame, where that is
+degenerate the law's calibrated pencil estimate (controllers.rives.normalized_fundamental).
 """
 
 from __future__ import annotations
@@ -17,13 +17,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from common.io import atomic_savefig  # noqa: E402
-from controllers.base import DIAG_INDEX  # noqa: E402
-from controllers.rives import normalized_fundamental, rotation_error  # noqa: E402
+from controllers.base import DIAG_INDEX, EpipolarStatus  # noqa: E402
+from controllers.rives import MEM, normalized_fundamental  # noqa: E402
 from experiments.report import mark_color  # noqa: E402
 from simulation.task import ServoTask  # noqa: E402
 from vision.camera import PinholeCamera  # noqa: E402
 from vision.epipolar import epipolar_lines, epipolar_lines_in_first  # noqa: E402
-from vision.epipolar_estimate import estimate_epipolar  # noqa: E402
 
 
 def phase_times(logs: dict, period_s: float) -> dict:
@@ -49,25 +48,16 @@ def rives_metrics(logs: dict, period_s: float) -> dict:
     return phase_times(logs, period_s)
 
 
-def epipolar_series(
-    uv: np.ndarray, uv_desired: np.ndarray, visible: np.ndarray, camera: PinholeCamera
-) -> dict[str, np.ndarray]:
+def epipolar_series(logs: dict) -> dict[str, np.ndarray]:
     """Per frame (K,): ||e||, ||L^+ e|| (rad) and whether an F was usable (else both 0).
 
-    uv (K, 2N) px as logged, uv_desired (N, 2), visible (K, N).
+    Read from the law's logged memory (controllers.rives.RivesMemory), not recomputed.
     """
-    K, n = len(uv), uv_desired.shape[0]
-    e_norm, phi_norm, valid = np.zeros(K), np.zeros(K), np.zeros(K, dtype=bool)
-    for k in range(K):
-        uvk = uv[k].reshape(n, 2)
-        vis = visible[k] > 0.5
-        F, _, _, status = estimate_epipolar(uvk, uv_desired, vis)
-        Fn, _ = normalized_fundamental(F, bool(status[0] > 0.5), uvk, uv_desired, vis, camera)
-        if Fn is None:
-            continue
-        phi1, e, _ = rotation_error(Fn, camera.to_normalized(uvk[vis]))
-        e_norm[k], phi_norm[k], valid[k] = np.linalg.norm(e), np.linalg.norm(phi1), True
-    return {"e_norm": e_norm, "phi1_norm": phi_norm, "valid": valid}
+    mem = np.atleast_2d(logs["memory"])
+    e_norm = mem[:, MEM["e_norm"]] if mem.size else np.zeros(0)
+    phi_norm = mem[:, MEM["phi1_norm"]] if mem.size else np.zeros(0)
+    valid = logs["diagnostics"][:, DIAG_INDEX["epipolar_valid"]] > 0.5
+    return {"e_norm": e_norm, "phi1_norm": phi_norm, "valid": valid[: len(e_norm)]}
 
 
 def figure_epipolar_error(series: dict, phases: dict, title: str):
@@ -112,10 +102,12 @@ def _image_axes(ax, camera: PinholeCamera, title: str) -> None:
     ax.set_title(title, fontsize=9)
 
 
-def figure_epipolar_lines(uv: np.ndarray, uv_desired: np.ndarray, visible: np.ndarray,
-                          camera: PinholeCamera, frames: list[tuple[int, str]], title: str):
+def figure_epipolar_lines(logs: dict, uv_desired: np.ndarray, camera: PinholeCamera,
+                          frames: list[tuple[int, str]], title: str):
     """Fig. 4 style: per chosen frame, the current image with l_a = F^T x_d and the desired
-    image with l_d = F x_a (F in pixels, x_d^T F x_a = 0); marks coloured per mark."""
+    image with l_d = F x_a (F in pixels, x_d^T F x_a = 0); marks coloured per mark. F is the
+    loop's logged estimate (or, where that was degenerate, the law's pencil estimate)."""
+    uv, visible = logs["uv"], logs["visible"]
     n = uv_desired.shape[0]
     fig, axes = plt.subplots(len(frames), 2, figsize=(10.0, 3.9 * len(frames)), squeeze=False)
     K = camera.K
@@ -123,9 +115,9 @@ def figure_epipolar_lines(uv: np.ndarray, uv_desired: np.ndarray, visible: np.nd
     for row, (k, label) in enumerate(frames):
         uvk = uv[k].reshape(n, 2)
         vis = visible[k] > 0.5
-        F, _, _, status = estimate_epipolar(uvk, uv_desired, vis)
-        Fn, source = normalized_fundamental(F, bool(status[0] > 0.5), uvk, uv_desired, vis,
-                                            camera)
+        F = logs["fundamental"][k].reshape(3, 3)
+        valid = bool(EpipolarStatus(logs["epipolar_status"][k]).valid > 0.5)
+        Fn, source = normalized_fundamental(F, valid, uvk, uv_desired, vis, camera)
         ax_a, ax_d = axes[row]
         if Fn is not None:
             F_px = K_inv.T @ Fn @ K_inv
@@ -147,19 +139,19 @@ def write_rives_figures(out_dir: Path, task: ServoTask, logs: dict, title: str,
                         camera: PinholeCamera | None = None) -> list[Path]:
     """epipolar_error.png and epipolar_lines.png for a rives run; returns their paths."""
     cam = camera or task.camera
-    uv, vis = logs["uv"], logs["visible"]
+    uv = logs["uv"]
     if len(uv) == 0:
         return []
     phases = phase_times(logs, task.period_s)
-    series = epipolar_series(uv, task.uv_desired, vis, cam)
+    series = epipolar_series(logs)
     frames = [(0, "start")]
     k_sw = phases.get("phase_switch_iteration")
     if k_sw is not None and k_sw < len(uv):
         frames.append((k_sw, "phase switch"))
     paths = []
     for name, fig in (("epipolar_error.png", figure_epipolar_error(series, phases, title)),
-                      ("epipolar_lines.png", figure_epipolar_lines(uv, task.uv_desired, vis,
-                                                                   cam, frames, title))):
+                      ("epipolar_lines.png", figure_epipolar_lines(logs, task.uv_desired, cam,
+                                                                   frames, title))):
         paths.append(atomic_savefig(fig, Path(out_dir) / name))
         plt.close(fig)
     return paths

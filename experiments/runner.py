@@ -6,6 +6,7 @@ import time
 from pathlib import Path
 
 from common.io import atomic_savez, atomic_write_json, atomic_write_text
+from experiments.law_reports import law_report
 from experiments.report import format_summary, write_run_figures
 from models.kinematics import PumaKinematics
 from simulation.build import make_law, resolve_task
@@ -44,12 +45,11 @@ def run_scenario(
                  q0=task.q0, **result.logs)
     if figures:
         write_run_figures(out_dir, task, result.logs, label, kin)
-    if scenario.controller.name == "rives":
-        from experiments.report_rives import rives_metrics, write_rives_figures
-
-        result.metrics.update(rives_metrics(result.logs, task.period_s))
+    report = law_report(scenario.controller.name)
+    if report is not None:
+        result.metrics.update(report.metrics(result.logs, task.period_s))
         if figures:
-            write_rives_figures(out_dir, task, result.logs, label, law.camera)
+            report.figures(out_dir, task, result.logs, label, law.camera)
     if meshcat is not None:
         from simulation.visualization import draw_trail
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 
 from common.paths import project_path
@@ -27,22 +29,11 @@ def resolve_task(s: Scenario, kinematics: PumaKinematics | None = None) -> Servo
         q0=start_configuration(s),
         target_xyz_in_camera=np.asarray(s.task.target_xyz_in_camera, float),
         target_rpy_in_camera=np.deg2rad(s.task.target_rpy_deg_in_camera),
-        target_size_m=np.asarray(s.target.size_m, float),
+        target=copy.deepcopy(s.target),
+        faults=copy.deepcopy(s.faults),
+        torque_control=copy.deepcopy(s.torque_control),
         rate_hz=s.camera.rate_hz,
         duration_s=s.duration_s,
-        motion=s.target.motion,
-        velocity_mps=np.asarray(s.target.velocity_mps, float),
-        radius_m=s.target.radius_m,
-        motion_period_s=s.target.period_s,
-        pixel_noise_px=s.faults.pixel_noise_px,
-        latency_frames=s.faults.latency_frames,
-        dropout=s.faults.dropout,
-        torque_limit_scale=s.faults.torque_limit_scale,
-        kp=s.torque_control.kp,
-        kd=s.torque_control.kd,
-        ki=s.torque_control.ki,
-        plant_time_step_s=s.torque_control.plant_time_step_s,
-        command_filter_s=s.torque_control.command_filter_s,
         converge_px=s.converge_px,
         divergence_frames=s.divergence_frames,
         seed=s.seed,

@@ -1,7 +1,7 @@
 """The kinematic fast path: the same laws and kinematics as the Drake loop, without dynamics.
 
-Each camera frame: project the marks from X_WC(q) (models.kinematics), estimate F
-(vision.epipolar_estimate.estimate_epipolar), ask the law (any ServoLaw) for qdot, and
+Each camera frame: observe the marks from X_WC(q) and estimate F (simulation.task.observe,
+the same functions the diagram's systems call), ask the law (any ServoLaw) for qdot, and
 integrate q <- q + qdot T, as if the arm tracked its joint-rate command perfectly. It is
 used for training patterns, the network-vs-teacher comparison and quick sweeps. It models
 pixel noise; latency, dropout and torque limits need the Drake loop.
@@ -13,12 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controllers.base import DIAG_INDEX, Fault, Observation, ServoLaw
+from controllers.base import DIAG_INDEX, Fault, ServoLaw
 from models.kinematics import PumaKinematics
-from simulation.task import ServoTask
-from vision.epipolar_estimate import estimate_epipolar
-from vision.marks import measure_marks
-from vision.transforms import camera_pose_error
+from simulation.task import ServoTask, observe
 
 
 @dataclass
@@ -67,21 +64,12 @@ def rollout(
     status, message = "not_converged", f"did not reach {task.converge_px} px in {K} frames"
     for k in range(K):
         t = k * T
-        X_WC = kinematics.X_WC(q)
-        X_WT = task.X_WT(t)
-        uv, Z, vis = measure_marks(task.camera, X_WC, X_WT, task.p_TM, task.pixel_noise_px,
-                                   task.seed, k)
-        F, _, _, status_vec = estimate_epipolar(uv, task.uv_desired, vis)
-        obs = Observation(
-            uv=uv, uv_desired=task.uv_desired, Z=Z, visible=vis, q=q.copy(), F=F,
-            epipolar_valid=bool(status_vec[0] > 0.5),
-            camera_pose_error=camera_pose_error(X_WC, X_WT @ task.X_TCd), t=t,
-            qdot_prev=qdot_prev,
-        )
+        obs = observe(task, kinematics, q, k, qdot_prev)
         cmd = law.command(obs, memory)
         if on_frame is not None:
             on_frame(k, obs, cmd)
-        for key, val in (("t", t), ("q", q.copy()), ("uv", uv), ("Z", Z), ("visible", vis),
+        for key, val in (("t", t), ("q", q.copy()), ("uv", obs.uv), ("Z", obs.Z),
+                         ("visible", obs.visible),
                          ("qdot", cmd.qdot), ("diagnostics", cmd.diagnostics),
                          ("pose_error", obs.camera_pose_error)):
             rec[key].append(val)

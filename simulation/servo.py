@@ -44,8 +44,8 @@ from simulation.task import ServoTask
 from simulation.visualization import add_camera_frustum, add_desired_pose_marker, add_pedestal
 
 # Loggers sampled at the camera rate (simulation.simulate.collect_logs aligns them to frames).
-FRAME_LOGGERS = ("uv", "visible", "command", "diagnostics", "epipolar_status", "fundamental",
-                 "pose_error")
+FRAME_LOGGERS = ("uv", "visible", "command", "diagnostics", "memory", "epipolar_status",
+                 "fundamental", "pose_error")
 
 
 @dataclass
@@ -89,7 +89,7 @@ def add_arm(builder: DiagramBuilder, task: ServoTask):
     Returns (plant, scene_graph, model, camera_body).
     """
     config = MultibodyPlantConfig(
-        time_step=task.plant_time_step_s, discrete_contact_approximation="sap",
+        time_step=task.torque_control.plant_time_step_s, discrete_contact_approximation="sap",
         # Outputs computed from the current state: the camera and the state logger then see
         # the same posture at a frame time (sampled ports lag the state by one plant step).
         use_sampled_output_ports=False,
@@ -115,7 +115,7 @@ def add_joint_rate_control(
     clipped at the effort limits. Returns (integrator, idc, saturation).
     """
     smoother = builder.AddNamedSystem(
-        "command_filter", FirstOrderLowPassFilter(task.command_filter_s, 6)
+        "command_filter", FirstOrderLowPassFilter(task.torque_control.command_filter_s, 6)
     )
     builder.Connect(command_port, smoother.get_input_port())
     integrator = builder.AddNamedSystem("command_integrator", Integrator(6))
@@ -123,15 +123,16 @@ def add_joint_rate_control(
     mux = builder.AddNamedSystem("desired_state", Multiplexer([6, 6]))
     builder.Connect(integrator.get_output_port(), mux.get_input_port(0))
     builder.Connect(smoother.get_output_port(), mux.get_input_port(1))
-    controller_plant = make_controller_plant(task.plant_time_step_s)
-    kp, kd, ki = (np.full(6, g) for g in (task.kp, task.kd, task.ki))
+    controller_plant = make_controller_plant(task.torque_control.plant_time_step_s)
+    tc = task.torque_control
+    kp, kd, ki = (np.full(6, g) for g in (tc.kp, tc.kd, tc.ki))
     idc = builder.AddNamedSystem(
         "inverse_dynamics_controller",
         InverseDynamicsController(controller_plant, kp, ki, kd, False),
     )
     builder.Connect(plant.get_state_output_port(model), idc.get_input_port_estimated_state())
     builder.Connect(mux.get_output_port(), idc.get_input_port_desired_state())
-    effort = EFFORT_LIMITS * task.torque_limit_scale
+    effort = EFFORT_LIMITS * task.faults.torque_limit_scale
     saturation = builder.AddNamedSystem("effort_limits", Saturation(-effort, effort))
     builder.Connect(idc.get_output_port_control(), saturation.get_input_port())
     builder.Connect(saturation.get_output_port(), plant.get_actuation_input_port(model))
@@ -153,8 +154,8 @@ def build_servo_diagram(
     lowest = np.min((task.X_WT0[:3, :3] @ task.p_TM.T)[2]) + task.X_WT0[2, 3]
     add_pedestal(scene_graph, target.source_id, np.r_[task.X_WT0[:2, 3], lowest - 0.01])
     traj = target_pose_trajectory(
-        task.X_WT0, task.motion, task.duration_s, task.velocity_mps, task.radius_m,
-        task.motion_period_s,
+        task.X_WT0, task.target.motion, task.duration_s, task.target.velocity_mps,
+        task.target.radius_m, task.target.period_s,
     )
     target_source = builder.AddNamedSystem("target_trajectory", TrajectorySource(traj))
     builder.Connect(target_source.get_output_port(), target.pose_vector_port)
@@ -164,7 +165,7 @@ def build_servo_diagram(
     projector = builder.AddSystem(
         CameraFeatureProjector(
             task.camera, task.p_TM, camera_body.index(), X_BC, task.rate_hz,
-            task.pixel_noise_px, task.latency_frames, task.dropout, task.seed,
+            task.faults.pixel_noise_px, task.faults.latency_frames, task.faults.dropout, task.seed,
         )
     )
     builder.Connect(plant.get_body_poses_output_port(), projector.body_poses_port)
@@ -174,7 +175,7 @@ def build_servo_diagram(
     )
     # The estimator runs half a plant step after the camera's sample, the controller a whole
     # step after it, so each frame flows through the pipeline within one plant step.
-    dt = task.plant_time_step_s
+    dt = task.torque_control.plant_time_step_s
     estimator = builder.AddSystem(EpipolarEstimator(n, task.period_s, offset_s=0.5 * dt))
     builder.Connect(projector.uv_port, estimator.uv_port)
     builder.Connect(desired.get_output_port(), estimator.uv_desired_port)
@@ -210,6 +211,7 @@ def build_servo_diagram(
         "visible": LogVectorOutput(projector.visible_port, builder, T),
         "command": LogVectorOutput(controller.command_port, builder, T),
         "diagnostics": LogVectorOutput(controller.diagnostics_port, builder, T),
+        "memory": LogVectorOutput(controller.memory_port, builder, T),
         "epipolar_status": LogVectorOutput(estimator.status_port, builder, T),
         "fundamental": LogVectorOutput(estimator.fundamental_port, builder, T),
         "pose_error": LogVectorOutput(pose_error.error_port, builder, T),
@@ -228,6 +230,6 @@ def build_servo_diagram(
     return ServoDiagram(
         diagram=diagram, plant=plant, model=model, projector=projector, estimator=estimator,
         controller=controller, target=target, integrator=integrator, loggers=loggers,
-        visualizer=visualizer, effort_limits=EFFORT_LIMITS * task.torque_limit_scale,
+        visualizer=visualizer, effort_limits=EFFORT_LIMITS * task.faults.torque_limit_scale,
         frame_loggers=FRAME_LOGGERS, frame_period_s=task.period_s,
     )

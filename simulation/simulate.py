@@ -205,7 +205,7 @@ def summarize(
     q, v = logs["state"][:, :6], logs["state"][:, 6:]
     tau_req = logs["torque_requested"]
     limits = JOINT_LIMITS_RAD
-    effort = task.torque_limit_scale * EFFORT_LIMITS
+    effort = task.faults.torque_limit_scale * EFFORT_LIMITS
     saturated = np.any(np.abs(tau_req) > effort[None] - 1e-9, axis=1)
     diag = logs["diagnostics"]
     # Camera positions at the camera rate, from the logged joint positions.

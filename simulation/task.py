@@ -1,8 +1,9 @@
-"""`ServoTask`: everything one servo run needs, resolved to numbers (no Drake systems).
+"""`ServoTask`: everything one servo run needs, resolved to numbers, and `observe`, one frame.
 
 Both the Drake diagram (`simulation.servo`) and the kinematic fast path
-(`simulation.kinematic_loop`) run a `ServoTask`, so the two can never disagree on the
-camera, the marks, the goal or the start.
+(`simulation.kinematic_loop`) run a `ServoTask`, so the two can never disagree on the camera,
+the marks, the goal or the start. The scenario's own sections (target motion, faults, torque
+control) are held as they are, so their defaults live in one place (`simulation.scenario`).
 """
 
 from __future__ import annotations
@@ -11,39 +12,30 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from controllers.base import Observation, frame_observation
 from models.kinematics import PumaKinematics
 from models.target import target_marks
+from simulation.scenario import FaultParams, TargetParams, TorqueControlParams
 from vision.camera import PinholeCamera
-from vision.marks import observe_marks
-from vision.transforms import invert_pose, make_pose, rotation_from_rpy
+from vision.marks import measure_marks, observe_marks
+from vision.transforms import camera_pose_error, invert_pose, make_pose, rotation_from_rpy
 
 
 @dataclass
 class ServoTask:
     camera: PinholeCamera  # the true camera (the projector's)
     p_TM: np.ndarray  # (N, 3) m, marks in the target frame T
-    target_size_m: np.ndarray  # (3,) m
     X_TCd: np.ndarray  # 4x4, desired camera pose in T
     X_WT0: np.ndarray  # 4x4, target pose at t = 0
     q_desired: np.ndarray  # (6,) rad, arm posture at the goal (for a static target)
     q0: np.ndarray  # (6,) rad, start posture
     uv_desired: np.ndarray  # (N, 2) px
     Z_desired: np.ndarray  # (N,) m
+    target: TargetParams = field(default_factory=TargetParams)  # size and motion
+    faults: FaultParams = field(default_factory=FaultParams)
+    torque_control: TorqueControlParams = field(default_factory=TorqueControlParams)
     rate_hz: float = 50.0
     duration_s: float = 5.0
-    motion: str = "static"
-    velocity_mps: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    radius_m: float = 0.0
-    motion_period_s: float = 8.0  # circular motion: one turn (s)
-    pixel_noise_px: float = 0.0
-    latency_frames: int = 0
-    dropout: float = 0.0
-    torque_limit_scale: float = 1.0
-    kp: float = 400.0
-    kd: float = 40.0
-    ki: float = 0.0
-    plant_time_step_s: float = 1e-3
-    command_filter_s: float = 0.02  # time constant of the joint-rate command filter (s)
     converge_px: float = 1.0
     divergence_frames: int = 25
     seed: int = 0
@@ -56,15 +48,24 @@ class ServoTask:
     def period_s(self) -> float:
         return 1.0 / self.rate_hz
 
+    @property
+    def target_size_m(self) -> np.ndarray:
+        return np.asarray(self.target.size_m, dtype=float)
+
     def X_WT(self, t: float) -> np.ndarray:
         """Target pose at time t (s), the same motion the diagram's TrajectorySource plays."""
         X = self.X_WT0.copy()
-        if self.motion == "linear":
-            X[:3, 3] += np.asarray(self.velocity_mps) * t
-        elif self.motion == "circular":
-            w = 2.0 * np.pi / self.motion_period_s
-            X[:3, 3] += self.radius_m * np.array([np.cos(w * t) - 1.0, np.sin(w * t), 0.0])
+        m = self.target
+        if m.motion == "linear":
+            X[:3, 3] += np.asarray(m.velocity_mps) * t
+        elif m.motion == "circular":
+            w = 2.0 * np.pi / m.period_s
+            X[:3, 3] += m.radius_m * np.array([np.cos(w * t) - 1.0, np.sin(w * t), 0.0])
         return X
+
+    def X_WCd(self, t: float) -> np.ndarray:
+        """Desired camera pose at time t (it moves with the target)."""
+        return self.X_WT(t) @ self.X_TCd
 
 
 def make_task(
@@ -74,7 +75,7 @@ def make_task(
     q0: np.ndarray,
     target_xyz_in_camera: np.ndarray,
     target_rpy_in_camera: np.ndarray,
-    target_size_m: np.ndarray,
+    target: TargetParams,
     **options,
 ) -> ServoTask:
     """Place the target in front of the desired camera pose and compute the desired view.
@@ -86,7 +87,7 @@ def make_task(
     X_CdT = make_pose(rotation_from_rpy(np.asarray(target_rpy_in_camera, float)),
                       np.asarray(target_xyz_in_camera, float))
     X_WT0 = X_WCd @ X_CdT
-    p_TM = target_marks(target_size_m)
+    p_TM = target_marks(np.asarray(target.size_m, float))
     uv_d, Z_d, vis_d = observe_marks(camera, X_WCd, X_WT0, p_TM)
     if not np.all(vis_d):
         raise ValueError(
@@ -96,12 +97,38 @@ def make_task(
     return ServoTask(
         camera=camera,
         p_TM=p_TM,
-        target_size_m=np.asarray(target_size_m, float),
         X_TCd=invert_pose(X_CdT),
         X_WT0=X_WT0,
         q_desired=q_desired,
         q0=np.asarray(q0, dtype=float),
         uv_desired=uv_d,
         Z_desired=Z_d,
+        target=target,
         **options,
     )
+
+
+def observe(
+    task: ServoTask,
+    kinematics: PumaKinematics,
+    q: np.ndarray,
+    frame: int,
+    qdot_prev: np.ndarray | None = None,
+    uv: np.ndarray | None = None,
+) -> Observation:
+    """One camera frame as a law sees it, at posture q (6,) rad and frame index `frame`.
+
+    The marks are measured with the task's seeded pixel noise (vision.marks.measure_marks),
+    F is estimated against the desired view, and the ground-truth camera pose error is
+    computed, exactly as the Drake diagram's projector, estimator and pose-error systems do.
+    `uv` (N, 2) px, if given, replaces the measured features (a perturbed frame); depths and
+    visibility stay those of the true projection.
+    """
+    t = frame * task.period_s
+    X_WC = kinematics.X_WC(q)
+    X_WT = task.X_WT(t)
+    uv_m, Z, vis = measure_marks(task.camera, X_WC, X_WT, task.p_TM, task.faults.pixel_noise_px,
+                                 task.seed, frame)
+    return frame_observation(uv_m if uv is None else uv, task.uv_desired, Z, vis, q, t=t,
+                             qdot_prev=qdot_prev,
+                             camera_pose_error=camera_pose_error(X_WC, X_WT @ task.X_TCd))

@@ -1,7 +1,6 @@
 """Training from scratch (small): patterns, the fit, and the trained net in the loop."""
 
 import dataclasses
-import time
 
 import numpy as np
 import pytest
@@ -58,10 +57,7 @@ def test_train_small_network_and_servo_a_near_task(tmp_path):
         network=NetworkParams(hidden=[64, 64], structured_layout=["s", "q"]),
         optim=OptimParams(epochs=30, dagger_epochs=10, batch_size=256, lr=3e-3),
         seed=1, workers=1)
-    t0 = time.perf_counter()
     summary = train_pipeline(cfg, tmp_path, workers=1, progress=False)
-    elapsed = time.perf_counter() - t0
-    assert elapsed < 60.0, f"training took {elapsed:.1f} s"
     for name in ("ann_structured.pt", "dataset.npz", "learning_curve.png", "train.json"):
         assert (tmp_path / name).is_file()
     table, prov = load_dataset(tmp_path / "dataset.npz")

@@ -13,7 +13,7 @@ from vision.marks import observe_marks
 
 PORTS_IN = ["uv", "uv_desired", "depth", "visible", "fundamental", "epipolar_status",
             "robot_state", "camera_pose_error"]
-PORTS_OUT = ["joint_velocity_command", "diagnostics"]
+PORTS_OUT = ["joint_velocity_command", "memory", "diagnostics"]
 
 
 def _obs(task, kin, q):

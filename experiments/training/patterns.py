@@ -29,7 +29,7 @@ from tqdm import tqdm
 
 from common.paths import PROJECT_ROOT
 from controllers.ann.inputs import EPS_ERROR
-from controllers.base import DIAG_INDEX, Command, Fault, Observation, ServoLaw
+from controllers.base import DIAG_INDEX, Command, Fault, Observation, ServoLaw, with_features
 from models.kinematics import PumaKinematics
 from simulation.scenario import Scenario, load_scenario
 from simulation.task import ServoTask
@@ -129,8 +129,6 @@ def teacher_jacobian(law: ServoLaw, obs: Observation, memory: np.ndarray, camera
     loop would; depths, q and qdot_prev are kept. Returns None when a perturbed call changes
     the law's phase or fault flags (the map is not differentiable there) or is not finite.
     """
-    from vision.epipolar_estimate import estimate_epipolar
-
     base = law.command(obs, memory).diagnostics
     keys = (DIAG_INDEX["phase"], DIAG_INDEX["faults"])
     s0 = camera.to_normalized(obs.uv).reshape(-1)
@@ -141,9 +139,7 @@ def teacher_jacobian(law: ServoLaw, obs: Observation, memory: np.ndarray, camera
             s = s0.copy()
             s[j] += sign * h
             uv = camera.to_pixels(s.reshape(-1, 2))
-            F, _, _, status = estimate_epipolar(uv, obs.uv_desired, obs.visible)
-            o = dataclasses.replace(obs, uv=uv, F=F, epipolar_valid=bool(status[0] > 0.5))
-            c = law.command(o, memory)
+            c = law.command(with_features(obs, uv), memory)
             if any(c.diagnostics[i] != base[i] for i in keys):
                 return None
             dqs.append(c.qdot * period_s)
