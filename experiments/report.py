@@ -158,22 +158,27 @@ def write_run_figures(out_dir: Path, task: ServoTask, logs: dict, title: str,
 
 def format_summary(name: str, m: dict) -> str:
     """The one-screen summary printed at the end of a run."""
-    t_conv = m["time_to_converge_s"]
+    t_conv, t_first = m["time_to_converge_s"], m.get("first_below_threshold_s")
+    px = m.get("converge_px", 1.0)
+    status = m["status"] if m["message"] in ("", m["status"]) else f"{m['status']} ({m['message']})"
     lines = [
         f"scenario            {name}",
         f"controller          {m['controller']} (seed {m['seed']})",
-        f"status              {m['status']}: {m['message']}",
-        f"converged           {'yes' if m['converged'] else 'no'}",
+        f"status              {status}",
         f"feature error       {m['initial_feature_error_px']:.1f} px -> "
         f"{m['final_feature_error_px']:.3f} px (RMS over marks)",
         f"time to converge    {'-' if t_conv is None else f'{t_conv:.2f} s'}"
-        f" ({'-' if m['iterations'] is None else m['iterations']} iterations)",
+        f" ({'-' if m['iterations'] is None else m['iterations']} iterations; below {px:g} px "
+        "from then on)",
+        f"{f'first below {px:g} px':20s}{'-' if t_first is None else f'{t_first:.2f} s'}",
         f"peak torque         {m['peak_torque_Nm']:.1f} N m "
         f"(saturated {100 * m['torque_saturation_fraction']:.1f}% of the time)",
         f"peak joint speed    {m['peak_joint_speed_rad_s']:.2f} rad/s",
         f"camera path         {m['camera_path_length_m']:.3f} m",
         f"joint limits        {'VIOLATED' if m['joint_limit_violated'] else 'respected'}",
         f"faults              {', '.join(sorted(m['faults'])) or 'none'}",
+        *([f"tracking lag        {m['tracking_lag_px']:.2f} px (max over the last half)"]
+          if m.get("tracking_lag_px") is not None else []),
         f"wall time           {m['wall_time_s']:.2f} s for {m['end_time_s']:.2f} sim s "
         f"(real-time factor {m['real_time_factor'] or 0:.2f})",
     ]

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import hashlib
+import re
+import sys
 import time
 from pathlib import Path
 
@@ -11,8 +14,12 @@ from experiments.report import format_summary, write_run_figures
 from models.kinematics import PumaKinematics
 from simulation.build import make_law, resolve_task
 from simulation.metrics import camera_positions
-from simulation.scenario import Scenario, load_scenario, resolve_scenario_path
-from simulation.simulate import RunResult, simulate_task
+from simulation.scenario import Scenario, load_scenario, resolve_scenario_path, scenario_yaml
+from simulation.simulate import CONVERGED, TRACKING, RunResult, simulate_task
+
+SUCCESS_STATUSES = (CONVERGED, TRACKING)  # exit code 0
+# Files a run writes only sometimes: removed first, so none is left from an earlier run.
+SOMETIMES_WRITTEN = ("meshcat.html", "epipolar_error.png", "epipolar_lines.png")
 
 
 def scenario_label(name_or_path: str) -> str:
@@ -29,6 +36,9 @@ def run_scenario(
 ) -> RunResult:
     """Simulate `scenario` and write metrics.json, log.npz, figures and meshcat.html."""
     out_dir.mkdir(parents=True, exist_ok=True)
+    for name in SOMETIMES_WRITTEN:
+        (out_dir / name).unlink(missing_ok=True)
+    atomic_write_text(out_dir / "scenario.yaml", scenario_yaml(scenario))
     kin = PumaKinematics()
     task = resolve_task(scenario, kin)
     law = make_law(scenario, task, kin)
@@ -61,24 +71,44 @@ def run_scenario(
     return result
 
 
+def output_label(label: str, overrides: list[str]) -> str:
+    """The output folder name: the scenario's, plus the overrides when there are any, so a
+    run with --set never overwrites the plain scenario's results."""
+    if not overrides:
+        return label
+    text = "__".join(o.replace(" ", "") for o in overrides)
+    safe = re.sub(r"[^A-Za-z0-9_.=,+-]", "-", text)
+    if len(safe) > 80:
+        safe = safe[:71] + "-" + hashlib.sha1(text.encode()).hexdigest()[:8]
+    return f"{label}__{safe}"
+
+
+def run_title(label: str, overrides: list[str]) -> str:
+    """Figure titles name the overrides too."""
+    return f"{label} ({', '.join(overrides)})" if overrides else label
+
+
 def run_named(
     name_or_path: str,
     overrides: list[str],
     out_root: Path | None,
     use_meshcat: bool,
     serve: bool,
+    meshcat_host: str = "localhost",
 ) -> int:
     scenario = load_scenario(name_or_path, overrides)
     label = scenario_label(name_or_path)
-    out_dir = Path(out_root or scenario.output_dir) / label
+    out_dir = Path(out_root or scenario.output_dir) / output_label(label, overrides)
     meshcat = None
     if use_meshcat:
-        from pydrake.geometry import StartMeshcat
+        from simulation.visualization import start_meshcat
 
-        meshcat = StartMeshcat()
+        meshcat, note = start_meshcat(meshcat_host)
+        if note:
+            print(note, file=sys.stderr)
         print(f"Meshcat live view: {meshcat.web_url()}")
     print(f"{label}: {scenario.description}".rstrip(": "))
-    result = run_scenario(scenario, label, out_dir, meshcat)
+    result = run_scenario(scenario, run_title(label, overrides), out_dir, meshcat)
     print(format_summary(label, result.metrics))
     print(f"outputs             {out_dir}/")
     if serve and meshcat is not None:
@@ -88,4 +118,4 @@ def run_named(
                 time.sleep(1.0)
         except KeyboardInterrupt:
             pass
-    return 0 if result.status == "converged" else 1
+    return 0 if result.status in SUCCESS_STATUSES else 1

@@ -37,6 +37,20 @@ def time_to_converge(t: np.ndarray, err: np.ndarray, threshold: float) -> float 
     return float(t[last + 1])
 
 
+def first_below(t: np.ndarray, err: np.ndarray, threshold: float) -> float | None:
+    """First time err < threshold (s); None if never."""
+    hit = np.flatnonzero(err < threshold)
+    return float(t[hit[0]]) if len(hit) else None
+
+
+def tracking_lag_px(t: np.ndarray, err: np.ndarray, window: float) -> float | None:
+    """Max error over the last `window` fraction (0, 1] of the run (px); None if empty."""
+    if len(err) == 0:
+        return None
+    start = t[0] + (1.0 - window) * (t[-1] - t[0])
+    return float(np.max(err[t >= start - 1e-12]))
+
+
 def first_fault_times(t: np.ndarray, diagnostics: np.ndarray) -> dict[str, dict]:
     """For each Fault flag seen in the diagnostics log (T, D): first time (s) and frames."""
     flags = diagnostics[:, DIAG_INDEX["faults"]].astype(np.int64)

@@ -295,7 +295,8 @@ def _apply_override(data: dict, item: str) -> None:
     for i, part in enumerate(parts):
         fields = {f.name for f in dataclasses.fields(schema)}
         if part not in fields:
-            raise ScenarioError(f"{source}: unknown key '{'.'.join(parts[: i + 1])}'")
+            raise ScenarioError(f"{source}: unknown key '{'.'.join(parts[: i + 1])}' "
+                                f"(valid here: {sorted(fields)})")
         ftype = _field_type(schema, part)
         if i < len(parts) - 1:
             if not dataclasses.is_dataclass(ftype):
@@ -319,20 +320,51 @@ def _require(cond: bool, source: str, key: str, msg: str) -> None:
         raise ScenarioError(f"{source}: '{key}' {msg}", key, msg)
 
 
+def _check_finite(obj, source: str, prefix: str = "") -> None:
+    """Every number in the scenario is finite (inf and nan are refused, naming the key)."""
+    for f in dataclasses.fields(obj):
+        key, v = f"{prefix}{f.name}", getattr(obj, f.name)
+        if dataclasses.is_dataclass(v):
+            _check_finite(v, source, key + ".")
+            continue
+        items = enumerate(v) if isinstance(v, list) else [(None, v)]
+        for i, x in items:
+            if isinstance(x, float) and not np.isfinite(x):
+                k = key if i is None else f"{key}[{i}]"
+                raise ScenarioError(f"{source}: '{k}' must be finite, got {x}", key,
+                                    f"must be finite, got {x}")
+
+
+# Upper bounds that keep every key physically sensible (a value past them is a typo).
+MAX_FOCAL_PX = 1e5
+MAX_IMAGE_PX = 16384
+MAX_DURATION_S = 3600.0
+MAX_GAIN = 1e3  # 1/s
+
+
+def _in(x: float, lo: float, hi: float) -> bool:
+    return bool(lo <= x <= hi)
+
+
 def validate(s: Scenario, source: str = "<scenario>") -> None:
-    """Range checks, each naming the key."""
+    """Range checks, each naming the key; then every other number must be finite."""
     c = s.camera
     for k in ("fx", "fy"):
-        _require(np.isfinite(getattr(c, k)) and getattr(c, k) > 0, source, f"camera.{k}",
-                 f"must be a positive focal length in px, got {getattr(c, k)}")
-    for k in ("cx", "cy"):
-        _require(np.isfinite(getattr(c, k)), source, f"camera.{k}", "must be finite")
-    _require(c.width > 0 and c.height > 0, source, "camera.width/height", "must be positive")
+        _require(0 < getattr(c, k) <= MAX_FOCAL_PX, source, f"camera.{k}",
+                 f"must be a positive focal length in px, at most {MAX_FOCAL_PX:g}, "
+                 f"got {getattr(c, k)}")
+    _require(0 < c.width <= MAX_IMAGE_PX and 0 < c.height <= MAX_IMAGE_PX, source,
+             "camera.width/height", f"must be in [1, {MAX_IMAGE_PX}] px")
+    for k, size in (("cx", c.width), ("cy", c.height)):
+        _require(_in(getattr(c, k), 0.0, size), source, f"camera.{k}",
+                 f"must lie in the image, [0, {size}] px, got {getattr(c, k)}")
     _require(np.isfinite(c.rate_hz) and 0 < c.rate_hz <= 1000, source, "camera.rate_hz",
              f"must be in (0, 1000] Hz, got {c.rate_hz}")
     f = s.faults
     _require(f.pixel_noise_px >= 0, source, "faults.pixel_noise_px", "must be >= 0")
-    _require(f.latency_frames >= 0, source, "faults.latency_frames", "must be >= 0")
+    _require(f.pixel_noise_px <= 100, source, "faults.pixel_noise_px", "must be <= 100 px")
+    _require(0 <= f.latency_frames <= 100, source, "faults.latency_frames",
+             "must be in [0, 100] frames")
     _require(0 <= f.dropout < 1, source, "faults.dropout", "must be in [0, 1)")
     _require(len(f.intrinsics_error) == 4 and all(abs(x) < 0.5 for x in f.intrinsics_error),
              source, "faults.intrinsics_error", "must be 4 fractions (fx, fy, cx, cy) below 0.5")
@@ -340,18 +372,23 @@ def validate(s: Scenario, source: str = "<scenario>") -> None:
     _require(0 < f.torque_limit_scale <= 10, source, "faults.torque_limit_scale",
              "must be in (0, 10]")
     t = s.target
-    _require(len(t.size_m) == 3 and all(x > 0 for x in t.size_m), source, "target.size_m",
-             "must be 3 positive edge lengths (m)")
+    _require(len(t.size_m) == 3 and all(0 < x <= 5 for x in t.size_m), source, "target.size_m",
+             "must be 3 positive edge lengths (m), at most 5 m")
     _require(t.motion in ("static", "linear", "circular"), source, "target.motion",
              f"must be static, linear or circular, got {t.motion!r}")
-    _require(len(t.velocity_mps) == 3, source, "target.velocity_mps", "must have 3 entries")
-    _require(t.period_s > 0, source, "target.period_s", "must be > 0")
+    _require(len(t.velocity_mps) == 3 and all(abs(x) <= 5 for x in t.velocity_mps), source,
+             "target.velocity_mps", "must have 3 entries of at most 5 m/s")
+    _require(_in(t.period_s, 0.1, MAX_DURATION_S), source, "target.period_s",
+             f"must be in [0.1, {MAX_DURATION_S:g}] s")
+    _require(_in(t.radius_m, 0.0, 2.0), source, "target.radius_m", "must be in [0, 2] m")
     k = s.task
     _require(len(k.desired_q) == 6, source, "task.desired_q", "must have 6 joint angles (rad)")
-    _require(len(k.target_xyz_in_camera) == 3 and k.target_xyz_in_camera[2] > 0.05, source,
-             "task.target_xyz_in_camera", "must be 3 values with z > 0.05 m (in front)")
-    _require(len(k.target_rpy_deg_in_camera) == 3, source, "task.target_rpy_deg_in_camera",
-             "must have 3 entries")
+    _require(len(k.target_xyz_in_camera) == 3 and 0.05 < k.target_xyz_in_camera[2] <= 10
+             and all(abs(x) <= 10 for x in k.target_xyz_in_camera), source,
+             "task.target_xyz_in_camera", "must be 3 values in m with 0.05 < z <= 10 (in front)")
+    _require(len(k.target_rpy_deg_in_camera) == 3
+             and all(abs(x) <= 360 for x in k.target_rpy_deg_in_camera), source,
+             "task.target_rpy_deg_in_camera", "must have 3 angles within +-360 deg")
     _require(len(k.initial_joint_offset) == 6, source, "task.initial_joint_offset",
              "must have 6 entries (rad)")
     _require(len(k.initial_q) in (0, 6), source, "task.initial_q", "must be empty or 6 angles")
@@ -360,34 +397,43 @@ def validate(s: Scenario, source: str = "<scenario>") -> None:
              f"must be one of {CONTROLLERS}, got {ctl.name!r}")
     _require(ctl.intrinsics in ("true", "calibrated"), source, "controller.intrinsics",
              "must be true or calibrated")
-    _require(ctl.ibvs.gain > 0, source, "controller.ibvs.gain", "must be > 0")
+    _require(0 < ctl.sigma_threshold <= 1, source, "controller.sigma_threshold",
+             "must be in (0, 1]")
+    _require(0 <= ctl.max_damping <= 1, source, "controller.max_damping", "must be in [0, 1]")
+    _require(0 < ctl.ibvs.gain <= MAX_GAIN, source, "controller.ibvs.gain",
+             f"must be in (0, {MAX_GAIN:g}] 1/s")
+    _require(0 <= ctl.ibvs.secondary_gain <= MAX_GAIN, source, "controller.ibvs.secondary_gain",
+             f"must be in [0, {MAX_GAIN:g}]")
     _require(0 <= ctl.ibvs.feedforward <= 1, source, "controller.ibvs.feedforward",
              "must be in [0, 1]")
     _require(ctl.ibvs.depth_policy in ("current", "desired", "mean"), source,
              "controller.ibvs.depth_policy", "must be current, desired or mean")
-    _require(ctl.rives.gain > 0, source, "controller.rives.gain", "must be > 0")
+    _require(0 < ctl.rives.gain <= MAX_GAIN, source, "controller.rives.gain",
+             f"must be in (0, {MAX_GAIN:g}] 1/s")
     _require(ctl.rives.variant in ("vision", "egt"), source, "controller.rives.variant",
              "must be vision or egt")
     _require(bool(ctl.ann.checkpoint.strip()), source, "controller.ann.checkpoint",
              "must be a checkpoint path (relative to the project root or absolute)")
-    _require(np.isfinite(ctl.ann.ood_threshold) and ctl.ann.ood_threshold > 0, source,
-             "controller.ann.ood_threshold", f"must be > 0, got {ctl.ann.ood_threshold}")
-    _require(ctl.rives.switch_threshold > 0, source, "controller.rives.switch_threshold",
-             "must be > 0 (rad)")
-    _require(ctl.rives.translation_gain >= 0, source, "controller.rives.translation_gain",
-             "must be >= 0")
-    _require(ctl.rives.final_px >= 0, source, "controller.rives.final_px", "must be >= 0 (px)")
+    _require(0 < ctl.ann.ood_threshold <= 1e6, source, "controller.ann.ood_threshold",
+             f"must be in (0, 1e6], got {ctl.ann.ood_threshold}")
+    _require(0 < ctl.rives.switch_threshold <= 10, source, "controller.rives.switch_threshold",
+             "must be in (0, 10] rad")
+    _require(0 <= ctl.rives.translation_gain <= MAX_GAIN, source,
+             "controller.rives.translation_gain", f"must be in [0, {MAX_GAIN:g}]")
+    _require(0 <= ctl.rives.final_px <= 1e4, source, "controller.rives.final_px",
+             "must be in [0, 1e4] px")
     cal = s.calibration
     _require(1 <= cal.poses <= 100, source, "calibration.poses", "must be in [1, 100]")
-    _require(np.isfinite(cal.noise_px) and cal.noise_px >= 0, source, "calibration.noise_px",
-             "must be >= 0 px")
+    _require(0 <= cal.noise_px <= 100, source, "calibration.noise_px", "must be in [0, 100] px")
     _require(cal.method in ("lsq", "dlt"), source, "calibration.method", "must be lsq or dlt")
     _require(0.2 <= cal.rig_distance_m <= 2.0, source, "calibration.rig_distance_m",
              "must be in [0.2, 2] m")
-    _require(s.duration_s > 0, source, "duration_s", "must be > 0")
-    _require(s.converge_px > 0, source, "converge_px", "must be > 0")
+    _require(0 < s.duration_s <= MAX_DURATION_S, source, "duration_s",
+             f"must be > 0 and at most {MAX_DURATION_S:g} s, got {s.duration_s}")
+    _require(0 < s.converge_px <= 1000, source, "converge_px", "must be in (0, 1000] px")
     tc = s.torque_control
-    _require(tc.kp > 0 and tc.kd >= 0, source, "torque_control.kp/kd", "must be positive")
+    _require(0 < tc.kp <= 1e6 and 0 <= tc.kd <= 1e4, source, "torque_control.kp/kd",
+             "must be positive (kp <= 1e6 1/s^2, kd <= 1e4 1/s)")
     _require(0 < tc.plant_time_step_s <= 0.01, source, "torque_control.plant_time_step_s",
              "must be in (0, 0.01] s")
     _require(tc.command_filter_s > 0, source, "torque_control.command_filter_s", "must be > 0")
@@ -401,10 +447,17 @@ def validate(s: Scenario, source: str = "<scenario>") -> None:
         qa = np.asarray(q)
         _require(bool(np.all((qa >= JOINT_LIMITS_RAD[:, 0]) & (qa <= JOINT_LIMITS_RAD[:, 1]))),
                  source, key, f"puts the arm outside the joint limits: {np.round(qa, 3).tolist()}")
-    _require(s.seed >= 0, source, "seed", f"must be >= 0, got {s.seed}")
-    _require(s.divergence_frames >= 2, source, "divergence_frames", "must be >= 2 frames")
-    _require(s.target.radius_m >= 0, source, "target.radius_m", "must be >= 0 m")
-    _require(s.torque_control.ki >= 0, source, "torque_control.ki", "must be >= 0")
+    _require(0 <= s.seed < 2**63, source, "seed", f"must be in [0, 2^63), got {s.seed}")
+    _require(2 <= s.divergence_frames <= 100_000, source, "divergence_frames",
+             "must be in [2, 100000] frames")
+    _require(0 <= s.torque_control.ki <= 1e6, source, "torque_control.ki", "must be in [0, 1e6]")
+    _check_finite(s, source)
+
+
+def scenario_yaml(s: Scenario) -> str:
+    """The resolved scenario as YAML (every key, defaults included): load_scenario(path) of
+    this text gives the same Scenario back, so a run's output folder reproduces it."""
+    return yaml_dump(dataclasses.asdict(s))
 
 
 def true_camera(s: Scenario) -> PinholeCamera:

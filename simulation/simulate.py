@@ -23,10 +23,12 @@ from simulation.metrics import (
     camera_positions,
     event_times,
     feature_error_px,
+    first_below,
     first_fault_times,
     growing_run,
     path_length,
     time_to_converge,
+    tracking_lag_px,
 )
 from simulation.servo import ServoDiagram, build_servo_diagram
 from simulation.task import ServoTask
@@ -34,6 +36,8 @@ from simulation.task import ServoTask
 # Statuses a run can end with.
 CONVERGED = "converged"
 NOT_CONVERGED = "not_converged"  # ran to the end without reaching the threshold (timeout)
+TRACKING = "tracking"  # a moving target, followed to the end with a bounded lag (no fault)
+TRACKING_WINDOW = 0.5  # the lag of a moving target is measured over the run's last half
 TARGET_LOST = "target_lost"
 DIVERGED = "diverged"
 DIVERGENCE_RATIO = 2.0  # a growing error must exceed this multiple of the first one
@@ -198,10 +202,20 @@ def summarize(
     t_conv = time_to_converge(t, err, task.converge_px)
     final = float(err[-1])
     converged = bool(final < task.converge_px) and status in (None, CONVERGED)
+    t_first = first_below(t, err, task.converge_px)
+    moving = task.target.motion != "static"
+    lag = tracking_lag_px(t, err, TRACKING_WINDOW) if moving else None
     if status is None:
-        status = CONVERGED if converged else NOT_CONVERGED
-        message = message or ("converged" if converged else
-                              f"did not reach {task.converge_px} px in {task.duration_s} s")
+        if converged:
+            status = CONVERGED
+            message = message or f"held below {task.converge_px} px to the end"
+        elif moving and np.isfinite(final):
+            status = TRACKING
+            message = (f"following the moving target, lag <= {lag:.2f} px over the last "
+                       f"{100 * TRACKING_WINDOW:.0f} % of the run")
+        else:
+            status = NOT_CONVERGED
+            message = message or f"did not reach {task.converge_px} px in {task.duration_s} s"
     q, v = logs["state"][:, :6], logs["state"][:, 6:]
     tau_req = logs["torque_requested"]
     limits = JOINT_LIMITS_RAD
@@ -219,7 +233,10 @@ def summarize(
         "converged": converged,
         "final_feature_error_px": final,
         "initial_feature_error_px": float(err[0]),
-        "time_to_converge_s": t_conv,
+        "time_to_converge_s": t_conv,  # from then on below converge_px to the end
+        "first_below_threshold_s": t_first,  # first frame below converge_px
+        "converge_px": float(task.converge_px),
+        "tracking_lag_px": lag,  # moving target: max error over the last half (else None)
         "iterations": frames_to_converge,
         "frames": int(len(t)),
         "peak_torque_Nm": _max_abs(logs["torque"]),

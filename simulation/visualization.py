@@ -84,3 +84,28 @@ def add_pedestal(scene_graph: SceneGraph, source_id, p_W_top: np.ndarray) -> Non
     geom = GeometryInstance(X_WG, Cylinder(0.05, height), "pedestal")
     geom.set_illustration_properties(MakePhongIllustrationProperties([0.55, 0.5, 0.45, 1.0]))
     scene_graph.RegisterAnchoredGeometry(source_id, geom)
+
+
+LOOPBACK_HOSTS = ("localhost", "127.0.0.1", "::1")
+ALL_INTERFACES = ("*", "0.0.0.0", "::")
+
+
+def start_meshcat(host: str = "localhost", port: int | None = None) -> tuple[Meshcat, str]:
+    """Start Meshcat listening on `host` (default: this machine only); (meshcat, note).
+
+    Drake's StartMeshcat() listens on every interface ("*"); here that takes an explicit
+    host. `note` is a warning to print when the view is reachable from the network ("").
+    The meshcat's web_url() is the URL that works on this machine.
+    """
+    from pydrake.geometry import MeshcatParams
+
+    if not host or any(c.isspace() for c in host):
+        raise ValueError(f"--meshcat-host {host!r}: expected a host name or address")
+    params = MeshcatParams(host=host, port=port)
+    note = ""
+    if host in ALL_INTERFACES:
+        params.web_url_pattern = "http://localhost:{port}"
+    if host not in LOOPBACK_HOSTS:
+        note = (f"warning: the Meshcat live view listens on {host}, not only on this machine: "
+                "anyone who can reach it can open the scene and its controls")
+    return Meshcat(params), note

@@ -18,6 +18,7 @@ from simulation.metrics import (
     path_length,
     time_to_converge,
 )
+from simulation.scenario import load_scenario
 
 
 def test_feature_error_is_rms_over_visible_marks():
@@ -68,11 +69,15 @@ def test_atomic_write_keeps_the_old_file_on_failure(tmp_path):
 def test_run_exit_codes(tmp_path, capsys):
     out = str(tmp_path)
     assert run.main(["case_study", "--no-meshcat", "--out", out, "--set", "duration_s=2"]) == 0
-    assert json.loads((tmp_path / "case_study" / "metrics.json").read_text())["converged"]
+    # A run with overrides writes to its own folder, named after them, with the scenario used.
+    run2 = tmp_path / "case_study__duration_s=2"
+    assert json.loads((run2 / "metrics.json").read_text())["converged"]
+    assert load_scenario(str(run2 / "scenario.yaml")).duration_s == 2.0
     # Ran, but too short to converge: exit 1, and metrics.json says so.
     assert run.main(["case_study", "--no-meshcat", "--out", out, "--set", "duration_s=0.2"]) == 1
-    m = json.loads((tmp_path / "case_study" / "metrics.json").read_text())
+    m = json.loads((tmp_path / "case_study__duration_s=0.2" / "metrics.json").read_text())
     assert m["status"] == "not_converged" and not m["converged"]
+    assert not (tmp_path / "case_study").exists()  # the plain scenario's folder is untouched
     capsys.readouterr()
     assert run.main(["case_study", "--no-meshcat", "--set", "camera.fx=abc"]) == 2
     assert "camera.fx" in capsys.readouterr().err

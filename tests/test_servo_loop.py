@@ -44,7 +44,11 @@ def _tracking_bound(kin, scenario: str) -> tuple[float, np.ndarray]:
     s = load_scenario(scenario, ["duration_s=6.0"])
     task = resolve_task(s, kin)
     result = simulate_task(task, make_law(s, task, kin), kinematics=kin)
-    assert result.status in ("converged", "not_converged"), result.message
+    # A moving target is "tracking" (bounded lag), or "converged" if the lag stays below 1 px.
+    assert result.status in ("tracking", "converged"), result.message
+    assert result.metrics["tracking_lag_px"] == pytest.approx(
+        np.max(feature_error_px(result.logs["uv"], task.uv_desired, result.logs["visible"])[
+            result.logs["uv_t"] >= 3.0 - 1e-9]))
     err = feature_error_px(result.logs["uv"], task.uv_desired, result.logs["visible"])
     return float(np.max(err[result.logs["uv_t"] > 3.0])), err
 
