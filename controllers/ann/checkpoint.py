@@ -19,6 +19,7 @@ A checkpoint is ``torch.save`` of a plain dict (tensors, dicts, lists, strings, 
 from __future__ import annotations
 
 import io
+import pickle
 from pathlib import Path
 
 import torch
@@ -139,6 +140,10 @@ def load_checkpoint(path: Path | str, num_points: int | None = None,
                               f"`python run.py train`)")
     try:
         d = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as e:
+        raise CheckpointError(f"checkpoint {path} refused: it carries pickled Python objects, "
+                              "and only plain tensors and containers are loaded "
+                              f"(torch.load weights_only=True): {e}") from e
     except Exception as e:  # noqa: BLE001 - torch raises many types for bad files
         raise CheckpointError(f"checkpoint {path} cannot be read (truncated or corrupt?): "
                               f"{type(e).__name__}: {e}") from e
