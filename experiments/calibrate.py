@@ -23,10 +23,12 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 
+from experiments.cli import add_meshcat, add_output, add_overrides
 from models.kinematics import PumaKinematics
 from simulation.calibration import (
     INTRINSICS,
@@ -159,9 +161,9 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--method", choices=("lsq", "dlt"), default=None)
     p.add_argument("--seed", type=int, default=None, help="default: the scenario's seed")
     p.add_argument("--trials", type=int, default=10, help="trials per noise level of the sweep")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
-    p.add_argument("--out", default="out/calibrate")
-    p.add_argument("--quiet", action="store_true")
+    add_overrides(p)
+    add_output(p, "out/calibrate")
+    add_meshcat(p, starts_meshcat=False)
     args = p.parse_args(argv)
     if args.poses is not None and args.poses < 1:
         p.error(f"--poses must be >= 1, got {args.poses}")
@@ -182,6 +184,7 @@ def main(argv: list[str] | None = None) -> int:
                      ("calibration.method", args.method), ("seed", args.seed)):
         if val is not None:
             items.append(f"{key}={val}")
+    wall0 = time.perf_counter()
     try:
         s = load_scenario(args.scenario, items)
         kin = PumaKinematics()
@@ -212,7 +215,8 @@ def main(argv: list[str] | None = None) -> int:
     fig = figure_errors(stats, s.calibration.poses, args.trials)
     atomic_savefig(fig, out / "calibration_errors.png")
     print(report)
-    print(f"outputs in {out}/")
+    print(f"wall time  {time.perf_counter() - wall0:.1f} s")
+    print(f"outputs    {out}/")
     return 0
 
 

@@ -50,7 +50,8 @@ def run_scenario(
         from simulation.visualization import frame_the_scene
 
         frame_the_scene(meshcat, task.X_WT0[:3, 3])
-    result = simulate_task(task, law, meshcat=meshcat, progress=progress, kinematics=kin)
+    result = simulate_task(task, law, meshcat=meshcat, progress=progress, kinematics=kin,
+                           desc=label)
     atomic_savez(out_dir / "log.npz", uv_desired=task.uv_desired, q_desired=task.q_desired,
                  q0=task.q0, **result.logs)
     if figures:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
 import matplotlib
@@ -27,6 +28,7 @@ import numpy as np  # noqa: E402
 
 from common.io import atomic_savefig, atomic_write_json  # noqa: E402
 from common.paths import project_path  # noqa: E402
+from experiments.cli import add_meshcat, add_output, add_overrides  # noqa: E402
 from experiments.report import plot_feature_paths  # noqa: E402
 from models.kinematics import PumaKinematics  # noqa: E402
 from simulation.build import resolve_task  # noqa: E402
@@ -65,13 +67,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--controllers", default=DEFAULT_CONTROLLERS,
                    help=f"comma-separated, from {CONTROLLERS} (default {DEFAULT_CONTROLLERS})")
     p.add_argument("--scenario", default="case_study", help="scenario name or YAML path")
-    p.add_argument("--out", default=None, help="output directory (default out/versus_<scenario>)")
     p.add_argument("--duration", type=float, default=None, help="override duration_s (s)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="scenario override applied to every controller")
-    p.add_argument("--no-meshcat", action="store_true",
-                   help="accepted for symmetry with run.py; versus never starts Meshcat")
-    p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    add_output(p, None)
+    add_overrides(p)
+    add_meshcat(p, starts_meshcat=False)
     return p
 
 
@@ -210,13 +209,16 @@ def main(argv: list[str] | None = None) -> int:
         controllers = parse_controllers(args.controllers)
         label = resolve_scenario_path(args.scenario).stem
         out_dir = Path(args.out) if args.out else Path("out") / f"versus_{label}"
+        wall0 = time.perf_counter()
         table = run_versus(controllers, args.scenario, out_dir, overrides,
-                           progress=not args.no_progress)
+                           progress=not args.quiet)
+        wall = time.perf_counter() - wall0
     except (ScenarioError, VersusError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(table["text"])
-    print(f"outputs  {out_dir}/versus.json, {out_dir}/versus.png, {out_dir}/<controller>/")
+    print(f"wall time  {wall:.1f} s for {len(controllers)} runs")
+    print(f"outputs    {out_dir}/versus.json, {out_dir}/versus.png, {out_dir}/<controller>/")
     # 0 only if every controller converged (as run.py SCENARIO does for one).
     return 0 if all(r["status"] == "converged" for r in table["rows"]) else 1
 

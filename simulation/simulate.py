@@ -122,8 +122,11 @@ def simulate_task(
     stop_after_converged_s: float | None = None,
     progress: bool = False,
     kinematics: PumaKinematics | None = None,
+    desc: str | None = None,
 ) -> RunResult:
-    """Build the diagram, simulate task.duration_s (or until a stop), and summarize."""
+    """Build the diagram, simulate task.duration_s (or until a stop), and summarize.
+
+    desc names the run on its progress bar."""
     servo = build_servo_diagram(task, law, meshcat)
     simulator = Simulator(servo.diagram)
     context = simulator.get_mutable_context()
@@ -134,7 +137,7 @@ def simulate_task(
         servo.visualizer.StartRecording(set_transforms_while_recording=True)
     status, message = None, ""
     wall0 = time.perf_counter()
-    bar = tqdm(total=round(task.duration_s, 3), unit="sim s", disable=not progress,
+    bar = tqdm(total=round(task.duration_s, 3), unit="sim s", disable=not progress, desc=desc,
                bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} sim s [{elapsed}<{remaining}]")
     try:
         simulator.Initialize()
