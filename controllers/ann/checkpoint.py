@@ -141,7 +141,7 @@ def load_checkpoint(path: Path | str, num_points: int | None = None,
     try:
         d = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as e:
-        if "weights only load failed" not in str(e).lower():
+        if "unsupported global" not in str(e).lower():  # not an object: a corrupt file
             raise CheckpointError(f"checkpoint {path} cannot be read (truncated or corrupt?): "
                                   f"{type(e).__name__}: {e}") from e
         raise CheckpointError(f"checkpoint {path} refused: it carries pickled Python objects, "
