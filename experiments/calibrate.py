@@ -3,17 +3,10 @@
     python run.py calibrate [--scenario S] [--poses K] [--noise PX] [--seed S] [--trials T]
         [--out DIR]
 
-The rig is two orthogonal planes of marks (a concave corner, each plane a grid) placed in
-front of the desired camera pose of the scenario (its corner `calibration.rig_distance_m`
-along the optical axis, the planes at +-45 deg to it). From K random arm postures near
-task.desired_q the camera (the true intrinsics, Drake's X right / Y down / Z forward) sees
-the rig's marks p_WP; pixels get seeded Gaussian noise. Each view gives a projection matrix
-M ~ K [R_CW | p_CW] (vision.calibration.estimate_projection_matrix, method lsq: m34 = 1 and
-least squares, Eq. 20-23; or dlt), decomposed into intrinsics and the camera pose, which are
-compared with the truth (the scenario's camera and PumaKinematics.X_WC(q)).
-
-The procedure (rig, views, `calibrated_camera`) is simulation.calibration; this module is
-the study: error tables against the truth, the noise sweep and the command.
+The procedure (a rig of marks seen from K random arm postures, a projection matrix per view
+by the chapter's least squares or DLT, decomposed into intrinsics and pose) is
+simulation.calibration. This module is the study: each view's estimate against the truth
+(the scenario's camera and PumaKinematics.X_WC(q)), the noise sweep, and the command.
 
 Outputs (atomic) in --out (default out/calibrate): calibration.json, calibration.txt and
 calibration_errors.png (errors against pixel noise, both methods).
