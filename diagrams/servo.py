@@ -65,6 +65,7 @@ class ServoDiagram:
     effort_limits: np.ndarray = field(default_factory=lambda: EFFORT_LIMITS.copy())
     frame_loggers: tuple[str, ...] = ()  # loggers sampled at the camera rate
     frame_period_s: float = 0.02
+    detector: object | None = None  # the MarkDetector when task.camera_model == "rendered"
 
     def set_initial_conditions(self, root_context, q0: np.ndarray) -> None:
         plant_context = self.plant.GetMyMutableContextFromRoot(root_context)
@@ -161,14 +162,22 @@ def build_servo_diagram(
     builder.Connect(target.geometry_pose_port, scene_graph.get_source_pose_port(target.source_id))
 
     # Camera -> epipolar estimator -> controller.
+    rendered = task.camera_model == "rendered"
     projector = builder.AddSystem(
         CameraFeatureProjector(
             task.camera, task.p_TM, camera_body.index(), X_BC, task.rate_hz,
-            task.pixel_noise_px, task.latency_frames, task.dropout, task.seed,
+            *((0.0, 0, 0.0) if rendered else  # rendered: the projector is the ground truth
+              (task.pixel_noise_px, task.latency_frames, task.dropout)), task.seed,
         )
     )
     builder.Connect(plant.get_body_poses_output_port(), projector.body_poses_port)
     builder.Connect(target.X_WT_port, projector.target_pose_port)
+    camera_out = projector  # the system whose uv / depth / visible the loop uses
+    if rendered:
+        from diagrams.render_camera import add_rendered_detector
+
+        camera_out = add_rendered_detector(builder, scene_graph, plant, camera_body, X_BC,
+                                           task, target)
     desired = builder.AddNamedSystem(
         "desired_features", ConstantVectorSource(task.uv_desired.reshape(-1))
     )
@@ -176,9 +185,9 @@ def build_servo_diagram(
     # step after it, so each frame flows through the pipeline within one plant step.
     dt = task.plant_time_step_s
     estimator = builder.AddSystem(EpipolarEstimator(n, task.period_s, offset_s=0.5 * dt))
-    builder.Connect(projector.uv_port, estimator.uv_port)
+    builder.Connect(camera_out.uv_port, estimator.uv_port)
     builder.Connect(desired.get_output_port(), estimator.uv_desired_port)
-    builder.Connect(projector.visible_port, estimator.visible_port)
+    builder.Connect(camera_out.visible_port, estimator.visible_port)
 
     pose_error = builder.AddSystem(
         CameraPoseError(camera_body.index(), X_BC, task.X_TCd, task.period_s)
@@ -187,10 +196,10 @@ def build_servo_diagram(
     builder.Connect(target.X_WT_port, pose_error.target_pose_port)
 
     controller = builder.AddSystem(VisualServoController(law, n, offset_s=dt))
-    builder.Connect(projector.uv_port, controller.uv_port)
+    builder.Connect(camera_out.uv_port, controller.uv_port)
     builder.Connect(desired.get_output_port(), controller.uv_desired_port)
-    builder.Connect(projector.depth_port, controller.depth_port)
-    builder.Connect(projector.visible_port, controller.visible_port)
+    builder.Connect(camera_out.depth_port, controller.depth_port)
+    builder.Connect(camera_out.visible_port, controller.visible_port)
     builder.Connect(estimator.fundamental_port, controller.fundamental_port)
     builder.Connect(estimator.status_port, controller.epipolar_status_port)
     builder.Connect(plant.get_state_output_port(model), controller.robot_state_port)
@@ -206,8 +215,8 @@ def build_servo_diagram(
         "state": LogVectorOutput(plant.get_state_output_port(model), builder, T / 4),
         "torque": LogVectorOutput(saturation.get_output_port(), builder, dt),
         "torque_requested": LogVectorOutput(idc.get_output_port_control(), builder, dt),
-        "uv": LogVectorOutput(projector.uv_port, builder, T),
-        "visible": LogVectorOutput(projector.visible_port, builder, T),
+        "uv": LogVectorOutput(camera_out.uv_port, builder, T),
+        "visible": LogVectorOutput(camera_out.visible_port, builder, T),
         "command": LogVectorOutput(controller.command_port, builder, T),
         "diagnostics": LogVectorOutput(controller.diagnostics_port, builder, T),
         "epipolar_status": LogVectorOutput(estimator.status_port, builder, T),
@@ -215,6 +224,14 @@ def build_servo_diagram(
         "pose_error": LogVectorOutput(pose_error.error_port, builder, T),
         "target_pose": LogVectorOutput(target_source.get_output_port(), builder, T),
     }
+    frame_loggers = FRAME_LOGGERS
+    if rendered:  # the analytic projection alongside the detections
+        loggers["uv_projected"] = LogVectorOutput(projector.uv_port, builder, T)
+        loggers["visible_projected"] = LogVectorOutput(projector.visible_port, builder, T)
+        loggers["depth_detected"] = LogVectorOutput(camera_out.depth_port, builder, T)
+        loggers["depth_projected"] = LogVectorOutput(projector.depth_port, builder, T)
+        frame_loggers += ("uv_projected", "visible_projected", "depth_detected",
+                          "depth_projected")
     for name, logger in loggers.items():
         logger.set_name(f"log_{name}")
 
@@ -229,5 +246,6 @@ def build_servo_diagram(
         diagram=diagram, plant=plant, model=model, projector=projector, estimator=estimator,
         controller=controller, target=target, integrator=integrator, loggers=loggers,
         visualizer=visualizer, effort_limits=EFFORT_LIMITS * task.torque_limit_scale,
-        frame_loggers=FRAME_LOGGERS, frame_period_s=task.period_s,
+        frame_loggers=frame_loggers, frame_period_s=task.period_s,
+        detector=camera_out if rendered else None,
     )

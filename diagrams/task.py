@@ -35,6 +35,10 @@ class ServoTask:
     velocity_mps: np.ndarray = field(default_factory=lambda: np.zeros(3))
     radius_m: float = 0.0
     motion_period_s: float = 8.0  # circular motion: one turn (s)
+    camera_model: str = "projected"  # projected | rendered (diagrams.render_camera)
+    image_noise_std: float = 0.0  # rendered camera: Gaussian image noise (8-bit levels)
+    image_blur_px: float = 0.0  # rendered camera: Gaussian blur std (px)
+    image_lighting_change: float = 0.0  # rendered camera: light intensity is 1 + this
     pixel_noise_px: float = 0.0
     latency_frames: int = 0
     dropout: float = 0.0

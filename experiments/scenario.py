@@ -16,6 +16,7 @@ from pydrake.common.yaml import yaml_dump, yaml_load, yaml_load_typed
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 DEFAULT_SCENARIO = "case_study"
 CONTROLLERS = ("ibvs", "rives", "ann")
+CAMERA_MODELS = ("projected", "rendered")
 
 
 class ScenarioError(ValueError):
@@ -41,6 +42,7 @@ class CameraParams:
     width: int = 640
     height: int = 480
     rate_hz: float = 50.0
+    model: str = "projected"  # projected (analytic) | rendered (RgbdSensor + MarkDetector)
 
 
 @dataclass
@@ -54,6 +56,10 @@ class FaultParams:
     # fractional error on the controller's (fx, fy, cx, cy)
     depth_error: float = 0.0  # fractional error of the depths the controller uses
     torque_limit_scale: float = 1.0  # scales the arm's effort limits
+    # Rendered camera only (camera.model: rendered), applied to the image before detection:
+    image_noise_std: float = 0.0  # std of Gaussian noise per pixel and channel (8-bit levels)
+    image_blur_px: float = 0.0  # std of a Gaussian blur (px)
+    image_lighting_change: float = 0.0  # the light's intensity is 1 + this (-0.5 = half)
 
 
 @dataclass
@@ -328,7 +334,19 @@ def validate(s: Scenario, source: str = "<scenario>") -> None:
     _require(c.width > 0 and c.height > 0, source, "camera.width/height", "must be positive")
     _require(np.isfinite(c.rate_hz) and 0 < c.rate_hz <= 1000, source, "camera.rate_hz",
              f"must be in (0, 1000] Hz, got {c.rate_hz}")
+    _require(c.model in CAMERA_MODELS, source, "camera.model",
+             f"must be one of {CAMERA_MODELS}, got {c.model!r}")
     f = s.faults
+    for key, hi in (("image_noise_std", 100.0), ("image_blur_px", 10.0)):
+        v = getattr(f, key)
+        _require(np.isfinite(v) and 0 <= v <= hi, source, f"faults.{key}",
+                 f"must be in [0, {hi:g}], got {v}")
+    _require(np.isfinite(f.image_lighting_change) and -0.9 <= f.image_lighting_change <= 2.0,
+             source, "faults.image_lighting_change", f"must be in [-0.9, 2], got "
+             f"{f.image_lighting_change}")
+    for key in ("image_noise_std", "image_blur_px", "image_lighting_change"):
+        _require(not (getattr(f, key) and c.model != "rendered"), source, f"faults.{key}",
+                 "needs camera.model: rendered (the projected camera has no image)")
     _require(f.pixel_noise_px >= 0, source, "faults.pixel_noise_px", "must be >= 0")
     _require(f.latency_frames >= 0, source, "faults.latency_frames", "must be >= 0")
     _require(0 <= f.dropout < 1, source, "faults.dropout", "must be in [0, 1)")

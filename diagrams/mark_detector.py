@@ -1,0 +1,135 @@
+"""`MarkDetector`: the feature-extraction block between a rendered camera and the controller.
+
+Inputs   color_image (ImageRgba8U, abstract), depth_image (ImageDepth32F m, abstract)
+Outputs  uv (2N px, rows u1 v1 u2 v2 ...), depth (N m), visible (N, 1 = detected)
+
+The outputs are exactly `CameraFeatureProjector`'s, so the estimator and every controller
+run unchanged. A frame is taken every 1/rate_hz s (offset 0, as the projector's) and held;
+its periodic update evaluates the sensor's images, so the scene is rendered once per frame.
+Per frame: the image faults (`vision.mark_detection.apply_image_faults`: Gaussian blur,
+Gaussian noise seeded by (seed, frame)), then `detect_marks`, then the projector's faults on
+the measurements (pixel noise seeded as the projector's, latency, dropout).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
+
+from diagrams.ports import declare_state_slices
+from vision.camera import PinholeCamera
+from vision.mark_detection import DetectorParams, apply_image_faults, detect_marks
+
+IMAGE_NOISE_STREAM = 11  # rng stream tag: [seed, frame, IMAGE_NOISE_STREAM]
+
+
+def image_noise_rng(seed: int, frame_index: int) -> np.random.Generator:
+    """The generator of the image noise of one frame (the figures replay it)."""
+    return np.random.default_rng([int(seed), int(frame_index), IMAGE_NOISE_STREAM])
+
+
+def detect_frame(
+    rgba: np.ndarray,
+    depth: np.ndarray,
+    camera: PinholeCamera,
+    n_marks: int,
+    params: DetectorParams,
+    image_noise_std: float = 0.0,
+    image_blur_px: float = 0.0,
+    pixel_noise_px: float = 0.0,
+    seed: int = 0,
+    frame_index: int = 0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One frame: image faults, detection, pixel noise. Returns (image (H, W, 3) uint8 after
+    faults, uv (N, 2) px, Z (N,) m, visible (N,) bool)."""
+    rng = image_noise_rng(seed, frame_index) if image_noise_std > 0 else None
+    img = apply_image_faults(rgba, image_noise_std, image_blur_px, rng)
+    det = detect_marks(img, depth, camera, params, n_marks)
+    uv = det.uv
+    if pixel_noise_px > 0.0:  # the projector's noise, same seeding (measure_marks)
+        noise = np.random.default_rng([seed, frame_index]).normal(0.0, pixel_noise_px, uv.shape)
+        uv = np.where(det.visible[:, None], uv + noise, 0.0)
+    return img, uv, det.depth, det.visible
+
+
+class MarkDetector(LeafSystem):
+    """Detected marks from an RgbdSensor's colour and depth images (see the module doc)."""
+
+    def __init__(
+        self,
+        camera: PinholeCamera,
+        n_marks: int,
+        rate_hz: float,
+        params: DetectorParams | None = None,
+        image_noise_std: float = 0.0,
+        image_blur_px: float = 0.0,
+        noise_px: float = 0.0,
+        latency_frames: int = 0,
+        dropout: float = 0.0,
+        seed: int = 0,
+    ) -> None:
+        super().__init__()
+        self.set_name("mark_detector")
+        self.camera = camera
+        self.N = int(n_marks)
+        self.params = params or DetectorParams()
+        self.period_s = 1.0 / rate_hz
+        self.image_noise_std = float(image_noise_std)
+        self.image_blur_px = float(image_blur_px)
+        self.noise_px = float(noise_px)
+        self.latency = int(latency_frames)
+        self.dropout = float(dropout)
+        self.seed = int(seed)
+        # Wall time spent rendering (evaluating the image ports) and detecting, per frame (s).
+        self.render_times_s: list[float] = []
+        self.detect_times_s: list[float] = []
+
+        self.color_image_port = self.DeclareAbstractInputPort(
+            "color_image", AbstractValue.Make(ImageRgba8U()))
+        self.depth_image_port = self.DeclareAbstractInputPort(
+            "depth_image", AbstractValue.Make(ImageDepth32F()))
+        n = self.N
+        self._frame_size = 4 * n  # uv (2N), Z (N), visible (N)
+        self._state = self.DeclareDiscreteState(
+            BasicVector(np.zeros(self._frame_size * (self.latency + 1))))
+        self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.period_s, 0.0, self._sample)
+        ports = declare_state_slices(
+            self, self._state, {"uv": 2 * n, "depth": n, "visible": n},
+            start=self.latency * self._frame_size,
+        )
+        self.uv_port, self.depth_port, self.visible_port = ports.values()
+
+    def take_frame(self, context: Context, frame_index: int) -> np.ndarray:
+        """One measured frame [uv (2N), Z (N), visible (N)] from the current images."""
+        t0 = time.perf_counter()
+        rgba = self.color_image_port.Eval(context).data
+        depth = self.depth_image_port.Eval(context).data[..., 0]
+        t1 = time.perf_counter()
+        _, uv, Z, visible = detect_frame(
+            rgba, depth, self.camera, self.N, self.params, self.image_noise_std,
+            self.image_blur_px, self.noise_px, self.seed, frame_index)
+        self.render_times_s.append(t1 - t0)
+        self.detect_times_s.append(time.perf_counter() - t1)
+        return np.concatenate([uv.reshape(-1), Z, visible.astype(float)])
+
+    def _frame_index(self, context: Context) -> int:
+        return int(round(context.get_time() / self.period_s))
+
+    def _initialize(self, context: Context, discrete_state: DiscreteValues) -> None:
+        frame = self.take_frame(context, 0)
+        discrete_state.get_mutable_vector(self._state).SetFromVector(
+            np.tile(frame, self.latency + 1))
+
+    def _sample(self, context: Context, discrete_state: DiscreteValues) -> None:
+        k = self._frame_index(context)
+        buffer = context.get_discrete_state(self._state).get_value()
+        dropped = self.dropout > 0.0 and (
+            np.random.default_rng([self.seed, k, 1]).random() < self.dropout)
+        frame = buffer[: self._frame_size].copy() if dropped else self.take_frame(context, k)
+        shifted = np.concatenate([frame, buffer[: -self._frame_size]]) if self.latency else frame
+        discrete_state.get_mutable_vector(self._state).SetFromVector(shifted)

@@ -1,0 +1,399 @@
+"""Detect the target's 8 coloured spherical marks in a rendered colour + depth image.
+
+Pure numpy + scipy.ndimage, no Drake. Pixel coordinates follow `vision.camera`: pixel
+(row i, column j) covers [j, j+1) x [i, i+1), so its centre is (j + 0.5, i + 0.5) px.
+
+Marks are spheres of known radius r, one hue each (`MARK_HUES_DEG`), lit by a point light
+at the camera centre. Association is by colour: a pixel belongs to mark k when its hue is
+within `hue_tolerance_deg` of mark k's hue and it is saturated and bright enough.
+
+The image of a sphere is an ellipse whose centroid is NOT the projection of the sphere's
+centre (the perspective bias, `sphere_image_center`, up to ~0.2 px at the image corners at
+0.45 m). Every threshold contour of a sphere lit from the camera centre is the image of a
+circular cone about the ray to the sphere's centre, so the detector fits the blob's conic
+from its first and second moments, lifts it to the cone in camera coordinates (K^T C K) and
+takes the cone's axis: the eigenvector of the eigenvalue of the odd sign. That is the
+projected centre, exact for any threshold level, with no depth needed.
+
+A mark is reported not visible (`Reason`) when it is missing, too small, cut by the image
+border, or occluded: some pixel inside its predicted silhouette (from the recovered centre,
+its depth and r) is nearer than the sphere's front, or its blob is split in pieces, or it
+fills too little of the predicted silhouette. Depth comes from the depth image: the
+smallest depth over the blob is the sphere's front, Z_front = Z_centre - r.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from vision.camera import PinholeCamera
+
+# One hue per mark, 45 degrees apart; rendered at value 0.8 so a brighter light has headroom.
+MARK_HUES_DEG = np.arange(8) * 45.0
+MARK_VALUE = 0.8
+EIGHT_CONNECTED = np.ones((3, 3), dtype=bool)
+
+
+def hue_rgb(hue_deg: float, value: float = MARK_VALUE) -> np.ndarray:
+    """The fully saturated colour (3,) in [0, 1] of hue `hue_deg` at HSV value `value`."""
+    h = (hue_deg % 360.0) / 60.0
+    x = 1.0 - abs(h % 2.0 - 1.0)
+    table = [(1, x, 0), (x, 1, 0), (0, 1, x), (0, x, 1), (x, 0, 1), (1, 0, x)]
+    return value * np.array(table[int(h) % 6], float)
+
+
+def mark_colors(n: int = 8) -> np.ndarray:
+    """The perception colours (n, 4) RGBA of the n marks."""
+    if not 1 <= n <= len(MARK_HUES_DEG):
+        raise ValueError(f"mark_colors: at most {len(MARK_HUES_DEG)} distinguishable marks, "
+                         f"got {n}")
+    return np.array([[*hue_rgb(h), 1.0] for h in MARK_HUES_DEG[:n]])
+
+
+class Reason(enum.IntEnum):
+    """Why a mark is (not) visible; `MarkDetections.reason` holds one per mark."""
+
+    VISIBLE = 0
+    MISSING = 1  # no pixel of its colour
+    TOO_SMALL = 2  # blob below min_area_px
+    BORDER = 3  # predicted silhouette reaches the image border
+    OCCLUDED = 4  # something nearer inside its silhouette, split blob, or too little filled
+    NO_DEPTH = 5  # no finite depth on the blob
+
+
+@dataclass(frozen=True)
+class DetectorParams:
+    """Thresholds of `detect_marks`.
+
+    mark_radius_m: sphere radius r (m). hue_tolerance_deg: half-width of a mark's hue bin.
+    min_saturation, min_value: HSV thresholds in [0, 1]. min_area_px: smallest blob.
+    border_margin_px: the predicted silhouette must stay this far inside the image.
+    min_fill: smallest blob area / predicted silhouette area. occluder_tolerance_m: a pixel
+    inside the silhouette nearer than Z_front - this is an occluder.
+    """
+
+    mark_radius_m: float = 0.0025
+    hue_tolerance_deg: float = 15.0
+    min_saturation: float = 0.5
+    min_value: float = 0.15
+    min_area_px: int = 20
+    border_margin_px: float = 1.0
+    min_fill: float = 0.5
+    occluder_tolerance_m: float = 1e-3
+    levels: tuple[float, ...] = (0.0, 0.3, 0.45, 0.6, 0.7)
+
+    def __post_init__(self) -> None:
+        checks = {
+            "mark_radius_m": self.mark_radius_m > 0,
+            "hue_tolerance_deg": 0 < self.hue_tolerance_deg <= 22.5,
+            "min_saturation": 0 <= self.min_saturation < 1,
+            "min_value": 0 < self.min_value < 1,
+            "min_area_px": self.min_area_px >= 5,
+            "border_margin_px": self.border_margin_px >= 0,
+            "min_fill": 0 < self.min_fill <= 1,
+            "occluder_tolerance_m": self.occluder_tolerance_m >= 0,
+        }
+        for name, ok in checks.items():
+            if not ok or not np.isfinite(getattr(self, name)):
+                raise ValueError(f"DetectorParams.{name}: out of range, got {getattr(self, name)}")
+
+
+@dataclass
+class MarkDetections:
+    """uv (N, 2) px, depth (N,) m of the mark centres, visible (N,) bool, reason (N,) Reason
+    codes, area (N,) blob pixels. Not-visible marks have uv = 0 and depth = 0 (never NaN)."""
+
+    uv: np.ndarray
+    depth: np.ndarray
+    visible: np.ndarray
+    reason: np.ndarray
+    area: np.ndarray
+
+
+# ----------------------------------------------------------------------------- geometry
+def sphere_cone(p_CS: np.ndarray, radius_m: float) -> np.ndarray:
+    """The cone Q (3x3) of rays m tangent to a sphere (centre p_CS (3,) m, radius r) from the
+    camera centre: m^T Q m = 0 with Q = c c^T - (|c|^2 - r^2) I, inside where m^T Q m > 0."""
+    c = np.asarray(p_CS, float)
+    return np.outer(c, c) - (c @ c - radius_m**2) * np.eye(3)
+
+
+def pixel_conic(camera: PinholeCamera, Q: np.ndarray) -> np.ndarray:
+    """A cone Q in camera coordinates as a conic in homogeneous pixels: K^-T Q K^-1."""
+    Ki = camera.K_inv
+    return Ki.T @ Q @ Ki
+
+
+def conic_center(C: np.ndarray) -> np.ndarray:
+    """Centre (2,) of the conic x^T C x = 0 (homogeneous x = (u, v, 1))."""
+    return np.linalg.solve(C[:2, :2], -C[:2, 2])
+
+
+def conic_area(C: np.ndarray) -> float:
+    """Area enclosed by an ellipse conic C (3x3, pixels): pi k / sqrt(det A) with A = C[:2, :2]
+    normalized to be positive definite and k = x0^T A x0 - c the level at the centre."""
+    C = C if C[0, 0] > 0 else -C
+    A, b, c = C[:2, :2], C[:2, 2], C[2, 2]
+    x0 = np.linalg.solve(A, -b)
+    k = float(x0 @ A @ x0 - c)
+    det = float(np.linalg.det(A))
+    if det <= 0 or k <= 0:
+        return 0.0
+    return float(np.pi * k / np.sqrt(det))
+
+
+def sphere_image_center(camera: PinholeCamera, p_CS: np.ndarray, radius_m: float) -> np.ndarray:
+    """Centre (2,) px of the ellipse that is the image of a sphere (= its area centroid).
+
+    Differs from camera.project(p_CS), the perspective bias, by about
+    r^2 / Z^2 * rho (1 + rho^2) in normalized units at radial distance rho.
+    """
+    return conic_center(pixel_conic(camera, sphere_cone(p_CS, radius_m)))
+
+
+def cone_axis_center(camera: PinholeCamera, C_px: np.ndarray) -> np.ndarray:
+    """The projection (2,) px of the axis of the circular cone whose image is the conic C_px.
+
+    Lifts C_px to camera coordinates (K^T C K); for a circular cone one eigenvalue has the
+    sign opposite to the other two, and its eigenvector is the axis.
+    """
+    Q = camera.K.T @ C_px @ camera.K
+    w, V = np.linalg.eigh(0.5 * (Q + Q.T))
+    odd = 0 if np.sign(w[0]) != np.sign(w[1]) and np.sign(w[1]) == np.sign(w[2]) else 2
+    if np.sign(w[0]) == np.sign(w[1]) == np.sign(w[2]):
+        raise ValueError("cone_axis_center: the conic is not the image of a real cone")
+    a = V[:, odd]
+    if abs(a[2]) < 1e-12:
+        raise ValueError("cone_axis_center: cone axis parallel to the image plane")
+    return np.array([camera.fx * a[0] / a[2] + camera.cx, camera.fy * a[1] / a[2] + camera.cy])
+
+
+def moments_conic(center: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """The ellipse conic (3x3, pixels) of a filled ellipse with area centroid `center` (2,)
+    and covariance `cov` (2x2): (x - c)^T (4 cov)^-1 (x - c) = 1."""
+    A = np.linalg.inv(4.0 * cov)
+    b = -A @ center
+    C = np.zeros((3, 3))
+    C[:2, :2], C[:2, 2], C[2, :2] = A, b, b
+    C[2, 2] = center @ A @ center - 1.0
+    return C
+
+
+# ----------------------------------------------------------------------------- pixels
+def classify_pixels(rgb: np.ndarray, params: DetectorParams, n_marks: int = 8
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Pixels that belong to a mark: (rows, cols, mark index, value in [0, 255]), by hue.
+
+    rgb: (H, W, 3|4) uint8. Only saturated, bright pixels are classified.
+    """
+    img = rgb[..., :3]
+    r8, g8, b8 = img[..., 0], img[..., 1], img[..., 2]
+    mx = np.maximum(np.maximum(r8, g8), b8)
+    mn = np.minimum(np.minimum(r8, g8), b8)
+    # Integer pre-screen (value and saturation), then exact float tests on the few left.
+    cand = (mx >= int(np.ceil(params.min_value * 255.0))) & (mx - mn >= (mx >> 2))
+    rows, cols = np.nonzero(cand)
+    px = img[rows, cols].astype(float)
+    vmax = px.max(axis=1)
+    vmin = px.min(axis=1)
+    chroma = vmax - vmin
+    keep = chroma >= params.min_saturation * vmax
+    rows, cols, px, vmax, chroma = rows[keep], cols[keep], px[keep], vmax[keep], chroma[keep]
+    r, g, b = px[:, 0], px[:, 1], px[:, 2]
+    hue = np.where(vmax == r, ((g - b) / chroma) % 6.0,
+                   np.where(vmax == g, (b - r) / chroma + 2.0, (r - g) / chroma + 4.0)) * 60.0
+    k = np.round(hue / 45.0).astype(int) % 8
+    off = np.abs((hue - MARK_HUES_DEG[k] + 180.0) % 360.0 - 180.0)
+    ok = (off <= params.hue_tolerance_deg) & (k < n_marks)
+    return rows[ok], cols[ok], k[ok], vmax[ok]
+
+
+def _blob_moments(rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Area centroid (2,) px (u, v) of pixel squares and their covariance (2x2) px^2, with
+    each unit square's own variance 1/12 included (exact second moments of the region)."""
+    uv = np.stack([cols + 0.5, rows + 0.5], axis=1).astype(float)
+    c = uv.mean(axis=0)
+    d = uv - c
+    cov = d.T @ d / len(uv) + np.eye(2) / 12.0
+    return c, cov
+
+
+def level_set_center(camera: PinholeCamera, rows: np.ndarray, cols: np.ndarray,
+                     values: np.ndarray, levels: tuple[float, ...], min_area_px: int
+                     ) -> np.ndarray:
+    """Projected sphere centre (2,) px from one blob's pixels (rows, cols) and values.
+
+    For each level f in `levels`, the pixels brighter than f x the blob's peak form an
+    ellipse, the image of a cone about the ray to the centre (Lambert shading from a light
+    at the camera centre is a function of the angle from that ray); each gives the axis
+    exactly up to pixel quantization (`cone_axis_center` of its moment conic). The levels'
+    estimates are averaged, weighted by their areas, which averages down the quantization.
+    """
+    peak = float(values.max())
+    total, acc = 0.0, np.zeros(2)
+    for f in levels:
+        sel = values >= f * peak
+        n = int(np.count_nonzero(sel))
+        if n < min_area_px and total > 0.0:
+            break
+        center, cov = _blob_moments(rows[sel], cols[sel])
+        acc += n * cone_axis_center(camera, moments_conic(center, cov))
+        total += n
+    if total == 0.0:
+        raise ValueError("level_set_center: no level with enough pixels")
+    return acc / total
+
+
+def detect_marks(
+    rgb: np.ndarray,
+    depth: np.ndarray,
+    camera: PinholeCamera,
+    params: DetectorParams | None = None,
+    n_marks: int = 8,
+) -> MarkDetections:
+    """Detect n_marks spherical marks in rgb (H, W, 3|4) uint8 and depth (H, W[, 1]) m.
+
+    Returns centres (projected sphere centres, bias-corrected), centre depths and
+    visibility; see the module docstring for the tests a visible mark passes.
+    """
+    p = params or DetectorParams()
+    rgb = np.asarray(rgb)
+    depth = np.asarray(depth, dtype=float).reshape(rgb.shape[:2]) if depth is not None else None
+    if rgb.ndim != 3 or rgb.shape[2] not in (3, 4) or rgb.dtype != np.uint8:
+        raise ValueError(f"detect_marks: rgb must be (H, W, 3|4) uint8, got {rgb.shape} "
+                         f"{rgb.dtype}")
+    H, W = rgb.shape[:2]
+    if (W, H) != (camera.width, camera.height):
+        raise ValueError(f"detect_marks: image is {W}x{H}, camera is "
+                         f"{camera.width}x{camera.height}")
+    uv = np.zeros((n_marks, 2))
+    Z = np.zeros(n_marks)
+    reason = np.full(n_marks, int(Reason.MISSING))
+    area = np.zeros(n_marks, dtype=int)
+    rows, cols, k, value = classify_pixels(rgb, p, n_marks)
+    order = np.argsort(k, kind="stable")
+    rows, cols, k, value = rows[order], cols[order], k[order], value[order]
+    bounds = np.searchsorted(k, np.arange(n_marks + 1))
+    for i in range(n_marks):
+        sl = slice(bounds[i], bounds[i + 1])
+        r_i, c_i, v_i = rows[sl], cols[sl], value[sl]
+        if len(r_i) == 0:
+            continue
+        reason[i], uv[i], Z[i], area[i] = _measure_one(r_i, c_i, v_i, depth, camera, p)
+    visible = reason == Reason.VISIBLE
+    uv[~visible] = 0.0
+    Z[~visible] = 0.0
+    return MarkDetections(uv=uv, depth=Z, visible=visible, reason=reason, area=area)
+
+
+def _measure_one(rows, cols, values, depth, camera: PinholeCamera, p: DetectorParams):
+    """(reason, uv (2,), Z, area) of one mark from its classified pixels."""
+    r0, c0 = rows.min(), cols.min()
+    mask = np.zeros((rows.max() - r0 + 1, cols.max() - c0 + 1), dtype=bool)
+    mask[rows - r0, cols - c0] = True
+    labels, n = ndimage.label(mask, structure=EIGHT_CONNECTED)
+    sizes = np.bincount(labels.ravel())[1:]
+    main = int(np.argmax(sizes)) + 1
+    area = int(sizes[main - 1])
+    none = (np.zeros(2), 0.0, area)
+    if area < p.min_area_px:
+        return (int(Reason.TOO_SMALL), *none)
+    # A second piece of real size means the blob is cut (e.g. by a thin occluder).
+    if n > 1 and np.sort(sizes)[-2] >= max(p.min_area_px // 4, 0.05 * area):
+        return (int(Reason.OCCLUDED), *none)
+    in_main = labels[rows - r0, cols - c0] == main
+    rr, cc, vals = rows[in_main], cols[in_main], values[in_main]
+    try:
+        uv = level_set_center(camera, rr, cc, vals, p.levels, p.min_area_px)
+    except (ValueError, np.linalg.LinAlgError):
+        return (int(Reason.OCCLUDED), *none)
+    if depth is None:
+        return (int(Reason.VISIBLE), uv, 0.0, area)
+    r = p.mark_radius_m
+    H, W = depth.shape
+    # Depth of the sphere's front along the ray through the recovered centre (bilinear),
+    # then the centre's depth: the ray m (unit) meets the sphere at |C| - r.
+    z_s = _bilinear(depth, uv)
+    if not np.isfinite(z_s):
+        return (int(Reason.NO_DEPTH), *none)
+    ray = camera.K_inv @ np.array([uv[0], uv[1], 1.0])
+    m_z = 1.0 / np.linalg.norm(ray)
+    Zc = z_s + r * m_z
+    C_sphere = ray * Zc
+    C_px = pixel_conic(camera, sphere_cone(C_sphere, r))
+    if _silhouette_touches_border(C_px, W, H, p.border_margin_px):
+        return (int(Reason.BORDER), *none)
+    pred_area = conic_area(C_px)
+    if area < p.min_fill * pred_area:
+        return (int(Reason.OCCLUDED), *none)
+    # Every pixel whose ray meets the predicted sphere must see it, not something nearer.
+    ctr = conic_center(C_px)
+    rad = np.sqrt(pred_area / np.pi) * 1.5 + 2.0
+    u0, u1 = int(max(0, np.floor(ctr[0] - rad))), int(min(W, np.ceil(ctr[0] + rad)))
+    v0, v1 = int(max(0, np.floor(ctr[1] - rad))), int(min(H, np.ceil(ctr[1] + rad)))
+    vv, uu = np.mgrid[v0:v1, u0:u1]
+    d = np.stack([(uu + 0.5 - camera.cx) / camera.fx, (vv + 0.5 - camera.cy) / camera.fy,
+                  np.ones(uu.shape)], axis=-1)  # rays with d_z = 1: t = Z
+    dc = d @ C_sphere
+    dd = np.einsum("...i,...i->...", d, d)
+    disc = dc**2 - dd * (C_sphere @ C_sphere - r**2)
+    hit = disc > 0.0
+    z_hit = (dc[hit] - np.sqrt(disc[hit])) / dd[hit]
+    if np.any(depth[v0:v1, u0:u1][hit] < z_hit - p.occluder_tolerance_m):
+        return (int(Reason.OCCLUDED), *none)
+    return (int(Reason.VISIBLE), uv, float(Zc), area)
+
+
+def _bilinear(img: np.ndarray, uv: np.ndarray) -> float:
+    """img (H, W) sampled at continuous pixel coordinates uv (2,) (pixel centres at +0.5)."""
+    H, W = img.shape
+    x, y = uv[0] - 0.5, uv[1] - 0.5
+    j0, i0 = int(np.clip(np.floor(x), 0, W - 2)), int(np.clip(np.floor(y), 0, H - 2))
+    fx, fy = x - j0, y - i0
+    q = img[i0:i0 + 2, j0:j0 + 2].astype(float)
+    return float((1 - fy) * ((1 - fx) * q[0, 0] + fx * q[0, 1])
+                 + fy * ((1 - fx) * q[1, 0] + fx * q[1, 1]))
+
+
+def _silhouette_touches_border(C_px: np.ndarray, W: int, H: int, margin: float) -> bool:
+    """True when the ellipse C_px reaches within `margin` px of the image border."""
+    C = C_px if C_px[0, 0] > 0 else -C_px
+    A = C[:2, :2]
+    x0 = np.linalg.solve(A, -C[:2, 2])
+    k = float(x0 @ A @ x0 - C[2, 2])
+    if k <= 0:
+        return True
+    # Half extents of {x: (x - x0)^T A (x - x0) <= k} along u and v.
+    Ainv = np.linalg.inv(A)
+    hu, hv = np.sqrt(k * Ainv[0, 0]), np.sqrt(k * Ainv[1, 1])
+    return bool(x0[0] - hu < margin or x0[0] + hu > W - margin
+                or x0[1] - hv < margin or x0[1] + hv > H - margin)
+
+
+# ----------------------------------------------------------------------------- faults
+def apply_image_faults(
+    rgb: np.ndarray,
+    noise_std: float = 0.0,
+    blur_px: float = 0.0,
+    rng: np.random.Generator | None = None,
+) -> np.ndarray:
+    """The image (H, W, 3) uint8 after a Gaussian blur of std blur_px (px) and additive
+    Gaussian noise of std noise_std (8-bit grey levels), clipped to [0, 255]."""
+    if noise_std < 0 or blur_px < 0 or not np.isfinite(noise_std + blur_px):
+        raise ValueError(f"apply_image_faults: noise_std and blur_px must be >= 0, got "
+                         f"{noise_std}, {blur_px}")
+    img = np.asarray(rgb)[..., :3]
+    if noise_std == 0.0 and blur_px == 0.0:
+        return np.ascontiguousarray(img)
+    out = img.astype(np.float32)
+    if blur_px > 0.0:
+        out = ndimage.gaussian_filter(out, sigma=(blur_px, blur_px, 0.0), mode="nearest")
+    if noise_std > 0.0:
+        if rng is None:
+            raise ValueError("apply_image_faults: image noise needs a seeded rng")
+        out = out + rng.normal(0.0, noise_std, size=out.shape).astype(np.float32)
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
