@@ -561,7 +561,8 @@ def check_kinematic(configs: list[Config]) -> None:
         f = cfg.scenario.faults
         bad = [k for k, v in (("faults.latency_frames", f.latency_frames),
                               ("faults.dropout", f.dropout),
-                              ("faults.torque_limit_scale", f.torque_limit_scale - 1.0)) if v]
+                              ("faults.torque_limit_scale", f.torque_limit_scale - 1.0),
+                              ("camera.model", cfg.scenario.camera.model != "projected")) if v]
         if bad:
             raise ScenarioError(f"--kinematic: {', '.join(bad)} ({cfg.label}) are not modelled "
                                 "by the kinematic loop; drop --kinematic to use the Drake loop")

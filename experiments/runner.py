@@ -44,6 +44,11 @@ def run_scenario(
                  q0=task.q0, **result.logs)
     if figures:
         write_run_figures(out_dir, task, result.logs, label, kin)
+        if scenario.camera.model == "rendered" or scenario.camera.animation:
+            from experiments.report_camera import write_camera_figures
+
+            write_camera_figures(out_dir, task, result.logs, label, kin,
+                                 animation=scenario.camera.animation)
     if scenario.controller.name == "rives":
         from experiments.report_rives import rives_metrics, write_rives_figures
 

@@ -43,6 +43,7 @@ class CameraParams:
     height: int = 480
     rate_hz: float = 50.0
     model: str = "projected"  # projected (analytic) | rendered (RgbdSensor + MarkDetector)
+    animation: bool = False  # also write camera_view.gif (the camera's images over the run)
 
 
 @dataclass

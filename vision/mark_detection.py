@@ -84,7 +84,8 @@ class DetectorParams:
     border_margin_px: float = 1.0
     min_fill: float = 0.5
     occluder_tolerance_m: float = 1e-3
-    levels: tuple[float, ...] = (0.0, 0.3, 0.45, 0.6, 0.7)
+    levels: tuple[float, ...] = (0.0, 0.3, 0.45, 0.6, 0.7)  # fractions of the blob's peak
+    cone_correction: bool = True  # False: plain area centroids (biased; for comparison)
 
     def __post_init__(self) -> None:
         checks = {
@@ -223,8 +224,8 @@ def _blob_moments(rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.nd
 
 
 def level_set_center(camera: PinholeCamera, rows: np.ndarray, cols: np.ndarray,
-                     values: np.ndarray, levels: tuple[float, ...], min_area_px: int
-                     ) -> np.ndarray:
+                     values: np.ndarray, levels: tuple[float, ...], min_area_px: int,
+                     cone_correction: bool = True) -> np.ndarray:
     """Projected sphere centre (2,) px from one blob's pixels (rows, cols) and values.
 
     For each level f in `levels`, the pixels brighter than f x the blob's peak form an
@@ -241,7 +242,8 @@ def level_set_center(camera: PinholeCamera, rows: np.ndarray, cols: np.ndarray,
         if n < min_area_px and total > 0.0:
             break
         center, cov = _blob_moments(rows[sel], cols[sel])
-        acc += n * cone_axis_center(camera, moments_conic(center, cov))
+        acc += n * (cone_axis_center(camera, moments_conic(center, cov)) if cone_correction
+                    else center)
         total += n
     if total == 0.0:
         raise ValueError("level_set_center: no level with enough pixels")
@@ -308,7 +310,7 @@ def _measure_one(rows, cols, values, depth, camera: PinholeCamera, p: DetectorPa
     in_main = labels[rows - r0, cols - c0] == main
     rr, cc, vals = rows[in_main], cols[in_main], values[in_main]
     try:
-        uv = level_set_center(camera, rr, cc, vals, p.levels, p.min_area_px)
+        uv = level_set_center(camera, rr, cc, vals, p.levels, p.min_area_px, p.cone_correction)
     except (ValueError, np.linalg.LinAlgError):
         return (int(Reason.OCCLUDED), *none)
     if depth is None:
