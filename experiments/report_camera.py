@@ -57,13 +57,13 @@ def _draw(ax, image: np.ndarray, uv: np.ndarray, visible: np.ndarray, uv_desired
     ax.imshow(image, extent=(0, image.shape[1], image.shape[0], 0), interpolation="nearest")
     colors = mark_colors(len(uv_desired))[:, :3] / mark_colors(len(uv_desired))[:, :3].max()
     for i, (d, c) in enumerate(zip(uv_desired, colors, strict=True)):
-        ax.plot(*d, "o", mfc="none", mec=c, ms=11, mew=1.4)
+        ax.plot(*d, "o", mfc="none", mec=c, ms=16, mew=1.2)
         if visible[i]:
-            ax.plot(*uv[i], "x", color="white", ms=9, mew=1.6)
+            ax.plot(*uv[i], "x", color="white", ms=8, mew=0.7)
         ax.annotate(str(i), d, xytext=(7, -7), textcoords="offset points", color=c, fontsize=8)
     ax.set_xlim(0, image.shape[1])
     ax.set_ylim(image.shape[0], 0)
-    ax.set_title(title, fontsize=10)
+    ax.set_title(title, fontsize=9)
     ax.set_xticks([])
     ax.set_yticks([])
 
@@ -75,7 +75,7 @@ def write_camera_figures(out_dir: Path, task: ServoTask, logs: dict[str, np.ndar
     if replay.frames == 0:
         return []
     last = replay.frames - 1
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.4))
+    fig, axes = plt.subplots(1, 2, figsize=(13, 5.3))
     for ax, k, when in ((axes[0], 0, "start"), (axes[1], last, "end")):
         uv, vis = replay.detected(k)
         err = np.linalg.norm(uv - task.uv_desired, axis=1)[vis]
@@ -84,9 +84,9 @@ def write_camera_figures(out_dir: Path, task: ServoTask, logs: dict[str, np.ndar
               f"{label}: {when}, t = {k * task.period_s:.2f} s, {int(vis.sum())} marks, "
               f"RMS error {rms:.2f} px")
     fig.text(0.5, 0.02, "x detected   o desired", ha="center", fontsize=9)
-    fig.tight_layout(rect=(0, 0.04, 1, 1))
+    fig.tight_layout(rect=(0, 0.04, 1, 0.97))
     paths = [Path(out_dir) / "camera_view.png"]
-    fig.savefig(paths[0], dpi=110)
+    fig.savefig(paths[0], dpi=120)
     plt.close(fig)
     if animation:
         paths.append(write_camera_gif(Path(out_dir) / "camera_view.gif", replay))
