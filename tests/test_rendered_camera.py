@@ -10,8 +10,10 @@ from diagrams.mark_detector import MarkDetector
 from diagrams.render_camera import MARK_RADIUS_M, StaticRenderer, core_size
 from diagrams.target import target_marks
 from experiments.build import make_law, resolve_task
+from experiments.report_camera import write_camera_figures
 from experiments.scenario import ScenarioError, load_scenario
 from experiments.simulate import simulate_task
+from models.kinematics import PumaKinematics
 from vision.camera import PinholeCamera
 from vision.mark_detection import Reason, detect_marks
 from vision.transforms import make_pose, rotation_from_rpy
@@ -109,10 +111,12 @@ def test_detector_ports_are_the_projectors():
     assert ports(detector) == ports(projector) == [("uv", 16), ("depth", 8), ("visible", 8)]
 
 
-def test_rendered_case_study_converges_below_a_pixel():
+def test_rendered_case_study_converges_below_a_pixel(tmp_path):
     s = load_scenario("case_study", ["camera.model=rendered", "duration_s=1.4"])
-    task = resolve_task(s)
-    result = simulate_task(task, make_law(s, task), stop_after_converged_s=0.1)
+    kin = PumaKinematics()
+    task = resolve_task(s, kin)
+    result = simulate_task(task, make_law(s, task, kin), stop_after_converged_s=0.1,
+                           kinematics=kin)
     assert result.status == "converged", result.message
     assert result.metrics["final_feature_error_px"] < 1.0
     logs = result.logs
@@ -121,6 +125,13 @@ def test_rendered_case_study_converges_below_a_pixel():
     err = np.linalg.norm((logs["uv"] - logs["uv_projected"]).reshape(len(vis), 8, 2), axis=2)
     assert err.max() < 0.3
     assert result.servo.detector is not None and len(result.servo.detector.render_times_s) > 50
+    # The camera-view figure and the animation of this run.
+    png, gif = write_camera_figures(tmp_path, task, logs, "test", kin, animation=True)
+    assert png.stat().st_size > 10_000
+    from PIL import Image
+
+    with Image.open(gif) as im:
+        assert im.n_frames == len(range(0, len(vis), 5))
 
 
 def test_camera_model_and_image_fault_keys_are_checked():
