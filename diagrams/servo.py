@@ -5,6 +5,10 @@
         |                                                                  v
       plant <-- Saturation <-- InverseDynamicsController <-- [Integrator | qdot]  (q_d, v_d)
 
+With task.camera_model == "rendered" the loop's features come from an RgbdSensor and a
+MarkDetector instead (diagrams.render_camera.add_rendered_detector, same output ports); the
+projector then stays in the diagram, noise-free, as the logged ground truth (uv_projected).
+
 The target is kinematic geometry driven by a TrajectorySource. Loggers record q, v,
 torques, features, controller diagnostics and the ground-truth camera pose error.
 """

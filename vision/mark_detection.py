@@ -8,18 +8,20 @@ at the camera centre. Association is by colour: a pixel belongs to mark k when i
 within `hue_tolerance_deg` of mark k's hue and it is saturated and bright enough.
 
 The image of a sphere is an ellipse whose centroid is NOT the projection of the sphere's
-centre (the perspective bias, `sphere_image_center`, up to ~0.2 px at the image corners at
-0.45 m). Every threshold contour of a sphere lit from the camera centre is the image of a
-circular cone about the ray to the sphere's centre, so the detector fits the blob's conic
-from its first and second moments, lifts it to the cone in camera coordinates (K^T C K) and
-takes the cone's axis: the eigenvector of the eigenvalue of the odd sign. That is the
-projected centre, exact for any threshold level, with no depth needed.
+centre (the perspective bias, `sphere_image_center`: ~0.3 px for an 8 mm ball near the image
+corner at 0.45 m, < 0.01 px for the 2.5 mm marks). Every brightness contour of a sphere lit
+from the camera centre is the image of a circular cone about the ray to the sphere's centre,
+so for each of several levels the detector fits that region's conic from its first and
+second moments, lifts it to the cone in camera coordinates (K^T C K) and takes the cone's
+axis: the eigenvector of the eigenvalue of odd sign. That is the projected centre, exact up
+to pixel quantization for any level; the levels' estimates are averaged (`level_set_center`).
 
 A mark is reported not visible (`Reason`) when it is missing, too small, cut by the image
-border, or occluded: some pixel inside its predicted silhouette (from the recovered centre,
-its depth and r) is nearer than the sphere's front, or its blob is split in pieces, or it
-fills too little of the predicted silhouette. Depth comes from the depth image: the
-smallest depth over the blob is the sphere's front, Z_front = Z_centre - r.
+border (its predicted silhouette), or occluded: its blob is split in pieces, or it fills
+too little of its predicted silhouette, or some pixel whose ray meets the predicted sphere
+sees something nearer than the sphere's surface. The predicted sphere comes from the
+recovered centre, r, and the depth image: bilinearly sampled at the recovered centre it is
+the sphere's front along the ray to its centre, so Z_centre = depth + r m_z (m the unit ray).
 """
 
 from __future__ import annotations
