@@ -143,3 +143,22 @@ def test_camera_model_and_image_fault_keys_are_checked():
         load_scenario("case_study", ["camera.model=rendered", "faults.image_blur_px=-1"])
     s = load_scenario("case_study", ["camera.model=rendered", "faults.image_lighting_change=-0.5"])
     assert resolve_task(s).image_lighting_change == -0.5
+
+
+def test_detector_pixel_noise_is_seeded_as_the_projectors(renderer):
+    from diagrams.mark_detector import detect_frame
+    from vision.mark_detection import DetectorParams
+
+    rgba, depth = renderer.render(make_pose(np.eye(3), np.array([0.0, 0.0, 0.45])))
+    params = DetectorParams(mark_radius_m=MARK_RADIUS_M)
+    _, uv0, _, vis = detect_frame(rgba, depth, CAM, 8, params)
+    _, uv1, _, _ = detect_frame(rgba, depth, CAM, 8, params, pixel_noise_px=0.5, seed=4,
+                                frame_index=17)
+    assert vis.all()
+    expected = np.random.default_rng([4, 17]).normal(0.0, 0.5, (8, 2))  # measure_marks' draw
+    np.testing.assert_allclose(uv1 - uv0, expected, atol=1e-12)
+    img_a = detect_frame(rgba, depth, CAM, 8, params, image_noise_std=3.0, seed=4,
+                         frame_index=17)[0]
+    img_b = detect_frame(rgba, depth, CAM, 8, params, image_noise_std=3.0, seed=4,
+                         frame_index=17)[0]
+    np.testing.assert_array_equal(img_a, img_b)
