@@ -20,6 +20,7 @@ import numpy as np  # noqa: E402
 from diagrams.mark_detector import image_noise_rng  # noqa: E402
 from diagrams.render_camera import StaticRenderer  # noqa: E402
 from diagrams.task import ServoTask  # noqa: E402
+from experiments.io import atomic_savefig  # noqa: E402
 from models.kinematics import PumaKinematics  # noqa: E402
 from vision.mark_detection import apply_image_faults, mark_colors  # noqa: E402
 from vision.transforms import invert_pose  # noqa: E402
@@ -86,7 +87,7 @@ def write_camera_figures(out_dir: Path, task: ServoTask, logs: dict[str, np.ndar
     fig.text(0.5, 0.02, "x detected   o desired", ha="center", fontsize=9)
     fig.tight_layout(rect=(0, 0.04, 1, 0.97))
     paths = [Path(out_dir) / "camera_view.png"]
-    fig.savefig(paths[0], dpi=120)
+    atomic_savefig(fig, paths[0], dpi=120)
     plt.close(fig)
     if animation:
         paths.append(write_camera_gif(Path(out_dir) / "camera_view.gif", replay))
