@@ -56,6 +56,11 @@ def run_scenario(
                  q0=task.q0, **result.logs)
     if figures:
         write_run_figures(out_dir, task, result.logs, label, kin)
+        if scenario.camera.model == "rendered" or scenario.camera.animation:
+            from experiments.report_camera import write_camera_figures
+
+            write_camera_figures(out_dir, task, result.logs, label, kin,
+                                 animation=scenario.camera.animation)
     report = law_report(scenario.controller.name)
     if report is not None:
         result.metrics.update(report.metrics(result.logs, task.period_s))

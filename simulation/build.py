@@ -34,6 +34,7 @@ def resolve_task(s: Scenario, kinematics: PumaKinematics | None = None) -> Servo
         torque_control=copy.deepcopy(s.torque_control),
         rate_hz=s.camera.rate_hz,
         duration_s=s.duration_s,
+        camera_model=s.camera.model,
         converge_px=s.converge_px,
         divergence_frames=s.divergence_frames,
         seed=s.seed,

@@ -34,6 +34,7 @@ class ServoTask:
     target: TargetParams = field(default_factory=TargetParams)  # size and motion
     faults: FaultParams = field(default_factory=FaultParams)
     torque_control: TorqueControlParams = field(default_factory=TorqueControlParams)
+    camera_model: str = "projected"  # projected | rendered (simulation.render_camera)
     rate_hz: float = 50.0
     duration_s: float = 5.0
     converge_px: float = 1.0
