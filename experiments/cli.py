@@ -43,11 +43,16 @@ def add_meshcat(p: argparse.ArgumentParser, starts_meshcat: bool) -> None:
 
 
 def add_batch(p: argparse.ArgumentParser, workers: int | None = None) -> None:
-    """--workers, --backend, --address: how a batch of independent seeded jobs runs."""
-    default = workers if workers is not None else max(1, os.cpu_count() or 1)
-    p.add_argument("--workers", type=int, default=default,
-                   help=f"worker processes (default {default})")
+    """--workers, --backend, --address: how a batch of independent seeded jobs runs
+    (experiments.parallel). Without --workers: this machine's cores (local), or every CPU
+    of the Ray cluster (ray)."""
+    shown = workers if workers is not None else f"{max(1, os.cpu_count() or 1)} here; ray: " \
+        "the cluster's CPUs"
+    p.add_argument("--workers", type=int, default=workers,
+                   help=f"worker processes, 1 = in this process (default {shown})")
     p.add_argument("--backend", choices=("local", "ray"), default="local",
-                   help="local process pool (default) or Ray")
+                   help="local process pool (default) or Ray (a local one on 127.0.0.1 with "
+                        "token authentication, or the cluster of --address / $RAY_ADDRESS)")
     p.add_argument("--address", default=None,
-                   help="Ray cluster to join (default: $RAY_ADDRESS, else a local Ray)")
+                   help="Ray cluster to join, e.g. HEAD_IP:6379 (default: $RAY_ADDRESS, else "
+                        "a local Ray)")

@@ -165,7 +165,7 @@ def test_exceptions_in_a_trial_are_counted_not_raised(tmp_path, monkeypatch):
     def boom(*args, **kwargs):
         raise RuntimeError("injected")
 
-    monkeypatch.setattr(mc, "_run_kinematic", boom)
+    monkeypatch.setattr(mc.judge, "_run_kinematic", boom)
     rc, rows, s = _run(tmp_path, "ex", "--workers", "1", "--kinematic")
     assert rc == 0
     assert all(r["status"] == "exception" and "injected" in r["message"] for r in rows)
@@ -174,7 +174,7 @@ def test_exceptions_in_a_trial_are_counted_not_raised(tmp_path, monkeypatch):
 
 
 def test_ctrl_c_keeps_the_finished_trials(tmp_path, monkeypatch):
-    real = mc.run_trial
+    real = mc.judge.run_trial
     calls = []
 
     def interrupt_second(job):
@@ -183,7 +183,7 @@ def test_ctrl_c_keeps_the_finished_trials(tmp_path, monkeypatch):
             raise KeyboardInterrupt
         return real(job)
 
-    monkeypatch.setattr(mc, "run_trial", interrupt_second)
+    monkeypatch.setattr(mc.judge, "run_trial", interrupt_second)
     rc, rows, s = _run(tmp_path, "int", "--workers", "1", "--kinematic")
     assert rc == 130
     assert s["meta"]["status"] == "interrupted" and len(rows) == 1

@@ -1,0 +1,7 @@
+"""python -m experiments.montecarlo ... (the same as python run.py montecarlo ...)."""
+
+import sys
+
+from experiments.montecarlo.cli import main
+
+sys.exit(main())

@@ -1,0 +1,169 @@
+"""Outputs of a run: the trial stream (trials.jsonl), its fingerprint (run.json), the CSV.
+
+Each finished trial is appended to `trials.jsonl` as one JSON line and flushed at once, so a
+run killed at any moment loses only the trials in flight. The line is written with Python's
+json (which keeps inf and nan as Infinity/NaN, so a row reads back exactly as it was). A
+half-written last line (the kill hit the write) is dropped when the stream is read back.
+
+`run.json` holds the run's fingerprint: everything that decides the trials' results (the
+configurations, controllers, trial count, seed, loop, ...). `--resume` refuses a folder
+whose fingerprint differs, and names the keys that differ.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from common.io import atomic_write_json, atomic_write_text
+
+STREAM_NAME = "trials.jsonl"
+RUN_NAME = "run.json"
+
+
+class ResumeError(ValueError):
+    """An output folder that cannot be resumed (missing, unreadable or another configuration)."""
+
+
+def to_plain(x: Any) -> Any:
+    """Numpy to plain Python, keeping inf/nan as floats (the stream must round-trip exactly)."""
+    if isinstance(x, dict):
+        return {str(k): to_plain(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [to_plain(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return to_plain(x.tolist())
+    if isinstance(x, np.bool_):
+        return bool(x)
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.floating):
+        return float(x)
+    return x
+
+
+def encode_row(row: dict) -> str:
+    return json.dumps(to_plain(row), allow_nan=True, separators=(",", ":"))
+
+
+class TrialStream:
+    """Append-only trials.jsonl: one line per finished trial, flushed as it is written."""
+
+    def __init__(self, path: Path, fresh: bool) -> None:
+        self.path = path
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._f = open(path, "w" if fresh else "a", encoding="utf-8")  # noqa: SIM115
+
+    def append(self, row: dict) -> dict:
+        """Write the row; return it as it reads back (the summary uses what the file holds)."""
+        line = encode_row(row)
+        self._f.write(line + "\n")
+        self._f.flush()
+        return json.loads(line)
+
+    def close(self) -> None:
+        self._f.close()
+
+
+def read_stream(path: Path) -> list[dict]:
+    """The rows of trials.jsonl; a torn last line is dropped (and cut from the file)."""
+    if not path.is_file():
+        return []
+    text = path.read_text(encoding="utf-8")
+    lines = text.split("\n")
+    rows, good_end = [], 0
+    for n, line in enumerate(lines):
+        if not line:
+            continue
+        last = n == len(lines) - 1  # no newline after it: the write was cut
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError as e:
+            if last:
+                break
+            raise ResumeError(f"{path}:{n + 1}: not a JSON line ({e}); the file is damaged "
+                              "beyond a torn last line") from e
+        if last:
+            break
+        if not isinstance(row, dict) or "trial" not in row:
+            raise ResumeError(f"{path}:{n + 1}: not a trial row")
+        rows.append(row)
+        good_end += len(line) + 1
+    if good_end != len(text):
+        atomic_write_text(path, text[:good_end])
+    return rows
+
+
+def write_fingerprint(out_dir: Path, fingerprint: dict) -> None:
+    atomic_write_json(out_dir / RUN_NAME, {"fingerprint": to_plain(fingerprint)})
+
+
+def check_fingerprint(out_dir: Path, fingerprint: dict) -> None:
+    """ResumeError unless out_dir was made by a run with this fingerprint."""
+    path = out_dir / RUN_NAME
+    if not path.is_file():
+        raise ResumeError(f"--resume: {out_dir} holds no Monte Carlo run ({RUN_NAME} missing)")
+    try:
+        old = json.loads(path.read_text())["fingerprint"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ResumeError(f"--resume: {path} cannot be read ({e})") from e
+    new = json.loads(json.dumps(to_plain(fingerprint), allow_nan=True))
+    if old != new:
+        keys = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+        detail = "; ".join(f"{k}: {_short(old.get(k))} there, {_short(new.get(k))} now"
+                           for k in keys)
+        raise ResumeError(f"--resume: {out_dir} was made with a different configuration "
+                          f"({detail}); use another --out, or the same options")
+
+
+def _short(v: Any) -> str:
+    s = json.dumps(v)
+    return s if len(s) <= 80 else s[:77] + "..."
+
+
+CSV_FIELDS = (
+    "config", "sweep_key", "sweep_value", "controller", "trial", "status", "converged",
+    "initial_error_px", "final_error_px", "final_true_error_px", "iterations",
+    "time_to_converge_s", "end_time_s",
+    "wall_time_s", "torque_saturation_fraction", "max_jacobian_condition", "max_damping",
+    "joint_limit_violated", "nan", "faults", "task_seed", "draws", "offset_norm_rad",
+    "target_depth_m", "desired_q", "initial_offset", "intrinsics_error", "target_velocity_mps",
+    "message",
+)
+
+
+def rows_to_csv(rows: list[dict]) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=CSV_FIELDS, extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        rr = dict(r)
+        for k in ("faults", "desired_q", "initial_offset", "intrinsics_error",
+                  "target_velocity_mps", "sweep_value"):
+            if isinstance(rr.get(k), dict):
+                rr[k] = ";".join(f"{a}@{b:.3f}" for a, b in rr[k].items())
+            elif isinstance(rr.get(k), list | tuple):
+                rr[k] = " ".join(f"{v:.5g}" if isinstance(v, float) else str(v) for v in rr[k])
+        w.writerow(rr)
+    return buf.getvalue()
+
+
+def write_outputs(out_dir: Path, rows: list[dict], summary: dict, final: bool) -> None:
+    from common.io import atomic_write_json, atomic_write_text
+    from experiments.report_montecarlo import format_table
+
+    rows = sorted(rows, key=lambda r: (r["config"], r["controller"], r["trial"]))
+    atomic_write_text(out_dir / "trials.csv", rows_to_csv(rows))
+    atomic_write_json(out_dir / "summary.json", summary)
+    atomic_write_text(out_dir / "summary.txt", format_table(summary) + "\n")
+    if final:
+        from experiments.report_montecarlo import write_figures
+
+        write_figures(out_dir, rows, summary)
+
+
