@@ -304,11 +304,15 @@ def start_local_ray(num_cpus: int) -> None:
     if mode is not None and mode.lower() != "token":
         raise ParallelError(f"RAY_AUTH_MODE={mode}: the local Ray of this project keeps token "
                             "authentication on; unset RAY_AUTH_MODE (or set it to token)")
-    os.environ["RAY_AUTH_MODE"] = "token"
     if not (os.environ.get("RAY_AUTH_TOKEN") or os.environ.get("RAY_AUTH_TOKEN_PATH")):
         os.environ["RAY_AUTH_TOKEN"] = secrets.token_hex(16)  # inherited by Ray's processes
     import ray
     from ray._private import ray_constants
+    from ray._private.authentication.authentication_token_setup import _enable_token_auth
+    from ray._raylet import AuthenticationTokenLoader
+
+    _enable_token_auth()  # RAY_AUTH_MODE=token, and Ray's cached config re-read (as ray.init)
+    AuthenticationTokenLoader.instance().reset_cache()  # pick up RAY_AUTH_TOKEN
 
     # Ray maps a loopback node address to the machine's network address unless "clusters"
     # are off; with them off for this call, GCS, raylet and the object store bind 127.0.0.1.

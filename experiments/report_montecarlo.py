@@ -12,16 +12,21 @@ import numpy as np  # noqa: E402
 
 from common.io import atomic_savefig  # noqa: E402
 
+# (header, summary key, format): headers are at most WIDTH - 2 characters, so that two
+# spaces always separate neighbouring columns.
 COLUMNS = (
     ("trials", "trials", "{:d}"),
     ("conv", "convergence_rate", "{:.1%}"),
-    ("err p50 px", "final_error_px_p50", "{:.3f}"),  # true (noise-free) final error
-    ("err p95 px", "final_error_px_p95", "{:.3f}"),
-    ("meas p50", "measured_final_error_px_p50", "{:.3f}"),
-    ("iters med", "iterations_to_converge_median", "{:.0f}"),
+    ("true p50 px", "final_error_px_p50", "{:.3f}"),  # true (noise-free) final error
+    ("true p95 px", "final_error_px_p95", "{:.3f}"),
+    ("meas p50 px", "measured_final_error_px_p50", "{:.3f}"),
+    ("iters p50", "iterations_to_converge_median", "{:.0f}"),
     ("NaN", "nan_count", "{:d}"),
     ("exc", "uncaught_exceptions", "{:d}"),
+    ("died", "worker_deaths", "{:d}"),
 )
+WIDTH = 13
+NAME = 10
 
 
 def _fmt(fmt: str, v) -> str:
@@ -32,17 +37,18 @@ def _fmt(fmt: str, v) -> str:
 
 def format_rows(stats: dict[str, dict]) -> list[str]:
     """One line per controller: the COLUMNS and the failures by cause."""
-    head = f"{'controller':10s} " + " ".join(f"{h:>10s}" for h, _, _ in COLUMNS) + "  failures"
+    head = f"{'controller':{NAME}s}" + "".join(f"{h:>{WIDTH}s}" for h, _, _ in COLUMNS) \
+        + "  failures"
     lines = [head]
     for name, st in stats.items():
         if "error" in st:
-            lines.append(f"{name:10s} NOT BUILT: {st['error']}")
+            lines.append(f"{name:{NAME}s}  NOT BUILT: {st['error']}")
             continue
-        cells = " ".join(f"{_fmt(f, st.get(k)):>10s}" for _, k, f in COLUMNS)
+        cells = "".join(f"{_fmt(f, st.get(k)):>{WIDTH}s}" for _, k, f in COLUMNS)
         fails = ", ".join(f"{k} {v}" for k, v in st["failures"].items()) or "none"
-        lines.append(f"{name:10s} {cells}  {fails}")
+        lines.append(f"{name:{NAME}s}{cells}  {fails}")
         if st.get("fault_flags"):
-            lines.append(f"{'':10s} trials with runtime faults: "
+            lines.append(f"{'':{NAME}s}  trials with runtime faults: "
                          + ", ".join(f"{k} {v}" for k, v in st["fault_flags"].items()))
     return lines
 
@@ -51,7 +57,8 @@ def format_table(summary: dict) -> str:
     """The printed summary: overall per controller, then per configuration if there are several."""
     meta = summary["meta"]
     lines = [f"Monte Carlo on {meta['scenario']} ({meta['loop']} loop, seed {meta['seed']}, "
-             f"{meta['trials_per_config']} trials per configuration, {meta['workers']} workers, "
+             f"{meta['trials_per_config']} trials per configuration, backend "
+             f"{meta.get('backend', 'local')}, {meta['workers'] or 'all'} workers, "
              f"status {meta['status']}, wall {meta.get('wall_time_s', 0.0):.1f} s)"]
     configs = summary["configs"]
     if len(configs) == 1:

@@ -28,3 +28,16 @@ def case_task(case_study, kin):
     from simulation.build import resolve_task
 
     return resolve_task(case_study, kin)
+
+
+@pytest.fixture(scope="session")
+def ray_local():
+    """ONE local Ray for the whole run (2 CPUs, 127.0.0.1, token auth), started by the first
+    test that asks for it and shut down at the end. Its tests carry
+    `pytest.mark.xdist_group("ray")` and the suite runs with `--dist loadgroup` (pyproject),
+    so under pytest-xdist they all land in one worker process: still one Ray per run."""
+    from experiments import parallel
+
+    ray = parallel.ensure_ray(None, num_cpus=2)
+    yield ray
+    parallel.stop_ray()

@@ -1,0 +1,179 @@
+"""The executor (experiments.parallel): the same results for every backend and worker count,
+a raising job or a dying worker recorded while the run goes on, and a local Ray that listens
+on loopback only with token authentication. Ray is real (one local Ray per test run)."""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+from pathlib import Path
+
+import pytest
+
+from experiments import parallel
+from experiments.parallel import ProbeJob, probe
+
+RAY = pytest.mark.xdist_group("ray")
+JOBS = [ProbeJob(i, seed=11, n=500) for i in range(7)]
+
+
+def results(outcomes) -> dict[int, dict]:
+    """{job id: result without the pid}, checking every job came back once."""
+    out = {}
+    for o in outcomes:
+        assert o.ok, o.traceback
+        out[o.job.id] = {k: v for k, v in o.result.items() if k != "pid"}
+    assert sorted(out) == [j.id for j in JOBS]
+    return out
+
+
+def test_seeds_come_from_the_job_id():
+    assert parallel.job_seed(11, 3) == parallel.job_seed(11, 3)
+    assert len({parallel.job_seed(11, i) for i in range(100)}) == 100
+    assert parallel.job_seed(11, 3) != parallel.job_seed(12, 3)
+
+
+def test_local_results_do_not_depend_on_the_worker_count():
+    one = list(parallel.run(probe, JOBS, workers=1, progress=False))
+    two = list(parallel.run(probe, JOBS, workers=2, progress=False))
+    assert results(one) == results(two)
+    assert {o.result["pid"] for o in one} == {os.getpid()}  # workers=1: in this process
+    assert os.getpid() not in {o.result["pid"] for o in two}
+
+
+@RAY
+def test_ray_gives_the_local_results_bit_for_bit(ray_local):
+    local = results(parallel.run(probe, JOBS, workers=1, progress=False))
+    for workers in (1, 2):
+        outs = list(parallel.run(probe, JOBS, backend="ray", workers=workers, progress=False))
+        assert results(outs) == local
+        assert os.getpid() not in {o.result["pid"] for o in outs}
+
+
+def _failing_jobs(fail: str) -> list[ProbeJob]:
+    return [ProbeJob(i, seed=11, n=500, fail=fail if i == 3 else "") for i in range(7)]
+
+
+def _check_one_failure(outs, error_part: str, tb_part: str) -> None:
+    assert len(outs) == 7
+    bad = [o for o in outs if not o.ok]
+    assert [o.job.id for o in bad] == [3]
+    assert error_part in bad[0].error and tb_part in bad[0].traceback
+    good = {o.job.id: o.result["sum"] for o in outs if o.ok}
+    ref = {j.id: probe(j)["sum"] for j in JOBS if j.id != 3}
+    assert good == ref  # the others ran, unaffected
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_raising_job_is_recorded_and_the_run_goes_on(workers):
+    outs = list(parallel.run(probe, _failing_jobs("raise"), workers=workers, progress=False))
+    _check_one_failure(outs, "ValueError: probe job 3 raised on purpose", "raise ValueError")
+
+
+def test_a_dying_local_worker_is_recorded_and_the_run_goes_on():
+    outs = list(parallel.run(probe, _failing_jobs("die"), workers=2, progress=False))
+    _check_one_failure(outs, parallel.WORKER_DIED, "died")
+
+
+@RAY
+def test_on_ray_a_raising_job_and_a_dying_worker_are_recorded(ray_local):
+    outs = list(parallel.run(probe, _failing_jobs("raise"), backend="ray", workers=2,
+                             progress=False))
+    _check_one_failure(outs, "ValueError: probe job 3 raised on purpose", "raise ValueError")
+    outs = list(parallel.run(probe, _failing_jobs("die"), backend="ray", workers=2,
+                             progress=False))
+    _check_one_failure(outs, parallel.WORKER_DIED, "Worker")
+
+
+def test_bad_backend_input_is_named():
+    with pytest.raises(parallel.ParallelError, match="backend 'spark'"):
+        list(parallel.run(probe, JOBS, backend="spark"))
+    with pytest.raises(parallel.ParallelError, match="needs --backend ray"):
+        list(parallel.run(probe, JOBS, backend="local", address="10.0.0.1:6379"))
+    with pytest.raises(parallel.ParallelError, match="workers must be >= 1"):
+        list(parallel.run(probe, JOBS, workers=0))
+
+
+# ----------------------------------------------------------------------------- Ray's sockets
+def _descendants(root: int) -> set[int]:
+    parent = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            parent[int(d.name)] = int(stat.rsplit(")", 1)[1].split()[1])
+    out, frontier = set(), {root}
+    while frontier:
+        frontier = {p for p, pp in parent.items() if pp in frontier} - out
+        out |= frontier
+    return out
+
+
+def _socket_inodes(pids: set[int]) -> set[str]:
+    inodes = set()
+    for pid in pids:
+        try:
+            for fd in Path(f"/proc/{pid}/fd").iterdir():
+                target = os.readlink(fd)
+                if target.startswith("socket:["):
+                    inodes.add(target[8:-1])
+        except OSError:
+            continue
+    return inodes
+
+
+def _listening() -> list[tuple[ipaddress.IPv4Address | ipaddress.IPv6Address, int, str]]:
+    """(address, port, inode) of every listening TCP socket, from /proc/net/tcp{,6}."""
+    out = []
+    for name, width in (("tcp", 4), ("tcp6", 16)):
+        for line in Path(f"/proc/net/{name}").read_text().splitlines()[1:]:
+            f = line.split()
+            if f[3] != "0A":  # TCP_LISTEN
+                continue
+            hexaddr, port = f[1].split(":")
+            raw = bytes.fromhex(hexaddr)
+            # /proc prints each 32-bit word in host (little-endian) order
+            raw = b"".join(raw[i:i + 4][::-1] for i in range(0, width, 4))
+            out.append((ipaddress.ip_address(raw), int(port, 16), f[9]))
+    return out
+
+
+def _is_loopback(a) -> bool:
+    if isinstance(a, ipaddress.IPv6Address) and a.ipv4_mapped is not None:
+        a = a.ipv4_mapped
+    return a.is_loopback
+
+
+@RAY
+def test_the_local_ray_listens_on_loopback_only_with_token_auth(ray_local):
+    list(parallel.run(probe, JOBS[:2], backend="ray", workers=2, progress=False))  # workers up
+    inodes = _socket_inodes(_descendants(os.getpid()) | {os.getpid()})
+    mine = [(a, port) for a, port, inode in _listening() if inode in inodes]
+    assert len(mine) >= 3  # GCS, raylet, object manager, workers, ...
+    assert all(_is_loopback(a) for a, _ in mine), mine
+    gcs = ray_local.get_runtime_context().gcs_address
+    assert gcs.startswith(parallel.LOOPBACK + ":")
+    assert int(gcs.rsplit(":", 1)[1]) in {port for _, port in mine}
+    assert parallel.token_auth_enabled()
+
+
+@RAY
+def test_ray_servers_run_with_token_authentication(ray_local):
+    """GCS and raylet were started in token mode, with a token (read from their environ)."""
+    servers = {}
+    for pid in _descendants(os.getpid()):
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[0]
+            env = dict(kv.split(b"=", 1) for kv in Path(f"/proc/{pid}/environ").read_bytes()
+                       .split(b"\0") if b"=" in kv)
+        except OSError:
+            continue
+        name = Path(cmd.decode()).name
+        if name in ("gcs_server", "raylet"):
+            servers[name] = env
+    assert set(servers) == {"gcs_server", "raylet"}
+    for env in servers.values():
+        assert env.get(b"RAY_AUTH_MODE") == b"token"
+        assert env.get(b"RAY_AUTH_TOKEN") or env.get(b"RAY_AUTH_TOKEN_PATH")
