@@ -214,3 +214,143 @@ def test_a_moving_target_scenario_gets_random_directions_at_its_speed(kin):
     assert np.min([a @ b for a in dirs for b in dirs]) < 0.9  # not all the same direction
     static, _ = mc.draw_trial_scenario(load_scenario("case_study"), mc.TrialFamily(), 0, 0, kin)
     assert static.target.motion == "static" and static.target.velocity_mps == [0.0, 0.0, 0.0]
+
+
+# ----------------------------------------------------------------------------- streaming, resume
+def _stats(summary: dict) -> dict:
+    """The summary's figures without the timings (which differ from run to run)."""
+    def strip(st: dict) -> dict:
+        return {k: v for k, v in st.items() if k not in mc.VOLATILE_STATS}
+
+    return {"controllers": {c: strip(st) for c, st in summary["controllers"].items()},
+            "configs": [{**cfg, "controllers": {c: strip(st)
+                                                for c, st in cfg["controllers"].items()}}
+                        for cfg in summary["configs"]]}
+
+
+def _rows(out) -> list[dict]:
+    return [{k: v for k, v in r.items() if k not in VOLATILE}
+            for r in csv.DictReader((out / "trials.csv").open())]
+
+
+KILL_ARGS = ["--kinematic", "--trials", "12", "--seed", "5", "--controller", "ibvs",
+             "--set", "faults.pixel_noise_px=0.5", "--quiet"]
+
+
+def test_a_sigkilled_run_resumes_to_the_uninterrupted_summary(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from common.paths import PROJECT_ROOT
+
+    ref = tmp_path / "ref"
+    assert mc.main([*KILL_ARGS, "--workers", "1", "--out", str(ref)]) == 0
+    killed = tmp_path / "killed"
+    stream = killed / mc.STREAM_NAME
+    proc = subprocess.Popen([sys.executable, str(PROJECT_ROOT / "run.py"), "montecarlo",
+                             *KILL_ARGS, "--workers", "2", "--out", str(killed)],
+                            start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        while proc.poll() is None:  # wait for some finished trials, then kill the whole run
+            if stream.is_file() and stream.read_text().count("\n") >= 3:
+                break
+            time.sleep(0.02)
+        os.killpg(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL  # killed, not finished
+    kept = mc.read_stream(stream)
+    assert 3 <= len(kept) < 12  # the finished trials survived; the rest is redone
+    assert not (killed / "summary.json").exists()
+    assert mc.main([*KILL_ARGS, "--workers", "2", "--out", str(killed), "--resume"]) == 0
+    a = json.loads((ref / "summary.json").read_text())
+    b = json.loads((killed / "summary.json").read_text())
+    assert b["meta"]["resumed_trials"] == len(kept)
+    assert _stats(a) == _stats(b)
+    assert _rows(ref) == _rows(killed)
+
+
+def test_resume_redoes_only_the_missing_trials_and_drops_a_torn_line(tmp_path, monkeypatch):
+    out = tmp_path / "r"
+    args = ["--kinematic", "--trials", "4", "--seed", "2", "--workers", "1", "--quiet",
+            "--out", str(out)]
+    assert mc.main(args) == 0
+    full = json.loads((out / "summary.json").read_text())
+    lines = (out / mc.STREAM_NAME).read_text().splitlines(keepends=True)
+    (out / mc.STREAM_NAME).write_text("".join(lines[:2]) + lines[2][:25])  # a torn write
+    ran = []
+    real = mc.judge.run_trial
+
+    def counting(job):
+        ran.append(job.trial)
+        return real(job)
+
+    monkeypatch.setattr(mc.judge, "run_trial", counting)
+    assert mc.main([*args, "--resume"]) == 0
+    rows = [json.loads(x)["trial"] for x in (out / mc.STREAM_NAME).read_text().splitlines()]
+    done = [json.loads(x)["trial"] for x in lines[:2]]
+    assert sorted(ran) == sorted(set(range(4)) - set(done))  # only the missing ones
+    assert sorted(rows) == [0, 1, 2, 3]
+    assert _stats(json.loads((out / "summary.json").read_text())) == _stats(full)
+
+
+def test_resume_refuses_a_folder_of_another_configuration(tmp_path, capsys):
+    out = tmp_path / "c"
+    args = ["--kinematic", "--trials", "2", "--workers", "1", "--quiet", "--out", str(out)]
+    assert mc.main(args) == 0
+    assert mc.main([*args[:2], "3", *args[3:], "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert "different configuration" in err and "trials_per_config: 2 there, 3 now" in err
+    assert mc.main([*args, "--set", "faults.pixel_noise_px=1", "--resume"]) == 2
+    assert "overrides" in capsys.readouterr().err
+    assert mc.main(["--kinematic", "--out", str(tmp_path / "none"), "--resume"]) == 2
+    assert "holds no Monte Carlo run" in capsys.readouterr().err
+
+
+def test_a_dead_worker_is_a_recorded_trial(tmp_path, monkeypatch):
+    from experiments import parallel
+
+    def fake_run(fn, jobs, **kwargs):  # what the executor reports when a worker process dies
+        for i, job in enumerate(jobs):
+            yield (parallel.Outcome(i, job, fn(job)) if job.trial != 1 else
+                   parallel._died(i, job, "local pool"))
+
+    monkeypatch.setattr(mc.cli.parallel, "run", fake_run)
+    rc, rows, s = _run(tmp_path, "dead", "--workers", "1", "--kinematic")
+    assert rc == 0 and [r["status"] for r in rows].count("worker_died") == 1
+    assert s["controllers"]["ibvs"]["worker_deaths"] == 1
+    assert s["controllers"]["ibvs"]["failures"].get("worker_died") == 1
+
+
+@pytest.mark.xdist_group("ray")
+def test_ray_and_local_backends_give_the_same_trials(tmp_path, ray_local):
+    rc1, rows1, s1 = _run(tmp_path, "loc", "--workers", "2", "--kinematic", "--controller",
+                          "all")
+    rc2, rows2, s2 = _run(tmp_path, "ray", "--workers", "2", "--kinematic", "--controller",
+                          "all", "--backend", "ray")
+    assert rc1 == rc2 == 0 and len(rows1) == 9
+    assert _stats(s1) == _stats(s2)
+    strip = [{k: v for k, v in r.items() if k not in VOLATILE} for r in rows1]
+    assert strip == [{k: v for k, v in r.items() if k not in VOLATILE} for r in rows2]
+    assert s2["meta"]["backend"] == "ray"
+
+
+def test_the_printed_table_keeps_its_columns_apart(tmp_path):
+    from experiments.report_montecarlo import COLUMNS, format_rows
+
+    st = mc.summarize_rows([{"controller": "ibvs", "status": "converged", "converged": True,
+                             "final_true_error_px": 123.456, "final_error_px": 0.5,
+                             "iterations": 1234, "time_to_converge_s": 1.0, "faults": {},
+                             "wall_time_s": 1.0}])
+    head, line = format_rows({"rives": st})[:2]
+    import re
+
+    names = re.split(r"\s{2,}", head.strip())
+    assert names == ["controller", *[h for h, _, _ in COLUMNS], "failures"]
+    ends = [m.end() for m in re.finditer(r"\S+(?: \S+)*", head)][1:-1]
+    cells = [m.end() for m in re.finditer(r"\S+", line)][1:len(COLUMNS) + 1]
+    assert ends == cells  # each value right-aligned under its header
