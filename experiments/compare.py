@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from common.paths import PROJECT_ROOT
+from experiments.cli import add_batch
 from experiments.training.patterns import (
     TaskRanges,
     make_teacher,
@@ -227,7 +228,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--forms", nargs="*", default=None,
                    help="checkpoints of other output forms to compare (default: "
                    "ann_direct.pt / ann_structured.pt beside the checkpoint's training out)")
-    p.add_argument("--workers", type=int, default=2)
+    add_batch(p, workers=2)  # --workers, --backend, --address (experiments.parallel)
     p.add_argument("--seed", type=int, default=12345, help="evaluation seed")
     p.add_argument("--out", default="out/compare")
     p.add_argument("--no-drake", action="store_true", help="skip the Drake-loop case study")
@@ -238,6 +239,9 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: list[str]) -> int:
     args = parser().parse_args(argv)
     from common.io import atomic_write_json
+    from experiments import parallel
+
+    parallel.use_backend(args.backend, args.address)
     from controllers.ann.checkpoint import CheckpointError, load_checkpoint
 
     try:

@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 from common.paths import PROJECT_ROOT
+from experiments.cli import add_batch
 from experiments.training.train import TRAINING_DIR
 
 DEFAULT_CHECKPOINT = PROJECT_ROOT / "controllers" / "ann" / "default.pt"
@@ -30,7 +31,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--patterns", type=int, default=None, help="teacher rollouts (tasks)")
     p.add_argument("--dagger-rounds", type=int, default=None)
     p.add_argument("--epochs", type=int, default=None)
-    p.add_argument("--workers", type=int, default=None, help="pattern-generation processes")
+    add_batch(p)  # --workers (default: the config's), --backend, --address
     p.add_argument("--out", default=None, help="output directory (default: config's out_dir)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--install", nargs="?", const=str(DEFAULT_CHECKPOINT), default=None,
@@ -42,7 +43,10 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str]) -> int:
     args = parser().parse_args(argv)
+    from experiments import parallel
     from experiments.training.train import check_config, load_train_config, train_pipeline
+
+    parallel.use_backend(args.backend, args.address)
 
     try:
         cfg = load_train_config(args.config)

@@ -16,8 +16,6 @@ The network's input layout is `controllers.ann.inputs`.
 
 import dataclasses
 import json
-import multiprocessing as mp
-import os
 import subprocess
 import time
 from collections.abc import Callable
@@ -25,7 +23,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from common.paths import PROJECT_ROOT
 from controllers.ann.inputs import EPS_ERROR
@@ -282,7 +279,6 @@ class RolloutJob:
 
 
 _WORKER_KIN: PumaKinematics | None = None
-_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def _kinematics() -> PumaKinematics:
@@ -329,46 +325,18 @@ def run_job(job: RolloutJob) -> dict:
     return out
 
 
-def _init_worker() -> None:
-    import torch
-
-    torch.set_num_threads(1)
-    _kinematics()
-
-
 def run_jobs(jobs: list, workers: int, desc: str, progress: bool = True,
              fn: Callable = run_job) -> list:
     """Run fn(job) for every job on `workers` processes, results in job order.
 
-    Processes are spawned (each builds its own PumaKinematics, one BLAS/torch thread); the
-    results do not depend on the number of workers since every job carries its own seed.
+    On the one executor (experiments.parallel: local pool, this process, or Ray); the results
+    do not depend on the number of workers since every job carries its own seed.
     """
-    bar = tqdm(total=len(jobs), desc=desc, unit="task", disable=not progress, leave=False)
-    results: list[dict] = []
-    try:
-        if workers <= 1 or len(jobs) <= 1:
-            for j in jobs:
-                results.append(fn(j))
-                bar.update()
-        else:
-            ctx = mp.get_context("spawn")
-            saved = {k: os.environ.get(k) for k in _THREAD_VARS}
-            os.environ.update({k: "1" for k in _THREAD_VARS})  # one BLAS thread per worker
-            try:
-                pool = ctx.Pool(workers, initializer=_init_worker)
-            finally:
-                for k, v in saved.items():
-                    if v is None:
-                        os.environ.pop(k, None)
-                    else:
-                        os.environ[k] = v
-            with pool:
-                for res in pool.imap(fn, jobs, chunksize=max(1, len(jobs) // (8 * workers))):
-                    results.append(res)
-                    bar.update()
-    finally:
-        bar.close()
-    return results
+    from experiments import parallel
+
+    outs = parallel.run_ordered(fn, jobs, workers=max(1, workers), desc=desc, unit="task",
+                                progress=progress)
+    return parallel.raise_on_error(outs, desc)
 
 
 def collect(results: list[dict], jobs: list[RolloutJob], round_index: int) -> dict[str, np.ndarray]:
@@ -414,12 +382,21 @@ def generate_patterns(
     progress: bool = True,
     noise: float = 0.0,
     jacobian_every: int = 0,
+    shard_dir: Path | str | None = None,
 ) -> dict[str, np.ndarray]:
-    """Teacher (or DAgger) rollouts on `n_tasks` seeded tasks; the pattern table."""
+    """Teacher (or DAgger) rollouts on `n_tasks` seeded tasks; the pattern table.
+
+    With shard_dir, each task's patterns are written there as it finishes and reused by a
+    later call with the same job (experiments.training.shards): generation resumes."""
     jobs = [RolloutJob(base, teacher, ranges, seed, stream, i, steps, 1.0, policy, net_state,
                        noise, jacobian_every) for i in range(n_tasks)]
     what = f", DAgger round {round_index}" if policy != "teacher" else ""
     desc = f"patterns ({teacher}{what})"
+    if shard_dir is not None:
+        from experiments.training.shards import run_sharded
+
+        return collect(run_sharded(run_job, jobs, shard_dir, workers, desc, progress), jobs,
+                       round_index)
     return collect(run_jobs(jobs, workers, desc, progress), jobs, round_index)
 
 

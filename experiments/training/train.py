@@ -337,7 +337,8 @@ def train_pipeline(cfg: TrainConfig, out_dir: Path, workers: int | None = None,
                    progress: bool = True) -> dict:
     """Generate patterns, train every form in cfg.forms with DAgger, write the outputs.
 
-    Writes out_dir/{dataset.npz, ann_<form>.pt, learning_curve.png, train.json}. Returns the
+    Writes out_dir/{dataset.npz, ann_<form>.pt, learning_curve.png, train.json} and the
+    pattern shards out_dir/shards/ (a rerun reuses them: generation resumes). Returns the
     summary dict (also in train.json), with checkpoint paths and timings.
     """
     from common.io import atomic_write_json
@@ -354,11 +355,12 @@ def train_pipeline(cfg: TrainConfig, out_dir: Path, workers: int | None = None,
     jac = cfg.jacobian_every if cfg.jacobian_weight > 0 and "structured" in cfg.forms else 0
     tabs = [generate_patterns(base, cfg.teacher, cfg.ranges, cfg.patterns - n_noisy, cfg.steps,
                               cfg.seed, workers, stream=0, progress=progress,
-                              jacobian_every=jac)]
+                              jacobian_every=jac, shard_dir=out_dir / "shards")]
     if n_noisy:
         tabs.append(generate_patterns(base, cfg.teacher, cfg.ranges, n_noisy, cfg.steps,
                                       cfg.seed, workers, stream=1, progress=progress,
-                                      noise=cfg.noise, jacobian_every=jac))
+                                      noise=cfg.noise, jacobian_every=jac,
+                                      shard_dir=out_dir / "shards"))
     table0 = concat_tables([_per_pattern(t) for t in tabs])
     gen_time = {"teacher": time.perf_counter() - t0}
     n_points = table0["s"].shape[1] // 2
@@ -391,7 +393,8 @@ def train_pipeline(cfg: TrainConfig, out_dir: Path, workers: int | None = None,
             tab = generate_patterns(base, cfg.teacher, cfg.ranges, cfg.dagger_patterns,
                                     cfg.steps, cfg.seed, workers, stream=100 * (fi + 1) + r,
                                     policy="network", net_state=state, round_index=r,
-                                    progress=progress, jacobian_every=jac if jw > 0 else 0)
+                                    progress=progress, jacobian_every=jac if jw > 0 else 0,
+                                    shard_dir=out_dir / "shards")
             tab["form"] = np.full(len(tab["dq"]), fi, dtype=np.int64)
             gen_dagger += time.perf_counter() - t2
             dagger_tables.append(tab)
