@@ -30,7 +30,7 @@ fingerprint --resume checks), and at the end (atomic) trials.csv, summary.json, 
 and figures (success rate against each swept key; the distribution of final errors).
 """
 
-from experiments.montecarlo import judge
+import experiments.montecarlo.judge as judge
 from experiments.montecarlo.cli import (
     check_controllers,
     check_kinematic,

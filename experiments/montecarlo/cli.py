@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
+import experiments.montecarlo.judge as judge
 from experiments import parallel
 from experiments.cli import add_batch, add_meshcat, add_output, add_overrides
-from experiments.montecarlo import judge
 from experiments.montecarlo.stream import (
     STREAM_NAME,
     ResumeError,
