@@ -18,7 +18,9 @@ Backends
   authentication on (a fresh random token in this process's environment; nothing is written
   to ~/.ray). The project's code is shipped with a `runtime_env` working_dir, so cluster
   workers need no install (only the same Python packages). The Ray started here is shut
-  down at exit; a Ray that was already initialized (e.g. by the tests) is reused.
+  down at exit; a Ray that was already initialized (e.g. by the tests) is reused. Worker
+  output is not echoed to the driver (errors come back in the Outcome; the workers' logs
+  are in Ray's session folder, /tmp/ray/session_latest/logs).
 
 Per-process caches (PumaKinematics, loaded checkpoints) are module globals of the job's
 module: every worker process (pool or Ray) builds its own once and keeps it.
@@ -320,7 +322,7 @@ def start_local_ray(num_cpus: int) -> None:
     ray_constants.ENABLE_RAY_CLUSTER = False
     try:
         ray.init(num_cpus=num_cpus, include_dashboard=False, _node_ip_address=LOOPBACK,
-                 runtime_env=runtime_env(), logging_level="WARNING", log_to_driver=True)
+                 runtime_env=runtime_env(), logging_level="WARNING", log_to_driver=False)
     finally:
         ray_constants.ENABLE_RAY_CLUSTER = saved
     if not token_auth_enabled():

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import os
 import sys
 import time
 from dataclasses import asdict
@@ -217,6 +218,8 @@ def failed_row(out: parallel.Outcome) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(list(sys.argv[1:] if argv is None else argv))
+    if args.workers is None and args.backend == "local":
+        args.workers = max(1, os.cpu_count() or 1)
     out_dir = Path(args.out)
     try:
         configs = make_configs(args)
