@@ -290,7 +290,7 @@ def ensure_ray(address: str | None = None, num_cpus: int | None = None):
     if address:
         try:
             ray.init(address=address, runtime_env=runtime_env(), logging_level="WARNING",
-                     log_to_driver=True)
+                     log_to_driver=False)
         except Exception as e:  # noqa: BLE001 - ConnectionError, RuntimeError, auth errors
             raise ParallelError(f"--address {address!r}: cannot join the Ray cluster "
                                 f"({type(e).__name__}: {e})") from e
