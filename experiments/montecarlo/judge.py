@@ -62,7 +62,6 @@ def run_trial(job: Job) -> dict:
     return row
 
 
-
 def true_feature_error_px(task, kin, q: np.ndarray, t: float) -> float:
     """RMS pixel error (px) of the marks seen without noise from posture q (6,) rad at time
     t (s): the servo's real accuracy, which pixel noise hides from the measured error."""
