@@ -122,7 +122,7 @@ def _call(fn: Callable, job: Any) -> tuple[Any, str | None, str | None, float]:
 
 
 def _worker_init() -> None:
-    """In each pool worker: one math thread (the env is set before the pool starts)."""
+    """In each pool worker (its one math thread comes from the env set by `_pool`)."""
     import threading
 
     from tqdm import tqdm
@@ -147,6 +147,8 @@ def run(fn: Callable, jobs: Sequence, *, workers: int | None = None, backend: st
     if workers is not None and workers < 1:
         raise ParallelError(f"workers must be >= 1, got {workers}")
     jobs = list(jobs)
+    if not jobs:  # nothing to run (e.g. a resumed run that was complete): start nothing
+        return
     if backend == "local":
         workers = workers or max(1, os.cpu_count() or 1)
         where = "in this process" if workers == 1 or len(jobs) <= 1 else f"{workers} processes"
