@@ -42,12 +42,13 @@ def add_meshcat(p: argparse.ArgumentParser, starts_meshcat: bool) -> None:
                        help="accepted for symmetry; this command does not start Meshcat")
 
 
-def add_batch(p: argparse.ArgumentParser, workers: int | None = None) -> None:
+def add_batch(p: argparse.ArgumentParser, workers: int | None = None,
+              default_help: str | None = None) -> None:
     """--workers, --backend, --address: how a batch of independent seeded jobs runs
     (experiments.parallel). Without --workers: this machine's cores (local), or every CPU
     of the Ray cluster (ray)."""
-    shown = workers if workers is not None else f"{max(1, os.cpu_count() or 1)} here; ray: " \
-        "the cluster's CPUs"
+    shown = default_help or (workers if workers is not None else
+                             f"{max(1, os.cpu_count() or 1)} here; ray: the cluster's CPUs")
     p.add_argument("--workers", type=int, default=workers,
                    help=f"worker processes, 1 = in this process (default {shown})")
     p.add_argument("--backend", choices=("local", "ray"), default="local",

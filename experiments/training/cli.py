@@ -31,7 +31,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--patterns", type=int, default=None, help="teacher rollouts (tasks)")
     p.add_argument("--dagger-rounds", type=int, default=None)
     p.add_argument("--epochs", type=int, default=None)
-    add_batch(p)  # --workers (default: the config's), --backend, --address
+    add_batch(p, default_help="the config's workers")  # and --backend, --address
     p.add_argument("--out", default=None, help="output directory (default: config's out_dir)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--install", nargs="?", const=str(DEFAULT_CHECKPOINT), default=None,
