@@ -1,12 +1,26 @@
-"""Shared fixtures: one kinematics object and the case-study task per test session."""
+"""Shared fixtures: one kinematics object and the case-study task per test session.
+
+Hypothesis runs under the "ci" profile unless HYPOTHESIS_PROFILE names another: derandomized
+(the same examples on every run and on every machine, so a red test is reproducible and a
+green one stays green), no example database, no deadline (the machine is shared). The "dev"
+profile draws fresh random examples: `HYPOTHESIS_PROFILE=dev pytest tests/test_fuzz.py`.
+"""
 
 from __future__ import annotations
 
 import os
 
 import pytest
+from hypothesis import HealthCheck, settings
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+
+settings.register_profile(
+    "ci", derandomize=True, database=None, deadline=None, print_blob=True,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+settings.register_profile("dev", deadline=None, suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
 @pytest.fixture(scope="session")

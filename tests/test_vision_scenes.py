@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from vision import PinholeCamera, invert_pose, make_pose, transform_points
 
-SETTINGS = settings(max_examples=25, deadline=None)
+SETTINGS = settings(max_examples=25)  # derandomized by the "ci" profile (conftest.py)
 
 
 @st.composite
