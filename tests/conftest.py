@@ -3,7 +3,9 @@
 Hypothesis runs under the "ci" profile unless HYPOTHESIS_PROFILE names another: derandomized
 (the same examples on every run and on every machine, so a red test is reproducible and a
 green one stays green), no example database, no deadline (the machine is shared). The "dev"
-profile draws fresh random examples: `HYPOTHESIS_PROFILE=dev pytest tests/test_fuzz.py`.
+profile draws fresh random examples: `HYPOTHESIS_PROFILE=dev pytest tests/test_fuzz.py`;
+"mutation" (tools/mutation.py) runs 5 examples per property. Tests with their own
+max_examples take min(theirs, the profile's), see test_vision_scenes.SETTINGS.
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ settings.register_profile(
     suppress_health_check=[HealthCheck.too_slow],
 )
 settings.register_profile("dev", deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# tools/mutation.py: derandomized like "ci", but few examples, since every mutant reruns them.
+settings.register_profile("mutation", parent=settings.get_profile("ci"), max_examples=5)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
+from references import PlantReference, fd_interaction
 
 from controllers.base import DIAG_INDEX, Fault, Observation
 from controllers.ibvs import IbvsLaw
@@ -21,24 +22,20 @@ def _obs(task, kin, q):
     return Observation(uv=uv, uv_desired=task.uv_desired, Z=Z, visible=vis, q=q)
 
 
-def _fd_interaction(task, kin, q, eps=1e-6):
-    """d(uv)/d(twist in C) by moving the camera frame (static target), independent of vision."""
-    X_WC = kin.X_WC(q)
-    L = np.zeros((2 * task.num_points, 6))
-    for i in range(6):
-        cols = []
-        for sgn in (1, -1):
-            d = np.zeros(6)
-            d[i] = sgn * eps
-            from scipy.linalg import expm
+def _marks_in_world(task):
+    return task.X_WT0[:3, :3] @ task.p_TM.T + task.X_WT0[:3, 3:4]
 
-            xi = np.zeros((4, 4))
-            w = d[3:]
-            xi[:3, :3] = [[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]]
-            xi[:3, 3] = d[:3]
-            cols.append(observe_marks(task.camera, X_WC @ expm(xi), task.X_WT0, task.p_TM)[0])
-        L[:, i] = (cols[0] - cols[1]).reshape(-1) / (2 * eps)
-    return L
+
+def _fd_interaction(task, q):
+    """d(uv)/d(twist in C) by finite differences of a hand-written projection, the camera
+    pose from a MultibodyPlant of its own (neither vision.interaction nor models.kinematics)."""
+    X_WC = PlantReference().set(q).X_WC().GetAsMatrix4()
+    return fd_interaction(task.camera, X_WC, _marks_in_world(task).T)
+
+
+def _J_C(q):
+    """The camera Jacobian from Drake's CalcJacobianSpatialVelocity, [v; w] in C."""
+    return PlantReference().set(q).J_C()
 
 
 def test_ibvs_command_is_minus_gain_pinv_L_e(case_task, kin):
@@ -46,11 +43,12 @@ def test_ibvs_command_is_minus_gain_pinv_L_e(case_task, kin):
     law = IbvsLaw(case_task.camera, kin, case_task.Z_desired, 0.02, gain=3.0)
     obs = _obs(case_task, kin, q)
     cmd = law.command(obs, law.initial_memory())
-    L = _fd_interaction(case_task, kin, q)
+    L = _fd_interaction(case_task, q)
     e = (obs.uv - obs.uv_desired).reshape(-1)
     V_expected = -3.0 * np.linalg.pinv(L) @ e
-    # The command reproduces that camera twist through the camera Jacobian.
-    np.testing.assert_allclose(kin.J_C(q) @ cmd.qdot, V_expected, rtol=1e-5, atol=1e-7)
+    # The command reproduces that camera twist through the camera Jacobian (FD of the
+    # projection with h = 1e-6: ~1e-9 relative; 1e-6 leaves room for pinv's conditioning).
+    np.testing.assert_allclose(_J_C(q) @ cmd.qdot, V_expected, rtol=1e-6, atol=1e-8)
     assert cmd.diagnostics[DIAG_INDEX["n_visible"]] == 8
     assert cmd.diagnostics[DIAG_INDEX["damping"]] == 0.0
     assert cmd.diagnostics[DIAG_INDEX["feature_error_px"]] == pytest.approx(
@@ -63,18 +61,23 @@ def test_zero_error_gives_zero_command(case_task, kin):
     assert np.max(np.abs(cmd.qdot)) < 1e-9
 
 
-@pytest.mark.parametrize("policy", ["desired", "mean"])
+@pytest.mark.parametrize("policy", ["current", "desired", "mean"])
 def test_depth_policies(case_task, kin, policy):
+    """L at the current features and depths (FD at the current camera), at the desired ones
+    (FD at the desired camera: its features are uv_desired, its depths Z_desired), or their
+    mean (ViSP's CURRENT / DESIRED / MEAN)."""
     law = IbvsLaw(case_task.camera, kin, case_task.Z_desired, 0.02, depth_policy=policy)
     obs = _obs(case_task, kin, case_task.q0)
-    from vision.camera import interaction_matrix
-
-    Ld = interaction_matrix(obs.uv_desired, case_task.Z_desired, case_task.camera)
-    Lc = interaction_matrix(obs.uv, obs.Z, case_task.camera)
-    L = Ld if policy == "desired" else 0.5 * (Ld + Lc)
+    Lc = _fd_interaction(case_task, case_task.q0)
+    Ld = _fd_interaction(case_task, case_task.q_desired)
+    L = {"current": Lc, "desired": Ld, "mean": 0.5 * (Ld + Lc)}[policy]
     V = -law.gain * np.linalg.pinv(L) @ (obs.uv - obs.uv_desired).reshape(-1)
     cmd = law.command(obs, law.initial_memory())
-    np.testing.assert_allclose(kin.J_C(obs.q) @ cmd.qdot, V, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(_J_C(obs.q) @ cmd.qdot, V, rtol=1e-6, atol=1e-8)
+    # The three policies give different commands (so the check above tells them apart).
+    other = IbvsLaw(case_task.camera, kin, case_task.Z_desired, 0.02,
+                    depth_policy="desired" if policy != "desired" else "current")
+    assert np.linalg.norm(other.command(obs, other.initial_memory()).qdot - cmd.qdot) > 1e-3
 
 
 def test_too_few_visible_marks_stop_and_flag(case_task, kin):
@@ -120,7 +123,10 @@ def test_leaf_system_ports_and_update(case_task, kin):
     sim.AdvanceTo(0.0)
     np.testing.assert_array_equal(ctl.command_port.Eval(ctx), np.zeros(6))  # before 1st frame
     sim.AdvanceTo(0.0015)  # the update fires at offset 1 ms
-    expected = law.command(obs, law.initial_memory()).qdot
-    np.testing.assert_allclose(ctl.command_port.Eval(ctx), expected, rtol=1e-12)
+    # Independent of the law's code: -gain pinv(L_fd) e through Drake's camera Jacobian.
+    V = -law.gain * np.linalg.pinv(_fd_interaction(case_task, obs.q)) @ (
+        obs.uv - obs.uv_desired).reshape(-1)
+    qdot = ctl.command_port.Eval(ctx).copy()
+    np.testing.assert_allclose(_J_C(obs.q) @ qdot, V, rtol=1e-6, atol=1e-8)
     sim.AdvanceTo(0.015)
-    np.testing.assert_allclose(ctl.command_port.Eval(ctx), expected, rtol=1e-12)  # held
+    np.testing.assert_array_equal(ctl.command_port.Eval(ctx), qdot)  # held

@@ -19,11 +19,10 @@ import pytest
 import torch
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import Box, FramePoseVector, SceneGraph, Sphere
-from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
-from pydrake.multibody.plant import MultibodyPlant
-from pydrake.multibody.tree import BodyIndex, JacobianWrtVariable
+from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
+from references import PlantReference, fd_interaction, project_by_hand, twist_exp
 from scipy.spatial.transform import Rotation
 
 from controllers.base import DIAG_INDEX, DIAGNOSTICS, Command, Fault
@@ -34,71 +33,13 @@ from diagrams.ports import NonFiniteInputError
 from diagrams.pose_error import CameraPoseError
 from diagrams.servo_controller import VisualServoController
 from diagrams.target_pose import TargetPose, pose_from_vector, target_pose_trajectory
-from models.puma560 import VELOCITY_LIMITS, add_puma560, camera_mount
+from models.puma560 import VELOCITY_LIMITS, camera_mount
 from models.target import target_marks
 from vision.camera import PinholeCamera
 
 CAM = PinholeCamera(800.0, 780.0, 330.0, 245.0, 640, 480)
 Q = np.array([0.15, 0.55, -2.85, 0.25, -0.6, 1.3])
 PERIOD = 0.02
-
-
-# ----------------------------------------------------------------------------- references
-class PlantReference:
-    """A MultibodyPlant of the PUMA of its own: body poses, camera pose and camera Jacobian
-    straight from Drake (CalcRelativeTransform / CalcJacobianSpatialVelocity)."""
-
-    def __init__(self) -> None:
-        self.plant = MultibodyPlant(0.0)
-        self.model = add_puma560(self.plant)
-        self.plant.Finalize()
-        self.ctx = self.plant.CreateDefaultContext()
-        self.camera = self.plant.GetFrameByName("camera")
-        self.link6 = self.plant.GetBodyByName("link6", self.model)
-
-    def set(self, q) -> PlantReference:
-        self.plant.SetPositions(self.ctx, self.model, np.asarray(q, float))
-        return self
-
-    def body_poses(self) -> list[RigidTransform]:
-        return [self.plant.EvalBodyPoseInWorld(self.ctx, self.plant.get_body(BodyIndex(i)))
-                for i in range(self.plant.num_bodies())]
-
-    def X_WC(self) -> RigidTransform:
-        return self.plant.CalcRelativeTransform(self.ctx, self.plant.world_frame(), self.camera)
-
-    def J_C(self) -> np.ndarray:
-        """qdot -> [v_WC; w_WC] expressed in C (Drake gives [w; v]: reordered)."""
-        J = self.plant.CalcJacobianSpatialVelocity(
-            self.ctx, JacobianWrtVariable.kV, self.camera, np.zeros(3),
-            self.plant.world_frame(), self.camera)
-        return np.vstack([J[3:], J[:3]])
-
-
-def project_by_hand(cam: PinholeCamera, X_WC: np.ndarray, p_WM: np.ndarray):
-    """Pinhole projection written out: p_C = R_WC^T (p_W - p_WC), u = fx X/Z + cx."""
-    p_C = (X_WC[:3, :3].T @ (p_WM - X_WC[:3, 3]).T).T
-    Z = p_C[:, 2]
-    uv = np.column_stack([cam.fx * p_C[:, 0] / Z + cam.cx, cam.fy * p_C[:, 1] / Z + cam.cy])
-    return uv, Z
-
-
-def twist_exp(X: np.ndarray, xi: np.ndarray) -> np.ndarray:
-    """X moved by the body twist xi = (v, w) (first order is enough for a derivative)."""
-    D = RigidTransform(RotationMatrix(Rotation.from_rotvec(xi[3:]).as_matrix()), xi[:3])
-    return X @ D.GetAsMatrix4()
-
-
-def fd_interaction(cam, X_WC, p_WM, h=1e-6) -> np.ndarray:
-    """d(uv)/d(V_C) (2N, 6) by central differences of the hand projection (static marks)."""
-    cols = []
-    for i in range(6):
-        d = np.zeros(6)
-        d[i] = h
-        up = project_by_hand(cam, twist_exp(X_WC, d), p_WM)[0]
-        dn = project_by_hand(cam, twist_exp(X_WC, -d), p_WM)[0]
-        cols.append((up - dn).reshape(-1) / (2 * h))
-    return np.column_stack(cols)
 
 
 def scene(q=Q, offset=(0.012, -0.02, 0.42), rpy=(0.25, -0.15, 0.35), size=(0.14, 0.10, 0.08)):

@@ -116,9 +116,32 @@ def test_estimate_equals_F_from_poses_on_noiseless_data(scene: Scene) -> None:
     assert flat[np.argmax(np.abs(flat))] > 0  # deterministic sign
 
 
+def hartley_8_point(uv1: np.ndarray, uv2: np.ndarray) -> tuple[np.ndarray, float]:
+    """The normalized 8-point algorithm written out from Hartley & Zisserman (Alg. 11.1),
+    sharing nothing with vision/: F (unit norm, largest entry positive) with uv2^T F uv1 = 0,
+    and the degeneracy min(1, max(s9, 1e-6 s1) / s8) of the normalized design matrix."""
+    def T_of(uv):
+        c = uv.mean(axis=0)
+        s = np.sqrt(2) / np.mean(np.hypot(*(uv - c).T))
+        return np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1.0]])
+
+    T1, T2 = T_of(uv1), T_of(uv2)
+    x1 = h(uv1) @ T1.T
+    x2 = h(uv2) @ T2.T
+    A = np.array([np.kron(b, a) for a, b in zip(x1, x2, strict=True)])  # x2_i x1_j, row-major
+    _, sv, Vt = np.linalg.svd(A)
+    sv = np.r_[sv, np.zeros(9 - len(sv))]
+    U, S, Vt2 = np.linalg.svd(Vt[-1].reshape(3, 3))
+    F = T2.T @ (U @ np.diag([S[0], S[1], 0.0]) @ Vt2) @ T1
+    F = F / np.linalg.norm(F)
+    F = F * np.sign(F.flat[np.argmax(np.abs(F))])
+    return F, min(1.0, max(sv[8], 1e-6 * sv[0]) / sv[7])
+
+
 @SETTINGS
 @given(scenes(), st.integers(0, 2**32 - 1))
-def test_batch_matches_single(scene: Scene, seed: int) -> None:
+def test_batch_matches_an_independent_8_point_and_the_single_estimate(
+        scene: Scene, seed: int) -> None:
     rng = np.random.default_rng(seed)
     uv1, _ = scene.image(1)
     uv2, _ = scene.image(2)
@@ -127,10 +150,15 @@ def test_batch_matches_single(scene: Scene, seed: int) -> None:
     F, deg, flag = estimate_fundamental_batch(n1, n2)
     assert F.shape == (3, 3, 3) and deg.shape == (3,) and flag.dtype == bool
     for b in range(3):
+        F_ref, deg_ref = hartley_8_point(n1[b], n2[b])
+        # The same algorithm in double precision: the two agree to rounding times the
+        # conditioning of the null vector (1 / (s8 - s9) of the normalized design matrix);
+        # over 200 seeded scenes the largest difference is 4e-11, so 1e-9 has a 20x margin.
+        assert np.linalg.norm(F[b] - F_ref) < 1e-9
+        assert deg[b] == pytest.approx(deg_ref, rel=1e-3, abs=1e-6)
+        assert flag[b] == (deg_ref > 0.5)
         est = estimate_fundamental(n1[b], n2[b], raise_on_degenerate=False)
-        assert np.linalg.norm(F[b] - est.F) < 1e-6
-        assert deg[b] == pytest.approx(est.degeneracy, rel=1e-3, abs=1e-6)
-        assert flag[b] == est.degenerate
+        assert np.linalg.norm(F[b] - est.F) < 1e-8 and flag[b] == est.degenerate
 
 
 @SETTINGS

@@ -14,7 +14,8 @@ from hypothesis import strategies as st
 
 from vision import PinholeCamera, invert_pose, make_pose, transform_points
 
-SETTINGS = settings(max_examples=25)  # derandomized by the "ci" profile (conftest.py)
+# Derandomized by the "ci" profile (conftest.py); at most 25 examples (fewer in "mutation").
+SETTINGS = settings(max_examples=min(25, settings.default.max_examples))
 
 
 @st.composite

@@ -1,0 +1,179 @@
+"""Mutation testing with mutmut 3, one package at a time, each with its own fast tests.
+
+    python tools/mutation.py vision laws diagrams      # `make mutation` runs all three
+    python tools/mutation.py vision --jobs 1           # one package, one worker
+
+mutmut 3 mutates a copy of the tree (`mutants/`) and reads its configuration from
+pyproject.toml, which has room for one configuration only; this script gives each package its
+own: it copies the project into out/mutation/<package>/, appends a [tool.mutmut] section
+(what to mutate, which tests run) to the copy's pyproject.toml, runs `mutmut run` there under
+`nice`, and writes out/mutation/<package>.json (counts and every mutant's status) and the
+diffs of the survivors to out/mutation/<package>_survivors.txt. Nothing in the work tree
+changes. mutmut maps every test to the functions it calls and runs, per mutant, only the
+selected tests that reach the mutated function.
+
+String mutations (mutmut's string.* types: XX-wrapping, case changes) are disabled: in these
+packages the strings are error messages, port names and names of enum members; a test
+pinning every message would be a test of spelling. All other mutation types (operators,
+comparisons, numbers, names, keywords, arguments, assignments, lambdas, ...) are on.
+
+Kill rate = (killed + timeout) / (all - skipped); "no tests" (no selected test reaches the
+function) and "survived" count against it. Not run by CI: it takes tens of minutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "out" / "mutation"
+
+PACKAGES: dict[str, dict] = {
+    "vision": {
+        "source_paths": ["vision/"],
+        "only_mutate": [],
+        "tests": ["tests/test_vision_calibration.py", "tests/test_vision_camera.py",
+                  "tests/test_vision_epipolar.py", "tests/test_vision_scenes.py",
+                  "tests/test_vision_transforms.py", "tests/test_vision_marks.py",
+                  "tests/test_vision_reference.py", "tests/test_epipolar_estimator.py"],
+    },
+    "laws": {
+        "source_paths": ["controllers/"],
+        "only_mutate": ["controllers/ibvs.py", "controllers/rives.py",
+                        "controllers/joint_mapping.py", "controllers/base.py"],
+        "tests": ["tests/test_controller_system.py", "tests/test_rives.py",
+                  "tests/test_joint_mapping.py", "tests/test_laws.py",
+                  "tests/test_leaf_systems.py"],
+    },
+    "diagrams": {
+        "source_paths": ["diagrams/"],
+        "only_mutate": [],
+        "tests": ["tests/test_leaf_systems.py", "tests/test_feature_projector.py",
+                  "tests/test_epipolar_estimator.py"],
+    },
+}
+COPY = ["common", "vision", "models", "controllers", "diagrams", "simulation", "experiments",
+        "scenarios", "tests", "run.py", "pyproject.toml"]
+KILLED = ("killed", "timeout")
+
+
+def toml_list(xs) -> str:
+    return "[" + ", ".join(json.dumps(x) for x in xs) + "]"
+
+
+def prepare(name: str, spec: dict) -> Path:
+    work = OUT / name
+    if work.exists():
+        shutil.rmtree(work)
+    work.mkdir(parents=True)
+    for item in COPY:
+        src = ROOT / item
+        if src.is_dir():
+            shutil.copytree(src, work / item, ignore=shutil.ignore_patterns(
+                "__pycache__", "*.pyc", ".hypothesis"))
+        else:
+            shutil.copy2(src, work / item)
+    tests = [t for t in spec["tests"] if (ROOT / t).exists()]
+    section = [
+        "", "[tool.mutmut]",
+        f"source_paths = {toml_list(spec['source_paths'])}",
+        f"also_copy = {toml_list([c + '/' for c in COPY if (ROOT / c).is_dir()] + ['run.py'])}",
+        f"pytest_add_cli_args_test_selection = {toml_list(tests)}",
+        'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q", "-x"]',
+        'disable_mutation_types = ["string.wrap", "string.lower", "string.upper", '
+        '"string.method.swap"]',
+    ]
+    if spec["only_mutate"]:
+        section.append(f"only_mutate = {toml_list(spec['only_mutate'])}")
+    with open(work / "pyproject.toml", "a") as f:
+        f.write("\n".join(section) + "\n")
+    return work
+
+
+def mutmut(work: Path, *args: str, nice: bool = False, log=None) -> subprocess.CompletedProcess:
+    exe = Path(sys.executable).with_name("mutmut")
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}  # mutants/ must win
+    env.update(MPLBACKEND="Agg", HYPOTHESIS_PROFILE="mutation")
+    cmd = (["nice", "-n", "19"] if nice else []) + [str(exe), *args]
+    return subprocess.run(cmd, cwd=work, env=env, text=True, stdout=log or subprocess.PIPE,
+                          stderr=subprocess.STDOUT)
+
+
+def results(work: Path) -> dict[str, str]:
+    out = mutmut(work, "results", "--all", "true").stdout
+    status = {}
+    for line in out.splitlines():
+        m = re.match(r"\s*(\S+__mutmut_\d+): (.+)$", line)
+        if m:
+            status[m.group(1)] = m.group(2).strip()
+    return status
+
+
+def module_of(mutant: str) -> str:
+    return mutant.split(".x\u01c1")[0].split(".x_")[0]
+
+
+def summarize(name: str, work: Path, seconds: float) -> dict:
+    status = results(work)
+    counts = Counter(status.values())
+    per_module: dict[str, Counter] = {}
+    for m, s in status.items():
+        per_module.setdefault(module_of(m), Counter())[s] += 1
+
+    def rate(c: Counter) -> float:
+        n = sum(c.values()) - c.get("skipped", 0)
+        return sum(c.get(k, 0) for k in KILLED) / n if n else float("nan")
+
+    survivors = sorted(m for m, s in status.items() if s not in KILLED + ("skipped",))
+    with open(OUT / f"{name}_survivors.txt", "w") as f:
+        for m in survivors:
+            f.write(f"=== {m}: {status[m]}\n{mutmut(work, 'show', m).stdout}\n")
+    summary = {
+        "package": name, "date_utc": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M"),
+        "seconds": round(seconds), "counts": dict(counts), "kill_rate": rate(counts),
+        "modules": {k: {"counts": dict(v), "kill_rate": rate(v)}
+                    for k, v in sorted(per_module.items())},
+        "tests": PACKAGES[name]["tests"], "survivors": {m: status[m] for m in survivors},
+    }
+    (OUT / f"{name}.json").write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("packages", nargs="*", default=list(PACKAGES), choices=list(PACKAGES))
+    ap.add_argument("--jobs", type=int, default=2, help="mutmut --max-children")
+    ap.add_argument("--report-only", action="store_true",
+                    help="summarize an existing out/mutation/<package> run")
+    args = ap.parse_args(argv)
+    OUT.mkdir(parents=True, exist_ok=True)
+    for name in args.packages:
+        t0 = time.monotonic()
+        work = OUT / name
+        if not args.report_only:
+            work = prepare(name, PACKAGES[name])
+            with open(OUT / f"{name}.log", "w") as log:
+                mutmut(work, "run", "--max-children", str(args.jobs), nice=True, log=log)
+        s = summarize(name, work, time.monotonic() - t0)
+        c = s["counts"]
+        print(f"{name}: {s['kill_rate']:.1%} killed  ({c.get('killed', 0)} killed, "
+              f"{c.get('timeout', 0)} timeout, {c.get('survived', 0)} survived, "
+              f"{c.get('no tests', 0)} no tests, {sum(c.values())} mutants, "
+              f"{s['seconds']} s)")
+        for mod, v in s["modules"].items():
+            print(f"    {mod:40s} {v['kill_rate']:.1%}  {v['counts']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
