@@ -35,6 +35,28 @@ def test_observe_marks_hand_checked():
     assert np.all(np.isfinite(uv)), "behind-camera marks still give finite pixels"
 
 
+def test_observe_marks_hand_checked_with_rotated_camera_and_target():
+    """Camera at (1, 2, 0.5) looking along world +x (x_C = -y_W, y_C = -z_W, z_C = x_W),
+    target turned 90 deg about world z at (1.5, 1.9, 0.45). By hand: p_C = R_WC^T (p_W - p_WC)
+    and p_W = R_WT p_T + p_WT. A transposed R_WC or R_WT moves both marks."""
+    X_WC = np.eye(4)
+    X_WC[:3, :3] = np.column_stack([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+    X_WC[:3, 3] = [1.0, 2.0, 0.5]
+    X_WT = np.eye(4)
+    X_WT[:3, :3] = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]  # Rz(90 deg)
+    X_WT[:3, 3] = [1.5, 1.9, 0.45]
+    p_TM = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.0, 0.05]])
+    uv, Z, vis = observe_marks(CAM, X_WC, X_WT, p_TM)
+    # Mark 0: p_W - p_WC = (0.5, -0.1, -0.05) -> p_C = (0.1, 0.05, 0.5).
+    np.testing.assert_allclose(uv[0], [320.0 + 800.0 * 0.1 / 0.5, 240.0 + 780.0 * 0.05 / 0.5])
+    # Mark 1: R_WT (0.1, 0, 0) = (0, 0.1, 0) -> p_W - p_WC = (0.5, 0, -0.05) -> p_C = (0, .05, .5).
+    np.testing.assert_allclose(uv[1], [320.0, 240.0 + 780.0 * 0.05 / 0.5])
+    # Mark 2: (0, 0, 0.05) stays vertical -> p_W - p_WC = (0.5, -0.1, 0) -> p_C = (0.1, 0, 0.5).
+    np.testing.assert_allclose(uv[2], [320.0 + 800.0 * 0.1 / 0.5, 240.0])
+    np.testing.assert_allclose(Z, [0.5, 0.5, 0.5])
+    assert vis.all()
+
+
 def test_noise_is_seeded_per_frame():
     X_WT = np.eye(4)
     X_WT[:3, 3] = [0.0, 0.0, 0.5]
