@@ -14,11 +14,12 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.project-installed
 PYTEST_ARGS ?=
 
-.PHONY: demo test lint bench browser clean help
+.PHONY: demo test lint bench browser clean help mutation
 help:
 	@echo "make demo   - set up .venv and run the default scenario (python run.py)"
 	@echo "make test   - set up .venv and run ruff + pytest"
 	@echo "make bench  - run the benchmarks"
+	@echo "make mutation - mutation testing (mutmut) of vision/, the laws, diagrams/ (slow; not CI)"
 
 $(PY):
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found (set PYTHON=...)"; exit 1; }
@@ -49,6 +50,15 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(PY) benchmarks/epipolar.py
 	$(PY) benchmarks/closed_loop.py
+
+# Mutation testing (tools/mutation.py, docs/mutation.md): a seeded sample of MUTATION_SAMPLE
+# mutants per package (0 = all), MUTATION_JOBS workers, under nice. Tens of minutes; not CI.
+MUTATION_PACKAGES ?= vision laws diagrams
+MUTATION_SAMPLE ?= 250
+MUTATION_JOBS ?= 2
+mutation: $(STAMP)
+	$(PY) -m pip install -q -e ".[mutation]"
+	$(PY) tools/mutation.py $(MUTATION_PACKAGES) --sample $(MUTATION_SAMPLE) --jobs $(MUTATION_JOBS)
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .ruff_cache .hypothesis

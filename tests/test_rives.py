@@ -96,7 +96,13 @@ def test_egt_demo_free_camera_egt_variant():
     phase = r["phase"]
     assert np.any(phase == 2) and not np.any(phase == 3)
     k_sw = int(np.argmax(phase == 2))
-    assert 30 < k_sw < 100  # 58 measured (the reference's Python re-run: 58)
+    # EGT's reference (its Python re-run) switches at iteration 58. The rollout is
+    # deterministic, and ||L^+ e|| shrinks ~10 % per iteration, crossing the threshold with
+    # margins of 6.6 % (iteration 57: 1.066e-3) and 4 % (58: 0.960e-3), far beyond rounding:
+    # so the iteration is exact.
+    assert k_sw == 58
+    phi = r["memory"][:, MEM["phi1_norm"]]
+    assert phi[k_sw - 1] > 1.03e-3 and phi[k_sw] < 0.97e-3
     assert r["memory"][-1, MEM["switch_iteration"]] == k_sw
     rot = np.linalg.norm(r["pose_error"][:, 3:], axis=1)
     assert rot[k_sw] < 2e-3

@@ -115,9 +115,19 @@ def test_kinematic_loop_agrees_with_the_drake_loop(case_study, case_task, kin):
     drake = simulate_task(case_task, make_law(case_study, case_task, kin), kinematics=kin)
     err_fast = fast.feature_error_px()
     err_drake = feature_error_px(drake.logs["uv"], case_task.uv_desired, drake.logs["visible"])
+    # IBVS with the exact L makes the error decay by (1 - gain T) = 0.92 per frame. The
+    # kinematic loop applies q += qdot T exactly: 0.91993-0.91999 per frame over frames
+    # 20-55 (measured), so 1e-3. The torque loop (filter + computed-torque tracking) lags
+    # the command in the first frames, then decays at nearly the same rate: 0.9183-0.9201
+    # (measured), so 3e-3.
+    gain_T = law.gain * case_task.period_s
+    for err, tol in ((err_fast, 1e-3), (err_drake, 3e-3)):
+        np.testing.assert_allclose(err[21:56] / err[20:55], 1.0 - gain_T, atol=tol)
+    # Sampled every 10 frames over the first 60 (99 px down to 1 px), the two curves differ
+    # by at most 16.8 % (measured: the Drake loop is 14 % above at frame 5, then 13-17 %
+    # below after the transient); rtol 0.2. No atol: every sample is above 1 px.
     k = np.arange(0, 60, 10)
-    # The arm lags its joint-rate command by a few frames (filter + tracking), so the error
-    # curves agree loosely, and both end at the goal.
-    np.testing.assert_allclose(err_drake[k], err_fast[k], rtol=0.35, atol=1.0)
+    assert np.all(err_fast[k] > 1.0)
+    np.testing.assert_allclose(err_drake[k], err_fast[k], rtol=0.2, atol=0.0)
     assert err_fast[-1] < 1e-3 and err_drake[-1] < 1e-3
     np.testing.assert_allclose(fast.q[-1], drake.logs["state"][-1, :6], atol=1e-4)

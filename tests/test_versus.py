@@ -20,9 +20,20 @@ def test_versus_ibvs_rives_short_run_writes_table(tmp_path, capsys):
     for r in rows.values():
         assert r["status"] == "not_converged"  # 0.3 s is too short to reach 1 px
         assert r["iterations"] is None and r["time_to_converge_s"] is None
-        assert 0 < r["final_feature_error_px"] < 0.5 * 99.5  # both well on the way
         assert r["peak_joint_speed_rad_s"] > 0 and r["camera_path_length_m"] > 0
         assert r["peak_torque_Nm"] > 0
+    # IBVS (gain 4, T = 20 ms) shrinks the error by 1 - gain T = 0.92 per frame: after the
+    # 15 frames of 0.3 s, 99.5 px x 0.92^15 = 28.5 px in the kinematic loop. The torque loop
+    # lags at first and then runs ~15 % below that curve (test_servo_loop); at 0.3 s it is
+    # between the two, measured 28.0 px (-1.8 %). Bound: +-10 % of 28.5 px, which a gain
+    # 10 % off (32.6 px or 24.7 px) already leaves.
+    assert abs(rows["ibvs"]["final_feature_error_px"] - 99.5 * 0.92**15) < 0.1 * 99.5 * 0.92**15
+    # RIVES spends these 0.3 s in phase 1, rotating about the camera centre: the centre moves
+    # < 1 mm (measured 0.7 mm, from the arm's tracking error) against IBVS's 36 mm, and the
+    # error is the rotation's share of it: measured 33.6 px; bound +-10 %.
+    assert rows["rives"]["phase_switch_time_s"] is None
+    assert rows["rives"]["camera_path_length_m"] < 1e-3 < rows["ibvs"]["camera_path_length_m"]
+    assert 0.9 * 33.6 < rows["rives"]["final_feature_error_px"] < 1.1 * 33.6
     assert rows["ibvs"]["phase_switch_time_s"] is None
     np.testing.assert_allclose(table["q0"], [-0.04, 0.65, -2.94, 0.10, -0.42, 1.8708])
     assert (out / "versus.png").stat().st_size > 10_000

@@ -17,7 +17,12 @@ packages the strings are error messages, port names and names of enum members; a
 pinning every message would be a test of spelling. All other mutation types (operators,
 comparisons, numbers, names, keywords, arguments, assignments, lambdas, ...) are on.
 
-Kill rate = (killed + timeout) / (all - skipped); "no tests" (no selected test reaches the
+Sampling: with --sample N (default 250) a seeded random sample of N of the package's mutants
+is run (all of them with --sample 0). The kill rate of the sample estimates the package's,
+with a 95 % Wilson interval in the report; the sample is the same on every run of the same
+code (random.Random(0) over the sorted mutant names).
+
+Kill rate = (killed + timeout) / (run - skipped); "no tests" (no selected test reaches the
 function) and "survived" count against it. Not run by CI: it takes tens of minutes.
 """
 
@@ -26,7 +31,9 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import json
+import math
 import os
+import random
 import re
 import shutil
 import subprocess
@@ -123,8 +130,28 @@ def module_of(mutant: str) -> str:
     return mutant.split(".x\u01c1")[0].split(".x_")[0]
 
 
-def summarize(name: str, work: Path, seconds: float) -> dict:
-    status = results(work)
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    if n == 0:
+        return (float("nan"), float("nan"))
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (c - h, c + h)
+
+
+def sample_names(work: Path, size: int) -> tuple[list[str], int]:
+    """Generate the mutants and the test map (a run filtered to no mutant stops right after
+    them), then a seeded sample of `size` names (all with size 0), and the total count."""
+    mutmut(work, "run", "__no_such_mutant__", nice=True)
+    names = sorted(results(work))
+    if size and size < len(names):
+        return sorted(random.Random(0).sample(names, size)), len(names)
+    return names, len(names)
+
+
+def summarize(name: str, work: Path, seconds: float, total: int | None = None) -> dict:
+    status = {m: s for m, s in results(work).items() if s != "not checked"}
     counts = Counter(status.values())
     per_module: dict[str, Counter] = {}
     for m, s in status.items():
@@ -138,9 +165,13 @@ def summarize(name: str, work: Path, seconds: float) -> dict:
     with open(OUT / f"{name}_survivors.txt", "w") as f:
         for m in survivors:
             f.write(f"=== {m}: {status[m]}\n{mutmut(work, 'show', m).stdout}\n")
+    n_run = sum(counts.values()) - counts.get("skipped", 0)
+    n_killed = sum(counts.get(k, 0) for k in KILLED)
     summary = {
         "package": name, "date_utc": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M"),
-        "seconds": round(seconds), "counts": dict(counts), "kill_rate": rate(counts),
+        "seconds": round(seconds), "mutants_total": total, "mutants_run": sum(counts.values()),
+        "counts": dict(counts), "kill_rate": rate(counts),
+        "kill_rate_95ci": wilson(n_killed, n_run),
         "modules": {k: {"counts": dict(v), "kill_rate": rate(v)}
                     for k, v in sorted(per_module.items())},
         "tests": PACKAGES[name]["tests"], "survivors": {m: status[m] for m in survivors},
@@ -153,6 +184,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("packages", nargs="*", default=list(PACKAGES), choices=list(PACKAGES))
     ap.add_argument("--jobs", type=int, default=2, help="mutmut --max-children")
+    ap.add_argument("--sample", type=int, default=250,
+                    help="run a seeded sample of this many mutants per package (0: all)")
     ap.add_argument("--report-only", action="store_true",
                     help="summarize an existing out/mutation/<package> run")
     args = ap.parse_args(argv)
@@ -160,16 +193,20 @@ def main(argv=None) -> int:
     for name in args.packages:
         t0 = time.monotonic()
         work = OUT / name
+        total = None
         if not args.report_only:
             work = prepare(name, PACKAGES[name])
+            names, total = sample_names(work, args.sample)
             with open(OUT / f"{name}.log", "w") as log:
-                mutmut(work, "run", "--max-children", str(args.jobs), nice=True, log=log)
-        s = summarize(name, work, time.monotonic() - t0)
+                mutmut(work, "run", "--max-children", str(args.jobs), *names, nice=True,
+                       log=log)
+        s = summarize(name, work, time.monotonic() - t0, total)
         c = s["counts"]
-        print(f"{name}: {s['kill_rate']:.1%} killed  ({c.get('killed', 0)} killed, "
-              f"{c.get('timeout', 0)} timeout, {c.get('survived', 0)} survived, "
-              f"{c.get('no tests', 0)} no tests, {sum(c.values())} mutants, "
-              f"{s['seconds']} s)")
+        lo, hi = s["kill_rate_95ci"]
+        print(f"{name}: {s['kill_rate']:.1%} killed (95 % CI {lo:.1%}-{hi:.1%}): "
+              f"{c.get('killed', 0)} killed, {c.get('timeout', 0)} timeout, "
+              f"{c.get('survived', 0)} survived, {c.get('no tests', 0)} no tests of "
+              f"{s['mutants_run']} run ({total} generated), {s['seconds']} s")
         for mod, v in s["modules"].items():
             print(f"    {mod:40s} {v['kill_rate']:.1%}  {v['counts']}")
     return 0
