@@ -20,6 +20,7 @@ from hypothesis.extra import numpy as hnp
 
 from simulation.scenario import Scenario, ScenarioError, load_scenario, validate
 from vision import (
+    DegenerateGeometryError,
     PinholeCamera,
     VisionError,
     axis_angle_from_rotation,
@@ -566,6 +567,47 @@ def test_interaction_matrix_valid_input(mags):
 
     run()
     reach.check(1.0)  # 120/120 in both ranges
+
+
+@ranges
+def test_interaction_matrix_rejects_nonpositive_depth(mags):
+    """The rejection path: some depth <= 0 (on the camera plane or behind it) always raises
+    DegenerateGeometryError naming the first bad index; the valid depths do not matter."""
+    reach = Reach()
+
+    @FUZZ
+    @given(data=st.data(), n=point_count(1, 12))
+    def run(data, n):
+        uv = CAM.to_pixels(data.draw(generic((n, 2), st.just(1.0))))
+        Z = np.abs(data.draw(generic((n,), mags))) + data.draw(mags)
+        bad = data.draw(st.lists(st.integers(0, n - 1), min_size=1, max_size=n, unique=True))
+        Z[bad] = data.draw(st.sampled_from([0.0, -0.0, -1e-300, -1.0])) * data.draw(mags)
+        reach.tried()
+        with pytest.raises(DegenerateGeometryError, match=f"index \\({min(bad)},\\)"):
+            call(interaction_matrix, uv, Z, CAM)
+        reach.reached()
+
+    run()
+    reach.check(1.0)
+
+
+@ranges
+def test_pinhole_camera_rejects_bad_focal_length(mags):
+    """The rejection path: fx <= 0, NaN or inf always raises VisionError naming fx."""
+    reach = Reach()
+
+    @FUZZ
+    @given(data=st.data())
+    def run(data):
+        fx = data.draw(st.one_of(st.sampled_from([0.0, -0.0, np.nan, np.inf, -np.inf]),
+                                 st.floats(-1e3, -1e-3))) * data.draw(mags)
+        reach.tried()
+        with pytest.raises(VisionError, match="fx"):
+            call(PinholeCamera, fx, 500.0, 320.0, 240.0, 640, 480)
+        reach.reached()
+
+    run()
+    reach.check(1.0)
 
 
 # ----------------------------------------------------------------------------- transforms
