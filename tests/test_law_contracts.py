@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from references import PlantReference, fd_interaction
 
 from controllers.base import DIAG_INDEX, Fault, Observation, frame_observation, with_features
 from controllers.ibvs import IbvsLaw, ibvs_twist, joint_limit_gradient
@@ -23,8 +24,6 @@ from controllers.rives import (
 )
 from models.puma560 import VELOCITY_LIMITS
 from vision.marks import observe_marks
-
-from references import PlantReference, fd_interaction
 
 
 def _scene(task, kin, q):
