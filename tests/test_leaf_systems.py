@@ -655,3 +655,28 @@ def test_controller_with_the_shipped_ann_checkpoint_matches_a_numpy_forward_pass
                                rtol=2e-5, atol=1e-7)
     assert np.linalg.norm(expected(qdot1 * PERIOD) - expected(np.zeros(6))) > 1e-6
     assert ctl.memory_port.Eval(ctx).shape == (0,)
+
+
+def test_estimator_and_projector_refuse_nonfinite_inputs_naming_system_port_and_time():
+    uv = np.linspace(100.0, 400.0, 16)
+    for port in ("uv", "uv_desired"):
+        est = EpipolarEstimator(8, period_s=PERIOD)
+        ctx = est.CreateDefaultContext()
+        values = {"uv": uv.copy(), "uv_desired": uv[::-1].copy(), "visible": np.ones(8)}
+        values[port][3] = np.inf
+        for name, v in values.items():
+            est.GetInputPort(name).FixValue(ctx, v)
+        with pytest.raises(NonFiniteInputError,
+                           match=f"epipolar_estimator: input port '{port}'.*t = 0.0000 s"):
+            Simulator(est, ctx).Initialize()
+    ref, X_WT, p_TM, _ = scene()
+    poses = ref.body_poses()
+    poses[ref.link6.index()] = RigidTransform(poses[ref.link6.index()].rotation(),
+                                              [np.nan, 0.0, 0.0])
+    proj = CameraFeatureProjector(CAM, p_TM, ref.link6.index(), camera_mount(), rate_hz=50.0)
+    ctx = proj.CreateDefaultContext()
+    proj.body_poses_port.FixValue(ctx, AbstractValue.Make(poses))
+    proj.target_pose_port.FixValue(ctx, AbstractValue.Make(X_WT))
+    with pytest.raises(NonFiniteInputError, match="camera_feature_projector: input port "
+                                                  "'body_poses'.*t = 0.0000 s"):
+        Simulator(proj, ctx).Initialize()
