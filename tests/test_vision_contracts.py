@@ -17,6 +17,7 @@ from vision import (
     axis_angle_from_rotation,
     decompose_essential,
     decompose_projection_matrix,
+    epipolar_line_direction,
     epipoles,
     estimate_fundamental,
     estimate_projection_matrix,
@@ -162,11 +163,38 @@ def test_relative_pose_counts_points_in_front_and_refuses_batches():
     assert n_front == 10
     np.testing.assert_allclose(R_est, R, atol=1e-9)
     np.testing.assert_allclose(t_est, t / np.linalg.norm(t), atol=1e-9)
-    with pytest.raises(VisionError, match="x1n"):
-        relative_pose_from_essential(tx @ R, x1[None], x2)
+    with pytest.raises(VisionError, match="x1n: expected at most 2 dimensions"):
+        relative_pose_from_essential(tx @ R, x1[None], x2[None])
+
+
+def test_epipolar_line_direction_is_undefined_through_the_other_camera_centre():
+    """m1 = the image of camera 2's centre in image 1 (the epipole e1): its ray passes
+    through C2, so its epipolar line in image 2 degenerates to a point; a pixel away it is
+    fine. The epipole is computed in floating point, so the direction's numerator is ~1e-16
+    of its scale, not exactly 0: the relative threshold must catch it."""
+    K = np.array([[800.0, 0, 330], [0, 780, 245], [0, 0, 1]])
+    R2 = Rotation.from_rotvec([0.05, -0.1, 0.08]).as_matrix()
+    C1, C2 = np.zeros(3), np.array([0.3, -0.1, 0.2])
+    P1 = K @ np.eye(3, 4)
+    P2 = K @ np.column_stack([R2, -R2 @ C2])
+    e1 = P1 @ np.append(C2, 1.0)
+    m1 = e1[:2] / e1[2]
+    with pytest.raises(DegenerateGeometryError, match="direction undefined"):
+        epipolar_line_direction(P1, P2, C1, m1, 1.0, unit=True)
+    d = epipolar_line_direction(P1, P2, C1, m1 + [1.0, 0.0], 1.0, unit=True)
+    assert np.linalg.norm(d) == pytest.approx(1.0)
 
 
 # ----------------------------------------------------------------------------- calibration
+def test_coplanar_calibration_points_are_refused_with_the_flatness_ratio():
+    rng = np.random.default_rng(6)
+    p = np.column_stack([rng.uniform(-1, 1, (8, 2)), 1e-9 * rng.uniform(-1, 1, 8)])
+    s = np.linalg.svd(p - p.mean(0), compute_uv=False)
+    with pytest.raises(DegenerateGeometryError, match=f"ratio {s[2] / s[0]:.2e} <= "):
+        estimate_projection_matrix(p, rng.uniform(0, 640, (8, 2)))
+
+
+
 def test_decompose_projection_matrix_simple_and_huge():
     K, R, t = decompose_projection_matrix(np.eye(3, 4))  # [I | 0]: s1 = 1 exactly
     np.testing.assert_allclose(K, np.eye(3), atol=1e-15)
