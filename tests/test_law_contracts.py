@@ -72,6 +72,27 @@ def test_ibvs_feedforward_estimates_the_target_motion_and_resets_on_hidden_marks
     np.testing.assert_allclose(c3.memory, np.r_[e, np.zeros(2 * n), 0.0], atol=1e-12)
 
 
+def test_ibvs_feedforward_uses_the_policy_interaction_matrix(case_task, kin):
+    """Depth policy 'desired': both the IBVS term and the feedforward use L at the desired
+    features and depths (FD at the desired camera)."""
+    T, a, gain = case_task.period_s, 1.0, 2.0
+    q = case_task.q0
+    law = IbvsLaw(case_task.camera, kin, case_task.Z_desired, T, gain=gain, feedforward=a,
+                  depth_policy="desired")
+    uv, Z, vis, p_WM = _scene(case_task, kin, q)
+    obs = Observation(uv=uv, uv_desired=case_task.uv_desired, Z=Z, visible=vis, q=q)
+    n = case_task.num_points
+    e = (uv - case_task.uv_desired).reshape(-1)
+    e_prev = e + np.linspace(-0.5, 0.5, 2 * n)
+    L_d = fd_interaction(case_task.camera,
+                         PlantReference().set(case_task.q_desired).X_WC().GetAsMatrix4(), p_WM)
+    rate = (e - e_prev) / T  # a = 1, qdot_prev = 0
+    V = -gain * np.linalg.pinv(L_d) @ e - np.linalg.pinv(L_d) @ rate
+    c = law.command(obs, np.r_[e_prev, np.zeros(2 * n), 1.0])
+    np.testing.assert_allclose(PlantReference().set(q).J_C() @ c.qdot, V, rtol=1e-5,
+                               atol=1e-7)
+
+
 def test_ibvs_twist_secondary_task_acts_in_the_null_space_only(case_task, kin):
     """Two marks (rank-4 L): V = -gain [L^+ e + beta (I - L^+ L) g]; with beta = 0 or no g it
     is plain IBVS."""
