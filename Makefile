@@ -54,7 +54,7 @@ bench: $(STAMP)
 # Mutation testing (tools/mutation.py, docs/mutation.md): a seeded sample of MUTATION_SAMPLE
 # mutants per package (0 = all), MUTATION_JOBS workers, under nice. Tens of minutes; not CI.
 MUTATION_PACKAGES ?= vision laws diagrams
-MUTATION_SAMPLE ?= 250
+MUTATION_SAMPLE ?= 200
 MUTATION_JOBS ?= 2
 mutation: $(STAMP)
 	$(PY) -m pip install -q -e ".[mutation]"

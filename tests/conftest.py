@@ -26,6 +26,19 @@ settings.register_profile("dev", deadline=None, suppress_health_check=[HealthChe
 settings.register_profile("mutation", parent=settings.get_profile("ci"), max_examples=5)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
+# Hypothesis also mixes literals found in the loaded local modules (the project's and the
+# test files) into its draws, so even derandomized examples depend on which test files were
+# collected: `pytest tests/test_fuzz.py` and the whole suite (or a mutation run) would test
+# different examples. Keep only its built-in constants, so an example is a function of the
+# test alone. (Private API: if it moves, this silently does nothing and only that
+# reproducibility across selections is lost.)
+try:
+    from hypothesis.internal.conjecture import providers as _providers
+
+    _providers._get_local_constants = lambda: _providers._local_constants
+except (ImportError, AttributeError):  # pragma: no cover
+    pass
+
 
 @pytest.fixture(scope="session")
 def kin():

@@ -117,6 +117,8 @@ class Reach:
         return self.n_reached / max(self.n_tried, 1)
 
     def check(self, at_least: float) -> None:
+        # The counts quoted in the tests are those of the "ci" profile (tests/conftest.py),
+        # the same whichever test files are collected.
         if os.environ.get("REACH_REPORT"):  # REACH_REPORT=1 pytest -s: print every count
             print(f"\nREACH {os.environ.get('PYTEST_CURRENT_TEST', '').split(' ')[0]} "
                   f"{self.n_reached}/{self.n_tried}")
@@ -204,7 +206,7 @@ def test_estimate_fundamental(mags):
 
     run()
     # Adversarial: a quarter of the examples have n < 8, a sixth a NaN/inf, half of the rest
-    # a duplicate or a flattened coordinate; 29/120 and 30/120 reach the checks.
+    # a duplicate or a flattened coordinate; 28/120 and 23/120 reach the checks.
     reach.check(0.15)
 
 
@@ -266,7 +268,7 @@ def test_epipolar_distances_and_epipoles(mags):
         reach.reached()
 
     run()
-    # 49/120 (ordinary), 45/120 (extreme): a random F is rank 3 or has NaN/inf otherwise.
+    # 48/120 (ordinary), 44/120 (extreme): a random F is rank 3 or has NaN/inf otherwise.
     reach.check(0.25)
 
 
@@ -291,7 +293,7 @@ def test_decompose_essential(mags):
         reach.reached()
 
     run()
-    # 53/120 in both ranges: the rest have NaN/inf or rank < 2.
+    # 47/120 (ordinary), 44/120 (extreme): the rest have NaN/inf or rank < 2.
     reach.check(0.3)
 
 @ranges
@@ -411,7 +413,7 @@ def test_decompose_projection_matrix(mags):
         reach.reached()
 
     run()
-    # 39/120 (ordinary), 35/120 (extreme): the rest are singular or have NaN/inf.
+    # 41/120 in both ranges: the rest are singular or have NaN/inf.
     reach.check(0.2)
 
 @ranges
@@ -468,7 +470,7 @@ def test_pinhole_camera_constructor(mags):
 
     run()
     # Adversarial: fx <= 0 or special in ~2/3, a bad width in ~2/3: ~10 % get through.
-    # Adversarial: fx <= 0 or special in ~2/3, a bad width in ~2/3: 10/120 and 9/120 get
+    # Adversarial: fx <= 0 or special in ~2/3, a bad width in ~2/3: 10/120 in both ranges get
     # through; the valid-input test below is the one that reaches the checks.
     reach.check(0.05)
 
@@ -534,7 +536,7 @@ def test_project_and_interaction_matrix(mags):
 
     run()
     # Adversarial: Z has a zero or negative entry in most examples (that is the point here).
-    # Adversarial: some depth is 0 or negative in almost every example (4/130 ordinary, 1/125
+    # Adversarial: some depth is 0 or negative in almost every example (5/129 ordinary, 0/129
     # extreme reach the checks); test_interaction_matrix_valid_input reaches them always.
     reach.check(0.0)
 
@@ -641,7 +643,7 @@ def test_rotations(mags):
         reach.reached()
 
     run()
-    # 78/120 (ordinary) and 66/120 (extreme): the rest have a NaN/inf or overflow.
+    # 78/120 (ordinary) and 75/120 (extreme): the rest have a NaN/inf or overflow.
     reach.check(0.45)
 
 

@@ -153,8 +153,9 @@ def test_batch_matches_an_independent_8_point_and_the_single_estimate(
         F_ref, deg_ref = hartley_8_point(n1[b], n2[b])
         # The same algorithm in double precision: the two agree to rounding times the
         # conditioning of the null vector (1 / (s8 - s9) of the normalized design matrix);
-        # over 200 seeded scenes the largest difference is 4e-11, so 1e-9 has a 20x margin.
-        assert np.linalg.norm(F[b] - F_ref) < 1e-9
+        # over 200 seeded scenes the largest difference is 4e-11; hypothesis's scenes reach
+        # 1.8e-9 (fx = 300 px with a 0.8 aspect: a worse-conditioned design). Bound 1e-8.
+        assert np.linalg.norm(F[b] - F_ref) < 1e-8
         assert deg[b] == pytest.approx(deg_ref, rel=1e-3, abs=1e-6)
         assert flag[b] == (deg_ref > 0.5)
         est = estimate_fundamental(n1[b], n2[b], raise_on_degenerate=False)

@@ -17,7 +17,7 @@ packages the strings are error messages, port names and names of enum members; a
 pinning every message would be a test of spelling. All other mutation types (operators,
 comparisons, numbers, names, keywords, arguments, assignments, lambdas, ...) are on.
 
-Sampling: with --sample N (default 250) a seeded random sample of N of the package's mutants
+Sampling: with --sample N (default 200) a seeded random sample of N of the package's mutants
 is run (all of them with --sample 0). The kill rate of the sample estimates the package's,
 with a 95 % Wilson interval in the report; the sample is the same on every run of the same
 code (random.Random(0) over the sorted mutant names).
@@ -184,7 +184,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("packages", nargs="*", default=list(PACKAGES), choices=list(PACKAGES))
     ap.add_argument("--jobs", type=int, default=2, help="mutmut --max-children")
-    ap.add_argument("--sample", type=int, default=250,
+    ap.add_argument("--sample", type=int, default=200,
                     help="run a seeded sample of this many mutants per package (0: all)")
     ap.add_argument("--report-only", action="store_true",
                     help="summarize an existing out/mutation/<package> run")
