@@ -59,6 +59,7 @@ from vision.camera import PinholeCamera
 from vision.epipolar import fundamental_to_normalized, relative_pose_from_essential
 from vision.errors import VisionError
 from vision.interaction import interaction_matrix
+from vision.normalization import hartley_normalize, similarity_matrix
 from vision.transforms import axis_angle_from_rotation, homogeneous
 
 VARIANTS = ("vision", "egt")
@@ -160,12 +161,11 @@ def rotation_from_fundamental(
 
 
 def _hartley(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Centroid to the origin, mean distance sqrt(2): (homogeneous points (N, 3), T (3, 3))."""
-    c = xy.mean(axis=0)
-    d = float(np.mean(np.linalg.norm(xy - c, axis=1)))
-    s = np.sqrt(2.0) / d if d > 0 else 1.0
-    T = np.array([[s, 0.0, -s * c[0]], [0.0, s, -s * c[1]], [0.0, 0.0, 1.0]])
-    return homogeneous(xy) @ T.T, T
+    """Hartley-normalized points (vision.normalization), homogeneous (N, 3), and T (3, 3)."""
+    xn, c, s, _ = hartley_normalize(xy)  # coincident marks stay unscaled (rank test fails)
+    h = np.ones((xy.shape[0], 3))
+    h[:, :2] = xn
+    return h, similarity_matrix(c, s)
 
 
 def essential_deviation(E: np.ndarray) -> float:

@@ -12,6 +12,7 @@ import numpy as np
 
 from vision._checks import as_array, homogeneous
 from vision.errors import DegenerateGeometryError, InsufficientPointsError, VisionError
+from vision.normalization import hartley_normalize, similarity_matrix
 
 __all__ = ["estimate_projection_matrix", "decompose_projection_matrix", "reprojection_error"]
 
@@ -40,17 +41,11 @@ def _check_nondegenerate_world(p: np.ndarray, planarity_tol: float) -> None:
 
 
 def _normalizer(x: np.ndarray) -> np.ndarray:
-    """Hartley similarity T (d+1, d+1): centroid to origin, mean distance sqrt(d)."""
-    d = x.shape[1]
-    c = x.mean(axis=0)
-    mean_dist = np.mean(np.linalg.norm(x - c, axis=1))
-    if mean_dist <= 0.0:
+    """Hartley similarity T (d+1, d+1) of points x (N, d) (vision.normalization)."""
+    _, c, s, ok = hartley_normalize(x, rel_tol=0.0)
+    if not ok:
         raise DegenerateGeometryError("all points coincide; cannot normalize")
-    s = np.sqrt(d) / mean_dist
-    T = np.eye(d + 1)
-    T[:d, :d] *= s
-    T[:d, d] = -s * c
-    return T
+    return similarity_matrix(c, s)
 
 
 def estimate_projection_matrix(

@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from vision.epipolar import epipoles, estimate_fundamental
+from vision._checks import as_array
+from vision.errors import VisionError
+from vision.fundamental_estimation import fundamental_kernel
 
 # The layout of the epipolar status vector (the EpipolarEstimator's `status` output).
 EPIPOLAR_STATUS: tuple[str, ...] = (
@@ -27,21 +29,32 @@ def estimate_epipolar(
     """F (3, 3), e_current (3,), e_desired (3,), status (4,) from (N, 2) px correspondences.
 
     Only visible marks are used. Fewer than 8, or degenerate geometry, gives F = 0, zero
-    epipoles and status valid = 0.
+    epipoles and status valid = 0. Checks its inputs (shapes, finiteness), then runs
+    estimate_epipolar_unchecked.
     """
+    a = as_array(uv, "uv", tail=(2,), min_ndim=2, max_ndim=2)
+    b = as_array(uv_desired, "uv_desired", tail=(2,), min_ndim=2, max_ndim=2)
     m = np.asarray(visible, dtype=bool)
-    status = np.zeros(len(EPIPOLAR_STATUS))
-    status[EPIPOLAR_STATUS.index("num_points")] = np.count_nonzero(m)
-    zeros = (np.zeros((3, 3)), np.zeros(3), np.zeros(3))
-    if np.count_nonzero(m) < MIN_POINTS:
-        status[EPIPOLAR_STATUS.index("degeneracy")] = 1.0
-        return (*zeros, status)
-    est = estimate_fundamental(uv[m], uv_desired[m], raise_on_degenerate=False)
-    status[EPIPOLAR_STATUS.index("degeneracy")] = est.degeneracy
-    if est.degenerate:
-        return (*zeros, status)
-    F = est.F
-    ep = epipoles(F)
-    status[EPIPOLAR_STATUS.index("valid")] = 1.0
-    status[EPIPOLAR_STATUS.index("residual_px")] = est.residual  # RMS Sampson distance
-    return F, ep.e1, ep.e2, status
+    if a.shape != b.shape or m.shape != a.shape[:1]:
+        raise VisionError(
+            f"uv {a.shape}, uv_desired {b.shape} and visible {m.shape} must describe the "
+            "same N points"
+        )
+    return estimate_epipolar_unchecked(a, b, m)
+
+
+def estimate_epipolar_unchecked(
+    uv: np.ndarray, uv_desired: np.ndarray, visible: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """estimate_epipolar for inputs already checked: uv, uv_desired (N, 2) finite float px,
+    visible (N,) bool (the per-frame path; the diagram checks its ports)."""
+    n_vis = int(visible.sum())
+    if n_vis < MIN_POINTS:
+        return np.zeros((3, 3)), np.zeros(3), np.zeros(3), np.array([0.0, 1.0, 0.0, n_vis])
+    if n_vis < visible.shape[0]:
+        uv, uv_desired = uv[visible], uv_desired[visible]
+    k = fundamental_kernel(uv, uv_desired)
+    if k.degenerate or not k.rank2:
+        return (np.zeros((3, 3)), np.zeros(3), np.zeros(3),
+                np.array([0.0, k.degeneracy, 0.0, n_vis]))
+    return k.F, k.e1, k.e2, np.array([1.0, k.degeneracy, k.residual, n_vis])

@@ -20,18 +20,26 @@ correspondences, or noise as large as the geometry's signal.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
+from scipy.linalg import lapack
 
 from vision._checks import as_array
 from vision.epipolar_distances import sampson_residual
 from vision.errors import DegenerateGeometryError, InsufficientPointsError, VisionError
+from vision.normalization import hartley_normalize, similarity_matrix
 
-__all__ = ["FundamentalEstimate", "estimate_fundamental", "estimate_fundamental_batch"]
+__all__ = [
+    "FundamentalEstimate",
+    "estimate_fundamental",
+    "estimate_fundamental_batch",
+    "fundamental_kernel",
+]
 
 MIN_POINTS = 8
-_SQRT2 = np.sqrt(2.0)
 _START = (np.sqrt(np.arange(1.0, 10.0)) / np.sqrt(45.0))[:, None]  # generic unit vector
 
 
@@ -67,17 +75,6 @@ def _check_pair(uv1: np.ndarray, uv2: np.ndarray, ndim: int) -> tuple[np.ndarray
     return a, b
 
 
-def _normalize(uv: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Batched Hartley normalization. uv (..., N, 2) -> (xn, centroid, scale, ok)."""
-    c = uv.mean(axis=-2)
-    x = uv - c[..., None, :]
-    d = np.sqrt(x[..., 0] ** 2 + x[..., 1] ** 2).mean(axis=-1)
-    ok = d > 1e-12 * (1.0 + np.max(np.abs(c), axis=-1))
-    s = _SQRT2 / np.where(ok, d, 1.0)
-    x *= s[..., None, None]
-    return x, c, s, ok
-
-
 def _design(x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
     """Rows [x2 x1, x2 y1, x2, y2 x1, y2 y1, y2, x1, y1, 1] for f = vec(F) row-major."""
     A = np.empty(x1.shape[:-1] + (9,))
@@ -88,16 +85,6 @@ def _design(x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
     A[..., 6:8] = x1
     A[..., 8] = 1.0
     return A
-
-
-def _t_matrix(c: np.ndarray, s: np.ndarray) -> np.ndarray:
-    T = np.zeros(s.shape + (3, 3))
-    T[..., 0, 0] = s
-    T[..., 1, 1] = s
-    T[..., 0, 2] = -s * c[..., 0]
-    T[..., 1, 2] = -s * c[..., 1]
-    T[..., 2, 2] = 1.0
-    return T
 
 
 def _finish(F0: np.ndarray, T1: np.ndarray, T2: np.ndarray) -> np.ndarray:
@@ -191,46 +178,148 @@ def estimate_fundamental(
     Raises InsufficientPointsError for N < 8 and NonFiniteInputError for NaN/inf.
     """
     a, b = _check_pair(uv1, uv2, ndim=2)
+    k = fundamental_kernel(a, b, rank_tol, degeneracy_tol)
+    reason = "" if not k.degenerate else _degenerate_reason(
+        k, a, b, degeneracy_tol, rank_tol, duplicate_tol_px, homography_tol)
+    if reason and raise_on_degenerate:
+        raise DegenerateGeometryError(
+            reason if k.not_normalizable else f"estimate_fundamental: {reason}")
+    return FundamentalEstimate(k.F, k.singular_values, k.degeneracy, k.residual, bool(reason),
+                               reason)
+
+
+class FundamentalKernel(NamedTuple):
+    """What :func:`fundamental_kernel` returns (see there)."""
+
+    F: np.ndarray  # (3, 3), x2^T F x1 = 0 in px, ||F||_F = 1, largest entry > 0
+    singular_values: np.ndarray  # (9,) of the normalized design matrix, descending
+    degeneracy: float  # in [0, 1]
+    residual: float  # RMS Sampson distance, px
+    degenerate: bool  # degeneracy > degeneracy_tol, or an image's points coincide
+    not_normalizable: bool  # an image's points coincide (F = 0)
+    e1: np.ndarray  # (3,) unit right null vector of F (epipole in view 1), oriented
+    e2: np.ndarray  # (3,) unit left null vector of F (epipole in view 2), oriented
+    rank2: bool  # F has two clearly nonzero singular values (epipoles defined)
+    x1: np.ndarray  # (N, 2) Hartley-normalized uv1
+    x2: np.ndarray  # (N, 2) Hartley-normalized uv2
+
+
+_SVD = lapack.dgesdd
+_NO_EPIPOLE = np.zeros(3)
+
+
+def _svd(A: np.ndarray, full: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """LAPACK gesdd without numpy.linalg's per-call overhead; numpy's SVD if it fails."""
+    u, s, vt, info = _SVD(A, compute_uv=1, full_matrices=int(full))
+    if info != 0:
+        return np.linalg.svd(A, full_matrices=full)
+    return u, s, vt
+
+
+def _orient(e: np.ndarray, tol: float) -> np.ndarray:
+    """e (3,) scaled to unit norm; sign: last entry > 0, or at infinity largest entry > 0."""
+    e = e / math.sqrt(float(e @ e))
+    if abs(float(e[2])) >= tol:
+        return e if e[2] > 0 else -e
+    return e if e[np.abs(e).argmax()] > 0 else -e
+
+
+def fundamental_kernel(
+    a: np.ndarray, b: np.ndarray, rank_tol: float = 1e-6, degeneracy_tol: float = 0.5,
+    epipole_tol: float = 1e-9, epipole_rank_tol: float = 1e-9,
+) -> FundamentalKernel:
+    """The unchecked normalized 8-point estimate (the per-frame path): uv a, b (N, 2) px,
+    finite, N >= 8 (the caller checks; estimate_fundamental is the checked API).
+
+    One SVD of the N x 9 design matrix gives f and the singular values; one 3x3 SVD of the
+    normalized F0 gives its rank-2 projection and both epipoles (e1 = T1^-1 v3,
+    e2 = T2^-1 u3), so the epipoles cost no third SVD.
+    """
     n = a.shape[0]
-    x1, c1, s1, ok1 = _normalize(a)
-    x2, c2, s2, ok2 = _normalize(b)
-    if not (ok1 and ok2):
-        which = "uv1" if not ok1 else "uv2"
-        reason = f"{which}: all points coincide; F is undefined"
-        if raise_on_degenerate:
-            raise DegenerateGeometryError(reason)
-        return FundamentalEstimate(np.zeros((3, 3)), np.zeros(9), 1.0, 0.0, True, reason)
-    A = _design(x1, x2)
-    _, s, Vt = np.linalg.svd(A, full_matrices=n < 9)
-    sv = np.zeros(9)
-    sv[: s.size] = s
-    degeneracy = float(_degeneracy(sv, rank_tol))
-    F = _finish(Vt[-1].reshape(3, 3), _t_matrix(c1, s1), _t_matrix(c2, s2))
-    residual = float(np.sqrt(np.mean(sampson_residual(F, a, b) ** 2)))
-    reason = ""
+    P = np.empty((2, n, 3))
+    P[0, :, :2] = a
+    P[1, :, :2] = b
+    P[:, :, 2] = 1.0
+    xn, c, s, ok = hartley_normalize(P[:, :, :2])
+    if not ok.all():
+        return FundamentalKernel(np.zeros((3, 3)), np.zeros(9), 1.0, 0.0, True, True,
+                                 _NO_EPIPOLE, _NO_EPIPOLE, False, xn[0], xn[1])
+    h1 = np.ones((n, 3))
+    h1[:, :2] = xn[0]
+    h2 = xn[1]
+    A = np.empty((n, 3, 3))
+    A[:, :2, :] = h2[:, :, None] * h1[:, None, :]
+    A[:, 2, :] = h1
+    A = A.reshape(n, 9)
+    _, sv_, Vt = _svd(A, n < 9)
+    if n < 9:
+        sv = np.zeros(9)
+        sv[:n] = sv_
+    else:
+        sv = sv_
+    s1_, s8_, s9_ = float(sv[0]), float(sv[7]), float(sv[8])
+    num = max(s9_, rank_tol * s1_)
+    degeneracy = num / s8_ if s8_ > num else 1.0
+    U3, S3, V3t = _svd(Vt[8].reshape(3, 3), False)
+    u3, v3 = U3[:, 2], V3t[2]
+    F0 = (U3[:, :2] * S3[:2]) @ V3t[:2]  # the closest rank-2 matrix
+    sa, sb = float(s[0]), float(s[1])
+    (ax, ay), (bx, by) = c.tolist()
+    T1 = np.array([[sa, 0.0, -sa * ax], [0.0, sa, -sa * ay], [0.0, 0.0, 1.0]])
+    T2 = np.array([[sb, 0.0, -sb * bx], [0.0, sb, -sb * by], [0.0, 0.0, 1.0]])
+    F = T2.T @ F0 @ T1
+    f = F.reshape(9)
+    F *= (1.0 if f[np.abs(f).argmax()] >= 0 else -1.0) / math.sqrt(float(f @ f))
+    # Sampson residual in pixels.
+    Fx1 = P[0] @ F.T
+    Ftx2 = P[1] @ F
+    r = (P[1] * Fx1).sum(axis=1)
+    den = (Fx1[:, :2] ** 2).sum(axis=1) + (Ftx2[:, :2] ** 2).sum(axis=1)
+    if den.min() > 0.0:
+        residual = math.sqrt(float((r * r / den).mean()))
+    else:
+        residual = float(np.sqrt(np.mean(sampson_residual(F, a, b) ** 2)))
+    rank2 = float(S3[1]) > epipole_rank_tol * float(S3[0])
+    if rank2:
+        e1 = _orient(np.array([v3[0] / sa + ax * v3[2], v3[1] / sa + ay * v3[2], v3[2]]),
+                     epipole_tol)
+        e2 = _orient(np.array([u3[0] / sb + bx * u3[2], u3[1] / sb + by * u3[2], u3[2]]),
+                     epipole_tol)
+    else:
+        e1 = e2 = _NO_EPIPOLE
+    return FundamentalKernel(F, sv, degeneracy, residual, degeneracy > degeneracy_tol, False,
+                             e1, e2, rank2, xn[0], xn[1])
+
+
+def _degenerate_reason(
+    k: FundamentalKernel, a: np.ndarray, b: np.ndarray, degeneracy_tol: float, rank_tol: float,
+    duplicate_tol_px: float, homography_tol: float,
+) -> str:
+    """Why a flagged estimate is degenerate (the public API's message; not per frame)."""
+    n = a.shape[0]
+    if k.not_normalizable:
+        _, _, _, ok = hartley_normalize(np.stack((a, b)))
+        which = "uv1" if not ok[0] else "uv2"
+        return f"{which}: all points coincide; F is undefined"
+    sv, degeneracy = k.singular_values, k.degeneracy
     # Fewer than 8 distinct correspondences make A rank-deficient, so count only if flagged.
-    distinct = _distinct_count(a, b, duplicate_tol_px) if degeneracy > degeneracy_tol else n
+    distinct = _distinct_count(a, b, duplicate_tol_px)
     if distinct < MIN_POINTS:
-        reason = (
+        return (
             f"only {distinct} distinct correspondences of {n} (near-duplicates within "
             f"{duplicate_tol_px:g} px); the 8-point algorithm needs {MIN_POINTS}"
         )
-    elif degeneracy > degeneracy_tol:
-        rank = int(np.count_nonzero(sv > rank_tol * sv[0]))
-        what = f"degeneracy {degeneracy:.3g} > {degeneracy_tol:g}, design matrix rank ~{rank}"
-        spread = np.sqrt(np.mean(np.sum((a - c1) ** 2, axis=1)))
-        if np.sqrt(np.mean(np.sum((a - b) ** 2, axis=1))) <= 1e-6 * spread:
-            reason = f"identical views (zero baseline, uv1 == uv2): {what}"
-        elif _homography_rms(x1, x2) <= homography_tol:
-            reason = (
-                "the views are related by a homography (coplanar points, or zero baseline / "
-                f"pure rotation): {what}"
-            )
-        else:
-            reason = f"F not determined by the correspondences: {what}"
-    if reason and raise_on_degenerate:
-        raise DegenerateGeometryError(f"estimate_fundamental: {reason}")
-    return FundamentalEstimate(F, sv, degeneracy, residual, bool(reason), reason)
+    rank = int(np.count_nonzero(sv > rank_tol * sv[0]))
+    what = f"degeneracy {degeneracy:.3g} > {degeneracy_tol:g}, design matrix rank ~{rank}"
+    spread = np.sqrt(np.mean(np.sum((a - a.mean(axis=0)) ** 2, axis=1)))
+    if np.sqrt(np.mean(np.sum((a - b) ** 2, axis=1))) <= 1e-6 * spread:
+        return f"identical views (zero baseline, uv1 == uv2): {what}"
+    if _homography_rms(k.x1, k.x2) <= homography_tol:
+        return (
+            "the views are related by a homography (coplanar points, or zero baseline / "
+            f"pure rotation): {what}"
+        )
+    return f"F not determined by the correspondences: {what}"
 
 
 def estimate_fundamental_batch(
@@ -250,15 +339,15 @@ def estimate_fundamental_batch(
     Raises InsufficientPointsError (N < 8) and NonFiniteInputError.
     """
     a, b = _check_pair(uv1, uv2, ndim=3)
-    x1, c1, s1, ok1 = _normalize(a)
-    x2, c2, s2, ok2 = _normalize(b)
+    x1, c1, s1, ok1 = hartley_normalize(a)
+    x2, c2, s2, ok2 = hartley_normalize(b)
     A = _design(x1, x2)
     M = np.swapaxes(A, -1, -2) @ A
     w = np.linalg.eigvalsh(M)
     sv = np.sqrt(np.maximum(w[..., ::-1], 0.0))
     degeneracy = _degeneracy(sv, rank_tol)
     f = _smallest_eigenvector(M, w)
-    F = _finish(f.reshape(-1, 3, 3), _t_matrix(c1, s1), _t_matrix(c2, s2))
+    F = _finish(f.reshape(-1, 3, 3), similarity_matrix(c1, s1), similarity_matrix(c2, s2))
     ok = ok1 & ok2
     F = np.where(ok[:, None, None], F, 0.0)
     degeneracy = np.where(ok, degeneracy, 1.0)
