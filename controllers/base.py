@@ -10,6 +10,7 @@ Units: pixels (px), metres (m), radians (rad), seconds (s).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import IntFlag
 from typing import Protocol
@@ -87,10 +88,13 @@ class Observation:
     def feature_error_px(self) -> float:
         """RMS over visible marks of the pixel distance to the desired features."""
         m = self.visible
-        if not np.any(m):
+        if m.all():
+            d = self.uv - self.uv_desired
+        elif not m.any():
             return float("inf")
-        d = np.linalg.norm(self.uv[m] - self.uv_desired[m], axis=1)
-        return float(np.sqrt(np.mean(d**2)))
+        else:
+            d = self.uv[m] - self.uv_desired[m]
+        return math.sqrt(float((d * d).sum()) / d.shape[0])
 
 
 def frame_observation(
@@ -150,7 +154,7 @@ class ServoLaw(Protocol):
 
 def finite_or_zero(qdot: np.ndarray, diag: np.ndarray) -> np.ndarray:
     """Replace a non-finite command by zero and raise the NONFINITE flag in `diag`."""
-    if np.all(np.isfinite(qdot)):
+    if np.isfinite(qdot).all():
         return qdot
     diag[DIAG_INDEX["faults"]] = float(int(diag[DIAG_INDEX["faults"]]) | Fault.NONFINITE)
     return np.zeros_like(qdot)

@@ -9,6 +9,7 @@ from __future__ import annotations
 from enum import StrEnum
 
 import numpy as np
+from scipy.linalg import lapack
 
 from controllers.base import (
     DIAG_INDEX,
@@ -19,10 +20,17 @@ from controllers.base import (
     empty_diagnostics,
     finite_or_zero,
 )
-from controllers.joint_mapping import limit_joint_rates, task_function, twist_to_joint_rates
+from controllers.joint_mapping import (
+    limit_joint_rates,
+    task_function,
+    twist_to_joint_rates_unchecked,
+)
 from models.kinematics import PumaKinematics
 from models.puma560 import VELOCITY_LIMITS
 from vision.camera import PinholeCamera, interaction_matrix
+from vision.interaction import interaction_matrix_unchecked
+
+_GELS = lapack.dgels
 
 
 class DepthPolicy(StrEnum):
@@ -70,8 +78,37 @@ def ibvs_twist(
     L = ibvs_interaction(uv, uv_desired, Z, Z_desired, camera, policy)
     e = (uv - uv_desired).reshape(-1)
     if secondary_gradient is None or secondary_gain == 0.0:
-        return -gain * (np.linalg.pinv(L) @ e), L
+        return -gain * least_squares(L, e), L
     return -gain * task_function(L, e, secondary_gradient, secondary_gain), L
+
+
+def ibvs_interaction_unchecked(
+    uv: np.ndarray,
+    uv_desired: np.ndarray,
+    Z: np.ndarray,
+    Z_desired: np.ndarray,
+    camera: PinholeCamera,
+    policy: DepthPolicy,
+) -> np.ndarray:
+    """ibvs_interaction for finite inputs with Z, Z_desired > 0 (the per-frame path)."""
+    k = (camera.fx, camera.fy, camera.cx, camera.cy)
+    if policy is DepthPolicy.CURRENT:
+        return interaction_matrix_unchecked(uv, Z, *k)
+    if policy is DepthPolicy.DESIRED:
+        return interaction_matrix_unchecked(uv_desired, Z_desired, *k)
+    return 0.5 * (interaction_matrix_unchecked(uv, Z, *k)
+                  + interaction_matrix_unchecked(uv_desired, Z_desired, *k))
+
+
+def least_squares(L: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """L^+ e for L (m, n), m >= n: QR least squares (LAPACK gels), the SVD pseudo-inverse
+    only if L is rank-deficient (same result as np.linalg.pinv(L) @ e, far fewer calls)."""
+    m, n = L.shape
+    if m >= n:
+        _, x, info = _GELS(L, e)
+        if info == 0 and np.isfinite(x[:n]).all():
+            return x[:n]
+    return np.linalg.pinv(L) @ e
 
 
 def joint_limit_gradient(q: np.ndarray, limits: np.ndarray) -> np.ndarray:
@@ -138,22 +175,19 @@ class IbvsLaw:
         if n_vis < self.min_points:
             add_fault(diag, Fault.TARGET_LOST)
             return None
-        g = None
+        if n_vis == obs.num_points:
+            uv, uv_d, Z, Z_d = obs.uv, obs.uv_desired, obs.Z, self.Z_desired
+        else:
+            uv, uv_d, Z, Z_d = obs.uv[m], obs.uv_desired[m], obs.Z[m], self.Z_desired[m]
+        if self.depth_scale != 1.0:
+            Z = self.depth_scale * Z
         if self.secondary_gain > 0.0:
-            J_C = self.kin.J_C(obs.q)
-            g = J_C @ joint_limit_gradient(obs.q, self.kin.joint_limits)
-        V_C, _ = ibvs_twist(
-            obs.uv[m],
-            obs.uv_desired[m],
-            self.depth_scale * obs.Z[m],
-            self.Z_desired[m],
-            self.camera,
-            self.gain,
-            self.policy,
-            g,
-            self.secondary_gain,
-        )
-        return V_C
+            g = self.kin.J_C(obs.q) @ joint_limit_gradient(obs.q, self.kin.joint_limits)
+            V_C, _ = ibvs_twist(uv, uv_d, Z, Z_d, self.camera, self.gain, self.policy, g,
+                                self.secondary_gain)
+            return V_C
+        L = ibvs_interaction_unchecked(uv, uv_d, Z, Z_d, self.camera, self.policy)
+        return -self.gain * least_squares(L, (uv - uv_d).reshape(-1))
 
     def command(self, obs: Observation, memory: np.ndarray) -> Command:
         diag = empty_diagnostics()
@@ -194,8 +228,8 @@ class IbvsLaw:
         """Eq. 35 by damped least squares, then joint- and velocity-limit shaping."""
         if V_C is None:
             return np.zeros(6)
-        J_C = self.kin.J_C(obs.q)
-        qdot, damping, cond = twist_to_joint_rates(J_C, V_C, self.sigma_threshold, self.max_damping)
+        qdot, damping, cond = twist_to_joint_rates_unchecked(
+            self.kin.J_C(obs.q), V_C, self.sigma_threshold, self.max_damping)
         diag[DIAG_INDEX["damping"]] = damping
         diag[DIAG_INDEX["jacobian_condition"]] = cond
         if damping > 0.0:

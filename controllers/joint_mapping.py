@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from models.kinematics import damped_pinv, dls_damping
+from models.kinematics import damped_pinv, dls_damping, svd_unchecked
 
 
 def task_function(W: np.ndarray, e1: np.ndarray, grad: np.ndarray, beta: float) -> np.ndarray:
@@ -35,10 +35,42 @@ def twist_to_joint_rates(
     The damping d is 0 while the smallest singular value of J_C exceeds `sigma_threshold`
     and grows smoothly to `max_damping` at a singularity. Returns (qdot, d, cond(J_C)).
     """
+    if sigma_threshold <= 0.0 or max_damping < 0.0:
+        dls_damping(1.0, sigma_threshold, max_damping)  # raises, naming the bad parameter
+    J_C = np.asarray(J_C, dtype=float)
+    if J_C.shape != (6, 6):
+        return _twist_to_joint_rates_general(J_C, V_C, sigma_threshold, max_damping)
+    return twist_to_joint_rates_unchecked(J_C, np.asarray(V_C, dtype=float), sigma_threshold,
+                                          max_damping)
+
+
+def _twist_to_joint_rates_general(J_C, V_C, sigma_threshold, max_damping):
     s = np.linalg.svd(J_C, compute_uv=False)
     d = dls_damping(float(s[-1]), sigma_threshold, max_damping)
     cond = float(s[0] / s[-1]) if s[-1] > 0.0 else float("inf")
     return damped_pinv(J_C, d) @ V_C, float(d), cond
+
+
+def twist_to_joint_rates_unchecked(
+    J_C: np.ndarray, V_C: np.ndarray, sigma_threshold: float, max_damping: float
+) -> tuple[np.ndarray, float, float]:
+    """twist_to_joint_rates for a finite J_C (6, 6) and valid parameters (the per-frame path).
+
+    One SVD J = U S V^T gives cond(J), the damping and qdot = V S (S^2 + d^2)^-1 U^T V_C
+    (= J^T (J J^T + d^2 I)^-1 V_C; with d = 0 the pseudo-inverse, singular values below
+    1e-15 s1 dropped as numpy's pinv does).
+    """
+    U, s, Vt = svd_unchecked(J_C)
+    s0, s5 = float(s[0]), float(s[5])
+    d = dls_damping(s5, sigma_threshold, max_damping)
+    cond = s0 / s5 if s5 > 0.0 else float("inf")
+    if d == 0.0 and s5 > 1e-15 * s0:
+        inv = 1.0 / s
+    else:
+        den = s * s + d * d
+        keep = s > 1e-15 * s0 if d == 0.0 else den > 0.0
+        inv = np.where(keep, s / np.where(keep, den, 1.0), 0.0)
+    return Vt.T @ (inv * (V_C @ U)), d, cond
 
 
 def limit_joint_rates(
@@ -59,12 +91,13 @@ def limit_joint_rates(
     lo = limits[:, 0] + margin_rad
     hi = limits[:, 1] - margin_rad
     q_next = q + qdot * period_s
-    max_up = np.maximum(hi - q, 0.0) / period_s
-    max_down = np.minimum(lo - q, 0.0) / period_s
-    clamped_mask = (q_next > hi) | (q_next < lo)
-    qdot = np.clip(qdot, max_down, max_up)
+    clamped = bool(((q_next > hi) | (q_next < lo)).any())
+    if clamped:
+        max_up = np.maximum(hi - q, 0.0) / period_s
+        max_down = np.minimum(lo - q, 0.0) / period_s
+        qdot = np.clip(qdot, max_down, max_up)
     if velocity_limits is not None:
-        ratio = np.max(np.abs(qdot) / velocity_limits)
+        ratio = float((np.abs(qdot) / velocity_limits).max())
         if ratio > 1.0:
             qdot = qdot / ratio
-    return qdot, bool(np.any(clamped_mask))
+    return qdot, clamped

@@ -17,7 +17,7 @@ import numpy as np
 from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
 from diagrams.ports import declare_state_slices, require_finite
-from vision.epipolar_estimate import EPIPOLAR_STATUS, estimate_epipolar
+from vision.epipolar_estimate import EPIPOLAR_STATUS, estimate_epipolar_unchecked
 
 
 class EpipolarEstimator(LeafSystem):
@@ -45,7 +45,7 @@ class EpipolarEstimator(LeafSystem):
         uv = require_finite(self, self.uv_port, context).reshape(n, 2)
         uv_d = require_finite(self, self.uv_desired_port, context).reshape(n, 2)
         vis = require_finite(self, self.visible_port, context) > 0.5
-        F, e_cur, e_des, status = estimate_epipolar(uv, uv_d, vis)
+        F, e_cur, e_des, status = estimate_epipolar_unchecked(uv, uv_d, vis)
         discrete_state.get_mutable_vector(self._state).SetFromVector(
             np.concatenate([F.reshape(-1), e_cur, e_des, status])
         )

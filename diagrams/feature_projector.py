@@ -22,7 +22,7 @@ from diagrams.ports import (
     declare_state_slices,
 )
 from vision.camera import PinholeCamera
-from vision.marks import measure_marks
+from vision.marks import measure_marks_unchecked
 
 
 class CameraFeatureProjector(LeafSystem):
@@ -81,7 +81,7 @@ class CameraFeatureProjector(LeafSystem):
         X_WT = check_port_value(self, self.target_pose_port, context,
                                 self.target_pose_port.Eval(context).GetAsMatrix4())
         X_WC = check_port_value(self, self.body_poses_port, context, self.X_WC(context))
-        uv, Z, visible = measure_marks(
+        uv, Z, visible = measure_marks_unchecked(
             self.camera, X_WC, X_WT, self.p_TM, self.noise_px, self.seed, frame_index,
         )
         return np.concatenate([uv.reshape(-1), Z, visible.astype(float)])

@@ -19,7 +19,7 @@ def check_port_value(system: LeafSystem, port: InputPort, context: Context, valu
     """`value` (read from `port`, e.g. a pose from an abstract port) as a float array; raise
     NonFiniteInputError naming system, port and time if it has NaN or inf."""
     value = np.asarray(value, dtype=float)
-    if not np.all(np.isfinite(value)):
+    if not np.isfinite(value).all():
         bad = np.flatnonzero(~np.isfinite(value)).tolist()
         raise NonFiniteInputError(
             f"{system.get_name()}: input port '{port.get_name()}' has non-finite values at "

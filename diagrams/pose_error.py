@@ -17,8 +17,8 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
-from diagrams.ports import camera_pose_from_body_poses
-from vision.transforms import camera_pose_error
+from diagrams.ports import camera_pose_from_body_poses, check_port_value
+from vision.transforms import camera_pose_error_unchecked
 
 
 class CameraPoseError(LeafSystem):
@@ -47,7 +47,9 @@ class CameraPoseError(LeafSystem):
         )
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        X_WCd = self.target_pose_port.Eval(context).GetAsMatrix4() @ self.X_TCd
+        X_WT = check_port_value(self, self.target_pose_port, context,
+                                self.target_pose_port.Eval(context).GetAsMatrix4())
+        X_WC = check_port_value(self, self.body_poses_port, context, self.X_WC(context))
         discrete_state.get_mutable_vector(self._state).SetFromVector(
-            camera_pose_error(self.X_WC(context), X_WCd)
+            camera_pose_error_unchecked(X_WC, X_WT @ self.X_TCd)
         )

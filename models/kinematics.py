@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
+from scipy.linalg import lapack
 
 from .puma560 import CAMERA_FRAME, FLANGE_FRAME, add_puma560
 
@@ -24,9 +25,12 @@ __all__ = [
     "manipulability",
     "condition_number",
     "dls_damping",
+    "svd_unchecked",
 ]
 
 _ZERO3 = np.zeros(3)
+_LINEAR_FIRST = np.array([3, 4, 5, 0, 1, 2])  # Drake's (w, v) rows -> (v, w)
+_GESDD = lapack.dgesdd
 
 
 class PumaKinematics:
@@ -101,7 +105,7 @@ class PumaKinematics:
         q = np.asarray(q, dtype=float)
         if q.shape != (6,):
             raise ValueError(f"q must have shape (6,), got {q.shape}")
-        if not np.array_equal(q, self._q):
+        if (q != self._q).any():
             self._plant.SetPositions(self._context, q)
             self._q = q.copy()
 
@@ -115,7 +119,7 @@ class PumaKinematics:
         Jwv = self._plant.CalcJacobianSpatialVelocity(
             self._context, JacobianWrtVariable.kV, frame, _ZERO3, self._world, frame
         )
-        return np.vstack((Jwv[3:], Jwv[:3]))
+        return Jwv[_LINEAR_FIRST]
 
     # ------------------------------------------------------------------ generic API
     def pose(self, q, frame_name: str | None = None) -> np.ndarray:
@@ -206,3 +210,12 @@ def dls_damping(sigma_min: float, threshold: float, max_damping: float) -> float
     if s >= threshold:
         return 0.0
     return float(max_damping * np.sqrt(1.0 - (s / threshold) ** 2))
+
+
+def svd_unchecked(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(U, s, Vt) of a finite matrix A (m, n), thin, by LAPACK gesdd without numpy.linalg's
+    per-call overhead (numpy's SVD if gesdd does not converge)."""
+    U, s, Vt, info = _GESDD(A, compute_uv=1, full_matrices=0)
+    if info != 0:
+        return np.linalg.svd(A, full_matrices=False)
+    return U, s, Vt

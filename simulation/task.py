@@ -17,8 +17,16 @@ from models.kinematics import PumaKinematics
 from models.target import target_marks
 from simulation.scenario import FaultParams, TargetParams, TorqueControlParams
 from vision.camera import PinholeCamera
-from vision.marks import measure_marks, observe_marks
-from vision.transforms import camera_pose_error, invert_pose, make_pose, rotation_from_rpy
+from vision.epipolar_estimate import EPIPOLAR_STATUS, estimate_epipolar_unchecked
+from vision.marks import measure_marks_unchecked, observe_marks
+from vision.transforms import (
+    camera_pose_error_unchecked,
+    invert_pose,
+    make_pose,
+    rotation_from_rpy,
+)
+
+_VALID = EPIPOLAR_STATUS.index("valid")
 
 
 @dataclass
@@ -127,8 +135,15 @@ def observe(
     t = frame * task.period_s
     X_WC = kinematics.X_WC(q)
     X_WT = task.X_WT(t)
-    uv_m, Z, vis = measure_marks(task.camera, X_WC, X_WT, task.p_TM, task.faults.pixel_noise_px,
-                                 task.seed, frame)
-    return frame_observation(uv_m if uv is None else uv, task.uv_desired, Z, vis, q, t=t,
-                             qdot_prev=qdot_prev,
-                             camera_pose_error=camera_pose_error(X_WC, X_WT @ task.X_TCd))
+    uv_m, Z, vis = measure_marks_unchecked(task.camera, X_WC, X_WT, task.p_TM,
+                                           task.faults.pixel_noise_px, task.seed, frame)
+    pose_error = camera_pose_error_unchecked(X_WC, X_WT @ task.X_TCd)
+    if uv is not None:  # a caller's features: the checked path
+        return frame_observation(uv, task.uv_desired, Z, vis, q, t=t, qdot_prev=qdot_prev,
+                                 camera_pose_error=pose_error)
+    F, _, _, status = estimate_epipolar_unchecked(uv_m, task.uv_desired, vis)
+    return Observation(
+        uv=uv_m, uv_desired=task.uv_desired, Z=Z, visible=vis, q=np.array(q, dtype=float), F=F,
+        epipolar_valid=bool(status[_VALID] > 0.5), camera_pose_error=pose_error, t=t,
+        qdot_prev=np.zeros(6) if qdot_prev is None else qdot_prev,
+    )

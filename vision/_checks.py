@@ -22,10 +22,13 @@ def as_array(
     ``tail`` is the required trailing shape (e.g. ``(3,)`` for points, ``(3, 3)`` for matrices).
     Raises :class:`VisionError` on a bad shape, :class:`NonFiniteInputError` on NaN/inf.
     """
-    try:
-        a = np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise VisionError(f"{name}: cannot convert to a float array ({exc})") from exc
+    if type(x) is np.ndarray and x.dtype == np.float64:
+        a = x
+    else:
+        try:
+            a = np.asarray(x, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise VisionError(f"{name}: cannot convert to a float array ({exc})") from exc
     tail = tuple(tail)
     if a.ndim < len(tail) or (tail and a.shape[a.ndim - len(tail) :] != tail):
         want = "(..., " + ", ".join(str(t) for t in tail) + ")" if tail else "any"
@@ -40,7 +43,7 @@ def as_array(
 
 def check_finite(a: np.ndarray, name: str) -> None:
     """Raise :class:`NonFiniteInputError` naming ``name`` if ``a`` has NaN or inf."""
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         bad = np.argwhere(~np.isfinite(a))
         first = tuple(int(i) for i in bad[0]) if bad.size else ()
         raise NonFiniteInputError(
@@ -50,7 +53,7 @@ def check_finite(a: np.ndarray, name: str) -> None:
 
 def finite_result(x: np.ndarray, what: str) -> np.ndarray:
     """Return ``x``; raise NonFiniteInputError if a finite input over/underflowed into it."""
-    if not np.all(np.isfinite(x)):
+    if not np.isfinite(x).all():
         raise NonFiniteInputError(
             f"{what}: the result over- or underflowed (inputs beyond the range of doubles); "
             "rescale the inputs"

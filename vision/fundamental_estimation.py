@@ -30,7 +30,7 @@ from scipy.linalg import lapack
 from vision._checks import as_array
 from vision.epipolar_distances import sampson_residual
 from vision.errors import DegenerateGeometryError, InsufficientPointsError, VisionError
-from vision.normalization import hartley_normalize, similarity_matrix
+from vision.normalization import hartley_normalize, hartley_normalize_pair, similarity_matrix
 
 __all__ = [
     "FundamentalEstimate",
@@ -204,24 +204,19 @@ class FundamentalKernel(NamedTuple):
     x2: np.ndarray  # (N, 2) Hartley-normalized uv2
 
 
-_SVD = lapack.dgesdd
+_GESVD = lapack.dgesvd
 _NO_EPIPOLE = np.zeros(3)
+_ZEROS9 = np.zeros(9)
 
 
-def _svd(A: np.ndarray, full: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """LAPACK gesdd without numpy.linalg's per-call overhead; numpy's SVD if it fails."""
-    u, s, vt, info = _SVD(A, compute_uv=1, full_matrices=int(full))
-    if info != 0:
-        return np.linalg.svd(A, full_matrices=full)
-    return u, s, vt
-
-
-def _orient(e: np.ndarray, tol: float) -> np.ndarray:
+def _orient(e: tuple[float, float, float], tol: float) -> np.ndarray:
     """e (3,) scaled to unit norm; sign: last entry > 0, or at infinity largest entry > 0."""
-    e = e / math.sqrt(float(e @ e))
-    if abs(float(e[2])) >= tol:
-        return e if e[2] > 0 else -e
-    return e if e[np.abs(e).argmax()] > 0 else -e
+    x, y, z = e
+    k = 1.0 / math.sqrt(x * x + y * y + z * z)
+    if abs(z) * k >= tol:
+        return np.array((x * k, y * k, z * k)) if z > 0 else np.array((-x * k, -y * k, -z * k))
+    big = max(e, key=abs)
+    return np.array((x * k, y * k, z * k)) if big > 0 else np.array((-x * k, -y * k, -z * k))
 
 
 def fundamental_kernel(
@@ -231,64 +226,65 @@ def fundamental_kernel(
     """The unchecked normalized 8-point estimate (the per-frame path): uv a, b (N, 2) px,
     finite, N >= 8 (the caller checks; estimate_fundamental is the checked API).
 
-    One SVD of the N x 9 design matrix gives f and the singular values; one 3x3 SVD of the
-    normalized F0 gives its rank-2 projection and both epipoles (e1 = T1^-1 v3,
-    e2 = T2^-1 u3), so the epipoles cost no third SVD.
+    One SVD of the N x 9 design matrix A gives f and the singular values; one 3x3 SVD of the
+    normalized F0 gives its rank-2 projection G and both epipoles (e1 = T1^-1 v3,
+    e2 = T2^-1 u3), so no third SVD is needed. F = k T2^T G T1 is formed in scalars. The
+    Sampson residual needs no pixel-space products: x2^T F x1 = k (A vec(G)), and the line
+    terms are k sb (G x1n)_xy and k sa (G^T x2n)_xy (k cancels in the ratio).
     """
     n = a.shape[0]
-    P = np.empty((2, n, 3))
-    P[0, :, :2] = a
-    P[1, :, :2] = b
-    P[:, :, 2] = 1.0
-    xn, c, s, ok = hartley_normalize(P[:, :, :2])
-    if not ok.all():
-        return FundamentalKernel(np.zeros((3, 3)), np.zeros(9), 1.0, 0.0, True, True,
-                                 _NO_EPIPOLE, _NO_EPIPOLE, False, xn[0], xn[1])
-    h1 = np.ones((n, 3))
-    h1[:, :2] = xn[0]
-    h2 = xn[1]
-    A = np.empty((n, 3, 3))
-    A[:, :2, :] = h2[:, :, None] * h1[:, None, :]
-    A[:, 2, :] = h1
-    A = A.reshape(n, 9)
-    _, sv_, Vt = _svd(A, n < 9)
+    H, (ax, ay, bx, by), sa, sb, ok = hartley_normalize_pair(a, b)
+    if not ok:
+        e = _NO_EPIPOLE
+        return FundamentalKernel(np.zeros((3, 3)), np.zeros(9), 1.0, 0.0, True, True, e, e,
+                                 False, H[:, :2], H[:, 3:5])
+    A = (H[:, 3:, None] * H[:, None, :3]).reshape(n, 9)  # rows x2n (x) x1n, row-major vec(F)
+    _, sv, Vt, info = _GESVD(A, compute_uv=1, full_matrices=1)
+    if info != 0:
+        _, sv, Vt = np.linalg.svd(A)
     if n < 9:
-        sv = np.zeros(9)
-        sv[:n] = sv_
-    else:
-        sv = sv_
+        sv = np.concatenate((sv, _ZEROS9[: 9 - n]))
     s1_, s8_, s9_ = float(sv[0]), float(sv[7]), float(sv[8])
     num = max(s9_, rank_tol * s1_)
     degeneracy = num / s8_ if s8_ > num else 1.0
-    U3, S3, V3t = _svd(Vt[8].reshape(3, 3), False)
-    u3, v3 = U3[:, 2], V3t[2]
-    F0 = (U3[:, :2] * S3[:2]) @ V3t[:2]  # the closest rank-2 matrix
-    sa, sb = float(s[0]), float(s[1])
-    (ax, ay), (bx, by) = c.tolist()
-    T1 = np.array([[sa, 0.0, -sa * ax], [0.0, sa, -sa * ay], [0.0, 0.0, 1.0]])
-    T2 = np.array([[sb, 0.0, -sb * bx], [0.0, sb, -sb * by], [0.0, 0.0, 1.0]])
-    F = T2.T @ F0 @ T1
-    f = F.reshape(9)
-    F *= (1.0 if f[np.abs(f).argmax()] >= 0 else -1.0) / math.sqrt(float(f @ f))
-    # Sampson residual in pixels.
-    Fx1 = P[0] @ F.T
-    Ftx2 = P[1] @ F
-    r = (P[1] * Fx1).sum(axis=1)
-    den = (Fx1[:, :2] ** 2).sum(axis=1) + (Ftx2[:, :2] ** 2).sum(axis=1)
-    if den.min() > 0.0:
-        residual = math.sqrt(float((r * r / den).mean()))
+    U3, S3, V3t, info = _GESVD(Vt[8].reshape(3, 3))
+    if info != 0:
+        U3, S3, V3t = np.linalg.svd(Vt[8].reshape(3, 3))
+    G = np.dot(U3[:, :2] * S3[:2], V3t[:2])  # the closest rank-2 matrix
+    # F = T2^T G T1 with T = [[s, 0, -s cx], [0, s, -s cy], [0, 0, 1]], in scalars.
+    (g00, g01, g02), (g10, g11, g12), (g20, g21, g22) = G.tolist()
+    c0 = g02 - sa * (ax * g00 + ay * g01)
+    c1 = g12 - sa * (ax * g10 + ay * g11)
+    c2 = g22 - sa * (ax * g20 + ay * g21)
+    f = [sb * sa * g00, sb * sa * g01, sb * c0,
+         sb * sa * g10, sb * sa * g11, sb * c1,
+         sa * (g20 - sb * (bx * g00 + by * g10)), sa * (g21 - sb * (bx * g01 + by * g11)),
+         c2 - sb * (bx * c0 + by * c1)]
+    norm = math.sqrt(sum(x * x for x in f))
+    k = (1.0 if max(f, key=abs) >= 0 else -1.0) / (norm if norm > 0.0 else 1.0)
+    F = np.array(f).reshape(3, 3)
+    F *= k
+    # Sampson residual (px), from the normalized quantities (see the docstring).
+    r = np.dot(A, G.reshape(9))
+    Y = np.empty((n, 4))
+    Y[:, :2] = np.dot(H[:, :3], G[:2].T)
+    Y[:, 2:] = np.dot(H[:, 3:], G[:, :2])
+    den = np.dot(Y * Y, (sb * sb, sb * sb, sa * sa, sa * sa))
+    if float(den.min()) > 0.0:
+        residual = math.sqrt(float(np.dot(r, r / den)) / n)
     else:
         residual = float(np.sqrt(np.mean(sampson_residual(F, a, b) ** 2)))
-    rank2 = float(S3[1]) > epipole_rank_tol * float(S3[0])
+    S3l = S3.tolist()
+    rank2 = S3l[1] > epipole_rank_tol * S3l[0]
     if rank2:
-        e1 = _orient(np.array([v3[0] / sa + ax * v3[2], v3[1] / sa + ay * v3[2], v3[2]]),
-                     epipole_tol)
-        e2 = _orient(np.array([u3[0] / sb + bx * u3[2], u3[1] / sb + by * u3[2], u3[2]]),
-                     epipole_tol)
+        v0, v1, v2 = V3t[2].tolist()
+        u0, u1, u2 = U3[:, 2].tolist()
+        e1 = _orient((v0 / sa + ax * v2, v1 / sa + ay * v2, v2), epipole_tol)
+        e2 = _orient((u0 / sb + bx * u2, u1 / sb + by * u2, u2), epipole_tol)
     else:
         e1 = e2 = _NO_EPIPOLE
     return FundamentalKernel(F, sv, degeneracy, residual, degeneracy > degeneracy_tol, False,
-                             e1, e2, rank2, xn[0], xn[1])
+                             e1, e2, rank2, H[:, :2], H[:, 3:5])
 
 
 def _degenerate_reason(

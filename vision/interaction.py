@@ -62,3 +62,31 @@ def interaction_matrix(uv: np.ndarray, Z: np.ndarray, camera: PinholeCamera) -> 
     L = interaction_matrix_normalized(xy, Z)
     scale = np.tile(np.array([camera.fx, camera.fy]), uv.shape[-2])
     return finite_result(L * scale[:, None], "interaction_matrix")
+
+
+def interaction_matrix_unchecked(
+    uv: np.ndarray, Z: np.ndarray, fx: float, fy: float, cx: float, cy: float
+) -> np.ndarray:
+    """interaction_matrix for finite uv (N, 2) px and depths Z (N,) m > 0 (the per-frame
+    path: the caller has checked them). Returns L (2N, 6), rows u1 v1 u2 v2 ..."""
+    n = uv.shape[0]
+    x = (uv[:, 0] - cx) / fx
+    y = (uv[:, 1] - cy) / fy
+    iz = 1.0 / Z
+    xy = x * y
+    L = np.empty((n, 2, 6))
+    L[:, 0, 0] = -iz
+    L[:, 0, 1] = 0.0
+    L[:, 0, 2] = x * iz
+    L[:, 0, 3] = xy
+    L[:, 0, 4] = -(1.0 + x * x)
+    L[:, 0, 5] = y
+    L[:, 1, 0] = 0.0
+    L[:, 1, 1] = -iz
+    L[:, 1, 2] = y * iz
+    L[:, 1, 3] = 1.0 + y * y
+    L[:, 1, 4] = -xy
+    L[:, 1, 5] = -x
+    L[:, 0] *= fx
+    L[:, 1] *= fy
+    return L.reshape(2 * n, 6)

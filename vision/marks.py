@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from vision.camera import PinholeCamera
+from vision.errors import NonFiniteInputError
 
 
 def observe_marks(
@@ -22,6 +23,29 @@ def observe_marks(
     p_CM = (p_WM - p_WC) @ R_WC  # R_CW (p_WM - p_WC), row-wise
     uv, Z = camera.project(p_CM)
     return uv, Z, camera.visible(uv, Z)
+
+
+def observe_marks_unchecked(
+    camera: PinholeCamera, X_WC: np.ndarray, X_WT: np.ndarray, p_TM: np.ndarray,
+    min_depth: float = 1e-6,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """observe_marks for finite 4x4 poses and marks (N, 3) (the per-frame path): the same
+    projection and visibility rule (PinholeCamera.project / visible) in a few array ops."""
+    R_WC = X_WC[:3, :3]
+    p_CM = (p_TM @ X_WT[:3, :3].T + X_WT[:3, 3] - X_WC[:3, 3]) @ R_WC  # as observe_marks
+    Z = p_CM[:, 2].copy()
+    uv = p_CM[:, :2] * (camera.fx, camera.fy)
+    uv /= np.maximum(Z, min_depth)[:, None]
+    uv += (camera.cx, camera.cy)
+    if not np.isfinite(uv).all():
+        raise NonFiniteInputError("p_CP: coordinates too large, projection overflowed")
+    return uv, Z, _visible(camera, uv, Z, min_depth)
+
+
+def _visible(camera: PinholeCamera, uv: np.ndarray, Z: np.ndarray, min_depth: float):
+    """PinholeCamera.visible without its checks: in front and inside [0, w) x [0, h)."""
+    u, v = uv[:, 0], uv[:, 1]
+    return (Z > min_depth) & (u >= 0.0) & (u < camera.width) & (v >= 0.0) & (v < camera.height)
 
 
 def measure_marks(
@@ -43,3 +67,21 @@ def measure_marks(
         rng = np.random.default_rng([seed, frame_index])
         uv = uv + rng.normal(0.0, noise_px, size=uv.shape)
     return uv, Z, camera.visible(uv, Z)
+
+
+def measure_marks_unchecked(
+    camera: PinholeCamera,
+    X_WC: np.ndarray,
+    X_WT: np.ndarray,
+    p_TM: np.ndarray,
+    noise_px: float,
+    seed: int,
+    frame_index: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """measure_marks for finite 4x4 poses and marks (N, 3) (the per-frame path)."""
+    uv, Z, vis = observe_marks_unchecked(camera, X_WC, X_WT, p_TM)
+    if noise_px > 0.0:
+        rng = np.random.default_rng([seed, frame_index])
+        uv = uv + rng.normal(0.0, noise_px, size=uv.shape)
+        vis = _visible(camera, uv, Z, 1e-6)
+    return uv, Z, vis

@@ -7,6 +7,8 @@ All functions accept a leading batch shape ``...`` unless stated otherwise. Angl
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from vision._checks import as_array, finite_result, homogeneous
@@ -207,11 +209,40 @@ def axis_angle_from_rotation(R: np.ndarray) -> np.ndarray:
     return np.where((theta > 0.5 * np.pi)[..., None], w_large, w_small)
 
 
+def axis_angle_unchecked(R: np.ndarray) -> list[float]:
+    """axis_angle_from_rotation for one rotation R (3, 3) known to be valid (the per-frame
+    path), in scalar arithmetic: [wx, wy, wz] rad, the same two branches."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    vx, vy, vz = 0.5 * (r21 - r12), 0.5 * (r02 - r20), 0.5 * (r10 - r01)
+    c = 0.5 * (r00 + r11 + r22 - 1.0)
+    theta = math.atan2(math.sqrt(vx * vx + vy * vy + vz * vz), c)
+    if theta <= 0.5 * math.pi:
+        k = theta / math.sin(theta) if theta > 0.0 else 1.0
+        return [vx * k, vy * k, vz * k]
+    d = (r00 - c, r11 - c, r22 - c)
+    i = d.index(max(d))
+    col = ((d[0], 0.5 * (r10 + r01), 0.5 * (r20 + r02)),
+           (0.5 * (r01 + r10), d[1], 0.5 * (r21 + r12)),
+           (0.5 * (r02 + r20), 0.5 * (r12 + r21), d[2]))[i]
+    n = math.sqrt(col[0] ** 2 + col[1] ** 2 + col[2] ** 2)
+    n = n if n > 0.0 else 1.0
+    k = theta / n if col[0] * vx + col[1] * vy + col[2] * vz >= 0.0 else -theta / n
+    return [col[0] * k, col[1] * k, col[2] * k]
+
+
 def camera_pose_error(X_WC: np.ndarray, X_WCd: np.ndarray) -> np.ndarray:
     """[p_CdC expressed in C (3) m, theta*u of R_CdC (3) rad] from two 4x4 poses.
 
-    The 6-D error of camera C against its desired pose Cd (the chapter's Fig. 12).
+    The 6-D error of camera C against its desired pose Cd (the chapter's Fig. 12). Checks
+    the relative rotation; camera_pose_error_unchecked is the per-frame kernel.
     """
     R_WC, R_WCd = X_WC[:3, :3], X_WCd[:3, :3]
     p_CdC_C = R_WC.T @ (X_WC[:3, 3] - X_WCd[:3, 3])
     return np.concatenate([p_CdC_C, axis_angle_from_rotation(R_WCd.T @ R_WC)])
+
+
+def camera_pose_error_unchecked(X_WC: np.ndarray, X_WCd: np.ndarray) -> np.ndarray:
+    """camera_pose_error for valid 4x4 poses (the per-frame path)."""
+    R_WC = X_WC[:3, :3]
+    p_CdC_C = R_WC.T @ (X_WC[:3, 3] - X_WCd[:3, 3])
+    return np.array([*p_CdC_C.tolist(), *axis_angle_unchecked(X_WCd[:3, :3].T @ R_WC)])
