@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
-from diagrams.ports import declare_state_slices, require_finite
+from diagrams.ports import declare_state_outputs, read_finite_inputs
 from vision.epipolar_estimate import EPIPOLAR_STATUS, estimate_epipolar_unchecked
 
 
@@ -30,11 +30,12 @@ class EpipolarEstimator(LeafSystem):
         self.uv_desired_port = self.DeclareVectorInputPort("uv_desired", 2 * n)
         self.visible_port = self.DeclareVectorInputPort("visible", n)
         ns = len(EPIPOLAR_STATUS)
-        self._sizes = {"fundamental": 9, "epipole_current": 3, "epipole_desired": 3, "status": ns}
-        self._state = self.DeclareDiscreteState(sum(self._sizes.values()))
+        self._groups, ports = declare_state_outputs(self, {
+            "fundamental": np.zeros(9), "epipole_current": np.zeros(3),
+            "epipole_desired": np.zeros(3), "status": np.zeros(ns)})
+        self._inputs = [self.uv_port, self.uv_desired_port, self.visible_port]
         self.DeclareInitializationDiscreteUpdateEvent(self._update)
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, offset_s, self._update)
-        ports = declare_state_slices(self, self._state, self._sizes)
         self.fundamental_port = ports["fundamental"]
         self.epipole_current_port = ports["epipole_current"]
         self.epipole_desired_port = ports["epipole_desired"]
@@ -42,10 +43,11 @@ class EpipolarEstimator(LeafSystem):
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
         n = self.N
-        uv = require_finite(self, self.uv_port, context).reshape(n, 2)
-        uv_d = require_finite(self, self.uv_desired_port, context).reshape(n, 2)
-        vis = require_finite(self, self.visible_port, context) > 0.5
-        F, e_cur, e_des, status = estimate_epipolar_unchecked(uv, uv_d, vis)
-        discrete_state.get_mutable_vector(self._state).SetFromVector(
-            np.concatenate([F.reshape(-1), e_cur, e_des, status])
-        )
+        uv, uv_d, vis = read_finite_inputs(self, self._inputs, context)
+        F, e_cur, e_des, status = estimate_epipolar_unchecked(
+            uv.reshape(n, 2), uv_d.reshape(n, 2), vis > 0.5)
+        g = self._groups
+        discrete_state.get_mutable_vector(g["fundamental"]).SetFromVector(F.reshape(9))
+        discrete_state.get_mutable_vector(g["epipole_current"]).SetFromVector(e_cur)
+        discrete_state.get_mutable_vector(g["epipole_desired"]).SetFromVector(e_des)
+        discrete_state.get_mutable_vector(g["status"]).SetFromVector(status)

@@ -19,7 +19,7 @@ from pydrake.systems.framework import BasicVector, Context, DiscreteValues, Leaf
 from diagrams.ports import (
     camera_pose_from_body_poses,
     check_port_value,
-    declare_state_slices,
+    declare_state_outputs,
 )
 from vision.camera import PinholeCamera
 from vision.marks import measure_marks_unchecked
@@ -59,15 +59,15 @@ class CameraFeatureProjector(LeafSystem):
         )
         n = self.N
         self._frame_size = 4 * n  # uv (2N), Z (N), visible (N)
-        buffer0 = np.zeros(self._frame_size * (self.latency + 1))
-        self._state = self.DeclareDiscreteState(BasicVector(buffer0))
+        # The frames taken, newest first (latency + 1 of them), and the delivered frame (the
+        # oldest, `latency` samples old) as the output states uv, depth, visible.
+        self._buffer = self.DeclareDiscreteState(
+            BasicVector(np.zeros(self._frame_size * (self.latency + 1))))
+        groups, ports = declare_state_outputs(
+            self, {"uv": np.zeros(2 * n), "depth": np.zeros(n), "visible": np.zeros(n)})
+        self._uv, self._depth, self._visible = groups.values()
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period_s, 0.0, self._sample)
-        # The output frame is the oldest in the buffer (`latency` samples old).
-        ports = declare_state_slices(
-            self, self._state, {"uv": 2 * n, "depth": n, "visible": n},
-            start=self.latency * self._frame_size,
-        )
         self.uv_port, self.depth_port, self.visible_port = ports.values()
 
     def X_WC(self, context: Context) -> np.ndarray:
@@ -91,20 +91,29 @@ class CameraFeatureProjector(LeafSystem):
 
     def _initialize(self, context: Context, discrete_state: DiscreteValues) -> None:
         frame = self.take_frame(context, 0)
-        discrete_state.get_mutable_vector(self._state).SetFromVector(
-            np.tile(frame, self.latency + 1)
-        )
+        self._store(discrete_state, np.tile(frame, self.latency + 1), frame)
 
     def _sample(self, context: Context, discrete_state: DiscreteValues) -> None:
         k = self._frame_index(context)
-        buffer = context.get_discrete_state(self._state).get_value()
+        buffer = context.get_discrete_state(self._buffer).get_value()
         dropped = self.dropout > 0.0 and (
             np.random.default_rng([self.seed, k, 1]).random() < self.dropout
         )
         # A dropped frame is never delivered: its slot repeats the last delivered frame, and
         # the frames already in the latency pipeline move on as usual.
         frame = buffer[: self._frame_size].copy() if dropped else self.take_frame(context, k)
+        if not self.latency:
+            self._store(discrete_state, frame, frame)
+            return
         # buffer[0] is the newest frame; the output is the frame `latency` samples old.
-        shifted = np.concatenate([frame, buffer[: -self._frame_size]]) if self.latency else frame
-        discrete_state.get_mutable_vector(self._state).SetFromVector(shifted)
+        shifted = np.concatenate([frame, buffer[: -self._frame_size]])
+        self._store(discrete_state, shifted, shifted[-self._frame_size:])
+
+    def _store(self, discrete_state: DiscreteValues, buffer: np.ndarray, out: np.ndarray):
+        """Write the frame buffer and the delivered frame out = [uv (2N), Z (N), visible (N)]."""
+        n = self.N
+        discrete_state.get_mutable_vector(self._buffer).SetFromVector(buffer)
+        discrete_state.get_mutable_vector(self._uv).SetFromVector(out[: 2 * n])
+        discrete_state.get_mutable_vector(self._depth).SetFromVector(out[2 * n : 3 * n])
+        discrete_state.get_mutable_vector(self._visible).SetFromVector(out[3 * n :])
 

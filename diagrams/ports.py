@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.framework import Context, InputPort, LeafSystem
+from pydrake.systems.framework import BasicVector, Context, InputPort, LeafSystem
 
 
 class NonFiniteInputError(RuntimeError):
@@ -28,30 +28,30 @@ def check_port_value(system: LeafSystem, port: InputPort, context: Context, valu
     return value
 
 
-def declare_state_slices(
-    system: LeafSystem, state_index, layout: dict[str, int], start: int = 0
-) -> dict:
-    """Declare one vector output port per named slice of a discrete state group.
-
-    The ports depend on that state only, so they are recomputed only when a discrete update
-    changes it (once per camera frame), not at every plant step. Returns {name: OutputPort}.
-    """
-    ticket = {system.discrete_state_ticket(state_index)}
-    ports = {}
-    for name, size in layout.items():
-        ports[name] = system.DeclareVectorOutputPort(
-            name, size, _slice_calc(state_index, start, size), prerequisites_of_calc=ticket
-        )
-        start += size
-    return ports
+def read_finite_inputs(
+    system: LeafSystem, ports: list[InputPort], context: Context
+) -> list[np.ndarray]:
+    """Evaluate vector input ports, with one finiteness check over all of them; a non-finite
+    value raises NonFiniteInputError naming system, port and time (as require_finite)."""
+    values = [port.Eval(context) for port in ports]
+    if not np.isfinite(np.concatenate(values)).all():
+        for port, value in zip(ports, values, strict=True):
+            check_port_value(system, port, context, value)
+    return values
 
 
-def _slice_calc(state_index, start: int, size: int):
-    def calc(context: Context, output) -> None:
-        x = context.get_discrete_state(state_index).get_value()
-        output.SetFromVector(x[start : start + size])
-
-    return calc
+def declare_state_outputs(
+    system: LeafSystem, layout: dict[str, np.ndarray]
+) -> tuple[dict[str, int], dict]:
+    """One discrete-state group per named output (initial value layout[name]) and a state
+    output port for each: Drake copies the state to the port in C++, so evaluating an
+    output (a logger, a consumer) runs no Python. Returns ({name: group index},
+    {name: OutputPort})."""
+    groups, ports = {}, {}
+    for name, x0 in layout.items():
+        groups[name] = system.DeclareDiscreteState(BasicVector(np.asarray(x0, dtype=float)))
+        ports[name] = system.DeclareStateOutputPort(name, groups[name])
+    return groups, ports
 
 
 def camera_pose_from_body_poses(

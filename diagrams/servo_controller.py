@@ -15,19 +15,20 @@ plant step after the camera's sample, so the command uses the frame just taken.
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
 from controllers.base import (
     DIAGNOSTICS,
-    EpipolarStatus,
     Fault,
     Observation,
     ServoLaw,
     add_fault,
     finite_or_zero,
 )
-from diagrams.ports import declare_state_slices, require_finite
+from diagrams.ports import declare_state_outputs, read_finite_inputs
 from vision.epipolar_estimate import EPIPOLAR_STATUS
+
+_VALID = EPIPOLAR_STATUS.index("valid")
 
 
 class VisualServoController(LeafSystem):
@@ -50,13 +51,14 @@ class VisualServoController(LeafSystem):
 
         self._m = law.memory_size()
         self._d = len(DIAGNOSTICS)
-        x0 = np.concatenate([np.zeros(6), law.initial_memory(), np.zeros(self._d)])
-        self._state = self.DeclareDiscreteState(BasicVector(x0))
+        # The outputs are discrete states [qdot], [memory], [diagnostics], copied to their
+        # ports in C++; the memory (e.g. RIVES's phase and epipolar error) is logged for the
+        # reports.
+        groups, ports = declare_state_outputs(self, {
+            "joint_velocity_command": np.zeros(6), "memory": law.initial_memory(),
+            "diagnostics": np.zeros(self._d)})
+        self._command, self._memory, self._diagnostics = groups.values()
         self.DeclarePeriodicDiscreteUpdateEvent(law.period_s, offset_s, self._update)
-        # The outputs are slices of the discrete state [qdot | memory | diagnostics]; the
-        # memory (e.g. RIVES's phase and epipolar error) is logged for the reports.
-        ports = declare_state_slices(self, self._state, {
-            "joint_velocity_command": 6, "memory": self._m, "diagnostics": self._d})
         self.command_port = ports["joint_velocity_command"]
         self.memory_port = ports["memory"]
         self.diagnostics_port = ports["diagnostics"]
@@ -68,39 +70,36 @@ class VisualServoController(LeafSystem):
 
     def observation(self, context: Context) -> Observation:
         """Read and check every input (a non-finite value raises, naming port and system)."""
-        vals = {}
-        for port in self._input_ports:
-            vals[port.get_name()] = require_finite(self, port, context)
+        uv, uv_d, depth, visible, F, status, x, pose_error = read_finite_inputs(
+            self, self._input_ports, context)
         n = self.N
-        status = vals["epipolar_status"]
-        x = vals["robot_state"]
         return Observation(
-            uv=vals["uv"].reshape(n, 2),
-            uv_desired=vals["uv_desired"].reshape(n, 2),
-            Z=vals["depth"],
-            visible=vals["visible"] > 0.5,
+            uv=uv.reshape(n, 2),
+            uv_desired=uv_d.reshape(n, 2),
+            Z=depth,
+            visible=visible > 0.5,
             q=x[:6],
             v=x[6:],
-            F=vals["fundamental"].reshape(3, 3),
-            epipolar_valid=bool(EpipolarStatus(status).valid > 0.5),
-            camera_pose_error=vals["camera_pose_error"],
+            F=F.reshape(3, 3),
+            epipolar_valid=bool(status[_VALID] > 0.5),
+            camera_pose_error=pose_error,
             t=context.get_time(),
-            qdot_prev=context.get_discrete_state(self._state).get_value()[:6].copy(),
+            qdot_prev=context.get_discrete_state(self._command).get_value().copy(),
         )
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        x = context.get_discrete_state(self._state).get_value()
-        memory = x[6 : 6 + self._m]
+        memory = context.get_discrete_state(self._memory).get_value()
         cmd = self.law.command(self.observation(context), memory.copy())
         # Whatever the law, a non-finite command never reaches the arm: zero rates, the old
         # memory and the NONFINITE flag (the run monitor stops on it, naming the time).
         diagnostics = np.array(cmd.diagnostics, dtype=float)
         qdot = finite_or_zero(np.asarray(cmd.qdot, dtype=float), diagnostics)
         new_memory = np.asarray(cmd.memory, dtype=float)
-        if not np.all(np.isfinite(new_memory)):
+        if not np.isfinite(new_memory).all():
             new_memory = memory
             add_fault(diagnostics, Fault.NONFINITE)
-        discrete_state.get_mutable_vector(self._state).SetFromVector(
-            np.concatenate([qdot, new_memory, diagnostics])
-        )
+        discrete_state.get_mutable_vector(self._command).SetFromVector(qdot)
+        if self._m:
+            discrete_state.get_mutable_vector(self._memory).SetFromVector(new_memory)
+        discrete_state.get_mutable_vector(self._diagnostics).SetFromVector(diagnostics)
 
