@@ -4,8 +4,9 @@
 The case study's 250 frames (5 s at 50 Hz) per rollout, for each controller. With
 `--against DIR` (a checkout of older code, e.g. `git worktree add /tmp/base <commit>`), the
 same measurement runs on that code too, interleaved with this code's in separate processes,
-and the ratio new/old is printed. Target (issue 12): x3 against the code before the speed
-work (its figure is in docs/speed.md).
+and the ratio new/old is printed. Times are the process's CPU time (time.process_time),
+which on a shared machine tracks the unloaded wall time far better than the wall clock.
+Target (issue 12): x3 against the code before the speed work (docs/speed.md).
 
     python benchmarks/kinematic.py [--controller ibvs|rives|ann|all] [--repeats 5]
                                    [--rollouts 4] [--against DIR]
@@ -40,10 +41,10 @@ def measure(controller: str, rollouts: int) -> float:
     laws = [make_law(s, task, kin) for _ in range(rollouts + 1)]
     rollout(task, laws.pop(), kin, steps=10)  # warm-up
     frames = 0
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for law in laws:
         frames += len(rollout(task, law, kin).t)
-    return frames / (time.perf_counter() - t0)
+    return frames / (time.process_time() - t0)
 
 
 def _in_process(code_dir: Path, controller: str, rollouts: int) -> float:

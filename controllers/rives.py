@@ -39,9 +39,11 @@ flagged and the law rotates by w_C = -gain theta*u(R_CdC from Fn) until the angl
 from __future__ import annotations
 
 import copy
+import math
 
 import numpy as np
 from pydrake.common.containers import namedview
+from scipy.linalg import lapack
 
 from controllers.base import (
     DIAG_INDEX,
@@ -52,17 +54,19 @@ from controllers.base import (
     empty_diagnostics,
     frame_observation,
 )
-from controllers.ibvs import IbvsLaw
+from controllers.ibvs import IbvsLaw, least_squares
 from controllers.joint_mapping import task_function
 from models.kinematics import PumaKinematics
 from vision.camera import PinholeCamera
-from vision.epipolar import fundamental_to_normalized, relative_pose_from_essential
+from vision.epipolar import relative_pose_from_essential
 from vision.errors import VisionError
-from vision.interaction import interaction_matrix
+from vision.interaction import interaction_matrix, interaction_matrix_unchecked
 from vision.normalization import hartley_normalize, similarity_matrix
 from vision.transforms import axis_angle_from_rotation, homogeneous
 
 VARIANTS = ("vision", "egt")
+_GESVD = lapack.dgesvd
+_ZERO3 = np.zeros(3)
 MIN_EPIPOLAR_POINTS = 8
 
 # Primary-task Jacobian of Eq. 37: phase 1 acts on the rotational half of the twist.
@@ -121,19 +125,44 @@ def rotational_rows(Fn: np.ndarray, xy: np.ndarray, form: str = "exact") -> np.n
 
 def rotation_error(Fn: np.ndarray, xy: np.ndarray, form: str = "exact"):
     """The rotational task error phi1 = L^+ e (3,) rad, with e (N,) and L (N, 3)."""
-    e = epipolar_errors(Fn, xy)
-    L = rotational_rows(Fn, xy, form)
-    return np.linalg.pinv(L) @ e, e, L
+    if form not in ("exact", "egt"):
+        raise ValueError(f"rotational_rows: form {form!r}, expected 'exact' or 'egt'")
+    return rotation_error_unchecked(np.asarray(Fn, float), np.asarray(xy, float), form)
+
+
+def rotation_error_unchecked(Fn: np.ndarray, xy: np.ndarray, form: str):
+    """rotation_error for a finite Fn (3, 3) and points xy (N, 2) (the per-frame path):
+    e and L from one product l_i = Fn x~_i, phi1 by QR least squares."""
+    n = xy.shape[0]
+    xh = np.ones((n, 3))
+    xh[:, :2] = xy
+    lines = np.dot(xh, Fn.T)
+    e = (xh * lines).sum(axis=1)
+    x, y = xy[:, 0], xy[:, 1]
+    xy_ = x * y
+    L = np.empty((n, 3))
+    lu, lv = lines[:, 0], lines[:, 1]
+    L[:, 0] = lu * xy_ + lv * (1.0 + y * y)
+    L[:, 1] = lu * -(1.0 + x * x) + lv * -xy_
+    L[:, 2] = lu * y + lv * -x
+    if form == "exact":
+        L[:, 0] += e * y
+        L[:, 1] -= e * x
+    return least_squares(L, e), e, L
 
 
 def rotation_twist(phi1: np.ndarray, gain: float) -> np.ndarray:
-    """Phase 1: V_C = (0, -gain L^+ e) (6,)."""
-    return -gain * task_function(W_ROTATION, phi1, np.zeros(6), 0.0)
+    """Phase 1: V_C = (0, -gain L^+ e) (6,) (Eq. 37 with W = [0 I], whose W^+ = W^T)."""
+    return np.concatenate((_ZERO3, -gain * np.asarray(phi1, float)))
 
 
 def rives_twist(phi1: np.ndarray, grad_v: np.ndarray, gain: float, beta: float) -> np.ndarray:
-    """Eq. 37: V_C = -gain [W^+ phi1 + beta (I - W^+ W) [grad_v; 0]] (6,)."""
-    return -gain * task_function(W_ROTATION, phi1, np.concatenate([grad_v, np.zeros(3)]), beta)
+    """Eq. 37: V_C = -gain [W^+ phi1 + beta (I - W^+ W) [grad_v; 0]] (6,).
+
+    With W = [0 I]: W^+ = W^T and I - W^+ W = diag(1, 1, 1, 0, 0, 0), so
+    V_C = -gain [beta grad_v; phi1].
+    """
+    return -gain * np.concatenate((beta * np.asarray(grad_v, float), np.asarray(phi1, float)))
 
 
 def vision_translation_gradient(
@@ -143,7 +172,15 @@ def vision_translation_gradient(
     current depths Z (N,) m, applied to the pixel error (N, 2). Once the orientation is
     aligned it is the first-order estimate of the camera's position error in C."""
     L_v = interaction_matrix(uv, Z, camera)[:, :3]
-    return np.linalg.pinv(L_v) @ (uv - uv_desired).reshape(-1)
+    return least_squares(L_v, (uv - uv_desired).reshape(-1))
+
+
+def vision_translation_gradient_unchecked(
+    uv: np.ndarray, uv_desired: np.ndarray, Z: np.ndarray, camera: PinholeCamera
+) -> np.ndarray:
+    """vision_translation_gradient for finite inputs with Z > 0 (the per-frame path)."""
+    L_v = interaction_matrix_unchecked(uv, Z, camera.fx, camera.fy, camera.cx, camera.cy)
+    return least_squares(np.ascontiguousarray(L_v[:, :3]), (uv - uv_desired).reshape(-1))
 
 
 def egt_translation_gradient(camera_pose_error: np.ndarray) -> np.ndarray:
@@ -166,6 +203,12 @@ def _hartley(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     h = np.ones((xy.shape[0], 3))
     h[:, :2] = xn
     return h, similarity_matrix(c, s)
+
+
+def _svd_full(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Full SVD of a finite A by LAPACK gesvd (numpy's if it fails to converge)."""
+    U, s, Vt, info = _GESVD(A, compute_uv=1, full_matrices=1)
+    return (U, s, Vt) if info == 0 else np.linalg.svd(A, full_matrices=True)
 
 
 def essential_deviation(E: np.ndarray) -> float:
@@ -197,8 +240,8 @@ def estimate_essential_pencil(
         return None
     h1, T1 = _hartley(np.asarray(xy, float))
     h2, T2 = _hartley(np.asarray(xy_desired, float))
-    A = np.einsum("ni,nj->nij", h2, h1).reshape(len(h1), 9)  # rows for vec(F), row-major
-    _, s, Vt = np.linalg.svd(A, full_matrices=True)
+    A = (h2[:, :, None] * h1[:, None, :]).reshape(len(h1), 9)  # rows for vec(F), row-major
+    _, s, Vt = _svd_full(A)
     sv = np.zeros(9)
     sv[: s.size] = s
     if sv[6] <= 0 or max(sv[7], rank_tol * sv[0]) / sv[6] > degeneracy_tol:
@@ -233,14 +276,25 @@ def normalized_fundamental(
     there; needed for the box's 8 corners). "": neither is usable (Fn is None).
     """
     m = np.asarray(visible, dtype=bool)
-    if np.count_nonzero(m) < MIN_EPIPOLAR_POINTS:
+    n_vis = int(m.sum())
+    if n_vis < MIN_EPIPOLAR_POINTS:
         return None, ""
-    if (epipolar_valid and F is not None and bool(np.all(np.isfinite(F)))
-            and float(np.linalg.norm(F)) > 0.0):
-        Fn = fundamental_to_normalized(np.asarray(F, float), camera.K, camera.K)
-        return Fn / np.linalg.norm(Fn), "estimator"
-    E = estimate_essential_pencil(camera.to_normalized(uv[m]), camera.to_normalized(uv_desired[m]))
+    if epipolar_valid and F is not None:
+        F = np.asarray(F, float)
+        if np.isfinite(F).all() and (F != 0.0).any():
+            K = camera.K
+            Fn = np.dot(np.dot(K.T, F), K)  # fundamental_to_normalized, F and K known good
+            f = Fn.reshape(9)
+            return Fn / math.sqrt(float(np.dot(f, f))), "estimator"
+    if n_vis < m.shape[0]:
+        uv, uv_desired = uv[m], uv_desired[m]
+    E = estimate_essential_pencil(_normalized(camera, uv), _normalized(camera, uv_desired))
     return (E / np.linalg.norm(E), "pencil") if E is not None else (None, "")
+
+
+def _normalized(camera: PinholeCamera, uv: np.ndarray) -> np.ndarray:
+    """camera.to_normalized for finite uv (N, 2) px (the per-frame path; same arithmetic)."""
+    return (uv - (camera.cx, camera.cy)) / (camera.fx, camera.fy)
 
 
 class RivesLaw:
@@ -359,27 +413,30 @@ class RivesLaw:
             self._enter_final(mem, obs.t, FINAL_BY_STALL)
         phase = int(round(mem.phase))
         diag[DIAG_INDEX["phase"]] = phase
+        uv, uv_d, Z = obs.uv, obs.uv_desired, obs.Z
+        if n_vis < obs.num_points:
+            uv, uv_d, Z = uv[m], uv_d[m], Z[m]
         if phase == 3:
             if valid:
-                self._record_epipolar(mem, Fn, self.camera.to_normalized(obs.uv[m]))
+                self._record_epipolar(mem, Fn, _normalized(self.camera, uv))
             return self.ibvs.twist(obs, diag), mem[:]  # sets n_visible, feature error, faults
 
         diag[DIAG_INDEX["n_visible"]] = n_vis
         diag[DIAG_INDEX["feature_error_px"]] = err
         if n_vis < obs.num_points:
             add_fault(diag, Fault.FEW_VISIBLE)
-        xy = self.camera.to_normalized(obs.uv[m])
+        xy = _normalized(self.camera, uv)
         phi1 = self._record_epipolar(mem, Fn, xy)
         if phase == 1:
-            V_C = self._phase1(obs, mem, diag, Fn, xy, phi1, k)
+            V_C = self._phase1(obs, mem, diag, Fn, xy, phi1, k, uv_d)
             if V_C is not None:
                 return V_C, mem[:]
         diag[DIAG_INDEX["phase"]] = 2
         if self.variant == "egt":
             grad_v = egt_translation_gradient(obs.camera_pose_error)
         else:
-            grad_v = vision_translation_gradient(
-                obs.uv[m], obs.uv_desired[m], self.depth_scale * obs.Z[m], self.camera)
+            grad_v = vision_translation_gradient_unchecked(
+                uv, uv_d, self.depth_scale * Z, self.camera)
         return rives_twist(phi1, grad_v, self.gain, self.translation_gain), mem[:]
 
     @staticmethod
@@ -391,14 +448,14 @@ class RivesLaw:
         return k - mem.best_frame >= STALL_FRAMES
 
     def _record_epipolar(self, mem: RivesMemory, Fn: np.ndarray, xy: np.ndarray) -> np.ndarray:
-        phi1, e, _ = rotation_error(Fn, xy, self.rows)
-        mem.e_norm = float(np.linalg.norm(e))
-        mem.phi1_norm = float(np.linalg.norm(phi1))
+        phi1, e, _ = rotation_error_unchecked(Fn, xy, self.rows)
+        mem.e_norm = math.sqrt(float(np.dot(e, e)))
+        mem.phi1_norm = math.sqrt(float(np.dot(phi1, phi1)))
         return phi1
 
-    def _phase1(self, obs, mem, diag, Fn, xy, phi1, k) -> np.ndarray | None:
+    def _phase1(self, obs, mem, diag, Fn, xy, phi1, k, uv_d) -> np.ndarray | None:
         """Rotation phase; returns None once it has latched phase 2 this frame."""
-        xy_d = self.camera.to_normalized(obs.uv_desired[np.asarray(obs.visible, bool)])
+        xy_d = _normalized(self.camera, uv_d)
         if mem.recovering > 0.5:
             try:
                 R, _ = rotation_from_fundamental(Fn, xy, xy_d)
@@ -410,7 +467,7 @@ class RivesLaw:
             if np.linalg.norm(theta_u) < self.recover_angle:
                 mem.recovering = 0.0
             return -self.gain * task_function(W_ROTATION, theta_u, np.zeros(6), 0.0)
-        if np.linalg.norm(phi1) >= self.switch_threshold:
+        if mem.phi1_norm >= self.switch_threshold:
             return rotation_twist(phi1, self.gain)
         # Candidate switch: is this the true alignment or the 180-degree twin?
         try:
