@@ -3,11 +3,16 @@
 
 Floor: the same plant, command filter, integrator, InverseDynamicsController and effort
 limits, driven by a constant zero joint-rate command (no camera, estimator or controller).
-Full: the case-study diagram with the projector, epipolar estimator and IBVS controller at
-the camera rate. Target: the Python systems add at most 50% to the floor's wall time at a
-50 Hz camera rate. A cProfile pass then says where the full loop's time goes.
+Full: the case-study diagram (projector, epipolar estimator, pose error, controller, loggers)
+with the IBVS, RIVES or network controller at the camera rate. Target (issue 12): full / floor
+<= 1.5 for each controller. Times are CPU seconds of this process (time.process_time) by
+default, which on a shared machine track the unloaded wall time far better than the wall
+clock (--clock wall for the wall clock); floor and full runs are interleaved and medians are
+quoted. A cProfile pass then says where the full loop's time goes.
 
-    python benchmarks/closed_loop.py [--repeats 5] [--duration 5] [--rate 50]
+    python benchmarks/closed_loop.py [--controller ibvs|rives|ann|all] [--repeats 5]
+                                     [--duration 5] [--rate 50] [--clock cpu|wall]
+                                     [--no-profile]
 """
 
 from __future__ import annotations
@@ -51,39 +56,58 @@ def full_simulator(task, law):
     return sim
 
 
-def timed(make, duration: float) -> float:
+CLOCKS = {"cpu": time.process_time, "wall": time.perf_counter}
+SCENARIOS = {"ibvs": "case_study", "rives": "rives", "ann": "ann"}
+
+
+def timed(make, duration: float, clock=time.process_time) -> float:
     sim = make()
     sim.Initialize()
-    t0 = time.perf_counter()
+    t0 = clock()
     sim.AdvanceTo(duration)
-    return time.perf_counter() - t0
+    return clock() - t0
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--controller", default="all", choices=[*SCENARIOS, "all"])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--duration", type=float, default=5.0)
     ap.add_argument("--rate", type=float, default=50.0)
+    ap.add_argument("--clock", default="cpu", choices=list(CLOCKS))
+    ap.add_argument("--no-profile", action="store_true")
     args = ap.parse_args()
+    clock = CLOCKS[args.clock]
     kin = PumaKinematics()
-    s = load_scenario("case_study", [f"camera.rate_hz={args.rate}", f"duration_s={args.duration}"])
-    task = resolve_task(s, kin)
+    names = list(SCENARIOS) if args.controller == "all" else [args.controller]
+    overrides = [f"camera.rate_hz={args.rate}", f"duration_s={args.duration}"]
+    cases = {}
+    for name in names:
+        s = load_scenario(SCENARIOS[name], overrides)
+        cases[name] = (s, resolve_task(s, kin))
+    task0 = cases[names[0]][1]
 
-    floor, full = [], []
-    for _ in range(args.repeats):  # interleaved, so drifts in machine load hit both alike
-        floor.append(timed(lambda: floor_simulator(task), args.duration))
-        full.append(timed(lambda: full_simulator(task, make_law(s, task, kin)), args.duration))
-    f, g = float(np.median(floor)), float(np.median(full))
+    floor, full = [], {name: [] for name in names}
+    for _ in range(args.repeats):  # interleaved, so drifts in machine load hit all alike
+        floor.append(timed(lambda: floor_simulator(task0), args.duration, clock))
+        for name, (s, task) in cases.items():
+            full[name].append(timed(lambda s=s, task=task: full_simulator(
+                task, make_law(s, task, kin)), args.duration, clock))
+    f = float(np.median(floor))
     print(f"closed loop, {args.duration:.1f} sim s, camera {args.rate:.0f} Hz, plant 1 kHz, "
-          f"median of {args.repeats}")
-    print(f"{'':26s}{'wall (s)':>10s}{'RTF':>8s}{'ratio':>8s}")
+          f"median of {args.repeats}, {args.clock} time")
+    print(f"{'':26s}{'time (s)':>10s}{'RTF':>8s}{'ratio':>8s}  target <= 1.5")
     print(f"{'floor (IDC, no vision)':26s}{f:10.3f}{args.duration / f:8.2f}{1.0:8.2f}")
-    print(f"{'full loop (IBVS)':26s}{g:10.3f}{args.duration / g:8.2f}{g / f:8.2f}")
-    added = 100.0 * (g - f) / f
-    print(f"Python systems add {added:.0f}% to the floor (target <= 50%): "
-          f"{'met' if added <= 50 else 'NOT met'}")
+    for name in names:
+        g = float(np.median(full[name]))
+        verdict = "met" if g / f <= 1.5 else "NOT met"
+        print(f"{f'full loop ({name})':26s}{g:10.3f}{args.duration / g:8.2f}{g / f:8.2f}  "
+              f"{verdict}")
+    if args.no_profile:
+        return
 
     # Where the time goes.
+    s, task = cases[names[0]]
     sim = full_simulator(task, make_law(s, task, kin))
     sim.Initialize()
     prof = cProfile.Profile()
@@ -98,7 +122,8 @@ def main() -> None:
         for (file, _, func), (_, ncalls, _, cum, _) in stats.stats.items()
         if file.startswith(root) and ".venv" not in file and "benchmarks" not in file
     ]
-    print(f"\nwhere the full loop's time goes (cProfile, cumulative; AdvanceTo = {total:.3f} s):")
+    print(f"\nwhere the full loop's time goes ({names[0]}; cProfile, cumulative; "
+          f"AdvanceTo = {total:.3f} s):")
     print(f"{'function':64s}{'calls':>7s}{'s':>8s}{'share':>8s}")
     for cum, n, name in sorted(rows, reverse=True)[:12]:
         print(f"{name:64s}{n:7d}{cum:8.3f}{100 * cum / total:7.1f}%")

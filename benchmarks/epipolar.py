@@ -7,7 +7,11 @@ with a real baseline; 8 and 30 correspondences with 0.5 px Gaussian noise. Accur
 median symmetric epipolar distance (px) of 30 held-out noiseless correspondences per pair.
 Timing is the median over repeats of the per-estimate time of a Python loop of single calls
 (ours and OpenCV's) and of one estimate_fundamental_batch call over all pairs.
-Targets: accuracy within 1% of OpenCV; batch per-estimate time below OpenCV's per call.
+Targets: accuracy within 1% of OpenCV; batch per-estimate time below OpenCV's per call;
+one estimate_fundamental call with its diagnostics (singular values, degeneracy, Sampson
+residual, degenerate flag) within 2x OpenCV's per-call time, for 8 and for 30 points
+(issue 12). Times are CPU seconds of this process (time.process_time): on a shared machine
+they track the unloaded time better than the wall clock; ours and OpenCV's loops alternate.
 """
 
 from __future__ import annotations
@@ -72,10 +76,21 @@ def make_pairs(rng: np.random.Generator, cam: PinholeCamera, pairs: int, n: int)
 def _per_estimate(fn, count: int, repeats: int) -> float:
     times = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         fn()
-        times.append((time.perf_counter() - t0) / count)
+        times.append((time.process_time() - t0) / count)
     return float(np.median(times))
+
+
+def _alternating(fns, count: int, repeats: int) -> list[float]:
+    """Per-estimate medians of several loops, run in turn `repeats` times (same load)."""
+    times = [[] for _ in fns]
+    for _ in range(repeats):
+        for i, fn in enumerate(fns):
+            t0 = time.process_time()
+            fn()
+            times[i].append((time.process_time() - t0) / count)
+    return [float(np.median(t)) for t in times]
 
 
 def run(pairs: int, seed: int, repeats: int) -> list[dict]:
@@ -107,8 +122,7 @@ def run(pairs: int, seed: int, repeats: int) -> list[dict]:
             estimate_fundamental_batch(f1, f2)
 
         batch()  # warm-up
-        t_ours = _per_estimate(loop_ours, pairs, repeats)
-        t_cv = _per_estimate(loop_cv, pairs, repeats)
+        t_ours, t_cv = _alternating([loop_ours, loop_cv], pairs, repeats)
         t_batch = _per_estimate(batch, pairs, max(repeats, 7))
         rows.append(
             dict(
@@ -158,6 +172,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"N={r['n']}: batch SED {r['sed_batch']:.4f} px (single {r['sed_ours']:.4f})")
     verdict = "met" if ok else "NOT met"
     print(f"targets (accuracy within 1%, batch faster than OpenCV per call): {verdict}")
+    for r in rows:
+        ratio = r["t_ours"] / r["t_cv"]
+        print(f"N={r['n']}: one call with diagnostics / OpenCV = {ratio:.2f} (target <= 2): "
+              f"{'met' if ratio <= 2.0 else 'NOT met'}")
     return 0
 
 

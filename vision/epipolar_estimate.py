@@ -10,7 +10,7 @@ import numpy as np
 
 from vision._checks import as_array
 from vision.errors import VisionError
-from vision.fundamental_estimation import fundamental_kernel
+from vision.fundamental_estimation import fundamental_kernel, kernel_epipoles
 
 # The layout of the epipolar status vector (the EpipolarEstimator's `status` output).
 EPIPOLAR_STATUS: tuple[str, ...] = (
@@ -57,4 +57,5 @@ def estimate_epipolar_unchecked(
     if k.degenerate or not k.rank2:
         return (np.zeros((3, 3)), np.zeros(3), np.zeros(3),
                 np.array([0.0, k.degeneracy, 0.0, n_vis]))
-    return k.F, k.e1, k.e2, np.array([1.0, k.degeneracy, k.residual, n_vis])
+    e1, e2 = kernel_epipoles(k)
+    return k.F, e1, e2, np.array([1.0, k.degeneracy, k.residual, n_vis])

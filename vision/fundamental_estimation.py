@@ -37,6 +37,7 @@ __all__ = [
     "estimate_fundamental",
     "estimate_fundamental_batch",
     "fundamental_kernel",
+    "kernel_epipoles",
 ]
 
 MIN_POINTS = 8
@@ -197,15 +198,14 @@ class FundamentalKernel(NamedTuple):
     residual: float  # RMS Sampson distance, px
     degenerate: bool  # degeneracy > degeneracy_tol, or an image's points coincide
     not_normalizable: bool  # an image's points coincide (F = 0)
-    e1: np.ndarray  # (3,) unit right null vector of F (epipole in view 1), oriented
-    e2: np.ndarray  # (3,) unit left null vector of F (epipole in view 2), oriented
     rank2: bool  # F has two clearly nonzero singular values (epipoles defined)
     x1: np.ndarray  # (N, 2) Hartley-normalized uv1
     x2: np.ndarray  # (N, 2) Hartley-normalized uv2
+    null_vectors: tuple  # (v3, u3) of the normalized rank-2 F (for kernel_epipoles)
+    similarity: tuple  # (ax, ay, bx, by, sa, sb): the two images' Hartley normalizations
 
 
 _GESVD = lapack.dgesvd
-_NO_EPIPOLE = np.zeros(3)
 _ZEROS9 = np.zeros(9)
 
 
@@ -227,24 +227,24 @@ def fundamental_kernel(
     finite, N >= 8 (the caller checks; estimate_fundamental is the checked API).
 
     One SVD of the N x 9 design matrix A gives f and the singular values; one 3x3 SVD of the
-    normalized F0 gives its rank-2 projection G and both epipoles (e1 = T1^-1 v3,
-    e2 = T2^-1 u3), so no third SVD is needed. F = k T2^T G T1 is formed in scalars. The
-    Sampson residual needs no pixel-space products: x2^T F x1 = k (A vec(G)), and the line
+    normalized F0 gives its rank-2 projection G and both epipoles (kernel_epipoles:
+    e1 = T1^-1 v3, e2 = T2^-1 u3), so no third SVD is needed. F = k T2^T G T1 is formed in
+    scalars. The Sampson residual needs no pixel-space products: x2^T F x1 = k (A vec(G)), and the line
     terms are k sb (G x1n)_xy and k sa (G^T x2n)_xy (k cancels in the ratio).
     """
     n = a.shape[0]
     H, (ax, ay, bx, by), sa, sb, ok = hartley_normalize_pair(a, b)
     if not ok:
-        e = _NO_EPIPOLE
-        return FundamentalKernel(np.zeros((3, 3)), np.zeros(9), 1.0, 0.0, True, True, e, e,
-                                 False, H[:, :2], H[:, 3:5])
+        return FundamentalKernel(np.zeros((3, 3)), np.zeros(9), 1.0, 0.0, True, True, False,
+                                 H[:, :2], H[:, 3:5], (), ())
     A = (H[:, 3:, None] * H[:, None, :3]).reshape(n, 9)  # rows x2n (x) x1n, row-major vec(F)
     _, sv, Vt, info = _GESVD(A, compute_uv=1, full_matrices=1)
     if info != 0:
         _, sv, Vt = np.linalg.svd(A)
     if n < 9:
         sv = np.concatenate((sv, _ZEROS9[: 9 - n]))
-    s1_, s8_, s9_ = float(sv[0]), float(sv[7]), float(sv[8])
+    svl = sv.tolist()
+    s1_, s8_, s9_ = svl[0], svl[7], svl[8]
     num = max(s9_, rank_tol * s1_)
     degeneracy = num / s8_ if s8_ > num else 1.0
     U3, S3, V3t, info = _GESVD(Vt[8].reshape(3, 3))
@@ -274,17 +274,20 @@ def fundamental_kernel(
         residual = math.sqrt(float(np.dot(r, r / den)) / n)
     else:
         residual = float(np.sqrt(np.mean(sampson_residual(F, a, b) ** 2)))
-    S3l = S3.tolist()
-    rank2 = S3l[1] > epipole_rank_tol * S3l[0]
-    if rank2:
-        v0, v1, v2 = V3t[2].tolist()
-        u0, u1, u2 = U3[:, 2].tolist()
-        e1 = _orient((v0 / sa + ax * v2, v1 / sa + ay * v2, v2), epipole_tol)
-        e2 = _orient((u0 / sb + bx * u2, u1 / sb + by * u2, u2), epipole_tol)
-    else:
-        e1 = e2 = _NO_EPIPOLE
+    s31, s32, _ = S3.tolist()
     return FundamentalKernel(F, sv, degeneracy, residual, degeneracy > degeneracy_tol, False,
-                             e1, e2, rank2, H[:, :2], H[:, 3:5])
+                             s32 > epipole_rank_tol * s31, H[:, :2], H[:, 3:5],
+                             (V3t[2], U3[:, 2]), (ax, ay, bx, by, sa, sb))
+
+
+def kernel_epipoles(k: FundamentalKernel, tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+    """Epipoles (e1, e2) (3,) of a rank-2 kernel estimate, from its normalized null vectors:
+    e1 = T1^-1 v3, e2 = T2^-1 u3 (unit norm; last entry > 0, or at infinity the largest
+    entry > 0, as vision.epipolar.epipoles orients them)."""
+    (v0, v1, v2), (u0, u1, u2) = (x.tolist() for x in k.null_vectors)
+    ax, ay, bx, by, sa, sb = k.similarity
+    return (_orient((v0 / sa + ax * v2, v1 / sa + ay * v2, v2), tol),
+            _orient((u0 / sb + bx * u2, u1 / sb + by * u2, u2), tol))
 
 
 def _degenerate_reason(
