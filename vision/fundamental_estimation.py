@@ -229,8 +229,8 @@ def fundamental_kernel(
     One SVD of the N x 9 design matrix A gives f and the singular values; one 3x3 SVD of the
     normalized F0 gives its rank-2 projection G and both epipoles (kernel_epipoles:
     e1 = T1^-1 v3, e2 = T2^-1 u3), so no third SVD is needed. F = k T2^T G T1 is formed in
-    scalars. The Sampson residual needs no pixel-space products: x2^T F x1 = k (A vec(G)), and the line
-    terms are k sb (G x1n)_xy and k sa (G^T x2n)_xy (k cancels in the ratio).
+    scalars. The Sampson residual needs no pixel-space products: x2^T F x1 = k (A vec(G)),
+    and the line terms are k sb (G x1n)_xy and k sa (G^T x2n)_xy (k cancels in the ratio).
     """
     n = a.shape[0]
     H, (ax, ay, bx, by), sa, sb, ok = hartley_normalize_pair(a, b)
