@@ -37,6 +37,7 @@ NOT_CONVERGED = "not_converged"  # ran to the end without reaching the threshold
 TARGET_LOST = "target_lost"
 DIVERGED = "diverged"
 DIVERGENCE_RATIO = 2.0  # a growing error must exceed this multiple of the first one
+CHUNK_S = 0.1  # progress-bar granularity (s of simulated time)
 NONFINITE = "nonfinite"
 INTERRUPTED = "interrupted"
 ERROR = "error"
@@ -54,7 +55,8 @@ class RunResult:
 
 
 class _Watch:
-    """The simulator monitor: checks once per camera frame (cheap between frames)."""
+    """The run monitor, called at each camera frame time k T (simulate_task advances the
+    simulator frame by frame, so no Python runs per plant step)."""
 
     def __init__(self, servo: ServoDiagram, task: ServoTask, stop_after_converged_s):
         self.servo = servo
@@ -125,23 +127,33 @@ def simulate_task(
     context = simulator.get_mutable_context()
     servo.set_initial_conditions(context, task.q0)
     watch = _Watch(servo, task, stop_after_converged_s)
-    simulator.set_monitor(watch)
     if servo.visualizer is not None:
         servo.visualizer.StartRecording(set_transforms_while_recording=True)
     status, message = None, ""
     wall0 = time.perf_counter()
     bar = tqdm(total=round(task.duration_s, 3), unit="sim s", disable=not progress,
                bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} sim s [{elapsed}<{remaining}]")
+    T = task.period_s
     try:
         simulator.Initialize()
-        chunk = 0.1
-        while context.get_time() < task.duration_s - 1e-9:
-            t_next = min(task.duration_s, context.get_time() + chunk)
+        # The watch checks at frame times k T only, so the simulator advances from frame
+        # time to frame time and the watch looks at the context there (what a per-step
+        # monitor sees at the step ending at k T) instead of a Python call per plant step.
+        # The 0.1 s progress chunks stay step boundaries, exactly as they were.
+        stopped = watch(context).severity() == EventStatus.Severity.kReachedTermination
+        k, chunk_end = 1, min(task.duration_s, CHUNK_S)
+        while not stopped and context.get_time() < task.duration_s - 1e-9:
+            t_frame = k * T
+            if t_frame <= chunk_end:
+                target, k = t_frame, k + 1
+            else:
+                target = chunk_end
+            if target >= chunk_end:
+                chunk_end = min(task.duration_s, target + CHUNK_S)
             t_before = context.get_time()
-            sim_status = simulator.AdvanceTo(t_next)
+            simulator.AdvanceTo(target)
             bar.update(context.get_time() - t_before)
-            if sim_status.reason() == sim_status.ReturnReason.kReachedTerminationCondition:
-                break
+            stopped = watch(context).severity() == EventStatus.Severity.kReachedTermination
     except KeyboardInterrupt:
         status, message = INTERRUPTED, f"interrupted by the user at t = {context.get_time():.3f} s"
     except Exception as e:  # noqa: BLE001 - reported with its time, never crashed through
