@@ -94,7 +94,8 @@ class Observation:
             return float("inf")
         else:
             d = self.uv[m] - self.uv_desired[m]
-        return math.sqrt(float((d * d).sum()) / d.shape[0])
+        d = d.reshape(-1)
+        return math.sqrt(float(np.dot(d, d)) / (d.shape[0] // 2))
 
 
 def frame_observation(

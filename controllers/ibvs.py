@@ -106,7 +106,7 @@ def least_squares(L: np.ndarray, e: np.ndarray) -> np.ndarray:
     m, n = L.shape
     if m >= n:
         _, x, info = _GELS(L, e)
-        if info == 0 and np.isfinite(x[:n]).all():
+        if info == 0:  # full rank: the QR solution (finite for finite L, e)
             return x[:n]
     return np.linalg.pinv(L) @ e
 

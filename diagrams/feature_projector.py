@@ -59,10 +59,10 @@ class CameraFeatureProjector(LeafSystem):
         )
         n = self.N
         self._frame_size = 4 * n  # uv (2N), Z (N), visible (N)
-        # The frames taken, newest first (latency + 1 of them), and the delivered frame (the
-        # oldest, `latency` samples old) as the output states uv, depth, visible.
+        # With latency, the frames taken, newest first (latency + 1 of them); the delivered
+        # frame (the oldest, `latency` samples old) is in the output states uv, depth, visible.
         self._buffer = self.DeclareDiscreteState(
-            BasicVector(np.zeros(self._frame_size * (self.latency + 1))))
+            BasicVector(np.zeros(self._frame_size * (self.latency + 1)))) if self.latency else None
         groups, ports = declare_state_outputs(
             self, {"uv": np.zeros(2 * n), "depth": np.zeros(n), "visible": np.zeros(n)})
         self._uv, self._depth, self._visible = groups.values()
@@ -91,28 +91,33 @@ class CameraFeatureProjector(LeafSystem):
 
     def _initialize(self, context: Context, discrete_state: DiscreteValues) -> None:
         frame = self.take_frame(context, 0)
-        self._store(discrete_state, np.tile(frame, self.latency + 1), frame)
+        self._store(discrete_state, np.tile(frame, self.latency + 1) if self.latency else None,
+                    frame)
 
     def _sample(self, context: Context, discrete_state: DiscreteValues) -> None:
         k = self._frame_index(context)
-        buffer = context.get_discrete_state(self._buffer).get_value()
         dropped = self.dropout > 0.0 and (
             np.random.default_rng([self.seed, k, 1]).random() < self.dropout
         )
         # A dropped frame is never delivered: its slot repeats the last delivered frame, and
         # the frames already in the latency pipeline move on as usual.
-        frame = buffer[: self._frame_size].copy() if dropped else self.take_frame(context, k)
         if not self.latency:
-            self._store(discrete_state, frame, frame)
+            if not dropped:  # (dropped: the outputs, pre-set to the current state, stay)
+                self._store(discrete_state, None, self.take_frame(context, k))
             return
+        buffer = context.get_discrete_state(self._buffer).get_value()
+        frame = buffer[: self._frame_size].copy() if dropped else self.take_frame(context, k)
         # buffer[0] is the newest frame; the output is the frame `latency` samples old.
         shifted = np.concatenate([frame, buffer[: -self._frame_size]])
         self._store(discrete_state, shifted, shifted[-self._frame_size:])
 
-    def _store(self, discrete_state: DiscreteValues, buffer: np.ndarray, out: np.ndarray):
-        """Write the frame buffer and the delivered frame out = [uv (2N), Z (N), visible (N)]."""
+    def _store(self, discrete_state: DiscreteValues, buffer: np.ndarray | None,
+               out: np.ndarray) -> None:
+        """Write the frame buffer (with latency) and the delivered frame
+        out = [uv (2N), Z (N), visible (N)]."""
         n = self.N
-        discrete_state.get_mutable_vector(self._buffer).SetFromVector(buffer)
+        if buffer is not None:
+            discrete_state.get_mutable_vector(self._buffer).SetFromVector(buffer)
         discrete_state.get_mutable_vector(self._uv).SetFromVector(out[: 2 * n])
         discrete_state.get_mutable_vector(self._depth).SetFromVector(out[2 * n : 3 * n])
         discrete_state.get_mutable_vector(self._visible).SetFromVector(out[3 * n :])

@@ -76,6 +76,8 @@ class TargetPose(LeafSystem):
         self.frame_id = scene_graph.RegisterFrame(self.source_id, GeometryFrame("target"))
         self._register_geometry(scene_graph, p_TM, size_m)
         self.pose_vector_port = self.DeclareVectorInputPort("pose_vector", 6)
+        self._last_x: np.ndarray | None = None  # the last pose vector and its transform
+        self._last_X = RigidTransform()
         self.X_WT_port = self.DeclareAbstractOutputPort(
             "X_WT", lambda: AbstractValue.Make(RigidTransform()), self._calc_X_WT
         )
@@ -96,7 +98,11 @@ class TargetPose(LeafSystem):
         scene_graph.RegisterGeometry(self.source_id, self.frame_id, geom)
 
     def _calc_X_WT(self, context: Context, output) -> None:
-        output.set_value(pose_from_vector(self.pose_vector_port.Eval(context)))
+        x = self.pose_vector_port.Eval(context)
+        # A static target's pose vector never changes: reuse its RigidTransform.
+        if self._last_x is None or not np.array_equal(x, self._last_x):
+            self._last_x, self._last_X = x.copy(), pose_from_vector(x)
+        output.set_value(self._last_X)
 
     def _calc_geometry(self, context: Context, output) -> None:
         poses = output.get_mutable_value()
