@@ -32,6 +32,7 @@ from models.kinematics import PumaKinematics
 from simulation.build import make_law, resolve_task
 from simulation.scenario import load_scenario
 from simulation.servo import add_arm, add_joint_rate_control, build_servo_diagram
+from simulation.simulate import simulate_task
 
 
 def floor_simulator(task):
@@ -88,11 +89,16 @@ def main() -> None:
     task0 = cases[names[0]][1]
 
     floor, full = [], {name: [] for name in names}
+    run = {name: [] for name in names}
     for _ in range(args.repeats):  # interleaved, so drifts in machine load hit all alike
         floor.append(timed(lambda: floor_simulator(task0), args.duration, clock))
         for name, (s, task) in cases.items():
             full[name].append(timed(lambda s=s, task=task: full_simulator(
                 task, make_law(s, task, kin)), args.duration, clock))
+            law = make_law(s, task, kin)
+            t0 = clock()
+            simulate_task(task, law, kinematics=kin)
+            run[name].append(clock() - t0)
     f = float(np.median(floor))
     print(f"closed loop, {args.duration:.1f} sim s, camera {args.rate:.0f} Hz, plant 1 kHz, "
           f"median of {args.repeats}, {args.clock} time")
@@ -103,6 +109,11 @@ def main() -> None:
         verdict = "met" if g / f <= 1.5 else "NOT met"
         print(f"{f'full loop ({name})':26s}{g:10.3f}{args.duration / g:8.2f}{g / f:8.2f}  "
               f"{verdict}")
+    print("a whole run as run.py does it (simulate_task: build, run with its watch, logs, "
+          "summary):")
+    for name in names:
+        g = float(np.median(run[name]))
+        print(f"{f'simulate_task ({name})':26s}{g:10.3f}{args.duration / g:8.2f}{g / f:8.2f}")
     if args.no_profile:
         return
 
