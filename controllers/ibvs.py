@@ -102,12 +102,15 @@ def ibvs_interaction_unchecked(
 
 def least_squares(L: np.ndarray, e: np.ndarray) -> np.ndarray:
     """L^+ e for L (m, n), m >= n: QR least squares (LAPACK gels), the SVD pseudo-inverse
-    only if L is rank-deficient (same result as np.linalg.pinv(L) @ e, far fewer calls)."""
+    when L is (nearly) rank-deficient, i.e. |R_ii| <= 1e-8 max |R_jj| (same result as
+    np.linalg.pinv(L) @ e, where pinv's minimum-norm choice matters; far fewer calls)."""
     m, n = L.shape
     if m >= n:
-        _, x, info = _GELS(L, e)
-        if info == 0:  # full rank: the QR solution (finite for finite L, e)
-            return x[:n]
+        qr, x, info = _GELS(L, e)
+        if info == 0:
+            r = np.abs(qr.diagonal())
+            if r.min() > 1e-8 * r.max():
+                return x[:n]
     return np.linalg.pinv(L) @ e
 
 
