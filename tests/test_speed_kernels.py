@@ -136,6 +136,10 @@ def test_estimate_epipolar_checked_and_unchecked_agree_and_check():
     bad[2, 0] = np.nan
     with pytest.raises(ValueError, match="uv"):
         estimate_epipolar(bad, uv2, vis)
+    bad[2, 0], bad[4, 1] = uv1[2, 0], np.nan  # an invisible mark may hold anything
+    for a, b in zip(estimate_epipolar(bad, uv2, vis), estimate_epipolar(uv1, uv2, vis),
+                    strict=True):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_marks_kernels_are_bit_identical_to_the_checked_ones():

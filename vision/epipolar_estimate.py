@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vision._checks import as_array
+from vision._checks import check_finite
 from vision.errors import VisionError
 from vision.fundamental_estimation import fundamental_kernel, kernel_epipoles
 
@@ -28,18 +28,19 @@ def estimate_epipolar(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """F (3, 3), e_current (3,), e_desired (3,), status (4,) from (N, 2) px correspondences.
 
-    Only visible marks are used. Fewer than 8, or degenerate geometry, gives F = 0, zero
-    epipoles and status valid = 0. Checks its inputs (shapes, finiteness), then runs
-    estimate_epipolar_unchecked.
+    Only visible marks are used (invisible ones may hold anything, NaN too). Fewer than 8,
+    or degenerate geometry, gives F = 0, zero epipoles and status valid = 0. Checks its
+    inputs (shapes; the visible marks finite), then runs estimate_epipolar_unchecked.
     """
-    a = as_array(uv, "uv", tail=(2,), min_ndim=2, max_ndim=2)
-    b = as_array(uv_desired, "uv_desired", tail=(2,), min_ndim=2, max_ndim=2)
+    a, b = np.asarray(uv, dtype=float), np.asarray(uv_desired, dtype=float)
     m = np.asarray(visible, dtype=bool)
-    if a.shape != b.shape or m.shape != a.shape[:1]:
+    if a.ndim != 2 or a.shape[1:] != (2,) or a.shape != b.shape or m.shape != a.shape[:1]:
         raise VisionError(
-            f"uv {a.shape}, uv_desired {b.shape} and visible {m.shape} must describe the "
-            "same N points"
+            f"uv {a.shape}, uv_desired {b.shape} and visible {m.shape}: expected (N, 2), "
+            "(N, 2) and (N,) for the same N points"
         )
+    check_finite(a[m], "uv (visible marks)")
+    check_finite(b[m], "uv_desired (visible marks)")
     return estimate_epipolar_unchecked(a, b, m)
 
 
