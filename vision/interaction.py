@@ -68,25 +68,44 @@ def interaction_matrix_unchecked(
     uv: np.ndarray, Z: np.ndarray, fx: float, fy: float, cx: float, cy: float
 ) -> np.ndarray:
     """interaction_matrix for finite uv (N, 2) px and depths Z (N,) m > 0 (the per-frame
-    path: the caller has checked them). Returns L (2N, 6), rows u1 v1 u2 v2 ..."""
+    path: the caller has checked them). Returns L (2N, 6), rows u1 v1 u2 v2 ...
+
+    Each point's two rows are a fixed linear map of the monomials
+    P = [1/Z, x/Z, y/Z, xy, x^2, y^2, x, y] plus a constant, so L is one product P C + c0
+    (C, c0 built once per (fx, fy)).
+    """
     n = uv.shape[0]
-    x = (uv[:, 0] - cx) / fx
-    y = (uv[:, 1] - cy) / fy
+    C, c0 = _monomial_map(fx, fy)
+    xy = (uv - (cx, cy)) / (fx, fy)
     iz = 1.0 / Z
-    xy = x * y
-    L = np.empty((n, 2, 6))
-    L[:, 0, 0] = -iz
-    L[:, 0, 1] = 0.0
-    L[:, 0, 2] = x * iz
-    L[:, 0, 3] = xy
-    L[:, 0, 4] = -(1.0 + x * x)
-    L[:, 0, 5] = y
-    L[:, 1, 0] = 0.0
-    L[:, 1, 1] = -iz
-    L[:, 1, 2] = y * iz
-    L[:, 1, 3] = 1.0 + y * y
-    L[:, 1, 4] = -xy
-    L[:, 1, 5] = -x
-    L[:, 0] *= fx
-    L[:, 1] *= fy
+    P = np.empty((n, 8))
+    P[:, 0] = iz
+    P[:, 1:3] = xy * iz[:, None]
+    P[:, 3:6] = xy[:, _XX_LEFT] * xy[:, _XX_RIGHT]
+    P[:, 6:8] = xy
+    L = np.dot(P, C)
+    L += c0
     return L.reshape(2 * n, 6)
+
+
+_XX_LEFT, _XX_RIGHT = np.array([0, 0, 1]), np.array([1, 0, 1])  # xy, x^2, y^2
+_MONOMIAL_MAPS: dict[tuple[float, float], tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _monomial_map(fx: float, fy: float) -> tuple[np.ndarray, np.ndarray]:
+    """(C (8, 12), c0 (12,)): a point's [L_u | L_v] = P C + c0 (see the caller), px."""
+    key = (fx, fy)
+    m = _MONOMIAL_MAPS.get(key)
+    if m is None:
+        C = np.zeros((8, 12))
+        # Row u: [-iz, 0, x iz, xy, -(1 + x^2), y]; row v: [0, -iz, y iz, 1 + y^2, -xy, -x].
+        C[0, 0], C[1, 2], C[3, 3], C[4, 4], C[7, 5] = -fx, fx, fx, -fx, fx
+        C[0, 7], C[2, 8], C[5, 9], C[3, 10], C[6, 11] = -fy, fy, fy, -fy, -fy
+        c0 = np.zeros(12)
+        c0[4], c0[9] = -fx, fy
+        C.setflags(write=False)
+        c0.setflags(write=False)
+        if len(_MONOMIAL_MAPS) >= 64:  # a study sweeping intrinsics: keep the cache small
+            _MONOMIAL_MAPS.clear()
+        m = _MONOMIAL_MAPS[key] = (C, c0)
+    return m
