@@ -61,7 +61,7 @@ from vision.camera import PinholeCamera
 from vision.epipolar import relative_pose_from_essential
 from vision.errors import VisionError
 from vision.interaction import interaction_matrix, interaction_matrix_unchecked
-from vision.normalization import hartley_normalize, similarity_matrix
+from vision.normalization import hartley_normalize_pair, similarity_matrix
 from vision.transforms import axis_angle_from_rotation, homogeneous
 
 VARIANTS = ("vision", "egt")
@@ -197,14 +197,6 @@ def rotation_from_fundamental(
     return R, n_front
 
 
-def _hartley(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Hartley-normalized points (vision.normalization), homogeneous (N, 3), and T (3, 3)."""
-    xn, c, s, _ = hartley_normalize(xy)  # coincident marks stay unscaled (rank test fails)
-    h = np.ones((xy.shape[0], 3))
-    h[:, :2] = xn
-    return h, similarity_matrix(c, s)
-
-
 def _svd_full(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Full SVD of a finite A by LAPACK gesvd (numpy's if it fails to converge)."""
     U, s, Vt, info = _GESVD(A, compute_uv=1, full_matrices=1)
@@ -233,19 +225,24 @@ def estimate_essential_pencil(
     roots of det(F1 + a F2) = 0; the true one is the (calibrated) essential one, so the root
     with the smallest essential_deviation is returned, projected onto singular values
     (1, 1, 0). Returns None when the null space is 3-D or more (zero baseline, planar marks:
-    max(s8, rank_tol s1) / s7 > degeneracy_tol on Hartley-normalized rows) or no member is
-    essential within essential_tol.
+    max(s8, rank_tol s1) / s7 > degeneracy_tol on Hartley-normalized rows, or all marks
+    at one point in an image) or no member is essential within essential_tol.
     """
     if len(xy) < 7:
         return None
-    h1, T1 = _hartley(np.asarray(xy, float))
-    h2, T2 = _hartley(np.asarray(xy_desired, float))
-    A = (h2[:, :, None] * h1[:, None, :]).reshape(len(h1), 9)  # rows for vec(F), row-major
+    # Both images Hartley-normalized (vision.normalization), homogeneous: H = [x1n 1 x2n 1].
+    H, (ax, ay, bx, by), sa, sb, ok = hartley_normalize_pair(
+        np.asarray(xy, float), np.asarray(xy_desired, float))
+    if not ok:
+        return None
+    A = (H[:, 3:, None] * H[:, None, :3]).reshape(len(H), 9)  # rows for vec(F), row-major
     _, s, Vt = _svd_full(A)
     sv = np.zeros(9)
     sv[: s.size] = s
     if sv[6] <= 0 or max(sv[7], rank_tol * sv[0]) / sv[6] > degeneracy_tol:
         return None
+    T1 = similarity_matrix(np.array([ax, ay]), sa)
+    T2 = similarity_matrix(np.array([bx, by]), sb)
     G1, G2 = (T2.T @ Vt[i].reshape(3, 3) @ T1 for i in (-1, -2))
     a = np.array([-1.0, 0.0, 1.0, 2.0])
     coeffs = np.polyfit(a, [np.linalg.det(G1 + ai * G2) for ai in a], 3)
