@@ -49,6 +49,7 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(PY) benchmarks/epipolar.py
 	$(PY) benchmarks/closed_loop.py
+	$(PY) benchmarks/kinematic.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .ruff_cache .hypothesis
