@@ -50,7 +50,9 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(PY) benchmarks/epipolar.py
 	$(PY) benchmarks/closed_loop.py
+	$(PY) benchmarks/kinematic.py
 	$(PY) benchmarks/parallel.py
+	$(PY) benchmarks/rendered_camera.py
 
 # Mutation testing (tools/mutation.py, docs/mutation.md): a seeded sample of MUTATION_SAMPLE
 # mutants per package (0 = all), MUTATION_JOBS workers, under nice. Tens of minutes; not CI.

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.framework import Context, InputPort, LeafSystem
+from pydrake.systems.framework import BasicVector, Context, InputPort, LeafSystem
 
 
 class NonFiniteInputError(RuntimeError):
@@ -19,13 +19,39 @@ def check_port_value(system: LeafSystem, port: InputPort, context: Context, valu
     """`value` (read from `port`, e.g. a pose from an abstract port) as a float array; raise
     NonFiniteInputError naming system, port and time if it has NaN or inf."""
     value = np.asarray(value, dtype=float)
-    if not np.all(np.isfinite(value)):
+    if not np.isfinite(value).all():
         bad = np.flatnonzero(~np.isfinite(value)).tolist()
         raise NonFiniteInputError(
             f"{system.get_name()}: input port '{port.get_name()}' has non-finite values at "
             f"indices {bad[:8]} at t = {context.get_time():.4f} s"
         )
     return value
+
+
+def read_finite_inputs(
+    system: LeafSystem, ports: list[InputPort], context: Context
+) -> list[np.ndarray]:
+    """Evaluate vector input ports, with one finiteness check over all of them; a non-finite
+    value raises NonFiniteInputError naming system, port and time (as require_finite)."""
+    values = [port.Eval(context) for port in ports]
+    if not np.isfinite(np.concatenate(values)).all():
+        for port, value in zip(ports, values, strict=True):
+            check_port_value(system, port, context, value)
+    return values
+
+
+def declare_state_outputs(
+    system: LeafSystem, layout: dict[str, np.ndarray]
+) -> tuple[dict[str, int], dict]:
+    """One discrete-state group per named output (initial value layout[name]) and a state
+    output port for each: Drake copies the state to the port in C++, so evaluating an
+    output (a logger, a consumer) runs no Python. Returns ({name: group index},
+    {name: OutputPort})."""
+    groups, ports = {}, {}
+    for name, x0 in layout.items():
+        groups[name] = system.DeclareDiscreteState(BasicVector(np.asarray(x0, dtype=float)))
+        ports[name] = system.DeclareStateOutputPort(name, groups[name])
+    return groups, ports
 
 
 def declare_state_slices(

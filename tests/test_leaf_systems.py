@@ -586,9 +586,7 @@ def test_controller_with_rives_phase2_translates_by_the_pose_error_or_the_image(
     ctl, ctx, sim = _controller(law, values)
     mem = law.initial_memory()
     mem[MEM["phase"]] = 2.0
-    x = ctx.get_discrete_state_vector().CopyToVector()
-    x[6 : 6 + len(mem)] = mem
-    ctx.SetDiscreteState(x)
+    ctl.set_memory(ctx, mem)
     sim.AdvanceTo(1.5e-3)
     qdot = ctl.command_port.Eval(ctx)
     diag = ctl.diagnostics_port.Eval(ctx)

@@ -20,18 +20,27 @@ correspondences, or noise as large as the geometry's signal.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
+from scipy.linalg import lapack
 
 from vision._checks import as_array
 from vision.epipolar_distances import sampson_residual
 from vision.errors import DegenerateGeometryError, InsufficientPointsError, VisionError
+from vision.normalization import hartley_normalize, hartley_normalize_pair, similarity_matrix
 
-__all__ = ["FundamentalEstimate", "estimate_fundamental", "estimate_fundamental_batch"]
+__all__ = [
+    "FundamentalEstimate",
+    "estimate_fundamental",
+    "estimate_fundamental_batch",
+    "fundamental_kernel",
+    "kernel_epipoles",
+]
 
 MIN_POINTS = 8
-_SQRT2 = np.sqrt(2.0)
 _START = (np.sqrt(np.arange(1.0, 10.0)) / np.sqrt(45.0))[:, None]  # generic unit vector
 
 
@@ -67,17 +76,6 @@ def _check_pair(uv1: np.ndarray, uv2: np.ndarray, ndim: int) -> tuple[np.ndarray
     return a, b
 
 
-def _normalize(uv: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Batched Hartley normalization. uv (..., N, 2) -> (xn, centroid, scale, ok)."""
-    c = uv.mean(axis=-2)
-    x = uv - c[..., None, :]
-    d = np.sqrt(x[..., 0] ** 2 + x[..., 1] ** 2).mean(axis=-1)
-    ok = d > 1e-12 * (1.0 + np.max(np.abs(c), axis=-1))
-    s = _SQRT2 / np.where(ok, d, 1.0)
-    x *= s[..., None, None]
-    return x, c, s, ok
-
-
 def _design(x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
     """Rows [x2 x1, x2 y1, x2, y2 x1, y2 y1, y2, x1, y1, 1] for f = vec(F) row-major."""
     A = np.empty(x1.shape[:-1] + (9,))
@@ -88,16 +86,6 @@ def _design(x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
     A[..., 6:8] = x1
     A[..., 8] = 1.0
     return A
-
-
-def _t_matrix(c: np.ndarray, s: np.ndarray) -> np.ndarray:
-    T = np.zeros(s.shape + (3, 3))
-    T[..., 0, 0] = s
-    T[..., 1, 1] = s
-    T[..., 0, 2] = -s * c[..., 0]
-    T[..., 1, 2] = -s * c[..., 1]
-    T[..., 2, 2] = 1.0
-    return T
 
 
 def _finish(F0: np.ndarray, T1: np.ndarray, T2: np.ndarray) -> np.ndarray:
@@ -191,46 +179,146 @@ def estimate_fundamental(
     Raises InsufficientPointsError for N < 8 and NonFiniteInputError for NaN/inf.
     """
     a, b = _check_pair(uv1, uv2, ndim=2)
+    k = fundamental_kernel(a, b, rank_tol, degeneracy_tol)
+    reason = "" if not k.degenerate else _degenerate_reason(
+        k, a, b, degeneracy_tol, rank_tol, duplicate_tol_px, homography_tol)
+    if reason and raise_on_degenerate:
+        raise DegenerateGeometryError(
+            reason if k.not_normalizable else f"estimate_fundamental: {reason}")
+    return FundamentalEstimate(k.F, k.singular_values, k.degeneracy, k.residual, bool(reason),
+                               reason)
+
+
+class FundamentalKernel(NamedTuple):
+    """What :func:`fundamental_kernel` returns (see there)."""
+
+    F: np.ndarray  # (3, 3), x2^T F x1 = 0 in px, ||F||_F = 1, largest entry > 0
+    singular_values: np.ndarray  # (9,) of the normalized design matrix, descending
+    degeneracy: float  # in [0, 1]
+    residual: float  # RMS Sampson distance, px
+    degenerate: bool  # degeneracy > degeneracy_tol, or an image's points coincide
+    not_normalizable: bool  # an image's points coincide (F = 0)
+    rank2: bool  # F has two clearly nonzero singular values (epipoles defined)
+    x1: np.ndarray  # (N, 2) Hartley-normalized uv1
+    x2: np.ndarray  # (N, 2) Hartley-normalized uv2
+    null_vectors: tuple  # (v3, u3) of the normalized rank-2 F (for kernel_epipoles)
+    similarity: tuple  # (ax, ay, bx, by, sa, sb): the two images' Hartley normalizations
+
+
+_GESVD = lapack.dgesvd
+_ZEROS9 = np.zeros(9)
+
+
+def _orient(e: tuple[float, float, float], tol: float) -> np.ndarray:
+    """e (3,) scaled to unit norm; sign: last entry > 0, or at infinity largest entry > 0."""
+    x, y, z = e
+    k = 1.0 / math.sqrt(x * x + y * y + z * z)
+    if abs(z) * k >= tol:
+        return np.array((x * k, y * k, z * k)) if z > 0 else np.array((-x * k, -y * k, -z * k))
+    big = max(e, key=abs)
+    return np.array((x * k, y * k, z * k)) if big > 0 else np.array((-x * k, -y * k, -z * k))
+
+
+def fundamental_kernel(
+    a: np.ndarray, b: np.ndarray, rank_tol: float = 1e-6, degeneracy_tol: float = 0.5,
+    epipole_tol: float = 1e-9, epipole_rank_tol: float = 1e-9,
+) -> FundamentalKernel:
+    """The unchecked normalized 8-point estimate (the per-frame path): uv a, b (N, 2) px,
+    finite, N >= 8 (the caller checks; estimate_fundamental is the checked API).
+
+    One SVD of the N x 9 design matrix A gives f and the singular values; one 3x3 SVD of the
+    normalized F0 gives its rank-2 projection G and both epipoles (kernel_epipoles:
+    e1 = T1^-1 v3, e2 = T2^-1 u3), so no third SVD is needed. F = k T2^T G T1 is formed in
+    scalars. The Sampson residual needs no pixel-space products: x2^T F x1 = k (A vec(G)),
+    and the line terms are k sb (G x1n)_xy and k sa (G^T x2n)_xy (k cancels in the ratio).
+    """
     n = a.shape[0]
-    x1, c1, s1, ok1 = _normalize(a)
-    x2, c2, s2, ok2 = _normalize(b)
-    if not (ok1 and ok2):
-        which = "uv1" if not ok1 else "uv2"
-        reason = f"{which}: all points coincide; F is undefined"
-        if raise_on_degenerate:
-            raise DegenerateGeometryError(reason)
-        return FundamentalEstimate(np.zeros((3, 3)), np.zeros(9), 1.0, 0.0, True, reason)
-    A = _design(x1, x2)
-    _, s, Vt = np.linalg.svd(A, full_matrices=n < 9)
-    sv = np.zeros(9)
-    sv[: s.size] = s
-    degeneracy = float(_degeneracy(sv, rank_tol))
-    F = _finish(Vt[-1].reshape(3, 3), _t_matrix(c1, s1), _t_matrix(c2, s2))
-    residual = float(np.sqrt(np.mean(sampson_residual(F, a, b) ** 2)))
-    reason = ""
+    H, (ax, ay, bx, by), sa, sb, ok = hartley_normalize_pair(a, b)
+    if not ok:
+        return FundamentalKernel(np.zeros((3, 3)), np.zeros(9), 1.0, 0.0, True, True, False,
+                                 H[:, :2], H[:, 3:5], (), ())
+    A = (H[:, 3:, None] * H[:, None, :3]).reshape(n, 9)  # rows x2n (x) x1n, row-major vec(F)
+    _, sv, Vt, info = _GESVD(A, compute_uv=1, full_matrices=1)
+    if info != 0:
+        _, sv, Vt = np.linalg.svd(A)
+    if n < 9:
+        sv = np.concatenate((sv, _ZEROS9[: 9 - n]))
+    svl = sv.tolist()
+    s1_, s8_, s9_ = svl[0], svl[7], svl[8]
+    num = max(s9_, rank_tol * s1_)
+    degeneracy = num / s8_ if s8_ > num else 1.0
+    U3, S3, V3t, info = _GESVD(Vt[8].reshape(3, 3))
+    if info != 0:
+        U3, S3, V3t = np.linalg.svd(Vt[8].reshape(3, 3))
+    G = np.dot(U3[:, :2] * S3[:2], V3t[:2])  # the closest rank-2 matrix
+    # F = T2^T G T1 with T = [[s, 0, -s cx], [0, s, -s cy], [0, 0, 1]], in scalars.
+    (g00, g01, g02), (g10, g11, g12), (g20, g21, g22) = G.tolist()
+    c0 = g02 - sa * (ax * g00 + ay * g01)
+    c1 = g12 - sa * (ax * g10 + ay * g11)
+    c2 = g22 - sa * (ax * g20 + ay * g21)
+    f = [sb * sa * g00, sb * sa * g01, sb * c0,
+         sb * sa * g10, sb * sa * g11, sb * c1,
+         sa * (g20 - sb * (bx * g00 + by * g10)), sa * (g21 - sb * (bx * g01 + by * g11)),
+         c2 - sb * (bx * c0 + by * c1)]
+    norm = math.sqrt(sum(x * x for x in f))
+    k = (1.0 if max(f, key=abs) >= 0 else -1.0) / (norm if norm > 0.0 else 1.0)
+    F = np.array(f).reshape(3, 3)
+    F *= k
+    # Sampson residual (px), from the normalized quantities (see the docstring).
+    r = np.dot(A, G.reshape(9))
+    Y = np.empty((n, 4))
+    Y[:, :2] = np.dot(H[:, :3], G[:2].T)
+    Y[:, 2:] = np.dot(H[:, 3:], G[:, :2])
+    den = np.dot(Y * Y, (sb * sb, sb * sb, sa * sa, sa * sa))
+    if float(den.min()) > 0.0:
+        residual = math.sqrt(float(np.dot(r, r / den)) / n)
+    else:
+        residual = float(np.sqrt(np.mean(sampson_residual(F, a, b) ** 2)))
+    s31, s32, _ = S3.tolist()
+    return FundamentalKernel(F, sv, degeneracy, residual, degeneracy > degeneracy_tol, False,
+                             s32 > epipole_rank_tol * s31, H[:, :2], H[:, 3:5],
+                             (V3t[2], U3[:, 2]), (ax, ay, bx, by, sa, sb))
+
+
+def kernel_epipoles(k: FundamentalKernel, tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+    """Epipoles (e1, e2) (3,) of a rank-2 kernel estimate, from its normalized null vectors:
+    e1 = T1^-1 v3, e2 = T2^-1 u3 (unit norm; last entry > 0, or at infinity the largest
+    entry > 0, as vision.epipolar.epipoles orients them)."""
+    (v0, v1, v2), (u0, u1, u2) = (x.tolist() for x in k.null_vectors)
+    ax, ay, bx, by, sa, sb = k.similarity
+    return (_orient((v0 / sa + ax * v2, v1 / sa + ay * v2, v2), tol),
+            _orient((u0 / sb + bx * u2, u1 / sb + by * u2, u2), tol))
+
+
+def _degenerate_reason(
+    k: FundamentalKernel, a: np.ndarray, b: np.ndarray, degeneracy_tol: float, rank_tol: float,
+    duplicate_tol_px: float, homography_tol: float,
+) -> str:
+    """Why a flagged estimate is degenerate (the public API's message; not per frame)."""
+    n = a.shape[0]
+    if k.not_normalizable:
+        _, _, _, ok = hartley_normalize(np.stack((a, b)))
+        which = "uv1" if not ok[0] else "uv2"
+        return f"{which}: all points coincide; F is undefined"
+    sv, degeneracy = k.singular_values, k.degeneracy
     # Fewer than 8 distinct correspondences make A rank-deficient, so count only if flagged.
-    distinct = _distinct_count(a, b, duplicate_tol_px) if degeneracy > degeneracy_tol else n
+    distinct = _distinct_count(a, b, duplicate_tol_px)
     if distinct < MIN_POINTS:
-        reason = (
+        return (
             f"only {distinct} distinct correspondences of {n} (near-duplicates within "
             f"{duplicate_tol_px:g} px); the 8-point algorithm needs {MIN_POINTS}"
         )
-    elif degeneracy > degeneracy_tol:
-        rank = int(np.count_nonzero(sv > rank_tol * sv[0]))
-        what = f"degeneracy {degeneracy:.3g} > {degeneracy_tol:g}, design matrix rank ~{rank}"
-        spread = np.sqrt(np.mean(np.sum((a - c1) ** 2, axis=1)))
-        if np.sqrt(np.mean(np.sum((a - b) ** 2, axis=1))) <= 1e-6 * spread:
-            reason = f"identical views (zero baseline, uv1 == uv2): {what}"
-        elif _homography_rms(x1, x2) <= homography_tol:
-            reason = (
-                "the views are related by a homography (coplanar points, or zero baseline / "
-                f"pure rotation): {what}"
-            )
-        else:
-            reason = f"F not determined by the correspondences: {what}"
-    if reason and raise_on_degenerate:
-        raise DegenerateGeometryError(f"estimate_fundamental: {reason}")
-    return FundamentalEstimate(F, sv, degeneracy, residual, bool(reason), reason)
+    rank = int(np.count_nonzero(sv > rank_tol * sv[0]))
+    what = f"degeneracy {degeneracy:.3g} > {degeneracy_tol:g}, design matrix rank ~{rank}"
+    spread = np.sqrt(np.mean(np.sum((a - a.mean(axis=0)) ** 2, axis=1)))
+    if np.sqrt(np.mean(np.sum((a - b) ** 2, axis=1))) <= 1e-6 * spread:
+        return f"identical views (zero baseline, uv1 == uv2): {what}"
+    if _homography_rms(k.x1, k.x2) <= homography_tol:
+        return (
+            "the views are related by a homography (coplanar points, or zero baseline / "
+            f"pure rotation): {what}"
+        )
+    return f"F not determined by the correspondences: {what}"
 
 
 def estimate_fundamental_batch(
@@ -250,15 +338,15 @@ def estimate_fundamental_batch(
     Raises InsufficientPointsError (N < 8) and NonFiniteInputError.
     """
     a, b = _check_pair(uv1, uv2, ndim=3)
-    x1, c1, s1, ok1 = _normalize(a)
-    x2, c2, s2, ok2 = _normalize(b)
+    x1, c1, s1, ok1 = hartley_normalize(a)
+    x2, c2, s2, ok2 = hartley_normalize(b)
     A = _design(x1, x2)
     M = np.swapaxes(A, -1, -2) @ A
     w = np.linalg.eigvalsh(M)
     sv = np.sqrt(np.maximum(w[..., ::-1], 0.0))
     degeneracy = _degeneracy(sv, rank_tol)
     f = _smallest_eigenvector(M, w)
-    F = _finish(f.reshape(-1, 3, 3), _t_matrix(c1, s1), _t_matrix(c2, s2))
+    F = _finish(f.reshape(-1, 3, 3), similarity_matrix(c1, s1), similarity_matrix(c2, s2))
     ok = ok1 & ok2
     F = np.where(ok[:, None, None], F, 0.0)
     degeneracy = np.where(ok, degeneracy, 1.0)
