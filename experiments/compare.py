@@ -4,9 +4,11 @@
                           [--forms P1 P2 ...] [--scales 0.5 1 1.5 2 3] [--steps 250]
 
 Held-out tasks come from a seed stream disjoint from training's (EVAL_STREAM), drawn from
-the checkpoint's own training ranges. Every task is run twice in the kinematic loop from the
-same start: once by the teacher law, once by the network. The case study also runs in the
-Drake loop (experiments.simulate.simulate_task) with both laws.
+fixed ranges (EVAL_RANGES: the case-study family's, the `TaskRanges()` defaults), whatever
+ranges the checkpoint was trained on (`--ranges checkpoint`: the checkpoint's own). Every
+task is run twice in the kinematic loop from the same start: once by the teacher law, once
+by the network. The case study also runs in the Drake loop
+(experiments.simulate.simulate_task) with both laws.
 
 Metrics (compare.json, atomic, and printed):
   convergence_rate            network below converge_px at the end, held-out tasks in range
@@ -33,10 +35,11 @@ from controllers.ann.patterns import (
     sample_task,
     task_rng,
 )
+from controllers.ann.train import EVAL_STREAM  # training never draws from this stream
 from experiments.scenario import Scenario, load_scenario
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
-EVAL_STREAM = 1000  # training uses streams 0 (teacher) and 100 * form + round (DAgger)
+EVAL_RANGES = TaskRanges()  # fixed held-out ranges (the case-study family, default.yaml's)
 ITERATIONS = 60  # the chapter's window for Figs. 10 and 14
 
 
@@ -58,12 +61,13 @@ _LAWS: dict = {}
 
 def _ann_law(path: str, task, kin):
     from controllers.ann.checkpoint import load_checkpoint
-    from controllers.ann.controller import AnnLaw
+    from controllers.ann.controller import make_ann_law
 
     if path not in _LAWS:
         _LAWS[path] = load_checkpoint(path)
     model, meta = _LAWS[path]
-    return AnnLaw(model, meta, task.camera, kin, task.period_s, task.num_points, num_threads=1)
+    return make_ann_law(model, meta, task.camera, kin, task.period_s, task.num_points,
+                        num_threads=1)
 
 
 def eval_job(job: EvalJob) -> dict:
@@ -97,6 +101,7 @@ def eval_job(job: EvalJob) -> dict:
         "uv_teacher": rt.uv if job.case_study else None,
         "uv_desired": task.uv_desired, "camera": task.camera,
         "status_net": rn.status, "status_teacher": rt.status,
+        "phase_teacher": rt.diagnostics[:, DIAG_INDEX["phase"]],
         "label_err": rn.dq[:n][lab["frame"][:n] < ITERATIONS] - lab["dq"][:n][lab["frame"][:n]
                                                                               < ITERATIONS],
         "ood_max": float(np.max(rn.diagnostics[:, DIAG_INDEX["ood_score"]])),
@@ -164,6 +169,8 @@ def time_laws(checkpoint: str, base: Scenario, teacher_name: str, batch: int = 1
     task = resolve_task(base, kin)
     teacher = make_teacher(base, teacher_name, task, kin)
     model, meta = load_checkpoint(checkpoint)
+    if meta["form"] == "factored":
+        return time_factored(model, meta, base, teacher_name, batch, repeats)
     ann = AnnLaw(model, meta, task.camera, kin, task.period_s, task.num_points, num_threads=1)
     obs_list = []
     rollout(task, teacher, kin, steps=60, on_frame=lambda k, o, c: obs_list.append(o))
@@ -215,6 +222,73 @@ def time_laws(checkpoint: str, base: Scenario, teacher_name: str, batch: int = 1
     return out
 
 
+def time_factored(model, meta: dict, base: Scenario, teacher_name: str, batch: int = 1000,
+                  repeats: int = 30) -> dict:
+    """time_laws for the factored form: core = the joint and image gain networks and their
+    products (the IBVS path), against J_C + pinv(L) + solve."""
+    from controllers.ann.controller import make_ann_law
+    from controllers.ann.factored import image_inputs
+    from experiments.build import resolve_task
+    from experiments.kinematic_loop import rollout
+    from models.kinematics import PumaKinematics
+    from vision.camera import interaction_matrix
+
+    kin = PumaKinematics()
+    task = resolve_task(base, kin)
+    teacher = make_teacher(base, teacher_name, task, kin)
+    ann = make_ann_law(model, meta, task.camera, kin, task.period_s, task.num_points)
+    obs_list = []
+    rollout(task, teacher, kin, steps=60, on_frame=lambda k, o, c: obs_list.append(o))
+    obs = obs_list[10]
+    mem = teacher.initial_memory()
+    amem = ann.initial_memory()
+    ibvs = make_teacher(base, "ibvs", task, kin)
+    out = {
+        "step_time_ann_us": _median_us(lambda: ann.command(obs, amem), repeats, 20),
+        "step_time_teacher_us": _median_us(lambda: teacher.command(obs, mem), repeats, 20),
+        "step_time_ibvs_us": _median_us(lambda: ibvs.command(obs, np.zeros(0)), repeats, 20),
+    }
+    cam = task.camera
+
+    def core(o_list):
+        xy = np.stack([cam.to_normalized(o.uv) for o in o_list])
+        xyd = np.stack([cam.to_normalized(o.uv_desired) for o in o_list])
+        x = image_inputs(xy, np.stack([o.Z for o in o_list]), np.stack([o.visible
+                                                                        for o in o_list]))
+        V = -4.0 * np.einsum("bij,bj->bi", model.gain("image", x),
+                             (xy - xyd).reshape(len(o_list), -1))
+        Mj = model.gain("joint", np.stack([o.q for o in o_list]))
+        return np.einsum("bij,bj->bi", Mj, V)
+
+    def analytic_core(o):
+        J = kin.J_C(o.q)
+        L = interaction_matrix(o.uv, o.Z, cam)
+        V = -4.0 * np.linalg.pinv(L) @ (o.uv - o.uv_desired).reshape(-1)
+        return np.linalg.solve(J, V)
+
+    out["core_time_ann_us"] = _median_us(lambda: core([obs]), repeats, 20)
+    out["core_time_analytic_us"] = _median_us(lambda: analytic_core(obs), repeats, 20)
+    rng = np.random.default_rng(0)
+    idx = rng.integers(0, len(obs_list), batch)
+    obs_b = [dataclasses.replace(obs_list[i], q=obs_list[i].q + rng.normal(0, 1e-3, 6))
+             for i in idx]
+    reps = max(5, repeats // 3)
+    out["batch_step_time_ann_us"] = _median_us(lambda: core(obs_b), reps) / batch
+
+    def analytic_batch():
+        J = np.stack([kin.J_C(o.q) for o in obs_b])
+        L = np.stack([interaction_matrix(o.uv, o.Z, cam) for o in obs_b])
+        e = np.stack([(o.uv - o.uv_desired).reshape(-1) for o in obs_b])
+        V = -4.0 * np.einsum("bij,bj->bi", np.linalg.pinv(L), e)
+        return np.linalg.solve(J, V[..., None])
+
+    out["batch_step_time_teacher_us"] = _median_us(analytic_batch, reps) / batch
+    out["batch_step_time_teacher_loop_us"] = _median_us(
+        lambda: [teacher.command(o, mem) for o in obs_b], 3) / batch
+    out["batch_size"] = batch
+    return out
+
+
 # ----------------------------------------------------------------------------- main
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="run.py compare", description=__doc__.split("\n\n")[0])
@@ -231,6 +305,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=12345, help="evaluation seed")
     p.add_argument("--out", default="out/compare")
     p.add_argument("--no-drake", action="store_true", help="skip the Drake-loop case study")
+    p.add_argument("--ranges", choices=("fixed", "checkpoint"), default="fixed",
+                   help="held-out task ranges: fixed (EVAL_RANGES, default) or the "
+                   "checkpoint's training ranges")
     p.add_argument("--quiet", action="store_true")
     return p
 
@@ -248,8 +325,13 @@ def main(argv: list[str]) -> int:
     prov = meta["provenance"]
     cfg = prov["config"]
     base = load_scenario(cfg["scenario"])
-    ranges = TaskRanges(**cfg["ranges"])
+    ranges = EVAL_RANGES if args.ranges == "fixed" else TaskRanges(**cfg["ranges"])
     teacher = meta["teacher"]
+    used = training_streams(cfg)
+    if EVAL_STREAM in used:
+        print(f"error: {args.checkpoint} was trained on stream {EVAL_STREAM}, the held-out "
+              f"stream", file=sys.stderr)
+        return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     progress = not args.quiet
@@ -302,9 +384,14 @@ def main(argv: list[str]) -> int:
         "checkpoint": args.checkpoint, "teacher": teacher, "form": meta["form"],
         "input_layout": meta["input_layout"],
         **summary,
-        "train_time_s": prov.get("train_time_s"),
-        "generation_time_s": prov.get("generation_time_s"),
-        "pipeline_time_s": (prov.get("train_time_s") or 0) + (prov.get("generation_time_s") or 0),
+        "checkpoint_train_time_s": prov.get("train_time_s"),
+        "checkpoint_generation_time_s": prov.get("generation_time_s"),
+        "checkpoint_pipeline_time_s": (prov.get("train_time_s") or 0)
+        + (prov.get("generation_time_s") or 0),
+        "checkpoint_created": prov.get("created"),
+        "evaluation_ranges": dataclasses.asdict(ranges),
+        "evaluation_ranges_source": args.ranges,
+        "training_streams": sorted(used),
         "val_loss": meta.get("metrics", {}).get("val_loss"),
         **timing,
         "case_study": summarize_tasks([case]),
@@ -322,6 +409,16 @@ def main(argv: list[str]) -> int:
     print(format_compare(metrics))
     print(f"outputs             {out}/")
     return 0
+
+
+def training_streams(cfg: dict) -> set[int]:
+    """The seed streams a training config draws its tasks from (teacher, DART, DAgger)."""
+    forms = cfg.get("forms", ["structured"])
+    streams = {0, 1}
+    for fi in range(len(forms)):
+        for r in range(1, int(cfg.get("dagger_rounds", 0)) + 1):
+            streams.add(100 * (fi + 1) + r)
+    return streams
 
 
 def drake_case_study(checkpoint: str, base: Scenario, teacher: str) -> dict:
@@ -361,8 +458,10 @@ def format_compare(m: dict) -> str:
         f"{f(m['dq_label_error_max_rad'])} rad (teacher at the network's states)",
         f"joint trajectories  median task max |q_net - q_teacher| "
         f"{f(m['joint_traj_diff_median_rad'])} rad (target 1e-3)",
-        f"pattern generation  {f(m['generation_time_s'], '.1f')} s, training "
-        f"{f(m['train_time_s'], '.1f')} s",
+        f"checkpoint's run    pattern generation "
+        f"{f(m['checkpoint_generation_time_s'], '.1f')} s + training "
+        f"{f(m['checkpoint_train_time_s'], '.1f')} s (recorded when the checkpoint was made, "
+        f"{m.get('checkpoint_created')}; not re-measured here)",
         f"step time (1)       network {m['step_time_ann_us']:.0f} us, teacher "
         f"{m['step_time_teacher_us']:.0f} us (cores: forward {m['core_time_ann_us']:.0f} us, "
         f"J_C + pinv + solve {m['core_time_analytic_us']:.0f} us)",

@@ -172,6 +172,47 @@ def figure_sweep(sweep: dict, teacher: str):
     return fig
 
 
+PHASE_NAMES = {1: "phase 1 (rotation)", 2: "phase 2 (translation)", 3: "phase 3 (IBVS)"}
+
+
+def phase_error_table(results: list[dict], n_iter: int = 60) -> dict[int, np.ndarray]:
+    """Per teacher phase p: (tasks, n_iter) max-over-joints |dq_net - dq_teacher| (rad), NaN
+    where the teacher was not in phase p at that iteration. IBVS teachers count as phase 3."""
+    out: dict[int, np.ndarray] = {}
+    for i, r in enumerate(results):
+        m = min(n_iter, len(r["dq_net"]), len(r["dq_teacher"]))
+        err = np.max(np.abs(r["dq_net"][:m] - r["dq_teacher"][:m]), axis=1)
+        ph = np.asarray(r.get("phase_teacher", np.zeros(m)))[:m]
+        ph = np.where(ph < 0.5, 3, np.round(ph)).astype(int)
+        for p in np.unique(ph):
+            E = out.setdefault(int(p), np.full((len(results), n_iter), np.nan))
+            E[i, :m] = np.where(ph == p, err, np.nan)
+    return out
+
+
+def figure_phase_error(results: list[dict], teacher: str, n_iter: int = 60):
+    """Per-step error against iteration, split by the teacher's phase (median and worst)."""
+    fig, ax = plt.subplots(figsize=(7.0, 4.2))
+    k = np.arange(n_iter)
+    for i, (p, E) in enumerate(sorted(phase_error_table(results, n_iter).items())):
+        n = np.sum(np.isfinite(E), axis=0)
+        with np.errstate(all="ignore"):
+            med = np.where(n > 0, np.nanmedian(E, axis=0), np.nan)
+            worst = np.where(n > 0, np.nanmax(np.where(np.isfinite(E), E, -np.inf), axis=0),
+                             np.nan)
+        name = PHASE_NAMES.get(p, f"phase {p}") if teacher == "rives" else "IBVS"
+        ax.semilogy(k, med, color=f"C{i}", label=f"{name}: median ({int(np.isfinite(E).sum())}"
+                    f" steps)")
+        ax.semilogy(k, worst, color=f"C{i}", ls=":", lw=0.8, label=f"{name}: worst task")
+    ax.axhline(1e-4, color="r", ls="--", lw=0.8, label="goal: 1e-4 rad RMS")
+    ax.set_xlabel("iteration k")
+    ax.set_ylabel("max over joints |dq_net - dq_teacher| (rad)")
+    ax.set_title(f"Per-step error by {teacher}'s phase ({len(results)} held-out tasks)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    return fig
+
+
 def write_compare_figures(out: Path, case: dict, results: list[dict], sweep: dict,
                           teacher: str) -> list[Path]:
     out = Path(out)
@@ -182,4 +223,5 @@ def write_compare_figures(out: Path, case: dict, results: list[dict], sweep: dic
         _save(figure_targets(results), out / "fig13_targets.png"),
         _save(figure_joint_diff(case, results, teacher), out / "fig14_joint_diff.png"),
         _save(figure_sweep(sweep, teacher), out / "convergence_vs_displacement.png"),
+        _save(figure_phase_error(results, teacher), out / "dq_error_by_phase.png"),
     ]

@@ -66,6 +66,47 @@ def save_checkpoint(path: Path | str, model: AnnNetwork, meta: dict) -> Path:
     return atomic_write(path, write)
 
 
+def save_factored_checkpoint(path: Path | str, model, meta: dict) -> Path:
+    """Write a factored-form checkpoint (controllers.ann.factored.FactoredModel) atomically."""
+    from experiments.io import atomic_write
+
+    d = dict(meta)
+    d.update(format=FORMAT, format_version=FORMAT_VERSION, network=model.config(),
+             form="factored",
+             state_dict={k: v.detach().cpu().clone() for k, v in model.state_dict().items()})
+    validate(d, "<in memory>")
+    buf = io.BytesIO()
+    torch.save(d, buf)
+    try:
+        torch.load(io.BytesIO(buf.getvalue()), map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001
+        raise CheckpointError(f"checkpoint for {path} would not load with weights_only=True: "
+                              f"{e}") from e
+    return atomic_write(path, lambda p: p.write_bytes(buf.getvalue()))
+
+
+def _validate_factored(d: dict, source: str) -> None:
+    net = d["network"]
+    if not (isinstance(net, dict) and net.get("form") == "factored"
+            and isinstance(net.get("nets"), dict)):
+        raise CheckpointError(f"{source}: factored form without a 'nets' description ({net!r})")
+    names = set(net["nets"])
+    need = {"joint", "image"} | ({"trans", "epi"} if d["teacher"] == "rives" else set())
+    if not need <= names:
+        raise CheckpointError(f"{source}: factored form for teacher {d['teacher']!r} needs the "
+                              f"networks {sorted(need)}, has {sorted(names)}")
+    n = d["num_points"]
+    want = {"joint": (6, 6, 6), "image": (4 * n, 6, 2 * n), "trans": (3 * n, 3, 2 * n),
+            "epi": (9 + 2 * n, 3, n)}
+    for k, c in net["nets"].items():
+        if k not in want or not isinstance(c, dict):
+            raise CheckpointError(f"{source}: unknown network {k!r} in the factored form")
+        got = (c.get("n_in"), c.get("rows"), c.get("cols"))
+        if got != want[k]:
+            raise CheckpointError(f"{source}: network {k!r} has (inputs, rows, cols) {got}, "
+                                  f"{want[k]} for {n} features")
+
+
 def validate(d: object, source: str, num_points: int | None = None,
              input_layout: list | None = None) -> None:
     """Check a loaded checkpoint dict; CheckpointError naming `source` and the mismatch."""
@@ -87,6 +128,12 @@ def validate(d: object, source: str, num_points: int | None = None,
     if num_points is not None and n != num_points:
         raise CheckpointError(f"{source}: trained on {n} features, but the task has "
                               f"{num_points}")
+    if not (isinstance(d["period_s"], float) and d["period_s"] > 0):
+        raise CheckpointError(f"{source}: period_s must be a positive float, got "
+                              f"{d['period_s']!r}")
+    if d["form"] == "factored":
+        _validate_factored(d, source)
+        return
     try:
         layout = check_layout(d["input_layout"], n, source)
     except ValueError as e:
@@ -113,6 +160,8 @@ def model_from_state(d: dict, source: str = "<in memory>") -> tuple[AnnNetwork, 
     """Build the network from a (validated) checkpoint dict; returns (model, meta)."""
     validate(d, source)
     net = d["network"]
+    if d["form"] == "factored":
+        return _factored_from_state(d, source)
     try:
         model = AnnNetwork(net["n_in"], net["n_err"], net["form"], net["hidden"],
                            net["activation"])
@@ -128,6 +177,24 @@ def model_from_state(d: dict, source: str = "<in memory>") -> tuple[AnnNetwork, 
     model.eval()
     meta = {k: v for k, v in d.items() if k not in ("state_dict",)}
     return model, meta
+
+
+def _factored_from_state(d: dict, source: str):
+    from controllers.ann.factored import FactoredModel
+
+    try:
+        model = FactoredModel(d["network"]["nets"])
+        sd = d["state_dict"]
+        dtype = next(iter(sd.values())).dtype if sd else torch.float32
+        model = model.to(dtype)
+        model.load_state_dict(sd, strict=True)
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:
+        raise CheckpointError(f"{source}: weights do not fit the factored networks: {e}") from e
+    for name, t in model.state_dict().items():
+        if not torch.all(torch.isfinite(t)):
+            raise CheckpointError(f"{source}: tensor {name!r} has non-finite values")
+    model.eval()
+    return model, {k: v for k, v in d.items() if k != "state_dict"}
 
 
 def load_checkpoint(path: Path | str, num_points: int | None = None,

@@ -100,6 +100,9 @@ class AnnLaw:
         num_threads: int = 1,
     ) -> AnnLaw:
         model, meta = load_checkpoint(path, num_points=num_points)
+        if meta["form"] == "factored":
+            return make_ann_law(model, meta, camera, kinematics, period_s, num_points,
+                                ood_threshold, num_threads, source=f"checkpoint {path}")
         return cls(model, meta, camera, kinematics, period_s, num_points, ood_threshold,
                    num_threads, source=f"checkpoint {path}")
 
@@ -157,3 +160,17 @@ class AnnLaw:
         if clamped:
             add_fault(diag, Fault.JOINT_LIMIT)
         return Command(qdot=finite_or_zero(qdot, diag), memory=memory, diagnostics=diag)
+
+
+def make_ann_law(model, meta: dict, camera: PinholeCamera, kinematics: PumaKinematics,
+                 period_s: float, num_points: int, ood_threshold: float = 6.0,
+                 num_threads: int = 1, source: str = "<in memory>"):
+    """The law for a loaded checkpoint of any form: AnnLaw (direct / structured) or
+    controllers.ann.factored.FactoredAnnLaw (factored)."""
+    if meta["form"] == "factored":
+        from controllers.ann.factored import FactoredAnnLaw
+
+        return FactoredAnnLaw(model, meta, camera, kinematics, period_s, num_points,
+                              ood_threshold, num_threads, source=source)
+    return AnnLaw(model, meta, camera, kinematics, period_s, num_points, ood_threshold,
+                  num_threads, source=source)

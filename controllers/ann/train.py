@@ -19,6 +19,7 @@ import torch
 from tqdm import tqdm
 
 from controllers.ann.checkpoint import save_checkpoint, state_for_workers
+from controllers.ann.factored import FactoredParams
 from controllers.ann.network import FORMS, AnnNetwork
 from controllers.ann.patterns import (
     DEFAULT_LAYOUTS,
@@ -35,6 +36,8 @@ from controllers.ann.patterns import (
 from experiments.scenario import Scenario, load_scenario
 
 TRAINING_DIR = Path(__file__).resolve().parents[2] / "scenarios" / "training"
+TRAIN_FORMS = (*FORMS, "factored")  # factored: controllers.ann.factored (no DAgger)
+EVAL_STREAM = 1000  # experiments.compare's held-out tasks; training never uses it
 
 
 @dataclass
@@ -82,6 +85,7 @@ class TrainConfig:
     forms: list[str] = field(default_factory=lambda: ["structured", "direct"])
     form: str = "structured"  # the form written to --install / reported as the default
     network: NetworkParams = field(default_factory=NetworkParams)
+    factored: FactoredParams = field(default_factory=FactoredParams)
     optim: OptimParams = field(default_factory=OptimParams)
     seed: int = 0
     workers: int = 2
@@ -117,8 +121,10 @@ def check_config(cfg: TrainConfig, source: str) -> None:
         "must be >= 0 / >= 1")
     req(cfg.dagger_rounds >= 0 and cfg.dagger_patterns >= 1, "dagger_rounds/dagger_patterns",
         "must be >= 0 / >= 1")
-    req(len(cfg.forms) >= 1 and all(f in FORMS for f in cfg.forms), "forms",
-        f"must be a non-empty subset of {FORMS}")
+    req(len(cfg.forms) >= 1 and all(f in TRAIN_FORMS for f in cfg.forms), "forms",
+        f"must be a non-empty subset of {TRAIN_FORMS}")
+    req(100 * (len(cfg.forms) + 1) + cfg.dagger_rounds < EVAL_STREAM, "dagger_rounds",
+        f"too many rounds: DAgger streams would reach the evaluation stream {EVAL_STREAM}")
     req(cfg.form in cfg.forms, "form", f"must be one of forms {cfg.forms}")
     req(len(cfg.network.hidden) >= 1 and all(h > 0 for h in cfg.network.hidden),
         "network.hidden", "must be positive widths")
@@ -150,13 +156,28 @@ def training_arrays(table: dict, layout: list) -> dict[str, np.ndarray]:
     return out
 
 
+def task_draw(stream: int, task: int, seed: int) -> float:
+    """The task's own seeded U(0, 1) draw that decides its fold."""
+    return float(np.random.default_rng([int(seed), 77, int(stream), int(task)]).uniform())
+
+
 def split_groups(group: np.ndarray, val_fraction: float, seed: int) -> np.ndarray:
-    """Boolean validation mask: a seeded fraction of the tasks (never part of a task)."""
-    ids = np.unique(group)
-    rng = np.random.default_rng([seed, 77])
-    n_val = max(1, int(round(val_fraction * len(ids))))
-    val_ids = rng.choice(ids, size=n_val, replace=False)
-    return np.isin(group, val_ids)
+    """Boolean validation mask over patterns: whole tasks, never part of one.
+
+    group = round * 1e6 + stream * 1e4 + task (training_arrays). A task (stream, index) is in
+    the validation fold iff its own seeded draw is below val_fraction, so its fold does not
+    depend on which other tasks are in the data: every task stays in one fold in every DAgger
+    round (a re-drawn split let validation tasks of one round train the next). If no task
+    draws below val_fraction, the one with the smallest draw validates.
+    """
+    group = np.asarray(group, dtype=np.int64)
+    key = group % 1_000_000
+    ids = np.unique(key)
+    draws = np.array([task_draw(i // 10_000, i % 10_000, seed) for i in ids])
+    val_ids = ids[draws < val_fraction]
+    if len(val_ids) == 0:
+        val_ids = ids[[int(np.argmin(draws))]]
+    return np.isin(key, val_ids)
 
 
 def fit_normalization(model: AnnNetwork, x: np.ndarray, e: np.ndarray, dq: np.ndarray) -> None:
@@ -348,6 +369,10 @@ def train_pipeline(cfg: TrainConfig, out_dir: Path, workers: int | None = None,
     workers = cfg.workers if workers is None else workers
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    if cfg.forms == ["factored"]:
+        return _factored_only(cfg, out_dir, workers, progress)
+    if "factored" in cfg.forms:
+        raise ValueError("forms: 'factored' is trained on its own (forms: [factored])")
     base = load_scenario(cfg.scenario)
     n_points = 8
     dtype = torch.float64 if cfg.optim.dtype == "float64" else torch.float32
@@ -442,6 +467,26 @@ def train_pipeline(cfg: TrainConfig, out_dir: Path, workers: int | None = None,
     from experiments.report_ann import plot_learning_curves
 
     plot_learning_curves(histories, out_dir / "learning_curve.png")
+    atomic_write_json(out_dir / "train.json", summary)
+    return summary
+
+
+def _factored_only(cfg: TrainConfig, out_dir: Path, workers: int, progress: bool) -> dict:
+    """train_pipeline for forms == [factored] (controllers.ann.factored.train_factored)."""
+    from controllers.ann.factored import train_factored
+    from experiments.io import atomic_write_json
+    from experiments.report_ann import plot_learning_curves
+
+    t0 = time.perf_counter()
+    f = train_factored(cfg, out_dir, workers, progress)
+    hists = f.pop("histories")
+    summary = {"teacher": cfg.teacher, "patterns_teacher": f["n_patterns"],
+               "tasks_teacher": cfg.patterns, "forms": {"factored": f}, "workers": workers,
+               "threads": cfg.optim.threads, "dtype": cfg.optim.dtype,
+               "teacher_generation_time_s": f["generation_time_s"],
+               "total_time_s": time.perf_counter() - t0, "default_form": "factored",
+               "checkpoint": f["checkpoint"]}
+    plot_learning_curves({k: [h] for k, h in hists.items()}, out_dir / "learning_curve.png")
     atomic_write_json(out_dir / "train.json", summary)
     return summary
 
