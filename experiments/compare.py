@@ -227,7 +227,7 @@ def time_factored(model, meta: dict, base: Scenario, teacher_name: str, batch: i
     """time_laws for the factored form: core = the joint and image gain networks and their
     products (the IBVS path), against J_C + pinv(L) + solve."""
     from controllers.ann.controller import make_ann_law
-    from controllers.ann.factored import image_inputs
+    from controllers.ann.factored import image_inputs, joint_inputs
     from experiments.build import resolve_task
     from experiments.kinematic_loop import rollout
     from models.kinematics import PumaKinematics
@@ -257,7 +257,7 @@ def time_factored(model, meta: dict, base: Scenario, teacher_name: str, batch: i
                                                                         for o in o_list]))
         V = -4.0 * np.einsum("bij,bj->bi", model.gain("image", x),
                              (xy - xyd).reshape(len(o_list), -1))
-        Mj = model.gain("joint", np.stack([o.q for o in o_list]))
+        Mj = model.gain("joint", joint_inputs(np.stack([o.q for o in o_list])))
         return np.einsum("bij,bj->bi", Mj, V)
 
     def analytic_core(o):

@@ -91,12 +91,12 @@ def _validate_factored(d: dict, source: str) -> None:
             and isinstance(net.get("nets"), dict)):
         raise CheckpointError(f"{source}: factored form without a 'nets' description ({net!r})")
     names = set(net["nets"])
-    need = {"joint", "image"} | ({"trans", "epi"} if d["teacher"] == "rives" else set())
+    need = {"joint", "image"} | ({"trans"} if d["teacher"] == "rives" else set())
     if not need <= names:
         raise CheckpointError(f"{source}: factored form for teacher {d['teacher']!r} needs the "
                               f"networks {sorted(need)}, has {sorted(names)}")
     n = d["num_points"]
-    want = {"joint": (6, 6, 6), "image": (4 * n, 6, 2 * n), "trans": (3 * n, 3, 2 * n),
+    want = {"joint": (10, 6, 6), "image": (4 * n, 6, 2 * n), "trans": (3 * n, 3, 2 * n),
             "epi": (9 + 2 * n, 3, n)}
     for k, c in net["nets"].items():
         if k not in want or not isinstance(c, dict):

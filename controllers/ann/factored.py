@@ -61,6 +61,7 @@ from controllers.rives import (
     MIN_EPIPOLAR_POINTS,
     RivesLaw,
     normalized_fundamental,
+    rotation_error,
 )
 from models.kinematics import PumaKinematics, damped_pinv, dls_damping
 from models.puma560 import VELOCITY_LIMITS
@@ -70,6 +71,14 @@ NET_NAMES = ("joint", "image", "trans", "epi")
 
 
 # ----------------------------------------------------------------------------- inputs
+def joint_inputs(q: np.ndarray) -> np.ndarray:
+    """(B, 10): [sin q2..q6, cos q2..q6]. J_C expressed in the camera frame does not depend on
+    q1 (a base rotation moves the whole arm rigidly; tested), and its entries are polynomials
+    in the sines and cosines of the others."""
+    q = np.atleast_2d(np.asarray(q, float))
+    return np.concatenate([np.sin(q[:, 1:]), np.cos(q[:, 1:])], axis=1)
+
+
 def image_inputs(xy: np.ndarray, Z: np.ndarray, visible: np.ndarray) -> np.ndarray:
     """(B, 4N): [s (2N, zero where hidden), 1/Z (N, zero where hidden), mask (N)]."""
     xy = np.asarray(xy, float).reshape(len(xy), -1, 2)
@@ -285,9 +294,9 @@ class FactoredAnnLaw:
         self.depth_scale = float(tp.get("depth_scale", 1.0))
         self.rives = None
         if self.teacher == "rives":
-            if not {"trans", "epi"} <= set(model.nets):
+            if "trans" not in model.nets:
                 raise CheckpointError(f"{source}: a RIVES-taught factored model needs the trans "
-                                      f"and epi networks")
+                                      f"network")
             kw = {k: tp[k] for k in ("variant", "switch_threshold", "translation_gain",
                                      "final_px") if k in tp}
             if kw.get("variant", "vision") != "vision":
@@ -328,6 +337,11 @@ class FactoredAnnLaw:
         return -self.gain * (self.model.gain("image", x)[0] @ e)
 
     def _epi_phi(self, Fn: np.ndarray, xy: np.ndarray, diag: np.ndarray) -> np.ndarray:
+        """The rotational task error e1 = L_e^+ e (3,): analytic (the epipolar block's output,
+        controllers.rives.rotation_error, as the teacher computes it) unless the checkpoint
+        has the learned `epi` gain (a measured trial: docs/ann.md)."""
+        if "epi" not in self.model.nets:
+            return rotation_error(Fn, xy, self.rives.rows)[0]
         x = epi_inputs(Fn[None], xy[None])
         diag[DIAG_INDEX["ood_score"]] = max(diag[DIAG_INDEX["ood_score"]],
                                             self._ood_score("epi", x[0]))
@@ -376,7 +390,7 @@ class FactoredAnnLaw:
         V, mem = self.twist(obs, memory, diag)
         if V is None:
             return Command(qdot=np.zeros(6), memory=mem, diagnostics=diag)
-        xq = np.asarray(obs.q, float)[None]
+        xq = joint_inputs(obs.q)
         diag[DIAG_INDEX["ood_score"]] = max(diag[DIAG_INDEX["ood_score"]],
                                             self._ood_score("joint", xq[0]))
         if not diag[DIAG_INDEX["ood_score"]] <= self.ood_threshold:
@@ -402,6 +416,8 @@ class FactoredParams:
     state_jitter_px: float = 0.5  # pixel jitter of the augmented state copies
     augment: int = 2  # jittered copies of every recorded state
     dropout_fraction: float = 0.3  # image net: share of samples with 1-2 marks hidden
+    learn_epipolar: bool = False  # RIVES: also learn L_e^+ (the `epi` net; see docs/ann.md)
+    fn_jitter: float = 0.0  # epi net: noise on the unit-norm Fn of the augmented copies
     epochs: int = 60
     joint_epochs: int = 40
     batch_size: int = 512
@@ -551,6 +567,29 @@ def fit_gain(net: GainNet, x: np.ndarray, y: np.ndarray, val: np.ndarray, p: Fac
     return hist
 
 
+@dataclass
+class FitJob:
+    """One gain network to fit (picklable: run on a worker process, one torch thread)."""
+
+    name: str
+    config: dict
+    x: np.ndarray
+    y: np.ndarray
+    val: np.ndarray
+    params: FactoredParams
+    epochs: int
+    seed: int
+    dtype: str = "float32"
+
+
+def run_fit_job(job: FitJob) -> tuple[str, dict, dict, dict]:
+    dtype = torch.float64 if job.dtype == "float64" else torch.float32
+    net = GainNet(**job.config).to(dtype)
+    hist = fit_gain(net, job.x, job.y, job.val, job.params, job.epochs, job.seed, job.name,
+                    threads=1)
+    return job.name, job.config, {k: v.detach().clone() for k, v in net.state_dict().items()}, hist
+
+
 def _joint_box(base, ranges, scale: float, kin: PumaKinematics) -> tuple[np.ndarray, np.ndarray]:
     q0 = np.asarray(base.task.desired_q, float)
     half = np.asarray(ranges.posture_range_rad) + scale * np.asarray(ranges.displacement_rad)
@@ -594,6 +633,7 @@ def train_factored(cfg, out_dir: Path, workers: int, progress: bool = True) -> d
     t1 = time.perf_counter()
     nets: dict[str, GainNet] = {}
     hists: dict[str, dict] = {}
+    fits: list[FitJob] = []
     ood: dict[str, list] = {}
     # --- joint: postures from the states (with jitter) and uniform in the joint box
     lo, hi = _joint_box(base, cfg.ranges, p.joint_box_scale, kin)
@@ -603,11 +643,10 @@ def train_factored(cfg, out_dir: Path, workers: int, progress: bool = True) -> d
     law_ibvs = make_law_params(base)
     y = joint_gain_labels(kin, qs, law_ibvs["sigma_threshold"], law_ibvs["max_damping"])
     val = rng.uniform(size=len(qs)) < cfg.optim.val_fraction
-    net = GainNet(6, 6, 6, p.joint_hidden, p.activation).to(dtype)
-    hists["joint"] = fit_gain(net, qs, y, val, p, p.joint_epochs, cfg.seed, "joint",
-                              cfg.optim.threads)
-    nets["joint"] = net
-    ood["joint"] = _range(qs)
+    xq = joint_inputs(qs)
+    net = GainNet(xq.shape[1], 6, 6, p.joint_hidden, p.activation)
+    fits.append(FitJob("joint", net.config(), xq, y, val, p, p.joint_epochs, cfg.seed))
+    ood["joint"] = _range(xq)
     # --- image: all recorded states + jittered copies, random drop-out of 1-2 marks
     xy = np.repeat(S["xy"], 1 + p.augment, axis=0)
     Z = np.repeat(S["Z"], 1 + p.augment, axis=0)
@@ -624,12 +663,10 @@ def train_factored(cfg, out_dir: Path, workers: int, progress: bool = True) -> d
     xy, Z, vis, valr = xy[ok], Z[ok], vis[ok], valr[ok]
     x_img = image_inputs(xy.reshape(len(xy), N, 2), cfg_depth(base) * Z, vis)
     y_img = image_gain_labels(xy, cfg_depth(base) * Z, vis, fx, fy)
-    net = GainNet(x_img.shape[1], 6, 2 * N, p.hidden, p.activation).to(dtype)
-    hists["image"] = fit_gain(net, x_img, y_img, valr, p, p.epochs, cfg.seed + 1, "image",
-                              cfg.optim.threads)
-    nets["image"] = net
+    net = GainNet(x_img.shape[1], 6, 2 * N, p.hidden, p.activation)
+    fits.append(FitJob("image", net.config(), x_img, y_img, valr, p, p.epochs, cfg.seed + 1))
     ood["image"] = _range(x_img)
-    if cfg.teacher == "rives":
+    if cfg.teacher == "rives" and p.learn_epipolar:
         full = np.all(S["visible"], axis=1) & S["has_Fn"].astype(bool) & (S["phase"] < 2.5)
         idx = np.nonzero(full)[0]
         rep = np.repeat(idx, 1 + p.augment)
@@ -637,20 +674,17 @@ def train_factored(cfg, out_dir: Path, workers: int, progress: bool = True) -> d
         xy_e = np.where((cidx > 0)[:, None], jitter(S["xy"][rep]), S["xy"][rep])
         Fn = S["Fn"][rep].copy()
         # F jitter: a small random perturbation, renormalized (the label is exact for any Fn)
-        Fn = np.where((cidx > 0)[:, None], Fn + rng.normal(0, 0.01, Fn.shape), Fn)
+        Fn = np.where((cidx > 0)[:, None], Fn + rng.normal(0, p.fn_jitter, Fn.shape), Fn)
         Fn /= np.linalg.norm(Fn, axis=1, keepdims=True)
         sign = np.where(rng.uniform(size=len(Fn)) < 0.5, -1.0, 1.0)
         Fn *= sign[:, None]
         vr = val_state[rep]
         x_e = epi_inputs(Fn, xy_e)
         y_e = epi_gain_labels(Fn, xy_e)
-        net = GainNet(x_e.shape[1], 3, N, p.hidden, p.activation,
-                      odd_inputs=list(range(9))).to(dtype)
-        hists["epi"] = fit_gain(net, x_e, y_e, vr, p, p.epochs, cfg.seed + 2, "epi",
-                                cfg.optim.threads)
-        nets["epi"] = net
-        ood["epi"] = _range(np.abs(x_e))
+        net = GainNet(x_e.shape[1], 3, N, p.hidden, p.activation, odd_inputs=list(range(9)))
+        fits.append(FitJob("epi", net.config(), x_e, y_e, vr, p, p.epochs, cfg.seed + 2))
         ood["epi"] = _range(x_e)
+    if cfg.teacher == "rives":
         # trans: phase-2 states (all marks), jittered
         m2 = np.all(S["visible"], axis=1) & (np.abs(S["phase"] - 2) < 0.5)
         m2 |= np.all(S["visible"], axis=1) & (S["phase"] < 1.5)  # coverage around phase 2
@@ -661,11 +695,20 @@ def train_factored(cfg, out_dir: Path, workers: int, progress: bool = True) -> d
         Zt = cfg_depth(base) * S["Z"][rep]
         x_t = trans_inputs(xy_t, Zt)
         y_t = image_gain_labels(xy_t, Zt, np.ones((len(xy_t), N), bool), fx, fy, True)
-        net = GainNet(x_t.shape[1], 3, 2 * N, p.hidden, p.activation).to(dtype)
-        hists["trans"] = fit_gain(net, x_t, y_t, val_state[rep], p, p.epochs, cfg.seed + 3,
-                                  "trans", cfg.optim.threads)
-        nets["trans"] = net
+        net = GainNet(x_t.shape[1], 3, 2 * N, p.hidden, p.activation)
+        fits.append(FitJob("trans", net.config(), x_t, y_t, val_state[rep], p, p.epochs,
+                           cfg.seed + 3))
         ood["trans"] = _range(x_t)
+    label_time = time.perf_counter() - t1
+    dt_name = "float64" if dtype == torch.float64 else "float32"
+    for f in fits:
+        f.dtype = dt_name
+    results = run_jobs(fits, min(workers, len(fits)), "fit gain networks", progress,
+                       run_fit_job)
+    for name, cfg_net, sd, hist in results:
+        net = GainNet(**cfg_net).to(dtype)
+        net.load_state_dict(sd)
+        nets[name], hists[name] = net, hist
     train_time = time.perf_counter() - t1
     model = FactoredModel({k: n.config() for k, n in nets.items()}).to(dtype)
     for k, n in nets.items():
@@ -682,6 +725,7 @@ def train_factored(cfg, out_dir: Path, workers: int, progress: bool = True) -> d
             "created": time.strftime("%Y-%m-%dT%H:%M:%S"), "torch": str(torch.__version__),
             "generation_time_s": gen_time, "train_time_s": train_time,
             "out_dir": str(out_dir), "n_states": int(len(S["q"])),
+            "label_time_s": label_time, "workers": int(workers),
             "train_tasks": {"streams": [0, 1], "counts": [cfg.patterns - n_noisy, n_noisy]},
         },
         "metrics": {k: {kk: h[kk] for kk in ("best_epoch", "best_val", "n_train", "n_val",

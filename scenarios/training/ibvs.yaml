@@ -1,11 +1,15 @@
-# Training config of the IBVS-taught checkpoint controllers/ann/ibvs_taught.pt:
+# Training config of the shipped checkpoint controllers/ann/ibvs_taught.pt:
 #   python run.py train --config scenarios/training/ibvs.yaml --install controllers/ann/ibvs_taught.pt
 # Loaded with pydrake.common.yaml.yaml_load_typed into controllers.ann.train.TrainConfig.
-description: "IBVS-taught neural servo around the chapter's case study (both output forms)"
+# Form `factored` (controllers/ann/factored.py, docs/ann.md): gain networks for J_C^-1 and the
+# image-side pseudo-inverses, multiplied with the analytic task errors; no DAgger (the labels
+# are analytic functions of each network's own inputs). The structured / direct forms of
+# earlier checkpoints are still trainable with forms: [structured, direct].
+description: "IBVS-taught factored neural servo around the chapter's case study (ibvs_taught.pt)"
 scenario: rives          # base task and teacher gains (same task as case_study.yaml)
-teacher: ibvs            # rives | ibvs
-patterns: 300            # teacher rollouts (tasks), seeded per task
-steps: 150               # frames per rollout (RIVES needs ~120 to finish)
+teacher: ibvs           # rives | ibvs
+patterns: 300            # teacher rollouts (tasks), seeded per task: states for the image nets
+steps: 80               # frames per rollout
 ranges:
   posture_range_rad: [0.30, 0.20, 0.20, 0.30, 0.25, 0.30]   # q* - q*_case, uniform
   target_xyz_range_m: [0.03, 0.03, 0.05]                     # target in the desired camera
@@ -13,24 +17,27 @@ ranges:
   displacement_rad: [0.06, 0.07, 0.06, 0.14, 0.12, 0.40]     # start q0 - q*, uniform
 noise: 0.3               # DART: noise on the teacher's executed command (relative to ||qdot||)
 noise_fraction: 0.5      # of the teacher rollouts
-dagger_rounds: 2
-dagger_patterns: 100
-forms: [structured, direct]
-form: structured
-network:
-  hidden: [128, 128]
+dagger_rounds: 0         # not used by the factored form
+forms: [factored]
+form: factored
+factored:
+  hidden: [128, 128]         # image (and trans) networks
+  joint_hidden: [256, 256]   # J_C^-1 network (input: sin, cos of q2..q6)
   activation: tanh
-  direct_layout: [dq_prev, e, s, q]
-  structured_layout: [dq_prev, e_dir, e_norm, s, q]
-optim:
-  epochs: 40
-  dagger_epochs: 15
-  batch_size: 1024
+  joint_samples: 150000      # uniform postures in the joint box (cheap analytic labels)
+  joint_box_scale: 2.0       # box = q*_case +- (posture range + 2 x displacement)
+  state_jitter_px: 0.5       # pixel jitter of the augmented state copies
+  augment: 2                 # jittered copies per recorded state
+  dropout_fraction: 0.3      # image network: share of copies with 1-2 marks hidden
+  learn_epipolar: false      # RIVES: e1 = L_e^+ e stays analytic (the epipolar block)
+  epochs: 60
+  joint_epochs: 40
+  batch_size: 512
   lr: 3.0e-3
-  lr_min: 3.0e-5
-  patience: 20
-  val_fraction: 0.1
-  threads: 2
+  lr_min: 1.0e-5
+optim:
+  val_fraction: 0.1      # of the tasks (fold = the task's own seeded draw, fixed per task)
+  threads: 1
   dtype: float32
 seed: 0
 workers: 2
