@@ -8,6 +8,7 @@ import pytest
 
 from controllers.ann.checkpoint import CheckpointError
 from controllers.ann.controller import AnnLaw
+from controllers.ann.factored import FactoredAnnLaw, joint_inputs
 from controllers.base import DIAG_INDEX, Fault
 from experiments.build import make_law, resolve_task
 from experiments.kinematic_loop import rollout
@@ -35,7 +36,7 @@ def observation(task, law, kin, k=5):
 
 def test_shipped_checkpoint_servoes_case_study_kinematic_loop(setup):
     kin, _, task, law = setup
-    assert isinstance(law, AnnLaw)
+    assert isinstance(law, FactoredAnnLaw) and law.teacher == "rives"
     r = rollout(task, law, kin, steps=int(task.duration_s / task.period_s))
     err = r.feature_error_px()
     assert err[0] > 50.0  # the case study starts ~100 px away
@@ -81,45 +82,56 @@ def test_command_does_not_use_the_jacobian(setup):
         def J_C(self, q):  # noqa: N802
             raise AssertionError("the network must not call J_C")
 
-    blind = AnnLaw(law.model, law.meta, task.camera, NoJacobian(), task.period_s, 8)
-    np.testing.assert_array_equal(blind.command(obs, np.zeros(0)).qdot,
-                                  law.command(obs, np.zeros(0)).qdot)
+    blind = FactoredAnnLaw(law.model, law.meta, task.camera, NoJacobian(), task.period_s, 8)
+    mem = law.initial_memory()
+    np.testing.assert_array_equal(blind.command(obs, mem).qdot, law.command(obs, mem).qdot)
 
 
 def test_zero_command_at_zero_error(setup):
     kin, _, task, law = setup
-    assert law.form == "structured"
+    assert law.form == "factored"
     obs = observation(task, law, kin)
-    obs = dataclasses.replace(obs, uv=obs.uv_desired.copy())
-    cmd = law.command(obs, np.zeros(0))
+    obs = dataclasses.replace(obs, uv=obs.uv_desired.copy(), F=None, epipolar_valid=False)
+    cmd = law.command(obs, law.initial_memory())
     assert np.array_equal(cmd.qdot, np.zeros(6))
 
 
 def test_out_of_distribution_is_flagged(setup):
     kin, _, task, law = setup
     obs = observation(task, law, kin)
-    ok = law.command(obs, np.zeros(0)).diagnostics
+    mem = law.initial_memory()
+    ok = law.command(obs, mem).diagnostics
     assert ok[DIAG_INDEX["ood_score"]] < law.ood_threshold
     assert not int(ok[DIAG_INDEX["faults"]]) & int(Fault.OUT_OF_DISTRIBUTION)
-    far = dataclasses.replace(obs, q=obs.q + np.array([2.5, 0, 0, 0, 0, 0]))
-    d = law.command(far, np.zeros(0)).diagnostics
+    far = dataclasses.replace(obs, q=obs.q + np.array([0, 1.5, 0, 0, 0, 0]))
+    d = law.command(far, mem).diagnostics
     assert d[DIAG_INDEX["ood_score"]] > law.ood_threshold
     assert int(d[DIAG_INDEX["faults"]]) & int(Fault.OUT_OF_DISTRIBUTION)
-    # the z-score by hand, on joint 1's input column
-    names = [n for n, _ in law.layout]
-    col = sum(s for n, s in law.layout[: names.index("q")])
-    z = abs(far.q[0] - law._in_mean[col]) / law._in_std[col]
-    assert d[DIAG_INDEX["ood_score"]] >= z - 1e-9
+    # the z-score by hand, on the joint network's sin(q2) input column
+    lo, hi, mean, std = (np.asarray(v) for v in law.meta["ood_range"]["joint"])
+    x = joint_inputs(far.q)[0]
+    z = abs(x[0] - mean[0]) / std[0]
+    assert (x[0] < lo[0] or x[0] > hi[0]) and d[DIAG_INDEX["ood_score"]] >= z - 1e-9
 
 
-def test_missing_mark_is_target_lost(setup):
+def test_missing_marks_keep_servoing(setup):
+    """Two hidden marks: the masked image network keeps a finite, non-zero command (no
+    TARGET_LOST); two left is too few."""
     kin, _, task, law = setup
     obs = observation(task, law, kin)
     vis = obs.visible.copy()
-    vis[3] = False
-    d = law.command(dataclasses.replace(obs, visible=vis), np.zeros(0))
-    assert int(d.diagnostics[DIAG_INDEX["faults"]]) & int(Fault.TARGET_LOST)
-    assert np.array_equal(d.qdot, np.zeros(6))
+    vis[[3, 6]] = False
+    d = law.command(dataclasses.replace(obs, visible=vis, F=None, epipolar_valid=False),
+                    law.initial_memory())
+    flags = int(d.diagnostics[DIAG_INDEX["faults"]])
+    assert flags & int(Fault.FEW_VISIBLE) and not flags & int(Fault.TARGET_LOST)
+    assert np.all(np.isfinite(d.qdot)) and np.linalg.norm(d.qdot) > 0
+    vis2 = np.zeros(8, bool)
+    vis2[:2] = True
+    d2 = law.command(dataclasses.replace(obs, visible=vis2, F=None, epipolar_valid=False),
+                     law.initial_memory())
+    assert int(d2.diagnostics[DIAG_INDEX["faults"]]) & int(Fault.TARGET_LOST)
+    assert np.array_equal(d2.qdot, np.zeros(6))
 
 
 def test_period_mismatch_is_an_error(setup):

@@ -37,6 +37,7 @@ uniform samples in the joint box).
 
 import copy
 import dataclasses
+import os
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -612,6 +613,7 @@ def train_factored(cfg, out_dir: Path, workers: int, progress: bool = True) -> d
     kin = _kinematics()
     dtype = torch.float64 if cfg.optim.dtype == "float64" else torch.float32
     t0 = time.perf_counter()
+    cpu0 = _cpu_seconds()
     n_noisy = int(round(cfg.noise_fraction * cfg.patterns)) if cfg.noise > 0 else 0
     jobs = [StateJob(base, cfg.teacher, cfg.ranges, cfg.seed, 0, i, cfg.steps)
             for i in range(cfg.patterns - n_noisy)]
@@ -710,6 +712,7 @@ def train_factored(cfg, out_dir: Path, workers: int, progress: bool = True) -> d
         net.load_state_dict(sd)
         nets[name], hists[name] = net, hist
     train_time = time.perf_counter() - t1
+    cpu_time = _cpu_seconds() - cpu0
     model = FactoredModel({k: n.config() for k, n in nets.items()}).to(dtype)
     for k, n in nets.items():
         model.nets[k].load_state_dict(n.state_dict())
@@ -726,6 +729,7 @@ def train_factored(cfg, out_dir: Path, workers: int, progress: bool = True) -> d
             "generation_time_s": gen_time, "train_time_s": train_time,
             "out_dir": str(out_dir), "n_states": int(len(S["q"])),
             "label_time_s": label_time, "workers": int(workers),
+            "cpu_time_s": cpu_time, "load_average": list(os.getloadavg()),
             "train_tasks": {"streams": [0, 1], "counts": [cfg.patterns - n_noisy, n_noisy]},
         },
         "metrics": {k: {kk: h[kk] for kk in ("best_epoch", "best_val", "n_train", "n_val",
@@ -740,7 +744,14 @@ def train_factored(cfg, out_dir: Path, workers: int, progress: bool = True) -> d
                         "best_val": hists["image"]["best_val"],
                         "n_train": hists["image"]["n_train"], "n_val": hists["image"]["n_val"],
                         "val_dq_rmse_rad": float("nan"), "train_dq_rmse_rad": float("nan")}],
-            "nets": meta["metrics"]}
+            "nets": meta["metrics"], "cpu_time_s": cpu_time,
+            "load_average": list(os.getloadavg())}
+
+
+def _cpu_seconds() -> float:
+    """User + system CPU time of this process and its reaped children (the worker pools)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
 
 
 def _range(x: np.ndarray) -> list:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import shutil
 import sys
 from pathlib import Path
@@ -84,6 +85,9 @@ def format_train_summary(s: dict) -> str:
             f"{last['val_dq_rmse_rad']:.2e} rad, {f['n_patterns']} patterns; generation "
             f"{f['generation_time_s']:.1f} s + training {f['train_time_s']:.1f} s = "
             f"{f['pipeline_time_s']:.1f} s")
+        if "cpu_time_s" in f:
+            lines.append(f"{'':19s} CPU time {f['cpu_time_s']:.1f} s (all processes), load "
+                         f"average {f['load_average'][0]:.1f} on {os.cpu_count()} cores")
     lines.append(f"default form        {s['default_form']} -> {s['checkpoint']}")
     lines.append(f"total wall time     {s['total_time_s']:.1f} s")
     return "\n".join(lines)

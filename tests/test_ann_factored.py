@@ -1,0 +1,217 @@
+"""The factored neural servo: analytic labels against independent references, the fixed
+validation folds, held-out tasks disjoint from training, partial visibility, singular wrist."""
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from controllers.ann.checkpoint import CheckpointError, load_checkpoint, validate
+from controllers.ann.factored import (
+    GainNet,
+    epi_gain_labels,
+    epipolar_rows,
+    image_gain_labels,
+    joint_gain_labels,
+    joint_inputs,
+    task_folds,
+)
+from controllers.ann.patterns import TaskRanges, sample_task, task_rng
+from controllers.ann.train import EVAL_STREAM, check_config, split_groups
+from controllers.base import DIAG_INDEX, Fault
+from controllers.rives import epipolar_errors, rotational_rows
+from experiments.build import make_law, resolve_task
+from experiments.kinematic_loop import rollout
+from experiments.scenario import load_scenario
+from models.kinematics import PumaKinematics, damped_pinv, dls_damping
+from vision.camera import PinholeCamera
+from vision.interaction import interaction_matrix
+
+ROOT = Path(__file__).resolve().parent.parent
+IBVS_TAUGHT = ROOT / "controllers" / "ann" / "ibvs_taught.pt"
+DEFAULT = ROOT / "controllers" / "ann" / "default.pt"
+
+
+@pytest.fixture(scope="module")
+def kin():
+    return PumaKinematics()
+
+
+# ----------------------------------------------------------------------------- labels
+def test_image_labels_are_the_pinv_of_the_visible_interaction_rows():
+    rng = np.random.default_rng(0)
+    cam = PinholeCamera(fx=800.0, fy=760.0, cx=320.0, cy=240.0, width=640, height=480)
+    uv = rng.uniform([100, 80], [540, 400], (8, 2))
+    Z = rng.uniform(0.3, 0.6, 8)
+    vis = np.ones(8, bool)
+    vis[[2, 5]] = False
+    xy = cam.to_normalized(uv)
+    M = image_gain_labels(xy[None], Z[None], vis[None], cam.fx, cam.fy)[0]
+    # reference: pinv of the pixel interaction matrix of the 6 visible marks (vision module),
+    # times diag(fx, fy) so that it acts on the normalized error
+    L = interaction_matrix(uv[vis], Z[vis], cam)
+    ref = np.linalg.pinv(L) * np.tile([cam.fx, cam.fy], 6)[None, :]
+    cols = np.repeat(vis, 2)
+    np.testing.assert_allclose(M[:, cols], ref, rtol=1e-9, atol=1e-9)
+    assert np.all(M[:, ~cols] == 0)
+    # and the twist equals IBVS's own -gain pinv(L) (s - s*) on the visible subset
+    uvd = uv + rng.normal(0, 5, uv.shape)
+    e_n = (xy - cam.to_normalized(uvd))
+    e_n[~vis] = 0
+    np.testing.assert_allclose(M @ e_n.reshape(-1),
+                               np.linalg.pinv(L) @ (uv - uvd)[vis].reshape(-1), rtol=1e-9,
+                               atol=1e-12)
+    Mt = image_gain_labels(xy[None], Z[None], np.ones((1, 8), bool), cam.fx, cam.fy, True)[0]
+    Lv = interaction_matrix(uv, Z, cam)[:, :3]
+    np.testing.assert_allclose(Mt, np.linalg.pinv(Lv) * np.tile([cam.fx, cam.fy], 8), rtol=1e-9)
+
+
+def test_epipolar_rows_match_the_rives_law():
+    rng = np.random.default_rng(1)
+    Fn = rng.normal(size=(3, 3))
+    xy = rng.uniform(-0.3, 0.3, (8, 2))
+    e, L = epipolar_rows(Fn[None], xy[None])
+    np.testing.assert_allclose(e[0], epipolar_errors(Fn, xy), rtol=1e-12)
+    np.testing.assert_allclose(L[0], rotational_rows(Fn, xy, "exact"), rtol=1e-12)
+    P = epi_gain_labels(Fn[None], xy[None])[0]
+    np.testing.assert_allclose(P, np.linalg.pinv(rotational_rows(Fn, xy)), rtol=1e-9)
+    # odd in Fn: both e and L_e flip with F's sign
+    np.testing.assert_allclose(epi_gain_labels(-Fn[None], xy[None])[0], -P, rtol=1e-12)
+
+
+def test_joint_labels_and_inputs(kin):
+    q = np.array([[0.1, 0.6, -2.9, 0.2, -0.5, 1.5], [0.0, 0.5, -2.7, 0.1, -0.01, 1.2]])
+    M = joint_gain_labels(kin, q, 0.02, 0.05)
+    for qi, Mi in zip(q, M, strict=True):
+        J = kin.J_C(qi)
+        s = np.linalg.svd(J, compute_uv=False)
+        np.testing.assert_allclose(Mi, damped_pinv(J, dls_damping(s[-1], 0.02, 0.05)),
+                                   rtol=1e-12)
+    np.testing.assert_allclose(M[0] @ kin.J_C(q[0]), np.eye(6), atol=1e-9)  # regular: J^-1
+    # J_C in the camera frame does not depend on q1, which the joint network therefore omits
+    q2 = q[0] + np.array([0.7, 0, 0, 0, 0, 0])
+    np.testing.assert_allclose(kin.J_C(q2), kin.J_C(q[0]), atol=1e-12)
+    np.testing.assert_array_equal(joint_inputs(q2), joint_inputs(q[0]))
+
+
+def test_gain_net_odd_inputs_make_the_gain_odd():
+    torch.manual_seed(0)
+    net = GainNet(9 + 16, 3, 8, (16, 16), odd_inputs=list(range(9)))
+    x = torch.randn(5, 25)
+    xf = x.clone()
+    xf[:, :9] *= -1
+    with torch.no_grad():
+        np.testing.assert_allclose(net(xf).numpy(), -net(x).numpy(), atol=1e-6)
+
+
+# ----------------------------------------------------------------------------- folds / held-out
+def test_validation_fold_is_fixed_per_task_across_rounds():
+    """The DAgger leak: a task in the validation fold of round 0 must not be a training task
+    of a later round (the old split re-drew the validation tasks every round)."""
+    tasks0 = np.repeat(np.arange(60), 5)
+    g0 = 0 * 1_000_000 + 0 * 10_000 + tasks0  # round 0, stream 0
+    v0 = split_groups(g0, 0.1, seed=3)
+    tasks1 = np.repeat(np.arange(40), 5)
+    g1 = 1 * 1_000_000 + 101 * 10_000 + tasks1  # round 1 DAgger tasks, stream 101
+    g = np.concatenate([g0, g1])
+    v01 = split_groups(g, 0.1, seed=3)
+    np.testing.assert_array_equal(v01[: len(g0)], v0)  # round-0 tasks keep their fold
+    val_tasks = set(tasks0[v0])
+    train_tasks_r1 = set(tasks0[~v01[: len(g0)]])
+    assert val_tasks and not (val_tasks & train_tasks_r1)
+    for grp in np.unique(g):  # never a split inside a task
+        assert len(set(v01[g == grp])) == 1
+    # the factored pipeline uses the same per-task draw
+    np.testing.assert_array_equal(task_folds(np.zeros_like(tasks0), tasks0, 0.1, 3), v0)
+    assert 0.02 < v01.mean() < 0.25
+
+
+def test_held_out_tasks_are_fixed_and_disjoint_from_training(kin):
+    from experiments.compare import EVAL_RANGES, training_streams
+
+    base = load_scenario("rives")
+    wide = {"forms": ["structured", "direct"], "dagger_rounds": 3}
+    streams = training_streams(wide)
+    assert EVAL_STREAM not in streams and {0, 1, 101, 203} <= streams
+    # fixed ranges: the eval tasks do not depend on what a checkpoint was trained on
+    assert EVAL_RANGES == TaskRanges()
+    train = [sample_task(base, TaskRanges(), task_rng(0, s, i), kin)[1]["q_desired"]
+             for s in (0, 1) for i in range(8)]
+    held = [sample_task(base, EVAL_RANGES, task_rng(12345, EVAL_STREAM, i), kin)[1]
+            for i in range(8)]
+    for h in held:
+        assert min(np.max(np.abs(h["q_desired"] - t)) for t in train) > 1e-3
+        assert np.all(np.abs(h["q0"] - h["q_desired"])
+                      <= np.asarray(TaskRanges().displacement_rad) + 1e-12)
+    # the eval stream is the same task whatever seed trained the checkpoint
+    a = sample_task(base, EVAL_RANGES, task_rng(12345, EVAL_STREAM, 0), kin)[1]
+    np.testing.assert_array_equal(a["q0"], held[0]["q0"])
+
+
+def test_training_streams_never_reach_the_eval_stream():
+    from controllers.ann.train import TrainConfig
+
+    cfg = TrainConfig(dagger_rounds=950, forms=["structured"], form="structured")
+    with pytest.raises(ValueError, match="evaluation stream"):
+        check_config(cfg, "<test>")
+
+
+# ----------------------------------------------------------------------------- checkpoints
+def test_factored_checkpoint_checks_network_shapes():
+    d = torch.load(IBVS_TAUGHT, weights_only=True)
+    assert d["form"] == "factored"
+    validate(d, "ok")
+    bad = dict(d, network={"form": "factored", "nets": dict(d["network"]["nets"])})
+    bad["network"]["nets"]["image"] = dict(bad["network"]["nets"]["image"], n_in=31)
+    with pytest.raises(CheckpointError, match="network 'image' has"):
+        validate(bad, "bad")
+    no_joint = dict(d, network={"form": "factored",
+                                "nets": {"image": d["network"]["nets"]["image"]}})
+    with pytest.raises(CheckpointError, match="needs the networks"):
+        validate(no_joint, "bad")
+
+
+# ----------------------------------------------------------------------------- in the loop
+class HideMarks:
+    """Wraps a law: the marks in `hidden` are reported not visible (partial visibility)."""
+
+    def __init__(self, law, hidden):
+        self.law, self.hidden = law, list(hidden)
+        self.name, self.period_s = law.name, law.period_s
+
+    def memory_size(self):
+        return self.law.memory_size()
+
+    def initial_memory(self):
+        return self.law.initial_memory()
+
+    def command(self, obs, memory):
+        vis = obs.visible.copy()
+        vis[self.hidden] = False
+        return self.law.command(dataclasses.replace(obs, visible=vis), memory)
+
+
+@pytest.mark.parametrize("scenario", ["ann_ibvs", "ann"])
+def test_servoes_with_six_of_eight_marks(kin, scenario):
+    """With marks 1 and 6 hidden for the whole run, both shipped networks reach the goal
+    pose (6 marks in general position fix it): all 8 true marks end below 1 px."""
+    from diagrams.feature_projector import observe_marks
+
+    s = load_scenario(scenario)
+    task = resolve_task(s, kin)
+    law = HideMarks(make_law(s, task, kin), [1, 6])
+    r = rollout(task, law, kin, steps=int(task.duration_s / task.period_s))
+    flags = np.bitwise_or.reduce(r.diagnostics[:, DIAG_INDEX["faults"]].astype(int))
+    assert r.status != "target_lost" and not flags & int(Fault.TARGET_LOST)
+    q_end = r.q[-1] + r.qdot[-1] * task.period_s
+    uv, _, _ = observe_marks(task.camera, kin.X_WC(q_end), task.X_WT0, task.p_TM)
+    err = np.sqrt(np.mean(np.sum((uv - task.uv_desired) ** 2, axis=1)))
+    assert err < 1.0, f"true error with 6 of 8 marks {err:.3f} px"
+
+
+def test_default_is_rives_taught_factored():
+    _, meta = load_checkpoint(DEFAULT, num_points=8)
+    assert meta["teacher"] == "rives" and meta["form"] == "factored"
+    assert {"joint", "image", "trans"} <= set(meta["network"]["nets"])
