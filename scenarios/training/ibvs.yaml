@@ -8,8 +8,8 @@
 description: "IBVS-taught factored neural servo around the chapter's case study (ibvs_taught.pt)"
 scenario: rives          # base task and teacher gains (same task as case_study.yaml)
 teacher: ibvs           # rives | ibvs
-patterns: 300            # teacher rollouts (tasks), seeded per task: states for the image nets
-steps: 80               # frames per rollout
+patterns: 600            # teacher rollouts (tasks), seeded per task: states for the image nets
+steps: 40                # frames per rollout (more distinct tasks, shorter rollouts)
 ranges:
   posture_range_rad: [0.30, 0.20, 0.20, 0.30, 0.25, 0.30]   # q* - q*_case, uniform
   target_xyz_range_m: [0.03, 0.03, 0.05]                     # target in the desired camera
