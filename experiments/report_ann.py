@@ -196,10 +196,12 @@ def figure_phase_error(results: list[dict], teacher: str, n_iter: int = 60):
     k = np.arange(n_iter)
     for i, (p, E) in enumerate(sorted(phase_error_table(results, n_iter).items())):
         n = np.sum(np.isfinite(E), axis=0)
-        with np.errstate(all="ignore"):
-            med = np.where(n > 0, np.nanmedian(E, axis=0), np.nan)
-            worst = np.where(n > 0, np.nanmax(np.where(np.isfinite(E), E, -np.inf), axis=0),
-                             np.nan)
+        Ef = np.where(np.isfinite(E), E, -np.inf)
+        cols = n > 0
+        med = np.full(n_iter, np.nan)
+        worst = np.full(n_iter, np.nan)
+        med[cols] = [np.median(E[np.isfinite(E[:, j]), j]) for j in np.nonzero(cols)[0]]
+        worst[cols] = np.max(Ef[:, cols], axis=0)
         name = PHASE_NAMES.get(p, f"phase {p}") if teacher == "rives" else "IBVS"
         ax.semilogy(k, med, color=f"C{i}", label=f"{name}: median ({int(np.isfinite(E).sum())}"
                     f" steps)")
