@@ -80,11 +80,19 @@ def format_train_summary(s: dict) -> str:
              f"({s['patterns_teacher']} patterns in {s['teacher_generation_time_s']:.1f} s)"]
     for form, f in s["forms"].items():
         last = f["rounds"][-1]
-        lines.append(
-            f"{form:19s} val loss {last['best_val']:.3g}, val dq RMSE "
-            f"{last['val_dq_rmse_rad']:.2e} rad, {f['n_patterns']} patterns; generation "
-            f"{f['generation_time_s']:.1f} s + training {f['train_time_s']:.1f} s = "
-            f"{f['pipeline_time_s']:.1f} s")
+        if "nets" in f:  # factored: one line per gain network
+            for name, h in f["nets"].items():
+                lines.append(f"{form + ' ' + name:19s} val relative RMS error "
+                             f"{h['val_rel_rmse']:.3g} (best epoch {h['best_epoch']}, "
+                             f"{h['n_train']} train / {h['n_val']} val samples)")
+            lines.append(f"{form:19s} generation {f['generation_time_s']:.1f} s + fits "
+                         f"{f['train_time_s']:.1f} s = {f['pipeline_time_s']:.1f} s")
+        else:
+            lines.append(
+                f"{form:19s} val loss {last['best_val']:.3g}, val dq RMSE "
+                f"{last['val_dq_rmse_rad']:.2e} rad, {f['n_patterns']} patterns; generation "
+                f"{f['generation_time_s']:.1f} s + training {f['train_time_s']:.1f} s = "
+                f"{f['pipeline_time_s']:.1f} s")
         if "cpu_time_s" in f:
             lines.append(f"{'':19s} CPU time {f['cpu_time_s']:.1f} s (all processes), load "
                          f"average {f['load_average'][0]:.1f} on {os.cpu_count()} cores")
