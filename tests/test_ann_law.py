@@ -145,7 +145,7 @@ def test_period_mismatch_is_an_error(setup):
 def test_shipped_checkpoint_is_small_and_documented():
     import torch
 
-    assert DEFAULT.stat().st_size < 400_000
+    assert DEFAULT.stat().st_size < 800_000  # three gain networks (factored form), ~136 k weights
     d = torch.load(DEFAULT, weights_only=True)
     assert d["teacher"] in ("rives", "ibvs")
     assert d["provenance"]["config"]["scenario"]
