@@ -585,6 +585,7 @@ class FitJob:
 
 def run_fit_job(job: FitJob) -> tuple[str, dict, dict, dict]:
     dtype = torch.float64 if job.dtype == "float64" else torch.float32
+    torch.manual_seed(job.seed)  # the initial weights too (a worker's RNG is not seeded)
     net = GainNet(**job.config).to(dtype)
     hist = fit_gain(net, job.x, job.y, job.val, job.params, job.epochs, job.seed, job.name,
                     threads=1)
