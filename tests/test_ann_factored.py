@@ -215,3 +215,20 @@ def test_default_is_rives_taught_factored():
     _, meta = load_checkpoint(DEFAULT, num_points=8)
     assert meta["teacher"] == "rives" and meta["form"] == "factored"
     assert {"joint", "image", "trans"} <= set(meta["network"]["nets"])
+
+
+def test_gain_fit_is_deterministic_and_fits_an_exact_map():
+    """Two fits of the same job give the same weights (the initial weights are seeded), and
+    a small net learns a smooth gain map far better than the zero gain."""
+    from controllers.ann.factored import FactoredParams, FitJob, run_fit_job
+
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1, 1, (2000, 3))
+    y = np.stack([np.sin(x), np.cos(x)], axis=1)  # (B, 2, 3) gain
+    val = rng.uniform(size=len(x)) < 0.1
+    cfg = GainNet(3, 2, 3, (32, 32)).config()
+    job = FitJob("t", cfg, x, y, val, FactoredParams(batch_size=128, lr=3e-3), 20, 5)
+    a, b = run_fit_job(job), run_fit_job(job)
+    for k in a[2]:
+        assert torch.equal(a[2][k], b[2][k]), k
+    assert a[3]["val_rel_rmse"] < 0.1
