@@ -25,7 +25,7 @@ factored:
   joint_hidden: [256, 256]   # J_C^-1 network (input: sin, cos of q2..q6)
   activation: tanh
   joint_samples: 150000      # uniform postures in the joint box (cheap analytic labels)
-  joint_box_scale: 2.0       # box = q*_case +- (posture range + 2 x displacement)
+  joint_box_scale: 1.5       # box = q*_case +- (posture range + 1.5 x displacement)
   state_jitter_px: 0.5       # pixel jitter of the augmented state copies
   augment: 2                 # jittered copies per recorded state
   dropout_fraction: 0.3      # image network: share of copies with 1-2 marks hidden
