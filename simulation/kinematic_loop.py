@@ -50,10 +50,12 @@ def rollout(
     stop_when_converged: bool = False,
     q0: np.ndarray | None = None,
     on_frame=None,
+    epipolar: bool = True,
 ) -> Rollout:
     """Run `law` on `task` for `steps` frames (default: task.duration_s worth).
 
     on_frame(k, obs, command), if given, is called every frame (pattern recording).
+    epipolar=False skips the F estimate (F None, not valid), for laws that never read it.
     """
     T = task.period_s
     K = steps if steps is not None else int(round(task.duration_s / T))
@@ -64,7 +66,7 @@ def rollout(
     status, message = "not_converged", f"did not reach {task.converge_px} px in {K} frames"
     for k in range(K):
         t = k * T
-        obs = observe(task, kinematics, q, k, qdot_prev)
+        obs = observe(task, kinematics, q, k, qdot_prev, epipolar=epipolar)
         cmd = law.command(obs, memory)
         if on_frame is not None:
             on_frame(k, obs, cmd)

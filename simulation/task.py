@@ -124,6 +124,7 @@ def observe(
     frame: int,
     qdot_prev: np.ndarray | None = None,
     uv: np.ndarray | None = None,
+    epipolar: bool = True,
 ) -> Observation:
     """One camera frame as a law sees it, at posture q (6,) rad and frame index `frame`.
 
@@ -131,7 +132,8 @@ def observe(
     F is estimated against the desired view, and the ground-truth camera pose error is
     computed, exactly as the Drake diagram's projector, estimator and pose-error systems do.
     `uv` (N, 2) px, if given, replaces the measured features (a perturbed frame); depths and
-    visibility stay those of the true projection.
+    visibility stay those of the true projection. epipolar=False skips the F estimate (F is
+    None and not valid), for a law that never reads it.
     """
     t = frame * task.period_s
     X_WC = kinematics.X_WC(q)
@@ -142,9 +144,12 @@ def observe(
     if uv is not None:  # a caller's features: the checked path
         return frame_observation(uv, task.uv_desired, Z, vis, q, t=t, qdot_prev=qdot_prev,
                                  camera_pose_error=pose_error)
-    F, _, _, status = estimate_epipolar_unchecked(uv_m, task.uv_desired, vis)
+    F, valid = None, False
+    if epipolar:
+        F, _, _, status = estimate_epipolar_unchecked(uv_m, task.uv_desired, vis)
+        valid = bool(status[_VALID] > 0.5)
     return Observation(
         uv=uv_m, uv_desired=task.uv_desired, Z=Z, visible=vis, q=np.array(q, dtype=float), F=F,
-        epipolar_valid=bool(status[_VALID] > 0.5), camera_pose_error=pose_error, t=t,
+        epipolar_valid=valid, camera_pose_error=pose_error, t=t,
         qdot_prev=np.zeros(6) if qdot_prev is None else qdot_prev,
     )

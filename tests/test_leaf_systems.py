@@ -604,54 +604,53 @@ def test_controller_with_rives_phase2_translates_by_the_pose_error_or_the_image(
     assert np.linalg.norm(v_ref) > 1e-3
 
 
-def _numpy_network(state: dict, x: np.ndarray, e: np.ndarray) -> np.ndarray:
-    """The shipped network's forward pass written out in numpy from its state_dict:
-    z = (x - mean) / std; two tanh layers; M (6 x 2N) = last layer; dq = out_scale * M e."""
-    sd = {k: v.detach().numpy().astype(float) for k, v in state.items()}
-    z = (x - sd["in_mean"]) / sd["in_std"]
-    h = np.tanh(sd["mlp.0.weight"] @ z + sd["mlp.0.bias"])
-    h = np.tanh(sd["mlp.2.weight"] @ h + sd["mlp.2.bias"])
-    M = (sd["mlp.4.weight"] @ h + sd["mlp.4.bias"]).reshape(6, len(e))
-    return sd["out_scale"] * (M @ e)
+def _numpy_gain(sd: dict, name: str, x: np.ndarray, rows: int, cols: int) -> np.ndarray:
+    """One gain network of the shipped factored checkpoint, written out in numpy from its
+    state_dict: z = (x - in_mean) / in_std; two tanh layers; M = out_mean + out_scale * out."""
+    p = {k[len(f"nets.{name}."):]: v.detach().numpy().astype(float) for k, v in sd.items()
+         if k.startswith(f"nets.{name}.")}
+    z = (x - p["in_mean"]) / p["in_std"]
+    h = np.tanh(p["mlp.0.weight"] @ z + p["mlp.0.bias"])
+    h = np.tanh(p["mlp.2.weight"] @ h + p["mlp.2.bias"])
+    out = p["mlp.4.weight"] @ h + p["mlp.4.bias"]
+    return (p["out_mean"] + p["out_scale"] * out).reshape(rows, cols)
 
 
-def test_controller_with_the_shipped_ann_checkpoint_matches_a_numpy_forward_pass():
+@pytest.mark.parametrize("hidden", [(), (3,)])
+def test_controller_with_the_shipped_ibvs_taught_network_matches_a_numpy_forward_pass(hidden):
+    """qdot = M_J(sin, cos of q2..q6) (-gain M_img([s, 1/Z, mask]) e), e zero at hidden marks:
+    the factored network (controllers.ann.factored) recomputed by hand from its weights."""
     from common.paths import project_path
     from controllers.ann.controller import AnnLaw
 
-    path = project_path("controllers/ann/default.pt")
-    ckpt = torch.load(path, weights_only=False)
-    assert ckpt["input_layout"] == [["dq_prev", 6], ["e_dir", 16], ["e_norm", 1], ["s", 16],
-                                    ["q", 6]] and ckpt["form"] == "structured"
+    path = project_path("controllers/ann/ibvs_taught.pt")
+    ckpt = torch.load(path, weights_only=True)
+    assert ckpt["form"] == "factored" and ckpt["teacher"] == "ibvs"
+    gain = ckpt["teacher_params"]["gain"]
     values, *_ = _real_inputs()
+    mask = np.ones(N, bool)
+    mask[list(hidden)] = False
+    values["visible"] = mask.astype(float)
     law = AnnLaw.from_checkpoint(path, CAM, _kinematics(), PERIOD, N)
     ctl, ctx, sim = _controller(law, values)
-
-    def expected(dq_prev):
-        uv = values["uv"].reshape(-1, 2)
-        uv_d = values["uv_desired"].reshape(-1, 2)
-        s = np.column_stack([(uv[:, 0] - CAM.cx) / CAM.fx, (uv[:, 1] - CAM.cy) / CAM.fy])
-        s_d = np.column_stack([(uv_d[:, 0] - CAM.cx) / CAM.fx,
-                               (uv_d[:, 1] - CAM.cy) / CAM.fy])
-        e = (s - s_d).reshape(-1)
-        x = np.r_[dq_prev, e / np.linalg.norm(e), np.linalg.norm(e), s.reshape(-1), Q]
-        qdot = _numpy_network(ckpt["state_dict"], x, e) / PERIOD
-        assert np.all(np.abs(qdot) < VELOCITY_LIMITS)  # no shaping applies here
-        return qdot
-
+    uv = values["uv"].reshape(-1, 2)
+    uv_d = values["uv_desired"].reshape(-1, 2)
+    s = np.column_stack([(uv[:, 0] - CAM.cx) / CAM.fx, (uv[:, 1] - CAM.cy) / CAM.fy])
+    s_d = np.column_stack([(uv_d[:, 0] - CAM.cx) / CAM.fx, (uv_d[:, 1] - CAM.cy) / CAM.fy])
+    e = np.where(mask[:, None], s - s_d, 0.0).reshape(-1)
+    x_img = np.r_[np.where(mask[:, None], s, 0.0).reshape(-1),
+                  np.where(mask, 1.0 / values["depth"], 0.0), mask.astype(float)]
+    V = -gain * _numpy_gain(ckpt["state_dict"], "image", x_img, 6, 2 * N) @ e
+    x_q = np.r_[np.sin(Q[1:]), np.cos(Q[1:])]
+    expected = _numpy_gain(ckpt["state_dict"], "joint", x_q, 6, 6) @ V
+    assert np.all(np.abs(expected) < VELOCITY_LIMITS)  # no shaping applies here
     sim.AdvanceTo(1.5e-3)
-    qdot1 = ctl.command_port.Eval(ctx).copy()
-    # float32 network: ~1e-6 relative.
-    np.testing.assert_allclose(qdot1, expected(np.zeros(6)), rtol=2e-5, atol=1e-7)
-    assert np.linalg.norm(qdot1) > 1e-3
+    qdot = ctl.command_port.Eval(ctx)
+    np.testing.assert_allclose(qdot, expected, rtol=2e-5, atol=1e-7)  # float32: ~1e-6 rel.
+    assert np.linalg.norm(qdot) > 1e-3
     diag = ctl.diagnostics_port.Eval(ctx)
-    assert diag[DIAG_INDEX["epipolar_valid"]] == 1.0  # reported from the status input
-    assert diag[DIAG_INDEX["n_visible"]] == 8
-    # Frame 2: the previous command enters the network as dq_prev = qdot_1 T.
-    sim.AdvanceTo(PERIOD + 1.5e-3)
-    np.testing.assert_allclose(ctl.command_port.Eval(ctx), expected(qdot1 * PERIOD),
-                               rtol=2e-5, atol=1e-7)
-    assert np.linalg.norm(expected(qdot1 * PERIOD) - expected(np.zeros(6))) > 1e-6
+    assert diag[DIAG_INDEX["n_visible"]] == N - len(hidden)
+    assert not Fault(int(diag[DIAG_INDEX["faults"]])) & Fault.TARGET_LOST
     assert ctl.memory_port.Eval(ctx).shape == (0,)
 
 

@@ -421,6 +421,21 @@ def concat_tables(tables: list[dict]) -> dict[str, np.ndarray]:
 
 
 # ----------------------------------------------------------------------------- provenance / io
+def config_as_dict(cfg) -> dict:
+    """A training config (a dataclass) as plain JSON/torch-safe values."""
+    return _plain(dataclasses.asdict(cfg))
+
+
+def _plain(x):
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_plain(v) for v in x]
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
+
+
 def code_version() -> str:
     """`git describe --always --dirty` of the project, or the package version."""
     try:

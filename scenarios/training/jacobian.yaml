@@ -1,6 +1,6 @@
 # Jacobian-distillation trial (NOT the shipped checkpoint; see docs/ann.md, "Jacobian distillation"):
 #   python run.py train --config scenarios/training/jacobian.yaml
-# Loaded with pydrake.common.yaml.yaml_load_typed into controllers.ann.train.TrainConfig.
+# Loaded with pydrake.common.yaml.yaml_load_typed into experiments.training.train.TrainConfig.
 description: "Jacobian distillation trial (docs/ann.md): structured form, dq + teacher local-map loss"
 scenario: rives          # base task and teacher gains (same task as case_study.yaml)
 teacher: rives           # rives | ibvs

@@ -1,6 +1,6 @@
 # Tiny training config for smoke runs (seconds): python run.py train --config scenarios/training/smoke.yaml
 # Not the shipped checkpoint's config (that is default.yaml).
-# Loaded with pydrake.common.yaml.yaml_load_typed into controllers.ann.train.TrainConfig.
+# Loaded with pydrake.common.yaml.yaml_load_typed into experiments.training.train.TrainConfig.
 description: "Tiny config for smoke tests"
 scenario: rives          # base task and teacher gains (same task as case_study.yaml)
 teacher: rives           # rives | ibvs
