@@ -31,10 +31,11 @@ from experiments import parallel  # noqa: E402
 
 def trial_jobs(n: int, kinematic: bool, offset: int = 0) -> list:
     from experiments.montecarlo.cli import make_configs, parse_args
-    from experiments.montecarlo.trials import Job, TrialFamily
+    from experiments.montecarlo.trials import Job
+    from experiments.sampling import MONTECARLO_RANGES
 
     cfg = make_configs(parse_args(["--kinematic"] if kinematic else []))[0]
-    return [Job(0, "ibvs", offset + i, cfg, TrialFamily(), 0, 0.2, kinematic) for i in range(n)]
+    return [Job(0, "ibvs", offset + i, cfg, MONTECARLO_RANGES, 0, 0.2, kinematic) for i in range(n)]
 
 
 def measure(fn, jobs, backend: str, workers: int) -> dict:

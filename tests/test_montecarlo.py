@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from experiments import montecarlo as mc
+from experiments.sampling import MONTECARLO_RANGES
 from models.puma560 import JOINT_LIMITS_RAD
 from simulation.build import resolve_task
 from simulation.scenario import load_scenario
@@ -16,7 +17,7 @@ from vision.marks import observe_marks
 
 
 def test_trial_draws_are_seeded_valid_and_within_the_family(case_study, kin):
-    fam = mc.TrialFamily()
+    fam = MONTECARLO_RANGES
     a, da = mc.draw_trial_scenario(case_study, fam, 3, 5, kin)
     b, db = mc.draw_trial_scenario(case_study, fam, 3, 5, kin)
     c, _ = mc.draw_trial_scenario(case_study, fam, 3, 6, kin)
@@ -26,8 +27,8 @@ def test_trial_draws_are_seeded_valid_and_within_the_family(case_study, kin):
     for i in range(8):
         s, _ = mc.draw_trial_scenario(case_study, fam, 0, i, kin)
         qd = np.asarray(s.task.desired_q)
-        assert np.all(np.abs(qd - base) <= np.asarray(fam.desired_q_rad) + 1e-12)
-        assert np.all(np.abs(s.task.initial_joint_offset) <= fam.initial_offset_rad)
+        assert np.all(np.abs(qd - base) <= np.asarray(fam.posture_range_rad) + 1e-12)
+        assert np.all(np.abs(s.task.initial_joint_offset) <= fam.displacement_rad)
         assert np.all(qd > JOINT_LIMITS_RAD[:, 0]) and np.all(qd < JOINT_LIMITS_RAD[:, 1])
         task = resolve_task(s, kin)
         for q in (task.q_desired, task.q0):  # both views see all 8 marks
@@ -37,7 +38,7 @@ def test_trial_draws_are_seeded_valid_and_within_the_family(case_study, kin):
 
 def test_fault_levels_random_signs_and_lateral_target_speed(case_study, kin):
     cfg = mc.Config("x", case_study, intrinsics_level=0.05, speed_mps=0.02)
-    s, _ = mc.draw_trial_scenario(case_study, mc.TrialFamily(), 0, 1, kin)
+    s, _ = mc.draw_trial_scenario(case_study, MONTECARLO_RANGES, 0, 1, kin)
     row = mc.apply_fault_levels(s, cfg, 0, 1, kin)
     assert np.allclose(np.abs(s.faults.intrinsics_error), 0.05)
     v = np.asarray(s.target.velocity_mps)
@@ -47,7 +48,7 @@ def test_fault_levels_random_signs_and_lateral_target_speed(case_study, kin):
     assert row["intrinsics_error"] == s.faults.intrinsics_error
     signs = set()
     for i in range(12):
-        s, _ = mc.draw_trial_scenario(case_study, mc.TrialFamily(), 0, i, kin)
+        s, _ = mc.draw_trial_scenario(case_study, MONTECARLO_RANGES, 0, i, kin)
         mc.apply_fault_levels(s, cfg, 0, i, kin)
         signs.add(tuple(np.sign(s.faults.intrinsics_error)))
     assert len(signs) > 3
@@ -139,7 +140,7 @@ def test_results_do_not_depend_on_the_worker_count(tmp_path):
 
     kin = PumaKinematics()
     base = load_scenario("case_study", ["duration_s=2.0", "faults.pixel_noise_px=0.5"])
-    s, _ = mc.draw_trial_scenario(base, mc.TrialFamily(), 4, 1, kin)
+    s, _ = mc.draw_trial_scenario(base, MONTECARLO_RANGES, 4, 1, kin)
     task = resolve_task(s, kin)
     r = simulate_task(task, make_law(s, task, kin), stop_after_converged_s=0.2, kinematics=kin)
     assert float(rows1[1]["final_error_px"]) == r.metrics["final_feature_error_px"]
@@ -206,13 +207,13 @@ def test_a_moving_target_scenario_gets_random_directions_at_its_speed(kin):
                                         "target.velocity_mps=[0.0, 0.02, 0.0]"])
     dirs = []
     for i in range(4):
-        s, _ = mc.draw_trial_scenario(base, mc.TrialFamily(), 0, i, kin)
+        s, _ = mc.draw_trial_scenario(base, MONTECARLO_RANGES, 0, i, kin)
         v = np.asarray(s.target.velocity_mps)
         assert np.linalg.norm(v) == pytest.approx(0.02)
         assert abs(v @ kin.X_WC(np.asarray(s.task.desired_q))[:3, 2]) < 1e-12
         dirs.append(v / 0.02)
     assert np.min([a @ b for a in dirs for b in dirs]) < 0.9  # not all the same direction
-    static, _ = mc.draw_trial_scenario(load_scenario("case_study"), mc.TrialFamily(), 0, 0, kin)
+    static, _ = mc.draw_trial_scenario(load_scenario("case_study"), MONTECARLO_RANGES, 0, 0, kin)
     assert static.target.motion == "static" and static.target.velocity_mps == [0.0, 0.0, 0.0]
 
 

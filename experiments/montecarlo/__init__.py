@@ -6,10 +6,10 @@
         [--resume]
 
 Trial i draws its task from `np.random.default_rng([seed, 7, i])` around the scenario's
-task (`TrialFamily`): the desired posture, the target's pose in front of the desired camera
-and the start offset; where the scenario moves its target, the motion too. The same trial
-index gives the same task for every controller and every sweep point (common random
-numbers), and the results do not depend on the backend or the worker count.
+task (`experiments.sampling.MONTECARLO_RANGES`): the desired posture, the target's pose in
+front of the desired camera and the start offset; where the scenario moves its target, the
+motion too. The same trial index gives the same task for every controller and every sweep
+point (common random numbers), and the results do not depend on the backend or the worker count.
 
 Fault levels are scenario keys (faults.pixel_noise_px, faults.latency_frames, faults.dropout,
 faults.depth_error, faults.torque_limit_scale, ...). Two keys have Monte Carlo meanings when
@@ -72,7 +72,6 @@ from experiments.montecarlo.trials import (
     TASK_STREAM,
     Config,
     Job,
-    TrialFamily,
     apply_fault_levels,
     draw_trial_scenario,
     trial_key,
@@ -82,7 +81,7 @@ from experiments.montecarlo.trials import (
 __all__ = [
     "CSV_FIELDS", "EXCEPTION_STATUSES", "FAULT_STREAM", "INTRINSICS_KEY", "MAX_DRAWS",
     "MOTION_STREAM", "SETTLED_STATUSES", "SPEED_KEY", "STREAM_NAME", "TASK_STREAM",
-    "VOLATILE_STATS", "Config", "Job", "ResumeError", "TrialFamily", "_judge", "_run_kinematic",
+    "VOLATILE_STATS", "Config", "Job", "ResumeError", "_judge", "_run_kinematic",
     "apply_fault_levels", "build_summary", "check_controllers", "check_kinematic",
     "draw_trial_scenario", "fingerprint", "judge", "main", "make_config", "make_configs",
     "parse_args", "parse_sweep", "read_stream", "rows_to_csv", "run_trial", "split_special",

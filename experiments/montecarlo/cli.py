@@ -30,9 +30,9 @@ from experiments.montecarlo.trials import (
     SPEED_KEY,
     Config,
     Job,
-    TrialFamily,
     trial_key,
 )
+from experiments.sampling import MONTECARLO_RANGES, TaskRanges
 from simulation.scenario import CONTROLLERS, DEFAULT_SCENARIO, ScenarioError
 
 USAGE = """\
@@ -192,7 +192,7 @@ def check_kinematic(configs: list[Config]) -> None:
 
 
 def fingerprint(args: argparse.Namespace, configs: list[Config], controllers: list[str],
-                family: TrialFamily) -> dict:
+                family: TaskRanges) -> dict:
     """What decides the trials' results (not the backend, the workers or the output folder)."""
     return {
         "scenario": args.scenario, "trials_per_config": args.trials, "seed": args.seed,
@@ -236,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
     controllers = [c for c in requested if c not in unbuildable]
     if not controllers:
         return 2
-    family = TrialFamily()
+    family = copy.deepcopy(MONTECARLO_RANGES)
     jobs = [Job(ci, c, i, cfg, family, args.seed, args.stop_after, args.kinematic)
             for ci, cfg in enumerate(configs) for c in controllers for i in range(args.trials)]
     fp = fingerprint(args, configs, controllers, family)

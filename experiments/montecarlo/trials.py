@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from experiments.sampling import LIMIT_MARGIN_RAD, TaskRanges, draw_task_values
 from simulation.scenario import Scenario, ScenarioError, validate
 
 # Keys a scalar sweep / --set value gives a Monte Carlo meaning to (see the package docstring).
@@ -21,18 +22,6 @@ TASK_STREAM = 7  # rng stream tags: [seed, TASK_STREAM, i] for the task, [.., FA
 FAULT_STREAM = 8
 MOTION_STREAM = 9
 MAX_DRAWS = 200  # attempts to draw a trial whose desired and start views see every mark
-
-
-@dataclass(frozen=True)
-class TrialFamily:
-    """Half-widths of the uniform draws around the scenario's task (per joint / axis)."""
-
-    desired_q_rad: tuple[float, ...] = (0.30, 0.15, 0.15, 0.30, 0.25, 0.50)
-    target_xyz_m: tuple[float, ...] = (0.04, 0.03, 0.08)
-    target_rpy_deg: tuple[float, ...] = (12.0, 12.0, 25.0)
-    # Start offset from the desired posture; the case study's is (-.04, .05, -.04, .1, .08, .3).
-    initial_offset_rad: tuple[float, ...] = (0.06, 0.06, 0.06, 0.15, 0.12, 0.35)
-    limit_margin_rad: float = 0.1  # keep the desired posture this far inside the joint limits
 
 
 @dataclass
@@ -54,7 +43,7 @@ class Job:
     controller: str
     trial: int
     config: Config
-    family: TrialFamily
+    family: TaskRanges
     seed: int
     stop_after_converged_s: float
     kinematic: bool
@@ -74,7 +63,7 @@ def trial_rng(seed: int, trial: int, stream: int) -> np.random.Generator:
 
 
 def draw_trial_scenario(
-    base: Scenario, family: TrialFamily, seed: int, trial: int, kinematics
+    base: Scenario, family: TaskRanges, seed: int, trial: int, kinematics
 ) -> tuple[Scenario, dict]:
     """The scenario of trial `trial`: a random task around `base` (faults untouched).
 
@@ -86,19 +75,17 @@ def draw_trial_scenario(
     from vision.transforms import invert_pose
 
     rng = trial_rng(seed, trial, TASK_STREAM)
-    lo = JOINT_LIMITS_RAD[:, 0] + family.limit_margin_rad
-    hi = JOINT_LIMITS_RAD[:, 1] - family.limit_margin_rad
+    lo = JOINT_LIMITS_RAD[:, 0] + LIMIT_MARGIN_RAD
+    hi = JOINT_LIMITS_RAD[:, 1] - LIMIT_MARGIN_RAD
     last_error = ""
     for attempt in range(MAX_DRAWS):
         s = copy.deepcopy(base)
         k = s.task
-        qd = np.asarray(k.desired_q, float) + rng.uniform(-1, 1, 6) * family.desired_q_rad
-        k.desired_q = np.clip(qd, lo, hi).tolist()
-        k.target_xyz_in_camera = (np.asarray(k.target_xyz_in_camera, float)
-                                  + rng.uniform(-1, 1, 3) * family.target_xyz_m).tolist()
-        k.target_rpy_deg_in_camera = (np.asarray(k.target_rpy_deg_in_camera, float)
-                                      + rng.uniform(-1, 1, 3) * family.target_rpy_deg).tolist()
-        k.initial_joint_offset = (rng.uniform(-1, 1, 6) * family.initial_offset_rad).tolist()
+        d = draw_task_values(k, family, rng)
+        k.desired_q = np.clip(d.q_desired, lo, hi).tolist()  # clipped, not redrawn
+        k.target_xyz_in_camera = d.target_xyz.tolist()
+        k.target_rpy_deg_in_camera = d.target_rpy_deg.tolist()
+        k.initial_joint_offset = d.displacement(family).tolist()
         k.initial_q = []
         s.seed = int(rng.integers(0, 2**31 - 1))
         q0 = start_configuration(s)

@@ -19,7 +19,7 @@ import json
 import subprocess
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +27,7 @@ import numpy as np
 from common.paths import PROJECT_ROOT
 from controllers.ann.inputs import EPS_ERROR
 from controllers.base import DIAG_INDEX, Command, Fault, Observation, ServoLaw, with_features
+from experiments.sampling import LIMIT_MARGIN_RAD, TaskRanges, draw_task_values
 from models.kinematics import PumaKinematics
 from simulation.scenario import Scenario, load_scenario
 from simulation.task import ServoTask
@@ -34,26 +35,6 @@ from vision.marks import observe_marks
 
 
 # ----------------------------------------------------------------------------- task sampling
-@dataclass
-class TaskRanges:
-    """Half-widths of the uniform ranges tasks are drawn from, around the base scenario."""
-
-    posture_range_rad: list[float] = field(
-        default_factory=lambda: [0.30, 0.20, 0.20, 0.30, 0.25, 0.30])  # q* - q*_base
-    target_xyz_range_m: list[float] = field(default_factory=lambda: [0.03, 0.03, 0.05])
-    target_rpy_range_deg: list[float] = field(default_factory=lambda: [10.0, 10.0, 15.0])
-    displacement_rad: list[float] = field(
-        default_factory=lambda: [0.06, 0.07, 0.06, 0.14, 0.12, 0.40])  # q0 - q*
-
-    def check(self, source: str) -> None:
-        for name, n in (("posture_range_rad", 6), ("target_xyz_range_m", 3),
-                        ("target_rpy_range_deg", 3), ("displacement_rad", 6)):
-            v = getattr(self, name)
-            if len(v) != n or not all(np.isfinite(x) and x >= 0 for x in v):
-                raise ValueError(f"{source}: ranges.{name} must be {n} non-negative numbers, "
-                                 f"got {v}")
-
-
 def sample_task(
     base: Scenario,
     ranges: TaskRanges,
@@ -72,14 +53,10 @@ def sample_task(
 
     bt = base.task
     for _ in range(max_tries):
-        q_des = np.asarray(bt.desired_q) + rng.uniform(-1, 1, 6) * ranges.posture_range_rad
-        xyz = (np.asarray(bt.target_xyz_in_camera)
-               + rng.uniform(-1, 1, 3) * ranges.target_xyz_range_m)
-        rpy = (np.asarray(bt.target_rpy_deg_in_camera)
-               + rng.uniform(-1, 1, 3) * ranges.target_rpy_range_deg)
-        u = rng.uniform(-1, 1, 6)
-        q0 = q_des + u * np.asarray(ranges.displacement_rad) * displacement_scale
-        margin = 0.1
+        d = draw_task_values(bt, ranges, rng)
+        q_des, xyz, rpy, u = d.q_desired, d.target_xyz, d.target_rpy_deg, d.unit
+        q0 = q_des + d.displacement(ranges, displacement_scale)
+        margin = LIMIT_MARGIN_RAD
         if not (kinematics.within_limits(q_des, margin) and kinematics.within_limits(q0, margin)):
             continue
         s = dataclasses.replace(base, task=dataclasses.replace(
