@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from common.paths import PROJECT_ROOT
+from controllers.ibvs import ibvs_twist
 from experiments.cli import add_batch
 from experiments.training.patterns import (
     TaskRanges,
@@ -39,6 +40,7 @@ from experiments.training.patterns import (
 )
 from experiments.training.train import EVAL_STREAM  # training never draws from this stream
 from simulation.scenario import Scenario, load_scenario
+from vision.camera import interaction_matrix
 
 EVAL_RANGES = TaskRanges()  # fixed held-out ranges (the case-study family, default.yaml's)
 ITERATIONS = 60  # the chapter's window for Figs. 10 and 14
@@ -152,6 +154,23 @@ def _median_us(fn, repeats: int, inner: int = 1) -> float:
     return float(np.median(ts) * 1e6)
 
 
+def analytic_core(o, kin, camera, gain: float) -> np.ndarray:
+    """The analytic map the network replaces, for one observation: IBVS's own twist (Eq. 34,
+    controllers.ibvs.ibvs_twist: L^+ of the interaction matrix) and J_C(q)^-1 (rad/s)."""
+    V, _ = ibvs_twist(o.uv, o.uv_desired, o.Z, o.Z, camera, gain)
+    return np.linalg.solve(kin.J_C(o.q), V)
+
+
+def analytic_batch(obs_b, kin, camera, gain: float) -> np.ndarray:
+    """analytic_core over a batch (B, 6): stacked Jacobians and interaction matrices, one
+    batched pinv and solve (the plant Jacobians have no batch API)."""
+    J = np.stack([kin.J_C(o.q) for o in obs_b])
+    L = np.stack([interaction_matrix(o.uv, o.Z, camera) for o in obs_b])
+    e = np.stack([(o.uv - o.uv_desired).reshape(-1) for o in obs_b])
+    V = -gain * np.einsum("bij,bj->bi", np.linalg.pinv(L), e)
+    return np.linalg.solve(J, V[..., None])[..., 0]
+
+
 def time_laws(checkpoint: str, base: Scenario, teacher_name: str, batch: int = 1000,
               repeats: int = 30) -> dict:
     """Median step times (us): full law step and the core (network forward vs J_C + pinv +
@@ -163,7 +182,6 @@ def time_laws(checkpoint: str, base: Scenario, teacher_name: str, batch: int = 1
     from models.kinematics import PumaKinematics
     from simulation.build import resolve_task
     from simulation.kinematic_loop import rollout
-    from vision.camera import interaction_matrix
 
     torch.set_num_threads(1)
     kin = PumaKinematics()
@@ -189,13 +207,9 @@ def time_laws(checkpoint: str, base: Scenario, teacher_name: str, batch: int = 1
     e1 = s - sd
     out["core_time_ann_us"] = _median_us(lambda: ann.predict_dq(x1, e1), repeats, 20)
 
-    def analytic_core(o):
-        J = kin.J_C(o.q)
-        L = interaction_matrix(o.uv, o.Z, task.camera)
-        V = -4.0 * np.linalg.pinv(L) @ (o.uv - o.uv_desired).reshape(-1)
-        return np.linalg.solve(J, V)
-
-    out["core_time_analytic_us"] = _median_us(lambda: analytic_core(obs), repeats, 20)
+    gain = base.controller.ibvs.gain
+    out["core_time_analytic_us"] = _median_us(
+        lambda: analytic_core(obs, kin, task.camera, gain), repeats, 20)
     # Batch of `batch` states (the 60 recorded frames, repeated with jittered q).
     rng = np.random.default_rng(0)
     idx = rng.integers(0, len(obs_list), batch)
@@ -209,14 +223,8 @@ def time_laws(checkpoint: str, base: Scenario, teacher_name: str, batch: int = 1
     reps = max(5, repeats // 3)
     out["batch_step_time_ann_us"] = _median_us(lambda: ann.predict_dq(X, E), reps) / batch
 
-    def analytic_batch():
-        J = np.stack([kin.J_C(o.q) for o in obs_b])  # plant Jacobians (no batch API)
-        L = np.stack([interaction_matrix(o.uv, o.Z, task.camera) for o in obs_b])
-        e = np.stack([(o.uv - o.uv_desired).reshape(-1) for o in obs_b])
-        V = -4.0 * np.einsum("bij,bj->bi", np.linalg.pinv(L), e)
-        return np.linalg.solve(J, V[..., None])
-
-    out["batch_step_time_teacher_us"] = _median_us(analytic_batch, reps) / batch
+    out["batch_step_time_teacher_us"] = _median_us(
+        lambda: analytic_batch(obs_b, kin, task.camera, gain), reps) / batch
     out["batch_step_time_teacher_loop_us"] = _median_us(
         lambda: [teacher.command(o, mem) for o in obs_b], 3) / batch
     out["batch_size"] = batch
@@ -232,7 +240,6 @@ def time_factored(model, meta: dict, base: Scenario, teacher_name: str, batch: i
     from models.kinematics import PumaKinematics
     from simulation.build import resolve_task
     from simulation.kinematic_loop import rollout
-    from vision.camera import interaction_matrix
 
     kin = PumaKinematics()
     task = resolve_task(base, kin)
@@ -250,25 +257,21 @@ def time_factored(model, meta: dict, base: Scenario, teacher_name: str, batch: i
         "step_time_ibvs_us": _median_us(lambda: ibvs.command(obs, np.zeros(0)), repeats, 20),
     }
     cam = task.camera
+    gain = float(meta.get("teacher_params", {}).get("gain", base.controller.ibvs.gain))
 
     def core(o_list):
         xy = np.stack([cam.to_normalized(o.uv) for o in o_list])
         xyd = np.stack([cam.to_normalized(o.uv_desired) for o in o_list])
         x = image_inputs(xy, np.stack([o.Z for o in o_list]), np.stack([o.visible
                                                                         for o in o_list]))
-        V = -4.0 * np.einsum("bij,bj->bi", model.gain("image", x),
+        V = -gain * np.einsum("bij,bj->bi", model.gain("image", x),
                              (xy - xyd).reshape(len(o_list), -1))
         Mj = model.gain("joint", joint_inputs(np.stack([o.q for o in o_list])))
         return np.einsum("bij,bj->bi", Mj, V)
 
-    def analytic_core(o):
-        J = kin.J_C(o.q)
-        L = interaction_matrix(o.uv, o.Z, cam)
-        V = -4.0 * np.linalg.pinv(L) @ (o.uv - o.uv_desired).reshape(-1)
-        return np.linalg.solve(J, V)
-
     out["core_time_ann_us"] = _median_us(lambda: core([obs]), repeats, 20)
-    out["core_time_analytic_us"] = _median_us(lambda: analytic_core(obs), repeats, 20)
+    out["core_time_analytic_us"] = _median_us(
+        lambda: analytic_core(obs, kin, cam, gain), repeats, 20)
     rng = np.random.default_rng(0)
     idx = rng.integers(0, len(obs_list), batch)
     obs_b = [dataclasses.replace(obs_list[i], q=obs_list[i].q + rng.normal(0, 1e-3, 6))
@@ -276,14 +279,8 @@ def time_factored(model, meta: dict, base: Scenario, teacher_name: str, batch: i
     reps = max(5, repeats // 3)
     out["batch_step_time_ann_us"] = _median_us(lambda: core(obs_b), reps) / batch
 
-    def analytic_batch():
-        J = np.stack([kin.J_C(o.q) for o in obs_b])
-        L = np.stack([interaction_matrix(o.uv, o.Z, cam) for o in obs_b])
-        e = np.stack([(o.uv - o.uv_desired).reshape(-1) for o in obs_b])
-        V = -4.0 * np.einsum("bij,bj->bi", np.linalg.pinv(L), e)
-        return np.linalg.solve(J, V[..., None])
-
-    out["batch_step_time_teacher_us"] = _median_us(analytic_batch, reps) / batch
+    out["batch_step_time_teacher_us"] = _median_us(
+        lambda: analytic_batch(obs_b, kin, cam, gain), reps) / batch
     out["batch_step_time_teacher_loop_us"] = _median_us(
         lambda: [teacher.command(o, mem) for o in obs_b], 3) / batch
     out["batch_size"] = batch

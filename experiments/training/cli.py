@@ -76,6 +76,9 @@ def main(argv: list[str]) -> int:
 
         atomic_write(dest, lambda p: shutil.copyfile(s["checkpoint"], p))
         print(f"installed           {dest} ({dest.stat().st_size / 1024:.0f} kB)")
+    ckpt = Path(args.install) if args.install else Path(s["checkpoint"])
+    print(f"use it              python run.py ann --set controller.ann.checkpoint={ckpt}\n"
+          f"                    python run.py compare --checkpoint {ckpt}")
     return 0
 
 
