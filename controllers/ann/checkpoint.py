@@ -167,16 +167,23 @@ def model_from_state(d: dict, source: str = "<in memory>") -> tuple[AnnNetwork, 
                            net["activation"])
         sd = d["state_dict"]
         dtype = sd["in_mean"].dtype if "in_mean" in sd else torch.float32
-        model = model.to(dtype)
-        model.load_state_dict(sd, strict=True)
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
         raise CheckpointError(f"{source}: weights do not fit the network {net}: {e}") from e
+    return _loaded(model, d, dtype, source, f"the network {net}")
+
+
+def _loaded(model: torch.nn.Module, d: dict, dtype, source: str, what: str):
+    """Load d's state_dict into model (strict), check every tensor is finite; (model, meta)."""
+    try:
+        model = model.to(dtype)
+        model.load_state_dict(d["state_dict"], strict=True)
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:
+        raise CheckpointError(f"{source}: weights do not fit {what}: {e}") from e
     for name, t in model.state_dict().items():
         if not torch.all(torch.isfinite(t)):
             raise CheckpointError(f"{source}: tensor {name!r} has non-finite values")
     model.eval()
-    meta = {k: v for k, v in d.items() if k not in ("state_dict",)}
-    return model, meta
+    return model, {k: v for k, v in d.items() if k != "state_dict"}
 
 
 def _factored_from_state(d: dict, source: str):
@@ -186,15 +193,9 @@ def _factored_from_state(d: dict, source: str):
         model = FactoredModel(d["network"]["nets"])
         sd = d["state_dict"]
         dtype = next(iter(sd.values())).dtype if sd else torch.float32
-        model = model.to(dtype)
-        model.load_state_dict(sd, strict=True)
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
         raise CheckpointError(f"{source}: weights do not fit the factored networks: {e}") from e
-    for name, t in model.state_dict().items():
-        if not torch.all(torch.isfinite(t)):
-            raise CheckpointError(f"{source}: tensor {name!r} has non-finite values")
-    model.eval()
-    return model, {k: v for k, v in d.items() if k != "state_dict"}
+    return _loaded(model, d, dtype, source, "the factored networks")
 
 
 def load_checkpoint(path: Path | str, num_points: int | None = None,
