@@ -269,7 +269,14 @@ def time_factored(model, meta: dict, base: Scenario, teacher_name: str, batch: i
         Mj = model.gain("joint", joint_inputs(np.stack([o.q for o in o_list])))
         return np.einsum("bij,bj->bi", Mj, V)
 
-    out["core_time_ann_us"] = _median_us(lambda: core([obs]), repeats, 20)
+    def core_one(o):  # one sample: the law's own numpy forward pass (NumpyGain)
+        xy, xyd = cam.to_normalized(o.uv), cam.to_normalized(o.uv_desired)
+        x = image_inputs(xy[None], o.Z[None], o.visible[None])[0]
+        V = -gain * ann._gain["image"](x) @ (xy - xyd).reshape(-1)
+        return ann._gain["joint"](joint_inputs(o.q)[0]) @ V
+
+    np.testing.assert_allclose(core_one(obs), core([obs])[0], rtol=1e-4, atol=1e-9)
+    out["core_time_ann_us"] = _median_us(lambda: core_one(obs), repeats, 20)
     out["core_time_analytic_us"] = _median_us(
         lambda: analytic_core(obs, kin, cam, gain), repeats, 20)
     rng = np.random.default_rng(0)

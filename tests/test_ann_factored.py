@@ -230,3 +230,21 @@ def test_gain_fit_is_deterministic_and_fits_an_exact_map():
     for k in a[2]:
         assert torch.equal(a[2][k], b[2][k]), k
     assert a[3]["val_rel_rmse"] < 0.1
+
+
+@pytest.mark.parametrize("path", ["controllers/ann/default.pt", "controllers/ann/ibvs_taught.pt"])
+def test_numpy_forward_pass_matches_torch_for_every_shipped_gain_network(path):
+    """The law's one-sample path (NumpyGain) against the torch module it was built from."""
+    from common.paths import project_path
+    from controllers.ann.factored import NumpyGain
+
+    model, _ = load_checkpoint(project_path(path))
+    rng = np.random.default_rng(7)
+    for name, net in model.nets.items():
+        g = NumpyGain(net)
+        for _ in range(20):
+            x = net.in_mean.numpy() + net.in_std.numpy() * rng.normal(size=net.n_in)
+            ref = model.gain(name, x)[0]
+            assert g(x).shape == ref.shape == (net.rows, net.cols)
+            # float32 arithmetic in both, different summation order: ~1e-7 of the scale.
+            np.testing.assert_allclose(g(x), ref, rtol=0, atol=2e-6 * np.max(np.abs(ref)))

@@ -211,6 +211,44 @@ class FactoredModel(nn.Module):
                 float)
 
 
+class NumpyGain:
+    """A GainNet's forward pass for one sample in numpy, in the net's own dtype (float32).
+
+    A per-frame call through torch costs ~50 us of dispatch for a few microseconds of
+    arithmetic; this is the same arithmetic (z-score, tanh layers, output scaling, the odd
+    part) without it. Built from an eval-mode net; the batch path stays torch (model.gain).
+    """
+
+    def __init__(self, net: GainNet) -> None:
+        if net.activation != "tanh":
+            raise ValueError(f"NumpyGain: activation {net.activation!r}, only tanh")
+        linear = [m for m in net.mlp if isinstance(m, nn.Linear)]
+        as_np = [(m.weight.detach().cpu().numpy(), m.bias.detach().cpu().numpy())
+                 for m in linear]
+        self.layers = as_np
+        buf = {k: getattr(net, k).detach().cpu().numpy()
+               for k in ("in_mean", "in_std", "out_mean", "out_scale", "odd_sign")}
+        self.in_mean, self.in_std = buf["in_mean"], buf["in_std"]
+        self.out_mean = np.zeros_like(buf["out_mean"]) if net.odd_inputs else buf["out_mean"]
+        self.out_scale, self.odd_sign = buf["out_scale"], buf["odd_sign"]
+        self.odd = bool(net.odd_inputs)
+        self.shape = (net.rows, net.cols)
+        self.dtype = self.in_mean.dtype
+
+    def _mlp(self, z: np.ndarray) -> np.ndarray:
+        for i, (W, b) in enumerate(self.layers):
+            z = W @ z + b
+            if i < len(self.layers) - 1:
+                z = np.tanh(z)
+        return z
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """M(x) (rows, cols) as float, for one input x (n_in,)."""
+        z = (np.asarray(x, dtype=self.dtype) - self.in_mean) / self.in_std
+        h = 0.5 * (self._mlp(z) - self._mlp(z * self.odd_sign)) if self.odd else self._mlp(z)
+        return (self.out_mean + self.out_scale * h).reshape(self.shape).astype(float)
+
+
 # ----------------------------------------------------------------------------- the laws
 class FactoredAnnLaw:
     """The factored network in the loop (implements ServoLaw); see the module docstring.
@@ -234,6 +272,9 @@ class FactoredAnnLaw:
         if not (np.isfinite(ood_threshold) and ood_threshold > 0):
             raise ValueError(f"ood_threshold must be > 0, got {ood_threshold}")
         self.model = model.eval()
+        # One sample per frame: the numpy forward pass (the same float32 arithmetic).
+        self._gain = {k: NumpyGain(n) if n.activation == "tanh" else
+                      (lambda x, k=k: self.model.gain(k, x)[0]) for k, n in model.nets.items()}
         self.meta = meta
         self.form = "factored"
         self.layout = meta.get("input_layout")
@@ -289,7 +330,7 @@ class FactoredAnnLaw:
         diag[DIAG_INDEX["ood_score"]] = max(diag[DIAG_INDEX["ood_score"]],
                                             self._ood_score("image", x[0]))
         e = np.where(m[:, None], xy - xyd, 0.0).reshape(-1)
-        return -self.gain * (self.model.gain("image", x)[0] @ e)
+        return -self.gain * (self._gain["image"](x[0]) @ e)
 
     def _epi_phi(self, Fn: np.ndarray, xy: np.ndarray, diag: np.ndarray) -> np.ndarray:
         """The rotational task error e1 = L_e^+ e (3,): analytic (the epipolar block's output,
@@ -301,7 +342,7 @@ class FactoredAnnLaw:
         diag[DIAG_INDEX["ood_score"]] = max(diag[DIAG_INDEX["ood_score"]],
                                             self._ood_score("epi", x[0]))
         e_epi, _ = epipolar_rows(Fn[None], xy[None])
-        return self.model.gain("epi", x)[0] @ e_epi[0]
+        return self._gain["epi"](x[0]) @ e_epi[0]
 
     def twist(self, obs: Observation, memory: np.ndarray, diag: np.ndarray):
         if self.rives is None:
@@ -337,7 +378,7 @@ class FactoredAnnLaw:
         xt = trans_inputs(xy[None], self.depth_scale * obs.Z[None])
         diag[DIAG_INDEX["ood_score"]] = max(diag[DIAG_INDEX["ood_score"]],
                                             self._ood_score("trans", xt[0]))
-        grad_v = self.model.gain("trans", xt)[0] @ (xy - xyd).reshape(-1)
+        grad_v = self._gain["trans"](xt[0]) @ (xy - xyd).reshape(-1)
         return -self.gain * np.concatenate([self.beta * grad_v, phi1]), mem
 
     def command(self, obs: Observation, memory: np.ndarray) -> Command:
@@ -350,7 +391,7 @@ class FactoredAnnLaw:
                                             self._ood_score("joint", xq[0]))
         if not diag[DIAG_INDEX["ood_score"]] <= self.ood_threshold:
             add_fault(diag, Fault.OUT_OF_DISTRIBUTION)
-        qdot = self.model.gain("joint", xq)[0] @ V
+        qdot = self._gain["joint"](xq[0]) @ V
         qdot, clamped = limit_joint_rates(obs.q, qdot, self.kin.joint_limits, self.period_s,
                                           velocity_limits=VELOCITY_LIMITS)
         if clamped:
