@@ -65,3 +65,34 @@ def test_limit_joint_rates_stops_at_the_margin_and_scales_speed():
     fast = VELOCITY_LIMITS * np.array([0.5, 0.5, 0.5, 3.0, 0.5, 0.5])
     out, _ = limit_joint_rates(lim.mean(axis=1), fast, lim, 0.02, velocity_limits=VELOCITY_LIMITS)
     np.testing.assert_allclose(out, fast / 3.0)  # uniform scaling keeps the direction
+
+
+def test_twist_to_joint_rates_for_a_non_square_jacobian_against_the_written_out_dls():
+    """The general path (J_C not 6 x 6, e.g. a redundant 7-joint arm): qdot = J^T (J J^T +
+    d^2 I)^-1 V with d from the smallest singular value (numpy's SVD), written out here."""
+    from controllers.joint_mapping import twist_to_joint_rates
+
+    rng = np.random.default_rng(3)
+    V = rng.normal(size=6)
+    for scale_last in (1.0, 1e-3):  # well conditioned (d = 0), then near-singular (d > 0)
+        U, _, Wt = np.linalg.svd(rng.normal(size=(6, 7)), full_matrices=False)
+        s = np.array([2.0, 1.5, 1.0, 0.8, 0.5, 0.3 * scale_last])
+        J = U @ np.diag(s) @ Wt
+        qdot, d, cond = twist_to_joint_rates(J, V, sigma_threshold=0.02, max_damping=0.05)
+        s_min = s[-1]
+        d_ref = 0.0 if s_min >= 0.02 else 0.05 * np.sqrt(1.0 - (s_min / 0.02) ** 2)
+        assert d == pytest.approx(d_ref, rel=1e-12, abs=1e-15)
+        assert cond == pytest.approx(s[0] / s_min, rel=1e-9)
+        ref = J.T @ np.linalg.solve(J @ J.T + d_ref**2 * np.eye(6), V)
+        np.testing.assert_allclose(qdot, ref, rtol=1e-9, atol=1e-12)
+        assert qdot.shape == (7,)
+
+
+@pytest.mark.parametrize("sigma_threshold, max_damping", [(0.0, 0.05), (-1.0, 0.05),
+                                                          (0.02, -0.1)])
+def test_twist_to_joint_rates_refuses_each_bad_damping_parameter_alone(sigma_threshold,
+                                                                      max_damping):
+    from controllers.joint_mapping import twist_to_joint_rates
+
+    with pytest.raises(ValueError, match="threshold|max_damping"):
+        twist_to_joint_rates(np.eye(6), np.ones(6), sigma_threshold, max_damping)

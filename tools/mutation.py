@@ -52,7 +52,9 @@ PACKAGES: dict[str, dict] = {
         "tests": ["tests/test_vision_calibration.py", "tests/test_vision_camera.py",
                   "tests/test_vision_contracts.py", "tests/test_vision_epipolar.py",
                   "tests/test_vision_scenes.py", "tests/test_vision_transforms.py",
-                  "tests/test_epipolar_estimator.py", "tests/test_feature_projector.py"],
+                  "tests/test_epipolar_estimator.py", "tests/test_feature_projector.py",
+                  "tests/test_mark_detection.py", "tests/test_speed_kernels.py",
+                  "tests/test_fuzz.py"],
     },
     "laws": {
         "source_paths": ["controllers/"],
@@ -60,13 +62,14 @@ PACKAGES: dict[str, dict] = {
                         "controllers/joint_mapping.py", "controllers/base.py"],
         "tests": ["tests/test_controller_system.py", "tests/test_rives.py",
                   "tests/test_joint_mapping.py", "tests/test_law_contracts.py",
-                  "tests/test_leaf_systems.py"],
+                  "tests/test_leaf_systems.py", "tests/test_speed_kernels.py"],
     },
     "diagrams": {
         "source_paths": ["diagrams/"],
         "only_mutate": [],
         "tests": ["tests/test_leaf_systems.py", "tests/test_feature_projector.py",
-                  "tests/test_epipolar_estimator.py"],
+                  "tests/test_epipolar_estimator.py", "tests/test_rendered_camera.py",
+                  "tests/test_speed_kernels.py"],
     },
 }
 COPY = ["common", "vision", "models", "controllers", "diagrams", "simulation", "experiments",
