@@ -50,6 +50,7 @@ DIAG_INDEX = {name: i for i, name in enumerate(DIAGNOSTICS)}
 Diagnostics = namedview("Diagnostics", DIAGNOSTICS)
 # The epipolar status vector a law reads (vision.epipolar_estimate.EPIPOLAR_STATUS).
 EpipolarStatus = namedview("EpipolarStatus", EPIPOLAR_STATUS)
+EPIPOLAR_VALID = EPIPOLAR_STATUS.index("valid")  # the per-frame path reads it by index
 
 
 @dataclass
@@ -114,7 +115,7 @@ def frame_observation(
     F, _, _, status = estimate_epipolar(uv, uv_desired, visible)
     return Observation(
         uv=uv, uv_desired=uv_desired, Z=Z, visible=np.asarray(visible, dtype=bool),
-        q=np.array(q, dtype=float), F=F, epipolar_valid=bool(EpipolarStatus(status).valid > 0.5),
+        q=np.array(q, dtype=float), F=F, epipolar_valid=bool(status[EPIPOLAR_VALID] > 0.5),
         camera_pose_error=np.zeros(6) if camera_pose_error is None else camera_pose_error,
         t=t, qdot_prev=np.zeros(6) if qdot_prev is None else qdot_prev,
     )

@@ -19,6 +19,7 @@ from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
 from controllers.base import (
     DIAGNOSTICS,
+    EPIPOLAR_VALID,
     Fault,
     Observation,
     ServoLaw,
@@ -27,8 +28,6 @@ from controllers.base import (
 )
 from diagrams.ports import declare_state_outputs, read_finite_inputs
 from vision.epipolar_estimate import EPIPOLAR_STATUS
-
-_VALID = EPIPOLAR_STATUS.index("valid")
 
 
 class VisualServoController(LeafSystem):
@@ -85,7 +84,7 @@ class VisualServoController(LeafSystem):
             q=x[:6],
             v=x[6:],
             F=F.reshape(3, 3),
-            epipolar_valid=bool(status[_VALID] > 0.5),
+            epipolar_valid=bool(status[EPIPOLAR_VALID] > 0.5),
             camera_pose_error=pose_error,
             t=context.get_time(),
             qdot_prev=context.get_discrete_state(self._command).get_value().copy(),

@@ -19,7 +19,8 @@ from simulation.simulate import CONVERGED, TRACKING, RunResult, simulate_task
 
 SUCCESS_STATUSES = (CONVERGED, TRACKING)  # exit code 0
 # Files a run writes only sometimes: removed first, so none is left from an earlier run.
-SOMETIMES_WRITTEN = ("meshcat.html", "epipolar_error.png", "epipolar_lines.png")
+SOMETIMES_WRITTEN = ("meshcat.html", "epipolar_error.png", "epipolar_lines.png", "camera_view.png",
+                     "camera_view.gif")
 
 
 def scenario_label(name_or_path: str) -> str:

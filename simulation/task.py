@@ -12,12 +12,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from controllers.base import Observation, frame_observation
+from controllers.base import EPIPOLAR_VALID, Observation, frame_observation
 from models.kinematics import PumaKinematics
 from models.target import target_marks
 from simulation.scenario import FaultParams, TargetParams, TorqueControlParams
 from vision.camera import PinholeCamera
-from vision.epipolar_estimate import EPIPOLAR_STATUS, estimate_epipolar_unchecked
+from vision.epipolar_estimate import estimate_epipolar_unchecked
 from vision.marks import measure_marks_unchecked, observe_marks
 from vision.transforms import (
     camera_pose_error_unchecked,
@@ -25,8 +25,6 @@ from vision.transforms import (
     make_pose,
     rotation_from_rpy,
 )
-
-_VALID = EPIPOLAR_STATUS.index("valid")
 
 
 @dataclass
@@ -147,7 +145,7 @@ def observe(
     F, valid = None, False
     if epipolar:
         F, _, _, status = estimate_epipolar_unchecked(uv_m, task.uv_desired, vis)
-        valid = bool(status[_VALID] > 0.5)
+        valid = bool(status[EPIPOLAR_VALID] > 0.5)
     return Observation(
         uv=uv_m, uv_desired=task.uv_desired, Z=Z, visible=vis, q=np.array(q, dtype=float), F=F,
         epipolar_valid=valid, camera_pose_error=pose_error, t=t,
