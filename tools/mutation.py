@@ -143,17 +143,24 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return (c - h, c + h)
 
 
-def sample_names(work: Path, size: int) -> tuple[list[str], int]:
+def sample_names(work: Path, size: int, seed: int = 0,
+                 only: list[str] | None = None) -> tuple[list[str], int]:
     """Generate the mutants and the test map (a run filtered to no mutant stops right after
-    them), then a seeded sample of `size` names (all with size 0), and the total count."""
+    them), then a seeded sample of `size` names (all with size 0) of those in the modules
+    `only` (all modules when empty), and the total count of those."""
     mutmut(work, "run", "__no_such_mutant__", nice=True)
     names = sorted(results(work))
+    if only:
+        names = [n for n in names if module_of(n) in only]
+        if not names:
+            raise SystemExit(f"--only {' '.join(only)}: no mutant is in these modules")
     if size and size < len(names):
-        return sorted(random.Random(0).sample(names, size)), len(names)
+        return sorted(random.Random(seed).sample(names, size)), len(names)
     return names, len(names)
 
 
-def summarize(name: str, work: Path, seconds: float, total: int | None = None) -> dict:
+def summarize(name: str, work: Path, seconds: float, total: int | None = None,
+              sample: dict | None = None) -> dict:
     status = {m: s for m, s in results(work).items() if s != "not checked"}
     counts = Counter(status.values())
     per_module: dict[str, Counter] = {}
@@ -177,7 +184,8 @@ def summarize(name: str, work: Path, seconds: float, total: int | None = None) -
         "kill_rate_95ci": wilson(n_killed, n_run),
         "modules": {k: {"counts": dict(v), "kill_rate": rate(v)}
                     for k, v in sorted(per_module.items())},
-        "tests": PACKAGES[name]["tests"], "survivors": {m: status[m] for m in survivors},
+        "tests": PACKAGES[name]["tests"], "sample": sample,
+        "survivors": {m: status[m] for m in survivors},
     }
     (OUT / f"{name}.json").write_text(json.dumps(summary, indent=1))
     return summary
@@ -189,6 +197,11 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=2, help="mutmut --max-children")
     ap.add_argument("--sample", type=int, default=200,
                     help="run a seeded sample of this many mutants per package (0: all)")
+    ap.add_argument("--seed", type=int, default=0,
+                    help="seed of the sample (0 is the reference sample; tests written "
+                    "against one sample are measured on another)")
+    ap.add_argument("--only", nargs="+", default=[], metavar="MODULE",
+                    help="only mutants of these modules, e.g. vision.mark_detection")
     ap.add_argument("--report-only", action="store_true",
                     help="summarize an existing out/mutation/<package> run")
     args = ap.parse_args(argv)
@@ -199,11 +212,12 @@ def main(argv=None) -> int:
         total = None
         if not args.report_only:
             work = prepare(name, PACKAGES[name])
-            names, total = sample_names(work, args.sample)
+            names, total = sample_names(work, args.sample, args.seed, args.only)
             with open(OUT / f"{name}.log", "w") as log:
                 mutmut(work, "run", "--max-children", str(args.jobs), *names, nice=True,
                        log=log)
-        s = summarize(name, work, time.monotonic() - t0, total)
+        s = summarize(name, work, time.monotonic() - t0, total,
+                      {"size": args.sample, "seed": args.seed, "only": args.only})
         c = s["counts"]
         lo, hi = s["kill_rate_95ci"]
         print(f"{name}: {s['kill_rate']:.1%} killed (95 % CI {lo:.1%}-{hi:.1%}): "
