@@ -4,6 +4,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from references import PlantReference, fd_interaction
 
 from experiments.training.patterns import (
     TaskRanges,
@@ -86,7 +87,6 @@ def test_teacher_jacobian_matches_the_analytic_ibvs_map_at_the_goal():
     from models.kinematics import PumaKinematics
     from simulation.build import resolve_task
     from simulation.kinematic_loop import rollout
-    from vision.camera import interaction_matrix
 
     kin = PumaKinematics()
     base = load_scenario("case_study")
@@ -99,8 +99,12 @@ def test_teacher_jacobian_matches_the_analytic_ibvs_map_at_the_goal():
     G = teacher_jacobian(law, o, law.initial_memory(), task.camera, task.period_s)
     cam = task.camera
     D = np.diag(np.tile([cam.fx, cam.fy], task.num_points))  # d(uv)/ds, px per unit
-    L = interaction_matrix(o.uv_desired, o.Z, cam)
-    G_ref = -law.gain * task.period_s * np.linalg.solve(kin.J_C(o.q), np.linalg.pinv(L) @ D)
+    # Independent references: the pixel interaction matrix L by finite differences of a
+    # hand-written projection, and J_C from a MultibodyPlant of its own.
+    ref = PlantReference().set(o.q)
+    p_WM = (task.X_WT0[:3, :3] @ task.p_TM.T + task.X_WT0[:3, 3:4]).T
+    L = fd_interaction(cam, ref.X_WC().GetAsMatrix4(), p_WM)
+    G_ref = -law.gain * task.period_s * np.linalg.solve(ref.J_C(), np.linalg.pinv(L) @ D)
     np.testing.assert_allclose(G, G_ref, rtol=1e-5, atol=1e-6 * np.abs(G_ref).max())
 
 
