@@ -416,7 +416,7 @@ class RivesLaw:
         if phase == 3:
             if valid:
                 self._record_epipolar(mem, Fn, _normalized(self.camera, uv))
-            return self.ibvs.twist(obs, diag), mem[:]  # sets n_visible, feature error, faults
+            return self.final_twist(obs, diag), mem[:]
 
         diag[DIAG_INDEX["n_visible"]] = n_vis
         diag[DIAG_INDEX["feature_error_px"]] = err
@@ -429,12 +429,29 @@ class RivesLaw:
             if V_C is not None:
                 return V_C, mem[:]
         diag[DIAG_INDEX["phase"]] = 2
+        return rives_twist(self.rotation_task(obs, Fn, xy, phi1, diag),
+                           self.translation_gradient(obs, uv, uv_d, Z, diag),
+                           self.gain, self.translation_gain), mem[:]
+
+    # -- the inverse maps: a learned law overrides these three (controllers.ann.factored) --
+
+    def final_twist(self, obs: Observation, diag: np.ndarray) -> np.ndarray | None:
+        """Phase 3: IBVS's camera twist (6,) (fills n_visible, feature error, faults)."""
+        return self.ibvs.twist(obs, diag)
+
+    def rotation_task(self, obs: Observation, Fn: np.ndarray, xy: np.ndarray,
+                      phi1: np.ndarray, diag: np.ndarray) -> np.ndarray:
+        """The rotational task L_e^+ e (3,) rad in the phase-1/2 twist: the analytic phi1 of
+        the visible marks xy (normalized), which the switch test also uses."""
+        return phi1
+
+    def translation_gradient(self, obs: Observation, uv: np.ndarray, uv_d: np.ndarray,
+                             Z: np.ndarray, diag: np.ndarray) -> np.ndarray:
+        """Phase 2's translation gradient (3,) m on the visible marks uv, uv_d (px), Z (m)."""
         if self.variant == "egt":
-            grad_v = egt_translation_gradient(obs.camera_pose_error)
-        else:
-            grad_v = vision_translation_gradient_unchecked(
-                uv, uv_d, self.depth_scale * Z, self.camera)
-        return rives_twist(phi1, grad_v, self.gain, self.translation_gain), mem[:]
+            return egt_translation_gradient(obs.camera_pose_error)
+        return vision_translation_gradient_unchecked(uv, uv_d, self.depth_scale * Z,
+                                                     self.camera)
 
     @staticmethod
     def _stalled(mem: RivesMemory, err: float, k: int) -> bool:
@@ -459,13 +476,13 @@ class RivesLaw:
             except VisionError:
                 self._enter_final(mem, obs.t, FINAL_BY_INVALID_F)
                 diag[DIAG_INDEX["phase"]] = 3
-                return self.ibvs.twist(obs, diag)
+                return self.final_twist(obs, diag)
             theta_u = axis_angle_from_rotation(R)
             if np.linalg.norm(theta_u) < self.recover_angle:
                 mem.recovering = 0.0
             return -self.gain * task_function(W_ROTATION, theta_u, np.zeros(6), 0.0)
         if mem.phi1_norm >= self.switch_threshold:
-            return rotation_twist(phi1, self.gain)
+            return rotation_twist(self.rotation_task(obs, Fn, xy, phi1, diag), self.gain)
         # Candidate switch: is this the true alignment or the 180-degree twin?
         try:
             R, _ = rotation_from_fundamental(Fn, xy, xy_d)

@@ -30,6 +30,7 @@ import numpy as np
 
 from common.paths import PROJECT_ROOT
 from controllers.ibvs import ibvs_twist
+from controllers.rives import MEM
 from experiments.cli import add_batch
 from experiments.training.patterns import (
     TaskRanges,
@@ -39,6 +40,7 @@ from experiments.training.patterns import (
     task_rng,
 )
 from experiments.training.train import EVAL_STREAM  # training never draws from this stream
+from simulation.kinematic_loop import rollout
 from simulation.scenario import Scenario, load_scenario
 from vision.camera import interaction_matrix
 
@@ -154,6 +156,51 @@ def _median_us(fn, repeats: int, inner: int = 1) -> float:
     return float(np.median(ts) * 1e6)
 
 
+def _paired_us(fa, fb, repeats: int, inner: int = 20) -> tuple[float, float, float]:
+    """Medians (us of process CPU time) of fa and fb timed in alternation, and the median of
+    their per-repeat ratio a/b (alternation puts both under the same machine load, CPU time
+    leaves out the time other processes hold the core)."""
+    fa(), fb()
+    ta, tb = [], []
+    for _ in range(repeats):
+        for f, ts in ((fa, ta), (fb, tb)):
+            t0 = time.process_time()
+            for _ in range(inner):
+                f()
+            ts.append((time.process_time() - t0) / inner)
+    a, b = np.array(ta), np.array(tb)
+    return float(np.median(a) * 1e6), float(np.median(b) * 1e6), float(np.median(a / b))
+
+
+def step_times_by_phase(ann, teacher, task, kin, repeats: int = 30,
+                        frames_per_phase: int = 5) -> dict:
+    """The network's and its teacher's full law step on the same frames of a teacher rollout
+    of `task`, grouped by the teacher's phase (RIVES 1 rotation, 2 translation, 3 IBVS;
+    "ibvs" for IBVS): per phase, medians (us) and the median ratio network / teacher."""
+    frames, prev = [], [teacher.initial_memory()]
+
+    def record(k, o, c):
+        frames.append((o, prev[0]))
+        prev[0] = c.memory
+
+    rollout(task, teacher, kin, steps=250, on_frame=record)
+    groups: dict[str, list] = {}
+    for o, m in frames:
+        key = str(int(round(m[MEM["phase"]]))) if teacher.name == "rives" else "ibvs"
+        groups.setdefault(key, []).append((o, m))
+    out = {}
+    for key, fr in sorted(groups.items()):
+        pick = [fr[i] for i in np.linspace(0, len(fr) - 1, min(frames_per_phase, len(fr)),
+                                           dtype=int)]
+        res = [_paired_us(lambda o=o, m=m: ann.command(o, m),
+                          lambda o=o, m=m: teacher.command(o, m),
+                          max(3, repeats // len(pick))) for o, m in pick]
+        out[key] = {"frames": len(fr), "ann_us": float(np.median([r[0] for r in res])),
+                    "teacher_us": float(np.median([r[1] for r in res])),
+                    "ratio": float(np.median([r[2] for r in res]))}
+    return out
+
+
 def analytic_core(o, kin, camera, gain: float) -> np.ndarray:
     """The analytic map the network replaces, for one observation: IBVS's own twist (Eq. 34,
     controllers.ibvs.ibvs_twist: L^+ of the interaction matrix) and J_C(q)^-1 (rad/s)."""
@@ -256,6 +303,7 @@ def time_factored(model, meta: dict, base: Scenario, teacher_name: str, batch: i
         "step_time_teacher_us": _median_us(lambda: teacher.command(obs, mem), repeats, 20),
         "step_time_ibvs_us": _median_us(lambda: ibvs.command(obs, np.zeros(0)), repeats, 20),
     }
+    out["step_time_by_phase"] = step_times_by_phase(ann, teacher, task, kin, repeats)
     cam = task.camera
     gain = float(meta.get("teacher_params", {}).get("gain", base.controller.ibvs.gain))
 

@@ -51,13 +51,7 @@ from controllers.base import (
     finite_or_zero,
 )
 from controllers.joint_mapping import limit_joint_rates
-from controllers.rives import (
-    MEM,
-    MIN_EPIPOLAR_POINTS,
-    RivesLaw,
-    normalized_fundamental,
-    rotation_error,
-)
+from controllers.rives import RivesLaw
 from models.kinematics import PumaKinematics
 from models.puma560 import VELOCITY_LIMITS
 
@@ -215,8 +209,10 @@ class NumpyGain:
     """A GainNet's forward pass for one sample in numpy, in the net's own dtype (float32).
 
     A per-frame call through torch costs ~50 us of dispatch for a few microseconds of
-    arithmetic; this is the same arithmetic (z-score, tanh layers, output scaling, the odd
-    part) without it. Built from an eval-mode net; the batch path stays torch (model.gain).
+    arithmetic; this is the same map without it (tanh layers; the odd part; for a net without
+    odd inputs the input z-score is folded into the first layer and the output scale and
+    offset into the last, which changes float32 rounding only). Built from an eval-mode net;
+    the batch path stays torch (model.gain).
     """
 
     def __init__(self, net: GainNet) -> None:
@@ -234,6 +230,12 @@ class NumpyGain:
         self.odd = bool(net.odd_inputs)
         self.shape = (net.rows, net.cols)
         self.dtype = self.in_mean.dtype
+        if not self.odd:  # fold the input z-score into the first layer, the output scale
+            W, b = self.layers[0]  # and offset into the last (one affine map each)
+            W = W / self.in_std
+            self.layers[0] = (W, b - W @ self.in_mean)
+            W, b = self.layers[-1]
+            self.layers[-1] = (self.out_scale[:, None] * W, self.out_scale * b + self.out_mean)
 
     def _mlp(self, z: np.ndarray) -> np.ndarray:
         for i, (W, b) in enumerate(self.layers):
@@ -244,12 +246,33 @@ class NumpyGain:
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """M(x) (rows, cols) as float, for one input x (n_in,)."""
-        z = (np.asarray(x, dtype=self.dtype) - self.in_mean) / self.in_std
-        h = 0.5 * (self._mlp(z) - self._mlp(z * self.odd_sign)) if self.odd else self._mlp(z)
+        x = np.asarray(x, dtype=self.dtype)
+        if not self.odd:
+            return self._mlp(x).reshape(self.shape).astype(float)
+        z = (x - self.in_mean) / self.in_std
+        h = 0.5 * (self._mlp(z) - self._mlp(z * self.odd_sign))
         return (self.out_mean + self.out_scale * h).reshape(self.shape).astype(float)
 
 
 # ----------------------------------------------------------------------------- the laws
+class LearnedRivesLaw(RivesLaw):
+    """RivesLaw with the factored networks in place of its inverse maps: the phase logic,
+    memory, switch test and spurious-equilibrium recovery are RivesLaw's own and run once."""
+
+    def __init__(self, law: "FactoredAnnLaw", *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._law = law
+
+    def final_twist(self, obs: Observation, diag: np.ndarray) -> np.ndarray | None:
+        return self._law.ibvs_twist(obs, diag)
+
+    def rotation_task(self, obs, Fn, xy, phi1, diag) -> np.ndarray:
+        return self._law.rotation_task(obs, Fn, phi1, diag)
+
+    def translation_gradient(self, obs, uv, uv_d, Z, diag) -> np.ndarray:
+        return self._law.translation_gradient(obs, diag)
+
+
 class FactoredAnnLaw:
     """The factored network in the loop (implements ServoLaw); see the module docstring.
 
@@ -280,6 +303,8 @@ class FactoredAnnLaw:
         self.layout = meta.get("input_layout")
         self.teacher = meta["teacher"]
         self.camera, self.kin = camera, kinematics
+        self._c, self._f = np.array([camera.cx, camera.cy]), np.array([camera.fx, camera.fy])
+        self._ones = np.ones(int(num_points))
         self.period_s = float(period_s)
         self.N = int(num_points)
         self.ood_threshold = float(ood_threshold)
@@ -297,9 +322,9 @@ class FactoredAnnLaw:
                                      "final_px") if k in tp}
             if kw.get("variant", "vision") != "vision":
                 raise CheckpointError(f"{source}: only the vision-only RIVES variant is learned")
-            self.rives = RivesLaw(camera, None, np.ones(self.N) if Z_desired is None
-                                  else Z_desired, period_s, gain=self.gain,
-                                  depth_scale=self.depth_scale, **kw)
+            self.rives = LearnedRivesLaw(self, camera, None, np.ones(self.N) if Z_desired is
+                                         None else Z_desired, period_s, gain=self.gain,
+                                         depth_scale=self.depth_scale, **kw)
         rng = meta.get("ood_range", {})
         self._ood = {k: (np.asarray(v[0], float), np.asarray(v[1], float),
                          np.asarray(v[2], float), np.asarray(v[3], float))
@@ -312,86 +337,89 @@ class FactoredAnnLaw:
         return np.zeros(0) if self.rives is None else self.rives.initial_memory()
 
     def _ood_score(self, name: str, x: np.ndarray) -> float:
+        """Largest |z-score| of the inputs x outside the training box (0 inside it)."""
         if name not in self._ood:
             return 0.0
         lo, hi, mean, std = self._ood[name]
-        z = np.abs((x - mean) / std)
-        return float(np.max(np.where((x < lo) | (x > hi), z, 0.0)))
+        out = (x < lo) | (x > hi)
+        if not out.any():
+            return 0.0
+        return float(np.max(np.abs((x[out] - mean[out]) / std[out])))
+
+    def _normalized(self, uv: np.ndarray) -> np.ndarray:
+        """camera.to_normalized for the finite uv (N, 2) px of an Observation."""
+        return (uv - self._c) / self._f
 
     def image_twist(self, obs: Observation, diag: np.ndarray) -> np.ndarray | None:
         """-gain M_img e on the visible marks (None below 3 marks: TARGET_LOST)."""
         m = np.asarray(obs.visible, bool)
-        if np.count_nonzero(m) < 3:
+        n_vis = int(np.count_nonzero(m))
+        if n_vis < 3:
             add_fault(diag, Fault.TARGET_LOST)
             return None
-        xy = self.camera.to_normalized(obs.uv)
-        xyd = self.camera.to_normalized(obs.uv_desired)
-        x = image_inputs(xy[None], self.depth_scale * obs.Z[None], m[None])
+        xy, xyd = self._normalized(obs.uv), self._normalized(obs.uv_desired)
+        if n_vis == self.N:  # image_inputs for one sample with every mark visible
+            x = np.concatenate((xy.reshape(-1), 1.0 / (self.depth_scale * obs.Z), self._ones))
+            e = (xy - xyd).reshape(-1)
+        else:
+            x = image_inputs(xy[None], self.depth_scale * obs.Z[None], m[None])[0]
+            e = np.where(m[:, None], xy - xyd, 0.0).reshape(-1)
         diag[DIAG_INDEX["ood_score"]] = max(diag[DIAG_INDEX["ood_score"]],
-                                            self._ood_score("image", x[0]))
-        e = np.where(m[:, None], xy - xyd, 0.0).reshape(-1)
-        return -self.gain * (self._gain["image"](x[0]) @ e)
+                                            self._ood_score("image", x))
+        return -self.gain * (self._gain["image"](x) @ e)
 
-    def _epi_phi(self, Fn: np.ndarray, xy: np.ndarray, diag: np.ndarray) -> np.ndarray:
-        """The rotational task error e1 = L_e^+ e (3,): analytic (the epipolar block's output,
-        controllers.rives.rotation_error, as the teacher computes it) unless the checkpoint
-        has the learned `epi` gain (a measured trial: docs/ann.md)."""
+    def ibvs_twist(self, obs: Observation, diag: np.ndarray) -> np.ndarray | None:
+        """The IBVS law (and RIVES's phase 3): diagnostics as IbvsLaw.twist, then
+        image_twist."""
+        n_vis = int(np.count_nonzero(obs.visible))
+        diag[DIAG_INDEX["n_visible"]] = n_vis
+        diag[DIAG_INDEX["feature_error_px"]] = obs.feature_error_px()
+        diag[DIAG_INDEX["epipolar_valid"]] = float(obs.epipolar_valid)
+        if n_vis < self.N:
+            add_fault(diag, Fault.FEW_VISIBLE)
+        return self.image_twist(obs, diag)
+
+    def rotation_task(self, obs: Observation, Fn: np.ndarray, phi1: np.ndarray,
+                      diag: np.ndarray) -> np.ndarray:
+        """The rotational task e1 = L_e^+ e (3,): the analytic phi1 (the epipolar block's
+        output, as the teacher computes it) unless the checkpoint has the learned `epi`
+        gain (a measured trial: docs/ann.md)."""
         if "epi" not in self.model.nets:
-            return rotation_error(Fn, xy, self.rives.rows)[0]
+            return phi1
+        xy = self._normalized(obs.uv)
         x = epi_inputs(Fn[None], xy[None])
         diag[DIAG_INDEX["ood_score"]] = max(diag[DIAG_INDEX["ood_score"]],
                                             self._ood_score("epi", x[0]))
         e_epi, _ = epipolar_rows(Fn[None], xy[None])
         return self._gain["epi"](x[0]) @ e_epi[0]
 
-    def twist(self, obs: Observation, memory: np.ndarray, diag: np.ndarray):
-        if self.rives is None:
-            n_vis = int(np.count_nonzero(obs.visible))
-            diag[DIAG_INDEX["n_visible"]] = n_vis
-            diag[DIAG_INDEX["feature_error_px"]] = obs.feature_error_px()
-            diag[DIAG_INDEX["epipolar_valid"]] = float(obs.epipolar_valid)
-            if n_vis < self.N:
-                add_fault(diag, Fault.FEW_VISIBLE)
-            return self.image_twist(obs, diag), memory
-        # RIVES: its own phase logic and memory (the analytic twist it returns is discarded,
-        # except in the spurious-equilibrium recovery, which is a rotation from Fn's pose).
-        recovering = memory[MEM["recovering"]] > 0.5
-        V_ref, mem = self.rives.camera_twist(obs, memory, diag)
-        if V_ref is None:
-            return None, mem
-        phase = int(round(diag[DIAG_INDEX["phase"]]))
-        spurious = bool(int(diag[DIAG_INDEX["faults"]]) & Fault.SPURIOUS_EQUILIBRIUM)
-        if recovering or spurious:
-            return V_ref, mem
-        if phase == 3:
-            return self.image_twist(obs, diag), mem
-        m = np.asarray(obs.visible, bool)
-        if np.count_nonzero(m) < MIN_EPIPOLAR_POINTS:  # cannot happen in phases 1-2
-            return self.image_twist(obs, diag), mem
-        Fn, _ = normalized_fundamental(obs.F, obs.epipolar_valid, obs.uv, obs.uv_desired, m,
-                                       self.camera)
-        xy = self.camera.to_normalized(obs.uv)
-        phi1 = self._epi_phi(Fn, xy, diag)
-        if phase == 1:
-            return np.concatenate([np.zeros(3), -self.gain * phi1]), mem
-        xyd = self.camera.to_normalized(obs.uv_desired)
-        xt = trans_inputs(xy[None], self.depth_scale * obs.Z[None])
+    def translation_gradient(self, obs: Observation, diag: np.ndarray) -> np.ndarray:
+        """RIVES phase 2's L_v^+ e (3,) from the `trans` gain on all N marks."""
+        xy, xyd = self._normalized(obs.uv), self._normalized(obs.uv_desired)
+        xt = np.concatenate((xy.reshape(-1), 1.0 / (self.depth_scale * obs.Z)))  # trans_inputs
         diag[DIAG_INDEX["ood_score"]] = max(diag[DIAG_INDEX["ood_score"]],
-                                            self._ood_score("trans", xt[0]))
-        grad_v = self._gain["trans"](xt[0]) @ (xy - xyd).reshape(-1)
-        return -self.gain * np.concatenate([self.beta * grad_v, phi1]), mem
+                                            self._ood_score("trans", xt))
+        return self._gain["trans"](xt) @ (xy - xyd).reshape(-1)
+
+    def twist(self, obs: Observation, memory: np.ndarray, diag: np.ndarray):
+        """(V_C (6,) or None, new memory): IBVS, or RIVES's own phase logic and memory with
+        the networks in place of its inverse maps (LearnedRivesLaw)."""
+        if self.rives is None:
+            return self.ibvs_twist(obs, diag), memory
+        return self.rives.camera_twist(obs, memory, diag)
 
     def command(self, obs: Observation, memory: np.ndarray) -> Command:
         diag = empty_diagnostics()
         V, mem = self.twist(obs, memory, diag)
         if V is None:
             return Command(qdot=np.zeros(6), memory=mem, diagnostics=diag)
-        xq = joint_inputs(obs.q)
+        q = obs.q
+        xq = np.concatenate((np.sin(q[1:]), np.cos(q[1:])))  # joint_inputs, one sample
         diag[DIAG_INDEX["ood_score"]] = max(diag[DIAG_INDEX["ood_score"]],
-                                            self._ood_score("joint", xq[0]))
+                                            self._ood_score("joint", xq))
         if not diag[DIAG_INDEX["ood_score"]] <= self.ood_threshold:
             add_fault(diag, Fault.OUT_OF_DISTRIBUTION)
-        qdot = self._gain["joint"](xq[0]) @ V
+        qdot = self._gain["joint"](xq) @ V
         qdot, clamped = limit_joint_rates(obs.q, qdot, self.kin.joint_limits, self.period_s,
                                           velocity_limits=VELOCITY_LIMITS)
         if clamped:
