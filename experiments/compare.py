@@ -524,6 +524,10 @@ def format_compare(m: dict) -> str:
         f"step time (batch)   network {m['batch_step_time_ann_us']:.2f} us/sample, analytic "
         f"{m['batch_step_time_teacher_us']:.1f} us/sample (batch {m['batch_size']})",
     ]
+    if m.get("step_time_by_phase"):
+        lines.append("step time by phase  " + ", ".join(
+            f"{k}: {v['ann_us']:.0f} vs {v['teacher_us']:.0f} us ({v['ratio']:.2f}x)"
+            for k, v in m["step_time_by_phase"].items()) + " (network vs teacher, CPU time)")
     for sc, v in m["displacement_sweep"].items():
         lines.append(f"displacement x{sc:<5} network {100 * v['convergence_rate']:.0f}%, "
                      f"teacher {100 * v['teacher_convergence_rate']:.0f}%")

@@ -248,3 +248,58 @@ def test_numpy_forward_pass_matches_torch_for_every_shipped_gain_network(path):
             assert g(x).shape == ref.shape == (net.rows, net.cols)
             # float32 arithmetic in both, different summation order: ~1e-7 of the scale.
             np.testing.assert_allclose(g(x), ref, rtol=0, atol=2e-6 * np.max(np.abs(ref)))
+
+
+def test_rives_taught_law_is_rives_with_the_networks_in_its_inverse_maps(kin, monkeypatch):
+    """On every frame of a RIVES rollout of the network's training scenario, the RIVES-taught
+    law updates the memory exactly as RivesLaw does (its phase logic, run once), never calls
+    RIVES's analytic inverse maps (IBVS's L^+ twist, the L_v^+ translation gradient), and its
+    camera twist is, by phase: 1 (0, -g phi1) and 2 -g (beta M_tr e, phi1) with phi1 from
+    RivesLaw, 3 -g M_img e, with M from the networks' torch forward passes."""
+    import controllers.rives as rives
+    from controllers.ann.controller import make_ann_law
+    from controllers.ann.factored import image_inputs, trans_inputs
+    from controllers.base import empty_diagnostics
+    from controllers.ibvs import IbvsLaw
+    from controllers.rives import MEM
+    from experiments.training.patterns import make_teacher
+
+    model, meta = load_checkpoint(DEFAULT)
+    base = load_scenario(meta["provenance"]["config"]["scenario"])
+    task = resolve_task(base, kin)
+    teacher = make_teacher(base, "rives", task, kin)
+    ann = make_ann_law(model, meta, task.camera, kin, task.period_s, task.num_points)
+    frames, prev = [], [teacher.initial_memory()]
+
+    def record(k, o, c):
+        frames.append((o, prev[0]))
+        prev[0] = c.memory
+
+    rollout(task, teacher, kin, steps=250, on_frame=record)
+    cam, g, beta = task.camera, ann.gain, ann.beta
+    phases = set()
+    for o, m in frames:
+        V_ref, mem_ref = teacher.camera_twist(o, m, empty_diagnostics())
+        with monkeypatch.context() as mp:
+            def analytic(*a, **k):
+                raise AssertionError("the learned law called an analytic inverse map")
+            mp.setattr(IbvsLaw, "twist", analytic)
+            mp.setattr(rives, "vision_translation_gradient_unchecked", analytic)
+            V, mem = ann.twist(o, m, empty_diagnostics())
+        np.testing.assert_array_equal(mem, mem_ref)
+        phase = int(mem_ref[MEM["phase"]])
+        phases.add(phase)
+        xy, xyd = cam.to_normalized(o.uv), cam.to_normalized(o.uv_desired)
+        e = (xy - xyd).reshape(-1)
+        if phase == 1:
+            np.testing.assert_array_equal(V, V_ref)  # both (0, -g phi1)
+        elif phase == 2:
+            np.testing.assert_array_equal(V[3:], V_ref[3:])  # -g phi1
+            M = model.gain("trans", trans_inputs(xy[None], o.Z[None]))[0]
+            # float32 forward passes in two summation orders: ~1e-6 of the scale
+            np.testing.assert_allclose(V[:3], -g * beta * M @ e, rtol=1e-4,
+                                       atol=1e-6 * np.abs(V_ref[:3]).max())
+        else:
+            M = model.gain("image", image_inputs(xy[None], o.Z[None], o.visible[None]))[0]
+            np.testing.assert_allclose(V, -g * M @ e, rtol=1e-4, atol=1e-6 * np.abs(V).max())
+    assert phases == {1, 2, 3}
