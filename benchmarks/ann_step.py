@@ -5,7 +5,10 @@
 
 Medians of repeated timings (us). The analytic core is J_C from the plant + pinv of the
 16 x 6 interaction matrix + a 6 x 6 solve; the network core is one forward pass. The full law
-steps include input assembly, limit shaping and diagnostics. Uses experiments.compare.time_laws.
+steps include input assembly, limit shaping and diagnostics. `step_time_by_phase` times the
+network's and the teacher's full step in alternation on the same frames of a teacher rollout,
+per teacher phase, in process CPU time, and gives the median ratio network / teacher (the
+figure to read on a shared machine). Uses experiments.compare.time_laws.
 """
 
 import argparse

@@ -220,92 +220,69 @@ def analytic_batch(obs_b, kin, camera, gain: float) -> np.ndarray:
 
 def time_laws(checkpoint: str, base: Scenario, teacher_name: str, batch: int = 1000,
               repeats: int = 30) -> dict:
-    """Median step times (us): full law step and the core (network forward vs J_C + pinv +
-    solve), one sample and per sample in a batch of `batch` states of the case study."""
+    """Median step times (us): the full law step of the network, its teacher and IBVS (one
+    sample, and per phase: step_times_by_phase), and the core (the networks vs J_C + pinv(L)
+    + solve), one sample and per sample in a batch of `batch` states of the base scenario."""
     import torch
 
     from controllers.ann.checkpoint import load_checkpoint
-    from controllers.ann.controller import AnnLaw
+    from controllers.ann.controller import make_ann_law
     from models.kinematics import PumaKinematics
     from simulation.build import resolve_task
-    from simulation.kinematic_loop import rollout
 
     torch.set_num_threads(1)
     kin = PumaKinematics()
     task = resolve_task(base, kin)
+    cam = task.camera
     teacher = make_teacher(base, teacher_name, task, kin)
+    ibvs = make_teacher(base, "ibvs", task, kin)
     model, meta = load_checkpoint(checkpoint)
-    if meta["form"] == "factored":
-        return time_factored(model, meta, base, teacher_name, batch, repeats)
-    ann = AnnLaw(model, meta, task.camera, kin, task.period_s, task.num_points, num_threads=1)
+    ann = make_ann_law(model, meta, cam, kin, task.period_s, task.num_points)
+    gain = float(meta.get("teacher_params", {}).get("gain", base.controller.ibvs.gain))
     obs_list = []
     rollout(task, teacher, kin, steps=60, on_frame=lambda k, o, c: obs_list.append(o))
     obs = obs_list[10]
-    mem = teacher.initial_memory()
-    ibvs = make_teacher(base, "ibvs", task, kin)
+    rng = np.random.default_rng(0)  # a batch: the recorded frames, repeated with jittered q
+    obs_b = [dataclasses.replace(obs_list[i], q=obs_list[i].q + rng.normal(0, 1e-3, 6))
+             for i in rng.integers(0, len(obs_list), batch)]
+    mem, amem = teacher.initial_memory(), ann.initial_memory()
     out = {
-        "step_time_ann_us": _median_us(lambda: ann.command(obs, np.zeros(0)), repeats, 20),
+        "step_time_ann_us": _median_us(lambda: ann.command(obs, amem), repeats, 20),
         "step_time_teacher_us": _median_us(lambda: teacher.command(obs, mem), repeats, 20),
         "step_time_ibvs_us": _median_us(lambda: ibvs.command(obs, np.zeros(0)), repeats, 20),
+        "step_time_by_phase": step_times_by_phase(ann, teacher, task, kin, repeats),
     }
-    s = task.camera.to_normalized(obs.uv).reshape(1, -1)
-    sd = task.camera.to_normalized(obs.uv_desired).reshape(1, -1)
-    x1 = ann.inputs(obs.qdot_prev * task.period_s, s, sd, obs.q)
-    e1 = s - sd
-    out["core_time_ann_us"] = _median_us(lambda: ann.predict_dq(x1, e1), repeats, 20)
-
-    gain = base.controller.ibvs.gain
+    cores = _factored_cores if meta["form"] == "factored" else _direct_cores
+    core_one, core_batch = cores(ann, model, cam, gain, task.period_s, obs, obs_b)
+    out["core_time_ann_us"] = _median_us(core_one, repeats, 20)
     out["core_time_analytic_us"] = _median_us(
-        lambda: analytic_core(obs, kin, task.camera, gain), repeats, 20)
-    # Batch of `batch` states (the 60 recorded frames, repeated with jittered q).
-    rng = np.random.default_rng(0)
-    idx = rng.integers(0, len(obs_list), batch)
-    obs_b = [dataclasses.replace(obs_list[i], q=obs_list[i].q + rng.normal(0, 1e-3, 6))
-             for i in idx]
-    S = np.stack([task.camera.to_normalized(o.uv).reshape(-1) for o in obs_b])
-    Sd = np.repeat(sd, batch, axis=0)
-    X = ann.inputs(np.stack([o.qdot_prev * task.period_s for o in obs_b]), S, Sd,
-                   np.stack([o.q for o in obs_b]))
-    E = S - Sd
+        lambda: analytic_core(obs, kin, cam, gain), repeats, 20)
     reps = max(5, repeats // 3)
-    out["batch_step_time_ann_us"] = _median_us(lambda: ann.predict_dq(X, E), reps) / batch
-
+    out["batch_step_time_ann_us"] = _median_us(core_batch, reps) / batch
     out["batch_step_time_teacher_us"] = _median_us(
-        lambda: analytic_batch(obs_b, kin, task.camera, gain), reps) / batch
+        lambda: analytic_batch(obs_b, kin, cam, gain), reps) / batch
     out["batch_step_time_teacher_loop_us"] = _median_us(
         lambda: [teacher.command(o, mem) for o in obs_b], 3) / batch
     out["batch_size"] = batch
     return out
 
 
-def time_factored(model, meta: dict, base: Scenario, teacher_name: str, batch: int = 1000,
-                  repeats: int = 30) -> dict:
-    """time_laws for the factored form: core = the joint and image gain networks and their
-    products (the IBVS path), against J_C + pinv(L) + solve."""
-    from controllers.ann.controller import make_ann_law
-    from controllers.ann.factored import image_inputs, joint_inputs
-    from models.kinematics import PumaKinematics
-    from simulation.build import resolve_task
-    from simulation.kinematic_loop import rollout
+def _direct_cores(ann, model, cam, gain: float, period_s: float, obs, obs_b):
+    """(one-sample core, batch core) of an AnnLaw (direct / structured): one forward pass."""
+    s = cam.to_normalized(obs.uv).reshape(1, -1)
+    sd = cam.to_normalized(obs.uv_desired).reshape(1, -1)
+    x1 = ann.inputs(obs.qdot_prev * period_s, s, sd, obs.q)
+    S = np.stack([cam.to_normalized(o.uv).reshape(-1) for o in obs_b])
+    Sd = np.repeat(sd, len(obs_b), axis=0)
+    X = ann.inputs(np.stack([o.qdot_prev * period_s for o in obs_b]), S, Sd,
+                   np.stack([o.q for o in obs_b]))
+    return (lambda: ann.predict_dq(x1, s - sd)), (lambda: ann.predict_dq(X, S - Sd))
 
-    kin = PumaKinematics()
-    task = resolve_task(base, kin)
-    teacher = make_teacher(base, teacher_name, task, kin)
-    ann = make_ann_law(model, meta, task.camera, kin, task.period_s, task.num_points)
-    obs_list = []
-    rollout(task, teacher, kin, steps=60, on_frame=lambda k, o, c: obs_list.append(o))
-    obs = obs_list[10]
-    mem = teacher.initial_memory()
-    amem = ann.initial_memory()
-    ibvs = make_teacher(base, "ibvs", task, kin)
-    out = {
-        "step_time_ann_us": _median_us(lambda: ann.command(obs, amem), repeats, 20),
-        "step_time_teacher_us": _median_us(lambda: teacher.command(obs, mem), repeats, 20),
-        "step_time_ibvs_us": _median_us(lambda: ibvs.command(obs, np.zeros(0)), repeats, 20),
-    }
-    out["step_time_by_phase"] = step_times_by_phase(ann, teacher, task, kin, repeats)
-    cam = task.camera
-    gain = float(meta.get("teacher_params", {}).get("gain", base.controller.ibvs.gain))
+
+def _factored_cores(ann, model, cam, gain: float, period_s: float, obs, obs_b):
+    """(one-sample core, batch core) of a FactoredAnnLaw: the joint and image gain networks
+    and their products (the IBVS path); one sample through the law's numpy forward pass."""
+    from controllers.ann.factored import image_inputs, joint_inputs
 
     def core(o_list):
         xy = np.stack([cam.to_normalized(o.uv) for o in o_list])
@@ -317,29 +294,14 @@ def time_factored(model, meta: dict, base: Scenario, teacher_name: str, batch: i
         Mj = model.gain("joint", joint_inputs(np.stack([o.q for o in o_list])))
         return np.einsum("bij,bj->bi", Mj, V)
 
-    def core_one(o):  # one sample: the law's own numpy forward pass (NumpyGain)
+    def core_one(o):
         xy, xyd = cam.to_normalized(o.uv), cam.to_normalized(o.uv_desired)
         x = image_inputs(xy[None], o.Z[None], o.visible[None])[0]
         V = -gain * ann._gain["image"](x) @ (xy - xyd).reshape(-1)
         return ann._gain["joint"](joint_inputs(o.q)[0]) @ V
 
     np.testing.assert_allclose(core_one(obs), core([obs])[0], rtol=1e-4, atol=1e-9)
-    out["core_time_ann_us"] = _median_us(lambda: core_one(obs), repeats, 20)
-    out["core_time_analytic_us"] = _median_us(
-        lambda: analytic_core(obs, kin, cam, gain), repeats, 20)
-    rng = np.random.default_rng(0)
-    idx = rng.integers(0, len(obs_list), batch)
-    obs_b = [dataclasses.replace(obs_list[i], q=obs_list[i].q + rng.normal(0, 1e-3, 6))
-             for i in idx]
-    reps = max(5, repeats // 3)
-    out["batch_step_time_ann_us"] = _median_us(lambda: core(obs_b), reps) / batch
-
-    out["batch_step_time_teacher_us"] = _median_us(
-        lambda: analytic_batch(obs_b, kin, cam, gain), reps) / batch
-    out["batch_step_time_teacher_loop_us"] = _median_us(
-        lambda: [teacher.command(o, mem) for o in obs_b], 3) / batch
-    out["batch_size"] = batch
-    return out
+    return (lambda: core_one(obs)), (lambda: core(obs_b))
 
 
 # ----------------------------------------------------------------------------- main
