@@ -13,7 +13,9 @@ by the network. The case study also runs in the Drake loop
 Metrics (compare.json, atomic, and printed):
   convergence_rate            network below converge_px at the end, held-out tasks in range
   dq_step_error_rms/max_rad   dq_net,k - dq_teacher,k over the first 60 iterations, each law
-                              in its own closed loop from the same start (Fig. 10)
+                              in its own closed loop from the same start (Fig. 10); per joint
+                              (dq_step_error_by_joint): RMS, median |.|, and the fraction
+                              within the chapter's 4e-6 rad
   dq_label_error_rms/max_rad  network vs the teacher evaluated at the network's own states
   joint_traj_diff_median_rad  median over tasks of max_{k<60, joint} |q_net,k - q_teacher,k|
   step_time_*_us              median law step (one sample); batch_* per sample, batch of 1000
@@ -46,6 +48,7 @@ from vision.camera import interaction_matrix
 
 EVAL_RANGES = TaskRanges()  # fixed held-out ranges (the case-study family, default.yaml's)
 ITERATIONS = 60  # the chapter's window for Figs. 10 and 14
+CHAPTER_STEP_ERROR_RAD = 4e-6  # Fig. 10: "within the range of 4e-6 for specific joint angles"
 
 
 @dataclass
@@ -129,12 +132,21 @@ def summarize_tasks(results: list[dict]) -> dict:
         traj.append(float(np.max(np.abs(r["q_net"][:n] - r["q_teacher"][:n]))))
     E = np.concatenate(step_err)
     L = np.concatenate([r["label_err"] for r in results])
+    A = np.abs(E)
     return {
         "tasks": len(results),
         "convergence_rate": float(np.mean(conv_n)),
         "teacher_convergence_rate": float(np.mean(conv_t)),
         "dq_step_error_rms_rad": float(np.sqrt(np.mean(E**2))),
-        "dq_step_error_max_rad": float(np.max(np.abs(E))),
+        "dq_step_error_max_rad": float(np.max(A)),
+        "dq_step_error_median_abs_rad": float(np.median(A)),
+        # The chapter's Fig. 10 claim is per joint: "within 4e-6 for specific joint angles".
+        "dq_step_error_by_joint": {
+            "rms_rad": np.sqrt(np.mean(E**2, axis=0)).tolist(),
+            "median_abs_rad": np.median(A, axis=0).tolist(),
+            "within_chapter_fraction": np.mean(A <= CHAPTER_STEP_ERROR_RAD, axis=0).tolist(),
+        },
+        "dq_step_error_within_chapter_fraction": float(np.mean(A <= CHAPTER_STEP_ERROR_RAD)),
         "dq_label_error_rms_rad": float(np.sqrt(np.mean(L**2))) if len(L) else None,
         "dq_label_error_max_rad": float(np.max(np.abs(L))) if len(L) else None,
         "joint_traj_diff_median_rad": float(np.median(traj)),
@@ -472,6 +484,10 @@ def format_compare(m: dict) -> str:
         f"{100 * m['teacher_convergence_rate']:.0f}% (in the training range)",
         f"dq step error       RMS {f(m['dq_step_error_rms_rad'])} rad, max "
         f"{f(m['dq_step_error_max_rad'])} rad over {ITERATIONS} iterations (chapter: 4e-6)",
+        "dq step error/joint median |diff| " + " ".join(
+            f"{f(v)}" for v in m["dq_step_error_by_joint"]["median_abs_rad"]) + " rad (q1..q6); "
+        "within 4e-6: " + " ".join(
+            f"{100 * v:.0f}%" for v in m["dq_step_error_by_joint"]["within_chapter_fraction"]),
         f"dq label error      RMS {f(m['dq_label_error_rms_rad'])} rad, max "
         f"{f(m['dq_label_error_max_rad'])} rad (teacher at the network's states)",
         f"joint trajectories  median task max |q_net - q_teacher| "

@@ -48,7 +48,7 @@ def _save(fig, path: Path) -> Path:
 
 def figure_dq_error(case: dict, results: list[dict], teacher: str, n_iter: int = 60):
     """Fig. 10: per-step joint-change difference network - teacher, first n_iter iterations."""
-    fig, axes = plt.subplots(2, 1, figsize=(7.0, 6.0), sharex=True)
+    fig, axes = plt.subplots(3, 1, figsize=(7.0, 8.6), sharex=True)
     n = min(n_iter, len(case["dq_net"]), len(case["dq_teacher"]))
     d = case["dq_net"][:n] - case["dq_teacher"][:n]
     for j in range(6):
@@ -68,9 +68,20 @@ def figure_dq_error(case: dict, results: list[dict], teacher: str, n_iter: int =
     axes[1].semilogy(k, np.nanmax(E, axis=0), "k:", lw=0.8, label="worst task")
     axes[1].axhline(4e-6, color="r", ls="--", lw=0.8, label="chapter: 4e-6 rad")
     axes[1].set_ylabel("max over joints |difference| (rad)")
-    axes[1].set_xlabel("iteration k")
     axes[1].set_title(f"held-out tasks ({len(results)})")
     axes[1].legend(fontsize=8)
+    # The chapter's claim is per joint: the median task's |difference| for each joint.
+    J = np.full((len(results), n_iter, 6), np.nan)
+    for i, r in enumerate(results):
+        m = min(n_iter, len(r["dq_net"]), len(r["dq_teacher"]))
+        J[i, :m] = np.abs(r["dq_net"][:m] - r["dq_teacher"][:m])
+    for j in range(6):
+        axes[2].semilogy(k, np.nanmedian(J[:, :, j], axis=0), label=JOINTS[j])
+    axes[2].axhline(4e-6, color="r", ls="--", lw=0.8, label="chapter: 4e-6 rad")
+    axes[2].set_ylabel("median task |difference| (rad)")
+    axes[2].set_xlabel("iteration k")
+    axes[2].set_title("per joint, held-out tasks")
+    axes[2].legend(fontsize=8, ncol=4)
     for ax in axes:
         ax.grid(True, which="both", alpha=0.3)
     return fig
@@ -111,7 +122,7 @@ def figure_pose(case: dict, period_s: float = 0.02):
 
 def figure_targets(results: list[dict], max_tasks: int = 20):
     """Fig. 13: the network converging for different target postures (held-out tasks)."""
-    fig, axes = plt.subplots(2, 1, figsize=(7.0, 6.0), sharex=True)
+    fig, axes = plt.subplots(3, 1, figsize=(7.0, 8.6), sharex=True)
     for r in results[:max_tasks]:
         k = np.arange(len(r["err_net"]))
         axes[0].semilogy(k, np.maximum(r["err_net"], 1e-6), lw=0.8)
@@ -130,7 +141,7 @@ def figure_targets(results: list[dict], max_tasks: int = 20):
 
 def figure_joint_diff(case: dict, results: list[dict], teacher: str, n_iter: int = 60):
     """Fig. 14: joint-space difference network - teacher along the trajectories."""
-    fig, axes = plt.subplots(2, 1, figsize=(7.0, 6.0), sharex=True)
+    fig, axes = plt.subplots(3, 1, figsize=(7.0, 8.6), sharex=True)
     n = min(len(case["q_net"]), len(case["q_teacher"]))
     d = case["q_net"][:n] - case["q_teacher"][:n]
     for j in range(6):
