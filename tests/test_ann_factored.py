@@ -303,3 +303,33 @@ def test_rives_taught_law_is_rives_with_the_networks_in_its_inverse_maps(kin, mo
             M = model.gain("image", image_inputs(xy[None], o.Z[None], o.visible[None]))[0]
             np.testing.assert_allclose(V, -g * M @ e, rtol=1e-4, atol=1e-6 * np.abs(V).max())
     assert phases == {1, 2, 3}
+
+
+def test_step_error_summary_per_joint_against_hand_values():
+    """summarize_tasks on two hand-made tasks: the first 60 iterations only, RMS / median /
+    fraction within 4e-6 per joint, and the trajectory difference, computed by hand."""
+    from experiments.compare import summarize_tasks
+
+    def task(dq_diff, n=70):
+        dq_t = np.zeros((n, 6))
+        dq_n = dq_t.copy()
+        dq_n[:60] = dq_diff
+        dq_n[60:] = 1.0  # beyond the chapter's 60-iteration window: ignored
+        q = np.cumsum(dq_n, axis=0)
+        return {"dq_net": dq_n, "dq_teacher": dq_t, "q_net": q, "q_teacher": np.zeros((n, 6)),
+                "err_net": np.array([5.0, 0.5]), "err_teacher": np.array([5.0, 0.5]),
+                "status_net": "converged", "status_teacher": "converged", "converge_px": 1.0,
+                "label_err": np.zeros((0, 6)), "ood_max": 0.0}
+
+    a = np.array([1e-6, 3e-6, 5e-6, -2e-6, 0.0, 1e-5])  # per joint, every iteration
+    b = np.array([1e-6, -5e-6, 5e-6, 2e-6, 0.0, -1e-5])
+    m = summarize_tasks([task(a), task(b)])
+    by = m["dq_step_error_by_joint"]
+    np.testing.assert_allclose(by["rms_rad"], np.sqrt((a**2 + b**2) / 2))
+    np.testing.assert_allclose(by["median_abs_rad"], [1e-6, 4e-6, 5e-6, 2e-6, 0.0, 1e-5])
+    np.testing.assert_allclose(by["within_chapter_fraction"], [1, 0.5, 0, 1, 1, 0])
+    assert m["dq_step_error_within_chapter_fraction"] == pytest.approx(3.5 / 6)
+    assert m["dq_step_error_max_rad"] == pytest.approx(1e-5)
+    # max |q_net - q_teacher| over the window: 60 steps of the largest |diff|
+    assert m["joint_traj_diff_median_rad"] == pytest.approx(60 * 1e-5)
+    assert m["convergence_rate"] == 1.0
