@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
+from references import project_by_hand
+from scipy import ndimage
 
 from diagrams.feature_projector import CameraFeatureProjector
-from diagrams.mark_detector import MarkDetector
+from diagrams.mark_detector import MarkDetector, detect_frame
 from experiments.report_camera import write_camera_figures
 from models.kinematics import PumaKinematics
 from models.target import target_marks
@@ -15,7 +21,7 @@ from simulation.render_camera import MARK_RADIUS_M, StaticRenderer, core_size
 from simulation.scenario import ScenarioError, load_scenario
 from simulation.simulate import simulate_task
 from vision.camera import PinholeCamera
-from vision.mark_detection import Reason, detect_marks
+from vision.mark_detection import DetectorParams, Reason, detect_marks
 from vision.marks import observe_marks
 from vision.transforms import make_pose, rotation_from_rpy
 
@@ -163,3 +169,195 @@ def test_detector_pixel_noise_is_seeded_as_the_projectors(renderer):
     img_b = detect_frame(rgba, depth, CAM, 8, params, image_noise_std=3.0, seed=4,
                          frame_index=17)[0]
     np.testing.assert_array_equal(img_a, img_b)
+
+
+# ------------------------------------------------------------------ MarkDetector, built alone
+# The LeafSystem alone, its image inputs fixed to two rendered views: view A (turned 45 deg
+# about the target's y axis: mark 6 is behind the core block, by the slab test) and view B
+# (every mark in view). References: the hand projection of the marks (the detector's accuracy
+# is 0.3 px and 0.2 mm, test_render_and_detect_match_the_projection_on_known_poses), the
+# independent occlusion test, `detect_marks` (vision, not the code under test) on the same
+# image, and the documented noise draws: pixel noise default_rng([seed, frame]) (as
+# measure_marks), dropout default_rng([seed, frame, 1]) (as the projector), image noise
+# default_rng([seed, frame, 11]).
+PARAMS = DetectorParams(mark_radius_m=MARK_RADIUS_M)
+RATE = 50.0  # Hz: frames at t = k / RATE
+VIEW_POSES = {
+    "A": make_pose(rotation_from_rpy(np.deg2rad([20.0, 45.0, 0.0])), np.array([0.0, 0.0, 0.45])),
+    "B": make_pose(rotation_from_rpy(np.deg2rad([15.0, -10.0, 30.0])),
+                   np.array([0.03, -0.02, 0.40])),
+}
+
+
+@pytest.fixture(scope="module")
+def views(renderer):
+    out = {}
+    for name, X_CT in VIEW_POSES.items():
+        rgba, depth = renderer.render(X_CT)
+        color = ImageRgba8U(CAM.width, CAM.height)
+        color.mutable_data[:] = rgba
+        depth_image = ImageDepth32F(CAM.width, CAM.height)
+        depth_image.mutable_data[:] = depth[..., None]
+        p_CM = (X_CT[:3, :3] @ P_TM.T).T + X_CT[:3, 3]
+        uv, Z = project_by_hand(CAM, np.eye(4), p_CM)
+        blocked = np.array([_ray_blocked_by_core(P_TM, i, X_CT) for i in range(8)])
+        out[name] = dict(rgba=rgba, depth=depth, color=color, depth_image=depth_image,
+                         uv=uv, Z=Z, visible=~blocked, det=detect_marks(rgba, depth, CAM, PARAMS))
+    assert out["A"]["visible"].sum() == 7 and out["B"]["visible"].all()
+    return out
+
+
+def _detector(views, view, **kwargs):
+    det = MarkDetector(CAM, 8, RATE, PARAMS, **kwargs)
+    ctx = det.CreateDefaultContext()
+    _show(det, ctx, views[view])
+    return det, ctx, Simulator(det, ctx)
+
+
+def _show(det, ctx, v):
+    det.color_image_port.FixValue(ctx, v["color"])
+    det.depth_image_port.FixValue(ctx, v["depth_image"])
+
+
+def _outputs(det, ctx):
+    return (det.uv_port.Eval(ctx).reshape(8, 2), det.depth_port.Eval(ctx),
+            det.visible_port.Eval(ctx))
+
+
+def _assert_frame(det, ctx, v, noise_px=0.0, seed=0, frame=0):
+    """The outputs are `v`'s detections with the pixel noise of `frame` (0 at hidden marks)."""
+    uv, Z, visible = _outputs(det, ctx)
+    d = v["det"]
+    noise = np.random.default_rng([seed, frame]).normal(0.0, noise_px, (8, 2))
+    np.testing.assert_array_equal(visible, d.visible.astype(float))
+    np.testing.assert_allclose(uv, np.where(d.visible[:, None], d.uv + noise, 0.0), atol=1e-12)
+    np.testing.assert_array_equal(Z, d.depth)
+
+
+def test_mark_detector_outputs_are_the_projections_of_the_rendered_marks_held_per_frame(views):
+    t_start = time.perf_counter()
+    det, ctx, sim = _detector(views, "A")
+    sim.Initialize()
+    for step, (t, view) in enumerate(((None, "A"), (1e-3, "A"), (0.02 - 1e-6, "A"),
+                                      (0.02 + 1e-6, "B"), (0.04 - 1e-6, "B"))):
+        if t is not None:
+            sim.AdvanceTo(t)
+        if step == 1:  # after the sample at t = 0: the next frame (t = 1 / RATE) sees B
+            _show(det, ctx, views["B"])
+        v = views[view]
+        uv, Z, visible = _outputs(det, ctx)
+        # Against the independent geometry: the slab occlusion test and the hand projection.
+        np.testing.assert_array_equal(visible, v["visible"].astype(float))
+        m = v["visible"]
+        assert np.abs(uv[m] - v["uv"][m]).max() < 0.3
+        assert np.abs(Z[m] - v["Z"][m]).max() < 2e-4
+        np.testing.assert_array_equal(uv[~m], 0.0)
+        _assert_frame(det, ctx, v)  # and exactly detect_marks' answer on the image
+    # One frame per sample (initialization, t = 0, t = 1 / RATE), each timed: the times are
+    # wall-clock parts of this test's run.
+    elapsed = time.perf_counter() - t_start
+    assert len(det.render_times_s) == len(det.detect_times_s) == 3
+    assert min(det.render_times_s + det.detect_times_s) >= 0.0
+    assert sum(det.render_times_s) + sum(det.detect_times_s) <= elapsed
+    # The outputs are state: no input feeds through to them within a step.
+    assert not det.HasAnyDirectFeedthrough()
+
+
+def test_mark_detector_with_latency_delays_every_output_and_seeds_noise_by_frame(views):
+    """latency 2, pixel noise 0.4 px, the default seed (0): after frame k the outputs are
+    the frame taken at k - 2 (the first frame until then), with that frame's noise draw."""
+    det, ctx, sim = _detector(views, "A", noise_px=0.4, latency_frames=2)
+    sim.Initialize()
+    _assert_frame(det, ctx, views["A"], 0.4, frame=0)
+    shown = {}
+    for k in range(6):
+        view = "AB"[k % 2]
+        shown[k] = view
+        if k:
+            sim.AdvanceTo(k / RATE - 0.005)
+        _show(det, ctx, views[view])
+        sim.AdvanceTo(k / RATE + 1e-4)
+        j = max(k - 2, 0)
+        _assert_frame(det, ctx, views[shown[j]], 0.4, frame=j)
+
+
+def test_mark_detector_dropout_holds_the_last_delivered_frame(views):
+    """dropout 0.5, seed 7: frame k is dropped when default_rng([7, k, 1]).random() < 0.5;
+    a dropped frame's outputs repeat the last delivered one (noise makes frames distinct)."""
+    det, ctx, sim = _detector(views, "A", noise_px=0.3, dropout=0.5, seed=7)
+    sim.Initialize()
+    dropped = [np.random.default_rng([7, k, 1]).random() < 0.5 for k in range(11)]
+    assert any(dropped[1:]) and not all(dropped[1:])
+    last = (0, "A")  # the initialization's frame
+    for k in range(11):
+        view = "AB"[k % 2]
+        if k:
+            sim.AdvanceTo(k / RATE - 0.005)
+        _show(det, ctx, views[view])
+        sim.AdvanceTo(k / RATE + 1e-4)
+        if not dropped[k]:
+            last = (k, view)
+        _assert_frame(det, ctx, views[last[1]], 0.3, seed=7, frame=last[0])
+
+
+def _faulted_by_hand(rgba, noise_std, blur_px, seed, frame):
+    """The image faults written out: blur (scipy, edges repeated), then float32 Gaussian noise
+    from default_rng([seed, frame, 11]), rounded and clipped to 8 bits."""
+    img = rgba[..., :3].astype(np.float32)
+    if blur_px:
+        img = ndimage.gaussian_filter(img, sigma=(blur_px, blur_px, 0.0), mode="nearest")
+    if noise_std:
+        rng = np.random.default_rng([seed, frame, 11])
+        img = img + rng.normal(0.0, noise_std, img.shape).astype(np.float32)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+def test_detect_frame_applies_the_seeded_image_faults_and_pixel_noise(views):
+    v = views["A"]
+    rgba, depth = v["rgba"], v["depth"]
+    # Defaults: no fault at all, the image and detections unchanged.
+    img, uv, Z, vis = detect_frame(rgba, depth, CAM, 8, PARAMS)
+    np.testing.assert_array_equal(img, rgba[..., :3])
+    np.testing.assert_array_equal(uv, v["det"].uv)
+    np.testing.assert_array_equal(Z, v["det"].depth)
+    np.testing.assert_array_equal(vis, v["det"].visible)
+    # Pixel noise with the default seed and frame (0, 0); the hidden mark stays at 0.
+    _, uv, _, vis = detect_frame(rgba, depth, CAM, 8, PARAMS, pixel_noise_px=0.5)
+    noise = np.random.default_rng([0, 0]).normal(0.0, 0.5, (8, 2))
+    assert not vis.all()
+    np.testing.assert_allclose(uv, np.where(vis[:, None], v["det"].uv + noise, 0.0), atol=1e-12)
+    # Image noise below one grey level, and blur: the image is the hand-faulted one, and the
+    # detections are detect_marks' on it.
+    for noise_std, blur_px in ((0.5, 0.0), (0.0, 1.2), (2.0, 0.8)):
+        img, uv, Z, vis = detect_frame(rgba, depth, CAM, 8, PARAMS, image_noise_std=noise_std,
+                                       image_blur_px=blur_px, seed=5, frame_index=3)
+        ref = _faulted_by_hand(rgba, noise_std, blur_px, 5, 3)
+        assert np.abs(ref.astype(int) - rgba[..., :3]).max() > 0  # the faults change pixels
+        np.testing.assert_array_equal(img, ref)
+        d = detect_marks(ref, depth, CAM, PARAMS)
+        np.testing.assert_array_equal(uv, d.uv)
+        np.testing.assert_array_equal(vis, d.visible)
+
+
+def test_mark_detector_passes_its_image_faults_params_and_frame_index_to_detection(views):
+    """image noise 2 grey levels, blur 0.8 px, seed 5, and non-default DetectorParams (plain
+    centroids): each frame's outputs are detect_marks' (with those params) on the image
+    faulted by hand with that frame's seed."""
+    params = DetectorParams(mark_radius_m=MARK_RADIUS_M, cone_correction=False)
+    det = MarkDetector(CAM, 8, RATE, params, image_noise_std=2.0, image_blur_px=0.8, seed=5)
+    ctx = det.CreateDefaultContext()
+    _show(det, ctx, views["B"])
+    sim = Simulator(det, ctx)
+    sim.Initialize()
+    for k in (0, 1, 2):
+        if k:
+            sim.AdvanceTo(k / RATE + 1e-4)
+        ref = detect_marks(_faulted_by_hand(views["B"]["rgba"], 2.0, 0.8, 5, k),
+                           views["B"]["depth"], CAM, params)
+        uv, Z, visible = _outputs(det, ctx)
+        np.testing.assert_array_equal(visible, ref.visible.astype(float))
+        np.testing.assert_array_equal(uv, ref.uv)
+        np.testing.assert_array_equal(Z, ref.depth)
+        # The params matter here: the default (cone-corrected) centres differ.
+        assert np.abs(uv - detect_marks(_faulted_by_hand(views["B"]["rgba"], 2.0, 0.8, 5, k),
+                                        views["B"]["depth"], CAM).uv).max() > 1e-3
