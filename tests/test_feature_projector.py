@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.plant import MultibodyPlant
@@ -10,6 +11,7 @@ from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.analysis import Simulator
 
 from diagrams.feature_projector import CameraFeatureProjector
+from diagrams.ports import NonFiniteInputError
 from models.puma560 import add_puma560, camera_mount
 from vision.camera import PinholeCamera
 from vision.marks import measure_marks, observe_marks
@@ -171,3 +173,42 @@ def test_dropout_repeats_last_frame_without_stalling_the_latency_pipeline():
         if src is None:
             continue
         np.testing.assert_array_equal(lagged[k - 1], clean[src - 1], err_msg=f"frame {k}")
+
+
+def _clean_uv(X_WCam, X_WT, p_TM):
+    """The marks' pixels by hand: Drake's RigidTransform to the camera frame, then K."""
+    p_CM = (X_WCam.inverse() @ RigidTransform(X_WT)).multiply(p_TM.T).T
+    return np.column_stack([800.0 * p_CM[:, 0] / p_CM[:, 2] + 320.0,
+                            780.0 * p_CM[:, 1] / p_CM[:, 2] + 240.0])
+
+
+def test_projector_noise_is_each_frames_seeded_draw_with_the_default_seed():
+    """Pixel noise of frame k is default_rng([seed, k]).normal(0, noise_px) (seed 0 by
+    default), from the first (initialization) frame on; the next frames draw k = 1, 2."""
+    q = np.array([0.1, 0.6, -2.9, 0.2, -0.5, 1.4])
+    X_WT = (plant_camera_pose(q) @ RigidTransform([0.0, 0.0, 0.4])).GetAsMatrix4()
+    proj, ctx, p_TM, X_WCam = _projector_with_plant(q, X_WT, noise_px=0.5)
+    clean = _clean_uv(X_WCam, X_WT, p_TM)
+    sim = Simulator(proj, ctx)
+    sim.Initialize()
+    for k in (0, 1, 2):
+        if k:
+            sim.AdvanceTo(k * 0.02 + 1e-4)
+        noise = np.random.default_rng([0, k]).normal(0.0, 0.5, (3, 2))
+        # 1e-9 px: the rounding of a projection at 0.4 m (as the other tests here).
+        np.testing.assert_allclose(proj.uv_port.Eval(ctx).reshape(-1, 2), clean + noise,
+                                   atol=1e-9)
+
+
+def test_projector_refuses_a_nonfinite_target_pose_naming_the_port_and_the_frame_time():
+    q = np.array([0.1, 0.6, -2.9, 0.2, -0.5, 1.4])
+    X_WT = (plant_camera_pose(q) @ RigidTransform([0.0, 0.0, 0.4])).GetAsMatrix4()
+    proj, ctx, _, _ = _projector_with_plant(q, X_WT)
+    sim = Simulator(proj, ctx)
+    sim.AdvanceTo(1e-3)  # finite until the frame at t = 0.02
+    bad = X_WT.copy()
+    bad[1, 3] = np.nan
+    proj.target_pose_port.FixValue(ctx, AbstractValue.Make(RigidTransform(bad)))
+    with pytest.raises(NonFiniteInputError,
+                       match="camera_feature_projector: input port 'X_WT'.*t = 0.0200 s"):
+        sim.AdvanceTo(0.02 + 1e-6)

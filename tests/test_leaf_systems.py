@@ -101,6 +101,32 @@ def test_camera_pose_error_is_zero_at_the_desired_pose():
     np.testing.assert_allclose(sys.error_port.Eval(ctx), np.zeros(6), atol=1e-12)
 
 
+
+def test_camera_pose_error_refuses_nonfinite_poses_naming_system_port_and_time():
+    """A NaN target pose (at the frame at t = period, after a finite first frame) and a NaN
+    camera-body pose each raise NonFiniteInputError naming the system, the port and the time
+    of the frame."""
+    ref, X_WT, _, _ = scene()
+    X_TCd = RigidTransform([0.0, 0.0, -0.4]).GetAsMatrix4()
+    bad_X_WT = RigidTransform(X_WT.rotation(), [0.1, np.nan, 0.2])
+    poses = ref.body_poses()
+    poses[ref.link6.index()] = RigidTransform(poses[ref.link6.index()].rotation(),
+                                              [0.0, 0.0, np.nan])
+    for port, body_poses, X_WT_late in (("X_WT", ref.body_poses(), bad_X_WT),
+                                        ("body_poses", poses, X_WT)):
+        sys = CameraPoseError(ref.link6.index(), camera_mount(), X_TCd, PERIOD)
+        ctx = sys.CreateDefaultContext()
+        sys.body_poses_port.FixValue(ctx, AbstractValue.Make(ref.body_poses()))
+        sys.target_pose_port.FixValue(ctx, AbstractValue.Make(X_WT))
+        sim = Simulator(sys, ctx)
+        sim.AdvanceTo(1e-3)
+        sys.body_poses_port.FixValue(ctx, AbstractValue.Make(body_poses))
+        sys.target_pose_port.FixValue(ctx, AbstractValue.Make(X_WT_late))
+        with pytest.raises(NonFiniteInputError,
+                           match=f"camera_pose_error: input port '{port}'.*t = 0.0200 s"):
+            sim.AdvanceTo(PERIOD + 1e-6)
+
+
 # ----------------------------------------------------------------------------- TargetPose
 def _target_in_diagram(pose_vector, p_TM, size):
     builder = DiagramBuilder()
@@ -167,6 +193,44 @@ def test_target_pose_trajectory_against_hand_formulas():
         target_pose_trajectory(X0, "spiral", 1.0)
     np.testing.assert_allclose(pose_from_vector(static.value(0.3).ravel()).GetAsMatrix4(), X0,
                                atol=1e-12)
+
+
+
+def test_target_pose_follows_every_change_of_its_pose_vector():
+    """X_WT and geometry_pose are recomputed when the pose vector changes (and back)."""
+    p_TM = target_marks(np.array([0.14, 0.10, 0.08]))
+    x1 = np.array([0.31, -0.12, 0.57, 0.4, -0.3, 1.1])
+    x2 = np.array([-0.2, 0.05, 0.61, -0.1, 0.2, -0.7])
+    diagram, ctx, sg, target = _target_in_diagram(x1, p_TM, np.array([0.14, 0.10, 0.08]))
+    tctx = target.GetMyContextFromRoot(ctx)
+    for x in (x1, x2, x2, x1):
+        target.pose_vector_port.FixValue(tctx, x)
+        R_ref = Rotation.from_euler("xyz", x[3:]).as_matrix()  # Drake's rpy is extrinsic xyz
+        for X in (target.X_WT_port.Eval(tctx),
+                  target.geometry_pose_port.Eval(tctx).value(target.frame_id)):
+            np.testing.assert_allclose(X.rotation().matrix(), R_ref, atol=1e-14)
+            np.testing.assert_allclose(X.translation(), x[:3], atol=1e-15)
+
+
+def test_target_pose_trajectory_is_sampled_at_sample_hz_over_the_duration():
+    """Breaks at k / sample_hz from 0 to the duration (200 Hz by default); the circle is
+    exact at the breaks (1e-12: rounding only), of radius 0 and period 1 s by default."""
+    X0 = RigidTransform(RollPitchYaw(0.1, 0.2, -0.3), [0.5, 0.1, 0.4]).GetAsMatrix4()
+    for duration, hz, kw in ((2.0, 200.0, {}), (0.5, 200.0, {}), (0.3, 50.0, {"sample_hz": 50.0})):
+        traj = target_pose_trajectory(X0, "linear", duration, velocity_mps=np.ones(3), **kw)
+        n = round(duration * hz)
+        np.testing.assert_allclose(traj.get_segment_times(), np.arange(n + 1) / hz,
+                                   rtol=0, atol=1e-12)
+    circ = target_pose_trajectory(X0, "circular", 1.0, radius_m=0.04)  # period 1 s
+    w = 2 * np.pi / 1.0
+    for t in (0.25, 0.5, 0.635):  # breaks (200 Hz)
+        expected = [0.5 + 0.04 * (np.cos(w * t) - 1), 0.1 + 0.04 * np.sin(w * t), 0.4]
+        np.testing.assert_allclose(circ.value(t).ravel()[:3], expected, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(circ.value(0.25).ravel()[:3], [0.46, 0.14, 0.4], atol=1e-12)
+    flat = target_pose_trajectory(X0, "circular", 1.0)  # radius 0: the target stays put
+    for t in (0.0, 0.3, 1.0):
+        np.testing.assert_allclose(flat.value(t).ravel(), [0.5, 0.1, 0.4, 0.1, 0.2, -0.3],
+                                   atol=1e-12)
 
 
 # ------------------------------------------------------------------- CameraFeatureProjector
@@ -386,6 +450,23 @@ def test_controller_delivers_every_input_to_the_law_and_every_output_to_its_port
     np.testing.assert_allclose(ctl.command_port.Eval(ctx), 0.2 * Q, rtol=1e-15)
     np.testing.assert_array_equal(ctl.memory_port.Eval(ctx), [9.0, 10.0, 11.0])
 
+
+
+def test_controller_runs_the_law_one_plant_step_after_each_frame_by_default():
+    """The default offset is the plant's default step (1 ms, simulation.scenario): the law
+    runs at t = k period + 1 ms, after the camera's sample at k period."""
+    law = RecordingLaw()
+    ctl = VisualServoController(law, N)
+    ctx = ctl.CreateDefaultContext()
+    for name, v in _inputs().items():
+        ctl.GetInputPort(name).FixValue(ctx, v)
+    sim = Simulator(ctl, ctx)
+    sim.AdvanceTo(0.9e-3)
+    assert law.seen == []
+    sim.AdvanceTo(1.1e-3)
+    assert [o.t for o in law.seen] == [pytest.approx(1e-3)]
+    sim.AdvanceTo(PERIOD + 1.1e-3)
+    assert [o.t for o in law.seen] == [pytest.approx(1e-3), pytest.approx(PERIOD + 1e-3)]
 
 def test_controller_replaces_a_nonfinite_command_or_memory_and_flags_it():
     for qdot, memory, expect_qdot, expect_mem in (
