@@ -10,11 +10,6 @@ class NonFiniteInputError(RuntimeError):
     """A LeafSystem received NaN or inf on an input port."""
 
 
-def require_finite(system: LeafSystem, port: InputPort, context: Context) -> np.ndarray:
-    """Evaluate a vector input port; raise NonFiniteInputError naming system, port and time."""
-    return check_port_value(system, port, context, port.Eval(context))
-
-
 def check_port_value(system: LeafSystem, port: InputPort, context: Context, value) -> np.ndarray:
     """`value` (read from `port`, e.g. a pose from an abstract port) as a float array; raise
     NonFiniteInputError naming system, port and time if it has NaN or inf."""
@@ -32,7 +27,7 @@ def read_finite_inputs(
     system: LeafSystem, ports: list[InputPort], context: Context
 ) -> list[np.ndarray]:
     """Evaluate vector input ports, with one finiteness check over all of them; a non-finite
-    value raises NonFiniteInputError naming system, port and time (as require_finite)."""
+    value raises NonFiniteInputError naming system, port and time (check_port_value)."""
     values = [port.Eval(context) for port in ports]
     if not np.isfinite(np.concatenate(values)).all():
         for port, value in zip(ports, values, strict=True):
@@ -49,15 +44,16 @@ def declare_state_outputs(
     {name: OutputPort})."""
     groups, ports = {}, {}
     for name, x0 in layout.items():
-        groups[name] = system.DeclareDiscreteState(BasicVector(np.asarray(x0, dtype=float)))
+        groups[name] = system.DeclareDiscreteState(BasicVector(x0))  # (converts to float)
         ports[name] = system.DeclareStateOutputPort(name, groups[name])
     return groups, ports
 
 
 def declare_state_slices(
-    system: LeafSystem, state_index, layout: dict[str, int], start: int = 0
+    system: LeafSystem, state_index, layout: dict[str, int], start: int
 ) -> dict:
-    """Declare one vector output port per named slice of a discrete state group.
+    """Declare one vector output port per named slice of a discrete state group, the slices
+    laid out in order from index `start`.
 
     The ports depend on that state only, so they are recomputed only when a discrete update
     changes it (once per camera frame), not at every plant step. Returns {name: OutputPort}.
