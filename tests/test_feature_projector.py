@@ -212,3 +212,25 @@ def test_projector_refuses_a_nonfinite_target_pose_naming_the_port_and_the_frame
     with pytest.raises(NonFiniteInputError,
                        match="camera_feature_projector: input port 'X_WT'.*t = 0.0200 s"):
         sim.AdvanceTo(0.02 + 1e-6)
+
+
+def test_projector_with_latency_delivers_the_first_frame_until_its_pipeline_fills():
+    """latency 2: from initialization until frame 2 the output is the first frame (frame 0,
+    never zeros); after frame k >= 2 it is frame k - 2 (each with its own seeded noise)."""
+    q = np.array([0.1, 0.6, -2.9, 0.2, -0.5, 1.4])
+    X_WT = (plant_camera_pose(q) @ RigidTransform([0.0, 0.0, 0.4])).GetAsMatrix4()
+    proj, ctx, p_TM, X_WCam = _projector_with_plant(q, X_WT, noise_px=0.5, latency_frames=2,
+                                                    seed=3)
+    clean = _clean_uv(X_WCam, X_WT, p_TM)
+    Z = (X_WCam.inverse() @ RigidTransform(X_WT)).multiply(p_TM.T).T[:, 2]
+    sim = Simulator(proj, ctx)
+    sim.Initialize()
+    for k in (None, 0, 1, 2, 3, 4):
+        if k is not None:
+            sim.AdvanceTo(k * 0.02 + 1e-4)
+        j = 0 if k is None else max(k - 2, 0)
+        noise = np.random.default_rng([3, j]).normal(0.0, 0.5, (3, 2))
+        np.testing.assert_allclose(proj.uv_port.Eval(ctx).reshape(-1, 2), clean + noise,
+                                   atol=1e-9, err_msg=f"after frame {k}")
+        np.testing.assert_allclose(proj.depth_port.Eval(ctx), Z, atol=1e-12)
+        np.testing.assert_array_equal(proj.visible_port.Eval(ctx), np.ones(3))

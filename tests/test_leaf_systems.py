@@ -34,7 +34,7 @@ from diagrams.pose_error import CameraPoseError
 from diagrams.servo_controller import VisualServoController
 from diagrams.target_pose import TargetPose, pose_from_vector, target_pose_trajectory
 from models.puma560 import VELOCITY_LIMITS, camera_mount
-from models.target import target_marks
+from models.target import MARK_COLORS, TARGET_COLOR, target_marks
 from vision.camera import PinholeCamera
 
 CAM = PinholeCamera(800.0, 780.0, 330.0, 245.0, 640, 480)
@@ -195,6 +195,30 @@ def test_target_pose_trajectory_against_hand_formulas():
                                atol=1e-12)
 
 
+
+
+def test_target_pose_geometry_is_named_coloured_and_sized_per_part():
+    """Mark i is the sphere "target::mark{i}" at p_TM[i] in MARK_COLORS[i] (the colour
+    identifies the mark), small beside the body (radius under a quarter of the box's
+    smallest side, so it hides neither the body nor the next mark); the body is
+    "target::body", in TARGET_COLOR."""
+    size = np.array([0.14, 0.10, 0.08])
+    p_TM = target_marks(size)
+    diagram, ctx, sg, target = _target_in_diagram(np.zeros(6), p_TM, size)
+    inspector = sg.get_query_output_port().Eval(sg.GetMyContextFromRoot(ctx)).inspector()
+    by_name = {inspector.GetName(g): g for g in inspector.GetGeometries(target.frame_id)}
+    assert sorted(by_name) == sorted(["target::body"] + [f"target::mark{i}" for i in range(8)])
+
+    def rgba(g):
+        c = inspector.GetIllustrationProperties(g).GetProperty("phong", "diffuse")
+        return [c.r(), c.g(), c.b(), c.a()]
+
+    np.testing.assert_allclose(rgba(by_name["target::body"]), TARGET_COLOR)
+    for i, p in enumerate(p_TM):
+        g = by_name[f"target::mark{i}"]
+        np.testing.assert_allclose(inspector.GetPoseInFrame(g).translation(), p, atol=1e-15)
+        np.testing.assert_allclose(rgba(g), MARK_COLORS[i])
+        assert 0.0 < inspector.GetShape(g).radius() < size.min() / 4
 
 def test_target_pose_follows_every_change_of_its_pose_vector():
     """X_WT and geometry_pose are recomputed when the pose vector changes (and back)."""
