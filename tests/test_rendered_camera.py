@@ -321,6 +321,11 @@ def test_detect_frame_applies_the_seeded_image_faults_and_pixel_noise(views):
     np.testing.assert_array_equal(uv, v["det"].uv)
     np.testing.assert_array_equal(Z, v["det"].depth)
     np.testing.assert_array_equal(vis, v["det"].visible)
+    # Asked for 6 marks: the first six colours' detections, nothing of marks 6 and 7.
+    _, uv6, Z6, vis6 = detect_frame(rgba, depth, CAM, 6, PARAMS)
+    assert uv6.shape == (6, 2) and Z6.shape == vis6.shape == (6,)
+    np.testing.assert_array_equal(uv6, v["det"].uv[:6])
+    np.testing.assert_array_equal(vis6, v["det"].visible[:6])
     # Pixel noise with the default seed and frame (0, 0); the hidden mark stays at 0.
     _, uv, _, vis = detect_frame(rgba, depth, CAM, 8, PARAMS, pixel_noise_px=0.5)
     noise = np.random.default_rng([0, 0]).normal(0.0, 0.5, (8, 2))

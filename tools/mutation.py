@@ -69,7 +69,7 @@ PACKAGES: dict[str, dict] = {
         "only_mutate": [],
         "tests": ["tests/test_leaf_systems.py", "tests/test_feature_projector.py",
                   "tests/test_epipolar_estimator.py", "tests/test_rendered_camera.py",
-                  "tests/test_speed_kernels.py"],
+                  "tests/test_speed_kernels.py", "tests/test_diagram_ports.py"],
     },
 }
 COPY = ["common", "vision", "models", "controllers", "diagrams", "simulation", "experiments",
