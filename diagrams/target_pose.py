@@ -69,12 +69,16 @@ class TargetPose(LeafSystem):
     Outputs  X_WT (abstract RigidTransform), geometry_pose (FramePoseVector for SceneGraph)
     """
 
-    def __init__(self, scene_graph: SceneGraph, p_TM: np.ndarray, size_m: np.ndarray) -> None:
+    def __init__(self, scene_graph: SceneGraph, p_TM: np.ndarray, size_m: np.ndarray,
+                 illustrate: bool = True) -> None:
+        """illustrate=False registers no box and no marks (a rendered camera registers the
+        geometry it renders, with the illustration role too: Meshcat draws what it sees)."""
         super().__init__()
         self.set_name("target")
         self.source_id = scene_graph.RegisterSource("target")
         self.frame_id = scene_graph.RegisterFrame(self.source_id, GeometryFrame("target"))
-        self._register_geometry(scene_graph, p_TM, size_m)
+        if illustrate:
+            self._register_geometry(scene_graph, p_TM, size_m)
         self.pose_vector_port = self.DeclareVectorInputPort("pose_vector", 6)
         self._last_x: np.ndarray | None = None  # the last pose vector and its transform
         self._last_X = RigidTransform()

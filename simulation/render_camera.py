@@ -1,7 +1,8 @@
 """The rendered camera: a VTK render engine, perception geometry and a Drake RgbdSensor.
 
 `add_rendered_camera` adds, to a servo diagram's builder:
-- perception geometry on the target frame: the 8 marks as spheres of radius MARK_RADIUS_M in
+- perception geometry on the target frame (with the illustration role too, so that Meshcat
+  draws what the camera sees): the 8 marks as spheres of radius MARK_RADIUS_M in
   the hues of `vision.mark_detection.MARK_HUES_DEG`, and a grey core block (the box shrunk
   by CORE_INSET_M per side, so that no mark sphere is embedded in it; with the nominal box
   the marks sit on corners, edges and faces, and the box would cut them);
@@ -26,6 +27,7 @@ from pydrake.geometry import (
     DepthRenderCamera,
     GeometryInstance,
     LightParameter,
+    MakePhongIllustrationProperties,
     MakeRenderEngineVtk,
     PerceptionProperties,
     RenderCameraCore,
@@ -77,13 +79,16 @@ def perception_properties(rgba: np.ndarray, label: int) -> PerceptionProperties:
 def add_target_perception_geometry(
     scene_graph: SceneGraph, source_id, frame_id, p_TM: np.ndarray, size_m: np.ndarray
 ) -> None:
-    """Register the marks (spheres) and the core block as perception geometry on frame_id."""
+    """Register the marks (spheres) and the core block on frame_id with the perception role
+    and the illustration role (Meshcat then draws exactly what the camera renders)."""
     core = GeometryInstance(RigidTransform(), Box(*core_size(size_m)), "target::core_render")
     core.set_perception_properties(perception_properties(CORE_COLOR, 100))
+    core.set_illustration_properties(MakePhongIllustrationProperties(CORE_COLOR))
     scene_graph.RegisterGeometry(source_id, frame_id, core)
     for i, (p, rgba) in enumerate(zip(p_TM, mark_colors(len(p_TM)), strict=True)):
         geom = GeometryInstance(RigidTransform(p), Sphere(MARK_RADIUS_M), f"target::mark{i}_render")
         geom.set_perception_properties(perception_properties(rgba, 101 + i))
+        geom.set_illustration_properties(MakePhongIllustrationProperties(np.asarray(rgba, float)))
         scene_graph.RegisterGeometry(source_id, frame_id, geom)
 
 

@@ -154,7 +154,9 @@ def build_servo_diagram(
 
     # Target: TrajectorySource -> TargetPose (X_WT and geometry poses).
     n = task.num_points
-    target = builder.AddSystem(TargetPose(scene_graph, task.p_TM, task.target_size_m))
+    rendered = task.camera_model == "rendered"  # then the rendered geometry is the one drawn
+    target = builder.AddSystem(TargetPose(scene_graph, task.p_TM, task.target_size_m,
+                                          illustrate=not rendered))
     add_desired_pose_marker(target, scene_graph, task.X_TCd, task.camera)
     lowest = np.min((task.X_WT0[:3, :3] @ task.p_TM.T)[2]) + task.X_WT0[2, 3]
     add_pedestal(scene_graph, target.source_id, np.r_[task.X_WT0[:2, 3], lowest - 0.01])
@@ -167,7 +169,6 @@ def build_servo_diagram(
     builder.Connect(target.geometry_pose_port, scene_graph.get_source_pose_port(target.source_id))
 
     # Camera -> epipolar estimator -> controller.
-    rendered = task.camera_model == "rendered"
     projector = builder.AddSystem(
         CameraFeatureProjector(
             task.camera, task.p_TM, camera_body.index(), X_BC, task.rate_hz,

@@ -366,3 +366,37 @@ def test_mark_detector_passes_its_image_faults_params_and_frame_index_to_detecti
         # The params matter here: the default (cone-corrected) centres differ.
         assert np.abs(uv - detect_marks(_faulted_by_hand(views["B"]["rgba"], 2.0, 0.8, 5, k),
                                         views["B"]["depth"], CAM).uv).max() > 1e-3
+
+
+@pytest.mark.parametrize("camera_model", ["projected", "rendered"])
+def test_meshcat_draws_the_target_the_camera_sees(camera_model):
+    """On the target frame, the illustration role (what Meshcat draws) holds, besides the
+    desired-pose frustum (cylinders): with the rendered camera exactly the rendered geometry
+    (8 spheres of MARK_RADIUS_M in the marks' colours and the core block, each with the
+    perception role and the same colour); with the projected camera the larger 8 mm marks and
+    the box, with no perception role."""
+    from pydrake.geometry import Box, Role, Sphere
+
+    from simulation.servo import build_servo_diagram
+
+    s = load_scenario("case_study", [f"camera.model={camera_model}"])
+    kin = PumaKinematics()
+    task = resolve_task(s, kin)
+    d = build_servo_diagram(task, make_law(s, task, kin))
+    sg = next(sys for sys in d.diagram.GetSystems() if sys.get_name() == "scene_graph")
+    insp = sg.model_inspector()
+    drawn = insp.GetGeometries(d.target.frame_id, Role.kIllustration)
+    spheres = [g for g in drawn if isinstance(insp.GetShape(g), Sphere)]
+    boxes = [g for g in drawn if isinstance(insp.GetShape(g), Box)]
+    assert len(spheres) == 8 and len(boxes) == 1
+    radius = MARK_RADIUS_M if camera_model == "rendered" else 0.008
+    box = core_size(task.target_size_m) if camera_model == "rendered" else task.target_size_m
+    np.testing.assert_allclose([insp.GetShape(g).radius() for g in spheres], radius)
+    np.testing.assert_allclose(insp.GetShape(boxes[0]).size(), box)
+    for g in spheres + boxes:
+        perception = insp.GetPerceptionProperties(g)
+        assert (perception is not None) == (camera_model == "rendered")
+        if perception is not None:
+            seen = perception.GetProperty("phong", "diffuse")
+            drawn_rgba = insp.GetIllustrationProperties(g).GetProperty("phong", "diffuse")
+            np.testing.assert_array_equal(seen.rgba, drawn_rgba.rgba)
