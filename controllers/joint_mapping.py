@@ -35,8 +35,7 @@ def twist_to_joint_rates(
     The damping d is 0 while the smallest singular value of J_C exceeds `sigma_threshold`
     and grows smoothly to `max_damping` at a singularity. Returns (qdot, d, cond(J_C)).
     """
-    if sigma_threshold <= 0.0 or max_damping < 0.0:
-        dls_damping(1.0, sigma_threshold, max_damping)  # raises, naming the bad parameter
+    dls_damping(1.0, sigma_threshold, max_damping)  # validates: raises, naming the bad one
     J_C = np.asarray(J_C, dtype=float)
     if J_C.shape != (6, 6):
         return _twist_to_joint_rates_general(J_C, V_C, sigma_threshold, max_damping)
