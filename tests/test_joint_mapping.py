@@ -96,3 +96,115 @@ def test_twist_to_joint_rates_refuses_each_bad_damping_parameter_alone(sigma_thr
 
     with pytest.raises(ValueError, match="threshold|max_damping"):
         twist_to_joint_rates(np.eye(6), np.ones(6), sigma_threshold, max_damping)
+
+
+def test_twist_to_joint_rates_drops_singular_values_below_1e_15_s1_like_numpy_pinv():
+    """d = 0 (s_min = 0.05 >= threshold 0.02) but cond = 2e15 > 1e15: the pseudo-inverse drops
+    the 0.05 direction, as np.linalg.pinv does (rcond 1e-15). J is diagonal, so its SVD and
+    the expected rates are exact: qdot_i = V_i / s_i for the kept values, 0 for the dropped."""
+    s = np.array([1e14, 2.0, 1.5, 1.0, 0.5, 0.05])
+    V = np.array([1.0, 2.0, 3.0, -1.0, 0.5, 4.0])
+    qdot, d, cond = twist_to_joint_rates(np.diag(s), V, sigma_threshold=0.02, max_damping=0.05)
+    assert d == 0.0
+    assert cond == pytest.approx(2e15, rel=1e-12)
+    expected = np.array([1e-14, 1.0, 2.0, -1.0, 1.0, 0.0])
+    np.testing.assert_allclose(qdot, expected, rtol=1e-12, atol=1e-300)
+    np.testing.assert_allclose(qdot, np.linalg.pinv(np.diag(s)) @ V, rtol=1e-12)
+    # Just below the cut (s_min = 0.2 > 1e-15 s1 = 0.1) the direction is inverted.
+    s[5] = 0.2
+    qdot, d, _ = twist_to_joint_rates(np.diag(s), V, sigma_threshold=0.02, max_damping=0.05)
+    assert d == 0.0 and qdot[5] == pytest.approx(4.0 / 0.2, rel=1e-12)
+
+
+@pytest.mark.parametrize("extra_column", [False, True])  # the 6 x 6 path, the general path
+def test_an_exactly_singular_jacobian_gives_infinite_condition_and_full_damping(extra_column):
+    """s_min = 0 exactly: cond = inf without a division warning (RuntimeWarnings are errors),
+    d = max_damping, and qdot_i = s_i V_i / (s_i^2 + d^2) on the diagonal J (hand formula)."""
+    import warnings
+
+    s = np.array([2.0, 1.5, 1.0, 0.8, 0.5, 0.0])
+    J = np.diag(s)
+    if extra_column:
+        J = np.hstack([J, np.zeros((6, 1))])
+    V = np.array([1.0, -2.0, 0.5, 3.0, -1.0, 7.0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        qdot, d, cond = twist_to_joint_rates(J, V, sigma_threshold=0.02, max_damping=0.05)
+    assert cond == float("inf")
+    assert d == 0.05
+    expected = s * V / (s * s + 0.05**2)
+    np.testing.assert_allclose(qdot[:6], expected, rtol=1e-12, atol=1e-15)
+    assert qdot[5] == 0.0 and qdot.shape == (J.shape[1],)
+
+
+def test_twist_to_joint_rates_works_in_double_precision_for_a_float32_jacobian():
+    """A float32 J (7 joints: numpy's SVD path) is promoted to float64: cond equals the float64
+    value sqrt(lambda_max / lambda_min) of J J^T (eigvalsh, well conditioned: ~1e-15), which a
+    float32 SVD would miss by ~1e-7."""
+    rng = np.random.default_rng(5)
+    J32 = rng.normal(size=(6, 7)).astype(np.float32)
+    J = J32.astype(float)  # the same values, exactly
+    V = rng.normal(size=6)
+    qdot, d, cond = twist_to_joint_rates(J32, V, sigma_threshold=0.02, max_damping=0.05)
+    lam = np.linalg.eigvalsh(J @ J.T)
+    assert d == 0.0 and lam[0] > 0.02**2
+    assert cond == pytest.approx(np.sqrt(lam[-1] / lam[0]), rel=1e-12)
+    np.testing.assert_allclose(qdot, J.T @ np.linalg.solve(J @ J.T, V), rtol=1e-10)
+
+
+def test_limit_joint_rates_default_margin_is_5_cm_rad():
+    """Without margin_rad the joint stops 0.05 rad before its limit (the documented default)."""
+    limits = np.array([[-1.0, 1.0]] * 6)
+    q = np.zeros(6)
+    q[0] = 0.9
+    qdot, clamped = limit_joint_rates(q, np.array([10.0, 0, 0, 0, 0, 0]), limits, period_s=0.01)
+    assert clamped
+    assert q[0] + qdot[0] * 0.01 == pytest.approx(0.95, abs=1e-12)
+
+
+def test_limit_joint_rates_reaching_the_margin_exactly_is_not_a_clamp():
+    """'Past' the margin clamps; arriving exactly on it does not (binary-exact numbers:
+    hi = 1 - 0.25 = 0.75 = 0.5 + 25 * 0.01 up to rounding of 0.25 = 25 * 0.01; both sides)."""
+    limits = np.array([[-1.0, 1.0]] * 6)
+    q = np.array([0.5, -0.5, 0, 0, 0, 0])
+    qdot = np.array([25.0, -25.0, 0, 0, 0, 0])
+    assert q[0] + qdot[0] * 0.01 == 0.75 and q[1] + qdot[1] * 0.01 == -0.75  # the premise
+    out, clamped = limit_joint_rates(q, qdot, limits, period_s=0.01, margin_rad=0.25)
+    assert not clamped
+    np.testing.assert_array_equal(out, qdot)
+
+
+def test_a_joint_already_inside_the_margin_may_stop_or_back_out_but_is_never_pushed():
+    """q below the lower margin (lo = -0.95, q = -0.97): a rate further down is cut to 0, a rate
+    back up is kept, and zero stays zero (the clamp bounds are [min(lo - q, 0), ...] / T)."""
+    limits = np.array([[-1.0, 1.0]] * 6)
+    q = np.array([-0.97, 0.97, 0.0, 0.0, 0.0, 0.0])
+    for rates, expected in (([-1.0, 1.0, 0.3, 0, 0, 0], [0.0, 0.0, 0.3, 0, 0, 0]),
+                            ([0.5, -0.5, 0, 0, 0, 0], [0.5, -0.5, 0, 0, 0, 0]),
+                            ([0.0, 0.0, 0, 0, 0, 0], [0.0, 0.0, 0, 0, 0, 0])):
+        out, clamped = limit_joint_rates(q, np.array(rates), limits, 0.01, margin_rad=0.05)
+        assert clamped  # q + qdot T stays below lo (above hi): inside the margin band
+        np.testing.assert_allclose(out, expected, atol=1e-15)
+
+
+def test_limit_joint_rates_returns_float_rates_for_integer_input():
+    limits = np.array([[-1.0, 1.0]] * 6)
+    out, clamped = limit_joint_rates(np.zeros(6), np.array([1, 0, -1, 0, 2, 0]), limits, 0.01)
+    assert not clamped and out.dtype == np.float64
+    np.testing.assert_array_equal(out, [1.0, 0, -1.0, 0, 2.0, 0])
+    out, _ = limit_joint_rates(np.zeros(6), np.array([1, 0, -1, 0, 2, 0]), limits, 0.01,
+                               velocity_limits=np.full(6, 4.0))
+    assert out.dtype == np.float64
+
+
+def test_velocity_limits_scale_a_command_just_over_them():
+    """1.5 x the limit on one joint: the whole vector is divided by 1.5 (ratio in (1, 2))."""
+    limits = np.array([[-10.0, 10.0]] * 6)
+    vmax = np.full(6, 2.0)
+    qdot = np.array([3.0, 1.0, -0.5, 0.0, 0.2, 1.2])
+    out, clamped = limit_joint_rates(np.zeros(6), qdot, limits, 0.01, velocity_limits=vmax)
+    assert not clamped
+    np.testing.assert_allclose(out, qdot / 1.5, rtol=1e-15)
+    at_limit = np.array([2.0, 1.0, 0, 0, 0, 0])  # exactly at the limit: unchanged
+    np.testing.assert_array_equal(limit_joint_rates(np.zeros(6), at_limit, limits, 0.01,
+                                                    velocity_limits=vmax)[0], at_limit)
