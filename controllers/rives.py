@@ -55,7 +55,6 @@ from controllers.base import (
     frame_observation,
 )
 from controllers.ibvs import IbvsLaw, least_squares
-from controllers.joint_mapping import task_function
 from models.kinematics import PumaKinematics
 from vision.camera import PinholeCamera
 from vision.epipolar import relative_pose_from_essential
@@ -463,7 +462,7 @@ class RivesLaw:
             theta_u = axis_angle_from_rotation(R)
             if np.linalg.norm(theta_u) < self.recover_angle:
                 mem.recovering = 0.0
-            return -self.gain * task_function(W_ROTATION, theta_u, np.zeros(6), 0.0)
+            return rotation_twist(theta_u, self.gain)
         if mem.phi1_norm >= self.switch_threshold:
             return rotation_twist(phi1, self.gain)
         # Candidate switch: is this the true alignment or the 180-degree twin?
@@ -476,8 +475,7 @@ class RivesLaw:
             mem.recovering = 1.0
             mem.spurious_detections += 1.0
             add_fault(diag, Fault.SPURIOUS_EQUILIBRIUM)
-            return -self.gain * task_function(
-                W_ROTATION, axis_angle_from_rotation(R), np.zeros(6), 0.0)
+            return rotation_twist(axis_angle_from_rotation(R), self.gain)
         mem.phase = 2.0
         mem.switch_time_s = obs.t
         mem.switch_iteration = k
