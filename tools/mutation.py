@@ -63,7 +63,7 @@ PACKAGES: dict[str, dict] = {
         "tests": ["tests/test_controller_system.py", "tests/test_rives.py",
                   "tests/test_joint_mapping.py", "tests/test_law_contracts.py",
                   "tests/test_leaf_systems.py", "tests/test_speed_kernels.py",
-                  "tests/test_law_ibvs.py"],
+                  "tests/test_law_ibvs.py", "tests/test_law_rives.py"],
     },
     "diagrams": {
         "source_paths": ["diagrams/"],

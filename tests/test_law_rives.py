@@ -1,0 +1,269 @@
+"""RIVES (controllers/rives.py) on the paths the mutation run found unchecked: the checked
+translation gradient, the pencil's SVD fallback and its root selection over several view
+pairs, phase 1 on a visible subset, the switch when the rotation cannot be recovered, the
+constructor's checks and what it hands to its IBVS, the free camera's integration rule and its
+phase-3 IBVS on a subset.
+
+References: FD interaction matrices of a hand projection and Drake's camera Jacobian
+(tests/references.py), essential matrices from known poses, the rotational rows and the
+dls damping written out, and the documented integration rule."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+from references import PlantReference, fd_interaction, project_by_hand
+
+import controllers.rives as rives
+from controllers.base import DIAG_INDEX, Fault, Observation, faults_of, frame_observation
+from controllers.rives import (
+    MEM,
+    RivesLaw,
+    egt_camera_pose,
+    estimate_essential_pencil,
+    free_camera_rollout,
+    rotational_rows,
+    vision_translation_gradient,
+)
+from models.target import box_corners
+from vision.camera import PinholeCamera
+from vision.epipolar import essential_from_poses
+from vision.transforms import rotation_from_axis_angle
+
+CAM = PinholeCamera(800.0, 800.0, 320.0, 240.0, 640, 480)
+
+
+def _cos(E, E_ref):
+    """|cos| of the angle between two matrices (E is defined up to scale and sign)."""
+    return abs(np.sum(E * E_ref)) / (np.linalg.norm(E) * np.linalg.norm(E_ref))
+
+
+def _marks_world(task):
+    return task.p_TM @ task.X_WT0[:3, :3].T + task.X_WT0[:3, 3]
+
+
+def _exact_rows_by_hand(Fn, xy):
+    """L_i = (Fn x_i)[0:2] . L_w(x_i, y_i) + e_i (y_i, -x_i, 0) and e_i = x_i^T Fn x_i."""
+    xh = np.column_stack([xy, np.ones(len(xy))])
+    x, y = xy.T
+    lines = xh @ Fn.T
+    e = np.einsum("ni,ni->n", xh, lines)
+    L = (lines[:, :1] * np.column_stack([x * y, -(1 + x * x), y])
+         + lines[:, 1:2] * np.column_stack([1 + y * y, -x * y, -x])
+         + e[:, None] * np.column_stack([y, -x, np.zeros_like(x)]))
+    return L, e
+
+
+# ----------------------------------------------------------------------------- translation
+def test_vision_translation_gradient_is_Lv_pinv_e_and_the_first_order_position_error(case_task):
+    """The camera aligned with the desired one and displaced by delta (in C): the gradient is
+    pinv(L_v) (s - s*) with L_v the translational block of the FD interaction matrix at the
+    current view, and to first order it is delta itself (relative error ~ |delta| / Z ~ 5 %)."""
+    X_WCd = PlantReference().set(case_task.q_desired).X_WC().GetAsMatrix4()
+    delta = np.array([0.01, -0.02, 0.015])
+    X_WC = X_WCd.copy()
+    X_WC[:3, 3] += X_WCd[:3, :3] @ delta
+    p_WM = _marks_world(case_task)
+    uv, Z = project_by_hand(case_task.camera, X_WC, p_WM)
+    uv_d, _ = project_by_hand(case_task.camera, X_WCd, p_WM)
+    g = vision_translation_gradient(uv, uv_d, Z, case_task.camera)
+    L_v = fd_interaction(case_task.camera, X_WC, p_WM)[:, :3]
+    np.testing.assert_allclose(g, np.linalg.pinv(L_v) @ (uv - uv_d).reshape(-1), rtol=1e-6)
+    np.testing.assert_allclose(g, delta, atol=0.1 * np.linalg.norm(delta))
+
+
+# ----------------------------------------------------------------------------- pencil
+def _box_views(seed, n):
+    """n seeded current poses around EGT's start, the desired pose of EGT's demo, and the 8
+    corners of a box in front of both (rank-7 design matrix for every pair)."""
+    p_WP = box_corners([0.4, 0.3, 0.2]) + np.array([1.0, 2.0, 0.5])
+    Xd = egt_camera_pose(np.eye(3), [1.1, 0.5, 0.0])
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < n:
+        X0 = egt_camera_pose(rotation_from_axis_angle(0.3 * rng.normal(size=3)),
+                             np.array([1.0, -0.2, 0.5]) + 0.4 * rng.normal(size=3))
+        uv_a, Za = CAM.project_world(X0, p_WP)
+        uv_d, Zd = CAM.project_world(Xd, p_WP)
+        if np.all(Za > 0.1) and np.all(Zd > 0.1):
+            out.append((CAM.to_normalized(uv_a), CAM.to_normalized(uv_d),
+                        essential_from_poses(X0, Xd)))
+    return out
+
+
+def test_pencil_recovers_E_for_box_corners_from_several_view_pairs():
+    """Whichever member of the pencil F1 + a F2 is the essential one (a = any real root of
+    the cubic, small or large), it is found: E agrees with the poses' [t]x R."""
+    for xy, xy_d, E_true in _box_views(seed=0, n=6):
+        E = estimate_essential_pencil(xy, xy_d)
+        assert E is not None
+        assert _cos(E, E_true) > 1 - 1e-9
+
+
+def test_pencil_falls_back_to_numpys_svd_when_lapack_does_not_converge(monkeypatch):
+    """gesvd reporting non-convergence (info > 0, its outputs garbage): the estimate comes from
+    numpy's full SVD instead and is still the true E (8 x 9 design matrix: a full V^T is
+    needed for the two null vectors)."""
+    def failing_gesvd(A, compute_uv=1, full_matrices=1):
+        n, m = A.shape
+        return np.eye(n), np.ones(min(n, m)), np.eye(m), 1
+
+    monkeypatch.setattr(rives, "_GESVD", failing_gesvd)
+    for xy, xy_d, E_true in _box_views(seed=1, n=2):
+        E = estimate_essential_pencil(xy, xy_d)
+        assert E is not None and _cos(E, E_true) > 1 - 1e-9
+
+
+# ----------------------------------------------------------------------------- RivesLaw
+def _egt_scene(n=30, seed=0):
+    d = np.pi / 180
+    R0 = (rotation_from_axis_angle([0, 0, 10 * d]) @ rotation_from_axis_angle([0, -10 * d, 0])
+          @ rotation_from_axis_angle([20 * d, 0, 0]))
+    X0 = egt_camera_pose(R0, [-0.2, -1.0, 0.2])
+    Xd = egt_camera_pose(np.eye(3), [1.1, 0.5, 0.0])
+    p_WP = np.array([1.0, 2.0, 0.7]) + np.random.default_rng(seed).uniform(-1, 1, (n, 3)) / 3
+    return X0, Xd, p_WP
+
+
+def test_phase1_on_a_visible_subset_flags_few_visible_and_uses_only_those_marks():
+    """One of 30 marks hidden: n_visible 29, FEW_VISIBLE, phase 1, and
+    V = (0, -gain L^+ e) with the exact rows over the 29 visible marks (written out)."""
+    X0, Xd, p_WP = _egt_scene()
+    uv, Z = project_by_hand(CAM, X0, p_WP)
+    uv_d, Z_d = project_by_hand(CAM, Xd, p_WP)
+    vis = np.ones(30, bool)
+    vis[4] = False
+    obs = frame_observation(uv, uv_d, Z, vis, np.zeros(6))
+    assert obs.epipolar_valid
+    law = RivesLaw(CAM, None, Z_d, period_s=1.0, gain=0.3, switch_threshold=1e-6)
+    diag = np.zeros(8)
+    V, mem = law.camera_twist(obs, law.initial_memory(), diag)
+    assert diag[DIAG_INDEX["n_visible"]] == 29 and diag[DIAG_INDEX["phase"]] == 1
+    assert Fault.FEW_VISIBLE in faults_of(diag)
+    Fn = CAM.K.T @ obs.F @ CAM.K
+    Fn /= np.linalg.norm(Fn)
+    L, e = _exact_rows_by_hand(Fn, CAM.to_normalized(uv[vis]))
+    np.testing.assert_allclose(V, np.r_[np.zeros(3), -0.3 * np.linalg.pinv(L) @ e],
+                               atol=1e-12)
+    assert mem[MEM["e_norm"]] == pytest.approx(np.linalg.norm(e), rel=1e-12)
+
+
+def test_switch_without_a_recoverable_rotation_proceeds_for_any_spurious_angle(case_task, kin):
+    """Below the switch threshold with a rank-1 F (no pose recoverable) the angle counts as 0,
+    so even with spurious_angle 0.5 rad the law switches to phase 2 rather than recovering."""
+    from vision.marks import observe_marks
+
+    uv, Z, vis = observe_marks(case_task.camera, kin.X_WC(case_task.q0), case_task.X_WT0,
+                               case_task.p_TM)
+    obs = frame_observation(uv, case_task.uv_desired, Z, vis, case_task.q0, t=0.4)
+    U, s, Vt = np.linalg.svd(obs.F)
+    obs.F = s[0] * np.outer(U[:, 0], Vt[0])
+    law = RivesLaw(case_task.camera, kin, case_task.Z_desired, 0.02, switch_threshold=1e9,
+                   spurious_angle=0.5)
+    _, mem = law.camera_twist(obs, law.initial_memory(), np.zeros(8))
+    assert mem[MEM["phase"]] == 2 and mem[MEM["recovering"]] == 0
+    assert mem[MEM["switch_time_s"]] == pytest.approx(0.4)
+
+
+@pytest.mark.parametrize("key", ["gain", "switch_threshold", "period_s"])
+@pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), float("inf")])
+def test_rives_constructor_refuses_a_non_positive_or_non_finite_parameter(key, bad):
+    kw = {"gain": 1.0, "switch_threshold": 1e-2, "period_s": 0.02, key: bad}
+    period = kw.pop("period_s")
+    with pytest.raises(ValueError, match=key):
+        RivesLaw(CAM, None, np.ones(8), period, **kw)
+
+
+@pytest.mark.parametrize("key", ["translation_gain", "final_px"])
+def test_rives_constructor_accepts_zero_but_refuses_negative_gains_and_thresholds(key):
+    RivesLaw(CAM, None, np.ones(8), 0.02, **{key: 0.0})
+    for bad in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match=key):
+            RivesLaw(CAM, None, np.ones(8), 0.02, **{key: bad})
+
+
+def test_rotational_rows_refuses_an_unknown_form_naming_it():
+    with pytest.raises(ValueError, match="bogus"):
+        rotational_rows(np.eye(3), np.zeros((8, 2)), "bogus")
+
+
+def test_initial_memory_layout_without_warnings():
+    law = RivesLaw(CAM, None, np.ones(8), 0.02)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # e.g. numpy deprecations
+        m = law.initial_memory()
+    assert m.shape == (len(MEM),)
+    assert m[MEM["phase"]] == 1.0
+    for key in ("switch_time_s", "switch_iteration", "final_time_s"):
+        assert m[MEM[key]] == -1.0
+    assert m[MEM["best_error_px"]] == np.finfo(np.float64).max
+    rest = [i for k, i in MEM.items() if k not in ("phase", "switch_time_s", "switch_iteration",
+                                                     "final_time_s", "best_error_px")]
+    np.testing.assert_array_equal(m[rest], 0.0)
+
+
+def test_phase3_ibvs_gets_the_laws_depth_scale_and_damping_parameters(case_task, kin):
+    """Phase 3 with depth_scale 2, sigma_threshold 0.5 and max_damping 0.1: the IBVS twist uses
+    L_fd diag(1/2, 1/2, 1/2, 1, 1, 1) (translational block ~ 1/Z), and the joint mapping damps
+    with d = 0.1 sqrt(1 - (s_min / 0.5)^2), s_min of Drake's J_C(q0) (~0.2 < 0.5)."""
+    from vision.marks import observe_marks
+
+    q = case_task.q0
+    law = RivesLaw(case_task.camera, kin, case_task.Z_desired, 0.02, gain=1.0,
+                   depth_scale=2.0, sigma_threshold=0.5, max_damping=0.1)
+    uv, Z, vis = observe_marks(case_task.camera, kin.X_WC(q), case_task.X_WT0, case_task.p_TM)
+    obs = Observation(uv=uv, uv_desired=case_task.uv_desired, Z=Z, visible=vis, q=q)
+    mem = law.initial_memory()
+    mem[MEM["phase"]] = 3.0
+    X_WC = PlantReference().set(q).X_WC().GetAsMatrix4()
+    L = fd_interaction(case_task.camera, X_WC, _marks_world(case_task))
+    L = L * np.array([0.5, 0.5, 0.5, 1.0, 1.0, 1.0])
+    V_ref = -np.linalg.pinv(L) @ (uv - case_task.uv_desired).reshape(-1)
+    V, _ = law.camera_twist(obs, mem, np.zeros(8))
+    np.testing.assert_allclose(V, V_ref, rtol=1e-6, atol=1e-8)
+    cmd = law.command(obs, mem)
+    s_min = np.linalg.svd(PlantReference().set(q).J_C(), compute_uv=False)[-1]
+    assert s_min < 0.5
+    assert cmd.diagnostics[DIAG_INDEX["damping"]] == pytest.approx(
+        0.1 * np.sqrt(1.0 - (s_min / 0.5) ** 2), rel=1e-6)
+
+
+# ----------------------------------------------------------------------------- free camera
+def test_free_camera_rollout_integrates_the_twist_as_documented_from_an_integer_pose():
+    """p <- p + R v T and R <- R exp([w] T), frame by frame, from a start pose given as an
+    integer array (EGT's f_Rt2H(I, t) has entries 0 and +-1; it is taken as float)."""
+    X0 = egt_camera_pose(np.eye(3), [1.0, -1.0, 0.0]).astype(int)
+    Xd = egt_camera_pose(rotation_from_axis_angle([0.1, -0.05, 0.08]), [1.1, 0.5, 0.0])
+    p_WP = np.array([1.0, 2.0, 0.7]) + np.random.default_rng(0).uniform(-1, 1, (30, 3)) / 3
+    law = RivesLaw(CAM, None, np.ones(30), period_s=0.5, gain=0.2, variant="egt",
+                   switch_threshold=1e-3, translation_gain=0.5, final_px=0.0)
+    r = free_camera_rollout(law, X0, Xd, p_WP, steps=4)
+    X, V = r["X_WC"], r["V_C"]
+    np.testing.assert_array_equal(X[0], X0)
+    assert np.linalg.norm(V[0]) > 1e-3  # it moves
+    for k in range(3):
+        R = X[k, :3, :3]
+        np.testing.assert_allclose(X[k + 1, :3, 3], X[k, :3, 3] + R @ V[k, :3] * 0.5,
+                                   atol=1e-12)
+        np.testing.assert_allclose(X[k + 1, :3, :3], R @ rotation_from_axis_angle(0.5 * V[k, 3:]),
+                                   atol=1e-12)
+
+
+def test_free_camera_phase3_ibvs_runs_on_the_marks_in_front():
+    """8 marks, one between the two cameras (behind the current one): 7 visible, so no F and
+    phase 3 at once; the twist is -gain pinv(L) e over the 7 (FD interaction matrix)."""
+    Xd = egt_camera_pose(np.eye(3), [0.0, 0.0, 0.0])  # looking along world +y
+    X0 = egt_camera_pose(rotation_from_axis_angle([0.0, 0.0, 0.05]), [0.05, 0.3, 0.02])
+    p_WP = np.array([0.0, 2.0, 0.0]) + np.random.default_rng(2).uniform(-0.3, 0.3, (8, 3))
+    p_WP[3] = [0.0, 0.15, 0.0]  # in front of Xd (y = 0), behind X0 (y = 0.3)
+    law = RivesLaw(CAM, None, np.ones(8), period_s=0.1, gain=0.7)
+    r = free_camera_rollout(law, X0, Xd, p_WP, steps=1)
+    assert r["phase"][0] == 3
+    front = np.r_[0:3, 4:8]
+    uv, _ = project_by_hand(CAM, X0, p_WP[front])
+    uv_d, _ = project_by_hand(CAM, Xd, p_WP[front])
+    L = fd_interaction(CAM, X0, p_WP[front])
+    np.testing.assert_allclose(r["V_C"][0], -0.7 * np.linalg.pinv(L) @ (uv - uv_d).reshape(-1),
+                               rtol=1e-6, atol=1e-9)
