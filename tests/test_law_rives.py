@@ -267,3 +267,37 @@ def test_free_camera_phase3_ibvs_runs_on_the_marks_in_front():
     L = fd_interaction(CAM, X0, p_WP[front])
     np.testing.assert_allclose(r["V_C"][0], -0.7 * np.linalg.pinv(L) @ (uv - uv_d).reshape(-1),
                                rtol=1e-6, atol=1e-9)
+
+
+def _hartley_by_hand(x):
+    """Centroid to the origin, mean distance sqrt(2), homogeneous (Hartley 1997)."""
+    c = x.mean(axis=0)
+    d = np.linalg.norm(x - c, axis=1).mean()
+    return np.column_stack([(x - c) * np.sqrt(2.0) / d, np.ones(len(x))])
+
+
+def test_pencil_refuses_exactly_when_the_documented_rank_criterion_says_so():
+    """12 marks ever closer to a plane (off it by 0 ... 0.1 m, exact projections): the pencil
+    returns None iff max(s8, 1e-6 s1) / s7 > 0.5 for the singular values of the
+    Hartley-normalized 12 x 9 design matrix (built here by hand, rows x_d (x) x_a), and E
+    from the poses otherwise. Both outcomes occur (ratios 0.28 ... 0.71, none near 0.5)."""
+    X0 = egt_camera_pose(rotation_from_axis_angle([0.1, -0.2, 0.15]), [0.8, -0.3, 0.4])
+    Xd = egt_camera_pose(np.eye(3), [1.1, 0.5, 0.0])
+    E_true = essential_from_poses(X0, Xd)
+    rng = np.random.default_rng(0)
+    outcomes = set()
+    for dev in (0.0, 1e-4, 1e-3, 1e-2, 3e-2, 0.1):
+        p = np.column_stack([rng.uniform(0.5, 1.5, 12), 2.0 + dev * rng.normal(size=12),
+                             rng.uniform(-0.4, 0.4, 12)])
+        xy = CAM.to_normalized(CAM.project_world(X0, p)[0])
+        xy_d = CAM.to_normalized(CAM.project_world(Xd, p)[0])
+        A = np.einsum("ni,nj->nij", _hartley_by_hand(xy_d), _hartley_by_hand(xy)).reshape(-1, 9)
+        s = np.linalg.svd(A, compute_uv=False)
+        ratio = max(s[7], 1e-6 * s[0]) / s[6]
+        assert abs(ratio - 0.5) > 0.05  # the verdict is not a rounding question
+        E = estimate_essential_pencil(xy, xy_d)
+        assert (E is None) == (ratio > 0.5), (dev, ratio)
+        if E is not None:
+            assert _cos(E, E_true) > 1 - 1e-9
+        outcomes.add(E is None)
+    assert outcomes == {True, False}
