@@ -256,7 +256,8 @@ def test_free_camera_phase3_ibvs_runs_on_the_marks_in_front():
     phase 3 at once; the twist is -gain pinv(L) e over the 7 (FD interaction matrix)."""
     Xd = egt_camera_pose(np.eye(3), [0.0, 0.0, 0.0])  # looking along world +y
     X0 = egt_camera_pose(rotation_from_axis_angle([0.0, 0.0, 0.05]), [0.05, 0.3, 0.02])
-    p_WP = np.array([0.0, 2.0, 0.0]) + np.random.default_rng(2).uniform(-0.3, 0.3, (8, 3))
+    # 0.5-1.1 m ahead of the current camera (a visible mark may be nearer than 1 m)
+    p_WP = np.array([0.0, 1.1, 0.0]) + np.random.default_rng(2).uniform(-0.3, 0.3, (8, 3))
     p_WP[3] = [0.0, 0.15, 0.0]  # in front of Xd (y = 0), behind X0 (y = 0.3)
     law = RivesLaw(CAM, None, np.ones(8), period_s=0.1, gain=0.7)
     r = free_camera_rollout(law, X0, Xd, p_WP, steps=1)
@@ -301,3 +302,156 @@ def test_pencil_refuses_exactly_when_the_documented_rank_criterion_says_so():
             assert _cos(E, E_true) > 1 - 1e-9
         outcomes.add(E is None)
     assert outcomes == {True, False}
+
+
+def test_pencil_works_from_seven_marks():
+    """N = 7 (documented minimum): the design matrix is 7 x 9, its null space 2-D, and the
+    essential member of the pencil is E of the poses."""
+    X0, Xd, p_WP = _egt_scene(n=7, seed=4)
+    xy = CAM.to_normalized(project_by_hand(CAM, X0, p_WP)[0])
+    xy_d = CAM.to_normalized(project_by_hand(CAM, Xd, p_WP)[0])
+    E = estimate_essential_pencil(xy, xy_d)
+    assert E is not None and _cos(E, essential_from_poses(X0, Xd)) > 1 - 1e-9
+    assert estimate_essential_pencil(xy[:6], xy_d[:6]) is None  # below the minimum
+
+
+def test_normalized_fundamental_sources_and_unit_norm():
+    """'estimator': Fn = K^T F K / ||.||_F from the loop's valid F (>= 8 visible); 'pencil': the
+    law's own estimate on the visible marks (flags given as 0/1), also of unit norm; nothing
+    from 7 visible marks."""
+    from controllers.rives import normalized_fundamental
+
+    X0, Xd, p_WP = _egt_scene()
+    uv, Z = project_by_hand(CAM, X0, p_WP)
+    uv_d, _ = project_by_hand(CAM, Xd, p_WP)
+    obs = frame_observation(uv, uv_d, Z, np.ones(30, bool), np.zeros(6))
+    Fn, src = normalized_fundamental(obs.F, True, uv, uv_d, np.ones(30, bool), CAM)
+    ref = CAM.K.T @ obs.F @ CAM.K
+    assert src == "estimator"
+    np.testing.assert_allclose(Fn, ref / np.linalg.norm(ref), atol=1e-12)
+    flags = np.ones(30, int)
+    flags[:23] = 0  # 7 left
+    assert normalized_fundamental(obs.F, True, uv, uv_d, flags, CAM) == (None, "")
+    # The box's 8 corners (rank-7 rows, where the pencil is needed) and a 9th mark, hidden.
+    p_WP = np.vstack([box_corners([0.4, 0.3, 0.2]) + np.array([1.0, 2.0, 0.5]), [1.0, 2.0, 0.5]])
+    uv, _ = project_by_hand(CAM, X0, p_WP)
+    uv_d, _ = project_by_hand(CAM, Xd, p_WP)
+    uv[8] = [1e4, -1e4]  # a hidden mark may hold anything
+    flags = np.r_[np.ones(8, int), 0]
+    Fn, src = normalized_fundamental(None, False, uv, uv_d, flags, CAM)
+    assert src == "pencil"
+    assert np.linalg.norm(Fn) == pytest.approx(1.0, rel=1e-12)
+    assert _cos(Fn, essential_from_poses(X0, Xd)) > 1 - 1e-9
+
+
+def test_camera_twist_leaves_the_callers_memory_and_resets_the_norms_without_F(case_task, kin):
+    from vision.marks import observe_marks
+
+    uv, Z, vis = observe_marks(case_task.camera, kin.X_WC(case_task.q0), case_task.X_WT0,
+                               case_task.p_TM)
+    law = RivesLaw(case_task.camera, kin, case_task.Z_desired, 0.02)
+    obs = frame_observation(uv, case_task.uv_desired, Z, vis, case_task.q0)
+    mem0 = law.initial_memory()
+    kept = mem0.copy()
+    _, mem = law.camera_twist(obs, mem0, np.zeros(8))
+    np.testing.assert_array_equal(mem0, kept)  # a new memory, the input is not written
+    assert mem[MEM["frame"]] == 1 and mem[MEM["e_norm"]] > 0 and mem[MEM["phi1_norm"]] > 0
+    vis7 = vis.copy()
+    vis7[0] = False  # 7 marks: no F at all
+    obs7 = frame_observation(uv, case_task.uv_desired, Z, vis7, case_task.q0)
+    _, mem7 = law.camera_twist(obs7, mem, np.zeros(8))
+    assert mem7[MEM["phase"]] == 3
+    assert mem7[MEM["e_norm"]] == 0.0 and mem7[MEM["phi1_norm"]] == 0.0
+
+
+def _rotated_about_the_optical_axis(theta):
+    """The desired camera of EGT's demo and a current one 0.5 m behind it on its optical axis
+    (the baseline), rotated by theta about that axis: R_CdC = Rz(theta), theta u = (0, 0,
+    theta). 20 marks 1.5 m ahead."""
+    Xd = egt_camera_pose(np.eye(3), [1.1, 0.5, 0.0])
+    X0 = Xd.copy()
+    X0[:3, 3] -= 0.5 * Xd[:3, 2]
+    X0[:3, :3] = Xd[:3, :3] @ rotation_from_axis_angle([0.0, 0.0, theta])
+    p_WP = np.array([1.1, 2.0, 0.0]) + np.random.default_rng(3).uniform(-0.3, 0.3, (20, 3))
+    uv, Z = project_by_hand(CAM, X0, p_WP)
+    uv_d, Z_d = project_by_hand(CAM, Xd, p_WP)
+    return frame_observation(uv, uv_d, Z, np.ones(20, bool), np.zeros(6)), Z_d
+
+
+def test_a_spurious_equilibrium_is_counted_flagged_and_rotated_away_from():
+    """A switch candidate 170 deg from alignment (> spurious_angle = 90 deg): recovering = 1,
+    one more detection, SPURIOUS_EQUILIBRIUM, and V = (0, -gain theta u(R_CdC))."""
+    obs, Z_d = _rotated_about_the_optical_axis(np.deg2rad(170.0))
+    law = RivesLaw(CAM, None, Z_d, 0.1, gain=0.8, switch_threshold=1e9)
+    mem = law.initial_memory()
+    mem[MEM["spurious_detections"]] = 1.0
+    diag = np.zeros(8)
+    V, mem = law.camera_twist(obs, mem, diag)
+    assert mem[MEM["recovering"]] == 1.0 and mem[MEM["spurious_detections"]] == 2.0
+    assert mem[MEM["phase"]] == 1
+    assert Fault.SPURIOUS_EQUILIBRIUM in faults_of(diag)
+    np.testing.assert_allclose(V, [0, 0, 0, 0, 0, -0.8 * np.deg2rad(170.0)], atol=1e-6)
+
+
+@pytest.mark.parametrize("theta, cleared", [(0.3, True), (0.8, False)])
+def test_recovery_rotates_by_theta_u_and_ends_below_the_default_recover_angle(theta, cleared):
+    """While recovering: V = (0, -gain theta u(R_CdC)); below recover_angle (default 0.5 rad)
+    the flag is cleared to 0, above it stays 1."""
+    obs, Z_d = _rotated_about_the_optical_axis(theta)
+    law = RivesLaw(CAM, None, Z_d, 0.1, gain=0.8)
+    mem = law.initial_memory()
+    mem[MEM["recovering"]] = 1.0
+    V, mem = law.camera_twist(obs, mem, np.zeros(8))
+    assert mem[MEM["recovering"]] == (0.0 if cleared else 1.0)
+    np.testing.assert_allclose(V, [0, 0, 0, 0, 0, -0.8 * theta], atol=1e-6)
+
+
+def _aligned_translated(case_task, delta):
+    X_WCd = PlantReference().set(case_task.q_desired).X_WC().GetAsMatrix4()
+    X_WC = X_WCd.copy()
+    X_WC[:3, 3] += X_WCd[:3, :3] @ delta
+    uv, Z = project_by_hand(case_task.camera, X_WC, _marks_world(case_task))
+    return frame_observation(uv, case_task.uv_desired, Z, np.ones(8, bool), case_task.q_desired,
+                             camera_pose_error=np.r_[delta, 0.0, 0.0, 0.0])
+
+
+def test_phase2_with_the_default_gains_and_final_px(case_task, kin):
+    """Defaults gain 4, translation_gain 1.5, final_px 3: an aligned camera displaced by delta,
+    egt variant: V = -4 [1.5 * 2 delta; phi1] (phi1 from the rows written out) while the
+    feature error is above 3 px; below 3 px phase 3 is latched (FINAL_BY_ERROR)."""
+    from controllers.rives import FINAL_BY_ERROR
+
+    law = RivesLaw(case_task.camera, kin, case_task.Z_desired, 0.02, variant="egt")
+    direction = np.array([0.6, -0.8, 0.0])
+    err_per_m = _aligned_translated(case_task, 0.01 * direction).feature_error_px() / 0.01
+    for err_px, phase in ((3.5, 2), (2.5, 3)):
+        obs = _aligned_translated(case_task, err_px / err_per_m * direction)
+        assert abs(obs.feature_error_px() - err_px) < 0.2  # ~linear at these scales
+        mem = law.initial_memory()
+        mem[MEM["phase"]] = 2.0
+        V, mem = law.camera_twist(obs, mem, np.zeros(8))
+        assert mem[MEM["phase"]] == phase
+        if phase == 3:
+            assert mem[MEM["final_reason"]] == FINAL_BY_ERROR
+            continue
+        Fn = case_task.camera.K.T @ obs.F @ case_task.camera.K
+        Fn /= np.linalg.norm(Fn)
+        L, e = _exact_rows_by_hand(Fn, case_task.camera.to_normalized(obs.uv))
+        delta = obs.camera_pose_error[:3]
+        np.testing.assert_allclose(V, -4.0 * np.r_[3.0 * delta, np.linalg.pinv(L) @ e],
+                                   atol=1e-9)
+
+
+def test_free_camera_rollout_that_loses_the_target_records_a_zero_twist():
+    """Only 2 of 8 marks in front of the camera: no F (phase 3) and too few marks for IBVS
+    (TARGET_LOST): the rollout records V = 0 and the camera stays where it is."""
+    Xd = egt_camera_pose(np.eye(3), [0.0, 0.0, 0.0])  # looking along world +y
+    p_WP = np.random.default_rng(5).uniform(-0.3, 0.3, (8, 3))
+    p_WP[:, 1] = np.r_[2.0, 2.2, -np.ones(6)]  # 6 marks behind the camera
+    X0 = Xd.copy()
+    X0[:3, 3] = [0.05, 0.0, 0.02]
+    law = RivesLaw(CAM, None, np.ones(8), period_s=0.1)
+    r = free_camera_rollout(law, X0, Xd, p_WP, steps=2)
+    np.testing.assert_array_equal(r["V_C"], np.zeros((2, 6)))
+    np.testing.assert_array_equal(r["X_WC"][1], X0)
+    assert Fault.TARGET_LOST in Fault(int(r["faults"][0])) and r["phase"][0] == 3
