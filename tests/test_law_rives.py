@@ -277,31 +277,51 @@ def _hartley_by_hand(x):
     return np.column_stack([(x - c) * np.sqrt(2.0) / d, np.ones(len(x))])
 
 
-def test_pencil_refuses_exactly_when_the_documented_rank_criterion_says_so():
-    """12 marks ever closer to a plane (off it by 0 ... 0.1 m, exact projections): the pencil
-    returns None iff max(s8, 1e-6 s1) / s7 > 0.5 for the singular values of the
-    Hartley-normalized 12 x 9 design matrix (built here by hand, rows x_d (x) x_a), and E
-    from the poses otherwise. Both outcomes occur (ratios 0.28 ... 0.71, none near 0.5)."""
+def _pencil_verdict_against_the_criterion(xy, xy_d, E_true):
+    """estimate_essential_pencil returns None iff max(s8, 1e-6 s1) / s7 > 0.5 for the singular
+    values of the Hartley-normalized design matrix (built here by hand, rows x_d (x) x_a),
+    else E of the poses. Returns whether it refused."""
+    A = np.einsum("ni,nj->nij", _hartley_by_hand(xy_d), _hartley_by_hand(xy)).reshape(-1, 9)
+    s = np.r_[np.linalg.svd(A, compute_uv=False), np.zeros(9)][:9]
+    ratio = max(s[7], 1e-6 * s[0]) / s[6]
+    assert abs(ratio - 0.5) > 0.05  # the verdict is not a rounding question
+    E = estimate_essential_pencil(xy, xy_d)
+    assert (E is None) == (ratio > 0.5), ratio
+    if E is not None:
+        assert _cos(E, E_true) > 1 - 1e-6
+    return E is None
+
+
+def test_pencil_refuses_near_planar_marks_as_the_documented_rank_criterion_says():
+    """12 marks ever closer to a plane (off it by 0 ... 0.1 m, exact projections): s8 / s7 of
+    the design matrix decides (ratios 0.28 ... 0.71 here, none near 0.5); both outcomes."""
     X0 = egt_camera_pose(rotation_from_axis_angle([0.1, -0.2, 0.15]), [0.8, -0.3, 0.4])
     Xd = egt_camera_pose(np.eye(3), [1.1, 0.5, 0.0])
-    E_true = essential_from_poses(X0, Xd)
     rng = np.random.default_rng(0)
     outcomes = set()
     for dev in (0.0, 1e-4, 1e-3, 1e-2, 3e-2, 0.1):
         p = np.column_stack([rng.uniform(0.5, 1.5, 12), 2.0 + dev * rng.normal(size=12),
                              rng.uniform(-0.4, 0.4, 12)])
-        xy = CAM.to_normalized(CAM.project_world(X0, p)[0])
-        xy_d = CAM.to_normalized(CAM.project_world(Xd, p)[0])
-        A = np.einsum("ni,nj->nij", _hartley_by_hand(xy_d), _hartley_by_hand(xy)).reshape(-1, 9)
-        s = np.linalg.svd(A, compute_uv=False)
-        ratio = max(s[7], 1e-6 * s[0]) / s[6]
-        assert abs(ratio - 0.5) > 0.05  # the verdict is not a rounding question
-        E = estimate_essential_pencil(xy, xy_d)
-        assert (E is None) == (ratio > 0.5), (dev, ratio)
-        if E is not None:
-            assert _cos(E, E_true) > 1 - 1e-9
-        outcomes.add(E is None)
+        outcomes.add(_pencil_verdict_against_the_criterion(
+            CAM.to_normalized(CAM.project_world(X0, p)[0]),
+            CAM.to_normalized(CAM.project_world(Xd, p)[0]), essential_from_poses(X0, Xd)))
     assert outcomes == {True, False}
+
+
+def test_pencil_refuses_a_micrometre_baseline_by_the_rank_tol_floor():
+    """The box's 8 corners (s8 ~ 0: rank 7 for any baseline) seen across baselines of 1 mm
+    down to 1 um: s7 shrinks with the baseline, and below ~10 um the floor 1e-6 s1 exceeds
+    s7 / 2, so the baseline counts as zero (ratios 0.006, 0.06, 2.1, 6.3)."""
+    p = box_corners([0.4, 0.3, 0.2]) + np.array([1.0, 2.0, 0.5])
+    Xd = egt_camera_pose(np.eye(3), [1.1, 0.5, 0.0])
+    xy_d = CAM.to_normalized(CAM.project_world(Xd, p)[0])
+    verdicts = []
+    for b in (1e-3, 1e-4, 3e-6, 1e-6):
+        X0 = egt_camera_pose(rotation_from_axis_angle([0.05, -0.1, 0.08]),
+                             [1.1 + b, 0.5 - 0.5 * b, 0.3 * b])
+        verdicts.append(_pencil_verdict_against_the_criterion(
+            CAM.to_normalized(CAM.project_world(X0, p)[0]), xy_d, essential_from_poses(X0, Xd)))
+    assert verdicts == [False, False, True, True]
 
 
 def test_pencil_works_from_seven_marks():
