@@ -245,7 +245,7 @@ def estimate_essential_pencil(
     G1, G2 = (T2.T @ Vt[i].reshape(3, 3) @ T1 for i in (-1, -2))
     a = np.array([-1.0, 0.0, 1.0, 2.0])
     coeffs = np.polyfit(a, [np.linalg.det(G1 + ai * G2) for ai in a], 3)
-    roots = np.roots(coeffs) if np.any(coeffs) else np.zeros(0)
+    roots = np.roots(coeffs)  # empty for an all-zero cubic
     candidates = [G2] + [G1 + r.real * G2 for r in roots if abs(r.imag) <= 1e-9 * (1 + abs(r))]
     scores = [essential_deviation(C) for C in candidates]
     best = candidates[int(np.argmin(scores))]
