@@ -148,6 +148,14 @@ def test_phase1_on_a_visible_subset_flags_few_visible_and_uses_only_those_marks(
     np.testing.assert_allclose(V, np.r_[np.zeros(3), -0.3 * np.linalg.pinv(L) @ e],
                                atol=1e-12)
     assert mem[MEM["e_norm"]] == pytest.approx(np.linalg.norm(e), rel=1e-12)
+    d = uv[vis] - uv_d[vis]
+    assert diag[DIAG_INDEX["feature_error_px"]] == pytest.approx(
+        np.sqrt(np.mean(np.sum(d * d, axis=1))), rel=1e-12)
+    # All 30 visible: no FEW_VISIBLE.
+    diag = np.zeros(8)
+    law.camera_twist(frame_observation(uv, uv_d, Z, np.ones(30, bool), np.zeros(6)),
+                     law.initial_memory(), diag)
+    assert diag[DIAG_INDEX["n_visible"]] == 30 and faults_of(diag) == Fault.NONE
 
 
 def test_switch_without_a_recoverable_rotation_proceeds_for_any_spurious_angle(case_task, kin):
@@ -475,3 +483,19 @@ def test_free_camera_rollout_that_loses_the_target_records_a_zero_twist():
     np.testing.assert_array_equal(r["V_C"], np.zeros((2, 6)))
     np.testing.assert_array_equal(r["X_WC"][1], X0)
     assert Fault.TARGET_LOST in Fault(int(r["faults"][0])) and r["phase"][0] == 3
+
+
+def test_rives_default_max_damping_near_the_wrist_singularity(case_task, kin):
+    """Defaults sigma_threshold 0.02, max_damping 0.05 (handed to its IBVS joint mapping):
+    d = 0.05 sqrt(1 - (s_min / 0.02)^2), s_min of Drake's J_C (q5 = 0.02: s_min ~ 0.01)."""
+    q = case_task.q_desired.copy()
+    q[4] = 0.02
+    law = RivesLaw(case_task.camera, kin, case_task.Z_desired, 0.02)
+    obs = Observation(uv=case_task.uv_desired, uv_desired=case_task.uv_desired,
+                      Z=case_task.Z_desired, visible=np.ones(8, bool), q=q)
+    s_min = np.linalg.svd(PlantReference().set(q).J_C(), compute_uv=False)[-1]
+    assert 0.002 < s_min < 0.018
+    diag = np.zeros(8)
+    law.ibvs.to_joint_rates(obs, np.array([0.01, 0.0, 0.0, 0.0, 0.02, 0.0]), diag)
+    assert diag[DIAG_INDEX["damping"]] == pytest.approx(
+        0.05 * np.sqrt(1.0 - (s_min / 0.02) ** 2), rel=1e-6)
