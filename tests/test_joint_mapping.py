@@ -152,7 +152,7 @@ def test_twist_to_joint_rates_works_in_double_precision_for_a_float32_jacobian()
     np.testing.assert_allclose(qdot, J.T @ np.linalg.solve(J @ J.T, V), rtol=1e-10)
 
 
-def test_limit_joint_rates_default_margin_is_5_cm_rad():
+def test_limit_joint_rates_default_margin_is_0_05_rad():
     """Without margin_rad the joint stops 0.05 rad before its limit (the documented default)."""
     limits = np.array([[-1.0, 1.0]] * 6)
     q = np.zeros(6)
@@ -163,8 +163,9 @@ def test_limit_joint_rates_default_margin_is_5_cm_rad():
 
 
 def test_limit_joint_rates_reaching_the_margin_exactly_is_not_a_clamp():
-    """'Past' the margin clamps; arriving exactly on it does not (binary-exact numbers:
-    hi = 1 - 0.25 = 0.75 = 0.5 + 25 * 0.01 up to rounding of 0.25 = 25 * 0.01; both sides)."""
+    """'Past' the margin clamps; arriving exactly on it does not, on either side (limits +-1,
+    margin 0.25: hi = 0.75, and 0.5 + 25 * 0.01 == 0.75 exactly in floating point, the
+    premise asserted first)."""
     limits = np.array([[-1.0, 1.0]] * 6)
     q = np.array([0.5, -0.5, 0, 0, 0, 0])
     qdot = np.array([25.0, -25.0, 0, 0, 0, 0])
