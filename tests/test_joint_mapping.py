@@ -135,6 +135,8 @@ def test_an_exactly_singular_jacobian_gives_infinite_condition_and_full_damping(
     expected = s * V / (s * s + 0.05**2)
     np.testing.assert_allclose(qdot[:6], expected, rtol=1e-12, atol=1e-15)
     assert qdot[5] == 0.0 and qdot.shape == (J.shape[1],)
+    _, d_default, _ = twist_to_joint_rates(J, V)  # defaults: threshold 0.02, max_damping 0.05
+    assert d_default == 0.05
 
 
 def test_twist_to_joint_rates_works_in_double_precision_for_a_float32_jacobian():

@@ -157,16 +157,19 @@ def test_ibvs_depth_scale_divides_the_translational_columns(case_task, kin):
     np.testing.assert_allclose(V, -np.linalg.pinv(L) @ e, rtol=RTOL, atol=ATOL)
 
 
-def test_ibvs_secondary_task_is_inert_when_L_has_full_column_rank(case_task, kin):
-    """8 marks in general position: null(L) = {0}, so secondary_gain > 0 changes nothing."""
+@pytest.mark.parametrize("policy", ["current", "desired"])
+def test_ibvs_secondary_task_is_inert_when_L_has_full_column_rank(case_task, kin, policy):
+    """8 marks in general position: null(L) = {0}, so secondary_gain > 0 changes nothing;
+    under 'desired' L is the FD matrix at the desired view (features and depths)."""
     law = IbvsLaw(case_task.camera, kin, case_task.Z_desired, 0.02, gain=2.0,
-                  secondary_gain=0.5)
+                  secondary_gain=0.5, depth_policy=policy)
     uv, Z, vis = _scene(case_task, kin, case_task.q0)
     obs = Observation(uv=uv, uv_desired=case_task.uv_desired, Z=Z, visible=vis,
                       q=case_task.q0)
     e = (uv - case_task.uv_desired).reshape(-1)
+    q_L = case_task.q0 if policy == "current" else case_task.q_desired
     V = law.twist(obs, empty_diagnostics())
-    np.testing.assert_allclose(V, -2.0 * np.linalg.pinv(_L_fd(case_task, case_task.q0)) @ e,
+    np.testing.assert_allclose(V, -2.0 * np.linalg.pinv(_L_fd(case_task, q_L)) @ e,
                                rtol=RTOL, atol=ATOL)
 
 
