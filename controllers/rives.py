@@ -55,7 +55,6 @@ from controllers.base import (
     frame_observation,
 )
 from controllers.ibvs import IbvsLaw, least_squares
-from controllers.joint_mapping import task_function
 from models.kinematics import PumaKinematics
 from vision.camera import PinholeCamera
 from vision.epipolar import relative_pose_from_essential
@@ -246,7 +245,7 @@ def estimate_essential_pencil(
     G1, G2 = (T2.T @ Vt[i].reshape(3, 3) @ T1 for i in (-1, -2))
     a = np.array([-1.0, 0.0, 1.0, 2.0])
     coeffs = np.polyfit(a, [np.linalg.det(G1 + ai * G2) for ai in a], 3)
-    roots = np.roots(coeffs) if np.any(coeffs) else np.zeros(0)
+    roots = np.roots(coeffs)  # empty for an all-zero cubic
     candidates = [G2] + [G1 + r.real * G2 for r in roots if abs(r.imag) <= 1e-9 * (1 + abs(r))]
     scores = [essential_deviation(C) for C in candidates]
     best = candidates[int(np.argmin(scores))]
@@ -480,7 +479,7 @@ class RivesLaw:
             theta_u = axis_angle_from_rotation(R)
             if np.linalg.norm(theta_u) < self.recover_angle:
                 mem.recovering = 0.0
-            return -self.gain * task_function(W_ROTATION, theta_u, np.zeros(6), 0.0)
+            return rotation_twist(theta_u, self.gain)
         if mem.phi1_norm >= self.switch_threshold:
             return rotation_twist(self.rotation_task(obs, Fn, xy, phi1, diag), self.gain)
         # Candidate switch: is this the true alignment or the 180-degree twin?
@@ -493,8 +492,7 @@ class RivesLaw:
             mem.recovering = 1.0
             mem.spurious_detections += 1.0
             add_fault(diag, Fault.SPURIOUS_EQUILIBRIUM)
-            return -self.gain * task_function(
-                W_ROTATION, axis_angle_from_rotation(R), np.zeros(6), 0.0)
+            return rotation_twist(axis_angle_from_rotation(R), self.gain)
         mem.phase = 2.0
         mem.switch_time_s = obs.t
         mem.switch_iteration = k
