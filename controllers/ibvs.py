@@ -47,9 +47,15 @@ def ibvs_interaction(
     Z: np.ndarray,
     Z_desired: np.ndarray,
     camera: PinholeCamera,
-    policy: DepthPolicy,
+    policy: DepthPolicy | str,
 ) -> np.ndarray:
-    """The (2N, 6) interaction matrix used by the law under `policy`."""
+    """The (2N, 6) interaction matrix used by the law under `policy` (a DepthPolicy or its
+    value; any other string is refused)."""
+    try:
+        policy = DepthPolicy(policy)
+    except ValueError:
+        raise ValueError(f"depth policy {policy!r}: expected one of "
+                         f"{[p.value for p in DepthPolicy]}") from None
     if policy is DepthPolicy.CURRENT:
         return interaction_matrix(uv, Z, camera)
     if policy is DepthPolicy.DESIRED:
@@ -65,7 +71,7 @@ def ibvs_twist(
     Z_desired: np.ndarray,
     camera: PinholeCamera,
     gain: float,
-    policy: DepthPolicy = DepthPolicy.CURRENT,
+    policy: DepthPolicy | str = DepthPolicy.CURRENT,
     secondary_gradient: np.ndarray | None = None,
     secondary_gain: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:

@@ -260,3 +260,23 @@ def test_feature_error_px_is_the_rms_over_the_visible_marks_only():
     obs.visible[:] = True
     assert obs.feature_error_px() == pytest.approx(np.sqrt((125.0 + 20000.0) / 4.0),
                                                    rel=1e-15)
+
+
+def test_ibvs_twist_takes_a_policy_by_its_value_and_refuses_an_unknown_one():
+    """A plain string selects the same policy as the enum member (it used to fall through to
+    MEAN silently); an unknown one is refused, naming it."""
+    from controllers.ibvs import DepthPolicy, ibvs_twist
+    from vision.camera import PinholeCamera
+
+    cam = PinholeCamera(800.0, 800.0, 320.0, 240.0, 640, 480)
+    rng = np.random.default_rng(4)
+    uv = rng.uniform(100, 500, (4, 2))
+    uv_d = uv + rng.normal(0, 5, (4, 2))
+    Z, Z_d = rng.uniform(0.3, 0.6, 4), rng.uniform(0.3, 0.6, 4)
+    for p in DepthPolicy:
+        np.testing.assert_array_equal(ibvs_twist(uv, uv_d, Z, Z_d, cam, 1.0, p.value)[0],
+                                      ibvs_twist(uv, uv_d, Z, Z_d, cam, 1.0, p)[0])
+    assert not np.allclose(ibvs_twist(uv, uv_d, Z, Z_d, cam, 1.0, "current")[0],
+                           ibvs_twist(uv, uv_d, Z, Z_d, cam, 1.0, "mean")[0])
+    with pytest.raises(ValueError, match="'closest'"):
+        ibvs_twist(uv, uv_d, Z, Z_d, cam, 1.0, "closest")
