@@ -162,6 +162,17 @@ def finite_or_zero(qdot: np.ndarray, diag: np.ndarray) -> np.ndarray:
     return np.zeros_like(qdot)
 
 
+def record_visibility(diag: np.ndarray, obs: Observation, error_px: float | None = None) -> int:
+    """Write n_visible and feature_error_px (error_px, or obs.feature_error_px()) into `diag`,
+    flag FEW_VISIBLE when a mark is hidden; returns n_visible."""
+    n_vis = int(np.count_nonzero(obs.visible))
+    diag[DIAG_INDEX["n_visible"]] = n_vis
+    diag[DIAG_INDEX["feature_error_px"]] = obs.feature_error_px() if error_px is None else error_px
+    if n_vis < obs.num_points:
+        add_fault(diag, Fault.FEW_VISIBLE)
+    return n_vis
+
+
 def add_fault(diag: np.ndarray, fault: Fault) -> None:
     """Set `fault` in the diagnostics vector's flags (in place)."""
     i = DIAG_INDEX["faults"]

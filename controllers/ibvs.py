@@ -19,6 +19,7 @@ from controllers.base import (
     add_fault,
     empty_diagnostics,
     finite_or_zero,
+    record_visibility,
 )
 from controllers.joint_mapping import (
     limit_joint_rates,
@@ -176,11 +177,7 @@ class IbvsLaw:
     def twist(self, obs: Observation, diag: np.ndarray) -> np.ndarray | None:
         """The camera twist on the visible subset, or None when too few marks remain."""
         m = obs.visible
-        n_vis = int(np.count_nonzero(m))
-        diag[DIAG_INDEX["n_visible"]] = n_vis
-        diag[DIAG_INDEX["feature_error_px"]] = obs.feature_error_px()
-        if n_vis < obs.num_points:
-            add_fault(diag, Fault.FEW_VISIBLE)
+        n_vis = record_visibility(diag, obs)
         if n_vis < self.min_points:
             add_fault(diag, Fault.TARGET_LOST)
             return None

@@ -53,6 +53,7 @@ from controllers.base import (
     add_fault,
     empty_diagnostics,
     frame_observation,
+    record_visibility,
 )
 from controllers.ibvs import IbvsLaw, least_squares
 from models.kinematics import PumaKinematics
@@ -417,10 +418,7 @@ class RivesLaw:
                 self._record_epipolar(mem, Fn, _normalized(self.camera, uv))
             return self.final_twist(obs, diag), mem[:]
 
-        diag[DIAG_INDEX["n_visible"]] = n_vis
-        diag[DIAG_INDEX["feature_error_px"]] = err
-        if n_vis < obs.num_points:
-            add_fault(diag, Fault.FEW_VISIBLE)
+        record_visibility(diag, obs, err)
         xy = _normalized(self.camera, uv)
         phi1 = self._record_epipolar(mem, Fn, xy)
         if phase == 1:

@@ -265,7 +265,6 @@ def test_feature_error_px_is_the_rms_over_the_visible_marks_only():
 def test_ibvs_twist_takes_a_policy_by_its_value_and_refuses_an_unknown_one():
     """A plain string selects the same policy as the enum member (it used to fall through to
     MEAN silently); an unknown one is refused, naming it."""
-    from controllers.ibvs import DepthPolicy, ibvs_twist
     from vision.camera import PinholeCamera
 
     cam = PinholeCamera(800.0, 800.0, 320.0, 240.0, 640, 480)
@@ -280,3 +279,23 @@ def test_ibvs_twist_takes_a_policy_by_its_value_and_refuses_an_unknown_one():
                            ibvs_twist(uv, uv_d, Z, Z_d, cam, 1.0, "mean")[0])
     with pytest.raises(ValueError, match="'closest'"):
         ibvs_twist(uv, uv_d, Z, Z_d, cam, 1.0, "closest")
+
+
+def test_record_visibility_writes_the_count_the_error_and_flags_hidden_marks():
+    """n_visible, feature_error_px (given or the RMS over the visible marks, by hand) and
+    FEW_VISIBLE exactly when a mark is hidden."""
+    from controllers.base import record_visibility
+
+    uv = np.array([[0.0, 0.0], [3.0, 4.0], [1.0, 1.0]])
+    obs = Observation(uv=uv, uv_desired=np.zeros((3, 2)), Z=np.ones(3),
+                      visible=np.array([True, True, False]), q=np.zeros(6))
+    diag = empty_diagnostics()
+    assert record_visibility(diag, obs) == 2
+    assert diag[DIAG_INDEX["n_visible"]] == 2
+    assert diag[DIAG_INDEX["feature_error_px"]] == pytest.approx(np.sqrt(25.0 / 2))
+    assert Fault.FEW_VISIBLE in Fault(int(diag[DIAG_INDEX["faults"]]))
+    obs.visible[:] = True
+    diag = empty_diagnostics()
+    assert record_visibility(diag, obs, error_px=7.5) == 3
+    assert diag[DIAG_INDEX["feature_error_px"]] == 7.5
+    assert int(diag[DIAG_INDEX["faults"]]) == 0

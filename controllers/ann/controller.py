@@ -29,6 +29,7 @@ from controllers.base import (
     add_fault,
     empty_diagnostics,
     finite_or_zero,
+    record_visibility,
 )
 from controllers.joint_mapping import limit_joint_rates
 from models.kinematics import PumaKinematics
@@ -139,12 +140,9 @@ class AnnLaw:
     # ------------------------------------------------------------------ the law
     def command(self, obs: Observation, memory: np.ndarray) -> Command:
         diag = empty_diagnostics()
-        n_vis = int(np.count_nonzero(obs.visible))
-        diag[DIAG_INDEX["n_visible"]] = n_vis
-        diag[DIAG_INDEX["feature_error_px"]] = obs.feature_error_px()
+        n_vis = record_visibility(diag, obs)
         diag[DIAG_INDEX["epipolar_valid"]] = float(obs.epipolar_valid)
         if n_vis < self.N:
-            add_fault(diag, Fault.FEW_VISIBLE)
             add_fault(diag, Fault.TARGET_LOST)  # the network's input needs every mark
             return Command(qdot=np.zeros(6), memory=memory, diagnostics=diag)
         s = self.camera.to_normalized(obs.uv).reshape(1, -1)

@@ -49,6 +49,7 @@ from controllers.base import (
     add_fault,
     empty_diagnostics,
     finite_or_zero,
+    record_visibility,
 )
 from controllers.joint_mapping import limit_joint_rates
 from controllers.rives import RivesLaw
@@ -371,12 +372,8 @@ class FactoredAnnLaw:
     def ibvs_twist(self, obs: Observation, diag: np.ndarray) -> np.ndarray | None:
         """The IBVS law (and RIVES's phase 3): diagnostics as IbvsLaw.twist, then
         image_twist."""
-        n_vis = int(np.count_nonzero(obs.visible))
-        diag[DIAG_INDEX["n_visible"]] = n_vis
-        diag[DIAG_INDEX["feature_error_px"]] = obs.feature_error_px()
+        record_visibility(diag, obs)
         diag[DIAG_INDEX["epipolar_valid"]] = float(obs.epipolar_valid)
-        if n_vis < self.N:
-            add_fault(diag, Fault.FEW_VISIBLE)
         return self.image_twist(obs, diag)
 
     def rotation_task(self, obs: Observation, Fn: np.ndarray, phi1: np.ndarray,
