@@ -54,7 +54,8 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_vision_scenes.py", "tests/test_vision_transforms.py",
                   "tests/test_epipolar_estimator.py", "tests/test_feature_projector.py",
                   "tests/test_mark_detection.py", "tests/test_speed_kernels.py",
-                  "tests/test_fuzz.py", "tests/test_vision_normalization.py"],
+                  "tests/test_fuzz.py", "tests/test_vision_normalization.py",
+                  "tests/test_vision_mark_geometry.py"],
     },
     "laws": {
         "source_paths": ["controllers/"],
