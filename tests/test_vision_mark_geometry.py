@@ -59,8 +59,13 @@ def test_hue_rgb_matches_colorsys(hue: float) -> None:
     np.testing.assert_allclose(hue_rgb(hue, 0.5), expected / 0.8 * 0.5, atol=1e-12)
 
 
+def test_hue_rgb_just_below_zero_wraps_to_red() -> None:
+    # -1e-14 % 360 rounds to 360.0, i.e. sector 6 = sector 0: red.
+    np.testing.assert_allclose(hue_rgb(-1e-14), [0.8, 0.0, 0.0], atol=1e-12)
+
+
 def test_mark_colors_are_the_hues_45_degrees_apart_opaque() -> None:
-    cols = mark_colors(8)
+    cols = mark_colors()  # all 8 by default
     assert cols.shape == (8, 4)
     np.testing.assert_array_equal(cols[:, 3], 1.0)
     for k in range(8):
@@ -306,8 +311,11 @@ def test_bilinear_matches_hand_interpolation_and_clamps_at_edges() -> None:
     x = 3.9 - 0.5 - 2  # fx = 1.4 from col 2
     expected = (1 - x) * img[2, 2] + x * img[2, 3]
     assert _bilinear(img, np.array([3.9, 2.5])) == pytest.approx(expected)
-    # Before the first: from the first cell (j0 = 0), fx = -0.3.
+    # Before the first: from the first cell (j0 = 0), fx = -0.3; likewise above (i0 = 0).
     assert _bilinear(img, np.array([0.2, 0.5])) == pytest.approx(1.3 * img[0, 0] - 0.3 * img[0, 1])
+    assert _bilinear(img, np.array([0.5, 0.2])) == pytest.approx(1.3 * img[0, 0] - 0.3 * img[1, 0])
+    # Below the last row centre: from the last cell (i0 = H - 2), fy = 1.2.
+    assert _bilinear(img, np.array([0.5, 2.7])) == pytest.approx(-0.2 * img[1, 0] + 1.2 * img[2, 0])
 
 
 @pytest.mark.parametrize("margin", [0.0, 2.0])
@@ -332,6 +340,22 @@ def test_silhouette_border_test_against_circle_extents(margin: float) -> None:
     assert _silhouette_touches_border(el, W, H, margin)
     assert not _silhouette_touches_border(ellipse_conic((32.0, 24.0), 25.0, 2.0), W, H, margin)
     assert _silhouette_touches_border(np.diag([1.0, 1.0, 1.0]), W, H, margin)  # empty
+
+
+def circle(u: int, v: int, r: int) -> np.ndarray:
+    """(x - u)^2 + (y - v)^2 = r^2 with A = I: every quantity exact in floating point."""
+    return np.array([[1.0, 0.0, -u], [0.0, 1.0, -v], [-u, -v, u * u + v * v - r * r]])
+
+
+def test_silhouette_exactly_at_the_margin_does_not_touch() -> None:
+    # Extents exactly margin (2) from each border: not touching (strict); 1 px further: touching.
+    W, H, m, r = 64, 48, 2.0, 5
+    for u, v in ((7, 24), (57, 24), (32, 7), (32, 41)):
+        assert not _silhouette_touches_border(circle(u, v, r), W, H, m), (u, v)
+    for u, v in ((6, 24), (58, 24), (32, 6), (32, 42)):
+        assert _silhouette_touches_border(circle(u, v, r), W, H, m), (u, v)
+    # A point ellipse (k = 0) in the middle of the image is no silhouette: treated as touching.
+    assert _silhouette_touches_border(circle(32, 24, 0), W, H, m)
 
 
 # ----------------------------------------------------------------------------- images
@@ -448,6 +472,59 @@ def test_detect_marks_split_threshold_is_the_larger_of_quarter_min_area_and_5_pe
         if want == Reason.VISIBLE:
             np.testing.assert_allclose(det.uv[0], [20.0, 20.0], atol=1e-12)
             assert det.area[0] == np.count_nonzero(base[..., 0])
+
+
+def test_detect_marks_joins_pixels_touching_only_at_corners() -> None:
+    # A 2x3 block meeting the disc only at a corner of its lowest-right pixel is part of the
+    # blob under 8-connectivity: visible, area = disc + 6 (4-connectivity would make it a
+    # separate 6 px piece and the mark occluded).
+    base = disc_image(SMALL, [(20.0, 20.0)], [0.0], radius_px=5.0)
+    rr, cc = np.nonzero(base[..., 0])
+    k = int(np.argmax(rr + cc))
+    r, c = int(rr[k]), int(cc[k])
+    rgb = base.copy()
+    rgb[r + 1:r + 3, c + 1:c + 4] = base[r, c]
+    det = detect_marks(rgb, None, SMALL, DetectorParams(min_area_px=22, cone_correction=False), 1)
+    assert det.reason[0] == Reason.VISIBLE
+    assert det.area[0] == len(rr) + 6
+
+
+def gaussian_nearest_1d(row: np.ndarray, sigma: float) -> np.ndarray:
+    """1-D Gaussian blur with edge replication, written out (kernel radius round(4 sigma))."""
+    rad = int(4.0 * sigma + 0.5)
+    k = np.arange(-rad, rad + 1)
+    g = np.exp(-0.5 * (k / sigma) ** 2)
+    g /= g.sum()
+    n = len(row)
+    return np.array([sum(g[i] * row[min(max(j - k[i], 0), n - 1)] for i in range(len(k)))
+                     for j in range(n)])
+
+
+@pytest.mark.parametrize("sigma", [0.8, 1.0, 1.5])
+def test_apply_image_faults_blur_is_a_gaussian_with_edge_replication(sigma: float) -> None:
+    # Columns vary, rows do not: the blur along v is the identity, along u the 1-D Gaussian.
+    row = np.array([255, 0, 0, 200, 30, 30, 30, 90, 255, 255, 0, 10], float)
+    img = np.repeat(np.repeat(row[None, :, None], 5, axis=0), 3, axis=2).astype(np.uint8)
+    img[..., 1] = 255 - img[..., 1]  # channels differ: no mixing across them
+    out = apply_image_faults(img, 0.0, sigma)
+    ref = gaussian_nearest_1d(row, sigma)
+    for i in range(5):
+        np.testing.assert_allclose(out[i, :, 0], ref, atol=0.51)  # rounded to integers
+        np.testing.assert_allclose(out[i, :, 2], ref, atol=0.51)
+        np.testing.assert_allclose(out[i, :, 1], 255 - ref, atol=0.51)
+
+
+def test_apply_image_faults_noise_is_zero_mean_and_clipped() -> None:
+    grey = np.full((100, 100, 3), 128, np.uint8)
+    n = apply_image_faults(grey, 4.0, 0.0, np.random.default_rng(1)).astype(float)
+    # 30000 samples of std 4: the mean's standard error is 0.023; 0.1 is over 4 of them.
+    assert abs(n.mean() - 128.0) < 0.1
+    assert n.std() == pytest.approx(4.0, rel=0.05)
+    bright = np.full((40, 40, 3), 250, np.uint8)
+    b = apply_image_faults(bright, 20.0, 0.0, np.random.default_rng(2))
+    # Above 255 is clipped to 255 (not wrapped around to small values).
+    assert b.max() == 255 and b.min() > 150
+    assert np.count_nonzero(b == 255) > 0.3 * b.size  # P(250 + N(0, 20) > 254.5) = 0.41
 
 
 def test_apply_image_faults_drops_alpha_and_blurs_an_impulse_with_its_std() -> None:
