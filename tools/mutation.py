@@ -56,7 +56,8 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_mark_detection.py", "tests/test_speed_kernels.py",
                   "tests/test_fuzz.py", "tests/test_vision_normalization.py",
                   "tests/test_vision_mark_geometry.py", "tests/test_vision_interaction.py",
-                  "tests/test_vision_camera_edges.py", "tests/test_vision_fundamental.py"],
+                  "tests/test_vision_camera_edges.py", "tests/test_vision_fundamental.py",
+                  "tests/test_vision_epipolar_edges.py"],
     },
     "laws": {
         "source_paths": ["controllers/"],
