@@ -287,6 +287,33 @@ def test_level_set_center_without_correction_is_area_weighted_centroids() -> Non
         level_set_center(SMALL, rr, cc, vals, (), 5)
 
 
+def test_level_set_center_stops_at_the_first_too_small_level_after_one_was_taken() -> None:
+    # Peak 200 at pixel (0, 0), 150 at (0, 1) and (1, 0), 50 on the rest of a 4x4 block.
+    # Level 0.99 takes the peak pixel alone (1 px, allowed: nothing taken yet); level 0.5 has
+    # 3 px < min_area 5: stop. The centre is the peak pixel's, (0.5, 0.5).
+    rr, cc = (a.ravel() for a in np.mgrid[0:4, 0:4])
+    vals = np.full(16, 50.0)
+    vals[(rr == 0) & (cc == 0)] = 200.0
+    vals[((rr == 0) & (cc == 1)) | ((rr == 1) & (cc == 0))] = 150.0
+    got = level_set_center(SMALL, rr, cc, vals, (0.99, 0.5), 5, cone_correction=False)
+    np.testing.assert_allclose(got, [0.5, 0.5])
+
+
+def test_level_set_center_corrects_the_perspective_bias_by_default() -> None:
+    # A 2.5 cm ball near the image corner (bias r^2/Z^2 rho (1 + rho^2) f = 0.9 px): the
+    # default (cone-corrected) centre is the projection of the ball's centre; the plain
+    # centroid is off by the bias.
+    c = np.array([0.12, 0.09, 0.45])
+    rgb, _ = ray_cast(c[None], np.array([[0.8, 0.0, 0.0]]), camera=CAM, radius=0.025)
+    rows, cols, _, vals = classify_pixels(rgb, DetectorParams(), 1)
+    proj = [800.0 * c[0] / c[2] + 320.0, 800.0 * c[1] / c[2] + 240.0]
+    levels = DetectorParams().levels
+    corrected = level_set_center(CAM, rows, cols, vals, levels, 20)
+    plain = level_set_center(CAM, rows, cols, vals, levels, 20, cone_correction=False)
+    assert np.linalg.norm(corrected - proj) < 0.1
+    assert np.linalg.norm(plain - proj) > 0.5
+
+
 def test_level_set_center_with_correction_on_a_disc_at_the_principal_point() -> None:
     # A pixel disc centred on the principal point is symmetric: the cone axis is there too.
     rr, cc = np.mgrid[0:48, 0:64]
@@ -472,6 +499,66 @@ def test_detect_marks_split_threshold_is_the_larger_of_quarter_min_area_and_5_pe
         if want == Reason.VISIBLE:
             np.testing.assert_allclose(det.uv[0], [20.0, 20.0], atol=1e-12)
             assert det.area[0] == np.count_nonzero(base[..., 0])
+    # A disc of radius 8 px (~200 px): now 5 % of the area (~10) is the larger threshold.
+    big = disc_image(SMALL, [(20.0, 20.0)], [0.0], radius_px=8.0)
+    area = np.count_nonzero(big[..., 0])
+    for n_px, want in ((int(0.05 * area) - 1, Reason.VISIBLE), (int(0.05 * area) + 1,
+                                                                Reason.OCCLUDED)):
+        rgb = big.copy()
+        rgb[40, 40:40 + n_px] = col
+        assert detect_marks(rgb, None, SMALL, p, 1).reason[0] == want, n_px
+
+
+def test_detect_marks_measures_the_largest_piece_not_the_first() -> None:
+    # A 1 px speck above-left of the disc is labelled first; the disc is still the blob.
+    base = disc_image(SMALL, [(20.0, 20.0)], [0.0], radius_px=5.0)
+    rgb = base.copy()
+    rgb[1, 1] = base[20, 20]
+    det = detect_marks(rgb, None, SMALL, DetectorParams(cone_correction=False), 1)
+    assert det.reason[0] == Reason.VISIBLE
+    assert det.area[0] == np.count_nonzero(base[..., 0])
+    np.testing.assert_allclose(det.uv[0], [20.0, 20.0], atol=1e-12)
+
+
+def test_detect_marks_reports_a_blob_without_a_centre_estimate_as_not_visible() -> None:
+    # No levels: level_set_center cannot estimate a centre -> OCCLUDED, not an exception.
+    rgb = disc_image(SMALL, [(20.0, 20.0)], [0.0], radius_px=5.0)
+    det = detect_marks(rgb, None, SMALL, DetectorParams(levels=()), 1)
+    assert det.reason[0] == Reason.OCCLUDED and not det.visible[0]
+
+
+def sphere_hits(c: np.ndarray, r: float, cam: PinholeCamera = SMALL) -> np.ndarray:
+    """(rows, cols) of the pixels whose centre ray meets the sphere (c, r)."""
+    vv, uu = np.mgrid[0:cam.height, 0:cam.width]
+    d = np.stack([(uu + 0.5 - cam.cx) / cam.fx, (vv + 0.5 - cam.cy) / cam.fy,
+                  np.ones(uu.shape)], -1)
+    disc = (d @ c) ** 2 - np.sum(d * d, -1) * (c @ c - r * r)
+    return np.nonzero(disc > 0)
+
+
+@pytest.mark.parametrize("r,centre,margin", [
+    (0.2, (0.0, 0.0), 1.0),       # silhouette radius 20 px
+    (0.024, (0.008, 0.0), 1.0),   # 2.4 px, off a pixel centre
+    (0.08, (-0.235, 0.0), 0.0),   # 8 px reaching column 0 (margin 0)
+    (0.08, (0.0, -0.155), 0.0),   # 8 px reaching row 0 (margin 0)
+])
+def test_an_occluder_at_any_extreme_pixel_of_the_silhouette_is_found(r, centre, margin) -> None:
+    # Sphere at 1 m; one depth pixel 0.3 m nearer at each extreme hit pixel (top, bottom,
+    # left, right, and the four diagonal extremes) in turn: always OCCLUDED.
+    c = np.array([centre[0], centre[1], 1.0])
+    rgb, depth = sphere_image(c, radius=r)
+    p = DetectorParams(mark_radius_m=r, min_area_px=10, border_margin_px=margin,
+                       occluder_tolerance_m=0.02)
+    assert detect_marks(rgb, depth, SMALL, p, 1).reason[0] == Reason.VISIBLE
+    rows, cols = sphere_hits(c, 0.9 * r)  # inset: surely inside the predicted silhouette too
+    picks = set()
+    for key in (rows, -rows, cols, -cols, rows + cols, rows - cols, -rows + cols, -rows - cols):
+        k = int(np.argmax(key))
+        picks.add((int(rows[k]), int(cols[k])))
+    for ij in sorted(picks):
+        d = depth.copy()
+        d[ij] = 0.7
+        assert detect_marks(rgb, d, SMALL, p, 1).reason[0] == Reason.OCCLUDED, ij
 
 
 def test_detect_marks_joins_pixels_touching_only_at_corners() -> None:
