@@ -79,11 +79,12 @@ def test_mark_colors_are_the_hues_45_degrees_apart_opaque() -> None:
 
 
 # ----------------------------------------------------------------------------- params
-GOOD_EDGES = dict(hue_tolerance_deg=22.5, min_saturation=0.0, min_area_px=5,
-                  border_margin_px=0.0, min_fill=1.0, occluder_tolerance_m=0.0)
+GOOD_EDGES = dict(hue_tolerance_deg=22.5, min_value=0.01, mark_radius_m=1e-6, min_saturation=0.0,
+                  min_area_px=5, border_margin_px=0.0, min_fill=1.0, occluder_tolerance_m=0.0)
 
 
-@pytest.mark.parametrize("name,value", list(GOOD_EDGES.items()))
+@pytest.mark.parametrize("name,value", [*GOOD_EDGES.items(), ("hue_tolerance_deg", 0.5),
+                                        ("min_value", 0.99), ("min_saturation", 0.99)])
 def test_detector_params_accept_their_range_edges(name: str, value: float) -> None:
     assert getattr(DetectorParams(**{name: value}), name) == value
 
@@ -208,10 +209,11 @@ def one_pixel_image(rgb_values):
     return img
 
 
-def test_classify_pixels_hue_and_value_match_colorsys() -> None:
+@pytest.mark.parametrize("tol", [15.0, 22.5])
+def test_classify_pixels_hue_and_value_match_colorsys(tol: float) -> None:
     rng = np.random.default_rng(0)
     pix = rng.integers(0, 256, size=(400, 3)).astype(np.uint8)
-    p = DetectorParams()
+    p = DetectorParams(hue_tolerance_deg=tol)
     rows, cols, k, v = classify_pixels(one_pixel_image(pix), p)
     got = dict(zip(cols.tolist(), zip(k.tolist(), v.tolist(), strict=True), strict=True))
     for j, px in enumerate(pix):
@@ -239,6 +241,14 @@ def test_classify_pixels_thresholds_at_their_edges() -> None:
     assert cols.tolist() == [0, 2, 4, 6]
     assert k.tolist() == [0, 0, 0, 1]
     assert v.tolist() == [51.0, 200.0, 200.0, 200.0]
+
+
+def test_classify_pixels_keeps_hues_exactly_at_the_tolerance() -> None:
+    # Hue 60 (g - b) / chroma: (200, 50, 0) is 15 deg, (200, 0, 50) is 345 deg = -15 deg,
+    # both exactly the default tolerance off red: kept (within, inclusive); 16 deg is not.
+    pix = [(200, 50, 0), (200, 0, 50), (240, 64, 0)]
+    _, cols, k, _ = classify_pixels(one_pixel_image(pix), DetectorParams())
+    assert cols.tolist() == [0, 1] and k.tolist() == [0, 0]
 
 
 def test_classify_pixels_hue_branches_and_mark_count() -> None:
