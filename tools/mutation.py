@@ -58,7 +58,7 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_vision_mark_geometry.py", "tests/test_vision_interaction.py",
                   "tests/test_vision_camera_edges.py", "tests/test_vision_fundamental.py",
                   "tests/test_vision_epipolar_edges.py", "tests/test_vision_rotations.py",
-                  "tests/test_vision_observation.py"],
+                  "tests/test_vision_observation.py", "tests/test_vision_calibration_edges.py"],
     },
     "laws": {
         "source_paths": ["controllers/"],

@@ -1,0 +1,102 @@
+"""Calibration (vision.calibration) at its documented edges, against scipy's RQ
+decomposition and projection matrices built by hand from K, R, t."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.linalg
+from scipy.spatial.transform import Rotation
+
+from vision import calibration as cal
+from vision.calibration import (
+    decompose_projection_matrix,
+    estimate_projection_matrix,
+    reprojection_error,
+)
+from vision.errors import DegenerateGeometryError, VisionError
+
+K0 = np.array([[800.0, 0.0, 320.0], [0.0, 780.0, 240.0], [0.0, 0.0, 1.0]])
+R0 = Rotation.from_rotvec([0.1, -0.2, 0.3]).as_matrix()
+T0 = np.array([0.1, -0.2, 3.0])
+M0 = K0 @ np.column_stack([R0, T0])
+
+
+def points(n: int = 10, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    p = np.random.default_rng(seed).uniform(-0.5, 0.5, (n, 3))
+    h = np.column_stack([p, np.ones(n)]) @ M0.T
+    return p, h[:, :2] / h[:, 2:]
+
+
+def test_rq_matches_scipy_up_to_signs() -> None:
+    A = np.random.default_rng(1).normal(size=(3, 3))
+    Rt, Q = cal._rq(A)
+    np.testing.assert_allclose(Rt @ Q, A, atol=1e-12)
+    np.testing.assert_allclose(np.tril(Rt, -1), 0.0, atol=1e-14)
+    np.testing.assert_allclose(Q @ Q.T, np.eye(3), atol=1e-14)
+    Rs, Qs = scipy.linalg.rq(A)
+    D = np.diag(np.sign(np.diag(Rt)) * np.sign(np.diag(Rs)))
+    np.testing.assert_allclose(Rt @ D, Rs, atol=1e-12)
+    np.testing.assert_allclose(D @ Q, Qs, atol=1e-12)
+
+
+def test_decompose_recovers_K_R_t_with_flipped_axes_and_scale() -> None:
+    for scale in (1.0, -3.0, 1e-3):
+        K, R, t = decompose_projection_matrix(scale * M0)
+        np.testing.assert_allclose(K, K0, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(R, R0, atol=1e-12)
+        np.testing.assert_allclose(t, T0, atol=1e-12)
+        assert K[2, 2] == 1.0 and np.linalg.det(R) == pytest.approx(1.0)
+    with pytest.raises(VisionError, match="M"):
+        decompose_projection_matrix(np.eye(3))
+    # Rank-2 left block (s3 / s1 = 1e-13 <= 1e-12): not a finite camera.
+    with pytest.raises(DegenerateGeometryError, match="singular"):
+        decompose_projection_matrix(np.column_stack([np.diag([1.0, 1.0, 1e-13]), np.ones(3)]))
+    K, _, _ = decompose_projection_matrix(np.column_stack([np.diag([1.0, 1.0, 1e-11]),
+                                                           np.ones(3)]))
+    assert np.isfinite(K).all()
+
+
+@pytest.mark.parametrize("method", ["lsq", "dlt"])
+def test_estimate_is_M_scaled_to_unit_m34(method: str) -> None:
+    p, uv = points(8)
+    M = estimate_projection_matrix(p, uv, method=method)
+    np.testing.assert_allclose(M, M0 / M0[2, 3], rtol=1e-8, atol=1e-8)
+    assert estimate_projection_matrix(p[:6], uv[:6], method=method).shape == (3, 4)
+
+
+def test_planarity_tolerance_is_a_parameter() -> None:
+    p, uv = points(10)
+    p = p.copy()
+    p[:, 2] *= 1e-4  # nearly flat: s3 / s1 ~ 1e-4
+    s = np.linalg.svd(p - p.mean(0), compute_uv=False)
+    ratio = s[2] / s[0]
+    with pytest.raises(DegenerateGeometryError, match="coplanar"):
+        estimate_projection_matrix(p, uv, planarity_tol=1.01 * ratio)
+    estimate_projection_matrix(p, uv, planarity_tol=0.99 * ratio)  # no error
+    with pytest.raises(DegenerateGeometryError, match="coincide"):
+        estimate_projection_matrix(np.ones((7, 3)), uv[:7])
+
+
+@pytest.mark.parametrize("method", ["lsq", "dlt"])
+def test_condition_tolerance_refuses_an_ill_conditioned_system(method: str) -> None:
+    p, uv = points(10)
+    with pytest.raises(DegenerateGeometryError, match=method):
+        estimate_projection_matrix(p, uv, method=method, cond_tol=0.5)
+    estimate_projection_matrix(p, uv, method=method, cond_tol=1e-12)
+
+
+def test_dlt_refuses_coincident_image_points() -> None:
+    p, _ = points(8)
+    with pytest.raises(DegenerateGeometryError, match="coincide"):
+        estimate_projection_matrix(p, np.full((8, 2), 100.0), method="dlt")
+
+
+def test_reprojection_error_by_hand() -> None:
+    p, uv = points(4)
+    off = uv + np.array([[3.0, 4.0], [0.0, 0.0], [-1.0, 0.0], [0.0, 2.5]])
+    np.testing.assert_allclose(reprojection_error(M0, p, off), [5.0, 0.0, 1.0, 2.5], atol=1e-9)
+    with pytest.raises(VisionError, match="M"):
+        reprojection_error(M0[:2], p, uv)
+    with pytest.raises(VisionError, match="points"):
+        reprojection_error(M0, p, uv[:3])
