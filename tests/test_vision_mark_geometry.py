@@ -430,6 +430,16 @@ def sphere_image(centre, radius=0.08, hue=0.0, cam=SMALL):
 LOOSE = DetectorParams(mark_radius_m=0.08, occluder_tolerance_m=5e-3)
 
 
+def test_detect_marks_refuses_images_that_are_not_rgb_or_rgba_uint8() -> None:
+    rgb = disc_image(SMALL, [(20.0, 20.0)], [0.0])
+    for bad in (rgb[..., 0], np.zeros((48, 64, 5), np.uint8), np.zeros((48, 64, 2), np.uint8),
+                rgb.astype(np.uint16)):
+        with pytest.raises(ValueError, match="rgb"):
+            detect_marks(bad, None, SMALL)
+    det = detect_marks(rgb, None, SMALL)
+    assert det.area.dtype.kind == "i" and det.reason.dtype.kind == "i"  # pixel counts, codes
+
+
 def test_detect_marks_accepts_rgba_and_depth_with_a_channel_axis() -> None:
     c = np.array([-0.1, -0.04, 1.0])
     rgb, depth = sphere_image(c, hue=45.0)
