@@ -347,3 +347,45 @@ def test_relative_pose_picks_the_pose_with_points_in_front() -> None:
         relative_pose_from_essential(tx @ R, x1[:0], x2[:0])
     with pytest.raises(VisionError):
         relative_pose_from_essential(tx @ R, x1, x2[:3])
+
+
+def test_relative_pose_ties_go_to_the_first_candidate() -> None:
+    # Correspondences on the baseline direction's parallel rays: x1 = x2 = (0, 0) with a pure
+    # x translation; every candidate sees parallel rays (depths 0): a tie at 0 points, and
+    # the first candidate of decompose_essential is returned.
+    E = np.array([[0, 0, 0], [0, 0, -1], [0, 1, 0.0]])  # [t]x with t = (1, 0, 0)
+    R, t, n = relative_pose_from_essential(E, np.zeros((2, 2)), np.zeros((2, 2)))
+    R0, t0 = decompose_essential(E)[0]
+    assert n == 0
+    np.testing.assert_array_equal(R, R0)
+    np.testing.assert_array_equal(t, t0)
+
+
+def test_relative_pose_and_decompose_errors_name_the_argument() -> None:
+    E = np.array([[0, 0, 0], [0, 0, -1], [0, 1, 0.0]])
+    x = np.zeros((3, 2))
+    with pytest.raises(VisionError, match="x2n"):
+        relative_pose_from_essential(E, x, np.zeros((3, 3)))
+    with pytest.raises(VisionError, match="x1n"):
+        relative_pose_from_essential(E, np.zeros(2), x)
+    with pytest.raises(VisionError, match="x1n"):
+        relative_pose_from_essential(E, x, np.zeros((2, 2)))  # different counts
+    with pytest.raises(VisionError, match="x1n"):
+        relative_pose_from_essential(E, x[:0], x[:0])
+    with pytest.raises(VisionError, match=r"\bE\b"):
+        decompose_essential(np.full((3, 3), np.nan))
+
+
+def test_depths_parallel_ray_test_does_not_depend_on_the_vectors_lengths() -> None:
+    # Rays 3e-7 rad apart (sin^2 = 1e-13, parallel to within the 1e-12 relative test) give
+    # zero depths; scaling either homogeneous vector by 1000 does not change that.
+    th = 3.16e-7
+    x1 = np.array([[0.0, 0.0, 1.0]])
+    x2 = np.array([[math.sin(th), 0.0, math.cos(th)]])
+    t = np.array([-1.0, 0.0, 0.0])
+    for a, b in ((x1, x2), (1e3 * x1, x2), (x1, 1e3 * x2)):
+        np.testing.assert_array_equal(_depths(np.eye(3), t, a, b), [[0.0, 0.0]])
+    # 0.1 rad apart: real depths, lam1 scaling as 1 / |x1|.
+    x2 = np.array([[math.sin(0.1), 0.0, math.cos(0.1)]])
+    lam = _depths(np.eye(3), t, x1, x2)
+    np.testing.assert_allclose(_depths(np.eye(3), t, 1e3 * x1, x2), lam / [1e3, 1.0], rtol=1e-9)

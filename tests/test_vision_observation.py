@@ -147,6 +147,17 @@ def test_epipolar_status_uses_only_visible_marks() -> None:
     assert got[3][3] == 10
 
 
+def test_epipolar_status_accepts_visibility_as_0_1_numbers() -> None:
+    # Drake ports carry the visible flags as 0.0 / 1.0.
+    uv1, uv2, _, _ = two_views(12)
+    vis = np.ones(12, bool)
+    vis[3] = False
+    ref = estimate_epipolar(uv1, uv2, vis)
+    for flags in (vis.astype(float), vis.astype(int)):
+        for a, b in zip(estimate_epipolar(uv1, uv2, flags), ref, strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
 def test_epipolar_status_too_few_or_degenerate() -> None:
     uv1, uv2, _, _ = two_views(12)
     vis = np.zeros(12, bool)
