@@ -119,7 +119,10 @@ def test_kernel_with_coincident_points_in_either_image() -> None:
     same = np.full((9, 2), 100.0)
     for a, b in ((same, uv2), (uv1, same)):
         k = fundamental_kernel(a.copy(), b.copy())
-        assert k.not_normalizable and k.degenerate and not k.rank2
+        assert k.not_normalizable and k.degenerate and k.rank2 is False
+        # Not normalizable: the points are only centred (scale 1).
+        np.testing.assert_allclose(k.x1, a - a.mean(axis=0), atol=1e-12)
+        np.testing.assert_allclose(k.x2, b - b.mean(axis=0), atol=1e-12)
         assert k.degeneracy == 1.0 and k.residual == 0.0
         np.testing.assert_array_equal(k.F, np.zeros((3, 3)))
         np.testing.assert_array_equal(k.singular_values, np.zeros(9))
@@ -143,6 +146,9 @@ def test_orient_by_hand() -> None:
     # At infinity (z = 0): the largest-magnitude entry positive.
     np.testing.assert_allclose(fe._orient((3.0, -4.0, 0.0), 1e-9), [-0.6, 0.8, 0.0])
     np.testing.assert_allclose(fe._orient((-4.0, 3.0, 1e-12), 1e-9), [0.8, -0.6, -2e-13])
+    np.testing.assert_allclose(fe._orient((4.0, -3.0, 0.0), 1e-9), [0.8, -0.6, 0.0])
+    # The sign test is on the largest entry's sign, whatever its size.
+    np.testing.assert_allclose(fe._orient((0.4, -0.3, 0.0), 1e-9), [0.8, -0.6, 0.0])
     # |z| / |e| = 0.6 is "finite" for tol 0.6 (>=) and "at infinity" for tol 0.61.
     tol = 3.0 * (1.0 / math.sqrt(25.0))
     np.testing.assert_allclose(fe._orient((4.0, 0.0, -3.0), tol), [-0.8, 0.0, 0.6])
@@ -166,6 +172,11 @@ def test_smallest_eigenvector_of_a_known_spectrum() -> None:
     v = fe._smallest_eigenvector(M[None], w[None])[0]
     assert abs(abs(v @ Q[:, 0]) - 1.0) < 1e-14
     np.testing.assert_allclose(np.linalg.norm(v), 1.0)
+    # A batch of two different problems: each eigenvector of unit length.
+    w3 = np.array([0.2, 1, 2, 3, 4, 5, 6, 7, 80.0])
+    V = fe._smallest_eigenvector(np.stack([M, (Q * w3) @ Q.T]), np.stack([w, w3]))
+    np.testing.assert_allclose(np.linalg.norm(V, axis=1), [1.0, 1.0])
+    assert abs(abs(V[1] @ Q[:, 0]) - 1.0) < 1e-12
     # A small gap (1e-3 of the spread): still converged in two steps.
     w2 = np.array([0.1, 0.1 + 7e-3, 1, 2, 3, 4, 5, 6, 7.0])
     v = fe._smallest_eigenvector(((Q * w2) @ Q.T)[None], w2[None])[0]
@@ -184,6 +195,14 @@ def test_finish_is_the_svd_rank_two_projection_normalized_and_signed() -> None:
         ref = ref / np.linalg.norm(ref)
         ref = ref * np.sign(ref.flat[np.argmax(np.abs(ref))])
         np.testing.assert_allclose(F[b], ref, atol=1e-12)
+
+
+def test_finish_normalizes_an_F_smaller_than_one() -> None:
+    F0 = np.diag([1.0, 0.5, 0.1])[None]
+    T = np.diag([0.01, 0.01, 1.0])[None]  # pure scaling: F = T F0' T, ||F|| ~ 1e-4
+    F = fe._finish(F0, T, T)[0]
+    np.testing.assert_allclose(F, np.diag([1.0, 0.5, 0.0]) / np.linalg.norm([1.0, 0.5]),
+                               atol=1e-15)
 
 
 def test_design_matrix_row_written_out() -> None:
@@ -287,3 +306,80 @@ def test_batch_equals_the_single_estimates_and_flags_coincident_points() -> None
     _, _, flag = estimate_fundamental_batch(np.stack([uv1]), np.stack([uv2]),
                                             degeneracy_tol=0.5 * deg[0])
     assert flag.tolist() == [True]
+
+
+def test_kernel_falls_back_to_numpy_when_lapack_reports_no_convergence(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    # LAPACK's info != 0 (no convergence) is simulated on the real decomposition: the numpy
+    # SVD then used must give the same estimate (up to the signs of singular vectors, which
+    # the result does not depend on).
+    uv1, uv2, _, _ = two_views(12, seed=17, noise=0.4)
+    ref = fundamental_kernel(uv1.copy(), uv2.copy())
+    real = fe._GESVD
+    calls = []
+
+    def failing(*args, **kw):
+        calls.append(args[0].shape)
+        u, s_, vt, _ = real(*args, **kw)
+        return u, s_, vt, 1
+
+    monkeypatch.setattr(fe, "_GESVD", failing)
+    k = fundamental_kernel(uv1.copy(), uv2.copy())
+    assert calls == [(12, 9), (3, 3)]
+    np.testing.assert_allclose(k.F, ref.F, atol=1e-12)
+    np.testing.assert_allclose(k.singular_values, ref.singular_values, rtol=1e-12)
+    assert k.degeneracy == pytest.approx(ref.degeneracy, rel=1e-9)
+    assert k.residual == pytest.approx(ref.residual, rel=1e-9)
+    assert k.rank2
+    for e, e_ref in zip(kernel_epipoles(k), kernel_epipoles(ref), strict=True):
+        np.testing.assert_allclose(e, e_ref, atol=1e-12)
+
+
+def test_checked_estimates_refuse_the_other_one_s_dimensions() -> None:
+    uv1, uv2, _, _ = two_views(10, seed=18)
+    with pytest.raises(VisionError):
+        estimate_fundamental(uv1[None], uv2[None])
+    with pytest.raises(VisionError):
+        estimate_fundamental_batch(uv1, uv2)
+
+
+def test_exactly_eight_distinct_points_are_enough_for_the_count() -> None:
+    # 10 coplanar correspondences of which 8 distinct: flagged, and the reason is the
+    # homography (8 distinct is enough), not the duplicate count.
+    rng = np.random.default_rng(19)
+    P = np.column_stack([rng.uniform(-0.4, 0.4, (8, 2)), np.full(8, 2.0)])
+    P = P[[0, 1, 2, 3, 4, 5, 6, 7, 0, 1]]
+    R = rotation_from_rpy([0.05, -0.2, 0.1])
+    P2 = P @ R.T + [0.4, -0.1, 0.05]
+    uv1 = P[:, :2] / P[:, 2:] * 800 + 300
+    uv2 = P2[:, :2] / P2[:, 2:] * 800 + 300
+    est = estimate_fundamental(uv1, uv2, raise_on_degenerate=False)
+    assert est.degenerate and "homography" in est.reason and "distinct" not in est.reason
+    est = estimate_fundamental(uv1[:9], uv2[:9], raise_on_degenerate=False)
+    assert est.degenerate and "homography" in est.reason
+
+
+def test_identical_views_threshold_is_relative_to_the_spread_about_the_centroid() -> None:
+    # 16 points spread ~50 px about (300, 100); the second view moved by d px RMS: up to
+    # 1e-6 of the spread (RMS distance to the centroid) it is "identical views", above that
+    # another degeneracy (a homography: the identity, nearly).
+    rng = np.random.default_rng(20)
+    a = rng.normal(0, 35, (16, 2)) + [300.0, 100.0]
+    spread = np.sqrt(np.mean(np.sum((a - a.mean(axis=0)) ** 2, axis=1)))
+    step = rng.normal(size=(16, 2))
+    step /= np.sqrt(np.mean(np.sum(step**2, axis=1)))
+    for factor, identical in ((0.8, True), (1.5, False)):
+        b = a + factor * 1e-6 * spread * step
+        est = estimate_fundamental(a, b, raise_on_degenerate=False)
+        assert est.degenerate
+        assert ("identical" in est.reason) == identical, est.reason
+
+
+def test_batch_F_has_unit_norm_in_small_coordinates() -> None:
+    # Normalized image coordinates (|x| < 1): F before the final scaling is far from unit.
+    uv1, uv2, _, _ = two_views(12, seed=21, noise=0.3)
+    x1, x2 = (uv1 - 320) / 800, (uv2 - 240) / 800
+    F, _, flag = estimate_fundamental_batch(x1[None], x2[None])
+    assert not flag[0]
+    assert np.linalg.norm(F[0]) == pytest.approx(1.0, rel=1e-12)
+    np.testing.assert_allclose(F[0], estimate_fundamental(x1, x2).F, atol=1e-8)
