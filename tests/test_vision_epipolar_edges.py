@@ -200,6 +200,54 @@ def test_sampson_at_both_epipoles_is_undefined_and_the_residual_zero() -> None:
     assert r[0] == 0.0 and np.isfinite(r).all()
 
 
+def generic_F():
+    X1 = make_pose(rotation_from_rpy([0.0, 0.1, 0.0]), [0.0, 0.0, -2.0])
+    X2 = make_pose(rotation_from_rpy([0.05, -0.2, 0.1]), [0.3, 0.1, -1.0])
+    return fundamental_from_poses(K, K, X1, X2)
+
+
+def test_sampson_at_rounded_epipoles_is_undefined_and_names_the_point() -> None:
+    # The epipoles in floating point: F x is rounding noise there (~1e-14), not exactly 0;
+    # the test is relative to |F|^2 (1 + |x|^2), so the point is still refused.
+    F = generic_F()
+    ep = epipoles(F)
+    uv1 = np.array([[100.0, 100.0], ep.e1_px()])
+    uv2 = np.array([[200.0, 150.0], ep.e2_px()])
+    with pytest.raises(DegenerateGeometryError, match="point 1"):
+        sampson_distance(F, uv1, uv2)
+
+
+@pytest.mark.parametrize("scale", [1e-25, 1e25])
+def test_distances_and_lines_do_not_depend_on_the_scale_of_F(scale: float) -> None:
+    F = generic_F()
+    rng = np.random.default_rng(8)
+    uv1, uv2 = rng.uniform(0, 640, (5, 2)), rng.uniform(0, 480, (5, 2))
+    np.testing.assert_allclose(sampson_distance(scale * F, uv1, uv2),
+                               sampson_distance(F, uv1, uv2), rtol=1e-12)
+    np.testing.assert_allclose(symmetric_epipolar_distance(scale * F, uv1, uv2),
+                               symmetric_epipolar_distance(F, uv1, uv2), rtol=1e-12)
+    np.testing.assert_allclose(epipolar_lines(scale * F, uv1), epipolar_lines(F, uv1),
+                               rtol=1e-12)
+    np.testing.assert_allclose(epipolar_lines_in_first(scale * F, uv2),
+                               epipolar_lines_in_first(F, uv2), rtol=1e-12)
+
+
+def test_line_and_distance_errors_name_the_argument() -> None:
+    F = generic_F()
+    x = np.zeros((3, 2))
+    for bad in (np.zeros(2), np.zeros((3, 3)), np.zeros((1, 3, 2))):
+        with pytest.raises(VisionError, match="uv1"):
+            epipolar_lines(F, bad)
+        with pytest.raises(VisionError, match="uv2"):
+            epipolar_lines_in_first(F, bad)
+        with pytest.raises(VisionError, match="uv2"):
+            sampson_distance(F, x, bad)
+        with pytest.raises(VisionError, match="uv1"):
+            symmetric_epipolar_distance(F, bad, x)
+    with pytest.raises(VisionError, match=r"\bF\b"):
+        check_fundamental(np.full((3, 3), np.nan))
+
+
 def test_check_fundamental_shape_and_zero() -> None:
     with pytest.raises(VisionError, match="G"):
         check_fundamental(np.eye(2), "G")
