@@ -65,9 +65,11 @@ def test_from_fov_by_hand_and_its_range() -> None:
     for fov in (math.pi, 4.0, 0.0, -0.1):
         with pytest.raises(VisionError, match="fov_y_rad"):
             PinholeCamera.from_fov(fov, 64, 48)
-    for h in (0, True, 4.5):
+    for h in (0, True, 4.5, "48"):
         with pytest.raises(VisionError, match="height"):
             PinholeCamera.from_fov(1.0, 64, h)
+    one = PinholeCamera.from_fov(math.pi / 2, 1, 1)  # a one-pixel image is fine
+    assert (one.width, one.height, one.fy) == (1, 1, pytest.approx(0.5))
 
 
 def test_projection_matrix_of_a_known_pose() -> None:
@@ -102,8 +104,14 @@ def test_project_world_uses_the_camera_pose() -> None:
     uv, Z = CAM.project_world(X_WC, np.array([[0.5, 0.4, 1.0]]))  # (0, 0.4, 2) in C
     np.testing.assert_allclose(uv, [[320.0, 240.0 + 400 * 0.2]])
     np.testing.assert_allclose(Z, [2.0])
-    uv, _ = CAM.project_world(X_WC, np.array([[0.5, 0.0, -1.5]]), min_depth=0.5)  # Z = -0.5
-    np.testing.assert_allclose(uv, [[320.0, 240.0]])
+    # Behind the camera (Z = -0.5): divided by min_depth = 0.5.
+    uv, _ = CAM.project_world(X_WC, np.array([[0.6, 0.0, -1.5]]), min_depth=0.5)
+    np.testing.assert_allclose(uv, [[320.0 + 500 * 0.1 / 0.5, 240.0]])
+    # In front at 0.5 m with the default min_depth: divided by Z itself.
+    uv, Z = CAM.project_world(X_WC, np.array([[0.6, 0.0, -0.5]]))
+    np.testing.assert_allclose(uv, [[320.0 + 500 * 0.1 / 0.5, 240.0]])
+    uv, Z = CAM.project_world(X_WC, np.array([[0.6, 0.0, -1.5]]))  # Z = 0.5 behind: 1e-6
+    np.testing.assert_allclose(uv, [[320.0 + 500 * 0.1 / 1e-6, 240.0]])
 
 
 def test_in_front_is_strict_and_checks_min_depth() -> None:

@@ -181,3 +181,11 @@ def test_camera_pose_error_of_known_poses() -> None:
     expected = np.concatenate([R.T @ [1.0, -2.0, 0.0], [0.0, 0.0, 0.3]])
     np.testing.assert_allclose(camera_pose_error(X_WC, X_WCd), expected, atol=1e-14)
     np.testing.assert_allclose(camera_pose_error_unchecked(X_WC, X_WCd), expected, atol=1e-14)
+
+
+def test_rotation_errors_name_the_argument() -> None:
+    for f in (rpy_from_rotation, axis_angle_from_rotation):
+        with pytest.raises(VisionError, match=r"\bR\b"):
+            f(np.full((3, 3), np.nan))
+        with pytest.raises(VisionError, match=r"\bR\b"):
+            f(2.0 * np.eye(3))
