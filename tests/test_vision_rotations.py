@@ -61,7 +61,8 @@ def test_axis_angle_at_pi_along_each_axis(axis) -> None:
 
 def test_axis_angle_large_angle_sign_follows_the_rotation() -> None:
     # theta = 2.5 about +a and about -a: the vector must point along the true axis.
-    for a in ([0.0, 0.0, 1.0], [0.0, 0.0, -1.0], [0.6, -0.8, 0.0], [-0.36, 0.48, 0.8]):
+    for a in ([0.0, 0.0, 1.0], [0.0, 0.0, -1.0], [0.6, -0.8, 0.0], [-0.36, 0.48, 0.8],
+              [0.0, 0.8, -0.6], [-0.8, 0.0, 0.6]):
         w = 2.5 * np.array(a)
         R = Rotation.from_rotvec(w).as_matrix()
         np.testing.assert_allclose(axis_angle_from_rotation(R), w, atol=1e-12)
@@ -189,3 +190,32 @@ def test_rotation_errors_name_the_argument() -> None:
             f(np.full((3, 3), np.nan))
         with pytest.raises(VisionError, match=r"\bR\b"):
             f(2.0 * np.eye(3))
+
+
+def test_transform_errors_name_the_argument_and_check_shapes() -> None:
+    with pytest.raises(VisionError, match=r"\bw\b"):
+        rotation_from_axis_angle(np.array([np.nan, 0.0, 0.0]))
+    with pytest.raises(VisionError, match="rpy"):
+        rotation_from_rpy(np.array([np.nan, 0.0, 0.0]))
+    with pytest.raises(VisionError, match="rpy"):
+        rotation_from_rpy(np.zeros(4))
+    with pytest.raises(VisionError, match=r"\bR\b"):
+        make_pose(2.0 * np.eye(3), np.zeros(3))
+    with pytest.raises(VisionError, match=r"\bp\b"):
+        make_pose(np.eye(3), np.zeros(4))
+    with pytest.raises(VisionError, match="X_AB"):
+        transform_points(2.0 * np.eye(4), np.zeros((1, 3)))
+    with pytest.raises(VisionError, match="p_BP"):
+        transform_points(np.eye(4), np.zeros((2, 4)))
+    with pytest.raises(VisionError, match="p_BP"):
+        transform_points(np.eye(4), np.array([[np.inf, 0.0, 0.0]]))
+
+
+def test_make_pose_broadcasts_a_batch_of_rotations_over_one_translation() -> None:
+    R = Rotation.from_rotvec([[0.0, 0.0, 0.5], [0.3, 0.0, 0.0]]).as_matrix()
+    X = make_pose(R, np.array([1.0, 2.0, 3.0]))
+    assert X.shape == (2, 4, 4)
+    np.testing.assert_array_equal(X[:, :3, :3], R)
+    np.testing.assert_array_equal(X[:, :3, 3], [[1, 2, 3], [1, 2, 3]])
+    X = make_pose(R[None], np.zeros((3, 1, 3)))  # (1, 2) with (3, 1): (3, 2)
+    assert X.shape == (3, 2, 4, 4)
