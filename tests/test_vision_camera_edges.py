@@ -159,6 +159,19 @@ def test_intrinsics_error_multiplies_each_parameter() -> None:
     assert (cam.cx, cam.cy) == pytest.approx((-640.0, 0.0))
 
 
+def test_camera_methods_check_shapes_and_name_the_argument() -> None:
+    nan2 = np.array([[np.nan, 0.0]])
+    with pytest.raises(NonFiniteInputError, match=r"\bZ\b"):
+        CAM.in_front(np.array([np.nan]))
+    for f, name in ((CAM.in_view, "uv"), (CAM.to_normalized, "uv"), (CAM.to_pixels, "xy")):
+        with pytest.raises(NonFiniteInputError, match=rf"\b{name}\b"):
+            f(nan2)
+        with pytest.raises(VisionError, match=rf"\b{name}\b"):
+            f(np.zeros((2, 3)))
+    with pytest.raises(VisionError, match="p_CP"):
+        CAM.project(np.zeros((2, 2)))
+
+
 # ----------------------------------------------------------------------------- _checks
 def test_as_array_converts_and_checks_shape() -> None:
     a = as_array([[1, 2, 3]], "p", tail=(3,))

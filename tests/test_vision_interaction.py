@@ -91,6 +91,12 @@ def test_depth_shape_and_sign_are_checked() -> None:
         interaction_matrix_normalized(xy, np.array([1.0, np.nan, 1.0]))
     with pytest.raises(VisionError):
         interaction_matrix_normalized(np.zeros(2), np.ones(1))  # one point needs (1, 2)
+    with pytest.raises(VisionError, match="xy"):
+        interaction_matrix_normalized(np.zeros(2), np.array(1.0))
+    with pytest.raises(VisionError, match="xy"):
+        interaction_matrix_normalized(np.zeros((3, 3)), np.ones(3))
+    with pytest.raises(NonFiniteInputError, match="xy"):
+        interaction_matrix_normalized(np.array([[np.nan, 0.0]]), np.ones(1))
     # A tiny positive depth is accepted, but 1/Z overflowing is reported.
     assert np.isfinite(interaction_matrix_normalized(xy, np.full(3, 1e-300))).all()
     with np.errstate(all="ignore"), pytest.raises(NonFiniteInputError):

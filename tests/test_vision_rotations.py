@@ -219,3 +219,12 @@ def test_make_pose_broadcasts_a_batch_of_rotations_over_one_translation() -> Non
     np.testing.assert_array_equal(X[:, :3, 3], [[1, 2, 3], [1, 2, 3]])
     X = make_pose(R[None], np.zeros((3, 1, 3)))  # (1, 2) with (3, 1): (3, 2)
     assert X.shape == (3, 2, 4, 4)
+
+
+def test_check_pose_and_skew_name_the_argument_and_check_shapes() -> None:
+    with pytest.raises(VisionError, match="Y"):
+        check_pose(np.full((4, 4), np.nan), "Y")
+    with pytest.raises(VisionError, match="Y"):
+        check_pose(np.eye(3), "Y")
+    with pytest.raises(VisionError, match=r"\bw\b"):
+        skew(np.array([np.nan, 0.0, 0.0]))
