@@ -100,3 +100,61 @@ def test_reprojection_error_by_hand() -> None:
         reprojection_error(M0[:2], p, uv)
     with pytest.raises(VisionError, match="points"):
         reprojection_error(M0, p, uv[:3])
+
+
+def test_lsq_condition_tolerance_is_the_equilibrated_systems_singular_value_ratio() -> None:
+    # The chapter's 2N x 11 system (m34 = 1, Eq. 20) written out, columns scaled to unit
+    # norm (which leaves the least-squares solution unchanged); its s_min / s_max is the
+    # ratio cond_tol is compared with.
+    p, uv = points(10, seed=3)
+    rows = []
+    for (X, Y, Z), (u, v) in zip(p, uv, strict=True):
+        rows.append([X, Y, Z, 1, 0, 0, 0, 0, -u * X, -u * Y, -u * Z])
+        rows.append([0, 0, 0, 0, X, Y, Z, 1, -v * X, -v * Y, -v * Z])
+    A = np.array(rows)
+    s = np.linalg.svd(A / np.linalg.norm(A, axis=0), compute_uv=False)
+    ratio = s[-1] / s[0]
+    with pytest.raises(DegenerateGeometryError, match="lsq"):
+        estimate_projection_matrix(p, uv, method="lsq", cond_tol=1.001 * ratio)
+    estimate_projection_matrix(p, uv, method="lsq", cond_tol=0.999 * ratio)  # no error
+
+
+def test_dlt_scales_to_unit_m34_whatever_the_points_extent() -> None:
+    # World origin 1.2 m in front of the camera, points up to 2 m from it (|m34| = 1.2 |r3|
+    # is less than the reference |r3| (1 + max |p|) = 3 |r3|, far from the "m34 ~ 0" case).
+    t = np.array([0.1, -0.2, 1.2])
+    M = K0 @ np.column_stack([np.eye(3), t])
+    p = np.random.default_rng(4).uniform([-2, -2, -0.5], [2, 2, 2], (12, 3))
+    h = np.column_stack([p, np.ones(12)]) @ M.T
+    got = estimate_projection_matrix(p, h[:, :2] / h[:, 2:], method="dlt")
+    np.testing.assert_allclose(got, M / 1.2, rtol=1e-8, atol=1e-8)
+    assert np.linalg.det(got[:, :3]) > 0
+
+
+def test_points_on_an_axis_are_collinear_not_coincident() -> None:
+    p = np.column_stack([np.linspace(0, 1, 8), np.zeros(8), np.zeros(8)])
+    with pytest.raises(DegenerateGeometryError, match="collinear"):
+        estimate_projection_matrix(p, np.zeros((8, 2)))
+
+
+@pytest.mark.parametrize("k", [1e-20, 1.0, 1e20])
+def test_reprojection_error_does_not_depend_on_the_scale_of_M(k: float) -> None:
+    p, uv = points(6, seed=5)
+    off = uv + 0.5
+    np.testing.assert_allclose(reprojection_error(k * M0, p, off), np.full(6, np.sqrt(0.5)),
+                               rtol=1e-9)
+
+
+def test_reprojection_error_names_the_point_on_the_principal_plane_and_checks_shapes() -> None:
+    p, uv = points(3, seed=6)
+    C = -R0.T @ T0  # camera centre in W
+    q = p.copy()
+    q[1] = C + R0[0]  # beside the centre, along the camera's x axis: on the principal plane
+    with pytest.raises(DegenerateGeometryError, match=r"p_WP\[1\]"):
+        reprojection_error(M0, q, uv)
+    for bad_p, bad_uv in ((np.zeros(3), np.zeros((3, 2))), (np.zeros((1, 4, 3)), np.zeros((1, 2))),
+                          (np.zeros((4, 4)), np.zeros((4, 2)))):
+        with pytest.raises(VisionError, match="p_WP"):
+            reprojection_error(M0, bad_p, bad_uv)
+    with pytest.raises(VisionError, match=r"\bM\b"):
+        reprojection_error(np.full((3, 4), np.nan), p, uv)
