@@ -437,3 +437,73 @@ def test_depths_parallel_ray_test_does_not_depend_on_the_vectors_lengths() -> No
     x2 = np.array([[math.sin(0.1), 0.0, math.cos(0.1)]])
     lam = _depths(np.eye(3), t, x1, x2)
     np.testing.assert_allclose(_depths(np.eye(3), t, 1e3 * x1, x2), lam / [1e3, 1.0], rtol=1e-9)
+
+
+def test_epipolar_orient_by_hand() -> None:
+    from vision.epipolar import _orient
+
+    np.testing.assert_array_equal(_orient(np.array([-1.0, 0.0, 0.0]), 1e-9), [1.0, 0.0, 0.0])
+    np.testing.assert_array_equal(_orient(np.array([0.1, -0.9, 0.0]), 1e-9), [-0.1, 0.9, 0.0])
+    np.testing.assert_array_equal(_orient(np.array([0.6, 0.0, -0.8]), 1e-9), [-0.6, 0.0, 0.8])
+
+
+def test_intrinsics_singularity_test_is_relative_to_the_largest_singular_value() -> None:
+    # s = (1e3, 1, 1e-10): s3 / s1 = 1e-13 <= 1e-12, refused although s3 / s2 = 1e-10.
+    Kbad = np.diag([1e3, 1.0, 1e-10])
+    with pytest.raises(VisionError, match="K1"):
+        fundamental_from_poses(Kbad, K, I4, translation([1, 0, 0]))
+    with pytest.raises(VisionError, match="K2"):
+        fundamental_to_normalized(np.eye(3), K, Kbad)
+    with pytest.raises(VisionError, match="K1"):
+        fundamental_to_normalized(np.eye(3), np.full((3, 3), np.nan), K)
+    with pytest.raises(VisionError, match="K2"):
+        fundamental_to_normalized(np.eye(3), K, np.full((3, 3), np.nan))
+
+
+def test_pose_errors_name_the_pose_and_refuse_one_batch() -> None:
+    X2 = translation([1.0, 0.0, 0.0])
+    with pytest.raises(VisionError, match="X_WC1"):
+        essential_from_poses(np.full((4, 4), np.nan), X2)
+    with pytest.raises(VisionError, match="X_WC2"):
+        essential_from_poses(I4, np.full((4, 4), np.nan))
+    with pytest.raises(VisionError):
+        essential_from_poses(np.stack([I4, I4]), X2)
+    with pytest.raises(VisionError):
+        essential_from_poses(I4, np.stack([X2, X2]))
+
+
+def test_parametric_line_errors_name_the_argument() -> None:
+    P1, P2 = projection(K, I4), projection(K, translation([1.0, 0.0, 0.5]))
+    m1 = np.array([[300.0, 200.0]])
+    nan34 = np.full((3, 4), np.nan)
+    for f in (parametric_epipolar_line, epipolar_line_direction):
+        with pytest.raises(VisionError, match="P1"):
+            f(nan34, P2, np.zeros(3), m1, 1.0)
+        with pytest.raises(VisionError, match="P2"):
+            f(P1, nan34, np.zeros(3), m1, 1.0)
+        with pytest.raises(VisionError, match="C1"):
+            f(P1, P2, np.full(3, np.nan), m1, 1.0)
+        with pytest.raises(VisionError, match="m1"):
+            f(P1, P2, np.zeros(3), np.array([[np.nan, 0.0]]), 1.0)
+        with pytest.raises(VisionError, match="m1"):
+            f(P1, P2, np.zeros(3), np.zeros((1, 3)), 1.0)
+        with pytest.raises(VisionError, match="lam"):
+            f(P1, P2, np.zeros(3), m1, np.nan)
+
+
+@pytest.mark.parametrize("k1,k2", [(1e-10, 1.0), (1e10, 1.0), (1.0, 1e-10), (1.0, 1e10)])
+def test_parametric_line_does_not_depend_on_the_scale_of_P1_P2(k1: float, k2: float) -> None:
+    # P1, P2 are defined up to scale: m2 = k2 (e2 + lam / k1 v), the same points at k1 lam.
+    X1 = make_pose(rotation_from_rpy([0.0, 0.1, 0.0]), [1e3, 0.0, -2.0])  # far from the origin
+    X2 = make_pose(rotation_from_rpy([0.05, -0.2, 0.1]), [1e3 + 0.6, 0.1, -1.9])
+    P1, P2 = projection(K, X1), projection(K, X2)
+    C1 = X1[:3, 3]
+    m1 = np.array([[300.0, 200.0], [50.0, 400.0]])
+    for lam in (0.7, 1e6):
+        ref = parametric_epipolar_line(P1, P2, C1, m1, lam)
+        got = parametric_epipolar_line(k1 * P1, k2 * P2, C1, m1, k1 * lam)
+        np.testing.assert_allclose(got, ref, rtol=1e-9)
+        du = epipolar_line_direction(P1, P2, C1, m1, lam, unit=True)
+        np.testing.assert_allclose(
+            epipolar_line_direction(k1 * P1, k2 * P2, C1, m1, k1 * lam, unit=True), du,
+            atol=1e-9)
