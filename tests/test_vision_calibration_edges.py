@@ -158,3 +158,17 @@ def test_reprojection_error_names_the_point_on_the_principal_plane_and_checks_sh
             reprojection_error(M0, bad_p, bad_uv)
     with pytest.raises(VisionError, match=r"\bM\b"):
         reprojection_error(np.full((3, 4), np.nan), p, uv)
+
+
+def test_correspondence_shapes_are_checked_for_both_arrays() -> None:
+    p, uv = points(6, seed=7)
+    for bad_uv in (np.zeros(6), np.zeros((1, 6, 2)), np.zeros((6, 3))):
+        with pytest.raises(VisionError, match="uv"):
+            reprojection_error(M0, p, bad_uv)
+        with pytest.raises(VisionError, match="uv"):
+            estimate_projection_matrix(p, bad_uv)
+    for bad_p in (np.zeros((1, 6, 3)), np.zeros((6, 4))):
+        with pytest.raises(VisionError, match="p_WP"):
+            estimate_projection_matrix(bad_p, uv)
+    with pytest.raises(VisionError, match=r"\bM\b"):
+        decompose_projection_matrix(np.full((3, 4), np.nan))
