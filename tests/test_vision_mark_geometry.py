@@ -556,13 +556,14 @@ def sphere_hits(c: np.ndarray, r: float, cam: PinholeCamera = SMALL) -> np.ndarr
     return np.nonzero(disc > 0)
 
 
-@pytest.mark.parametrize("r,centre,margin", [
-    (0.2, (0.0, 0.0), 1.0),       # silhouette radius 20 px
-    (0.024, (0.008, 0.0), 1.0),   # 2.4 px, off a pixel centre
-    (0.08, (-0.235, 0.0), 0.0),   # 8 px reaching column 0 (margin 0)
-    (0.08, (0.0, -0.155), 0.0),   # 8 px reaching row 0 (margin 0)
+@pytest.mark.parametrize("r,centre,margin,inset", [
+    (0.2, (0.0, 0.0), 1.0, 0.9),       # silhouette radius 20 px
+    (0.024, (0.008, 0.0), 1.0, 0.99),  # 2.4 px, off a pixel centre (its rim pixels matter)
+    (0.08, (-0.235, 0.0), 0.0, 0.9),   # 8 px reaching column 0 (margin 0)
+    (0.08, (0.0, -0.155), 0.0, 0.9),   # 8 px reaching row 0 (margin 0)
 ])
-def test_an_occluder_at_any_extreme_pixel_of_the_silhouette_is_found(r, centre, margin) -> None:
+def test_an_occluder_at_any_extreme_pixel_of_the_silhouette_is_found(r, centre, margin,
+                                                                      inset) -> None:
     # Sphere at 1 m; one depth pixel 0.3 m nearer at each extreme hit pixel (top, bottom,
     # left, right, and the four diagonal extremes) in turn: always OCCLUDED.
     c = np.array([centre[0], centre[1], 1.0])
@@ -570,7 +571,7 @@ def test_an_occluder_at_any_extreme_pixel_of_the_silhouette_is_found(r, centre, 
     p = DetectorParams(mark_radius_m=r, min_area_px=10, border_margin_px=margin,
                        occluder_tolerance_m=0.02)
     assert detect_marks(rgb, depth, SMALL, p, 1).reason[0] == Reason.VISIBLE
-    rows, cols = sphere_hits(c, 0.9 * r)  # inset: surely inside the predicted silhouette too
+    rows, cols = sphere_hits(c, inset * r)  # inset: surely inside the predicted silhouette too
     picks = set()
     for key in (rows, -rows, cols, -cols, rows + cols, rows - cols, -rows + cols, -rows - cols):
         k = int(np.argmax(key))
