@@ -172,3 +172,17 @@ def test_correspondence_shapes_are_checked_for_both_arrays() -> None:
             estimate_projection_matrix(bad_p, uv)
     with pytest.raises(VisionError, match=r"\bM\b"):
         decompose_projection_matrix(np.full((3, 4), np.nan))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_dlt_recovers_a_distant_wide_scene(seed: int) -> None:
+    # Points spread +-20 m at 80 m (a few hundred px): M[2, 3] = 1 and det(M[:, :3]) > 0
+    # whatever the scale of the DLT's null vector.
+    rng = np.random.default_rng(seed)
+    R = Rotation.from_rotvec(rng.normal(0, 0.1, 3)).as_matrix()
+    M = K0 @ np.column_stack([R, [0.5, -0.3, 80.0]])
+    p = rng.uniform(-20, 20, (12, 3))
+    h = np.column_stack([p, np.ones(12)]) @ M.T
+    got = estimate_projection_matrix(p, h[:, :2] / h[:, 2:], method="dlt")
+    np.testing.assert_allclose(got, M / 80.0, rtol=1e-7, atol=1e-9)
+    assert np.linalg.det(got[:, :3]) > 0
