@@ -494,8 +494,8 @@ def test_parametric_line_errors_name_the_argument() -> None:
 @pytest.mark.parametrize("k1,k2", [(1e-10, 1.0), (1e10, 1.0), (1.0, 1e-10), (1.0, 1e10)])
 def test_parametric_line_does_not_depend_on_the_scale_of_P1_P2(k1: float, k2: float) -> None:
     # P1, P2 are defined up to scale: m2 = k2 (e2 + lam / k1 v), the same points at k1 lam.
-    X1 = make_pose(rotation_from_rpy([0.0, 0.1, 0.0]), [1e3, 0.0, -2.0])  # far from the origin
-    X2 = make_pose(rotation_from_rpy([0.05, -0.2, 0.1]), [1e3 + 0.6, 0.1, -1.9])
+    X1 = make_pose(rotation_from_rpy([0.0, 0.1, 0.0]), [1e5, 0.0, -2.0])  # far from the origin
+    X2 = make_pose(rotation_from_rpy([0.05, -0.2, 0.1]), [1e5 + 0.6, 0.1, -1.9])
     P1, P2 = projection(K, X1), projection(K, X2)
     C1 = X1[:3, 3]
     m1 = np.array([[300.0, 200.0], [50.0, 400.0]])
@@ -507,3 +507,7 @@ def test_parametric_line_does_not_depend_on_the_scale_of_P1_P2(k1: float, k2: fl
         np.testing.assert_allclose(
             epipolar_line_direction(k1 * P1, k2 * P2, C1, m1, k1 * lam, unit=True), du,
             atol=1e-9)
+        # d m2 / d lam' at lam' = k1 lam is (d m2 / d lam) / k1.
+        d = epipolar_line_direction(P1, P2, C1, m1, lam)
+        np.testing.assert_allclose(
+            epipolar_line_direction(k1 * P1, k2 * P2, C1, m1, k1 * lam), d / k1, rtol=1e-9)

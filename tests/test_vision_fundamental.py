@@ -91,7 +91,7 @@ def test_kernel_F_is_the_true_F_without_noise_and_residual_is_rms_sampson(n: int
     np.testing.assert_allclose(k.F, Ft, atol=1e-8)
     assert np.linalg.norm(k.F) == pytest.approx(1.0)
     assert k.F.flat[np.argmax(np.abs(k.F))] > 0
-    assert k.rank2 and not k.degenerate and not k.not_normalizable
+    assert k.rank2 and not k.degenerate and k.not_normalizable is False
     # With noise: residual = RMS Sampson distance of the returned F.
     uv1, uv2, _, _ = two_views(n, seed=4, noise=1.0)
     k = fundamental_kernel(uv1.copy(), uv2.copy())
@@ -383,3 +383,30 @@ def test_batch_F_has_unit_norm_in_small_coordinates() -> None:
     assert not flag[0]
     assert np.linalg.norm(F[0]) == pytest.approx(1.0, rel=1e-12)
     np.testing.assert_allclose(F[0], estimate_fundamental(x1, x2).F, atol=1e-8)
+
+
+def test_kernel_rank2_is_relative_to_the_largest_singular_value_of_the_null_vector() -> None:
+    # rank2: the 3x3 reshape of the design matrix's null vector (normalized coordinates) has
+    # s2 > epipole_rank_tol s1; computed here from numpy's SVD of the written-out design.
+    uv1, uv2, _, _ = two_views(12, seed=22, noise=0.5)
+    x1, _, _ = hartley(uv1)
+    x2, _, _ = hartley(uv2)
+    G = np.linalg.svd(design(x1, x2))[2][-1].reshape(3, 3)
+    s = np.linalg.svd(G, compute_uv=False)
+    ratio = s[1] / s[0]
+    assert fundamental_kernel(uv1.copy(), uv2.copy(), epipole_rank_tol=0.999 * ratio).rank2
+    assert not fundamental_kernel(uv1.copy(), uv2.copy(), epipole_rank_tol=1.001 * ratio).rank2
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_kernel_largest_entry_is_positive_for_centred_wide_data(seed: int) -> None:
+    # Points about the pixel origin, ~1000 px apart: every entry of the unnormalized
+    # estimate is below 1 in magnitude; the sign rule still makes the largest positive.
+    rng = np.random.default_rng(seed)
+    uv1, uv2, _, _ = two_views(12, seed=seed, noise=0.3)
+    shift = rng.uniform(-50, 50, 2)
+    a = (uv1 - [330.0, 250.0]) * 4.0 + shift
+    b = (uv2 - [330.0, 250.0]) * 4.0 + shift
+    F = fundamental_kernel(a.copy(), b.copy()).F
+    assert F.flat[np.argmax(np.abs(F))] > 0
+    assert np.linalg.norm(F) == pytest.approx(1.0, rel=1e-12)
