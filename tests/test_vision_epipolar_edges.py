@@ -511,3 +511,24 @@ def test_parametric_line_does_not_depend_on_the_scale_of_P1_P2(k1: float, k2: fl
         d = epipolar_line_direction(P1, P2, C1, m1, lam)
         np.testing.assert_allclose(
             epipolar_line_direction(k1 * P1, k2 * P2, C1, m1, k1 * lam), d / k1, rtol=1e-9)
+
+
+def test_parametric_line_and_direction_for_a_batch_of_points() -> None:
+    # m1 (B, N, 2) with lam (B, N): the same as point by point.
+    X2 = make_pose(rotation_from_rpy([0.05, -0.2, 0.1]), [0.6, 0.1, 0.3])
+    P1, P2 = projection(K, I4), projection(K, X2)
+    m1 = np.array([[[300.0, 200.0], [50.0, 400.0]], [[600.0, 20.0], [320.0, 240.0]]])
+    lam = np.array([[0.5, 2.0], [-1.0, 3.0]])
+    m2 = parametric_epipolar_line(P1, P2, np.zeros(3), m1, lam)
+    d = epipolar_line_direction(P1, P2, np.zeros(3), m1, lam)
+    du = epipolar_line_direction(P1, P2, np.zeros(3), m1, lam, unit=True)
+    assert m2.shape == d.shape == du.shape == (2, 2, 2)
+    for b in range(2):
+        for i in range(2):
+            one = m1[b, i][None]
+            np.testing.assert_allclose(m2[b, i], parametric_epipolar_line(
+                P1, P2, np.zeros(3), one, lam[b, i])[0], rtol=1e-12)
+            np.testing.assert_allclose(d[b, i], epipolar_line_direction(
+                P1, P2, np.zeros(3), one, lam[b, i])[0], rtol=1e-12)
+            np.testing.assert_allclose(du[b, i], epipolar_line_direction(
+                P1, P2, np.zeros(3), one, lam[b, i], unit=True)[0], rtol=1e-12)
