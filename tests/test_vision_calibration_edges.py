@@ -167,6 +167,11 @@ def test_correspondence_shapes_are_checked_for_both_arrays() -> None:
             reprojection_error(M0, p, bad_uv)
         with pytest.raises(VisionError, match="uv"):
             estimate_projection_matrix(p, bad_uv)
+    # Shapes whose point counts happen to agree: still refused.
+    with pytest.raises(VisionError, match="uv"):
+        reprojection_error(M0, p[:2], np.zeros(2))
+    with pytest.raises(VisionError, match="uv"):
+        reprojection_error(M0, p[:1], np.zeros((1, 1, 2)))
     for bad_p in (np.zeros((1, 6, 3)), np.zeros((6, 4))):
         with pytest.raises(VisionError, match="p_WP"):
             estimate_projection_matrix(bad_p, uv)
