@@ -54,7 +54,11 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_vision_scenes.py", "tests/test_vision_transforms.py",
                   "tests/test_epipolar_estimator.py", "tests/test_feature_projector.py",
                   "tests/test_mark_detection.py", "tests/test_speed_kernels.py",
-                  "tests/test_fuzz.py"],
+                  "tests/test_fuzz.py", "tests/test_vision_normalization.py",
+                  "tests/test_vision_mark_geometry.py", "tests/test_vision_interaction.py",
+                  "tests/test_vision_camera_edges.py", "tests/test_vision_fundamental.py",
+                  "tests/test_vision_epipolar_edges.py", "tests/test_vision_rotations.py",
+                  "tests/test_vision_observation.py", "tests/test_vision_calibration_edges.py"],
     },
     "laws": {
         "source_paths": ["controllers/"],
