@@ -221,7 +221,7 @@ def _orient(e: tuple[float, float, float], tol: float) -> np.ndarray:
 
 def fundamental_kernel(
     a: np.ndarray, b: np.ndarray, rank_tol: float = 1e-6, degeneracy_tol: float = 0.5,
-    epipole_tol: float = 1e-9, epipole_rank_tol: float = 1e-9,
+    epipole_rank_tol: float = 1e-9,
 ) -> FundamentalKernel:
     """The unchecked normalized 8-point estimate (the per-frame path): uv a, b (N, 2) px,
     finite, N >= 8 (the caller checks; estimate_fundamental is the checked API).

@@ -230,7 +230,7 @@ def level_set_center(camera: PinholeCamera, rows: np.ndarray, cols: np.ndarray,
                      cone_correction: bool = True) -> np.ndarray:
     """Projected sphere centre (2,) px from one blob's pixels (rows, cols) and values.
 
-    For each level f in `levels`, the pixels brighter than f x the blob's peak form an
+    For each level f in `levels`, the pixels at least f x as bright as the blob's peak form an
     ellipse, the image of a cone about the ray to the centre (Lambert shading from a light
     at the camera centre is a function of the angle from that ray); each gives the axis
     exactly up to pixel quantization (`cone_axis_center` of its moment conic). The levels'
