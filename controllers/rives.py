@@ -336,7 +336,6 @@ class RivesLaw:
         if not (np.isfinite(final_px) and final_px >= 0):
             raise ValueError(f"RivesLaw: final_px must be >= 0, got {final_px}")
         self.camera = camera
-        self.kin = kinematics
         self.period_s = float(period_s)
         self.gain = float(gain)
         self.variant = variant

@@ -499,3 +499,59 @@ def test_rives_default_max_damping_near_the_wrist_singularity(case_task, kin):
     law.ibvs.to_joint_rates(obs, np.array([0.01, 0.0, 0.0, 0.0, 0.02, 0.0]), diag)
     assert diag[DIAG_INDEX["damping"]] == pytest.approx(
         0.05 * np.sqrt(1.0 - (s_min / 0.02) ** 2), rel=1e-6)
+
+
+def test_the_inverse_map_hooks_get_the_frames_F_marks_and_errors_and_make_the_twist():
+    """RivesLaw's three inverse maps (the points a learned law overrides) receive, per phase,
+    the normalized F of the frame, the visible marks (one of 30 hidden) and the analytic
+    phi1 (all by hand), and what they return is what the twist is made of:
+    phase 1 (0, -g r), phase 2 -g (beta t, r), phase 3 the final twist itself."""
+    X0, Xd, p_WP = _egt_scene()
+    uv, Z = project_by_hand(CAM, X0, p_WP)
+    uv_d, Z_d = project_by_hand(CAM, Xd, p_WP)
+    vis = np.ones(30, bool)
+    vis[7] = False
+    obs = frame_observation(uv, uv_d, Z, vis, np.zeros(6))
+    Fn = CAM.K.T @ obs.F @ CAM.K
+    Fn /= np.linalg.norm(Fn)
+    xy = CAM.to_normalized(uv[vis])
+    L, e = _exact_rows_by_hand(Fn, xy)
+    phi1 = np.linalg.pinv(L) @ e
+    r, t, final = np.array([0.1, -0.2, 0.3]), np.array([1.0, 2.0, -3.0]), np.arange(6.0)
+    calls = []
+
+    class Hooked(RivesLaw):
+        def rotation_task(self, obs_, Fn_, xy_, phi1_, diag_):
+            calls.append(("rotation", Fn_, xy_, phi1_))
+            return r
+
+        def translation_gradient(self, obs_, uv_, uv_d_, Z_, diag_):
+            calls.append(("translation", uv_, uv_d_, Z_))
+            return t
+
+        def final_twist(self, obs_, diag_):
+            calls.append(("final", obs_))
+            return final
+
+    law = Hooked(CAM, None, Z_d, period_s=1.0, gain=0.3, switch_threshold=1e-6,
+                 translation_gain=0.7, final_px=0.0)
+    for phase, expected in ((1, np.r_[np.zeros(3), -0.3 * r]),
+                            (2, -0.3 * np.r_[0.7 * t, r]), (3, final)):
+        calls.clear()
+        mem = law.initial_memory()
+        mem[MEM["phase"]] = phase
+        V, _ = law.camera_twist(obs, mem, np.zeros(8))
+        np.testing.assert_allclose(V, expected, rtol=1e-15)
+        kinds = [c[0] for c in calls]
+        assert kinds == {1: ["rotation"], 2: ["rotation", "translation"], 3: ["final"]}[phase]
+        for c in calls:
+            if c[0] == "rotation":
+                np.testing.assert_allclose(c[1], Fn, atol=1e-12)
+                np.testing.assert_allclose(c[2], xy, rtol=1e-15)
+                np.testing.assert_allclose(c[3], phi1, rtol=1e-9, atol=1e-15)
+            elif c[0] == "translation":
+                np.testing.assert_array_equal(c[1], uv[vis])
+                np.testing.assert_array_equal(c[2], uv_d[vis])
+                np.testing.assert_array_equal(c[3], Z[vis])
+            else:
+                assert c[1] is obs

@@ -191,3 +191,17 @@ def test_dlt_recovers_a_distant_wide_scene(seed: int) -> None:
     got = estimate_projection_matrix(p, h[:, :2] / h[:, 2:], method="dlt")
     np.testing.assert_allclose(got, M / 80.0, rtol=1e-7, atol=1e-9)
     assert np.linalg.det(got[:, :3]) > 0
+
+
+def test_principal_plane_test_is_per_point_relative_to_its_own_homogeneous_image():
+    """M = [I | 0]: h = p. A point with w = 3e-12 |h| is off the plane (its pixel is finite,
+    by hand 1/3e-12), even beside a point 1e4 times farther out; at w = 0.5e-12 |h| it is
+    refused, naming it."""
+    M = np.hstack([np.eye(3), np.zeros((3, 1))])
+    p = np.array([[1.0, 0.0, 3e-12], [1e4, 0.0, 1.0]])
+    uv = np.array([[0.0, 0.0], [1e4, 0.0]])
+    err = reprojection_error(M, p, uv)
+    np.testing.assert_allclose(err, [1.0 / 3e-12, 0.0], rtol=1e-12)
+    p[0, 2] = 0.5e-12
+    with pytest.raises(DegenerateGeometryError, match=r"p_WP\[0\]"):
+        reprojection_error(M, p, uv)
