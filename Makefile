@@ -54,14 +54,17 @@ bench: $(STAMP)
 	$(PY) benchmarks/parallel.py
 	$(PY) benchmarks/rendered_camera.py
 
-# Mutation testing (tools/mutation.py, docs/mutation.md): a seeded sample of MUTATION_SAMPLE
-# mutants per package (0 = all), MUTATION_JOBS workers, under nice. Tens of minutes; not CI.
+# Mutation testing (tools/mutation.py, docs/mutation.md): a sample of MUTATION_SAMPLE mutants
+# per package (0 = all) drawn with MUTATION_SEED, MUTATION_JOBS workers, under nice. About 4
+# minutes per sample of the three packages on 2 idle cores; not CI.
 MUTATION_PACKAGES ?= vision laws diagrams
 MUTATION_SAMPLE ?= 200
+MUTATION_SEED ?= 0
 MUTATION_JOBS ?= 2
 mutation: $(STAMP)
 	$(PY) -m pip install -q -e ".[mutation]"
-	$(PY) tools/mutation.py $(MUTATION_PACKAGES) --sample $(MUTATION_SAMPLE) --jobs $(MUTATION_JOBS)
+	$(PY) tools/mutation.py $(MUTATION_PACKAGES) --sample $(MUTATION_SAMPLE) \
+		--seed $(MUTATION_SEED) --jobs $(MUTATION_JOBS)
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .ruff_cache .hypothesis

@@ -503,8 +503,9 @@ def test_rives_default_max_damping_near_the_wrist_singularity(case_task, kin):
 
 def test_the_inverse_map_hooks_get_the_frames_F_marks_and_errors_and_make_the_twist():
     """RivesLaw's three inverse maps (the points a learned law overrides) receive, per phase,
-    the normalized F of the frame, the visible marks (one of 30 hidden) and the analytic
-    phi1 (all by hand), and what they return is what the twist is made of:
+    the normalized F of the frame, the visible marks (one of 30 hidden), the analytic phi1
+    (all by hand) and the frame's diagnostics, and what they return is what the twist is
+    made of:
     phase 1 (0, -g r), phase 2 -g (beta t, r), phase 3 the final twist itself."""
     X0, Xd, p_WP = _egt_scene()
     uv, Z = project_by_hand(CAM, X0, p_WP)
@@ -522,15 +523,15 @@ def test_the_inverse_map_hooks_get_the_frames_F_marks_and_errors_and_make_the_tw
 
     class Hooked(RivesLaw):
         def rotation_task(self, obs_, Fn_, xy_, phi1_, diag_):
-            calls.append(("rotation", Fn_, xy_, phi1_))
+            calls.append(("rotation", Fn_, xy_, phi1_, diag_))
             return r
 
         def translation_gradient(self, obs_, uv_, uv_d_, Z_, diag_):
-            calls.append(("translation", uv_, uv_d_, Z_))
+            calls.append(("translation", uv_, uv_d_, Z_, diag_))
             return t
 
         def final_twist(self, obs_, diag_):
-            calls.append(("final", obs_))
+            calls.append(("final", obs_, diag_))
             return final
 
     law = Hooked(CAM, None, Z_d, period_s=1.0, gain=0.3, switch_threshold=1e-6,
@@ -540,7 +541,8 @@ def test_the_inverse_map_hooks_get_the_frames_F_marks_and_errors_and_make_the_tw
         calls.clear()
         mem = law.initial_memory()
         mem[MEM["phase"]] = phase
-        V, _ = law.camera_twist(obs, mem, np.zeros(8))
+        diag = np.zeros(8)
+        V, _ = law.camera_twist(obs, mem, diag)
         np.testing.assert_allclose(V, expected, rtol=1e-15)
         kinds = [c[0] for c in calls]
         assert kinds == {1: ["rotation"], 2: ["rotation", "translation"], 3: ["final"]}[phase]
@@ -555,3 +557,4 @@ def test_the_inverse_map_hooks_get_the_frames_F_marks_and_errors_and_make_the_tw
                 np.testing.assert_array_equal(c[3], Z[vis])
             else:
                 assert c[1] is obs
+            assert c[-1] is diag  # the hooks write into the frame's diagnostics (OOD score)
