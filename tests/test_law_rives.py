@@ -504,7 +504,7 @@ def test_rives_default_max_damping_near_the_wrist_singularity(case_task, kin):
 def test_the_inverse_map_hooks_get_the_frames_F_marks_and_errors_and_make_the_twist():
     """RivesLaw's three inverse maps (the points a learned law overrides) receive, per phase,
     the normalized F of the frame, the visible marks (one of 30 hidden), the analytic phi1
-    (all by hand) and the frame's diagnostics, and what they return is what the twist is
+    (all by hand), the frame and its diagnostics, and what they return is what the twist is
     made of:
     phase 1 (0, -g r), phase 2 -g (beta t, r), phase 3 the final twist itself."""
     X0, Xd, p_WP = _egt_scene()
@@ -523,11 +523,11 @@ def test_the_inverse_map_hooks_get_the_frames_F_marks_and_errors_and_make_the_tw
 
     class Hooked(RivesLaw):
         def rotation_task(self, obs_, Fn_, xy_, phi1_, diag_):
-            calls.append(("rotation", Fn_, xy_, phi1_, diag_))
+            calls.append(("rotation", Fn_, xy_, phi1_, obs_, diag_))
             return r
 
         def translation_gradient(self, obs_, uv_, uv_d_, Z_, diag_):
-            calls.append(("translation", uv_, uv_d_, Z_, diag_))
+            calls.append(("translation", uv_, uv_d_, Z_, obs_, diag_))
             return t
 
         def final_twist(self, obs_, diag_):
@@ -557,4 +557,5 @@ def test_the_inverse_map_hooks_get_the_frames_F_marks_and_errors_and_make_the_tw
                 np.testing.assert_array_equal(c[3], Z[vis])
             else:
                 assert c[1] is obs
-            assert c[-1] is diag  # the hooks write into the frame's diagnostics (OOD score)
+            assert c[-2] is obs  # the learned maps read the whole frame
+            assert c[-1] is diag  # and write into its diagnostics (their OOD score)
