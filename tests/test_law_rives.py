@@ -127,15 +127,21 @@ def _egt_scene(n=30, seed=0):
     return X0, Xd, p_WP
 
 
-def test_phase1_on_a_visible_subset_flags_few_visible_and_uses_only_those_marks():
-    """One of 30 marks hidden: n_visible 29, FEW_VISIBLE, phase 1, and
-    V = (0, -gain L^+ e) with the exact rows over the 29 visible marks (written out)."""
+def _egt_frame(hidden: int):
+    """The EGT scene's first frame with mark `hidden` out of view: uv, uv_d (30, 2) px,
+    Z, Z_d (30,) m, the visibility mask and the Observation (its F from the 8-point)."""
     X0, Xd, p_WP = _egt_scene()
     uv, Z = project_by_hand(CAM, X0, p_WP)
     uv_d, Z_d = project_by_hand(CAM, Xd, p_WP)
     vis = np.ones(30, bool)
-    vis[4] = False
-    obs = frame_observation(uv, uv_d, Z, vis, np.zeros(6))
+    vis[hidden] = False
+    return uv, uv_d, Z, Z_d, vis, frame_observation(uv, uv_d, Z, vis, np.zeros(6))
+
+
+def test_phase1_on_a_visible_subset_flags_few_visible_and_uses_only_those_marks():
+    """One of 30 marks hidden: n_visible 29, FEW_VISIBLE, phase 1, and
+    V = (0, -gain L^+ e) with the exact rows over the 29 visible marks (written out)."""
+    uv, uv_d, Z, Z_d, vis, obs = _egt_frame(4)
     assert obs.epipolar_valid
     law = RivesLaw(CAM, None, Z_d, period_s=1.0, gain=0.3, switch_threshold=1e-6)
     diag = np.zeros(8)
@@ -507,12 +513,7 @@ def test_the_inverse_map_hooks_get_the_frames_F_marks_and_errors_and_make_the_tw
     (all by hand), the frame and its diagnostics, and what they return is what the twist is
     made of:
     phase 1 (0, -g r), phase 2 -g (beta t, r), phase 3 the final twist itself."""
-    X0, Xd, p_WP = _egt_scene()
-    uv, Z = project_by_hand(CAM, X0, p_WP)
-    uv_d, Z_d = project_by_hand(CAM, Xd, p_WP)
-    vis = np.ones(30, bool)
-    vis[7] = False
-    obs = frame_observation(uv, uv_d, Z, vis, np.zeros(6))
+    uv, uv_d, Z, Z_d, vis, obs = _egt_frame(7)
     Fn = CAM.K.T @ obs.F @ CAM.K
     Fn /= np.linalg.norm(Fn)
     xy = CAM.to_normalized(uv[vis])
