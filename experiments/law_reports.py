@@ -1,7 +1,8 @@
 """Per-law reporting hooks: the extra metrics and figures a law's runs get.
 
-`run_scenario` asks `law_report(name)` and calls what it finds, so no command branches on a
-controller's name. A law without an entry gets the common metrics and figures only.
+`run_scenario` asks `law_report(name)` (name: the law's `phase_logic` if it has one, else the
+controller's name) and calls what it finds, so no command branches on a controller's name. A
+law without an entry gets the common metrics and figures only.
 """
 
 from __future__ import annotations

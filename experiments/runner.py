@@ -62,7 +62,8 @@ def run_scenario(
 
             write_camera_figures(out_dir, task, result.logs, label, kin,
                                  animation=scenario.camera.animation)
-    report = law_report(scenario.controller.name)
+    # A law that runs another law's phase logic (the RIVES-taught network) reports as that law.
+    report = law_report(getattr(law, "phase_logic", None) or scenario.controller.name)
     if report is not None:
         result.metrics.update(report.metrics(result.logs, task.period_s))
         if figures:

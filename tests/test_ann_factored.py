@@ -333,3 +333,23 @@ def test_step_error_summary_per_joint_against_hand_values():
     # max |q_net - q_teacher| over the window: 60 steps of the largest |diff|
     assert m["joint_traj_diff_median_rad"] == pytest.approx(60 * 1e-5)
     assert m["convergence_rate"] == 1.0
+
+
+def test_rives_taught_runs_report_rives_phases_and_ibvs_taught_ones_do_not(kin):
+    """The RIVES-taught law declares RIVES's phase logic, so its runs get RIVES's phase
+    metrics (read from its memory and diagnostics, the same layout); the IBVS-taught one has
+    none."""
+    from controllers.ann.controller import make_ann_law
+    from controllers.rives import MEM, RivesLaw
+    from experiments.law_reports import law_report
+
+    s = load_scenario("case_study")
+    task = resolve_task(s, kin)
+    laws = {}
+    for path in (DEFAULT, IBVS_TAUGHT):
+        model, meta = load_checkpoint(path)
+        laws[path] = make_ann_law(model, meta, task.camera, kin, task.period_s, 8)
+    assert laws[DEFAULT].phase_logic == "rives" and laws[IBVS_TAUGHT].phase_logic is None
+    assert law_report(laws[DEFAULT].phase_logic) is not None
+    assert laws[DEFAULT].memory_size() == len(MEM) == RivesLaw(
+        task.camera, None, task.Z_desired, task.period_s).memory_size()

@@ -331,6 +331,12 @@ class FactoredAnnLaw:
                          np.asarray(v[2], float), np.asarray(v[3], float))
                      for k, v in rng.items()}
 
+    @property
+    def phase_logic(self) -> str | None:
+        """"rives" when the law runs RivesLaw's phases and memory (its runs get RIVES's
+        phase metrics and figures), else None."""
+        return None if self.rives is None else "rives"
+
     def memory_size(self) -> int:
         return 0 if self.rives is None else self.rives.memory_size()
 
