@@ -285,13 +285,9 @@ def normalized_fundamental(
             return Fn / math.sqrt(float(np.dot(f, f))), "estimator"
     if n_vis < m.shape[0]:
         uv, uv_desired = uv[m], uv_desired[m]
-    E = estimate_essential_pencil(_normalized(camera, uv), _normalized(camera, uv_desired))
+    E = estimate_essential_pencil(camera.to_normalized_unchecked(uv),
+                                  camera.to_normalized_unchecked(uv_desired))
     return (E / np.linalg.norm(E), "pencil") if E is not None else (None, "")
-
-
-def _normalized(camera: PinholeCamera, uv: np.ndarray) -> np.ndarray:
-    """camera.to_normalized for finite uv (N, 2) px (the per-frame path; same arithmetic)."""
-    return (uv - (camera.cx, camera.cy)) / (camera.fx, camera.fy)
 
 
 class RivesLaw:
@@ -414,11 +410,11 @@ class RivesLaw:
             uv, uv_d, Z = uv[m], uv_d[m], Z[m]
         if phase == 3:
             if valid:
-                self._record_epipolar(mem, Fn, _normalized(self.camera, uv))
+                self._record_epipolar(mem, Fn, self.camera.to_normalized_unchecked(uv))
             return self.final_twist(obs, diag), mem[:]
 
         record_visibility(diag, obs, err)
-        xy = _normalized(self.camera, uv)
+        xy = self.camera.to_normalized_unchecked(uv)
         phi1 = self._record_epipolar(mem, Fn, xy)
         if phase == 1:
             V_C = self._phase1(obs, mem, diag, Fn, xy, phi1, k, uv_d)
@@ -465,7 +461,7 @@ class RivesLaw:
 
     def _phase1(self, obs, mem, diag, Fn, xy, phi1, k, uv_d) -> np.ndarray | None:
         """Rotation phase; returns None once it has latched phase 2 this frame."""
-        xy_d = _normalized(self.camera, uv_d)
+        xy_d = self.camera.to_normalized_unchecked(uv_d)
         if mem.recovering > 0.5:
             try:
                 R, _ = rotation_from_fundamental(Fn, xy, xy_d)

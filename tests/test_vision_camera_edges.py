@@ -141,6 +141,10 @@ def test_to_normalized_and_to_pixels_by_hand() -> None:
     np.testing.assert_allclose(CAM.to_normalized(np.array([[820.0, 40.0]])), [[1.0, -0.5]])
     np.testing.assert_allclose(CAM.to_pixels(np.array([[1.0, -0.5]])), [[820.0, 40.0]])
     assert CAM.to_normalized(np.zeros((2, 3, 2))).shape == (2, 3, 2)
+    # The unchecked per-frame form: the same hand values, bit for bit the checked ones.
+    uv = np.array([[820.0, 40.0], [3.7, 471.2]])
+    np.testing.assert_allclose(CAM.to_normalized_unchecked(uv[:1]), [[1.0, -0.5]])
+    np.testing.assert_array_equal(CAM.to_normalized_unchecked(uv), CAM.to_normalized(uv))
 
 
 def test_intrinsics_error_multiplies_each_parameter() -> None:

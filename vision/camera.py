@@ -135,6 +135,11 @@ class PinholeCamera:
         uv = as_array(uv, "uv", tail=(2,))
         return np.stack([(uv[..., 0] - self.cx) / self.fx, (uv[..., 1] - self.cy) / self.fy], -1)
 
+    def to_normalized_unchecked(self, uv: np.ndarray) -> np.ndarray:
+        """to_normalized for finite uv (..., 2) px without the checks (the per-frame path;
+        the same arithmetic)."""
+        return (uv - (self.cx, self.cy)) / (self.fx, self.fy)
+
     def to_pixels(self, xy: np.ndarray) -> np.ndarray:
         """Normalized coordinates (..., 2) -> pixels uv = (fx x + cx, fy y + cy)."""
         xy = as_array(xy, "xy", tail=(2,))

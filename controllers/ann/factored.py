@@ -304,7 +304,6 @@ class FactoredAnnLaw:
         self.layout = meta.get("input_layout")
         self.teacher = meta["teacher"]
         self.camera, self.kin = camera, kinematics
-        self._c, self._f = np.array([camera.cx, camera.cy]), np.array([camera.fx, camera.fy])
         self._ones = np.ones(int(num_points))
         self.period_s = float(period_s)
         self.N = int(num_points)
@@ -353,10 +352,6 @@ class FactoredAnnLaw:
             return 0.0
         return float(np.max(np.abs((x[out] - mean[out]) / std[out])))
 
-    def _normalized(self, uv: np.ndarray) -> np.ndarray:
-        """camera.to_normalized for the finite uv (N, 2) px of an Observation."""
-        return (uv - self._c) / self._f
-
     def image_twist(self, obs: Observation, diag: np.ndarray) -> np.ndarray | None:
         """-gain M_img e on the visible marks (None below 3 marks: TARGET_LOST)."""
         m = np.asarray(obs.visible, bool)
@@ -364,7 +359,8 @@ class FactoredAnnLaw:
         if n_vis < 3:
             add_fault(diag, Fault.TARGET_LOST)
             return None
-        xy, xyd = self._normalized(obs.uv), self._normalized(obs.uv_desired)
+        norm = self.camera.to_normalized_unchecked
+        xy, xyd = norm(obs.uv), norm(obs.uv_desired)
         if n_vis == self.N:  # image_inputs for one sample with every mark visible
             x = np.concatenate((xy.reshape(-1), 1.0 / (self.depth_scale * obs.Z), self._ones))
             e = (xy - xyd).reshape(-1)
@@ -389,7 +385,7 @@ class FactoredAnnLaw:
         gain (a measured trial: docs/ann.md)."""
         if "epi" not in self.model.nets:
             return phi1
-        xy = self._normalized(obs.uv)
+        xy = self.camera.to_normalized_unchecked(obs.uv)
         x = epi_inputs(Fn[None], xy[None])
         diag[DIAG_INDEX["ood_score"]] = max(diag[DIAG_INDEX["ood_score"]],
                                             self._ood_score("epi", x[0]))
@@ -398,7 +394,8 @@ class FactoredAnnLaw:
 
     def translation_gradient(self, obs: Observation, diag: np.ndarray) -> np.ndarray:
         """RIVES phase 2's L_v^+ e (3,) from the `trans` gain on all N marks."""
-        xy, xyd = self._normalized(obs.uv), self._normalized(obs.uv_desired)
+        norm = self.camera.to_normalized_unchecked
+        xy, xyd = norm(obs.uv), norm(obs.uv_desired)
         xt = np.concatenate((xy.reshape(-1), 1.0 / (self.depth_scale * obs.Z)))  # trans_inputs
         diag[DIAG_INDEX["ood_score"]] = max(diag[DIAG_INDEX["ood_score"]],
                                             self._ood_score("trans", xt))
