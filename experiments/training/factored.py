@@ -41,7 +41,8 @@ def image_gain_labels(xy: np.ndarray, Z: np.ndarray, visible: np.ndarray, fx: fl
     """pinv(L_px) diag(fx, fy, ...) (B, 6 or 3, 2N): IBVS's map from the normalized error of
     the visible marks to the camera twist (L_px = the pixel interaction matrix at depths Z);
     translation_only: pinv of its translational block L_v (RIVES phase 2). Hidden marks get
-    zero rows in L, hence zero columns in the result."""
+    zero rows in L, hence zero columns in the result, set as exact zeros (the SVD leaves
+    rounding-level values there that differ between CPUs)."""
     xy = np.asarray(xy, float).reshape(len(xy), -1, 2)
     B, N = xy.shape[:2]
     m = np.asarray(visible, bool).reshape(B, N)
@@ -52,10 +53,11 @@ def image_gain_labels(xy: np.ndarray, Z: np.ndarray, visible: np.ndarray, fx: fl
     rv = np.stack([zero, -iz, y * iz, 1.0 + y * y, -x * y, -x], -1)
     D = np.tile([fx, fy], N)
     L = np.stack([ru, rv], -2).reshape(B, 2 * N, 6) * D[None, :, None]
-    L = L * np.repeat(m, 2, axis=1)[:, :, None]
+    cols = np.repeat(m, 2, axis=1)
+    L = L * cols[:, :, None]
     if translation_only:
         L = L[:, :, :3]
-    return np.linalg.pinv(L) * D[None, None, :]
+    return np.linalg.pinv(L) * D[None, None, :] * cols[:, None, :]
 
 
 def epi_gain_labels(Fn: np.ndarray, xy: np.ndarray) -> np.ndarray:
