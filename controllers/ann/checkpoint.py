@@ -32,8 +32,10 @@ FORMAT = "puma-ibvs-ann"
 FORMAT_VERSION = 1
 REQUIRED = ("format", "format_version", "network", "state_dict", "input_layout", "num_points",
             "teacher", "form", "period_s", "provenance")
-
-
+TEACHERS = ("rives", "ibvs")
+FACTORED_LAYOUT = [["factored", 0]]  # the factored form computes each network's own inputs
+FACTORED_NETS = {"ibvs": ({"joint", "image"}, set()),  # teacher: (required, optional)
+                 "rives": ({"joint", "image", "trans"}, {"epi"})}
 
 
 def checkpoint_dict(model: AnnNetwork, meta: dict) -> dict:
@@ -91,10 +93,18 @@ def _validate_factored(d: dict, source: str) -> None:
             and isinstance(net.get("nets"), dict)):
         raise CheckpointError(f"{source}: factored form without a 'nets' description ({net!r})")
     names = set(net["nets"])
-    need = {"joint", "image"} | ({"trans"} if d["teacher"] == "rives" else set())
+    need, optional = FACTORED_NETS[d["teacher"]]
     if not need <= names:
         raise CheckpointError(f"{source}: factored form for teacher {d['teacher']!r} needs the "
-                              f"networks {sorted(need)}, has {sorted(names)}")
+                              f"networks {sorted(need)}, has {sorted(names)} (missing "
+                              f"{sorted(need - names)})")
+    if names - need - optional:
+        raise CheckpointError(f"{source}: factored form for teacher {d['teacher']!r} has the "
+                              f"network(s) {sorted(names - need - optional)} it does not use "
+                              f"(a mislabelled teacher?)")
+    if _plain_layout(d["input_layout"]) != FACTORED_LAYOUT:
+        raise CheckpointError(f"{source}: wrong input layout {d['input_layout']!r} for the "
+                              f"factored form (expected {FACTORED_LAYOUT})")
     n = d["num_points"]
     want = {"joint": (10, 6, 6), "image": (4 * n, 6, 2 * n), "trans": (3 * n, 3, 2 * n),
             "epi": (9 + 2 * n, 3, n)}
@@ -105,6 +115,35 @@ def _validate_factored(d: dict, source: str) -> None:
         if got != want[k]:
             raise CheckpointError(f"{source}: network {k!r} has (inputs, rows, cols) {got}, "
                                   f"{want[k]} for {n} features")
+    _validate_ood_range(d.get("ood_range", {}), net["nets"], source)
+
+
+def _plain_layout(layout: object) -> object:
+    """A layout as [[name, size], ...] lists (tuples as lists) for comparison; else as is."""
+    if isinstance(layout, list | tuple) and all(isinstance(b, list | tuple) for b in layout):
+        return [list(b) for b in layout]
+    return layout
+
+
+def _validate_ood_range(rng: object, nets: dict, source: str) -> None:
+    """ood_range: {network: [min, max, mean, std]}, each of the network's input width."""
+    if not isinstance(rng, dict):
+        raise CheckpointError(f"{source}: ood_range must be a dict, got {type(rng).__name__}")
+    for k, v in rng.items():
+        if k not in nets:
+            raise CheckpointError(f"{source}: ood_range for {k!r}, which is not one of the "
+                                  f"networks {sorted(nets)}")
+        width = nets[k].get("n_in")
+        try:
+            a = torch.as_tensor(v, dtype=torch.float64)
+        except (TypeError, ValueError, RuntimeError) as e:
+            raise CheckpointError(f"{source}: ood_range[{k!r}] is not numeric: {e}") from e
+        if tuple(a.shape) != (4, width):
+            raise CheckpointError(f"{source}: ood_range[{k!r}] has shape {tuple(a.shape)}, "
+                                  f"expected (4, {width}) (min, max, mean, std of its inputs)")
+        if not (torch.all(torch.isfinite(a)) and torch.all(a[3] > 0)):
+            raise CheckpointError(f"{source}: ood_range[{k!r}] has non-finite values or a "
+                                  f"std <= 0")
 
 
 def validate(d: object, source: str, num_points: int | None = None,
@@ -131,8 +170,16 @@ def validate(d: object, source: str, num_points: int | None = None,
     if not (isinstance(d["period_s"], float) and d["period_s"] > 0):
         raise CheckpointError(f"{source}: period_s must be a positive float, got "
                               f"{d['period_s']!r}")
+    if d["teacher"] not in TEACHERS:
+        raise CheckpointError(f"{source}: teacher {d['teacher']!r} is not one of {TEACHERS}")
+    if not isinstance(d["state_dict"], dict):
+        raise CheckpointError(f"{source}: state_dict must be a dict of tensors, got "
+                              f"{type(d['state_dict']).__name__}")
     if d["form"] == "factored":
         _validate_factored(d, source)
+        if input_layout is not None and _plain_layout(input_layout) != FACTORED_LAYOUT:
+            raise CheckpointError(f"{source}: input layout {FACTORED_LAYOUT} (factored form) "
+                                  f"differs from the expected {_plain_layout(input_layout)}")
         return
     try:
         layout = check_layout(d["input_layout"], n, source)
@@ -142,18 +189,18 @@ def validate(d: object, source: str, num_points: int | None = None,
         raise CheckpointError(f"{source}: input layout {layout} differs from the expected "
                               f"{[list(x) for x in input_layout]}")
     net = d["network"]
-    if d["form"] not in FORMS or not isinstance(net, dict) or net.get("form") != d["form"]:
-        raise CheckpointError(f"{source}: form {d['form']!r} (network {net!r}) is not one of "
-                              f"{FORMS}")
+    if d["form"] not in FORMS:
+        raise CheckpointError(f"{source}: form {d['form']!r} is not one of "
+                              f"{(*FORMS, 'factored')}")
+    if not isinstance(net, dict) or net.get("form") != d["form"]:
+        raise CheckpointError(f"{source}: form {d['form']!r}, but the network is described as "
+                              f"form {net.get('form') if isinstance(net, dict) else net!r}")
     if net.get("n_in") != layout_width(layout):
         raise CheckpointError(f"{source}: network has {net.get('n_in')} inputs, the input "
                               f"layout {layout} has {layout_width(layout)}")
     if net.get("n_err") != 2 * n:
         raise CheckpointError(f"{source}: network error size {net.get('n_err')} does not match "
                               f"2 x {n} features")
-    if not (isinstance(d["period_s"], float) and d["period_s"] > 0):
-        raise CheckpointError(f"{source}: period_s must be a positive float, got "
-                              f"{d['period_s']!r}")
 
 
 def model_from_state(d: dict, source: str = "<in memory>") -> tuple[AnnNetwork, dict]:
@@ -165,15 +212,45 @@ def model_from_state(d: dict, source: str = "<in memory>") -> tuple[AnnNetwork, 
     try:
         model = AnnNetwork(net["n_in"], net["n_err"], net["form"], net["hidden"],
                            net["activation"])
-        sd = d["state_dict"]
-        dtype = sd["in_mean"].dtype if "in_mean" in sd else torch.float32
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
         raise CheckpointError(f"{source}: weights do not fit the network {net}: {e}") from e
-    return _loaded(model, d, dtype, source, f"the network {net}")
+    return _loaded(model, d, source, f"the network {net}")
 
 
-def _loaded(model: torch.nn.Module, d: dict, dtype, source: str, what: str):
-    """Load d's state_dict into model (strict), check every tensor is finite; (model, meta)."""
+def check_state_dict(sd: object, expected: dict, source: str, what: str) -> None:
+    """The stored tensors are exactly the network's: the same names, each a tensor of the
+    network's shape, all of one floating dtype. CheckpointError naming `source` and the
+    tensors, so that nothing loads with a default or random weight."""
+    if not isinstance(sd, dict):
+        raise CheckpointError(f"{source}: state_dict must be a dict of tensors, got "
+                              f"{type(sd).__name__}")
+    missing = sorted(set(expected) - set(sd))
+    extra = sorted(set(sd) - set(expected))
+    if missing or extra:
+        raise CheckpointError(f"{source}: the weights do not match {what}: missing tensors "
+                              f"{missing}, unexpected tensors {extra}")
+    dtypes = set()
+    for k, want in expected.items():
+        t = sd[k]
+        if not isinstance(t, torch.Tensor):
+            raise CheckpointError(f"{source}: state_dict entry {k!r} is a "
+                                  f"{type(t).__name__}, not a tensor")
+        if tuple(t.shape) != tuple(want.shape):
+            raise CheckpointError(f"{source}: tensor {k!r} has shape {tuple(t.shape)}, "
+                                  f"{what} needs {tuple(want.shape)}")
+        if not t.dtype.is_floating_point:
+            raise CheckpointError(f"{source}: tensor {k!r} has dtype {t.dtype}, not a floating "
+                                  f"point type")
+        dtypes.add(t.dtype)
+    if len(dtypes) > 1:
+        raise CheckpointError(f"{source}: the tensors mix dtypes {sorted(map(str, dtypes))}")
+
+
+def _loaded(model: torch.nn.Module, d: dict, source: str, what: str):
+    """Load d's state_dict into model (strict, in the stored dtype), check every tensor is
+    finite; (model, meta)."""
+    check_state_dict(d["state_dict"], model.state_dict(), source, what)
+    dtype = next(iter(d["state_dict"].values())).dtype
     try:
         model = model.to(dtype)
         model.load_state_dict(d["state_dict"], strict=True)
@@ -191,11 +268,9 @@ def _factored_from_state(d: dict, source: str):
 
     try:
         model = FactoredModel(d["network"]["nets"])
-        sd = d["state_dict"]
-        dtype = next(iter(sd.values())).dtype if sd else torch.float32
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
         raise CheckpointError(f"{source}: weights do not fit the factored networks: {e}") from e
-    return _loaded(model, d, dtype, source, "the factored networks")
+    return _loaded(model, d, source, "the factored networks")
 
 
 def load_checkpoint(path: Path | str, num_points: int | None = None,

@@ -1,0 +1,202 @@
+"""Strict checkpoint loading: every tensor of the network is in the file with its shape and
+dtype, nothing else is, and the form, teacher and input layout are the ones the code reads.
+Each case is a shipped checkpoint changed in one place; each must be a CheckpointError that
+names the file and the tensor or key (never weights left at their random initial values)."""
+
+import copy
+import re
+
+import pytest
+import torch
+
+import run
+from common.paths import PROJECT_ROOT as ROOT
+from controllers.ann.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from controllers.ann.inputs import make_layout
+from controllers.ann.network import AnnNetwork
+
+RIVES_TAUGHT = ROOT / "controllers" / "ann" / "default.pt"
+IBVS_TAUGHT = ROOT / "controllers" / "ann" / "ibvs_taught.pt"
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    return {"rives": torch.load(RIVES_TAUGHT, weights_only=True),
+            "ibvs": torch.load(IBVS_TAUGHT, weights_only=True)}
+
+
+def write(tmp_path, d, name="changed.pt"):
+    path = tmp_path / name
+    torch.save(d, path)
+    return path
+
+
+def refused(tmp_path, d, *patterns):
+    """Load d from a file; it must raise CheckpointError naming the file and each pattern."""
+    path = write(tmp_path, d)
+    with pytest.raises(CheckpointError) as err:
+        load_checkpoint(path, num_points=8)
+    msg = str(err.value)
+    assert str(path) in msg, msg
+    for p in patterns:
+        assert re.search(p, msg), (p, msg)
+    return msg
+
+
+@pytest.mark.parametrize("teacher", ["rives", "ibvs"])
+def test_an_unchanged_copy_loads_with_the_stored_weights(tmp_path, shipped, teacher):
+    d = copy.deepcopy(shipped[teacher])
+    model, meta = load_checkpoint(write(tmp_path, d), num_points=8)
+    got = model.state_dict()
+    assert set(got) == set(d["state_dict"])
+    for k, t in d["state_dict"].items():
+        assert torch.equal(got[k], t), k  # a copy of the stored tensor, bit for bit
+    assert meta["teacher"] == teacher
+
+
+def test_a_missing_tensor_is_named(tmp_path, shipped):
+    d = copy.deepcopy(shipped["rives"])
+    del d["state_dict"]["nets.trans.mlp.2.bias"]
+    refused(tmp_path, d, r"missing tensors \['nets\.trans\.mlp\.2\.bias'\]",
+            r"unexpected tensors \[\]")
+
+
+def test_a_missing_buffer_is_named(tmp_path, shipped):
+    """The normalization buffers are weights too: without in_std the net would divide by 1."""
+    d = copy.deepcopy(shipped["ibvs"])
+    del d["state_dict"]["nets.image.in_std"]
+    refused(tmp_path, d, r"missing tensors \['nets\.image\.in_std'\]")
+
+
+def test_a_network_described_but_without_its_tensors_is_refused(tmp_path, shipped):
+    d = copy.deepcopy(shipped["rives"])
+    d["state_dict"] = {k: v for k, v in d["state_dict"].items() if not k.startswith("nets.trans.")}
+    msg = refused(tmp_path, d, r"missing tensors \[.*'nets\.trans\.mlp\.0\.weight'")
+    assert msg.count("nets.trans.") == 11  # every tensor of the trans net, 11 in all
+
+
+def test_a_network_the_teacher_needs_missing_entirely_is_refused(tmp_path, shipped):
+    d = copy.deepcopy(shipped["rives"])
+    del d["network"]["nets"]["trans"]
+    del d["ood_range"]["trans"]
+    d["state_dict"] = {k: v for k, v in d["state_dict"].items() if not k.startswith("nets.trans.")}
+    refused(tmp_path, d, r"teacher 'rives' needs the networks", r"missing \['trans'\]")
+
+
+def test_an_extra_tensor_is_named(tmp_path, shipped):
+    d = copy.deepcopy(shipped["ibvs"])
+    d["state_dict"]["nets.image.mlp.6.weight"] = torch.zeros(96, 96)
+    refused(tmp_path, d, r"missing tensors \[\]",
+            r"unexpected tensors \['nets\.image\.mlp\.6\.weight'\]")
+
+
+def test_a_network_the_teacher_does_not_use_is_refused(tmp_path, shipped):
+    """A RIVES-taught file relabelled as IBVS-taught: its trans net would be dead weight."""
+    d = copy.deepcopy(shipped["rives"])
+    d["teacher"] = "ibvs"
+    refused(tmp_path, d, r"teacher 'ibvs' has the network\(s\) \['trans'\] it does not use")
+
+
+def test_a_mis_shaped_tensor_is_named_with_both_shapes(tmp_path, shipped):
+    d = copy.deepcopy(shipped["rives"])
+    d["state_dict"]["nets.joint.mlp.2.weight"] = d["state_dict"]["nets.joint.mlp.2.weight"][:, :255]
+    refused(tmp_path, d, r"tensor 'nets\.joint\.mlp\.2\.weight' has shape \(256, 255\)",
+            r"needs \(256, 256\)")
+
+
+def test_a_description_that_does_not_fit_the_tensors_is_refused(tmp_path, shipped):
+    d = copy.deepcopy(shipped["ibvs"])
+    d["network"]["nets"]["image"]["hidden"] = [64, 64]
+    refused(tmp_path, d, r"tensor 'nets\.image\.mlp\.0\.weight' has shape \(128, 32\)",
+            r"needs \(64, 32\)")
+
+
+def test_a_tensor_of_another_dtype_is_refused(tmp_path, shipped):
+    """load_state_dict would cast it silently; the file is then not what was trained."""
+    d = copy.deepcopy(shipped["ibvs"])
+    d["state_dict"]["nets.joint.mlp.0.bias"] = d["state_dict"]["nets.joint.mlp.0.bias"].double()
+    refused(tmp_path, d, r"mix dtypes \['torch\.float32', 'torch\.float64'\]")
+
+
+def test_an_integer_tensor_is_refused(tmp_path, shipped):
+    d = copy.deepcopy(shipped["ibvs"])
+    d["state_dict"]["nets.joint.odd_sign"] = torch.ones(10, dtype=torch.int64)
+    refused(tmp_path, d, r"tensor 'nets\.joint\.odd_sign' has dtype torch\.int64")
+
+
+def test_a_non_tensor_entry_is_named(tmp_path, shipped):
+    d = copy.deepcopy(shipped["ibvs"])
+    d["state_dict"]["nets.image.in_mean"] = [0.0] * 32
+    refused(tmp_path, d, r"entry 'nets\.image\.in_mean' is a list, not a tensor")
+
+
+@pytest.mark.parametrize(("form", "pattern"), [
+    ("direct", r"form 'direct', but the network is described as form 'factored'"),
+    ("lookup", r"form 'lookup' is not one of \('direct', 'structured', 'factored'\)"),
+])
+def test_a_wrong_form_is_refused(tmp_path, shipped, form, pattern):
+    d = copy.deepcopy(shipped["rives"])
+    d["form"] = form
+    d["input_layout"] = make_layout(["dq_prev", "e", "s", "q"], 8)  # a valid plain layout
+    refused(tmp_path, d, pattern)
+
+
+def test_a_factored_form_with_another_network_description_is_refused(tmp_path, shipped):
+    d = copy.deepcopy(shipped["rives"])
+    d["network"] = {"form": "structured", "n_in": 44, "n_err": 16}
+    refused(tmp_path, d, r"factored form without a 'nets' description")
+
+
+@pytest.mark.parametrize("layout", [make_layout(["dq_prev", "e", "s", "q"], 8),
+                                    [["factored", 1]], []])
+def test_a_wrong_input_layout_of_the_factored_form_is_refused(tmp_path, shipped, layout):
+    d = copy.deepcopy(shipped["ibvs"])
+    d["input_layout"] = layout
+    refused(tmp_path, d, r"wrong input layout", r"expected \[\['factored', 0\]\]")
+
+
+def test_the_callers_expected_layout_is_checked_for_the_factored_form(tmp_path, shipped):
+    path = write(tmp_path, copy.deepcopy(shipped["ibvs"]))
+    load_checkpoint(path, input_layout=[("factored", 0)])  # the same layout, as tuples
+    with pytest.raises(CheckpointError, match=r"differs from the expected \[\['e', 16\]\]"):
+        load_checkpoint(path, input_layout=[["e", 16]])
+
+
+def test_an_unknown_teacher_is_refused(tmp_path, shipped):
+    d = copy.deepcopy(shipped["ibvs"])
+    d["teacher"] = "pbvs"
+    refused(tmp_path, d, r"teacher 'pbvs' is not one of \('rives', 'ibvs'\)")
+
+
+def test_a_mis_shaped_training_range_is_named(tmp_path, shipped):
+    d = copy.deepcopy(shipped["rives"])
+    d["ood_range"]["trans"] = [row[:-1] for row in d["ood_range"]["trans"]]
+    refused(tmp_path, d, r"ood_range\['trans'\] has shape \(4, 23\), expected \(4, 24\)")
+    d = copy.deepcopy(shipped["rives"])
+    d["ood_range"]["epi"] = d["ood_range"]["trans"]
+    refused(tmp_path, d, r"ood_range for 'epi', which is not one of the networks")
+
+
+def test_a_plain_network_with_a_missing_buffer_is_refused(tmp_path):
+    """The direct/structured forms (AnnNetwork) are held to the same rule."""
+    layout = make_layout(["dq_prev", "e_dir", "s", "q"], 8)
+    torch.manual_seed(0)
+    model = AnnNetwork(sum(s for _, s in layout), 16, "structured", [8, 8], "tanh")
+    path = save_checkpoint(tmp_path / "plain.pt", model,
+                           {"input_layout": layout, "num_points": 8, "teacher": "ibvs",
+                            "period_s": 0.02, "provenance": {}})
+    d = torch.load(path, weights_only=True)
+    assert "in_mean" in d["state_dict"]
+    del d["state_dict"]["in_mean"]
+    refused(tmp_path, d, r"missing tensors \['in_mean'\]")
+
+
+def test_the_command_line_refuses_a_checkpoint_without_a_network(tmp_path, shipped, capsys):
+    d = copy.deepcopy(shipped["rives"])
+    del d["state_dict"]["nets.image.mlp.4.weight"]
+    path = write(tmp_path, d, "no_image_out.pt")
+    rc = run.main(["ann", "--no-meshcat", "--out", str(tmp_path / "out"),
+                   "--set", f"controller.ann.checkpoint={path}", "--set", "duration_s=0.1"])
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert str(path) in err and "nets.image.mlp.4.weight" in err and "Traceback" not in err
