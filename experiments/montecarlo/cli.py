@@ -20,6 +20,7 @@ from experiments.montecarlo.stream import (
     ResumeError,
     TrialStream,
     check_fingerprint,
+    drop_duplicates,
     read_stream,
     write_fingerprint,
     write_outputs,
@@ -245,6 +246,12 @@ def main(argv: list[str] | None = None) -> int:
         if args.resume:
             check_fingerprint(out_dir, fp)
             rows = read_stream(stream_path)
+            rows, repeated = drop_duplicates(
+                stream_path, rows, lambda r: trial_key(r["config"], r["controller"], r["trial"]))
+            if repeated:
+                print(f"note: {stream_path} held {len(repeated)} duplicate row(s) of finished "
+                      f"trials ({', '.join(repeated[:3])}{', ...' if len(repeated) > 3 else ''})"
+                      "; each trial is counted once (its first row)", file=sys.stderr)
         else:
             rows = []
             if stream_path.is_file() and stream_path.stat().st_size:

@@ -24,6 +24,7 @@ from common.io import atomic_write_json, atomic_write_text
 
 STREAM_NAME = "trials.jsonl"
 RUN_NAME = "run.json"
+ROW_KEYS = ("config", "controller", "trial", "status")  # what every trial row has
 
 
 class ResumeError(ValueError):
@@ -90,13 +91,36 @@ def read_stream(path: Path) -> list[dict]:
                               "beyond a torn last line") from e
         if last:
             break
-        if not isinstance(row, dict) or "trial" not in row:
-            raise ResumeError(f"{path}:{n + 1}: not a trial row")
+        if not isinstance(row, dict):
+            raise ResumeError(f"{path}:{n + 1}: not a trial row (a JSON "
+                              f"{type(row).__name__}, not an object)")
+        missing = [k for k in ROW_KEYS if k not in row]
+        if missing:
+            raise ResumeError(f"{path}:{n + 1}: not a trial row (no "
+                              f"{', '.join(repr(k) for k in missing)})")
+        if isinstance(row["trial"], bool) or not isinstance(row["trial"], int):
+            raise ResumeError(f"{path}:{n + 1}: trial {row['trial']!r} is not a trial index")
         rows.append(row)
         good_end += len(line) + 1
     if good_end != len(text):
         atomic_write_text(path, text[:good_end])
     return rows
+
+
+def drop_duplicates(path: Path, rows: list[dict], key) -> tuple[list[dict], list[str]]:
+    """The rows with each trial once (its first row), and the keys that were repeated; a
+    stream that held repeats is rewritten without them."""
+    seen, out, repeated = set(), [], []
+    for r in rows:
+        k = key(r)
+        if k in seen:
+            repeated.append(k)
+            continue
+        seen.add(k)
+        out.append(r)
+    if repeated:
+        atomic_write_text(path, "".join(encode_row(r) + "\n" for r in out))
+    return out, repeated
 
 
 def write_fingerprint(out_dir: Path, fingerprint: dict) -> None:
