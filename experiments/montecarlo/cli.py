@@ -71,6 +71,8 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     args = p.parse_args(argv)
     if args.trials < 1:
         p.error(f"--trials must be >= 1, got {args.trials}")
+    if not 0 <= args.seed < 2**32:  # one 32-bit word in trial_rng: no overlap of streams
+        p.error(f"--seed must be in [0, 2^32), got {args.seed}")
     if args.workers is not None and args.workers < 1:
         p.error(f"--workers must be >= 1, got {args.workers}")
     if args.duration is not None and not (np.isfinite(args.duration) and args.duration > 0):

@@ -112,6 +112,7 @@ def check_config(cfg: TrainConfig, source: str) -> None:
             raise ValueError(f"{source}: '{key}' {msg}")
 
     req(cfg.teacher in ("rives", "ibvs"), "teacher", f"must be rives or ibvs, got {cfg.teacher!r}")
+    req(0 <= cfg.seed < 2**32, "seed", f"must be in [0, 2^32), got {cfg.seed}")
     req(cfg.patterns >= 2, "patterns", "must be >= 2 (train and validation tasks)")
     req(cfg.steps >= 2, "steps", "must be >= 2")
     req(cfg.noise >= 0 and 0 <= cfg.noise_fraction <= 1, "noise/noise_fraction",

@@ -1,0 +1,135 @@
+"""`run.py compare`'s held-out tasks are never tasks the network was trained on, for any
+evaluation seed and any checkpoint: each task's random generator (the PCG64 state that
+draws it) is compared with every generator the checkpoint's training drew its tasks from."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+import torch
+
+import run
+from common.paths import PROJECT_ROOT
+from experiments import compare
+from experiments.training import patterns
+from experiments.training.train import EVAL_STREAM, TrainConfig, check_config
+
+CHECKPOINTS = [PROJECT_ROOT / "controllers/ann/default.pt",
+               PROJECT_ROOT / "controllers/ann/ibvs_taught.pt"]
+
+
+class _Stop(Exception):
+    pass
+
+
+def _state(rng: np.random.Generator) -> tuple[int, int]:
+    s = rng.bit_generator.state["state"]
+    return int(s["state"]), int(s["inc"])
+
+
+def held_out_states(monkeypatch, tmp_path, checkpoint, seed: int) -> set:
+    """The generators of every random task `compare` evaluates (run through its main, the
+    rollouts cut off where each task is drawn)."""
+    jobs = []
+
+    def record(batch, workers, desc, progress=True, fn=None):
+        jobs.extend(batch)
+        return [{} for _ in batch]
+
+    def stop(*a, **k):
+        raise _Stop
+
+    with monkeypatch.context() as mp:
+        mp.setattr(compare, "run_jobs", record)
+        mp.setattr(compare, "summarize_tasks", lambda res: {"tasks": len(res)})
+        mp.setattr(compare, "time_laws", stop)  # called after every batch of tasks
+        with pytest.raises(_Stop):
+            compare.main(["--checkpoint", str(checkpoint), "--tasks", "40", "--sweep-tasks",
+                          "10", "--scales", "0.5", "1", "2", "3", "--seed", str(seed),
+                          "--forms", "--quiet", "--out", str(tmp_path / "cmp")])
+    drawn = []
+
+    def capture(base, ranges, rng, *a, **k):
+        drawn.append(_state(rng))
+        raise _Stop
+
+    with monkeypatch.context() as mp:
+        mp.setattr(compare, "sample_task", capture)
+        for job in jobs:
+            if not job.case_study:
+                with pytest.raises(_Stop):
+                    compare.eval_job(job)
+    assert len(drawn) == 40 + 3 * 10  # the held-out tasks and three other scales
+    assert all(j.seed == seed for j in jobs)
+    return set(drawn)
+
+
+def training_states(cfg: dict, prov: dict) -> set:
+    """Every generator training draws tasks from: the teacher's streams with their counts
+    (the checkpoint's own record), and every stream compare believes training used."""
+    seed = int(cfg["seed"])
+    out = set()
+    streams = prov["train_tasks"]["streams"]
+    assert set(streams) <= compare.training_streams(cfg)
+    n = max(int(cfg["patterns"]), int(cfg.get("dagger_patterns", 1)))
+    for s in compare.training_streams(cfg):
+        out |= {_state(patterns.task_rng(seed, s, i)) for i in range(n)}
+    return out
+
+
+@pytest.mark.parametrize("checkpoint", CHECKPOINTS, ids=lambda p: p.name)
+def test_held_out_tasks_are_disjoint_from_every_training_stream(monkeypatch, tmp_path,
+                                                                checkpoint):
+    prov = torch.load(checkpoint, weights_only=True)["provenance"]
+    cfg = prov["config"]
+    train = training_states(cfg, prov)
+    assert len(train) == len(compare.training_streams(cfg)) * int(cfg["patterns"])
+    # the default seed, the training's own seed, the range ends
+    for seed in sorted({12345, int(cfg["seed"]), 0, 1, 2**32 - 1}):
+        held = held_out_states(monkeypatch, tmp_path, checkpoint, seed)
+        assert len(held) == 70  # 70 distinct tasks
+        assert not held & train, seed
+
+
+def test_a_seed_beyond_one_word_is_refused_everywhere(capsys):
+    """numpy splits an int >= 2^32 into 32-bit words and pads short entropy with zeros:
+    training seed 12345 + 1000 * 2^32 would draw held-out task 0 of seed 12345 as its
+    task (stream 0, index 0). Such seeds are refused, in training and in compare."""
+    a = 12345
+    same = np.random.default_rng([a + EVAL_STREAM * 2**32, 0, 0]).uniform(size=3)
+    np.testing.assert_array_equal(same, np.random.default_rng([a, EVAL_STREAM, 0]).uniform(
+        size=3))  # the premise: numpy's own behaviour
+    for bad in (a + EVAL_STREAM * 2**32, -1):
+        with pytest.raises(ValueError, match="task seed must be in"):
+            patterns.task_rng(bad, 0, 0)
+        with pytest.raises(ValueError, match=r"'seed' must be in \[0, 2\^32\)"):
+            check_config(TrainConfig(seed=bad), "cfg.yaml")
+        assert run.main(["compare", "--seed", str(bad)]) == 2
+        assert f"--seed must be in [0, 2^32), got {bad}" in capsys.readouterr().err
+        assert run.main(["train", "--seed", str(bad)]) == 2
+        assert f"'seed' must be in [0, 2^32), got {bad}" in capsys.readouterr().err
+        with pytest.raises(SystemExit) as ex:  # Monte Carlo's trial streams: the same words
+            run.main(["montecarlo", "--seed", str(bad)])
+        assert ex.value.code == 2
+        assert f"--seed must be in [0, 2^32), got {bad}" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="task stream must be in"):
+        patterns.task_rng(0, 2**32, 0)
+    with pytest.raises(ValueError, match="task task index must be in"):
+        patterns.task_rng(0, 0, -1)
+
+
+def test_compare_refuses_a_checkpoint_trained_on_the_evaluation_stream(tmp_path, capsys):
+    d = torch.load(CHECKPOINTS[0], weights_only=True)
+    d = copy.deepcopy(d)
+    # ten forms and 100 DAgger rounds: the tenth form's last round is stream 1000
+    d["provenance"]["config"]["forms"] = ["factored"] * 10
+    d["provenance"]["config"]["dagger_rounds"] = 100
+    assert EVAL_STREAM in compare.training_streams(d["provenance"]["config"])
+    path = tmp_path / "leaky.pt"
+    torch.save(d, path)
+    assert compare.main(["--checkpoint", str(path), "--out", str(tmp_path / "o")]) == 2
+    assert f"was trained on stream {EVAL_STREAM}, the held-out stream" in \
+        capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
