@@ -19,7 +19,7 @@ from experiments.training.factored import (
     task_folds,
 )
 from experiments.training.patterns import TaskRanges, sample_task, task_rng
-from experiments.training.train import EVAL_STREAM, check_config, split_groups
+from experiments.training.train import EVAL_STREAM, check_config, split_groups, task_group
 from models.kinematics import PumaKinematics, damped_pinv, dls_damping
 from simulation.build import make_law, resolve_task
 from simulation.kinematic_loop import rollout
@@ -109,10 +109,10 @@ def test_validation_fold_is_fixed_per_task_across_rounds():
     """The DAgger leak: a task in the validation fold of round 0 must not be a training task
     of a later round (the old split re-drew the validation tasks every round)."""
     tasks0 = np.repeat(np.arange(60), 5)
-    g0 = 0 * 1_000_000 + 0 * 10_000 + tasks0  # round 0, stream 0
+    g0 = task_group(0, 0, tasks0)  # round 0, stream 0
     v0 = split_groups(g0, 0.1, seed=3)
     tasks1 = np.repeat(np.arange(40), 5)
-    g1 = 1 * 1_000_000 + 101 * 10_000 + tasks1  # round 1 DAgger tasks, stream 101
+    g1 = task_group(1, 101, tasks1)  # round 1 DAgger tasks, stream 101
     g = np.concatenate([g0, g1])
     v01 = split_groups(g, 0.1, seed=3)
     np.testing.assert_array_equal(v01[: len(g0)], v0)  # round-0 tasks keep their fold

@@ -113,7 +113,9 @@ def check_config(cfg: TrainConfig, source: str) -> None:
 
     req(cfg.teacher in ("rives", "ibvs"), "teacher", f"must be rives or ibvs, got {cfg.teacher!r}")
     req(0 <= cfg.seed < 2**32, "seed", f"must be in [0, 2^32), got {cfg.seed}")
-    req(cfg.patterns >= 2, "patterns", "must be >= 2 (train and validation tasks)")
+    req(2 <= cfg.patterns <= 10**6, "patterns",
+        "must be in [2, 10^6] (train and validation tasks)")
+    req(cfg.dagger_patterns <= 10**6, "dagger_patterns", "must be <= 10^6")
     req(cfg.steps >= 2, "steps", "must be >= 2")
     req(cfg.noise >= 0 and 0 <= cfg.noise_fraction <= 1, "noise/noise_fraction",
         "must be >= 0 / in [0, 1]")
@@ -148,12 +150,26 @@ def training_arrays(table: dict, layout: list) -> dict[str, np.ndarray]:
     x = build_inputs(layout, table["dq_prev"][keep], table["s"][keep], table["s_desired"][keep],
                      table["q"][keep])
     e = table["s"][keep] - table["s_desired"][keep]
-    group = table["round"][keep] * 1_000_000 + table["stream"][keep] * 10_000 + table["task"][keep]
+    group = task_group(table["round"][keep], table["stream"][keep], table["task"][keep])
     out = {"x": x, "e": e, "dq": table["dq"][keep], "group": group}
     if "has_G" in table and np.any(table["has_G"]):
         out["has_G"] = table["has_G"][keep].astype(bool)
         out["G"] = table["G"][keep]
     return out
+
+
+TASKS_PER_STREAM = 10**6  # task indices < this (check_config bounds patterns)
+STREAMS = 10**4  # stream ids < this (they stay below EVAL_STREAM)
+
+
+def task_group(round_: np.ndarray, stream: np.ndarray, task: np.ndarray) -> np.ndarray:
+    """The group id (round * STREAMS + stream) * TASKS_PER_STREAM + task of each pattern:
+    one id per task and round, from which split_groups reads (stream, task) back."""
+    r, s, t = (np.asarray(a, dtype=np.int64) for a in (round_, stream, task))
+    if np.any((s < 0) | (s >= STREAMS)) or np.any((t < 0) | (t >= TASKS_PER_STREAM)):
+        raise ValueError(f"task_group: streams must be in [0, {STREAMS}) and tasks in "
+                         f"[0, {TASKS_PER_STREAM})")
+    return (r * STREAMS + s) * TASKS_PER_STREAM + t
 
 
 def task_draw(stream: int, task: int, seed: int) -> float:
@@ -164,16 +180,17 @@ def task_draw(stream: int, task: int, seed: int) -> float:
 def split_groups(group: np.ndarray, val_fraction: float, seed: int) -> np.ndarray:
     """Boolean validation mask over patterns: whole tasks, never part of one.
 
-    group = round * 1e6 + stream * 1e4 + task (training_arrays). A task (stream, index) is in
+    group: task_group(round, stream, task) (training_arrays). A task (stream, index) is in
     the validation fold iff its own seeded draw is below val_fraction, so its fold does not
     depend on which other tasks are in the data: every task stays in one fold in every DAgger
     round (a re-drawn split let validation tasks of one round train the next). If no task
     draws below val_fraction, the one with the smallest draw validates.
     """
     group = np.asarray(group, dtype=np.int64)
-    key = group % 1_000_000
+    key = group % (STREAMS * TASKS_PER_STREAM)  # stream * TASKS_PER_STREAM + task
     ids = np.unique(key)
-    draws = np.array([task_draw(i // 10_000, i % 10_000, seed) for i in ids])
+    draws = np.array([task_draw(i // TASKS_PER_STREAM, i % TASKS_PER_STREAM, seed)
+                      for i in ids])
     val_ids = ids[draws < val_fraction]
     if len(val_ids) == 0:
         val_ids = ids[[int(np.argmin(draws))]]
