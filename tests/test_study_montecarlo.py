@@ -10,6 +10,7 @@ import json
 import math
 import shutil
 
+import numpy as np
 import pytest
 
 from experiments import montecarlo as mc
@@ -309,3 +310,32 @@ def test_a_stream_cut_after_its_last_complete_line_loses_nothing(reference, tmp_
     assert sorted(ran) == sorted(_key(x) for x in lines[7:])
     assert _stats(out) == _stats(ref)
     assert math.isfinite(json.loads((out / "summary.json").read_text())["meta"]["wall_time_s"])
+
+
+def test_the_sweep_figure_and_table_show_each_configuration_apart(tmp_path, monkeypatch):
+    from experiments.report_montecarlo import figure_success_vs_sweep
+
+    monkeypatch.setattr(mc.judge, "run_trial", fake_trial([]))
+    out = tmp_path / "mc"
+    # the sweep values given out of order: the figure still plots them in x order
+    args = [a if a != "faults.pixel_noise_px=0,1" else "faults.pixel_noise_px=1,0" for a in ARGS]
+    assert mc.main([*args, "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert [c["label"] for c in s["configs"]] == [B, A]
+    fig = figure_success_vs_sweep(s, "faults.pixel_noise_px")
+    lines = {ln.get_label(): ln for ln in fig.axes[0].get_lines()}
+    for c in CONTROLLERS:
+        np.testing.assert_array_equal(lines[c].get_xdata(), [0.0, 1.0])
+        np.testing.assert_allclose(lines[c].get_ydata(),
+                                   [100 * PER_CONFIG[(A, c)]["rate"],
+                                    100 * PER_CONFIG[(B, c)]["rate"]], rtol=1e-12)
+    text = (out / "summary.txt").read_text()
+    pooled, *sections = text.split("\n\n")
+    assert "all configurations pooled" in pooled
+    assert [sec.splitlines()[0] for sec in sections] == [f"[{B}]", f"[{A}]"]
+    for sec, label in zip(sections, (B, A), strict=True):
+        rows = {ln.split()[0]: ln.split() for ln in sec.splitlines()[2:]
+                if ln.split() and ln.split()[0] in CONTROLLERS}
+        for c in CONTROLLERS:  # trials, conv % in the table's columns
+            assert rows[c][1] == "3"
+            assert rows[c][2] == f"{100 * PER_CONFIG[(label, c)]['rate']:.1f}%"
