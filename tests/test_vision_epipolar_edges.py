@@ -196,7 +196,12 @@ def test_sampson_at_both_epipoles_is_undefined_and_the_residual_zero() -> None:
     uv = np.array([[320.0, 240.0], [100.0, 100.0]])
     with pytest.raises(DegenerateGeometryError, match="point 0"):
         sampson_distance(F, uv, uv)
-    r = sampson_residual(F, uv, uv)
+    # The residual's zero is exact only where F x = 0 exactly: F = [e]x with the integer
+    # epipole e = (320, 240, 1) (the same F up to scale for fx = fy) makes every product
+    # exact, so e x e = 0 on any CPU; the F above, built through inv(K), is zero there
+    # only up to rounding, which gives |x2^T F x1| / |F x1| = O(1) px, not 0.
+    Fi = np.array([[0.0, -1.0, 240.0], [1.0, 0.0, -320.0], [-240.0, 320.0, 0.0]])
+    r = sampson_residual(Fi, uv, uv)
     assert r[0] == 0.0 and np.isfinite(r).all()
 
 
