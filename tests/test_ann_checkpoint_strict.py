@@ -175,6 +175,9 @@ def test_a_mis_shaped_training_range_is_named(tmp_path, shipped):
     d = copy.deepcopy(shipped["rives"])
     d["ood_range"]["epi"] = d["ood_range"]["trans"]
     refused(tmp_path, d, r"ood_range for 'epi', which is not one of the networks")
+    d = copy.deepcopy(shipped["ibvs"])
+    d["ood_range"]["joint"][3][4] = 0.0  # a zero std: the OOD score would divide by it
+    refused(tmp_path, d, r"ood_range\['joint'\] has non-finite values or a std <= 0")
 
 
 def test_a_plain_network_with_a_missing_buffer_is_refused(tmp_path):
