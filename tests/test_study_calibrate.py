@@ -39,14 +39,14 @@ def _displaced(decompose):
     return wrapped
 
 
-@pytest.fixture
-def displaced_run(tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(calibration, "decompose_projection_matrix",
-                        _displaced(calibration.decompose_projection_matrix))
-    out = tmp_path / "cal"
-    assert run.main(["calibrate", "--poses", "3", "--trials", "1", "--noise", "0",
-                     "--seed", "4", "--out", str(out), "--quiet"]) == 0
-    capsys.readouterr()
+@pytest.fixture(scope="module")
+def displaced_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cal") / "cal"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(calibration, "decompose_projection_matrix",
+                   _displaced(calibration.decompose_projection_matrix))
+        assert run.main(["calibrate", "--poses", "3", "--trials", "1", "--noise", "0",
+                         "--seed", "4", "--out", str(out), "--quiet"]) == 0
     return json.loads((out / "calibration.json").read_text()), (out / "calibration.txt")
 
 
