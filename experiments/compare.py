@@ -360,7 +360,7 @@ def main(argv: list[str]) -> int:
     base = load_scenario(cfg["scenario"])
     ranges = EVAL_RANGES if args.ranges == "fixed" else TaskRanges(**cfg["ranges"])
     teacher = meta["teacher"]
-    used = training_streams(cfg)
+    used = training_streams(cfg) | set(prov.get("train_tasks", {}).get("streams", []))
     if EVAL_STREAM in used:
         print(f"error: {args.checkpoint} was trained on stream {EVAL_STREAM}, the held-out "
               f"stream", file=sys.stderr)

@@ -133,3 +133,9 @@ def test_compare_refuses_a_checkpoint_trained_on_the_evaluation_stream(tmp_path,
     assert f"was trained on stream {EVAL_STREAM}, the held-out stream" in \
         capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+    # the streams a checkpoint records as drawn count too
+    d = copy.deepcopy(torch.load(CHECKPOINTS[1], weights_only=True))
+    d["provenance"]["train_tasks"]["streams"] = [0, EVAL_STREAM]
+    torch.save(d, path)
+    assert compare.main(["--checkpoint", str(path), "--out", str(tmp_path / "o")]) == 2
+    assert "the held-out stream" in capsys.readouterr().err
