@@ -5,17 +5,9 @@ camera C, view d = the desired camera Cd. F in pixels satisfies uv_d^T F uv_a = 
 normalized coordinates Fn = K^T F K, x_d^T Fn x_a = 0, and for poses Fn ~ E = [t]x R with
 (R, t) = X_CdC (p_Cd = R p_C + t). Twists are V_C = (v_C m/s, w_C rad/s) expressed in C.
 
-Per visible mark i with normalized current point x~_i = (x_i, y_i, 1):
-
-    e_i = x~_i^T Fn x~_i                     (zero for every mark when R_CdC = I)
-    L_i = (Fn x~_i)[0:2] . L_w(x_i, y_i) + e_i (y_i, -x_i, 0)
-
-with L_w the rotational block of the point interaction matrix (vision.interaction). The
-first term is EGT's row (F treated as constant, only the left copy of x moves); the second
-is the exact correction: under a pure camera rotation Fn x~ = [t]x (R p_C) / Z where R p_C
-is constant, so only 1/Z changes, d(1/Z)/dt = (y w_x - x w_y) / Z. It vanishes with e, so
-both forms share the equilibrium; tests/test_rives.py checks the exact one against finite
-differences of e under a small rotation of C.
+The epipolar errors e_i = x~_i^T Fn x~_i and their rotational rows L (N, 3) are
+controllers.epipolar_task's (with the frame's Fn: the loop's estimate or the law's own
+calibrated pencil estimate).
 
 The law (chapter Eq. 37, W = [0_3 I_3]):
 
@@ -38,12 +30,10 @@ flagged and the law rotates by w_C = -gain theta*u(R_CdC from Fn) until the angl
 
 from __future__ import annotations
 
-import copy
 import math
 
 import numpy as np
 from pydrake.common.containers import namedview
-from scipy.linalg import lapack
 
 from controllers.base import (
     DIAG_INDEX,
@@ -52,22 +42,23 @@ from controllers.base import (
     Observation,
     add_fault,
     empty_diagnostics,
-    frame_observation,
     record_visibility,
+)
+from controllers.epipolar_task import (
+    ROW_FORMS,
+    normalized_fundamental,
+    rotation_error,
+    rotation_from_fundamental,
 )
 from controllers.ibvs import IbvsLaw, least_squares
 from models.kinematics import PumaKinematics
 from vision.camera import PinholeCamera
-from vision.epipolar import relative_pose_from_essential
 from vision.errors import VisionError
-from vision.interaction import interaction_matrix, interaction_matrix_unchecked
-from vision.normalization import hartley_normalize_pair, similarity_matrix
-from vision.transforms import axis_angle_from_rotation, homogeneous
+from vision.interaction import interaction_matrix_unchecked
+from vision.transforms import axis_angle_from_rotation
 
 VARIANTS = ("vision", "egt")
-_GESVD = lapack.dgesvd
 _ZERO3 = np.zeros(3)
-MIN_EPIPOLAR_POINTS = 8
 
 # Primary-task Jacobian of Eq. 37: phase 1 acts on the rotational half of the twist.
 W_ROTATION = np.hstack([np.zeros((3, 3)), np.eye(3)])
@@ -90,65 +81,10 @@ MEMORY = (
     "best_frame",  # phase 2: frame of the last 1 % improvement
 )
 RivesMemory = namedview("RivesMemory", MEMORY)
-MEM = {name: i for i, name in enumerate(MEMORY)}
 FINAL_BY_ERROR = 1.0
 FINAL_BY_INVALID_F = 2.0
 FINAL_BY_STALL = 3.0
 STALL_FRAMES = 25  # phase 2 without a 1 % improvement for this many frames hands over to IBVS
-
-
-def epipolar_errors(Fn: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    """e_i = x~_i^T Fn x~_i (N,) for normalized current points xy (N, 2)."""
-    xh = homogeneous(xy)
-    return np.einsum("ni,ij,nj->n", xh, Fn, xh)
-
-
-def rotational_rows(Fn: np.ndarray, xy: np.ndarray, form: str = "exact") -> np.ndarray:
-    """de/dw_C (N, 3): rows L_i for a camera angular velocity w_C expressed in C (rad/s).
-
-    form "egt": (Fn x~_i)[0:2] . L_w(x_i, y_i) (the toolbox's row, F held constant);
-    form "exact": plus e_i (y_i, -x_i, 0), the true derivative of e under a camera rotation.
-    """
-    xh = homogeneous(xy)
-    x, y = xy[:, 0], xy[:, 1]
-    lines = xh @ Fn.T  # l_i = Fn x~_i, (N, 3)
-    Lw_u = np.stack([x * y, -(1.0 + x * x), y], axis=-1)
-    Lw_v = np.stack([1.0 + y * y, -x * y, -x], axis=-1)
-    L = lines[:, :1] * Lw_u + lines[:, 1:2] * Lw_v
-    if form == "egt":
-        return L
-    if form != "exact":
-        raise ValueError(f"rotational_rows: form {form!r}, expected 'exact' or 'egt'")
-    e = np.einsum("ni,ni->n", xh, lines)
-    return L + e[:, None] * np.stack([y, -x, np.zeros_like(x)], axis=-1)
-
-
-def rotation_error(Fn: np.ndarray, xy: np.ndarray, form: str = "exact"):
-    """The rotational task error phi1 = L^+ e (3,) rad, with e (N,) and L (N, 3)."""
-    if form not in ("exact", "egt"):
-        raise ValueError(f"rotational_rows: form {form!r}, expected 'exact' or 'egt'")
-    return rotation_error_unchecked(np.asarray(Fn, float), np.asarray(xy, float), form)
-
-
-def rotation_error_unchecked(Fn: np.ndarray, xy: np.ndarray, form: str):
-    """rotation_error for a finite Fn (3, 3) and points xy (N, 2) (the per-frame path):
-    e and L from one product l_i = Fn x~_i, phi1 by QR least squares."""
-    n = xy.shape[0]
-    xh = np.ones((n, 3))
-    xh[:, :2] = xy
-    lines = np.dot(xh, Fn.T)
-    e = (xh * lines).sum(axis=1)
-    x, y = xy[:, 0], xy[:, 1]
-    xy_ = x * y
-    L = np.empty((n, 3))
-    lu, lv = lines[:, 0], lines[:, 1]
-    L[:, 0] = lu * xy_ + lv * (1.0 + y * y)
-    L[:, 1] = lu * -(1.0 + x * x) + lv * -xy_
-    L[:, 2] = lu * y + lv * -x
-    if form == "exact":
-        L[:, 0] += e * y
-        L[:, 1] -= e * x
-    return least_squares(L, e), e, L
 
 
 def rotation_twist(phi1: np.ndarray, gain: float) -> np.ndarray:
@@ -169,16 +105,9 @@ def vision_translation_gradient(
     uv: np.ndarray, uv_desired: np.ndarray, Z: np.ndarray, camera: PinholeCamera
 ) -> np.ndarray:
     """L_v^+ (s - s*) (3,) m: the translational block of the pixel interaction matrix at the
-    current depths Z (N,) m, applied to the pixel error (N, 2). Once the orientation is
-    aligned it is the first-order estimate of the camera's position error in C."""
-    L_v = interaction_matrix(uv, Z, camera)[:, :3]
-    return least_squares(L_v, (uv - uv_desired).reshape(-1))
-
-
-def vision_translation_gradient_unchecked(
-    uv: np.ndarray, uv_desired: np.ndarray, Z: np.ndarray, camera: PinholeCamera
-) -> np.ndarray:
-    """vision_translation_gradient for finite inputs with Z > 0 (the per-frame path)."""
+    current depths Z (N,) m, applied to the pixel error (N, 2), for finite inputs with Z > 0
+    (the ports check them). Once the orientation is aligned it is the first-order estimate
+    of the camera's position error in C."""
     L_v = interaction_matrix_unchecked(uv, Z, camera.fx, camera.fy, camera.cx, camera.cy)
     return least_squares(np.ascontiguousarray(L_v[:, :3]), (uv - uv_desired).reshape(-1))
 
@@ -186,108 +115,6 @@ def vision_translation_gradient_unchecked(
 def egt_translation_gradient(camera_pose_error: np.ndarray) -> np.ndarray:
     """EGT's 2 (t - t*) expressed in C (3,) m, from the ground-truth pose error."""
     return 2.0 * np.asarray(camera_pose_error[:3], dtype=float)
-
-
-def rotation_from_fundamental(
-    Fn: np.ndarray, xy: np.ndarray, xy_desired: np.ndarray
-) -> tuple[np.ndarray, int]:
-    """R_CdC (3, 3) recovered from Fn (treated as an essential matrix) by cheirality, and the
-    number of marks triangulated in front of both cameras. Raises VisionError if degenerate."""
-    R, _, n_front = relative_pose_from_essential(Fn, xy, xy_desired)
-    return R, n_front
-
-
-def _svd_full(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Full SVD of a finite A by LAPACK gesvd (numpy's if it fails to converge)."""
-    U, s, Vt, info = _GESVD(A, compute_uv=1, full_matrices=1)
-    return (U, s, Vt) if info == 0 else np.linalg.svd(A, full_matrices=True)
-
-
-def essential_deviation(E: np.ndarray) -> float:
-    """How far E (3, 3) is from an essential matrix: (s1 - s2 + s3) / s1 (0 for one)."""
-    s = np.linalg.svd(E, compute_uv=False)
-    return float((s[0] - s[1] + s[2]) / s[0]) if s[0] > 0 else 1.0
-
-
-def estimate_essential_pencil(
-    xy: np.ndarray,
-    xy_desired: np.ndarray,
-    rank_tol: float = 1e-6,
-    degeneracy_tol: float = 0.5,
-    essential_tol: float = 0.1,
-) -> np.ndarray | None:
-    """Calibrated estimate of E, x_d^T E x_a = 0, from normalized points (N, 2), N >= 7.
-
-    Unlike the linear 8-point it also works when the design matrix has rank 7, as for the
-    8 corners of the case study's box: they lie on the quadrics x^2 = a^2, y^2 = b^2,
-    z^2 = c^2 (target frame), so their 8 epipolar rows span only 7 dimensions and F is one
-    member of a pencil F1 + a F2 (the 7-point situation). The members of rank 2 are the real
-    roots of det(F1 + a F2) = 0; the true one is the (calibrated) essential one, so the root
-    with the smallest essential_deviation is returned, projected onto singular values
-    (1, 1, 0). Returns None when the null space is 3-D or more (zero baseline, planar marks:
-    max(s8, rank_tol s1) / s7 > degeneracy_tol on Hartley-normalized rows, or all marks
-    at one point in an image) or no member is essential within essential_tol.
-    """
-    if len(xy) < 7:
-        return None
-    # Both images Hartley-normalized (vision.normalization), homogeneous: H = [x1n 1 x2n 1].
-    H, (ax, ay, bx, by), sa, sb, ok = hartley_normalize_pair(
-        np.asarray(xy, float), np.asarray(xy_desired, float))
-    if not ok:
-        return None
-    A = (H[:, 3:, None] * H[:, None, :3]).reshape(len(H), 9)  # rows for vec(F), row-major
-    _, s, Vt = _svd_full(A)
-    sv = np.zeros(9)
-    sv[: s.size] = s
-    if sv[6] <= 0 or max(sv[7], rank_tol * sv[0]) / sv[6] > degeneracy_tol:
-        return None
-    T1 = similarity_matrix(np.array([ax, ay]), sa)
-    T2 = similarity_matrix(np.array([bx, by]), sb)
-    G1, G2 = (T2.T @ Vt[i].reshape(3, 3) @ T1 for i in (-1, -2))
-    a = np.array([-1.0, 0.0, 1.0, 2.0])
-    coeffs = np.polyfit(a, [np.linalg.det(G1 + ai * G2) for ai in a], 3)
-    roots = np.roots(coeffs)  # empty for an all-zero cubic
-    candidates = [G2] + [G1 + r.real * G2 for r in roots if abs(r.imag) <= 1e-9 * (1 + abs(r))]
-    scores = [essential_deviation(C) for C in candidates]
-    best = candidates[int(np.argmin(scores))]
-    if min(scores) > essential_tol:
-        return None
-    U, _, Vt_e = np.linalg.svd(best)
-    return U @ np.diag([1.0, 1.0, 0.0]) @ Vt_e
-
-
-def normalized_fundamental(
-    F: np.ndarray | None,
-    epipolar_valid: bool,
-    uv: np.ndarray,
-    uv_desired: np.ndarray,
-    visible: np.ndarray,
-    camera: PinholeCamera,
-) -> tuple[np.ndarray | None, str]:
-    """The normalized Fn (x_d^T Fn x_a = 0, ||Fn||_F = 1) the law uses this frame, and where
-    it came from (the law is invariant to the scale and sign of Fn; the unit norm only makes
-    ||e|| comparable between frames).
-
-    "estimator": the loop's 8-point F (pixels) when it is valid and >= 8 marks are visible,
-    Fn = K^T F K. "pencil": otherwise estimate_essential_pencil on the visible marks (see
-    there; needed for the box's 8 corners). "": neither is usable (Fn is None).
-    """
-    m = np.asarray(visible, dtype=bool)
-    n_vis = int(m.sum())
-    if n_vis < MIN_EPIPOLAR_POINTS:
-        return None, ""
-    if epipolar_valid and F is not None:
-        F = np.asarray(F, float)
-        if np.isfinite(F).all() and (F != 0.0).any():
-            K = camera.K
-            Fn = np.dot(np.dot(K.T, F), K)  # fundamental_to_normalized, F and K known good
-            f = Fn.reshape(9)
-            return Fn / math.sqrt(float(np.dot(f, f))), "estimator"
-    if n_vis < m.shape[0]:
-        uv, uv_desired = uv[m], uv_desired[m]
-    E = estimate_essential_pencil(camera.to_normalized_unchecked(uv),
-                                  camera.to_normalized_unchecked(uv_desired))
-    return (E / np.linalg.norm(E), "pencil") if E is not None else (None, "")
 
 
 class RivesLaw:
@@ -323,6 +150,8 @@ class RivesLaw:
     ) -> None:
         if variant not in VARIANTS:
             raise ValueError(f"RivesLaw: variant {variant!r}, expected one of {VARIANTS}")
+        if rows not in ROW_FORMS:
+            raise ValueError(f"RivesLaw: rows {rows!r}, expected one of {ROW_FORMS}")
         for key, val in (("gain", gain), ("switch_threshold", switch_threshold),
                          ("period_s", period_s)):
             if not (np.isfinite(val) and val > 0):
@@ -442,8 +271,7 @@ class RivesLaw:
         """Phase 2's translation gradient (3,) m on the visible marks uv, uv_d (px), Z (m)."""
         if self.variant == "egt":
             return egt_translation_gradient(obs.camera_pose_error)
-        return vision_translation_gradient_unchecked(uv, uv_d, self.depth_scale * Z,
-                                                     self.camera)
+        return vision_translation_gradient(uv, uv_d, self.depth_scale * Z, self.camera)
 
     @staticmethod
     def _stalled(mem: RivesMemory, err: float, k: int) -> bool:
@@ -454,7 +282,7 @@ class RivesLaw:
         return k - mem.best_frame >= STALL_FRAMES
 
     def _record_epipolar(self, mem: RivesMemory, Fn: np.ndarray, xy: np.ndarray) -> np.ndarray:
-        phi1, e, _ = rotation_error_unchecked(Fn, xy, self.rows)
+        phi1, e, _ = rotation_error(Fn, xy, self.rows)
         mem.e_norm = math.sqrt(float(np.dot(e, e)))
         mem.phi1_norm = math.sqrt(float(np.dot(phi1, phi1)))
         return phi1
@@ -491,78 +319,3 @@ class RivesLaw:
         mem.switch_iteration = k
         mem.best_frame = k
         return None
-
-
-# -- a free-flying camera (no robot): EGT's demo loop --------------------------------------
-
-
-def egt_camera_pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """X_WC (4x4) in Drake's camera convention for EGT's f_Rt2H(R, t).
-
-    EGT puts the camera at world position t with orientation Rx(-pi/2) R. Rx(-pi/2) has
-    columns (1, 0, 0), (0, 0, -1), (0, 1, 0): camera x = world +x (right), y = world -z
-    (down), z = world +y (the optical axis, forward), i.e. already X right, Y down, Z forward,
-    so R_WC = Rx(-pi/2) R and p_WC = t.
-    """
-    Rx = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
-    X = np.eye(4)
-    X[:3, :3] = Rx @ np.asarray(R, float)
-    X[:3, 3] = np.asarray(t, float)
-    return X
-
-
-def free_camera_rollout(
-    law: RivesLaw,
-    X_WC0: np.ndarray,
-    X_WCd: np.ndarray,
-    p_WP: np.ndarray,
-    steps: int,
-) -> dict[str, np.ndarray]:
-    """Run `law` on a free-flying camera for `steps` frames of law.period_s.
-
-    Each frame: project p_WP (N, 3) m with law.camera (points in front count as visible; the
-    image bounds are ignored), estimate F with the loop's estimator
-    (vision.epipolar_estimate.estimate_epipolar), ask law.camera_twist, and integrate
-    R_WC <- R_WC exp([w_C]x T) (exact), p_WC <- p_WC + R_WC v_C T (first order, as EGT).
-    Returns per-frame arrays: X_WC (K, 4, 4), V_C (K, 6), pose_error (K, 6), phase (K,),
-    feature_error_px (K,), faults (K,), phi1_norm (K,) (NaN-free; 0 when F is invalid),
-    memory (K, m).
-    """
-    from vision.transforms import (
-        camera_pose_error,
-        invert_pose,
-        rotation_from_axis_angle,
-        transform_points,
-    )
-
-    cam = law.camera
-    uv_d, _ = cam.project(transform_points(invert_pose(X_WCd), p_WP))
-    Z_d = transform_points(invert_pose(X_WCd), p_WP)[:, 2]
-    law = copy.copy(law)  # the caller's law keeps its own desired depths
-    law.ibvs = copy.copy(law.ibvs)
-    law.ibvs.Z_desired = Z_d
-    X = np.array(X_WC0, dtype=float)
-    memory = law.initial_memory()
-    out = {k: [] for k in ("X_WC", "V_C", "pose_error", "phase", "feature_error_px", "faults",
-                           "phi1_norm", "memory")}
-    T = law.period_s
-    for k in range(steps):
-        p_CP = transform_points(invert_pose(X), p_WP)
-        uv, Z = cam.project(p_CP)
-        vis = Z > 1e-6
-        obs = frame_observation(uv, uv_d, Z, vis, np.zeros(6), t=k * T,
-                                camera_pose_error=camera_pose_error(X, X_WCd))
-        diag = empty_diagnostics()
-        V_C, memory = law.camera_twist(obs, memory, diag)
-        V_C = np.zeros(6) if V_C is None else V_C
-        phi = RivesMemory(memory).phi1_norm
-        for key, val in (("X_WC", X.copy()), ("V_C", V_C), ("pose_error", obs.camera_pose_error),
-                         ("phase", diag[DIAG_INDEX["phase"]]),
-                         ("feature_error_px", diag[DIAG_INDEX["feature_error_px"]]),
-                         ("faults", diag[DIAG_INDEX["faults"]]), ("phi1_norm", phi),
-                         ("memory", memory.copy())):
-            out[key].append(val)
-        R = X[:3, :3]
-        X[:3, 3] = X[:3, 3] + R @ V_C[:3] * T
-        X[:3, :3] = R @ rotation_from_axis_angle(V_C[3:] * T)
-    return {k: np.array(v) for k, v in out.items()}

@@ -32,7 +32,7 @@ import numpy as np
 
 from common.paths import PROJECT_ROOT
 from controllers.ibvs import ibvs_twist
-from controllers.rives import MEM
+from controllers.rives import RivesMemory
 from experiments.cli import add_batch
 from experiments.training.patterns import (
     TaskRanges,
@@ -198,7 +198,7 @@ def step_times_by_phase(ann, teacher, task, kin, repeats: int = 30,
     rollout(task, teacher, kin, steps=250, on_frame=record)
     groups: dict[str, list] = {}
     for o, m in frames:
-        key = str(int(round(m[MEM["phase"]]))) if teacher.name == "rives" else "ibvs"
+        key = str(int(round(RivesMemory(m).phase))) if teacher.name == "rives" else "ibvs"
         groups.setdefault(key, []).append((o, m))
     out = {}
     for key, fr in sorted(groups.items()):

@@ -3,7 +3,7 @@ current/desired images with their epipolar lines (the chapter's Fig. 4 style).
 
 Everything comes from the run's logs (simulation.simulate.collect_logs): the law's memory
 (its phase and epipolar error per frame) and the loop's F estimate per frame, where that is
-degenerate the law's calibrated pencil estimate (controllers.rives.normalized_fundamental).
+degenerate the law's calibrated pencil estimate (controllers.epipolar_task.normalized_fundamental).
 """
 
 from __future__ import annotations
@@ -18,7 +18,8 @@ import numpy as np  # noqa: E402
 
 from common.io import atomic_savefig  # noqa: E402
 from controllers.base import DIAG_INDEX, EpipolarStatus  # noqa: E402
-from controllers.rives import MEM, normalized_fundamental  # noqa: E402
+from controllers.epipolar_task import normalized_fundamental  # noqa: E402
+from controllers.rives import MEMORY  # noqa: E402
 from experiments.report import mark_color  # noqa: E402
 from simulation.task import ServoTask  # noqa: E402
 from vision.camera import PinholeCamera  # noqa: E402
@@ -54,8 +55,8 @@ def epipolar_series(logs: dict) -> dict[str, np.ndarray]:
     Read from the law's logged memory (controllers.rives.RivesMemory), not recomputed.
     """
     mem = np.atleast_2d(logs["memory"])
-    e_norm = mem[:, MEM["e_norm"]] if mem.size else np.zeros(0)
-    phi_norm = mem[:, MEM["phi1_norm"]] if mem.size else np.zeros(0)
+    e_norm = mem[:, MEMORY.index("e_norm")] if mem.size else np.zeros(0)
+    phi_norm = mem[:, MEMORY.index("phi1_norm")] if mem.size else np.zeros(0)
     valid = logs["diagnostics"][:, DIAG_INDEX["epipolar_valid"]] > 0.5
     return {"e_norm": e_norm, "phi1_norm": phi_norm, "valid": valid[: len(e_norm)]}
 

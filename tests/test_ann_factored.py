@@ -11,7 +11,6 @@ import torch
 from controllers.ann.checkpoint import CheckpointError, load_checkpoint, validate
 from controllers.ann.factored import GainNet, epipolar_rows, joint_inputs
 from controllers.base import DIAG_INDEX, Fault
-from controllers.rives import epipolar_errors, rotational_rows
 from experiments.training.factored import (
     epi_gain_labels,
     image_gain_labels,
@@ -71,10 +70,10 @@ def test_epipolar_rows_match_the_rives_law():
     Fn = rng.normal(size=(3, 3))
     xy = rng.uniform(-0.3, 0.3, (8, 2))
     e, L = epipolar_rows(Fn[None], xy[None])
-    np.testing.assert_allclose(e[0], epipolar_errors(Fn, xy), rtol=1e-12)
-    np.testing.assert_allclose(L[0], rotational_rows(Fn, xy, "exact"), rtol=1e-12)
+    np.testing.assert_allclose(e[0], epipolar_rows(Fn, xy)[0], rtol=1e-12)
+    np.testing.assert_allclose(L[0], epipolar_rows(Fn, xy, "exact")[1], rtol=1e-12)
     P = epi_gain_labels(Fn[None], xy[None])[0]
-    np.testing.assert_allclose(P, np.linalg.pinv(rotational_rows(Fn, xy)), rtol=1e-9)
+    np.testing.assert_allclose(P, np.linalg.pinv(epipolar_rows(Fn, xy)[1]), rtol=1e-9)
     # odd in Fn: both e and L_e flip with F's sign
     np.testing.assert_allclose(epi_gain_labels(-Fn[None], xy[None])[0], -P, rtol=1e-12)
 
@@ -261,7 +260,7 @@ def test_rives_taught_law_is_rives_with_the_networks_in_its_inverse_maps(kin, mo
     from controllers.ann.factored import image_inputs, trans_inputs
     from controllers.base import empty_diagnostics
     from controllers.ibvs import IbvsLaw
-    from controllers.rives import MEM
+    from controllers.rives import RivesMemory
     from experiments.training.patterns import make_teacher
 
     model, meta = load_checkpoint(DEFAULT)
@@ -284,10 +283,10 @@ def test_rives_taught_law_is_rives_with_the_networks_in_its_inverse_maps(kin, mo
             def analytic(*a, **k):
                 raise AssertionError("the learned law called an analytic inverse map")
             mp.setattr(IbvsLaw, "twist", analytic)
-            mp.setattr(rives, "vision_translation_gradient_unchecked", analytic)
+            mp.setattr(rives, "vision_translation_gradient", analytic)
             V, mem = ann.twist(o, m, empty_diagnostics())
         np.testing.assert_array_equal(mem, mem_ref)
-        phase = int(mem_ref[MEM["phase"]])
+        phase = int(RivesMemory(mem_ref).phase)
         phases.add(phase)
         xy, xyd = cam.to_normalized(o.uv), cam.to_normalized(o.uv_desired)
         e = (xy - xyd).reshape(-1)
@@ -340,7 +339,7 @@ def test_rives_taught_runs_report_rives_phases_and_ibvs_taught_ones_do_not(kin):
     metrics (read from its memory and diagnostics, the same layout); the IBVS-taught one has
     none."""
     from controllers.ann.controller import make_ann_law
-    from controllers.rives import MEM, RivesLaw
+    from controllers.rives import MEMORY, RivesLaw
     from experiments.law_reports import law_report
 
     s = load_scenario("case_study")
@@ -351,5 +350,5 @@ def test_rives_taught_runs_report_rives_phases_and_ibvs_taught_ones_do_not(kin):
         laws[path] = make_ann_law(model, meta, task.camera, kin, task.period_s, 8)
     assert laws[DEFAULT].phase_logic == "rives" and laws[IBVS_TAUGHT].phase_logic is None
     assert law_report(laws[DEFAULT].phase_logic) is not None
-    assert laws[DEFAULT].memory_size() == len(MEM) == RivesLaw(
+    assert laws[DEFAULT].memory_size() == len(MEMORY) == RivesLaw(
         task.camera, None, task.Z_desired, task.period_s).memory_size()

@@ -12,15 +12,14 @@ import pytest
 from references import PlantReference, fd_interaction
 
 from controllers.base import DIAG_INDEX, Fault, Observation, frame_observation, with_features
+from controllers.epipolar_task import essential_deviation, estimate_essential_pencil
 from controllers.ibvs import IbvsLaw, ibvs_twist, joint_limit_gradient
 from controllers.joint_mapping import limit_joint_rates
 from controllers.rives import (
     FINAL_BY_INVALID_F,
     FINAL_BY_STALL,
-    MEM,
     RivesLaw,
-    essential_deviation,
-    estimate_essential_pencil,
+    RivesMemory,
 )
 from models.puma560 import VELOCITY_LIMITS
 from vision.marks import observe_marks
@@ -222,26 +221,26 @@ def test_rives_counts_pencil_frames_and_keeps_the_first_final_time(case_task, ki
     for k in range(3):  # the loop's F is invalid: the law's own (pencil) estimate each frame
         _, mem = law.camera_twist(_rives_obs(case_task, kin, valid=False, t=0.02 * k,
                                              F=np.zeros((3, 3))), mem, np.zeros(8))
-    assert mem[MEM["pencil_frames"]] == 3 and mem[MEM["frame"]] == 3
+    assert RivesMemory(mem).pencil_frames == 3 and RivesMemory(mem).frame == 3
     # Enter phase 3 (no usable F: 7 marks) at t = 0.1, then another invalid frame at 0.12.
     for t in (0.1, 0.12):
         obs = _rives_obs(case_task, kin, valid=False, t=t, F=np.zeros((3, 3)))
         obs.visible[0] = False
         _, mem = law.camera_twist(obs, mem, np.zeros(8))
-    assert mem[MEM["phase"]] == 3 and mem[MEM["final_reason"]] == FINAL_BY_INVALID_F
-    assert mem[MEM["final_time_s"]] == pytest.approx(0.1)
+    assert RivesMemory(mem).phase == 3 and RivesMemory(mem).final_reason == FINAL_BY_INVALID_F
+    assert RivesMemory(mem).final_time_s == pytest.approx(0.1)
 
 
 def test_rives_phase2_stall_hands_over_to_ibvs_at_the_frame_time(case_task, kin):
     law = RivesLaw(case_task.camera, kin, case_task.Z_desired, 0.02, final_px=0.0)
     mem = law.initial_memory()
-    mem[MEM["phase"]] = 2.0
-    mem[MEM["frame"]] = 40.0
-    mem[MEM["best_error_px"]] = 1.0  # far below the current error: no progress...
-    mem[MEM["best_frame"]] = 10.0  # ... for 30 >= 25 frames
+    RivesMemory(mem).phase = 2.0
+    RivesMemory(mem).frame = 40.0
+    RivesMemory(mem).best_error_px = 1.0  # far below the current error: no progress...
+    RivesMemory(mem).best_frame = 10.0  # ... for 30 >= 25 frames
     _, mem = law.camera_twist(_rives_obs(case_task, kin, t=0.8), mem, np.zeros(8))
-    assert mem[MEM["phase"]] == 3 and mem[MEM["final_reason"]] == FINAL_BY_STALL
-    assert mem[MEM["final_time_s"]] == pytest.approx(0.8)
+    assert RivesMemory(mem).phase == 3 and RivesMemory(mem).final_reason == FINAL_BY_STALL
+    assert RivesMemory(mem).final_time_s == pytest.approx(0.8)
 
 
 def _rank_one_F(case_task, kin):
@@ -256,11 +255,11 @@ def test_rives_recovery_without_a_recoverable_rotation_falls_back_to_ibvs(case_t
     law = RivesLaw(case_task.camera, kin, case_task.Z_desired, 0.02, gain=1.0)
     obs = _rives_obs(case_task, kin, F=_rank_one_F(case_task, kin), t=0.3)
     mem = law.initial_memory()
-    mem[MEM["recovering"]] = 1.0
+    RivesMemory(mem).recovering = 1.0
     d = np.zeros(8)
     V, mem = law.camera_twist(obs, mem, d)
-    assert mem[MEM["phase"]] == 3 and mem[MEM["final_reason"]] == FINAL_BY_INVALID_F
-    assert mem[MEM["final_time_s"]] == pytest.approx(0.3)
+    assert RivesMemory(mem).phase == 3 and RivesMemory(mem).final_reason == FINAL_BY_INVALID_F
+    assert RivesMemory(mem).final_time_s == pytest.approx(0.3)
     assert d[DIAG_INDEX["phase"]] == 3 and d[DIAG_INDEX["n_visible"]] == 8
     d_ibvs = np.zeros(8)
     np.testing.assert_allclose(V, law.ibvs.twist(obs, d_ibvs), atol=1e-12)
@@ -273,8 +272,8 @@ def test_rives_switch_proceeds_when_the_rotation_cannot_be_checked(case_task, ki
     law = RivesLaw(case_task.camera, kin, case_task.Z_desired, 0.02, switch_threshold=1e9)
     obs = _rives_obs(case_task, kin, F=_rank_one_F(case_task, kin), t=0.2)
     _, mem = law.camera_twist(obs, law.initial_memory(), np.zeros(8))
-    assert mem[MEM["phase"]] == 2 and mem[MEM["switch_time_s"]] == pytest.approx(0.2)
-    assert mem[MEM["spurious_detections"]] == 0
+    assert RivesMemory(mem).phase == 2 and RivesMemory(mem).switch_time_s == pytest.approx(0.2)
+    assert RivesMemory(mem).spurious_detections == 0
 
 
 def test_essential_deviation_and_the_pencil_refuse_what_is_not_essential(case_task, kin):

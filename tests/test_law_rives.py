@@ -14,19 +14,13 @@ import warnings
 
 import numpy as np
 import pytest
+from egt_free_camera import egt_camera_pose, free_camera_rollout
 from references import PlantReference, fd_interaction, project_by_hand
 
-import controllers.rives as rives
+import controllers.epipolar_task as epipolar_task
 from controllers.base import DIAG_INDEX, Fault, Observation, faults_of, frame_observation
-from controllers.rives import (
-    MEM,
-    RivesLaw,
-    egt_camera_pose,
-    estimate_essential_pencil,
-    free_camera_rollout,
-    rotational_rows,
-    vision_translation_gradient,
-)
+from controllers.epipolar_task import epipolar_rows, estimate_essential_pencil
+from controllers.rives import MEMORY, RivesLaw, RivesMemory, vision_translation_gradient
 from models.target import box_corners
 from vision.camera import PinholeCamera
 from vision.epipolar import essential_from_poses
@@ -110,7 +104,7 @@ def test_pencil_falls_back_to_numpys_svd_when_lapack_does_not_converge(monkeypat
         n, m = A.shape
         return np.eye(n), np.ones(min(n, m)), np.eye(m), 1
 
-    monkeypatch.setattr(rives, "_GESVD", failing_gesvd)
+    monkeypatch.setattr(epipolar_task, "_GESVD", failing_gesvd)
     for xy, xy_d, E_true in _box_views(seed=1, n=2):
         E = estimate_essential_pencil(xy, xy_d)
         assert E is not None and _cos(E, E_true) > 1 - 1e-9
@@ -153,7 +147,7 @@ def test_phase1_on_a_visible_subset_flags_few_visible_and_uses_only_those_marks(
     L, e = _exact_rows_by_hand(Fn, CAM.to_normalized(uv[vis]))
     np.testing.assert_allclose(V, np.r_[np.zeros(3), -0.3 * np.linalg.pinv(L) @ e],
                                atol=1e-12)
-    assert mem[MEM["e_norm"]] == pytest.approx(np.linalg.norm(e), rel=1e-12)
+    assert RivesMemory(mem).e_norm == pytest.approx(np.linalg.norm(e), rel=1e-12)
     d = uv[vis] - uv_d[vis]
     assert diag[DIAG_INDEX["feature_error_px"]] == pytest.approx(
         np.sqrt(np.mean(np.sum(d * d, axis=1))), rel=1e-12)
@@ -177,8 +171,8 @@ def test_switch_without_a_recoverable_rotation_proceeds_for_any_spurious_angle(c
     law = RivesLaw(case_task.camera, kin, case_task.Z_desired, 0.02, switch_threshold=1e9,
                    spurious_angle=0.5)
     _, mem = law.camera_twist(obs, law.initial_memory(), np.zeros(8))
-    assert mem[MEM["phase"]] == 2 and mem[MEM["recovering"]] == 0
-    assert mem[MEM["switch_time_s"]] == pytest.approx(0.4)
+    assert RivesMemory(mem).phase == 2 and RivesMemory(mem).recovering == 0
+    assert RivesMemory(mem).switch_time_s == pytest.approx(0.4)
 
 
 @pytest.mark.parametrize("key", ["gain", "switch_threshold", "period_s"])
@@ -200,7 +194,9 @@ def test_rives_constructor_accepts_zero_but_refuses_negative_gains_and_threshold
 
 def test_rotational_rows_refuses_an_unknown_form_naming_it():
     with pytest.raises(ValueError, match="bogus"):
-        rotational_rows(np.eye(3), np.zeros((8, 2)), "bogus")
+        epipolar_rows(np.eye(3), np.zeros((8, 2)), "bogus")
+    with pytest.raises(ValueError, match="rows 'bogus'"):
+        RivesLaw(CAM, None, np.ones(8), 0.02, rows="bogus")
 
 
 def test_initial_memory_layout_without_warnings():
@@ -208,13 +204,14 @@ def test_initial_memory_layout_without_warnings():
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # e.g. numpy deprecations
         m = law.initial_memory()
-    assert m.shape == (len(MEM),)
-    assert m[MEM["phase"]] == 1.0
+    assert m.shape == (len(MEMORY),)
+    assert RivesMemory(m).phase == 1.0
     for key in ("switch_time_s", "switch_iteration", "final_time_s"):
-        assert m[MEM[key]] == -1.0
-    assert m[MEM["best_error_px"]] == np.finfo(np.float64).max
-    rest = [i for k, i in MEM.items() if k not in ("phase", "switch_time_s", "switch_iteration",
-                                                     "final_time_s", "best_error_px")]
+        assert getattr(RivesMemory(m), key) == -1.0
+    assert RivesMemory(m).best_error_px == np.finfo(np.float64).max
+    rest = [i for i, k in enumerate(MEMORY)
+            if k not in ("phase", "switch_time_s", "switch_iteration", "final_time_s",
+                         "best_error_px")]
     np.testing.assert_array_equal(m[rest], 0.0)
 
 
@@ -230,7 +227,7 @@ def test_phase3_ibvs_gets_the_laws_depth_scale_and_damping_parameters(case_task,
     uv, Z, vis = observe_marks(case_task.camera, kin.X_WC(q), case_task.X_WT0, case_task.p_TM)
     obs = Observation(uv=uv, uv_desired=case_task.uv_desired, Z=Z, visible=vis, q=q)
     mem = law.initial_memory()
-    mem[MEM["phase"]] = 3.0
+    RivesMemory(mem).phase = 3.0
     X_WC = PlantReference().set(q).X_WC().GetAsMatrix4()
     L = fd_interaction(case_task.camera, X_WC, _marks_world(case_task))
     L = L * np.array([0.5, 0.5, 0.5, 1.0, 1.0, 1.0])
@@ -353,7 +350,7 @@ def test_normalized_fundamental_sources_and_unit_norm():
     """'estimator': Fn = K^T F K / ||.||_F from the loop's valid F (>= 8 visible); 'pencil': the
     law's own estimate on the visible marks (flags given as 0/1), also of unit norm; nothing
     from 7 visible marks."""
-    from controllers.rives import normalized_fundamental
+    from controllers.epipolar_task import normalized_fundamental
 
     X0, Xd, p_WP = _egt_scene()
     uv, Z = project_by_hand(CAM, X0, p_WP)
@@ -389,13 +386,14 @@ def test_camera_twist_leaves_the_callers_memory_and_resets_the_norms_without_F(c
     kept = mem0.copy()
     _, mem = law.camera_twist(obs, mem0, np.zeros(8))
     np.testing.assert_array_equal(mem0, kept)  # a new memory, the input is not written
-    assert mem[MEM["frame"]] == 1 and mem[MEM["e_norm"]] > 0 and mem[MEM["phi1_norm"]] > 0
+    m = RivesMemory(mem)
+    assert m.frame == 1 and m.e_norm > 0 and m.phi1_norm > 0
     vis7 = vis.copy()
     vis7[0] = False  # 7 marks: no F at all
     obs7 = frame_observation(uv, case_task.uv_desired, Z, vis7, case_task.q0)
     _, mem7 = law.camera_twist(obs7, mem, np.zeros(8))
-    assert mem7[MEM["phase"]] == 3
-    assert mem7[MEM["e_norm"]] == 0.0 and mem7[MEM["phi1_norm"]] == 0.0
+    assert RivesMemory(mem7).phase == 3
+    assert RivesMemory(mem7).e_norm == 0.0 and RivesMemory(mem7).phi1_norm == 0.0
 
 
 def _rotated_about_the_optical_axis(theta):
@@ -418,11 +416,11 @@ def test_a_spurious_equilibrium_is_counted_flagged_and_rotated_away_from():
     obs, Z_d = _rotated_about_the_optical_axis(np.deg2rad(170.0))
     law = RivesLaw(CAM, None, Z_d, 0.1, gain=0.8, switch_threshold=1e9)
     mem = law.initial_memory()
-    mem[MEM["spurious_detections"]] = 1.0
+    RivesMemory(mem).spurious_detections = 1.0
     diag = np.zeros(8)
     V, mem = law.camera_twist(obs, mem, diag)
-    assert mem[MEM["recovering"]] == 1.0 and mem[MEM["spurious_detections"]] == 2.0
-    assert mem[MEM["phase"]] == 1
+    assert RivesMemory(mem).recovering == 1.0 and RivesMemory(mem).spurious_detections == 2.0
+    assert RivesMemory(mem).phase == 1
     assert Fault.SPURIOUS_EQUILIBRIUM in faults_of(diag)
     np.testing.assert_allclose(V, [0, 0, 0, 0, 0, -0.8 * np.deg2rad(170.0)], atol=1e-6)
 
@@ -434,9 +432,9 @@ def test_recovery_rotates_by_theta_u_and_ends_below_the_default_recover_angle(th
     obs, Z_d = _rotated_about_the_optical_axis(theta)
     law = RivesLaw(CAM, None, Z_d, 0.1, gain=0.8)
     mem = law.initial_memory()
-    mem[MEM["recovering"]] = 1.0
+    RivesMemory(mem).recovering = 1.0
     V, mem = law.camera_twist(obs, mem, np.zeros(8))
-    assert mem[MEM["recovering"]] == (0.0 if cleared else 1.0)
+    assert RivesMemory(mem).recovering == (0.0 if cleared else 1.0)
     np.testing.assert_allclose(V, [0, 0, 0, 0, 0, -0.8 * theta], atol=1e-6)
 
 
@@ -462,11 +460,11 @@ def test_phase2_with_the_default_gains_and_final_px(case_task, kin):
         obs = _aligned_translated(case_task, err_px / err_per_m * direction)
         assert abs(obs.feature_error_px() - err_px) < 0.2  # ~linear at these scales
         mem = law.initial_memory()
-        mem[MEM["phase"]] = 2.0
+        RivesMemory(mem).phase = 2.0
         V, mem = law.camera_twist(obs, mem, np.zeros(8))
-        assert mem[MEM["phase"]] == phase
+        assert RivesMemory(mem).phase == phase
         if phase == 3:
-            assert mem[MEM["final_reason"]] == FINAL_BY_ERROR
+            assert RivesMemory(mem).final_reason == FINAL_BY_ERROR
             continue
         Fn = case_task.camera.K.T @ obs.F @ case_task.camera.K
         Fn /= np.linalg.norm(Fn)
@@ -541,7 +539,7 @@ def test_the_inverse_map_hooks_get_the_frames_F_marks_and_errors_and_make_the_tw
                             (2, -0.3 * np.r_[0.7 * t, r]), (3, final)):
         calls.clear()
         mem = law.initial_memory()
-        mem[MEM["phase"]] = phase
+        RivesMemory(mem).phase = phase
         diag = np.zeros(8)
         V, _ = law.camera_twist(obs, mem, diag)
         np.testing.assert_allclose(V, expected, rtol=1e-15)

@@ -26,7 +26,7 @@ from references import PlantReference, fd_interaction, project_by_hand, twist_ex
 from scipy.spatial.transform import Rotation
 
 from controllers.base import DIAG_INDEX, DIAGNOSTICS, Command, Fault
-from controllers.rives import MEM, RivesLaw
+from controllers.rives import RivesLaw, RivesMemory
 from diagrams.epipolar_estimator import EpipolarEstimator
 from diagrams.feature_projector import CameraFeatureProjector
 from diagrams.ports import NonFiniteInputError
@@ -637,9 +637,9 @@ def test_controller_with_rives_phase1_rotates_by_the_epipolar_error_of_the_F_inp
     np.testing.assert_allclose(V[3:], w_ref, rtol=1e-6, atol=1e-10)
     assert np.linalg.norm(w_ref) > 1e-3  # non-trivial
     assert diag[DIAG_INDEX["phase"]] == 1 and diag[DIAG_INDEX["epipolar_valid"]] == 1
-    assert memory[MEM["phase"]] == 1 and memory[MEM["frame"]] == 1
-    assert memory[MEM["e_norm"]] == pytest.approx(np.linalg.norm(e), rel=1e-9)
-    assert memory[MEM["phi1_norm"]] == pytest.approx(np.linalg.norm(w_ref) / 0.5, rel=1e-6)
+    assert RivesMemory(memory).phase == 1 and RivesMemory(memory).frame == 1
+    assert RivesMemory(memory).e_norm == pytest.approx(np.linalg.norm(e), rel=1e-9)
+    assert RivesMemory(memory).phi1_norm == pytest.approx(np.linalg.norm(w_ref) / 0.5, rel=1e-6)
     # The same law given another F turns the other way: the F input is what it uses.
     values2 = dict(values, fundamental=-values["fundamental"][[0, 3, 6, 1, 4, 7, 2, 5, 8]])
     qdot2, *_ = _run_once(RivesLaw(CAM, _kinematics(), Z_d, PERIOD, gain=0.5), values2)
@@ -658,7 +658,7 @@ def test_controller_with_rives_uses_its_own_essential_when_the_status_says_F_is_
     V = ref.J_C() @ qdot
     np.testing.assert_allclose(V[:3], 0.0, atol=1e-12)
     np.testing.assert_allclose(V[3:], -0.5 * np.linalg.pinv(J) @ e, rtol=1e-5, atol=1e-9)
-    assert memory[MEM["pencil_frames"]] == 1 and diag[DIAG_INDEX["phase"]] == 1
+    assert RivesMemory(memory).pencil_frames == 1 and diag[DIAG_INDEX["phase"]] == 1
 
 
 def test_controller_with_rives_falls_back_to_ibvs_without_any_usable_F():
@@ -676,8 +676,8 @@ def test_controller_with_rives_falls_back_to_ibvs_without_any_usable_F():
     assert diag[DIAG_INDEX["n_visible"]] == 7
     faults = Fault(int(diag[DIAG_INDEX["faults"]]))
     assert Fault.EPIPOLAR_DEGENERATE in faults and Fault.FEW_VISIBLE in faults
-    assert memory[MEM["phase"]] == 3 and memory[MEM["final_reason"]] == 2.0
-    assert memory[MEM["final_time_s"]] == pytest.approx(1e-3)
+    assert RivesMemory(memory).phase == 3 and RivesMemory(memory).final_reason == 2.0
+    assert RivesMemory(memory).final_time_s == pytest.approx(1e-3)
 
 
 @pytest.mark.parametrize("variant", ["egt", "vision"])
@@ -690,7 +690,7 @@ def test_controller_with_rives_phase2_translates_by_the_pose_error_or_the_image(
                    translation_gain=0.8, final_px=0.1)
     ctl, ctx, sim = _controller(law, values)
     mem = law.initial_memory()
-    mem[MEM["phase"]] = 2.0
+    RivesMemory(mem).phase = 2.0
     ctl.set_memory(ctx, mem)
     sim.AdvanceTo(1.5e-3)
     qdot = ctl.command_port.Eval(ctx)

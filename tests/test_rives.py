@@ -5,17 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from egt_free_camera import egt_camera_pose, free_camera_rollout
 
 from controllers.base import DIAG_INDEX, Fault, Observation, empty_diagnostics
-from controllers.rives import (
-    MEM,
-    RivesLaw,
-    egt_camera_pose,
-    epipolar_errors,
-    estimate_essential_pencil,
-    free_camera_rollout,
-    rotational_rows,
-)
+from controllers.epipolar_task import epipolar_rows, estimate_essential_pencil
+from controllers.rives import MEMORY, RivesLaw, RivesMemory
 from vision.camera import PinholeCamera
 from vision.epipolar import essential_from_poses, estimate_fundamental
 from vision.transforms import invert_pose, rotation_from_axis_angle, transform_points
@@ -57,7 +51,7 @@ def test_rotational_rows_match_finite_differences():
     X0, Xd, p_WP = egt_demo()
 
     def e_of(X):
-        return epipolar_errors(essential_from_poses(X, Xd), normalized_points(X, p_WP))
+        return epipolar_rows(essential_from_poses(X, Xd), normalized_points(X, p_WP))[0]
 
     E = essential_from_poses(X0, Xd)
     xy = normalized_points(X0, p_WP)
@@ -68,11 +62,11 @@ def test_rotational_rows_match_finite_differences():
         Xp[:3, :3] = X0[:3, :3] @ _rot(j, h)
         Xm[:3, :3] = X0[:3, :3] @ _rot(j, -h)
         fd[:, j] = (e_of(Xp) - e_of(Xm)) / (2 * h)
-    L = rotational_rows(E, xy, "exact")
+    L = epipolar_rows(E, xy, "exact")[1]
     assert np.max(np.abs(L - fd)) < 1e-8 * np.max(np.abs(fd))
     # EGT's row drops e_i (y, -x, 0): same equilibrium, not the derivative away from it.
-    L_egt = rotational_rows(E, xy, "egt")
-    e = epipolar_errors(E, xy)
+    L_egt = epipolar_rows(E, xy, "egt")[1]
+    e = epipolar_rows(E, xy)[0]
     np.testing.assert_allclose(L - L_egt, e[:, None] * np.column_stack(
         [xy[:, 1], -xy[:, 0], np.zeros(len(xy))]), atol=1e-14)
     assert np.max(np.abs(L_egt - fd)) > 1e-3
@@ -83,7 +77,7 @@ def test_epipolar_error_vanishes_iff_orientation_aligned():
     Xa = X0.copy()
     Xa[:3, :3] = Xd[:3, :3]  # same orientation, different position
     for X, aligned in ((Xa, True), (X0, False)):
-        e = epipolar_errors(essential_from_poses(X, Xd), normalized_points(X, p_WP))
+        e = epipolar_rows(essential_from_poses(X, Xd), normalized_points(X, p_WP))[0]
         assert (np.max(np.abs(e)) < 1e-14) == aligned
 
 
@@ -101,9 +95,9 @@ def test_egt_demo_free_camera_egt_variant():
     # margins of 6.6 % (iteration 57: 1.066e-3) and 4 % (58: 0.960e-3), far beyond rounding:
     # so the iteration is exact.
     assert k_sw == 58
-    phi = r["memory"][:, MEM["phi1_norm"]]
+    phi = r["memory"][:, MEMORY.index("phi1_norm")]
     assert phi[k_sw - 1] > 1.03e-3 and phi[k_sw] < 0.97e-3
-    assert r["memory"][-1, MEM["switch_iteration"]] == k_sw
+    assert r["memory"][-1, MEMORY.index("switch_iteration")] == k_sw
     rot = np.linalg.norm(r["pose_error"][:, 3:], axis=1)
     assert rot[k_sw] < 2e-3
     assert rot[-1] < 1e-6
@@ -177,11 +171,11 @@ def test_identical_views_and_tiny_baselines_fall_back_without_nan(rives_case, ba
         assert np.all(np.isfinite(cmd.qdot)) and np.all(np.isfinite(cmd.memory))
         assert np.all(np.isfinite(cmd.diagnostics))
         assert cmd.diagnostics[DIAG_INDEX["phase"]] == 3  # latched IBVS fallback
-        assert cmd.memory[MEM["phase"]] == 3
+        assert RivesMemory(cmd.memory).phase == 3
         assert Fault(int(cmd.diagnostics[DIAG_INDEX["faults"]])) & Fault.EPIPOLAR_DEGENERATE
         assert np.max(np.abs(cmd.qdot)) < 1e-6  # at (or 1 nm from) the goal: ~no motion
         cmd2 = law.command(obs, cmd.memory)  # stays latched
-        assert cmd2.memory[MEM["phase"]] == 3
+        assert RivesMemory(cmd2.memory).phase == 3
 
 
 def test_spurious_180_degree_equilibrium_is_detected_and_left():
@@ -192,7 +186,7 @@ def test_spurious_180_degree_equilibrium_is_detected_and_left():
     X0[:3, 3] -= 0.5 * Xd[:3, 2]
     X0[:3, :3] = Xd[:3, :3] @ _rot(2, np.pi)
     p_WP = np.array([1.1, 2.0, 0.0]) + np.random.default_rng(3).uniform(-0.3, 0.3, (12, 3))
-    e0 = epipolar_errors(essential_from_poses(X0, Xd), normalized_points(X0, p_WP))
+    e0 = epipolar_rows(essential_from_poses(X0, Xd), normalized_points(X0, p_WP))[0]
     assert np.max(np.abs(e0)) < 1e-12  # the equilibrium is real
     law = RivesLaw(CAM, None, np.ones(12), period_s=0.1, gain=1.0, switch_threshold=1e-2,
                    translation_gain=1.0, final_px=1.0)
@@ -200,7 +194,7 @@ def test_spurious_180_degree_equilibrium_is_detected_and_left():
     faults = r["faults"].astype(int)
     assert faults[0] & Fault.SPURIOUS_EQUILIBRIUM
     assert r["phase"][0] == 1  # no switch on the spurious equilibrium
-    assert r["memory"][-1, MEM["spurious_detections"]] == 1
+    assert r["memory"][-1, MEMORY.index("spurious_detections")] == 1
     k_sw = int(np.argmax(r["phase"] == 2))
     assert k_sw > 0
     assert np.linalg.norm(r["pose_error"][k_sw, 3:]) < 0.02  # switched at the true alignment
@@ -216,7 +210,7 @@ def test_phase_switch_is_latched_and_logged():
     r = free_camera_rollout(law, X0, Xd, p_WP, steps=120)
     k_sw = int(np.argmax(r["phase"] == 2))
     assert np.all(r["phase"][k_sw:] == 2) and np.all(r["phase"][:k_sw] == 1)
-    assert r["memory"][-1, MEM["switch_time_s"]] == pytest.approx(0.5 * k_sw)
+    assert r["memory"][-1, MEMORY.index("switch_time_s")] == pytest.approx(0.5 * k_sw)
     phi = r["phi1_norm"]
     assert phi[k_sw] < 1e-3 <= phi[k_sw - 1]
 
@@ -283,4 +277,4 @@ def test_a_stalled_phase_2_hands_over_to_ibvs(rives_case):
     assert phases[0] == 2, "aligned orientation: the switch happens at once"
     k3 = phases.index(3)
     assert STALL_FRAMES <= k3 <= STALL_FRAMES + 1 and set(phases[k3:]) == {3}
-    assert memory[MEM["final_reason"]] == FINAL_BY_STALL
+    assert RivesMemory(memory).final_reason == FINAL_BY_STALL

@@ -10,16 +10,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from controllers.epipolar_task import epipolar_rows, rotation_error
 from controllers.ibvs import least_squares
 from controllers.joint_mapping import twist_to_joint_rates, twist_to_joint_rates_unchecked
-from controllers.rives import (
-    epipolar_errors,
-    rives_twist,
-    rotation_error,
-    rotation_error_unchecked,
-    rotation_twist,
-    rotational_rows,
-)
+from controllers.rives import rives_twist, rotation_twist
 from vision.camera import PinholeCamera
 from vision.epipolar import epipoles, fundamental_from_poses
 from vision.epipolar_estimate import estimate_epipolar, estimate_epipolar_unchecked
@@ -210,15 +204,25 @@ def test_least_squares_matches_lstsq_and_pinv_when_rank_deficient():
 
 @pytest.mark.parametrize("form", ["exact", "egt"])
 def test_rives_rotation_error_kernel_matches_its_definition(form):
+    """e_i = x~_i^T Fn x~_i and L_i = l_u L_w,u + l_v L_w,v (+ e_i (y, -x, 0) when exact),
+    written out per mark; phi1 = pinv(L) e; a batch gives the per-frame rows."""
     rng = np.random.default_rng(9)
     Fn = rng.normal(size=(3, 3))
     xy = rng.uniform(-0.3, 0.3, (8, 2))
-    phi1, e, L = rotation_error_unchecked(Fn, xy, form)
-    np.testing.assert_allclose(e, epipolar_errors(Fn, xy), atol=1e-14)
-    np.testing.assert_allclose(L, rotational_rows(Fn, xy, form), atol=1e-14)
-    np.testing.assert_allclose(phi1, np.linalg.pinv(rotational_rows(Fn, xy, form)) @ e,
-                               atol=1e-12)
-    np.testing.assert_allclose(rotation_error(Fn, xy, form)[0], phi1, atol=0)
+    phi1, e, L = rotation_error(Fn, xy, form)
+    for i, (x, y) in enumerate(xy):
+        xh = np.array([x, y, 1.0])
+        lu, lv, _ = Fn @ xh
+        assert e[i] == pytest.approx(xh @ Fn @ xh, abs=1e-14)
+        ref = lu * np.array([x * y, -(1 + x * x), y]) + lv * np.array([1 + y * y, -x * y, -x])
+        if form == "exact":
+            ref = ref + (xh @ Fn @ xh) * np.array([y, -x, 0.0])
+        np.testing.assert_allclose(L[i], ref, atol=1e-14)
+    np.testing.assert_allclose(phi1, np.linalg.pinv(L) @ e, atol=1e-12)
+    Fb = np.stack([Fn, -2.0 * Fn])
+    eb, Lb = epipolar_rows(Fb, np.stack([xy, xy]), form)
+    np.testing.assert_allclose(eb[0], e, atol=1e-14)
+    np.testing.assert_allclose(Lb[1], -2.0 * L, atol=1e-13)
     with pytest.raises(ValueError, match="form"):
         rotation_error(Fn, xy, "bogus")
 

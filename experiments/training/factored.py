@@ -29,9 +29,7 @@ from controllers.ann.factored import (
 from controllers.base import (
     DIAG_INDEX,
 )
-from controllers.rives import (
-    normalized_fundamental,
-)
+from controllers.epipolar_task import normalized_fundamental
 from models.kinematics import PumaKinematics, damped_pinv, dls_damping
 
 
