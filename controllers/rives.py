@@ -250,21 +250,14 @@ class RivesLaw:
             if V_C is not None:
                 return V_C, mem[:]
         diag[DIAG_INDEX["phase"]] = 2
-        return rives_twist(self.rotation_task(obs, Fn, xy, phi1, diag),
-                           self.translation_gradient(obs, uv, uv_d, Z, diag),
+        return rives_twist(phi1, self.translation_gradient(obs, uv, uv_d, Z, diag),
                            self.gain, self.translation_gain), mem[:]
 
-    # -- the inverse maps: a learned law overrides these three (controllers.ann.factored) --
+    # -- the inverse maps: the learned law overrides these two (controllers.ann.law) -------
 
     def final_twist(self, obs: Observation, diag: np.ndarray) -> np.ndarray | None:
         """Phase 3: IBVS's camera twist (6,) (fills n_visible, feature error, faults)."""
         return self.ibvs.twist(obs, diag)
-
-    def rotation_task(self, obs: Observation, Fn: np.ndarray, xy: np.ndarray,
-                      phi1: np.ndarray, diag: np.ndarray) -> np.ndarray:
-        """The rotational task L_e^+ e (3,) rad in the phase-1/2 twist: the analytic phi1 of
-        the visible marks xy (normalized), which the switch test also uses."""
-        return phi1
 
     def translation_gradient(self, obs: Observation, uv: np.ndarray, uv_d: np.ndarray,
                              Z: np.ndarray, diag: np.ndarray) -> np.ndarray:
@@ -302,7 +295,7 @@ class RivesLaw:
                 mem.recovering = 0.0
             return rotation_twist(theta_u, self.gain)
         if mem.phi1_norm >= self.switch_threshold:
-            return rotation_twist(self.rotation_task(obs, Fn, xy, phi1, diag), self.gain)
+            return rotation_twist(phi1, self.gain)
         # Candidate switch: is this the true alignment or the 180-degree twin?
         try:
             R, _ = rotation_from_fundamental(Fn, xy, xy_d)

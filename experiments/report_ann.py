@@ -13,23 +13,17 @@ import numpy as np  # noqa: E402
 from common.io import atomic_savefig  # noqa: E402
 
 
-def plot_learning_curves(histories: dict[str, list[dict]], path: Path | str) -> Path:
-    """Training and validation loss (Eq. 38, training units) per epoch, all rounds in a row."""
+def plot_learning_curves(histories: dict[str, dict], path: Path | str) -> Path:
+    """Training and validation loss (Eq. 38, training units) per epoch of each gain network
+    (experiments.training.fit.fit_gain's histories, by network name)."""
     fig, ax = plt.subplots(figsize=(7.0, 4.0))
-    for i, (form, rounds) in enumerate(histories.items()):
-        offset = 0
-        for r, h in enumerate(rounds):
-            ep = np.arange(offset, offset + len(h["train"]))
-            ax.semilogy(ep, h["train"], color=f"C{i}", lw=1.0, alpha=0.6,
-                        label=f"{form} train" if r == 0 else None)
-            ax.semilogy(ep, h["val"], color=f"C{i}", lw=1.6, ls="--",
-                        label=f"{form} validation" if r == 0 else None)
-            if r > 0:
-                ax.axvline(offset, color=f"C{i}", lw=0.5, ls=":")
-            offset += len(h["train"])
-    ax.set_xlabel("epoch (dotted lines: DAgger rounds)")
+    for i, (name, h) in enumerate(histories.items()):
+        ep = np.arange(len(h["train"]))
+        ax.semilogy(ep, h["train"], color=f"C{i}", lw=1.0, alpha=0.6, label=f"{name} train")
+        ax.semilogy(ep, h["val"], color=f"C{i}", lw=1.6, ls="--", label=f"{name} validation")
+    ax.set_xlabel("epoch")
     ax.set_ylabel("mean squared error (normalized units)")
-    ax.set_title("Learning curves (Eq. 38)")
+    ax.set_title("Learning curves of the gain networks (Eq. 38)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     out = atomic_savefig(fig, path)
@@ -238,3 +232,39 @@ def write_compare_figures(out: Path, case: dict, results: list[dict], sweep: dic
         _save(figure_sweep(sweep, teacher), out / "convergence_vs_displacement.png"),
         _save(figure_phase_error(results, teacher), out / "dq_error_by_phase.png"),
     ]
+
+
+def format_compare(m: dict) -> str:
+    """The printed summary of compare.json (experiments.compare)."""
+    from experiments.evaluation import ITERATIONS
+
+    def f(x, fmt=".3g"):
+        return "n/a" if x is None else format(x, fmt)
+
+    lines = [
+        f"network vs teacher  teacher {m['teacher']}, {m['tasks']} held-out tasks",
+        f"convergence (<1px)  network {100 * m['convergence_rate']:.0f}%, teacher "
+        f"{100 * m['teacher_convergence_rate']:.0f}% (in the training range)",
+        f"dq step error       RMS {f(m['dq_step_error_rms_rad'])} rad, max "
+        f"{f(m['dq_step_error_max_rad'])} rad over {ITERATIONS} iterations (chapter: 4e-6)",
+        "dq step error/joint median |diff| " + " ".join(
+            f"{f(v)}" for v in m["dq_step_error_by_joint"]["median_abs_rad"]) + " rad (q1..q6); "
+        "within 4e-6: " + " ".join(
+            f"{100 * v:.0f}%" for v in m["dq_step_error_by_joint"]["within_chapter_fraction"]),
+        f"dq label error      RMS {f(m['dq_label_error_rms_rad'])} rad, max "
+        f"{f(m['dq_label_error_max_rad'])} rad (teacher at the network's states)",
+        f"joint trajectories  median task max |q_net - q_teacher| "
+        f"{f(m['joint_traj_diff_median_rad'])} rad (target 1e-3)",
+        f"checkpoint's run    pattern generation "
+        f"{f(m['checkpoint_generation_time_s'], '.1f')} s + training "
+        f"{f(m['checkpoint_train_time_s'], '.1f')} s (recorded when the checkpoint was made, "
+        f"{m.get('checkpoint_created')}; not re-measured here)",
+    ]
+    for sc, v in m["displacement_sweep"].items():
+        lines.append(f"displacement x{sc:<5} network {100 * v['convergence_rate']:.0f}%, "
+                     f"teacher {100 * v['teacher_convergence_rate']:.0f}%")
+    for name, v in m["drake_case_study"].items():
+        lines.append(f"Drake loop {name:8s} {v['status']}, final "
+                     f"{v['final_feature_error_px']:.3g} px, faults "
+                     f"{', '.join(sorted(v['faults'])) or 'none'}")
+    return "\n".join(lines)

@@ -102,9 +102,9 @@ def check_available(controller: str, scenario: Scenario) -> None:
             "--set controller.ann.checkpoint=PATH at one"
         )
     try:
-        import controllers.ann.controller  # noqa: F401
+        import controllers.ann.law  # noqa: F401
     except ImportError as e:
-        raise VersusError(f"controller ann: cannot import controllers.ann.controller ({e})") from e
+        raise VersusError(f"controller ann: cannot import controllers.ann.law ({e})") from e
 
 
 def camera_path(logs: dict, kin: PumaKinematics, stride: int = 4) -> np.ndarray:

@@ -75,7 +75,7 @@ def make_law(s: Scenario, task: ServoTask, kinematics: PumaKinematics | None = N
                         translation_gain=p.translation_gain, final_px=p.final_px,
                         depth_scale=depth_scale, **common)
     if ctl.name == "ann":
-        from controllers.ann.controller import AnnLaw
+        from controllers.ann.law import AnnLaw
 
         path = project_path(ctl.ann.checkpoint)
         return AnnLaw.from_checkpoint(path, camera=cam, kinematics=kin, period_s=task.period_s,

@@ -2,7 +2,6 @@
 
 import io
 
-import numpy as np
 import pytest
 import torch
 
@@ -12,17 +11,20 @@ from controllers.ann.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
-from controllers.ann.inputs import make_layout
-from controllers.ann.network import AnnNetwork
+from controllers.ann.network import GainNetworks
 
 
-def tiny(form="structured", n_points=8):
+def tiny(n_points=8, teacher="ibvs"):
+    """Gain networks of the right shapes for n_points marks (tiny hidden layers)."""
     torch.manual_seed(0)
-    layout = make_layout(["dq_prev", "e_dir", "s", "q"], n_points)
-    n_in = sum(s for _, s in layout)
-    model = AnnNetwork(n_in, 2 * n_points, form, [8, 8], "tanh")
-    meta = {"input_layout": layout, "num_points": n_points, "teacher": "ibvs",
-            "period_s": 0.02, "provenance": {"seed": 0}}
+    n = n_points
+    nets = {"joint": {"n_in": 10, "rows": 6, "cols": 6, "hidden": [8, 8]},
+            "image": {"n_in": 4 * n, "rows": 6, "cols": 2 * n, "hidden": [8, 8]}}
+    if teacher == "rives":
+        nets["trans"] = {"n_in": 3 * n, "rows": 3, "cols": 2 * n, "hidden": [8, 8]}
+    model = GainNetworks(nets)
+    meta = {"num_points": n_points, "teacher": teacher, "period_s": 0.02,
+            "provenance": {"seed": 0}}
     return model, meta
 
 
@@ -44,11 +46,11 @@ def rewrite(path, **changes):
 def test_round_trip_gives_the_same_outputs(saved):
     path, model = saved
     loaded, meta = load_checkpoint(path, num_points=8)
-    x = torch.randn(5, model.n_in)
-    e = torch.randn(5, 16)
-    with torch.no_grad():
-        assert torch.equal(loaded(x, e), model(x, e))
-    assert meta["teacher"] == "ibvs" and meta["form"] == "structured"
+    for name, net in model.nets.items():
+        x = torch.randn(5, net.n_in)
+        with torch.no_grad():
+            assert torch.equal(loaded.nets[name](x), net(x)), name
+    assert meta["teacher"] == "ibvs" and meta["form"] == "factored"
     assert meta["format_version"] == FORMAT_VERSION
     # plain content only: loads with weights_only=True
     assert isinstance(torch.load(path, weights_only=True), dict)
@@ -87,35 +89,32 @@ def test_wrong_feature_count(saved):
         load_checkpoint(path, num_points=4)
 
 
-def test_wrong_layout_unknown_block(saved):
+def test_networks_that_do_not_fit_the_features(saved):
     path, _ = saved
     d = torch.load(path, weights_only=True)
-    rewrite(path, input_layout=[["depth", 8]] + d["input_layout"][1:])
-    with pytest.raises(CheckpointError, match="wrong input layout.*'depth' is unknown"):
+    nets = dict(d["network"]["nets"])
+    nets["image"] = dict(nets["image"], n_in=31)
+    rewrite(path, network={"form": "factored", "nets": nets})
+    with pytest.raises(CheckpointError, match=r"network 'image' has \(inputs, rows, cols\) "
+                       r"\(31, 6, 16\), \(32, 6, 16\) for 8 features"):
         load_checkpoint(path)
 
 
-def test_wrong_layout_block_size(saved):
+def test_a_rives_taught_checkpoint_needs_the_trans_network(saved):
     path, _ = saved
-    d = torch.load(path, weights_only=True)
-    lay = [list(b) for b in d["input_layout"]]
-    lay[1][1] = 12
-    rewrite(path, input_layout=lay)
-    with pytest.raises(CheckpointError, match="'e_dir' has size 12, but 16 for 8 features"):
+    rewrite(path, teacher="rives")
+    with pytest.raises(CheckpointError, match=r"teacher 'rives' needs the networks \['image', "
+                       r"'joint', 'trans'\]"):
         load_checkpoint(path)
 
 
-def test_layout_differs_from_expected(saved):
+def test_weights_that_do_not_fit_the_description(saved):
     path, _ = saved
-    want = make_layout(["dq_prev", "e", "s", "q"], 8)
-    with pytest.raises(CheckpointError, match="differs from the expected"):
-        load_checkpoint(path, input_layout=want)
-
-
-def test_layout_inconsistent_with_weights(saved):
-    path, _ = saved
-    rewrite(path, input_layout=make_layout(["e_dir", "s", "q"], 8))
-    with pytest.raises(CheckpointError, match="network has 44 inputs, the input layout"):
+    d = torch.load(path, weights_only=True)
+    nets = dict(d["network"]["nets"])
+    nets["joint"] = dict(nets["joint"], hidden=[9, 8])
+    rewrite(path, network={"form": "factored", "nets": nets})
+    with pytest.raises(CheckpointError, match="weights do not fit the gain networks"):
         load_checkpoint(path)
 
 
@@ -123,9 +122,9 @@ def test_non_finite_weights(saved):
     path, _ = saved
     d = torch.load(path, weights_only=True)
     sd = dict(d["state_dict"])
-    sd["mlp.0.weight"] = torch.full_like(sd["mlp.0.weight"], float("nan"))
+    sd["nets.image.mlp.0.weight"] = torch.full_like(sd["nets.image.mlp.0.weight"], float("nan"))
     rewrite(path, state_dict=sd)
-    with pytest.raises(CheckpointError, match="'mlp.0.weight' has non-finite values"):
+    with pytest.raises(CheckpointError, match="'nets.image.mlp.0.weight' has non-finite"):
         load_checkpoint(path)
 
 
@@ -136,15 +135,15 @@ def test_not_a_checkpoint_dict(tmp_path):
         load_checkpoint(p)
 
 
-def test_structured_output_is_exactly_zero_at_zero_error():
-    model, _ = tiny("structured")
-    x = torch.randn(4, model.n_in)
-    with torch.no_grad():
-        dq = model(x, torch.zeros(4, 16))
-        assert torch.equal(dq, torch.zeros(4, 6))
-        # and linear in e: dq(2e) = 2 dq(e) (the gain matrix depends on x only)
-        e = torch.randn(4, 16)
-        np.testing.assert_allclose(model(x, 2 * e).numpy(), 2 * model(x, e).numpy(), rtol=1e-5)
-    direct, _ = tiny("direct")
-    with torch.no_grad():  # the direct form has no such structure (the test can fail)
-        assert not torch.equal(direct(x), torch.zeros(4, 6))
+def test_older_checkpoints_odd_sign_must_be_all_ones(saved):
+    """Checkpoints written with the removed epi network's odd symmetry carry an all-ones
+    odd_sign buffer per network (the shipped ones do): accepted; anything else is refused."""
+    path, _ = saved
+    d = torch.load(path, weights_only=True)
+    sd = dict(d["state_dict"], **{"nets.joint.odd_sign": torch.ones(10)})
+    rewrite(path, state_dict=sd)
+    load_checkpoint(path)
+    sd["nets.joint.odd_sign"] = -torch.ones(10)
+    rewrite(path, state_dict=sd)
+    with pytest.raises(CheckpointError, match="'nets.joint.odd_sign' is not all ones"):
+        load_checkpoint(path)

@@ -1,5 +1,5 @@
-"""The factored neural servo: analytic labels against independent references, the fixed
-validation folds, held-out tasks disjoint from training, partial visibility, singular wrist."""
+"""The neural servo's gain networks: analytic labels against independent references, the
+fixed validation folds, held-out tasks disjoint from training, partial visibility."""
 
 import dataclasses
 from pathlib import Path
@@ -8,17 +8,15 @@ import numpy as np
 import pytest
 import torch
 
+from common.seeds import EVAL_STREAM
 from controllers.ann.checkpoint import CheckpointError, load_checkpoint, validate
-from controllers.ann.factored import GainNet, epipolar_rows, joint_inputs
+from controllers.ann.inputs import joint_inputs
+from controllers.ann.law import AnnLaw
+from controllers.ann.network import GainNet
 from controllers.base import DIAG_INDEX, Fault
-from experiments.training.factored import (
-    epi_gain_labels,
-    image_gain_labels,
-    joint_gain_labels,
-    task_folds,
-)
+from experiments.training.fit import task_folds
+from experiments.training.labels import image_gain_labels, joint_gain_labels
 from experiments.training.patterns import TaskRanges, sample_task, task_rng
-from experiments.training.train import EVAL_STREAM, check_config, split_groups, task_group
 from models.kinematics import PumaKinematics, damped_pinv, dls_damping
 from simulation.build import make_law, resolve_task
 from simulation.kinematic_loop import rollout
@@ -65,19 +63,6 @@ def test_image_labels_are_the_pinv_of_the_visible_interaction_rows():
     np.testing.assert_allclose(Mt, np.linalg.pinv(Lv) * np.tile([cam.fx, cam.fy], 8), rtol=1e-9)
 
 
-def test_epipolar_rows_match_the_rives_law():
-    rng = np.random.default_rng(1)
-    Fn = rng.normal(size=(3, 3))
-    xy = rng.uniform(-0.3, 0.3, (8, 2))
-    e, L = epipolar_rows(Fn[None], xy[None])
-    np.testing.assert_allclose(e[0], epipolar_rows(Fn, xy)[0], rtol=1e-12)
-    np.testing.assert_allclose(L[0], epipolar_rows(Fn, xy, "exact")[1], rtol=1e-12)
-    P = epi_gain_labels(Fn[None], xy[None])[0]
-    np.testing.assert_allclose(P, np.linalg.pinv(epipolar_rows(Fn, xy)[1]), rtol=1e-9)
-    # odd in Fn: both e and L_e flip with F's sign
-    np.testing.assert_allclose(epi_gain_labels(-Fn[None], xy[None])[0], -P, rtol=1e-12)
-
-
 def test_joint_labels_and_inputs(kin):
     q = np.array([[0.1, 0.6, -2.9, 0.2, -0.5, 1.5], [0.0, 0.5, -2.7, 0.1, -0.01, 1.2]])
     M = joint_gain_labels(kin, q, 0.02, 0.05)
@@ -93,45 +78,30 @@ def test_joint_labels_and_inputs(kin):
     np.testing.assert_array_equal(joint_inputs(q2), joint_inputs(q[0]))
 
 
-def test_gain_net_odd_inputs_make_the_gain_odd():
-    torch.manual_seed(0)
-    net = GainNet(9 + 16, 3, 8, (16, 16), odd_inputs=list(range(9)))
-    x = torch.randn(5, 25)
-    xf = x.clone()
-    xf[:, :9] *= -1
-    with torch.no_grad():
-        np.testing.assert_allclose(net(xf).numpy(), -net(x).numpy(), atol=1e-6)
-
-
 # ----------------------------------------------------------------------------- folds / held-out
-def test_validation_fold_is_fixed_per_task_across_rounds():
-    """The DAgger leak: a task in the validation fold of round 0 must not be a training task
-    of a later round (the old split re-drew the validation tasks every round)."""
-    tasks0 = np.repeat(np.arange(60), 5)
-    g0 = task_group(0, 0, tasks0)  # round 0, stream 0
-    v0 = split_groups(g0, 0.1, seed=3)
-    tasks1 = np.repeat(np.arange(40), 5)
-    g1 = task_group(1, 101, tasks1)  # round 1 DAgger tasks, stream 101
-    g = np.concatenate([g0, g1])
-    v01 = split_groups(g, 0.1, seed=3)
-    np.testing.assert_array_equal(v01[: len(g0)], v0)  # round-0 tasks keep their fold
-    val_tasks = set(tasks0[v0])
-    train_tasks_r1 = set(tasks0[~v01[: len(g0)]])
-    assert val_tasks and not (val_tasks & train_tasks_r1)
-    for grp in np.unique(g):  # never a split inside a task
-        assert len(set(v01[g == grp])) == 1
-    # the factored pipeline uses the same per-task draw
-    np.testing.assert_array_equal(task_folds(np.zeros_like(tasks0), tasks0, 0.1, 3), v0)
-    assert 0.02 < v01.mean() < 0.25
+def test_validation_fold_is_a_property_of_the_task():
+    """A task (stream, index) is in the validation fold iff its own draw from
+    default_rng([seed, 77, stream, index]) is below val_fraction, whatever other tasks are
+    in the data and however many samples it has; never a split inside a task."""
+    stream = np.repeat(np.r_[np.zeros(60, int), np.ones(40, int)], 5)
+    task = np.repeat(np.r_[np.arange(60), np.arange(40)], 5)
+    v = task_folds(stream, task, 0.1, seed=3)
+    for s_, t in {(int(a), int(b)) for a, b in zip(stream, task, strict=True)}:
+        sel = (stream == s_) & (task == t)
+        want = np.random.default_rng([3, 77, s_, t]).uniform() < 0.1
+        assert set(v[sel]) == {want}
+    only0 = stream == 0  # the same tasks alone keep their fold
+    np.testing.assert_array_equal(task_folds(stream[only0], task[only0], 0.1, 3), v[only0])
+    assert 0.02 < v.mean() < 0.25
 
 
 def test_held_out_tasks_are_fixed_and_disjoint_from_training(kin):
-    from experiments.compare import EVAL_RANGES, training_streams
+    from experiments.evaluation import EVAL_RANGES, training_streams
 
     base = load_scenario("rives")
-    wide = {"forms": ["structured", "direct"], "dagger_rounds": 3}
-    streams = training_streams(wide)
-    assert EVAL_STREAM not in streams and {0, 1, 101, 203} <= streams
+    for path in (DEFAULT, IBVS_TAUGHT):  # what the shipped checkpoints were trained on
+        streams = training_streams(load_checkpoint(path)[1]["provenance"])
+        assert streams == {0, 1} and EVAL_STREAM not in streams
     # fixed ranges: the eval tasks do not depend on what a checkpoint was trained on
     assert EVAL_RANGES == TaskRanges()
     train = [sample_task(base, TaskRanges(), task_rng(0, s, i), kin)[1]["q_desired"]
@@ -147,14 +117,6 @@ def test_held_out_tasks_are_fixed_and_disjoint_from_training(kin):
     np.testing.assert_array_equal(a["q0"], held[0]["q0"])
 
 
-def test_training_streams_never_reach_the_eval_stream():
-    from experiments.training.train import TrainConfig
-
-    cfg = TrainConfig(dagger_rounds=950, forms=["structured"], form="structured")
-    with pytest.raises(ValueError, match="evaluation stream"):
-        check_config(cfg, "<test>")
-
-
 # ----------------------------------------------------------------------------- checkpoints
 def test_factored_checkpoint_checks_network_shapes():
     d = torch.load(IBVS_TAUGHT, weights_only=True)
@@ -168,6 +130,13 @@ def test_factored_checkpoint_checks_network_shapes():
                                 "nets": {"image": d["network"]["nets"]["image"]}})
     with pytest.raises(CheckpointError, match="needs the networks"):
         validate(no_joint, "bad")
+    old = dict(d, form="structured")  # a checkpoint of the removed direct/structured forms
+    with pytest.raises(CheckpointError, match="form 'structured'"):
+        validate(old, "old")
+    odd = dict(d, network={"form": "factored", "nets": dict(d["network"]["nets"])})
+    odd["network"]["nets"]["image"] = dict(odd["network"]["nets"]["image"], odd_inputs=[0])
+    with pytest.raises(CheckpointError, match="odd inputs"):
+        validate(odd, "odd")
 
 
 # ----------------------------------------------------------------------------- in the loop
@@ -208,7 +177,7 @@ def test_servoes_with_six_of_eight_marks(kin, scenario):
     assert err < 1.0, f"true error with 6 of 8 marks {err:.3f} px"
 
 
-def test_default_is_rives_taught_factored():
+def test_default_is_rives_taught():
     _, meta = load_checkpoint(DEFAULT, num_points=8)
     assert meta["teacher"] == "rives" and meta["form"] == "factored"
     assert {"joint", "image", "trans"} <= set(meta["network"]["nets"])
@@ -217,14 +186,15 @@ def test_default_is_rives_taught_factored():
 def test_gain_fit_is_deterministic_and_fits_an_exact_map():
     """Two fits of the same job give the same weights (the initial weights are seeded), and
     a small net learns a smooth gain map far better than the zero gain."""
-    from experiments.training.factored import FactoredParams, FitJob, run_fit_job
+    from experiments.training.fit import FitJob, run_fit_job
+    from experiments.training.train import NetworkParams
 
     rng = np.random.default_rng(0)
     x = rng.uniform(-1, 1, (2000, 3))
     y = np.stack([np.sin(x), np.cos(x)], axis=1)  # (B, 2, 3) gain
     val = rng.uniform(size=len(x)) < 0.1
     cfg = GainNet(3, 2, 3, (32, 32)).config()
-    job = FitJob("t", cfg, x, y, val, FactoredParams(batch_size=128, lr=3e-3), 20, 5)
+    job = FitJob("t", cfg, x, y, val, NetworkParams(batch_size=128, lr=3e-3), 20, 5)
     a, b = run_fit_job(job), run_fit_job(job)
     for k in a[2]:
         assert torch.equal(a[2][k], b[2][k]), k
@@ -235,7 +205,7 @@ def test_gain_fit_is_deterministic_and_fits_an_exact_map():
 def test_numpy_forward_pass_matches_torch_for_every_shipped_gain_network(path):
     """The law's one-sample path (NumpyGain) against the torch module it was built from."""
     from common.paths import project_path
-    from controllers.ann.factored import NumpyGain
+    from controllers.ann.network import NumpyGain
 
     model, _ = load_checkpoint(project_path(path))
     rng = np.random.default_rng(7)
@@ -256,8 +226,7 @@ def test_rives_taught_law_is_rives_with_the_networks_in_its_inverse_maps(kin, mo
     camera twist is, by phase: 1 (0, -g phi1) and 2 -g (beta M_tr e, phi1) with phi1 from
     RivesLaw, 3 -g M_img e, with M from the networks' torch forward passes."""
     import controllers.rives as rives
-    from controllers.ann.controller import make_ann_law
-    from controllers.ann.factored import image_inputs, trans_inputs
+    from controllers.ann.inputs import image_inputs, trans_inputs
     from controllers.base import empty_diagnostics
     from controllers.ibvs import IbvsLaw
     from controllers.rives import RivesMemory
@@ -267,7 +236,7 @@ def test_rives_taught_law_is_rives_with_the_networks_in_its_inverse_maps(kin, mo
     base = load_scenario(meta["provenance"]["config"]["scenario"])
     task = resolve_task(base, kin)
     teacher = make_teacher(base, "rives", task, kin)
-    ann = make_ann_law(model, meta, task.camera, kin, task.period_s, task.num_points)
+    ann = AnnLaw(model, meta, task.camera, kin, task.period_s, task.num_points)
     frames, prev = [], [teacher.initial_memory()]
 
     def record(k, o, c):
@@ -307,7 +276,7 @@ def test_rives_taught_law_is_rives_with_the_networks_in_its_inverse_maps(kin, mo
 def test_step_error_summary_per_joint_against_hand_values():
     """summarize_tasks on two hand-made tasks: the first 60 iterations only, RMS / median /
     fraction within 4e-6 per joint, and the trajectory difference, computed by hand."""
-    from experiments.compare import summarize_tasks
+    from experiments.evaluation import summarize_tasks
 
     def task(dq_diff, n=70):
         dq_t = np.zeros((n, 6))
@@ -338,7 +307,6 @@ def test_rives_taught_runs_report_rives_phases_and_ibvs_taught_ones_do_not(kin):
     """The RIVES-taught law declares RIVES's phase logic, so its runs get RIVES's phase
     metrics (read from its memory and diagnostics, the same layout); the IBVS-taught one has
     none."""
-    from controllers.ann.controller import make_ann_law
     from controllers.rives import MEMORY, RivesLaw
     from experiments.law_reports import law_report
 
@@ -346,8 +314,7 @@ def test_rives_taught_runs_report_rives_phases_and_ibvs_taught_ones_do_not(kin):
     task = resolve_task(s, kin)
     laws = {}
     for path in (DEFAULT, IBVS_TAUGHT):
-        model, meta = load_checkpoint(path)
-        laws[path] = make_ann_law(model, meta, task.camera, kin, task.period_s, 8)
+        laws[path] = AnnLaw.from_checkpoint(path, task.camera, kin, task.period_s, 8)
     assert laws[DEFAULT].phase_logic == "rives" and laws[IBVS_TAUGHT].phase_logic is None
     assert law_report(laws[DEFAULT].phase_logic) is not None
     assert laws[DEFAULT].memory_size() == len(MEMORY) == RivesLaw(

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from controllers.ann.checkpoint import CheckpointError
-from controllers.ann.controller import AnnLaw
-from controllers.ann.factored import FactoredAnnLaw, joint_inputs
+from controllers.ann.inputs import joint_inputs
+from controllers.ann.law import AnnLaw
 from controllers.base import DIAG_INDEX, Fault
 from models.kinematics import PumaKinematics
 from simulation.build import make_law, resolve_task
@@ -36,7 +36,7 @@ def observation(task, law, kin, k=5):
 
 def test_shipped_checkpoint_servoes_case_study_kinematic_loop(setup):
     kin, _, task, law = setup
-    assert isinstance(law, FactoredAnnLaw) and law.teacher == "rives"
+    assert isinstance(law, AnnLaw) and law.teacher == "rives"
     r = rollout(task, law, kin, steps=int(task.duration_s / task.period_s))
     err = r.feature_error_px()
     assert err[0] > 50.0  # the case study starts ~100 px away
@@ -84,14 +84,13 @@ def test_command_does_not_use_the_jacobian(setup):
         def J_C(self, q):  # noqa: N802
             raise AssertionError("the network must not call J_C")
 
-    blind = FactoredAnnLaw(law.model, law.meta, task.camera, NoJacobian(), task.period_s, 8)
+    blind = AnnLaw(law.model, law.meta, task.camera, NoJacobian(), task.period_s, 8)
     mem = law.initial_memory()
     np.testing.assert_array_equal(blind.command(obs, mem).qdot, law.command(obs, mem).qdot)
 
 
 def test_zero_command_at_zero_error(setup):
     kin, _, task, law = setup
-    assert law.form == "factored"
     obs = observation(task, law, kin)
     obs = dataclasses.replace(obs, uv=obs.uv_desired.copy(), F=None, epipolar_valid=False)
     cmd = law.command(obs, law.initial_memory())

@@ -21,7 +21,7 @@ from pydrake.systems.analysis import Simulator
 import run
 from common.io import atomic_write_text
 from controllers.ann.checkpoint import CheckpointError, save_checkpoint
-from controllers.ann.network import AnnNetwork
+from controllers.ann.network import GainNetworks
 from controllers.ibvs import IbvsLaw
 from diagrams.epipolar_estimator import EpipolarEstimator
 from diagrams.feature_projector import CameraFeatureProjector
@@ -125,11 +125,11 @@ def test_montecarlo_and_calibrate_cli_errors_exit_2(capsys, tmp_path):
 
 # ----------------------------------------------------------------------------- checkpoints
 def _checkpoint(path, num_points: int = 8, version: int | None = None):
-    n = 2 * num_points
-    layout = [["dq_prev", 6], ["e", n]]
-    model = AnnNetwork(6 + n, n, "direct", (4,), "tanh")
-    meta = {"input_layout": layout, "num_points": num_points, "teacher": "ibvs",
-            "period_s": 0.02, "provenance": {"test": True}}
+    n = num_points
+    model = GainNetworks({"joint": {"n_in": 10, "rows": 6, "cols": 6, "hidden": [4]},
+                          "image": {"n_in": 4 * n, "rows": 6, "cols": 2 * n, "hidden": [4]}})
+    meta = {"num_points": num_points, "teacher": "ibvs", "period_s": 0.02,
+            "provenance": {"test": True}}
     save_checkpoint(path, model, meta)
     if version is not None:
         d = torch.load(path, weights_only=True)

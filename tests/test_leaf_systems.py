@@ -724,9 +724,9 @@ def _numpy_gain(sd: dict, name: str, x: np.ndarray, rows: int, cols: int) -> np.
 @pytest.mark.parametrize("hidden", [(), (3,)])
 def test_controller_with_the_shipped_ibvs_taught_network_matches_a_numpy_forward_pass(hidden):
     """qdot = M_J(sin, cos of q2..q6) (-gain M_img([s, 1/Z, mask]) e), e zero at hidden marks:
-    the factored network (controllers.ann.factored) recomputed by hand from its weights."""
+    the gain networks (controllers.ann.law) recomputed by hand from their weights."""
     from common.paths import project_path
-    from controllers.ann.controller import AnnLaw
+    from controllers.ann.law import AnnLaw
 
     path = project_path("controllers/ann/ibvs_taught.pt")
     ckpt = torch.load(path, weights_only=True)

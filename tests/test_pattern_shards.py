@@ -1,5 +1,6 @@
-"""Pattern generation on the executor: shards written as tasks finish, reused on a rerun
-(resume), recomputed when the job changed; the same table in memory, from shards, on Ray."""
+"""The trainer's teacher states on the executor: shards written as tasks finish, reused on a
+rerun (resume), recomputed when the job changed; the same states in memory, from shards, on
+Ray."""
 
 from __future__ import annotations
 
@@ -7,12 +8,16 @@ import numpy as np
 import pytest
 
 from experiments.training import patterns
-from experiments.training.patterns import TaskRanges, generate_patterns
+from experiments.training.patterns import StateJob, TaskRanges, run_jobs
+from experiments.training.shards import run_sharded
 
 
-def _table(base, shard_dir=None, workers=1, steps=8, **kw):
-    return generate_patterns(base, "ibvs", TaskRanges(), 4, steps, seed=5, workers=workers,
-                             progress=False, shard_dir=shard_dir, **kw)
+def _table(base, shard_dir=None, workers=1, steps=8):
+    jobs = [StateJob(base, "ibvs", TaskRanges(), 5, 0, i, steps) for i in range(4)]
+    fn = patterns.run_state_job  # looked up at call time (the test below counts its calls)
+    res = (run_jobs(jobs, workers, "states", False, fn) if shard_dir is None
+           else run_sharded(fn, jobs, shard_dir, workers, "states", False))
+    return {k: np.concatenate([r[k] for r in res]) for k in res[0]}
 
 
 def _same(a: dict, b: dict) -> None:
@@ -30,13 +35,13 @@ def test_shards_resume_and_give_the_in_memory_table(case_study, tmp_path, monkey
     files[2].unlink()
     files[1].write_bytes(files[1].read_bytes()[:100])  # a torn shard: recomputed
     ran = []
-    real = patterns.run_job
+    real = patterns.run_state_job
 
     def counting(job):
         ran.append(job.index)
         return real(job)
 
-    monkeypatch.setattr(patterns, "run_job", counting)
+    monkeypatch.setattr(patterns, "run_state_job", counting)
     _same(_table(case_study, shards), ref)
     assert sorted(ran) == [1, 2]  # only the missing and the damaged shard
     ran.clear()

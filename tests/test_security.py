@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from controllers.ann.checkpoint import CheckpointError, load_checkpoint
-from experiments.training.patterns import load_dataset
+from experiments.training.shards import load_shard
 from simulation.scenario import ScenarioError, load_scenario
 from simulation.visualization import start_meshcat
 
@@ -87,11 +87,11 @@ def test_checkpoint_with_a_pickled_object_is_refused(tmp_path):
         load_checkpoint(path)
 
 
-def test_dataset_with_an_object_array_is_refused(tmp_path):
+def test_state_shard_with_an_object_array_is_refused(tmp_path):
     path = tmp_path / "evil.npz"
     np.savez(path, s=np.array([_Payload()], dtype=object))
     with pytest.raises(ValueError, match=r"evil\.npz.*cannot read it"):
-        load_dataset(path)
+        load_shard(path)
 
 
 def test_scenario_with_a_python_tag_is_refused(tmp_path):

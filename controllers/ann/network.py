@@ -1,89 +1,134 @@
-"""The four-layer network of the chapter (Fig. 5): input, two hidden layers, output.
+"""The gain networks of the neural servo (chapter Fig. 5: input, two hidden layers, output).
 
-Two output forms:
-
-- ``direct`` (the chapter's): the network outputs the joint change dq_k (6,) rad.
-- ``structured``: the network outputs a 6 x 2N matrix M(z) and dq_k = M(z) e, with e = s - s*
-  the feature error in normalized image coordinates, so the command is exactly zero at zero
-  error. It is trained on dq / ||e|| against M(z) e / ||e|| (a learned gain matrix times the
-  normalized error direction), which keeps targets of order one from 100 px down to 0.01 px.
-
-Input normalization (z-scores, `in_mean`, `in_std`) and output scaling (`out_mean`,
-`out_scale`) are buffers, so they travel with the weights. The output mean is zero in the
-structured form (a constant would break dq(0) = 0).
+Each `GainNet` is a four-layer MLP that outputs a gain matrix M(x) (rows x cols) standing in
+for one of the analytic inverse maps (controllers.ann.law): the command is M times an
+analytically computed task error. `GainNetworks` holds the ones a teacher needs (joint and
+image; trans for RIVES). Input z-scores (`in_mean`, `in_std`) and output scaling (`out_mean`,
+`out_scale`) are buffers, so they travel with the weights. `NumpyGain` is one net's forward
+pass for one sample in numpy (the per-frame path).
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import nn
 
-FORMS = ("direct", "structured")
-ACTIVATIONS = {"tanh": nn.Tanh, "sigmoid": nn.Sigmoid, "relu": nn.ReLU, "gelu": nn.GELU,
-               "silu": nn.SiLU}
+ACTIVATIONS = {"tanh": nn.Tanh, "silu": nn.SiLU, "gelu": nn.GELU}
+NET_NAMES = ("joint", "image", "trans")
+FORM = "factored"  # the checkpoints' name for this network form
 
 
-class AnnNetwork(nn.Module):
-    """MLP n_in -> hidden[0] -> hidden[1] -> n_out with `activation` on the hidden layers.
+class GainNet(nn.Module):
+    """MLP n_in -> hidden... -> rows*cols, a gain matrix M(x) = out_mean + out_scale * net(z),
+    z = (x - in_mean) / in_std."""
 
-    n_err: size of the error vector e (2N); used by the structured form (n_out = 6 * n_err).
-    """
-
-    def __init__(self, n_in: int, n_err: int, form: str = "structured",
-                 hidden: tuple[int, ...] | list[int] = (128, 128),
+    def __init__(self, n_in: int, rows: int, cols: int, hidden=(128, 128),
                  activation: str = "tanh") -> None:
         super().__init__()
-        if form not in FORMS:
-            raise ValueError(f"form {form!r}: expected one of {FORMS}")
         if activation not in ACTIVATIONS:
             raise ValueError(f"activation {activation!r}: expected one of {list(ACTIVATIONS)}")
-        if len(hidden) < 1 or any(int(h) < 1 for h in hidden):
-            raise ValueError(f"hidden widths {list(hidden)} must be positive integers")
-        self.n_in, self.n_err, self.form = int(n_in), int(n_err), form
+        self.n_in, self.rows, self.cols = int(n_in), int(rows), int(cols)
         self.hidden = [int(h) for h in hidden]
         self.activation = activation
-        n_out = 6 if form == "direct" else 6 * self.n_err
         layers: list[nn.Module] = []
-        width = self.n_in
+        w = self.n_in
         for h in self.hidden:
-            layers += [nn.Linear(width, h), ACTIVATIONS[activation]()]
-            width = h
-        layers.append(nn.Linear(width, n_out))
+            layers += [nn.Linear(w, h), ACTIVATIONS[activation]()]
+            w = h
+        layers.append(nn.Linear(w, self.rows * self.cols))
         self.mlp = nn.Sequential(*layers)
+        n_out = self.rows * self.cols
         self.register_buffer("in_mean", torch.zeros(self.n_in))
         self.register_buffer("in_std", torch.ones(self.n_in))
-        self.register_buffer("out_mean", torch.zeros(6))
-        self.register_buffer("out_scale", torch.ones(6))
+        self.register_buffer("out_mean", torch.zeros(n_out))
+        self.register_buffer("out_scale", torch.ones(n_out))
 
     def config(self) -> dict:
-        return {"n_in": self.n_in, "n_err": self.n_err, "form": self.form,
+        return {"n_in": self.n_in, "rows": self.rows, "cols": self.cols,
                 "hidden": list(self.hidden), "activation": self.activation}
 
+    def normalized(self, z: torch.Tensor) -> torch.Tensor:
+        """Output in training units (B, rows*cols)."""
+        return self.mlp(z)
+
     def zscore(self, x: torch.Tensor) -> torch.Tensor:
-        """Normalized inputs (B, n_in)."""
         return (x - self.in_mean) / self.in_std
 
-    def forward_normalized(self, zn: torch.Tensor, e_dir: torch.Tensor | None = None):
-        """Output in training units: direct -> (dq - out_mean) / out_scale;
-        structured -> M e_dir / out_scale = dq / (||e|| out_scale)."""
-        h = self.mlp(zn)
-        if self.form == "direct":
-            return h
-        M = h.view(-1, 6, self.n_err)
-        return torch.bmm(M, e_dir.unsqueeze(-1)).squeeze(-1)
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """M(x) (B, rows, cols) in the label's units."""
+        h = self.normalized(self.zscore(x))
+        return (self.out_mean + self.out_scale * h).view(-1, self.rows, self.cols)
 
-    def gain_normalized(self, zn: torch.Tensor) -> torch.Tensor:
-        """Structured form: M(z) (B, 6, n_err) in training units (dq = out_scale * M e)."""
-        if self.form != "structured":
-            raise ValueError("gain_normalized: only the structured form has a gain matrix")
-        return self.mlp(zn).view(-1, 6, self.n_err)
+    def fit_normalization(self, x: np.ndarray, y: np.ndarray) -> None:
+        mean, std = x.mean(0), x.std(0)
+        std = np.where(std > 1e-8, std, 1.0)
+        y = y.reshape(len(y), -1)
+        om = y.mean(0)
+        os_ = np.sqrt(np.mean((y - om) ** 2, axis=0))
+        os_ = np.where(os_ > 1e-12, os_, 1.0)
+        dt = self.in_mean.dtype
+        for buf, val in ((self.in_mean, mean), (self.in_std, std), (self.out_mean, om),
+                         (self.out_scale, os_)):
+            buf.copy_(torch.as_tensor(val, dtype=dt))
 
-    def forward(self, x: torch.Tensor, e: torch.Tensor | None = None) -> torch.Tensor:
-        """dq (B, 6) rad from raw inputs x (B, n_in) (and the raw error e (B, 2N), structured)."""
-        zn = self.zscore(x)
-        if self.form == "direct":
-            return self.out_mean + self.out_scale * self.mlp(zn)
-        if e is None:
-            raise ValueError("the structured form needs the error vector e")
-        M = self.mlp(zn).view(-1, 6, self.n_err)
-        return self.out_scale * torch.bmm(M, e.unsqueeze(-1)).squeeze(-1)
+
+class GainNetworks(nn.Module):
+    """The container of the gain networks (a ModuleDict, only those the teacher needs)."""
+
+    form = FORM
+
+    def __init__(self, configs: dict[str, dict]) -> None:
+        super().__init__()
+        unknown = set(configs) - set(NET_NAMES)
+        if unknown or "joint" not in configs or "image" not in configs:
+            raise ValueError(f"gain networks {sorted(configs)}: expected joint and image (and "
+                             f"trans for RIVES)")
+        self.nets = nn.ModuleDict({k: GainNet(**v) for k, v in configs.items()})
+
+    def config(self) -> dict:
+        return {"form": FORM, "nets": {k: n.config() for k, n in self.nets.items()}}
+
+    def gain(self, name: str, x: np.ndarray) -> np.ndarray:
+        """M(x) (B, rows, cols) of network `name` for inputs x (B, n_in), by torch."""
+        net = self.nets[name]
+        with torch.inference_mode():
+            return net(torch.as_tensor(np.atleast_2d(x), dtype=net.in_mean.dtype)).numpy().astype(
+                float)
+
+
+class NumpyGain:
+    """A GainNet's forward pass for one sample in numpy, in the net's own dtype (float32).
+
+    A per-frame call through torch costs ~50 us of dispatch for a few microseconds of
+    arithmetic; this is the same map without it (tanh layers; the input z-score folded into
+    the first layer and the output scale and offset into the last, which changes float32
+    rounding only). Built from an eval-mode net; the batch path stays torch
+    (GainNetworks.gain).
+    """
+
+    def __init__(self, net: GainNet) -> None:
+        if net.activation != "tanh":
+            raise ValueError(f"NumpyGain: activation {net.activation!r}, only tanh")
+        linear = [m for m in net.mlp if isinstance(m, nn.Linear)]
+        self.layers = [(m.weight.detach().cpu().numpy(), m.bias.detach().cpu().numpy())
+                       for m in linear]
+        buf = {k: getattr(net, k).detach().cpu().numpy()
+               for k in ("in_mean", "in_std", "out_mean", "out_scale")}
+        self.shape = (net.rows, net.cols)
+        self.dtype = buf["in_mean"].dtype
+        W, b = self.layers[0]  # the input z-score folded into the first layer,
+        W = W / buf["in_std"]
+        self.layers[0] = (W, b - W @ buf["in_mean"])
+        W, b = self.layers[-1]  # the output scale and offset into the last
+        self.layers[-1] = (buf["out_scale"][:, None] * W,
+                           buf["out_scale"] * b + buf["out_mean"])
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """M(x) (rows, cols) as float, for one input x (n_in,)."""
+        z = np.asarray(x, dtype=self.dtype)
+        for i, (W, b) in enumerate(self.layers):
+            z = W @ z + b
+            if i < len(self.layers) - 1:
+                z = np.tanh(z)
+        return z.reshape(self.shape).astype(float)

@@ -1,11 +1,12 @@
-"""`python run.py train`: generate the teacher's patterns and train the neural servo.
+"""`python run.py train`: the teacher's rollouts and the gain networks of the neural servo.
 
     python run.py train [--config scenarios/training/default.yaml] [--teacher rives|ibvs]
-                        [--patterns N] [--workers K] [--out DIR] [--seed S] [--install [PATH]]
+                        [--patterns N] [--epochs E] [--workers K] [--out DIR] [--seed S]
+                        [--install [PATH]]
 
-Writes DIR/{dataset.npz, ann_<form>.pt, learning_curve.png, train.json}. --install copies the
-default form's checkpoint to PATH (default controllers/ann/default.pt), which is how the
-shipped checkpoint is made.
+Writes DIR/{ann.pt, learning_curve.png, train.json} and the state shards DIR/shards/ (a rerun
+reuses them). --install copies the checkpoint to PATH (default controllers/ann/default.pt),
+which is how the shipped checkpoints are made.
 """
 
 from __future__ import annotations
@@ -30,13 +31,13 @@ def parser() -> argparse.ArgumentParser:
                    help="training config YAML (default: scenarios/training/default.yaml)")
     p.add_argument("--teacher", choices=("rives", "ibvs"), default=None)
     p.add_argument("--patterns", type=int, default=None, help="teacher rollouts (tasks)")
-    p.add_argument("--dagger-rounds", type=int, default=None)
-    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--epochs", type=int, default=None, help="epochs of the image and trans "
+                   "networks")
     add_batch(p, default_help="the config's workers")  # and --backend, --address
     p.add_argument("--out", default=None, help="output directory (default: config's out_dir)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--install", nargs="?", const=str(DEFAULT_CHECKPOINT), default=None,
-                   metavar="PATH", help="copy the default form's checkpoint to PATH "
+                   metavar="PATH", help="copy the checkpoint to PATH "
                    "(default controllers/ann/default.pt)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
@@ -52,12 +53,12 @@ def main(argv: list[str]) -> int:
     try:
         cfg = load_train_config(args.config)
         over = {k: v for k, v in (("teacher", args.teacher), ("patterns", args.patterns),
-                                  ("dagger_rounds", args.dagger_rounds), ("seed", args.seed),
+                                  ("seed", args.seed),
                                   ("workers", args.workers)) if v is not None}
         cfg = dataclasses.replace(cfg, **over)
         if args.epochs is not None:
-            cfg = dataclasses.replace(cfg, optim=dataclasses.replace(cfg.optim,
-                                                                     epochs=args.epochs))
+            cfg = dataclasses.replace(cfg, networks=dataclasses.replace(cfg.networks,
+                                                                        epochs=args.epochs))
         check_config(cfg, f"{args.config} (with command-line overrides)")
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
@@ -66,7 +67,6 @@ def main(argv: list[str]) -> int:
     if not out.is_absolute():
         out = Path.cwd() / out
     print(f"training: teacher {cfg.teacher}, {cfg.patterns} tasks x {cfg.steps} steps, "
-          f"{cfg.dagger_rounds} DAgger rounds of {cfg.dagger_patterns}, forms {cfg.forms}, "
           f"{cfg.workers} workers -> {out}/")
     s = train_pipeline(cfg, out, progress=not args.quiet)
     print(format_train_summary(s))
@@ -83,27 +83,17 @@ def main(argv: list[str]) -> int:
 
 
 def format_train_summary(s: dict) -> str:
-    lines = [f"teacher             {s['teacher']} "
-             f"({s['patterns_teacher']} patterns in {s['teacher_generation_time_s']:.1f} s)"]
-    for form, f in s["forms"].items():
-        last = f["rounds"][-1]
-        if "nets" in f:  # factored: one line per gain network
-            for name, h in f["nets"].items():
-                lines.append(f"{form + ' ' + name:19s} val relative RMS error "
-                             f"{h['val_rel_rmse']:.3g} (best epoch {h['best_epoch']}, "
-                             f"{h['n_train']} train / {h['n_val']} val samples)")
-            lines.append(f"{form:19s} generation {f['generation_time_s']:.1f} s + fits "
-                         f"{f['train_time_s']:.1f} s = {f['pipeline_time_s']:.1f} s")
-        else:
-            lines.append(
-                f"{form:19s} val loss {last['best_val']:.3g}, val dq RMSE "
-                f"{last['val_dq_rmse_rad']:.2e} rad, {f['n_patterns']} patterns; generation "
-                f"{f['generation_time_s']:.1f} s + training {f['train_time_s']:.1f} s = "
-                f"{f['pipeline_time_s']:.1f} s")
-        if "cpu_time_s" in f:
-            lines.append(f"{'':19s} CPU time {f['cpu_time_s']:.1f} s (all processes), load "
-                         f"average {f['load_average'][0]:.1f} on {os.cpu_count()} cores")
-    lines.append(f"default form        {s['default_form']} -> {s['checkpoint']}")
+    lines = [f"teacher             {s['teacher']} ({s['tasks']} tasks, {s['n_states']} states "
+             f"in {s['generation_time_s']:.1f} s)"]
+    for name, h in s["nets"].items():
+        lines.append(f"network {name:11s} val relative RMS error {h['val_rel_rmse']:.3g} "
+                     f"(best epoch {h['best_epoch']}, {h['n_train']} train / {h['n_val']} val "
+                     f"samples)")
+    lines.append(f"times               states {s['generation_time_s']:.1f} s + fits "
+                 f"{s['train_time_s']:.1f} s = {s['pipeline_time_s']:.1f} s; CPU time "
+                 f"{s['cpu_time_s']:.1f} s (all processes), load average "
+                 f"{s['load_average'][0]:.1f} on {os.cpu_count()} cores")
+    lines.append(f"checkpoint          {s['checkpoint']}")
     lines.append(f"total wall time     {s['total_time_s']:.1f} s")
     return "\n".join(lines)
 

@@ -1,10 +1,9 @@
-"""Pattern shards: one .npz per rollout job, written as it finishes, so that pattern
-generation can resume and training reads what is on disk.
+"""State shards: one .npz per teacher rollout job, written as it finishes, so that the
+trainer's state generation resumes and training reads what is on disk.
 
 A shard is `<dir>/stream<S>_task<I>.npz`: the job's result arrays plus `fingerprint`, a
 SHA-256 of everything that decides them (the job's scenario, teacher, ranges, seed, stream,
-index, steps, policy, noise, the network's weights for DAgger). A shard whose fingerprint
-matches is reused; any other is recomputed.
+index, steps, noise). A shard whose fingerprint matches is reused; any other is recomputed.
 """
 
 from __future__ import annotations
@@ -63,7 +62,7 @@ def load_shard(path: Path) -> tuple[dict[str, Any], str]:
         with np.load(path, allow_pickle=False) as z:
             res = {k: z[k] for k in z.files}
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as e:
-        raise ValueError(f"pattern shard {path}: cannot read it ({e})") from e
+        raise ValueError(f"state shard {path}: cannot read it ({e})") from e
     fp = str(res.pop("fingerprint", ""))
     for k, v in res.items():
         if v.ndim == 0 and v.dtype.kind == "U":

@@ -1,14 +1,13 @@
 # Training config of the shipped checkpoint controllers/ann/default.pt:
 #   python run.py train --install
 # Loaded with pydrake.common.yaml.yaml_load_typed into experiments.training.train.TrainConfig.
-# Form `factored` (controllers/ann/factored.py, docs/ann.md): gain networks for J_C^-1 and the
-# image-side pseudo-inverses, multiplied with the analytic task errors; no DAgger (the labels
-# are analytic functions of each network's own inputs). The structured / direct forms of
-# earlier checkpoints are still trainable with forms: [structured, direct].
-description: "RIVES-taught factored neural servo around the chapter's case study (the shipped default.pt)"
+# Gain networks (controllers/ann/network.py, docs/ann.md) for J_C^-1 and the image-side
+# pseudo-inverses, multiplied with the analytic task errors (controllers/ann/law.py); no DAgger
+# (the labels are analytic functions of each network's own inputs).
+description: "RIVES-taught neural servo (gain networks) around the chapter's case study (the shipped default.pt)"
 scenario: rives          # base task and teacher gains (same task as case_study.yaml)
 teacher: rives           # rives | ibvs
-patterns: 300            # teacher rollouts (tasks), seeded per task: states for the image nets
+patterns: 300            # teacher rollouts (tasks), seeded per task: states for the image networks
 steps: 120               # frames per rollout
 ranges:
   posture_range_rad: [0.30, 0.20, 0.20, 0.30, 0.25, 0.30]   # q* - q*_case, uniform
@@ -17,10 +16,7 @@ ranges:
   displacement_rad: [0.06, 0.07, 0.06, 0.14, 0.12, 0.40]     # start q0 - q*, uniform
 noise: 0.3               # DART: noise on the teacher's executed command (relative to ||qdot||)
 noise_fraction: 0.5      # of the teacher rollouts
-dagger_rounds: 0         # not used by the factored form
-forms: [factored]
-form: factored
-factored:
+networks:
   hidden: [128, 128]         # image (and trans) networks
   joint_hidden: [256, 256]   # J_C^-1 network (input: sin, cos of q2..q6)
   activation: tanh
@@ -29,7 +25,6 @@ factored:
   state_jitter_px: 0.5       # pixel jitter of the augmented state copies
   augment: 2                 # jittered copies per recorded state
   dropout_fraction: 0.3      # image network: share of copies with 1-2 marks hidden
-  learn_epipolar: false      # RIVES: e1 = L_e^+ e stays analytic (the epipolar block)
   epochs: 60
   joint_epochs: 40
   batch_size: 512

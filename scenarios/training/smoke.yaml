@@ -1,5 +1,5 @@
 # Tiny training config for smoke runs (seconds): python run.py train --config scenarios/training/smoke.yaml
-# Not the shipped checkpoint's config (that is default.yaml).
+# Not a shipped checkpoint's config (those are default.yaml and ibvs.yaml).
 # Loaded with pydrake.common.yaml.yaml_load_typed into experiments.training.train.TrainConfig.
 description: "Tiny config for smoke tests"
 scenario: rives          # base task and teacher gains (same task as case_study.yaml)
@@ -11,23 +11,14 @@ ranges:
   target_xyz_range_m: [0.03, 0.03, 0.05]                     # target in the desired camera
   target_rpy_range_deg: [10.0, 10.0, 15.0]
   displacement_rad: [0.06, 0.07, 0.06, 0.14, 0.12, 0.40]     # start q0 - q*, uniform
-dagger_rounds: 2
-dagger_patterns: 6
-forms: [structured, direct]
-form: structured
-network:
-  hidden: [128, 128]
-  activation: tanh
-  direct_layout: [dq_prev, e, s, q]
-  structured_layout: [dq_prev, e_dir, e_norm, s, q]
-optim:
+networks:
+  hidden: [32, 32]
+  joint_hidden: [32, 32]
+  joint_samples: 2000
   epochs: 3
-  dagger_epochs: 2
-  batch_size: 1024
-  lr: 3.0e-3
-  lr_min: 3.0e-5
-  patience: 20
-  val_fraction: 0.1
+  joint_epochs: 3
+optim:
+  val_fraction: 0.2
   threads: 2
   dtype: float32
 seed: 0

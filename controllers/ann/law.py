@@ -1,0 +1,221 @@
+"""`AnnLaw`: the neural servo (chapter Fig. 7) as a ServoLaw: gain networks in place of the
+inverse Jacobians.
+
+In the chapter's Fig. 7 the epipolar block (feature extraction, F, the epipolar errors)
+feeds the controller, and what the network replaces is the inverse Jacobians (L^+ and
+J_C^-1). This law is exactly that: the command is linear in the analytically computed task
+error, and the networks (controllers.ann.network) learn only the smooth gain maps:
+
+    joint   q (sin, cos of q2..q6)        -> J_C(q)^-1 (6 x 6)   DLS inverse, as the teacher
+    image   s (2N), 1/Z (N), mask (N)     -> L^+ diag(fx, fy)   (6 x 2N)  IBVS, visible subset
+    trans   s (2N), 1/Z (N)               -> L_v^+ diag(fx, fy) (3 x 2N)  RIVES phase 2
+
+Analytic (as in the chapter's Fig. 7): feature extraction, the fundamental matrix Fn, the
+feature error e = s - s* (normalized), the epipolar errors and RIVES's rotational task
+e1 = L_e^+ e (controllers.epipolar_task), RIVES's phase switch and memory (RivesLaw's own
+logic, run once), the gains, and the joint-limit shaping (limit_joint_rates). The commands:
+
+    IBVS, RIVES phase 3   V_C = -gain M_img e
+    RIVES phase 1         V_C = (0, -gain e1)
+    RIVES phase 2         V_C = -gain (beta M_tr e, e1)
+    joint change          qdot = M_J(q) V_C, then limit_joint_rates
+
+Missing marks (partial visibility): their entries of s, 1/Z and e are zeroed and the mask
+input says which; `image` is trained with random mark drop-out on the analytic pinv of the
+visible rows, so the law servoes on 3 or more visible marks (fewer: TARGET_LOST). Inputs
+outside the training box raise Fault.OUT_OF_DISTRIBUTION above `ood_threshold` (the score,
+diagnostics["ood_score"], is the largest |z-score| among the inputs outside it).
+
+Training (experiments.training.train) needs no DAgger: every label is an analytic function
+of the network's own input.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from controllers.ann.checkpoint import load_checkpoint
+from controllers.ann.errors import CheckpointError
+from controllers.ann.inputs import image_inputs
+from controllers.ann.network import GainNetworks, NumpyGain
+from controllers.base import (
+    DIAG_INDEX,
+    Command,
+    Fault,
+    Observation,
+    add_fault,
+    empty_diagnostics,
+    finite_or_zero,
+    record_visibility,
+)
+from controllers.joint_mapping import limit_joint_rates
+from controllers.rives import RivesLaw
+from models.kinematics import PumaKinematics
+from models.puma560 import VELOCITY_LIMITS
+from vision.camera import PinholeCamera
+
+
+class LearnedRivesLaw(RivesLaw):
+    """RivesLaw with the gain networks in place of its inverse maps: the phase logic,
+    memory, switch test and spurious-equilibrium recovery are RivesLaw's own and run once."""
+
+    def __init__(self, law: AnnLaw, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._law = law
+
+    def final_twist(self, obs: Observation, diag: np.ndarray) -> np.ndarray | None:
+        return self._law.ibvs_twist(obs, diag)
+
+    def translation_gradient(self, obs, uv, uv_d, Z, diag) -> np.ndarray:
+        return self._law.translation_gradient(obs, diag)
+
+
+class AnnLaw:
+    """The gain networks in the loop (implements ServoLaw); see the module docstring.
+
+    teacher "ibvs": no memory. teacher "rives": RivesLaw's phase memory and switch logic.
+    kinematics: joint limits only (the law never forms J_C or L).
+    """
+
+    name = "ann"
+
+    def __init__(self, model: GainNetworks, meta: dict, camera: PinholeCamera,
+                 kinematics: PumaKinematics,
+                 period_s: float, num_points: int, ood_threshold: float = 6.0,
+                 num_threads: int = 1, Z_desired: np.ndarray | None = None,
+                 source: str = "<in memory>") -> None:
+        if int(meta["num_points"]) != int(num_points):
+            raise CheckpointError(f"{source}: trained on {meta['num_points']} features, but the "
+                                  f"task has {num_points}")
+        if abs(float(meta["period_s"]) - float(period_s)) > 1e-9:
+            raise CheckpointError(f"{source}: trained at a control period of "
+                                  f"{meta['period_s']} s, the task runs at {period_s} s "
+                                  f"(dq = qdot T would not match)")
+        if not (np.isfinite(ood_threshold) and ood_threshold > 0):
+            raise ValueError(f"ood_threshold must be > 0, got {ood_threshold}")
+        self.model = model.eval()
+        # One sample per frame: the numpy forward pass (the same float32 arithmetic).
+        self.gains = {k: NumpyGain(n) if n.activation == "tanh" else
+                      (lambda x, k=k: self.model.gain(k, x)[0]) for k, n in model.nets.items()}
+        self.meta = meta
+        self.teacher = meta["teacher"]
+        self.camera, self.kin = camera, kinematics
+        self._ones = np.ones(int(num_points))
+        self.period_s = float(period_s)
+        self.N = int(num_points)
+        self.ood_threshold = float(ood_threshold)
+        torch.set_num_threads(int(num_threads))
+        tp = meta.get("teacher_params", {})
+        self.gain = float(tp.get("gain", 4.0))
+        self.beta = float(tp.get("translation_gain", 1.5))
+        self.depth_scale = float(tp.get("depth_scale", 1.0))
+        self.rives = None
+        if self.teacher == "rives":
+            if "trans" not in model.nets:
+                raise CheckpointError(f"{source}: a RIVES-taught model needs the trans "
+                                      f"network")
+            kw = {k: tp[k] for k in ("variant", "switch_threshold", "translation_gain",
+                                     "final_px") if k in tp}
+            if kw.get("variant", "vision") != "vision":
+                raise CheckpointError(f"{source}: only the vision-only RIVES variant is learned")
+            self.rives = LearnedRivesLaw(self, camera, None, np.ones(self.N) if Z_desired is
+                                         None else Z_desired, period_s, gain=self.gain,
+                                         depth_scale=self.depth_scale, **kw)
+        rng = meta.get("ood_range", {})
+        self._ood = {k: (np.asarray(v[0], float), np.asarray(v[1], float),
+                         np.asarray(v[2], float), np.asarray(v[3], float))
+                     for k, v in rng.items()}
+
+    @classmethod
+    def from_checkpoint(cls, path: Path | str, camera: PinholeCamera,
+                        kinematics: PumaKinematics, period_s: float, num_points: int,
+                        ood_threshold: float = 6.0, num_threads: int = 1) -> AnnLaw:
+        """The law of a checkpoint file (controllers.ann.checkpoint.load_checkpoint)."""
+        model, meta = load_checkpoint(path, num_points=num_points)
+        return cls(model, meta, camera, kinematics, period_s, num_points, ood_threshold,
+                   num_threads, source=f"checkpoint {path}")
+
+    @property
+    def phase_logic(self) -> str | None:
+        """"rives" when the law runs RivesLaw's phases and memory (its runs get RIVES's
+        phase metrics and figures), else None."""
+        return None if self.rives is None else "rives"
+
+    def memory_size(self) -> int:
+        return 0 if self.rives is None else self.rives.memory_size()
+
+    def initial_memory(self) -> np.ndarray:
+        return np.zeros(0) if self.rives is None else self.rives.initial_memory()
+
+    def _ood_score(self, name: str, x: np.ndarray) -> float:
+        """Largest |z-score| of the inputs x outside the training box (0 inside it)."""
+        if name not in self._ood:
+            return 0.0
+        lo, hi, mean, std = self._ood[name]
+        out = (x < lo) | (x > hi)
+        if not out.any():
+            return 0.0
+        return float(np.max(np.abs((x[out] - mean[out]) / std[out])))
+
+    def image_twist(self, obs: Observation, diag: np.ndarray) -> np.ndarray | None:
+        """-gain M_img e on the visible marks (None below 3 marks: TARGET_LOST)."""
+        m = np.asarray(obs.visible, bool)
+        n_vis = int(np.count_nonzero(m))
+        if n_vis < 3:
+            add_fault(diag, Fault.TARGET_LOST)
+            return None
+        norm = self.camera.to_normalized_unchecked
+        xy, xyd = norm(obs.uv), norm(obs.uv_desired)
+        if n_vis == self.N:  # image_inputs for one sample with every mark visible
+            x = np.concatenate((xy.reshape(-1), 1.0 / (self.depth_scale * obs.Z), self._ones))
+            e = (xy - xyd).reshape(-1)
+        else:
+            x = image_inputs(xy[None], self.depth_scale * obs.Z[None], m[None])[0]
+            e = np.where(m[:, None], xy - xyd, 0.0).reshape(-1)
+        diag[DIAG_INDEX["ood_score"]] = max(diag[DIAG_INDEX["ood_score"]],
+                                            self._ood_score("image", x))
+        return -self.gain * (self.gains["image"](x) @ e)
+
+    def ibvs_twist(self, obs: Observation, diag: np.ndarray) -> np.ndarray | None:
+        """The IBVS law (and RIVES's phase 3): diagnostics as IbvsLaw.twist, then
+        image_twist."""
+        record_visibility(diag, obs)
+        diag[DIAG_INDEX["epipolar_valid"]] = float(obs.epipolar_valid)
+        return self.image_twist(obs, diag)
+
+    def translation_gradient(self, obs: Observation, diag: np.ndarray) -> np.ndarray:
+        """RIVES phase 2's L_v^+ e (3,) from the `trans` gain on all N marks."""
+        norm = self.camera.to_normalized_unchecked
+        xy, xyd = norm(obs.uv), norm(obs.uv_desired)
+        xt = np.concatenate((xy.reshape(-1), 1.0 / (self.depth_scale * obs.Z)))  # trans_inputs
+        diag[DIAG_INDEX["ood_score"]] = max(diag[DIAG_INDEX["ood_score"]],
+                                            self._ood_score("trans", xt))
+        return self.gains["trans"](xt) @ (xy - xyd).reshape(-1)
+
+    def twist(self, obs: Observation, memory: np.ndarray, diag: np.ndarray):
+        """(V_C (6,) or None, new memory): IBVS, or RIVES's own phase logic and memory with
+        the networks in place of its inverse maps (LearnedRivesLaw)."""
+        if self.rives is None:
+            return self.ibvs_twist(obs, diag), memory
+        return self.rives.camera_twist(obs, memory, diag)
+
+    def command(self, obs: Observation, memory: np.ndarray) -> Command:
+        diag = empty_diagnostics()
+        V, mem = self.twist(obs, memory, diag)
+        if V is None:
+            return Command(qdot=np.zeros(6), memory=mem, diagnostics=diag)
+        q = obs.q
+        xq = np.concatenate((np.sin(q[1:]), np.cos(q[1:])))  # joint_inputs, one sample
+        diag[DIAG_INDEX["ood_score"]] = max(diag[DIAG_INDEX["ood_score"]],
+                                            self._ood_score("joint", xq))
+        if not diag[DIAG_INDEX["ood_score"]] <= self.ood_threshold:
+            add_fault(diag, Fault.OUT_OF_DISTRIBUTION)
+        qdot = self.gains["joint"](xq) @ V
+        qdot, clamped = limit_joint_rates(obs.q, qdot, self.kin.joint_limits, self.period_s,
+                                          velocity_limits=VELOCITY_LIMITS)
+        if clamped:
+            add_fault(diag, Fault.JOINT_LIMIT)
+        return Command(qdot=finite_or_zero(qdot, diag), memory=mem, diagnostics=diag)
