@@ -46,8 +46,10 @@ DIAGNOSTICS: tuple[str, ...] = (
     "ood_score",  # learned law: max |z-score| of its normalized input (0 for analytic laws)
     "faults",  # Fault bit flags, as a float
 )
+# The laws write and the monitors read the diagnostics by these indices. A namedview would
+# name them as well, but wrapping the array costs ~1 us per frame per law helper, and the
+# per-frame path is speed-tested; the layout above is the one place the names live.
 DIAG_INDEX = {name: i for i, name in enumerate(DIAGNOSTICS)}
-Diagnostics = namedview("Diagnostics", DIAGNOSTICS)
 # The epipolar status vector a law reads (vision.epipolar_estimate.EPIPOLAR_STATUS).
 EpipolarStatus = namedview("EpipolarStatus", EPIPOLAR_STATUS)
 EPIPOLAR_VALID = EPIPOLAR_STATUS.index("valid")  # the per-frame path reads it by index

@@ -24,7 +24,7 @@ from controllers.base import (
 from controllers.joint_mapping import (
     limit_joint_rates,
     task_function,
-    twist_to_joint_rates_unchecked,
+    twist_to_joint_rates,
 )
 from models.kinematics import PumaKinematics
 from models.puma560 import VELOCITY_LIMITS
@@ -234,7 +234,7 @@ class IbvsLaw:
         """Eq. 35 by damped least squares, then joint- and velocity-limit shaping."""
         if V_C is None:
             return np.zeros(6)
-        qdot, damping, cond = twist_to_joint_rates_unchecked(
+        qdot, damping, cond = twist_to_joint_rates(
             self.kin.J_C(obs.q), V_C, self.sigma_threshold, self.max_damping)
         diag[DIAG_INDEX["damping"]] = damping
         diag[DIAG_INDEX["jacobian_condition"]] = cond

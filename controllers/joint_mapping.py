@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from models.kinematics import damped_pinv, dls_damping, svd_unchecked
+from models.kinematics import dls_damping, svd_unchecked
 
 
 def task_function(W: np.ndarray, e1: np.ndarray, grad: np.ndarray, beta: float) -> np.ndarray:
@@ -25,38 +25,15 @@ def task_function(W: np.ndarray, e1: np.ndarray, grad: np.ndarray, beta: float) 
 
 
 def twist_to_joint_rates(
-    J_C: np.ndarray,
-    V_C: np.ndarray,
-    sigma_threshold: float = 0.02,
-    max_damping: float = 0.05,
+    J_C: np.ndarray, V_C: np.ndarray, sigma_threshold: float = 0.02, max_damping: float = 0.05
 ) -> tuple[np.ndarray, float, float]:
-    """Eq. 35 with damped least squares: qdot = J^T (J J^T + d^2 I)^-1 V_C.
+    """Eq. 35 with damped least squares, qdot = J^T (J J^T + d^2 I)^-1 V_C, for a finite
+    float J_C (6, 6) (the plant's camera Jacobian) and V_C (6,). Returns (qdot, d, cond(J_C)).
 
     The damping d is 0 while the smallest singular value of J_C exceeds `sigma_threshold`
-    and grows smoothly to `max_damping` at a singularity. Returns (qdot, d, cond(J_C)).
-    """
-    dls_damping(1.0, sigma_threshold, max_damping)  # validates: raises, naming the bad one
-    J_C = np.asarray(J_C, dtype=float)
-    if J_C.shape != (6, 6):
-        return _twist_to_joint_rates_general(J_C, V_C, sigma_threshold, max_damping)
-    return twist_to_joint_rates_unchecked(J_C, np.asarray(V_C, dtype=float), sigma_threshold,
-                                          max_damping)
-
-
-def _twist_to_joint_rates_general(J_C, V_C, sigma_threshold, max_damping):
-    s = np.linalg.svd(J_C, compute_uv=False)
-    d = dls_damping(float(s[-1]), sigma_threshold, max_damping)
-    cond = float(s[0] / s[-1]) if s[-1] > 0.0 else float("inf")
-    return damped_pinv(J_C, d) @ V_C, float(d), cond
-
-
-def twist_to_joint_rates_unchecked(
-    J_C: np.ndarray, V_C: np.ndarray, sigma_threshold: float, max_damping: float
-) -> tuple[np.ndarray, float, float]:
-    """twist_to_joint_rates for a finite J_C (6, 6) and valid parameters (the per-frame path).
-
-    One SVD J = U S V^T gives cond(J), the damping and qdot = V S (S^2 + d^2)^-1 U^T V_C
-    (= J^T (J J^T + d^2 I)^-1 V_C; with d = 0 the pseudo-inverse, singular values below
+    and grows smoothly to `max_damping` at a singularity (models.kinematics.dls_damping, which
+    refuses bad parameters). One SVD J = U S V^T gives cond(J), the damping and
+    qdot = V S (S^2 + d^2)^-1 U^T V_C (with d = 0 the pseudo-inverse, singular values below
     1e-15 s1 dropped as numpy's pinv does).
     """
     U, s, Vt = svd_unchecked(J_C)

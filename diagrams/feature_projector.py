@@ -16,13 +16,14 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
+from common import seeds
 from diagrams.ports import (
     camera_pose_from_body_poses,
     check_port_value,
     declare_state_outputs,
 )
 from vision.camera import PinholeCamera
-from vision.marks import measure_marks_unchecked
+from vision.marks import measure_marks
 
 
 class CameraFeatureProjector(LeafSystem):
@@ -81,7 +82,7 @@ class CameraFeatureProjector(LeafSystem):
         X_WT = check_port_value(self, self.target_pose_port, context,
                                 self.target_pose_port.Eval(context).GetAsMatrix4())
         X_WC = check_port_value(self, self.body_poses_port, context, self.X_WC(context))
-        uv, Z, visible = measure_marks_unchecked(
+        uv, Z, visible = measure_marks(
             self.camera, X_WC, X_WT, self.p_TM, self.noise_px, self.seed, frame_index,
         )
         return np.concatenate([uv.reshape(-1), Z, visible.astype(float)])
@@ -97,7 +98,7 @@ class CameraFeatureProjector(LeafSystem):
     def _sample(self, context: Context, discrete_state: DiscreteValues) -> None:
         k = self._frame_index(context)
         dropped = self.dropout > 0.0 and (
-            np.random.default_rng([self.seed, k, 1]).random() < self.dropout
+            np.random.default_rng(seeds.dropout(self.seed, k)).random() < self.dropout
         )
         # A dropped frame is never delivered: its slot repeats the last delivered frame, and
         # the frames already in the latency pipeline move on as usual.

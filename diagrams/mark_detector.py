@@ -20,16 +20,15 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
 
+from common import seeds
 from diagrams.ports import declare_state_slices
 from vision.camera import PinholeCamera
 from vision.mark_detection import DetectorParams, apply_image_faults, detect_marks
 
-IMAGE_NOISE_STREAM = 11  # rng stream tag: [seed, frame, IMAGE_NOISE_STREAM]
-
 
 def image_noise_rng(seed: int, frame_index: int) -> np.random.Generator:
     """The generator of the image noise of one frame (the figures replay it)."""
-    return np.random.default_rng([int(seed), int(frame_index), IMAGE_NOISE_STREAM])
+    return np.random.default_rng(seeds.image_noise(seed, frame_index))
 
 
 def detect_frame(
@@ -51,7 +50,8 @@ def detect_frame(
     det = detect_marks(img, depth, camera, params, n_marks)
     uv = det.uv
     if pixel_noise_px > 0.0:  # the projector's noise, same seeding (measure_marks)
-        noise = np.random.default_rng([seed, frame_index]).normal(0.0, pixel_noise_px, uv.shape)
+        noise = np.random.default_rng(seeds.pixel_noise(seed, frame_index)).normal(
+            0.0, pixel_noise_px, uv.shape)
         uv = np.where(det.visible[:, None], uv + noise, 0.0)
     return img, uv, det.depth, det.visible
 
@@ -129,7 +129,7 @@ class MarkDetector(LeafSystem):
         k = self._frame_index(context)
         buffer = context.get_discrete_state(self._state).get_value()
         dropped = self.dropout > 0.0 and (
-            np.random.default_rng([self.seed, k, 1]).random() < self.dropout)
+            np.random.default_rng(seeds.dropout(self.seed, k)).random() < self.dropout)
         frame = buffer[: self._frame_size].copy() if dropped else self.take_frame(context, k)
         shifted = np.concatenate([frame, buffer[: -self._frame_size]]) if self.latency else frame
         discrete_state.get_mutable_vector(self._state).SetFromVector(shifted)

@@ -1,7 +1,9 @@
 """`TargetPose`: the servo target (models.target) as SceneGraph geometry, static or moving.
 
 The target is kinematic geometry (a SceneGraph source, not a plant body): its pose X_WT(t)
-comes from a `TrajectorySource` over a PiecewisePolynomial of [p_WT (m), rpy_WT (rad)].
+comes from a `TrajectorySource` over a PiecewisePolynomial of [p_WT (m), rpy_WT (rad)]
+(models.target.target_offset, the motion the kinematic loop uses too), or for a static
+target from a constant source, whose X_WT Drake's output cache then keeps for the whole run.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.framework import Context, LeafSystem
 from pydrake.trajectories import PiecewisePolynomial
 
-from models.target import MARK_COLORS, TARGET_COLOR
+from models.target import MARK_COLORS, TARGET_COLOR, target_offset
 
 
 def target_pose_trajectory(
@@ -42,17 +44,8 @@ def target_pose_trajectory(
     rpy0 = RollPitchYaw(X_WT0[:3, :3]).vector()
     n = max(2, int(np.ceil(duration_s * sample_hz)) + 1)
     t = np.linspace(0.0, max(duration_s, 1e-3), n)
-    if kind == "static":
-        p = np.repeat(p0[None], n, axis=0)
-    elif kind == "linear":
-        p = p0[None] + np.outer(t, np.asarray(velocity_mps, dtype=float))
-    elif kind == "circular":
-        w = 2.0 * np.pi / period_s
-        p = p0[None] + radius_m * np.stack(
-            [np.cos(w * t) - 1.0, np.sin(w * t), np.zeros_like(t)], axis=1
-        )
-    else:
-        raise ValueError(f"target motion kind {kind!r}: expected static, linear or circular")
+    velocity = (0.0, 0.0, 0.0) if velocity_mps is None else velocity_mps
+    p = p0[None] + target_offset(t, kind, velocity, radius_m, period_s)
     samples = np.hstack([p, np.repeat(rpy0[None], n, axis=0)]).T
     return PiecewisePolynomial.FirstOrderHold(t, samples)
 
@@ -80,8 +73,6 @@ class TargetPose(LeafSystem):
         if illustrate:
             self._register_geometry(scene_graph, p_TM, size_m)
         self.pose_vector_port = self.DeclareVectorInputPort("pose_vector", 6)
-        self._last_x: np.ndarray | None = None  # the last pose vector and its transform
-        self._last_X = RigidTransform()
         self.X_WT_port = self.DeclareAbstractOutputPort(
             "X_WT", lambda: AbstractValue.Make(RigidTransform()), self._calc_X_WT
         )
@@ -102,11 +93,7 @@ class TargetPose(LeafSystem):
         scene_graph.RegisterGeometry(self.source_id, self.frame_id, geom)
 
     def _calc_X_WT(self, context: Context, output) -> None:
-        x = self.pose_vector_port.Eval(context)
-        # A static target's pose vector never changes: reuse its RigidTransform.
-        if self._last_x is None or not np.array_equal(x, self._last_x):
-            self._last_x, self._last_X = x.copy(), pose_from_vector(x)
-        output.set_value(self._last_X)
+        output.set_value(pose_from_vector(self.pose_vector_port.Eval(context)))
 
     def _calc_geometry(self, context: Context, output) -> None:
         poses = output.get_mutable_value()

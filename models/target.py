@@ -42,6 +42,26 @@ MARK_JITTER = np.array(
 )
 
 
+def target_offset(t: np.ndarray | float, motion: str, velocity_mps=(0.0, 0.0, 0.0),
+                  radius_m: float = 0.0, period_s: float = 1.0) -> np.ndarray:
+    """The target's displacement p_WT(t) - p_WT(0) (m), (3,) for a scalar t (s) or (n, 3) for
+    times t (n,); its orientation stays constant.
+
+    motion: "static", "linear" (v t, velocity_mps in W) or "circular" (a circle of radius_m
+    in the world x-y plane through the start, one turn per period_s, starting along +y).
+    """
+    t = np.asarray(t, dtype=float)
+    if motion == "static":
+        return np.zeros(t.shape + (3,))
+    if motion == "linear":
+        return t[..., None] * np.asarray(velocity_mps, dtype=float)
+    if motion == "circular":
+        w = 2.0 * np.pi / period_s
+        return radius_m * np.stack([np.cos(w * t) - 1.0, np.sin(w * t), np.zeros_like(t)],
+                                   axis=-1)
+    raise ValueError(f"target motion kind {motion!r}: expected static, linear or circular")
+
+
 def box_corners(size_m: np.ndarray) -> np.ndarray:
     """The 8 corners (8, 3) m of a box of edge lengths size_m centred at the target origin."""
     h = 0.5 * np.asarray(size_m, dtype=float)

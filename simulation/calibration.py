@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common import seeds
 from models.kinematics import PumaKinematics
 from simulation.scenario import Scenario, ScenarioError, true_camera
 from vision.calibration import (
@@ -30,7 +31,7 @@ from vision.camera import PinholeCamera
 from vision.transforms import axis_angle_from_rotation, make_pose, transform_points
 
 POSE_SPREAD_RAD = np.array([0.05, 0.05, 0.05, 0.10, 0.10, 0.20])  # half-widths around q_d
-CAL_STREAM = 11  # rng stream tag: default_rng([seed, CAL_STREAM, ...])
+CAL_STREAM = seeds.CALIBRATION_STREAM  # rng stream tag: default_rng([seed, CAL_STREAM])
 MAX_DRAWS = 200
 INTRINSICS = ("fx", "fy", "cx", "cy")
 
@@ -114,7 +115,7 @@ def calibration_views(
     seed = s.seed if seed is None else int(seed)
     camera = true_camera(s)
     p_WP = _rig_world(s, kin)
-    rng = np.random.default_rng([seed, CAL_STREAM])
+    rng = np.random.default_rng(seeds.calibration(seed))
     qd = np.asarray(s.task.desired_q, float)
     views = []
     for _ in range(MAX_DRAWS):

@@ -164,7 +164,11 @@ def build_servo_diagram(
         task.X_WT0, task.target.motion, task.duration_s, task.target.velocity_mps,
         task.target.radius_m, task.target.period_s,
     )
-    target_source = builder.AddNamedSystem("target_trajectory", TrajectorySource(traj))
+    # A static target's pose does not depend on time: a constant source lets Drake's output
+    # caches keep X_WT and the geometry poses for the whole run.
+    source = (ConstantVectorSource(traj.value(0.0).ravel()) if task.target.motion == "static"
+              else TrajectorySource(traj))
+    target_source = builder.AddNamedSystem("target_trajectory", source)
     builder.Connect(target_source.get_output_port(), target.pose_vector_port)
     builder.Connect(target.geometry_pose_port, scene_graph.get_source_pose_port(target.source_id))
 

@@ -16,7 +16,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 from tqdm import tqdm
 
-from controllers.base import DIAG_INDEX, Diagnostics, Fault, ServoLaw
+from controllers.base import DIAG_INDEX, Fault, ServoLaw
 from models.kinematics import PumaKinematics
 from models.puma560 import EFFORT_LIMITS, JOINT_LIMITS_RAD, VELOCITY_LIMITS
 from simulation.metrics import (
@@ -80,8 +80,7 @@ class _Watch:
         self.last_frame = k
         ctl = self.servo.controller
         diag = ctl.diagnostics_port.Eval(ctl.GetMyContextFromRoot(root_context))
-        d = Diagnostics(diag)
-        faults = Fault(int(d.faults))
+        faults = Fault(int(diag[DIAG_INDEX["faults"]]))
         x = self.servo.plant.GetPositionsAndVelocities(
             self.servo.plant.GetMyContextFromRoot(root_context), self.servo.model
         )
@@ -90,11 +89,11 @@ class _Watch:
         if faults & Fault.NONFINITE:
             return self._stop(ctl, NONFINITE, f"non-finite command at t = {t:.3f} s")
         if faults & Fault.TARGET_LOST:
-            n = int(d.n_visible)
+            n = int(diag[DIAG_INDEX["n_visible"]])
             return self._stop(ctl, TARGET_LOST, f"target lost at t = {t:.3f} s ({n} marks visible)")
         if t < 2 * self.task.period_s:
             return EventStatus.Succeeded()  # the first command has not been computed yet
-        err = float(d.feature_error_px)
+        err = float(diag[DIAG_INDEX["feature_error_px"]])
         self.errors.append(err)
         # Diverged: the error grew for K frames in a row and is now DIVERGENCE_RATIO times
         # the start's (a tracking lag that settles, or RIVES's rotation-first phase, whose

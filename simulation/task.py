@@ -14,11 +14,11 @@ import numpy as np
 
 from controllers.base import EPIPOLAR_VALID, Observation, frame_observation
 from models.kinematics import PumaKinematics
-from models.target import target_marks
+from models.target import target_marks, target_offset
 from simulation.scenario import FaultParams, TargetParams, TorqueControlParams
 from vision.camera import PinholeCamera
 from vision.epipolar_estimate import estimate_epipolar_unchecked
-from vision.marks import measure_marks_unchecked, observe_marks
+from vision.marks import measure_marks, observe_marks
 from vision.transforms import (
     camera_pose_error_unchecked,
     invert_pose,
@@ -63,11 +63,8 @@ class ServoTask:
         """Target pose at time t (s), the same motion the diagram's TrajectorySource plays."""
         X = self.X_WT0.copy()
         m = self.target
-        if m.motion == "linear":
-            X[:3, 3] += np.asarray(m.velocity_mps) * t
-        elif m.motion == "circular":
-            w = 2.0 * np.pi / m.period_s
-            X[:3, 3] += m.radius_m * np.array([np.cos(w * t) - 1.0, np.sin(w * t), 0.0])
+        if m.motion != "static":
+            X[:3, 3] += target_offset(t, m.motion, m.velocity_mps, m.radius_m, m.period_s)
         return X
 
     def X_WCd(self, t: float) -> np.ndarray:
@@ -136,7 +133,7 @@ def observe(
     t = frame * task.period_s
     X_WC = kinematics.X_WC(q)
     X_WT = task.X_WT(t)
-    uv_m, Z, vis = measure_marks_unchecked(task.camera, X_WC, X_WT, task.p_TM,
+    uv_m, Z, vis = measure_marks(task.camera, X_WC, X_WT, task.p_TM,
                                            task.faults.pixel_noise_px, task.seed, frame)
     pose_error = camera_pose_error_unchecked(X_WC, X_WT @ task.X_TCd)
     if uv is not None:  # a caller's features: the checked path

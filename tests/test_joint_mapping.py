@@ -67,27 +67,6 @@ def test_limit_joint_rates_stops_at_the_margin_and_scales_speed():
     np.testing.assert_allclose(out, fast / 3.0)  # uniform scaling keeps the direction
 
 
-def test_twist_to_joint_rates_for_a_non_square_jacobian_against_the_written_out_dls():
-    """The general path (J_C not 6 x 6, e.g. a redundant 7-joint arm): qdot = J^T (J J^T +
-    d^2 I)^-1 V with d from the smallest singular value (numpy's SVD), written out here."""
-    from controllers.joint_mapping import twist_to_joint_rates
-
-    rng = np.random.default_rng(3)
-    V = rng.normal(size=6)
-    for scale_last in (1.0, 1e-3):  # well conditioned (d = 0), then near-singular (d > 0)
-        U, _, Wt = np.linalg.svd(rng.normal(size=(6, 7)), full_matrices=False)
-        s = np.array([2.0, 1.5, 1.0, 0.8, 0.5, 0.3 * scale_last])
-        J = U @ np.diag(s) @ Wt
-        qdot, d, cond = twist_to_joint_rates(J, V, sigma_threshold=0.02, max_damping=0.05)
-        s_min = s[-1]
-        d_ref = 0.0 if s_min >= 0.02 else 0.05 * np.sqrt(1.0 - (s_min / 0.02) ** 2)
-        assert d == pytest.approx(d_ref, rel=1e-12, abs=1e-15)
-        assert cond == pytest.approx(s[0] / s_min, rel=1e-9)
-        ref = J.T @ np.linalg.solve(J @ J.T + d_ref**2 * np.eye(6), V)
-        np.testing.assert_allclose(qdot, ref, rtol=1e-9, atol=1e-12)
-        assert qdot.shape == (7,)
-
-
 @pytest.mark.parametrize("sigma_threshold, max_damping", [(0.0, 0.05), (-1.0, 0.05),
                                                           (0.02, -0.1)])
 def test_twist_to_joint_rates_refuses_each_bad_damping_parameter_alone(sigma_threshold,
@@ -116,16 +95,13 @@ def test_twist_to_joint_rates_drops_singular_values_below_1e_15_s1_like_numpy_pi
     assert d == 0.0 and qdot[5] == pytest.approx(4.0 / 0.2, rel=1e-12)
 
 
-@pytest.mark.parametrize("extra_column", [False, True])  # the 6 x 6 path, the general path
-def test_an_exactly_singular_jacobian_gives_infinite_condition_and_full_damping(extra_column):
+def test_an_exactly_singular_jacobian_gives_infinite_condition_and_full_damping():
     """s_min = 0 exactly: cond = inf without a division warning (RuntimeWarnings are errors),
     d = max_damping, and qdot_i = s_i V_i / (s_i^2 + d^2) on the diagonal J (hand formula)."""
     import warnings
 
     s = np.array([2.0, 1.5, 1.0, 0.8, 0.5, 0.0])
     J = np.diag(s)
-    if extra_column:
-        J = np.hstack([J, np.zeros((6, 1))])
     V = np.array([1.0, -2.0, 0.5, 3.0, -1.0, 7.0])
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -137,21 +113,6 @@ def test_an_exactly_singular_jacobian_gives_infinite_condition_and_full_damping(
     assert qdot[5] == 0.0 and qdot.shape == (J.shape[1],)
     _, d_default, _ = twist_to_joint_rates(J, V)  # defaults: threshold 0.02, max_damping 0.05
     assert d_default == 0.05
-
-
-def test_twist_to_joint_rates_works_in_double_precision_for_a_float32_jacobian():
-    """A float32 J (7 joints: numpy's SVD path) is promoted to float64: cond equals the float64
-    value sqrt(lambda_max / lambda_min) of J J^T (eigvalsh, well conditioned: ~1e-15), which a
-    float32 SVD would miss by ~1e-7."""
-    rng = np.random.default_rng(5)
-    J32 = rng.normal(size=(6, 7)).astype(np.float32)
-    J = J32.astype(float)  # the same values, exactly
-    V = rng.normal(size=6)
-    qdot, d, cond = twist_to_joint_rates(J32, V, sigma_threshold=0.02, max_damping=0.05)
-    lam = np.linalg.eigvalsh(J @ J.T)
-    assert d == 0.0 and lam[0] > 0.02**2
-    assert cond == pytest.approx(np.sqrt(lam[-1] / lam[0]), rel=1e-12)
-    np.testing.assert_allclose(qdot, J.T @ np.linalg.solve(J @ J.T, V), rtol=1e-10)
 
 
 def test_limit_joint_rates_default_margin_is_0_05_rad():

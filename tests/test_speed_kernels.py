@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from controllers.epipolar_task import epipolar_rows, rotation_error
 from controllers.ibvs import least_squares
-from controllers.joint_mapping import twist_to_joint_rates, twist_to_joint_rates_unchecked
+from controllers.joint_mapping import twist_to_joint_rates
 from controllers.rives import rives_twist, rotation_twist
 from vision.camera import PinholeCamera
 from vision.epipolar import epipoles, fundamental_from_poses
@@ -24,8 +24,6 @@ from vision.fundamental_estimation import (
 )
 from vision.interaction import interaction_matrix, interaction_matrix_unchecked
 from vision.marks import (
-    measure_marks,
-    measure_marks_unchecked,
     observe_marks,
     observe_marks_unchecked,
 )
@@ -144,9 +142,6 @@ def test_marks_kernels_are_bit_identical_to_the_checked_ones():
     for a, b in zip(observe_marks(CAM, X_WC, np.eye(4), p),
                     observe_marks_unchecked(CAM, X_WC, np.eye(4), p), strict=True):
         np.testing.assert_array_equal(a, b)
-    for a, b in zip(measure_marks(CAM, X_WC, np.eye(4), p, 0.7, 5, 11),
-                    measure_marks_unchecked(CAM, X_WC, np.eye(4), p, 0.7, 5, 11), strict=True):
-        np.testing.assert_array_equal(a, b)
 
 
 def test_interaction_kernel_equals_the_checked_matrix():
@@ -181,10 +176,7 @@ def test_one_svd_joint_rates_match_the_dls_formula(sigma_min):
     V, _ = np.linalg.qr(rng.normal(size=(6, 6)))
     J = U @ np.diag([3.0, 2.0, 1.5, 1.0, 0.7, sigma_min]) @ V.T
     V_C = rng.normal(size=6)
-    qdot, d, cond = twist_to_joint_rates_unchecked(J, V_C, 0.02, 0.05)
-    qdot_checked, d_checked, cond_checked = twist_to_joint_rates(J, V_C, 0.02, 0.05)
-    np.testing.assert_array_equal(qdot, qdot_checked)
-    assert (d, cond) == (d_checked, cond_checked)
+    qdot, d, cond = twist_to_joint_rates(J, V_C, 0.02, 0.05)
     s = np.linalg.svd(J, compute_uv=False)
     expect_d = 0.0 if s[-1] >= 0.02 else 0.05 * np.sqrt(1 - (s[-1] / 0.02) ** 2)
     assert d == pytest.approx(expect_d, abs=1e-12)

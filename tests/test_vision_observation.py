@@ -12,7 +12,6 @@ from vision.epipolar_estimate import estimate_epipolar, estimate_epipolar_unchec
 from vision.errors import NonFiniteInputError, VisionError
 from vision.marks import (
     measure_marks,
-    measure_marks_unchecked,
     observe_marks,
     observe_marks_unchecked,
 )
@@ -75,7 +74,7 @@ def test_unchecked_visibility_edges_and_min_depth() -> None:
 
 def test_measure_marks_noise_is_seeded_by_seed_and_frame() -> None:
     args = (CAM, X_WC, X_WT, P_TM[:3])
-    for f in (measure_marks, measure_marks_unchecked):
+    for f in (measure_marks,):
         uv0, Z0, vis0 = f(*args, 0.0, 1, 2)
         np.testing.assert_allclose(uv0, hand_projection()[0][:3], rtol=1e-12)
         a = f(*args, 0.5, 1, 2)[0]
@@ -89,7 +88,7 @@ def test_measure_marks_noise_is_seeded_by_seed_and_frame() -> None:
     # 50 px noise leaves the image in about half of the frames.
     X = make_pose(np.eye(3), np.zeros(3))
     edge = np.array([[-0.64 + 0.0002, 0.0, 1.0]] * 200)
-    for f in (measure_marks, measure_marks_unchecked):
+    for f in (measure_marks,):
         _, _, vis = f(CAM, X, X, edge, 50.0, 0, 0)
         assert 40 < np.count_nonzero(vis) < 160
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from common import seeds
 from vision.camera import PinholeCamera
 from vision.errors import NonFiniteInputError
 
@@ -57,31 +58,16 @@ def measure_marks(
     seed: int,
     frame_index: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """observe_marks plus Gaussian pixel noise (std noise_px) seeded by (seed, frame_index).
+    """observe_marks plus Gaussian pixel noise (std noise_px) seeded by (seed, frame_index)
+    (common.seeds.pixel_noise), for finite 4x4 poses and marks (N, 3) (the per-frame path;
+    the scenario and the ports check them).
 
     The same (seed, frame) always gives the same noise, whatever the evaluation order, so the
     Drake loop and the kinematic loop see identical frames.
     """
-    uv, Z, _ = observe_marks(camera, X_WC, X_WT, p_TM)
-    if noise_px > 0.0:
-        rng = np.random.default_rng([seed, frame_index])
-        uv = uv + rng.normal(0.0, noise_px, size=uv.shape)
-    return uv, Z, camera.visible(uv, Z)
-
-
-def measure_marks_unchecked(
-    camera: PinholeCamera,
-    X_WC: np.ndarray,
-    X_WT: np.ndarray,
-    p_TM: np.ndarray,
-    noise_px: float,
-    seed: int,
-    frame_index: int,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """measure_marks for finite 4x4 poses and marks (N, 3) (the per-frame path)."""
     uv, Z, vis = observe_marks_unchecked(camera, X_WC, X_WT, p_TM)
     if noise_px > 0.0:
-        rng = np.random.default_rng([seed, frame_index])
+        rng = np.random.default_rng(seeds.pixel_noise(seed, frame_index))
         uv = uv + rng.normal(0.0, noise_px, size=uv.shape)
         vis = _visible(camera, uv, Z, 1e-6)
     return uv, Z, vis

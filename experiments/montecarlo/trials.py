@@ -12,15 +12,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from common import seeds
 from experiments.sampling import LIMIT_MARGIN_RAD, TaskRanges, draw_task_values
 from simulation.scenario import Scenario, ScenarioError, validate
 
 # Keys a scalar sweep / --set value gives a Monte Carlo meaning to (see the package docstring).
 INTRINSICS_KEY = "faults.intrinsics_error"
 SPEED_KEY = "target.speed_mps"
-TASK_STREAM = 7  # rng stream tags: [seed, TASK_STREAM, i] for the task, [.., FAULT_STREAM]
-FAULT_STREAM = 8
-MOTION_STREAM = 9
+TASK_STREAM = seeds.MONTECARLO_TASK_STREAM  # [seed, TASK_STREAM, i] for the task, and
+FAULT_STREAM = seeds.MONTECARLO_FAULT_STREAM  # likewise the faults and the target motion
+MOTION_STREAM = seeds.MONTECARLO_MOTION_STREAM  # (common.seeds.montecarlo_trial)
 MAX_DRAWS = 200  # attempts to draw a trial whose desired and start views see every mark
 
 
@@ -59,7 +60,7 @@ def trial_key(config_label: str, controller: str, trial: int) -> str:
 
 
 def trial_rng(seed: int, trial: int, stream: int) -> np.random.Generator:
-    return np.random.default_rng([int(seed), stream, int(trial)])
+    return np.random.default_rng(seeds.montecarlo_trial(seed, trial, stream))
 
 
 def draw_trial_scenario(
