@@ -123,12 +123,6 @@ def frame_observation(
     )
 
 
-def with_features(obs: Observation, uv: np.ndarray) -> Observation:
-    """`obs` with features uv (N, 2) px and F re-estimated from them (a perturbed frame)."""
-    return frame_observation(uv, obs.uv_desired, obs.Z, obs.visible, obs.q, t=obs.t,
-                             qdot_prev=obs.qdot_prev, camera_pose_error=obs.camera_pose_error)
-
-
 @dataclass
 class Command:
     """A law's output for one frame: joint rates (6,) rad/s, new memory, diagnostics."""

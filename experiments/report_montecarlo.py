@@ -153,19 +153,3 @@ def write_figures(out_dir: Path, rows: list[dict], summary: dict) -> list[Path]:
         paths.append(atomic_savefig(fig, Path(out_dir) / name))
         plt.close(fig)
     return paths
-
-
-def sweep_markdown(summary: dict) -> str:
-    """A Markdown table of the sweeps: per key and value, each controller's convergence rate
-    and true final error p50 (px)."""
-    controllers = [c for c, st in summary["controllers"].items() if "error" not in st]
-    head = "| swept key | value | " + " | ".join(f"{c} conv / p50 px" for c in controllers) + " |"
-    lines = [head, "|" + " --- |" * (2 + len(controllers))]
-    for cfg in summary["configs"]:
-        cells = []
-        for c in controllers:
-            st = cfg["controllers"][c]
-            rate, p50 = st["convergence_rate"], st["final_error_px_p50"]
-            cells.append(f"{_fmt('{:.0%}', rate)} / {_fmt('{:.2f}', p50)}")
-        lines.append(f"| `{cfg['sweep_key']}` | {cfg['sweep_value']} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controllers.base import DIAG_INDEX, Fault, ServoLaw
+from controllers.base import DIAG_INDEX, Fault, ServoLaw, faults_of
 from models.kinematics import PumaKinematics
 from simulation.task import ServoTask, observe
 
@@ -75,7 +75,7 @@ def rollout(
                          ("qdot", cmd.qdot), ("diagnostics", cmd.diagnostics),
                          ("pose_error", obs.camera_pose_error)):
             rec[key].append(val)
-        faults = Fault(int(cmd.diagnostics[DIAG_INDEX["faults"]]))
+        faults = faults_of(cmd.diagnostics)
         if faults & Fault.TARGET_LOST:
             status, message = "target_lost", f"target lost at t = {t:.3f} s"
             break

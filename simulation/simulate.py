@@ -16,7 +16,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 from tqdm import tqdm
 
-from controllers.base import DIAG_INDEX, Fault, ServoLaw
+from controllers.base import DIAG_INDEX, Fault, ServoLaw, faults_of
 from models.kinematics import PumaKinematics
 from models.puma560 import EFFORT_LIMITS, JOINT_LIMITS_RAD, VELOCITY_LIMITS
 from simulation.metrics import (
@@ -80,7 +80,7 @@ class _Watch:
         self.last_frame = k
         ctl = self.servo.controller
         diag = ctl.diagnostics_port.Eval(ctl.GetMyContextFromRoot(root_context))
-        faults = Fault(int(diag[DIAG_INDEX["faults"]]))
+        faults = faults_of(diag)
         x = self.servo.plant.GetPositionsAndVelocities(
             self.servo.plant.GetMyContextFromRoot(root_context), self.servo.model
         )

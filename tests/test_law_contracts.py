@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from references import PlantReference, fd_interaction
 
-from controllers.base import DIAG_INDEX, Fault, Observation, frame_observation, with_features
+from controllers.base import DIAG_INDEX, Fault, Observation, frame_observation
 from controllers.epipolar_task import essential_deviation, estimate_essential_pencil
 from controllers.ibvs import IbvsLaw, ibvs_twist, joint_limit_gradient
 from controllers.joint_mapping import limit_joint_rates
@@ -151,7 +151,7 @@ def test_limit_joint_rates_stops_at_both_margins():
 
 
 # ----------------------------------------------------------------------------- base
-def test_frame_observation_fills_defaults_and_with_features_keeps_the_rest(case_task, kin):
+def test_frame_observation_fills_defaults_and_passes_the_rest_through(case_task, kin):
     uv, Z, vis, _ = _scene(case_task, kin, case_task.q0)
     obs = frame_observation(uv, case_task.uv_desired, Z, vis, [0, 1, 2, 0, 1, 0])
     assert obs.q.dtype == float
@@ -161,7 +161,8 @@ def test_frame_observation_fills_defaults_and_with_features_keeps_the_rest(case_
     moved = uv + [[1.5, -0.5]]
     obs2 = Observation(uv=uv, uv_desired=case_task.uv_desired, Z=Z, visible=vis, q=obs.q,
                        t=0.7, qdot_prev=np.ones(6), camera_pose_error=np.arange(6.0))
-    w = with_features(obs2, moved)
+    w = frame_observation(moved, obs2.uv_desired, obs2.Z, obs2.visible, obs2.q, t=obs2.t,
+                          qdot_prev=obs2.qdot_prev, camera_pose_error=obs2.camera_pose_error)
     np.testing.assert_array_equal(w.uv, moved)
     assert w.t == 0.7
     np.testing.assert_array_equal(w.qdot_prev, np.ones(6))

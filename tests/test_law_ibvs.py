@@ -22,7 +22,6 @@ from controllers.base import (
     empty_diagnostics,
     faults_of,
     frame_observation,
-    with_features,
 )
 from controllers.ibvs import DepthPolicy, IbvsLaw, ibvs_twist, least_squares
 from vision.marks import observe_marks
@@ -235,7 +234,7 @@ def test_faults_of_reads_the_flag_bits():
     assert faults_of(np.zeros(8)) == Fault.NONE
 
 
-def test_frame_observation_defaults_and_with_features_keeps_depths_and_joints(case_task, kin):
+def test_frame_observation_defaults_flags_and_feature_error(case_task, kin):
     uv, Z, _ = _scene(case_task, kin, case_task.q0)
     flags = np.array([1, 1, 1, 1, 1, 1, 1, 0])  # 0/1 flags, as the ports carry them
     obs = frame_observation(uv, case_task.uv_desired, Z, flags, [0.1, 0.2, 0.3, 0, 0, 0])
@@ -245,9 +244,7 @@ def test_frame_observation_defaults_and_with_features_keeps_depths_and_joints(ca
     np.testing.assert_array_equal(obs.q, [0.1, 0.2, 0.3, 0.0, 0.0, 0.0])
     d = uv[:7] - case_task.uv_desired[:7]
     assert obs.feature_error_px() == pytest.approx(np.sqrt(np.mean(np.sum(d * d, axis=1))))
-    w = with_features(obs, uv + 1.0)
-    np.testing.assert_array_equal(w.Z, Z)
-    np.testing.assert_array_equal(w.q, obs.q)
+    np.testing.assert_array_equal(obs.Z, Z)
 
 
 def test_feature_error_px_is_the_rms_over_the_visible_marks_only():

@@ -23,7 +23,7 @@ import numpy as np
 
 from common import seeds
 from common.paths import PROJECT_ROOT
-from controllers.base import DIAG_INDEX, Command, Fault, Observation, ServoLaw
+from controllers.base import DIAG_INDEX, Command, Fault, Observation, ServoLaw, faults_of
 from controllers.epipolar_task import normalized_fundamental
 from experiments.sampling import LIMIT_MARGIN_RAD, TaskRanges, draw_task_values
 from models.kinematics import PumaKinematics
@@ -101,7 +101,7 @@ class FrameRecorder:
     def __call__(self, k: int, obs: Observation, cmd) -> None:
         label = self.teacher.command(obs, self.memory)
         self.memory = label.memory
-        faults = Fault(int(label.diagnostics[DIAG_INDEX["faults"]]))
+        faults = faults_of(label.diagnostics)
         if faults & (Fault.TARGET_LOST | Fault.NONFINITE):
             return
         self.rows["dq"].append(label.qdot * self.T)
