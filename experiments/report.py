@@ -156,8 +156,26 @@ def write_run_figures(out_dir: Path, task: ServoTask, logs: dict, title: str,
     return paths
 
 
+def faults_line(m: dict) -> str:
+    """The faults of a run with the time each was first raised; an `epipolar_degenerate` first
+    raised once the run had converged is marked as expected (at the goal the baseline between
+    the current and the desired camera is zero, so F is undefined: IBVS does not read F, and
+    RIVES is in its final IBVS phase by then)."""
+    faults, t_conv = m["faults"], m.get("time_to_converge_s")
+    parts = []
+    for name in sorted(faults):
+        info = faults[name]
+        t0 = info.get("first_time_s") if isinstance(info, dict) else None
+        text = name if t0 is None else f"{name} from {t0:.2f} s"
+        if name == "epipolar_degenerate" and t0 is not None and t_conv is not None \
+                and t0 >= t_conv - 1e-9:
+            text += " (after converging: zero baseline, F undefined; expected)"
+        parts.append(text)
+    return ", ".join(parts) or "none"
+
+
 def format_summary(name: str, m: dict) -> str:
-    """The one-screen summary printed at the end of a run."""
+    """The one-screen summary printed at the end of a run (metrics.json's values)."""
     t_conv, t_first = m["time_to_converge_s"], m.get("first_below_threshold_s")
     px = m.get("converge_px", 1.0)
     status = m["status"] if m["message"] in ("", m["status"]) else f"{m['status']} ({m['message']})"
@@ -176,7 +194,7 @@ def format_summary(name: str, m: dict) -> str:
         f"peak joint speed    {m['peak_joint_speed_rad_s']:.2f} rad/s",
         f"camera path         {m['camera_path_length_m']:.3f} m",
         f"joint limits        {'VIOLATED' if m['joint_limit_violated'] else 'respected'}",
-        f"faults              {', '.join(sorted(m['faults'])) or 'none'}",
+        f"faults              {faults_line(m)}",
         *([f"tracking lag        {m['tracking_lag_px']:.2f} px (max over the last half)"]
           if m.get("tracking_lag_px") is not None else []),
         f"wall time           {m['wall_time_s']:.2f} s for {m['end_time_s']:.2f} sim s "

@@ -115,7 +115,9 @@ def run_named(
         if note:
             print(note, file=sys.stderr)
         print(f"Meshcat live view: {meshcat.web_url()}")
-    print(f"{label}: {scenario.description}".rstrip(": "))
+    described = f"{label}: {scenario.description}".rstrip(": ")
+    # The description is the scenario file's; say what the overrides changed in it.
+    print(described + (f" [with {', '.join(overrides)}]" if overrides else ""))
     result = run_scenario(scenario, run_title(label, overrides), out_dir, meshcat)
     print(format_summary(label, result.metrics))
     print(f"outputs             {out_dir}/")

@@ -1,6 +1,6 @@
 # The chapter's case study: a PUMA 560 with an eye-in-hand pinhole camera servoes from a
 # displaced posture back to the desired view of a box carrying 8 marks (near its corners).
-description: "Chapter case study: IBVS from a 6-joint displacement to the desired view of 8 marks"
+description: "Chapter case study: from a 6-joint displacement to the desired view of 8 marks"
 camera:
   fx: 800.0
   fy: 800.0

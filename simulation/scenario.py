@@ -67,7 +67,8 @@ class FaultParams:
 
 @dataclass
 class TargetParams:
-    """The target box (its 8 corners are the marks) and its motion in W."""
+    """The target box (its 8 marks sit near its corners, models.target.target_marks) and its
+    motion in W."""
 
     size_m: list[float] = field(default_factory=lambda: [0.14, 0.10, 0.08])
     motion: str = "static"  # static | linear | circular

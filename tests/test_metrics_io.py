@@ -83,3 +83,20 @@ def test_run_exit_codes(tmp_path, capsys):
     assert "camera.fx" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         run.main(["case_study", "--no-meshcat", "--serve"])
+
+
+def test_summary_names_each_fault_with_its_time_and_marks_the_expected_one():
+    """An epipolar_degenerate first raised after convergence (zero baseline at the goal) is
+    marked expected; the same fault before convergence, or another fault, is not."""
+    from experiments.report import faults_line
+
+    m = {"time_to_converge_s": 1.64,
+         "faults": {"epipolar_degenerate": {"first_time_s": 2.86, "frames": 107},
+                    "few_visible": {"first_time_s": 0.5, "frames": 3}}}
+    assert faults_line(m) == ("epipolar_degenerate from 2.86 s (after converging: zero "
+                              "baseline, F undefined; expected), few_visible from 0.50 s")
+    early = dict(m, faults={"epipolar_degenerate": {"first_time_s": 1.0, "frames": 5}})
+    assert faults_line(early) == "epipolar_degenerate from 1.00 s"
+    never = dict(m, time_to_converge_s=None)
+    assert "expected" not in faults_line(never)
+    assert faults_line(dict(m, faults={})) == "none"
