@@ -24,7 +24,7 @@ import sys
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 COMMANDS = {
-    "train": ("experiments.training.cli", "patterns from the teacher + train the network"),
+    "train": ("experiments.training.cli", "teacher states + the gain networks of the neural servo"),
     "compare": ("experiments.compare", "network vs teacher (the chapter's Figs. 10-14)"),
     "versus": ("experiments.versus", "the controllers from the same start"),
     "montecarlo": ("experiments.montecarlo", "seeded random trials with fault sweeps"),

@@ -1,0 +1,192 @@
+"""Every file path, module and command that README.md and docs/*.md name exists.
+
+Checked: markdown link targets; backticked paths (`a/b.py`, `dir/`, globs, `file.py::Name`);
+backticked dotted names under a project package (`vision.marks.measure_marks`,
+`controllers.ann.law.AnnLaw.from_checkpoint`: the module file and each name defined in it);
+and the commands of `run.py ...`, `python -m ...` and `make ...` lines. Output folders
+(`out/...`) and placeholders (`<...>`) are not files of the tree and are skipped.
+"""
+
+from __future__ import annotations
+
+import ast
+import importlib.util
+import re
+from functools import cache
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+PACKAGES = ("common", "vision", "models", "controllers", "diagrams", "simulation",
+            "experiments", "benchmarks", "tools", "tests")
+LINK = re.compile(r"\]\(([^)\s]+)\)")
+CODE = re.compile(r"`([^`\n]+)`")
+FENCE = re.compile(r"```[a-z]*\n(.*?)```", re.S)
+PATH_SUFFIXES = (".py", ".yaml", ".md", ".pt", ".json", ".png", ".svg", ".npz", ".urdf",
+                 ".toml", ".txt", ".html", ".jsonl", ".csv", ".dot")
+
+
+@cache
+def _text(doc: Path) -> str:
+    return doc.read_text()
+
+
+def _spans(doc: Path) -> list[str]:
+    """Backticked spans outside the fenced blocks."""
+    return CODE.findall(FENCE.sub("", _text(doc)))
+
+
+OUTPUTS = ("out", "mutants")  # folders runs write (not in the tree)
+
+
+def _is_path(token: str) -> bool:
+    if any(c in token for c in " <>=$|") or token.startswith(("http", "-")):
+        return False
+    first = token.split("/")[0]
+    if first in OUTPUTS or first.isupper():  # outputs, and placeholders such as OUT/ or DIR/
+        return False
+    head = token.split("::")[0]
+    if "/" not in head:
+        return False
+    return head.endswith(PATH_SUFFIXES) or head.endswith("/") or "*" in head or \
+        (ROOT / head).exists() or head.split("/")[0] in PACKAGES + ("scenarios", "docs")
+
+
+def _names_in(path: Path) -> dict[str, set[str]]:
+    """Top-level names of a module, each with the names defined in its body (classes)."""
+    tree = ast.parse(path.read_text())
+    out: dict[str, set[str]] = {}
+    for node in tree.body:
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
+            inner = {n.name for n in node.body if isinstance(n, ast.FunctionDef
+                                                                | ast.AsyncFunctionDef)}
+            inner |= {t.id for n in node.body if isinstance(n, ast.Assign | ast.AnnAssign)
+                      for t in (n.targets if isinstance(n, ast.Assign) else [n.target])
+                      if isinstance(t, ast.Name)}
+            out[node.name] = inner
+        elif isinstance(node, ast.Assign | ast.AnnAssign):
+            for t in node.targets if isinstance(node, ast.Assign) else [node.target]:
+                if isinstance(t, ast.Name):
+                    out[t.id] = set()
+        elif isinstance(node, ast.ImportFrom | ast.Import):
+            for a in node.names:
+                out[(a.asname or a.name).split(".")[0]] = set()
+    return out
+
+
+def _module_file(parts: list[str]) -> tuple[Path | None, list[str]]:
+    """The longest prefix of parts that is a module file or package, and the rest."""
+    for k in range(len(parts), 0, -1):
+        base = ROOT.joinpath(*parts[:k])
+        for cand in (base.with_suffix(".py"), base / "__init__.py"):
+            if cand.is_file():
+                return cand, parts[k:]
+        if k == 1 and base.is_dir():
+            return base, parts[k:]
+    return None, parts
+
+
+def _check_names(path: Path, rest: list[str]) -> str | None:
+    if not rest or path.is_dir():
+        return None if not rest else f"{path} is a folder, cannot hold {'.'.join(rest)}"
+    names = _names_in(path)
+    if rest[0] not in names:
+        return f"{path.relative_to(ROOT)} defines no {rest[0]!r}"
+    if len(rest) > 1 and names[rest[0]] and rest[1] not in names[rest[0]]:
+        return f"{path.relative_to(ROOT)}: {rest[0]} has no {rest[1]!r}"
+    return None
+
+
+def missing_paths(doc: Path) -> list[str]:
+    bad = []
+    tokens = [t for t in LINK.findall(_text(doc)) if not t.startswith(("http", "#", "mailto"))]
+    tokens = [(t.split("#")[0], doc.parent) for t in tokens]
+    tokens += [(t.strip(), ROOT) for t in _spans(doc) if _is_path(t.strip())]
+    for token, base in tokens:
+        path_part, _, name = token.partition("::")
+        path = (base / path_part).resolve()
+        if re.fullmatch(r"[\w.-]+/", path_part):  # `ann/` in a row about its parent folder
+            if not any(p.is_dir() for p in ROOT.glob(f"**/{path_part}")):
+                bad.append(f"{token}: no such folder anywhere in the tree")
+        elif "*" in path_part:
+            if not list(ROOT.glob(path_part)):
+                bad.append(f"{token}: no file matches")
+        elif not path.exists():
+            bad.append(f"{token}: no such file")
+        elif name:
+            err = _check_names(path, name.split("."))
+            if err:
+                bad.append(f"{token}: {err}")
+    return bad
+
+
+DOTTED = re.compile(r"^(?:%s)(?:\.[A-Za-z_][A-Za-z0-9_]*)+$" % "|".join(PACKAGES[:7]))
+
+
+def missing_modules(doc: Path) -> list[str]:
+    bad = []
+    for span in _spans(doc):
+        for token in re.split(r"[\s,()]+", span):
+            token = token.rstrip(".:;")
+            if not DOTTED.match(token):
+                continue
+            path, rest = _module_file(token.split("."))
+            err = f"no module for {token}" if path is None else _check_names(path, rest)
+            if err:
+                bad.append(f"{token}: {err}")
+    return bad
+
+
+def _commands() -> set[str]:
+    tree = ast.parse((ROOT / "run.py").read_text())
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and getattr(node.targets[0], "id", "") == "COMMANDS":
+            return {k.value for k in node.value.keys}
+    raise AssertionError("run.py has no COMMANDS")
+
+
+def missing_commands(doc: Path) -> list[str]:
+    text = _text(doc)
+    commands = _commands()
+    scenarios = {p.stem for p in (ROOT / "scenarios").glob("*.yaml")}
+    targets = set(re.findall(r"^([A-Za-z_][\w-]*):", (ROOT / "Makefile").read_text(), re.M))
+    bad = []
+    for m in re.finditer(r"run\.py ([a-z_][\w]*)", text):
+        if m.group(1) not in commands | scenarios:
+            bad.append(f"run.py {m.group(1)}: neither a command nor a scenario")
+    for m in re.finditer(r"python -m ([\w.]+)", text):
+        name = m.group(1)
+        if name.split(".")[0] in PACKAGES:
+            found = _module_file(name.split("."))[0] is not None
+        else:  # a tool of the environment (pytest, pip)
+            found = importlib.util.find_spec(name.split(".")[0]) is not None
+        if not found:
+            bad.append(f"python -m {name}: no such module")
+    for m in re.finditer(r"`make ([a-z][\w-]*)|^make ([a-z][\w-]*)", text, re.M):
+        name = m.group(1) or m.group(2)
+        if name not in targets:
+            bad.append(f"make {name}: no such target")
+    return bad
+
+
+@pytest.mark.parametrize("doc", DOCS, ids=lambda p: p.name)
+def test_named_paths_modules_and_commands_exist(doc):
+    bad = missing_paths(doc) + missing_modules(doc) + missing_commands(doc)
+    assert not bad, f"{doc.name} names what does not exist:\n  " + "\n  ".join(bad)
+
+
+def test_the_checks_find_what_is_missing(tmp_path, monkeypatch):
+    """Negative control: a page naming a missing file, module, name and command fails."""
+    page = tmp_path / "page.md"
+    page.write_text("See [x](nope.md), `vision/nope.py`, `models/target.py::NOPE`, "
+                    "`vision.marks.nope`, `controllers.nope`, `experiments/`,\n"
+                    "`python run.py montecarol`, `make nope`, and `python -m vision.nope`.\n")
+    _text.cache_clear()
+    bad = missing_paths(page) + missing_modules(page) + missing_commands(page)
+    joined = "\n".join(bad)
+    for what in ("nope.md", "vision/nope.py", "NOPE", "vision.marks.nope", "controllers.nope",
+                 "montecarol", "make nope", "vision.nope"):
+        assert what in joined, what
+    assert "experiments/" not in joined  # an existing folder passes
