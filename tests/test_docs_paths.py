@@ -122,7 +122,7 @@ def missing_paths(doc: Path) -> list[str]:
     return bad
 
 
-DOTTED = re.compile(r"^(?:%s)(?:\.[A-Za-z_][A-Za-z0-9_]*)+$" % "|".join(PACKAGES[:7]))
+DOTTED = re.compile(r"^(?:" + "|".join(PACKAGES[:7]) + r")(?:\.[A-Za-z_]\w*)+$")
 
 
 def missing_modules(doc: Path) -> list[str]:
