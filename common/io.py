@@ -60,18 +60,25 @@ def atomic_savefig(fig, path: Path | str, **kwargs: Any) -> Path:
     return atomic_write(path, lambda p: fig.savefig(p, format=Path(path).suffix[1:], **kwargs))
 
 
-def to_jsonable(x: Any) -> Any:
-    """Numpy scalars/arrays to plain Python; non-finite floats to None (JSON has no NaN)."""
+def to_plain(x: Any, nonfinite_to_none: bool = False) -> Any:
+    """Numpy scalars and arrays, nested in dicts, lists and tuples, to plain Python (dict keys
+    to str, tuples to lists). Non-finite floats stay floats (a stream that must round-trip
+    exactly), or become None with nonfinite_to_none (JSON has no NaN)."""
     if isinstance(x, dict):
-        return {str(k): to_jsonable(v) for k, v in x.items()}
+        return {str(k): to_plain(v, nonfinite_to_none) for k, v in x.items()}
     if isinstance(x, list | tuple):
-        return [to_jsonable(v) for v in x]
+        return [to_plain(v, nonfinite_to_none) for v in x]
     if isinstance(x, np.ndarray):
-        return to_jsonable(x.tolist())
+        return to_plain(x.tolist(), nonfinite_to_none)
     if isinstance(x, np.bool_ | bool):
         return bool(x)
     if isinstance(x, np.integer):
         return int(x)
     if isinstance(x, float | np.floating):
-        return float(x) if np.isfinite(x) else None
+        return float(x) if (np.isfinite(x) or not nonfinite_to_none) else None
     return x
+
+
+def to_jsonable(x: Any) -> Any:
+    """to_plain with non-finite floats to None (what atomic_write_json writes)."""
+    return to_plain(x, nonfinite_to_none=True)

@@ -6,6 +6,10 @@ wraps any law in a LeafSystem with the same ports, so scenarios swap laws by nam
 kinematic fast path (`simulation.kinematic_loop`) calls the very same law objects.
 
 Units: pixels (px), metres (m), radians (rad), seconds (s).
+
+Every law imports the same few names of this contract (Observation, Command, Fault,
+add_fault, empty_diagnostics, record_visibility, DIAG_INDEX), so controllers/ibvs.py, rives.py
+and ann/law.py open with the same import list: that is the shared contract, not copied code.
 """
 
 from __future__ import annotations

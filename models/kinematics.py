@@ -141,6 +141,8 @@ class PumaKinematics:
         return self._pose(frame), self._jacobian(frame)
 
     # ------------------------------------------------------------------ named shortcuts
+    # Four one-line methods of the same shape (set q, read one frame's pose or Jacobian):
+    # callers name the frame they want; a frame argument would only move the names to them.
     def X_WC(self, q) -> np.ndarray:
         """Camera pose in world (4x4)."""
         self._set(q)

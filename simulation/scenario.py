@@ -33,6 +33,9 @@ class ScenarioError(ValueError):
         self.detail = detail
 
 
+# The parameter dataclasses below are lists of named defaults; runs of `name: type = value`
+# lines look alike (to tools/duplicates, e.g. vision.mark_detection.DetectorParams) in form
+# only.
 @dataclass
 class CameraParams:
     """Pinhole intrinsics (px), image size (px), frame rate (Hz)."""

@@ -18,9 +18,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from common.io import atomic_write_json, atomic_write_text
+from common.io import atomic_write_json, atomic_write_text, to_plain
 
 STREAM_NAME = "trials.jsonl"
 RUN_NAME = "run.json"
@@ -29,23 +27,6 @@ ROW_KEYS = ("config", "controller", "trial", "status")  # what every trial row h
 
 class ResumeError(ValueError):
     """An output folder that cannot be resumed (missing, unreadable or another configuration)."""
-
-
-def to_plain(x: Any) -> Any:
-    """Numpy to plain Python, keeping inf/nan as floats (the stream must round-trip exactly)."""
-    if isinstance(x, dict):
-        return {str(k): to_plain(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [to_plain(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return to_plain(x.tolist())
-    if isinstance(x, np.bool_):
-        return bool(x)
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, np.floating):
-        return float(x)
-    return x
 
 
 def encode_row(row: dict) -> str:

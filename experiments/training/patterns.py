@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from common import seeds
+from common.io import to_plain
 from common.paths import PROJECT_ROOT
 from controllers.base import DIAG_INDEX, Command, Fault, Observation, ServoLaw, faults_of
 from controllers.epipolar_task import normalized_fundamental
@@ -245,17 +246,7 @@ def run_jobs(jobs: list, workers: int, desc: str, progress: bool,
 # ----------------------------------------------------------------------------- provenance
 def config_as_dict(cfg) -> dict:
     """A training config (a dataclass) as plain JSON/torch-safe values."""
-    return _plain(dataclasses.asdict(cfg))
-
-
-def _plain(x):
-    if isinstance(x, dict):
-        return {str(k): _plain(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_plain(v) for v in x]
-    if isinstance(x, np.generic):
-        return x.item()
-    return x
+    return to_plain(dataclasses.asdict(cfg))
 
 
 def code_version() -> str:
