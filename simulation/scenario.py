@@ -34,7 +34,7 @@ class ScenarioError(ValueError):
 
 
 # The parameter dataclasses below are lists of named defaults; runs of `name: type = value`
-# lines look alike (to tools/duplicates, e.g. vision.mark_detection.DetectorParams) in form
+# lines look alike (to the `duplicates` tool, e.g. vision.mark_detection.DetectorParams) in form
 # only.
 @dataclass
 class CameraParams:
