@@ -505,26 +505,21 @@ def test_rives_default_max_damping_near_the_wrist_singularity(case_task, kin):
         0.05 * np.sqrt(1.0 - (s_min / 0.02) ** 2), rel=1e-6)
 
 
-def test_the_inverse_map_hooks_get_the_frames_F_marks_and_errors_and_make_the_twist():
-    """RivesLaw's three inverse maps (the points a learned law overrides) receive, per phase,
-    the normalized F of the frame, the visible marks (one of 30 hidden), the analytic phi1
-    (all by hand), the frame and its diagnostics, and what they return is what the twist is
-    made of:
-    phase 1 (0, -g r), phase 2 -g (beta t, r), phase 3 the final twist itself."""
+def test_the_inverse_map_hooks_get_the_frames_marks_and_make_the_twist():
+    """RivesLaw's two inverse maps (the points the learned law overrides) receive, per phase,
+    the visible marks (one of 30 hidden), the frame and its diagnostics, and what they return
+    is what the twist is made of, with the analytic phi1 = pinv(L) e of the normalized F
+    (by hand): phase 1 (0, -g phi1), phase 2 -g (beta t, phi1), phase 3 the final twist."""
     uv, uv_d, Z, Z_d, vis, obs = _egt_frame(7)
     Fn = CAM.K.T @ obs.F @ CAM.K
     Fn /= np.linalg.norm(Fn)
     xy = CAM.to_normalized(uv[vis])
     L, e = _exact_rows_by_hand(Fn, xy)
     phi1 = np.linalg.pinv(L) @ e
-    r, t, final = np.array([0.1, -0.2, 0.3]), np.array([1.0, 2.0, -3.0]), np.arange(6.0)
+    t, final = np.array([1.0, 2.0, -3.0]), np.arange(6.0)
     calls = []
 
     class Hooked(RivesLaw):
-        def rotation_task(self, obs_, Fn_, xy_, phi1_, diag_):
-            calls.append(("rotation", Fn_, xy_, phi1_, obs_, diag_))
-            return r
-
         def translation_gradient(self, obs_, uv_, uv_d_, Z_, diag_):
             calls.append(("translation", uv_, uv_d_, Z_, obs_, diag_))
             return t
@@ -535,22 +530,18 @@ def test_the_inverse_map_hooks_get_the_frames_F_marks_and_errors_and_make_the_tw
 
     law = Hooked(CAM, None, Z_d, period_s=1.0, gain=0.3, switch_threshold=1e-6,
                  translation_gain=0.7, final_px=0.0)
-    for phase, expected in ((1, np.r_[np.zeros(3), -0.3 * r]),
-                            (2, -0.3 * np.r_[0.7 * t, r]), (3, final)):
+    for phase, expected in ((1, np.r_[np.zeros(3), -0.3 * phi1]),
+                            (2, -0.3 * np.r_[0.7 * t, phi1]), (3, final)):
         calls.clear()
         mem = law.initial_memory()
         RivesMemory(mem).phase = phase
         diag = np.zeros(8)
         V, _ = law.camera_twist(obs, mem, diag)
-        np.testing.assert_allclose(V, expected, rtol=1e-15)
+        np.testing.assert_allclose(V, expected, rtol=1e-9, atol=1e-15)
         kinds = [c[0] for c in calls]
-        assert kinds == {1: ["rotation"], 2: ["rotation", "translation"], 3: ["final"]}[phase]
+        assert kinds == {1: [], 2: ["translation"], 3: ["final"]}[phase]
         for c in calls:
-            if c[0] == "rotation":
-                np.testing.assert_allclose(c[1], Fn, atol=1e-12)
-                np.testing.assert_allclose(c[2], xy, rtol=1e-15)
-                np.testing.assert_allclose(c[3], phi1, rtol=1e-9, atol=1e-15)
-            elif c[0] == "translation":
+            if c[0] == "translation":
                 np.testing.assert_array_equal(c[1], uv[vis])
                 np.testing.assert_array_equal(c[2], uv_d[vis])
                 np.testing.assert_array_equal(c[3], Z[vis])
