@@ -9,8 +9,9 @@ With task.camera_model == "rendered" the loop's features come from an RgbdSensor
 MarkDetector instead (simulation.render_camera.add_rendered_detector, same output ports); the
 projector then stays in the diagram, noise-free, as the logged ground truth (uv_projected).
 
-The target is kinematic geometry driven by a TrajectorySource. Loggers record q, v,
-torques, features, controller diagnostics and the ground-truth camera pose error.
+The target is kinematic geometry driven by a TrajectorySource (a constant source when it is
+static). Loggers record q, v, torques, features, controller diagnostics and the ground-truth
+camera pose error.
 """
 
 from __future__ import annotations
