@@ -63,7 +63,8 @@ PACKAGES: dict[str, dict] = {
     "laws": {
         "source_paths": ["controllers/"],
         "only_mutate": ["controllers/ibvs.py", "controllers/rives.py",
-                        "controllers/joint_mapping.py", "controllers/base.py"],
+                        "controllers/epipolar_task.py", "controllers/joint_mapping.py",
+                        "controllers/base.py"],
         "tests": ["tests/test_controller_system.py", "tests/test_rives.py",
                   "tests/test_joint_mapping.py", "tests/test_law_contracts.py",
                   "tests/test_leaf_systems.py", "tests/test_speed_kernels.py",
