@@ -319,3 +319,33 @@ def test_rives_taught_runs_report_rives_phases_and_ibvs_taught_ones_do_not(kin):
     assert law_report(laws[DEFAULT].phase_logic) is not None
     assert laws[DEFAULT].memory_size() == len(MEMORY) == RivesLaw(
         task.camera, None, task.Z_desired, task.period_s).memory_size()
+
+
+def test_one_sample_inputs_are_the_batch_rows_and_the_written_out_layout():
+    """The law's per-frame builders give the batch builders' rows, and the layout written out
+    by hand: [s, 1/Z, mask] with hidden marks zeroed, [s, 1/Z], [sin q2..q6, cos q2..q6]."""
+    from controllers.ann.inputs import (
+        image_input,
+        image_inputs,
+        joint_input,
+        trans_input,
+        trans_inputs,
+    )
+
+    rng = np.random.default_rng(4)
+    xy, Z, q = rng.normal(size=(8, 2)), rng.uniform(0.3, 0.8, 8), rng.normal(size=6)
+    vis = np.ones(8, bool)
+    np.testing.assert_array_equal(image_input(xy, Z, vis, True),
+                                  image_inputs(xy[None], Z[None], vis[None])[0])
+    np.testing.assert_array_equal(image_input(xy, Z, vis, True),
+                                  np.r_[xy.reshape(-1), 1.0 / Z, np.ones(8)])
+    vis[[2, 5]] = False
+    part = image_input(xy, Z, vis, False)
+    np.testing.assert_array_equal(part, image_inputs(xy[None], Z[None], vis[None])[0])
+    hand = np.r_[np.where(vis[:, None], xy, 0.0).reshape(-1), np.where(vis, 1.0 / Z, 0.0),
+                 vis.astype(float)]
+    np.testing.assert_array_equal(part, hand)
+    np.testing.assert_array_equal(trans_input(xy, Z), trans_inputs(xy[None], Z[None])[0])
+    np.testing.assert_array_equal(trans_input(xy, Z), np.r_[xy.reshape(-1), 1.0 / Z])
+    np.testing.assert_array_equal(joint_input(q), joint_inputs(q)[0])
+    np.testing.assert_array_equal(joint_input(q), np.r_[np.sin(q[1:]), np.cos(q[1:])])

@@ -39,7 +39,7 @@ import torch
 
 from controllers.ann.checkpoint import load_checkpoint
 from controllers.ann.errors import CheckpointError
-from controllers.ann.inputs import image_inputs
+from controllers.ann.inputs import image_input, joint_input, trans_input
 from controllers.ann.network import GainNetworks, NumpyGain
 from controllers.base import (
     DIAG_INDEX,
@@ -103,7 +103,6 @@ class AnnLaw:
         self.meta = meta
         self.teacher = meta["teacher"]
         self.camera, self.kin = camera, kinematics
-        self._ones = np.ones(int(num_points))
         self.period_s = float(period_s)
         self.N = int(num_points)
         self.ood_threshold = float(ood_threshold)
@@ -169,12 +168,9 @@ class AnnLaw:
             return None
         norm = self.camera.to_normalized_unchecked
         xy, xyd = norm(obs.uv), norm(obs.uv_desired)
-        if n_vis == self.N:  # image_inputs for one sample with every mark visible
-            x = np.concatenate((xy.reshape(-1), 1.0 / (self.depth_scale * obs.Z), self._ones))
-            e = (xy - xyd).reshape(-1)
-        else:
-            x = image_inputs(xy[None], self.depth_scale * obs.Z[None], m[None])[0]
-            e = np.where(m[:, None], xy - xyd, 0.0).reshape(-1)
+        full = n_vis == self.N
+        x = image_input(xy, self.depth_scale * obs.Z, m, full)
+        e = (xy - xyd).reshape(-1) if full else np.where(m[:, None], xy - xyd, 0.0).reshape(-1)
         diag[DIAG_INDEX["ood_score"]] = max(diag[DIAG_INDEX["ood_score"]],
                                             self._ood_score("image", x))
         return -self.gain * (self.gains["image"](x) @ e)
@@ -190,7 +186,7 @@ class AnnLaw:
         """RIVES phase 2's L_v^+ e (3,) from the `trans` gain on all N marks."""
         norm = self.camera.to_normalized_unchecked
         xy, xyd = norm(obs.uv), norm(obs.uv_desired)
-        xt = np.concatenate((xy.reshape(-1), 1.0 / (self.depth_scale * obs.Z)))  # trans_inputs
+        xt = trans_input(xy, self.depth_scale * obs.Z)
         diag[DIAG_INDEX["ood_score"]] = max(diag[DIAG_INDEX["ood_score"]],
                                             self._ood_score("trans", xt))
         return self.gains["trans"](xt) @ (xy - xyd).reshape(-1)
@@ -207,8 +203,7 @@ class AnnLaw:
         V, mem = self.twist(obs, memory, diag)
         if V is None:
             return Command(qdot=np.zeros(6), memory=mem, diagnostics=diag)
-        q = obs.q
-        xq = np.concatenate((np.sin(q[1:]), np.cos(q[1:])))  # joint_inputs, one sample
+        xq = joint_input(obs.q)
         diag[DIAG_INDEX["ood_score"]] = max(diag[DIAG_INDEX["ood_score"]],
                                             self._ood_score("joint", xq))
         if not diag[DIAG_INDEX["ood_score"]] <= self.ood_threshold:
