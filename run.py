@@ -3,7 +3,7 @@
 
     python run.py [SCENARIO] [--list] [--no-meshcat] [--serve] [--meshcat-host HOST]
                   [--out DIR] [--set key=value ...]
-    python run.py train [...]        patterns from the teacher + train the network
+    python run.py train [...]        teacher states + the gain networks of the neural servo
     python run.py compare [...]      network vs teacher (the chapter's Figs. 10-14)
     python run.py versus [...]       the controllers from the same start
     python run.py montecarlo [...]   seeded random trials with fault sweeps

@@ -1,6 +1,6 @@
 """The single PUMA 560 kinematics implementation (camera / flange pose and Jacobians).
 
-Everything that needs forward kinematics or Jacobians (controllers, pattern generation, ...)
+Everything that needs forward kinematics or Jacobians (controllers, the training states, ...)
 uses :class:`PumaKinematics`. It owns a private, finalized ``MultibodyPlant`` (no SceneGraph)
 built from ``models/puma560.urdf`` and one cached context, so the numbers are exactly those of
 the simulated plant.

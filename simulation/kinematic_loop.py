@@ -54,7 +54,7 @@ def rollout(
 ) -> Rollout:
     """Run `law` on `task` for `steps` frames (default: task.duration_s worth).
 
-    on_frame(k, obs, command), if given, is called every frame (pattern recording).
+    on_frame(k, obs, command), if given, is called every frame (state recording).
     epipolar=False skips the F estimate (F None, not valid), for laws that never read it.
     """
     T = task.period_s
