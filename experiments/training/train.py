@@ -63,7 +63,6 @@ class NetworkParams:
 @dataclass
 class OptimParams:
     val_fraction: float = 0.1  # of the tasks (the fold is the task's own seeded draw)
-    threads: int = 2  # torch.set_num_threads in this process
     dtype: str = "float32"  # float32 | float64
 
 
@@ -130,7 +129,6 @@ def check_config(cfg: TrainConfig, source: str) -> None:
     o = cfg.optim
     req(0 < o.val_fraction < 1, "optim.val_fraction", "must be in (0, 1)")
     req(o.dtype in ("float32", "float64"), "optim.dtype", "must be float32 or float64")
-    req(o.threads >= 1, "optim.threads", "must be >= 1")
     cfg.ranges.check(source)
 
 
@@ -259,7 +257,7 @@ def train_pipeline(cfg: TrainConfig, out_dir: Path, workers: int | None = None,
     plot_learning_curves(hists, out_dir / "learning_curve.png")
     summary = {"teacher": cfg.teacher, "checkpoint": str(path), "tasks": cfg.patterns,
                "n_states": int(len(S["q"])), "nets": metrics, "workers": workers,
-               "threads": cfg.optim.threads, "dtype": cfg.optim.dtype,
+               "dtype": cfg.optim.dtype,
                "generation_time_s": gen_time, "train_time_s": train_time,
                "pipeline_time_s": gen_time + train_time,
                "total_time_s": time.perf_counter() - t0, "cpu_time_s": cpu_time,

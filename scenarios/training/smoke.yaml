@@ -19,7 +19,6 @@ networks:
   joint_epochs: 3
 optim:
   val_fraction: 0.2
-  threads: 2
   dtype: float32
 seed: 0
 workers: 2
