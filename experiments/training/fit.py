@@ -34,8 +34,9 @@ def fit_gain(net: GainNet, x: np.ndarray, y: np.ndarray, val: np.ndarray, params
              epochs: int, seed: int, label: str, threads: int = 2) -> dict:
     """Fit `net` to labels y (B, rows, cols) at inputs x (B, n_in); val (B,) marks the
     validation samples; params: batch_size, lr, lr_min (experiments.training.train's
-    NetworkParams); threads: torch's intra-op threads (the fit jobs use 1 each). Returns the history (per-epoch train and val loss, best epoch, relative
-    RMS error of the validation gains)."""
+    NetworkParams); threads: torch's intra-op threads (the fit jobs use 1 each). Returns the
+    history (per-epoch train and val loss, best epoch, relative RMS error of the validation
+    gains)."""
     torch.manual_seed(seed)
     torch.set_num_threads(threads)
     net.fit_normalization(x[~val], y[~val])
