@@ -2,8 +2,9 @@
 
 The target is kinematic geometry (a SceneGraph source, not a plant body): its pose X_WT(t)
 comes from a `TrajectorySource` over a PiecewisePolynomial of [p_WT (m), rpy_WT (rad)]
-(models.target.target_offset, the motion the kinematic loop uses too), or for a static
-target from a constant source, whose X_WT Drake's output cache then keeps for the whole run.
+(models.target.target_offset, the motion the kinematic loop uses too). X_WT is computed from
+the input on every evaluation and cached by Drake's output port (the projector reads it once
+per camera frame); the system keeps no state of its own.
 """
 
 from __future__ import annotations

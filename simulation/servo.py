@@ -9,9 +9,8 @@ With task.camera_model == "rendered" the loop's features come from an RgbdSensor
 MarkDetector instead (simulation.render_camera.add_rendered_detector, same output ports); the
 projector then stays in the diagram, noise-free, as the logged ground truth (uv_projected).
 
-The target is kinematic geometry driven by a TrajectorySource (a constant source when it is
-static). Loggers record q, v, torques, features, controller diagnostics and the ground-truth
-camera pose error.
+The target is kinematic geometry driven by a TrajectorySource. Loggers record q, v,
+torques, features, controller diagnostics and the ground-truth camera pose error.
 """
 
 from __future__ import annotations
@@ -165,11 +164,7 @@ def build_servo_diagram(
         task.X_WT0, task.target.motion, task.duration_s, task.target.velocity_mps,
         task.target.radius_m, task.target.period_s,
     )
-    # A static target's pose does not depend on time: a constant source lets Drake's output
-    # caches keep X_WT and the geometry poses for the whole run.
-    source = (ConstantVectorSource(traj.value(0.0).ravel()) if task.target.motion == "static"
-              else TrajectorySource(traj))
-    target_source = builder.AddNamedSystem("target_trajectory", source)
+    target_source = builder.AddNamedSystem("target_trajectory", TrajectorySource(traj))
     builder.Connect(target_source.get_output_port(), target.pose_vector_port)
     builder.Connect(target.geometry_pose_port, scene_graph.get_source_pose_port(target.source_id))
 
