@@ -62,6 +62,9 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str]) -> int:
     args = parser().parse_args(argv)
+    if not 0 <= args.seed < 2**32:  # task_rng's words: a larger seed could draw training's tasks
+        print(f"error: --seed must be in [0, 2^32), got {args.seed}", file=sys.stderr)
+        return 2
     from common.io import atomic_write_json
     from experiments import parallel
 

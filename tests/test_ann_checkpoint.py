@@ -114,7 +114,7 @@ def test_weights_that_do_not_fit_the_description(saved):
     nets = dict(d["network"]["nets"])
     nets["joint"] = dict(nets["joint"], hidden=[9, 8])
     rewrite(path, network={"form": "factored", "nets": nets})
-    with pytest.raises(CheckpointError, match="weights do not fit the gain networks"):
+    with pytest.raises(CheckpointError, match=r"'nets.joint.mlp.0.weight' has shape \(8, 10\)"):
         load_checkpoint(path)
 
 

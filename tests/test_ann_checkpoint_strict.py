@@ -11,9 +11,7 @@ import torch
 
 import run
 from common.paths import PROJECT_ROOT as ROOT
-from controllers.ann.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from controllers.ann.inputs import make_layout
-from controllers.ann.network import AnnNetwork
+from controllers.ann.checkpoint import CheckpointError, load_checkpoint
 
 RIVES_TAUGHT = ROOT / "controllers" / "ann" / "default.pt"
 IBVS_TAUGHT = ROOT / "controllers" / "ann" / "ibvs_taught.pt"
@@ -48,8 +46,9 @@ def test_an_unchanged_copy_loads_with_the_stored_weights(tmp_path, shipped, teac
     d = copy.deepcopy(shipped[teacher])
     model, meta = load_checkpoint(write(tmp_path, d), num_points=8)
     got = model.state_dict()
-    assert set(got) == set(d["state_dict"])
-    for k, t in d["state_dict"].items():
+    stored = {k: t for k, t in d["state_dict"].items() if not k.endswith(".odd_sign")}
+    assert set(got) == set(stored)  # the removed epi form's all-ones odd_sign is dropped
+    for k, t in stored.items():
         assert torch.equal(got[k], t), k  # a copy of the stored tensor, bit for bit
     assert meta["teacher"] == teacher
 
@@ -72,7 +71,9 @@ def test_a_network_described_but_without_its_tensors_is_refused(tmp_path, shippe
     d = copy.deepcopy(shipped["rives"])
     d["state_dict"] = {k: v for k, v in d["state_dict"].items() if not k.startswith("nets.trans.")}
     msg = refused(tmp_path, d, r"missing tensors \[.*'nets\.trans\.mlp\.0\.weight'")
-    assert msg.count("nets.trans.") == 11  # every tensor of the trans net, 11 in all
+    # every tensor of the trans net, 10 in all (4 normalization buffers, 3 layers' weights
+    # and biases; the file's all-ones odd_sign of the removed epi form is not one of them)
+    assert msg.count("nets.trans.") == 10
 
 
 def test_a_network_the_teacher_needs_missing_entirely_is_refused(tmp_path, shipped):
@@ -130,36 +131,29 @@ def test_a_non_tensor_entry_is_named(tmp_path, shipped):
     refused(tmp_path, d, r"entry 'nets\.image\.in_mean' is a list, not a tensor")
 
 
-@pytest.mark.parametrize(("form", "pattern"), [
-    ("direct", r"form 'direct', but the network is described as form 'factored'"),
-    ("lookup", r"form 'lookup' is not one of \('direct', 'structured', 'factored'\)"),
-])
-def test_a_wrong_form_is_refused(tmp_path, shipped, form, pattern):
+@pytest.mark.parametrize("form", ["direct", "structured", "lookup"])
+def test_a_wrong_form_is_refused(tmp_path, shipped, form):
+    """The removed direct / structured forms, and anything else, are named and refused."""
     d = copy.deepcopy(shipped["rives"])
     d["form"] = form
-    d["input_layout"] = make_layout(["dq_prev", "e", "s", "q"], 8)  # a valid plain layout
-    refused(tmp_path, d, pattern)
+    refused(tmp_path, d, f"form '{form}': this code reads only the 'factored' gain networks")
 
 
 def test_a_factored_form_with_another_network_description_is_refused(tmp_path, shipped):
     d = copy.deepcopy(shipped["rives"])
     d["network"] = {"form": "structured", "n_in": 44, "n_err": 16}
-    refused(tmp_path, d, r"factored form without a 'nets' description")
+    refused(tmp_path, d, r"network description without 'nets'")
 
 
-@pytest.mark.parametrize("layout", [make_layout(["dq_prev", "e", "s", "q"], 8),
+@pytest.mark.parametrize("layout", [[["dq_prev", 6], ["e", 16], ["s", 16], ["q", 6]],
                                     [["factored", 1]], []])
-def test_a_wrong_input_layout_of_the_factored_form_is_refused(tmp_path, shipped, layout):
+def test_a_wrong_legacy_input_layout_is_refused(tmp_path, shipped, layout):
+    """Older files carry input_layout [["factored", 0]]; a file may omit it, not change it."""
     d = copy.deepcopy(shipped["ibvs"])
     d["input_layout"] = layout
-    refused(tmp_path, d, r"wrong input layout", r"expected \[\['factored', 0\]\]")
-
-
-def test_the_callers_expected_layout_is_checked_for_the_factored_form(tmp_path, shipped):
-    path = write(tmp_path, copy.deepcopy(shipped["ibvs"]))
-    load_checkpoint(path, input_layout=[("factored", 0)])  # the same layout, as tuples
-    with pytest.raises(CheckpointError, match=r"differs from the expected \[\['e', 16\]\]"):
-        load_checkpoint(path, input_layout=[["e", 16]])
+    refused(tmp_path, d, r"wrong input layout", r"expected \[\['factored', 0\]\] or none")
+    del d["input_layout"]
+    load_checkpoint(write(tmp_path, d), num_points=8)
 
 
 def test_an_unknown_teacher_is_refused(tmp_path, shipped):
@@ -175,23 +169,12 @@ def test_a_mis_shaped_training_range_is_named(tmp_path, shipped):
     d = copy.deepcopy(shipped["rives"])
     d["ood_range"]["epi"] = d["ood_range"]["trans"]
     refused(tmp_path, d, r"ood_range for 'epi', which is not one of the networks")
+    d = copy.deepcopy(shipped["rives"])
+    d["network"]["nets"]["epi"] = {"n_in": 25, "rows": 3, "cols": 8, "hidden": [8]}
+    refused(tmp_path, d, r"teacher 'rives' has the network\(s\) \['epi'\] it does not use")
     d = copy.deepcopy(shipped["ibvs"])
     d["ood_range"]["joint"][3][4] = 0.0  # a zero std: the OOD score would divide by it
     refused(tmp_path, d, r"ood_range\['joint'\] has non-finite values or a std <= 0")
-
-
-def test_a_plain_network_with_a_missing_buffer_is_refused(tmp_path):
-    """The direct/structured forms (AnnNetwork) are held to the same rule."""
-    layout = make_layout(["dq_prev", "e_dir", "s", "q"], 8)
-    torch.manual_seed(0)
-    model = AnnNetwork(sum(s for _, s in layout), 16, "structured", [8, 8], "tanh")
-    path = save_checkpoint(tmp_path / "plain.pt", model,
-                           {"input_layout": layout, "num_points": 8, "teacher": "ibvs",
-                            "period_s": 0.02, "provenance": {}})
-    d = torch.load(path, weights_only=True)
-    assert "in_mean" in d["state_dict"]
-    del d["state_dict"]["in_mean"]
-    refused(tmp_path, d, r"missing tensors \['in_mean'\]")
 
 
 def test_the_command_line_refuses_a_checkpoint_without_a_network(tmp_path, shipped, capsys):

@@ -40,8 +40,8 @@ def test_bad_training_config_names_the_key(tmp_path):
     p.write_text("dagger_rounds: 2\n")  # a removed key is refused, not ignored
     with pytest.raises(ValueError, match="bad.yaml: does not match TrainConfig"):
         load_train_config(p)
-    p.write_text("patterns: 1000000\n")
-    with pytest.raises(ValueError, match=r"'patterns' must be in \[2, 100000\]"):
+    p.write_text("patterns: 1000001\n")
+    with pytest.raises(ValueError, match=r"'patterns' must be in \[2, 10\^6\]"):
         load_train_config(p)
 
 

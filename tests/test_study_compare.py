@@ -12,9 +12,10 @@ import torch
 
 import run
 from common.paths import PROJECT_ROOT
-from experiments import compare
+from common.seeds import EVAL_STREAM
+from experiments import compare, evaluation
 from experiments.training import patterns
-from experiments.training.train import EVAL_STREAM, TrainConfig, check_config
+from experiments.training.train import TrainConfig, check_config
 
 CHECKPOINTS = [PROJECT_ROOT / "controllers/ann/default.pt",
                PROJECT_ROOT / "controllers/ann/ibvs_taught.pt"]
@@ -44,11 +45,11 @@ def held_out_states(monkeypatch, tmp_path, checkpoint, seed: int) -> set:
     with monkeypatch.context() as mp:
         mp.setattr(compare, "run_jobs", record)
         mp.setattr(compare, "summarize_tasks", lambda res: {"tasks": len(res)})
-        mp.setattr(compare, "time_laws", stop)  # called after every batch of tasks
+        mp.setattr(compare, "drake_case_study", stop)  # called after every batch of tasks
         with pytest.raises(_Stop):
             compare.main(["--checkpoint", str(checkpoint), "--tasks", "40", "--sweep-tasks",
                           "10", "--scales", "0.5", "1", "2", "3", "--seed", str(seed),
-                          "--forms", "--quiet", "--out", str(tmp_path / "cmp")])
+                          "--quiet", "--out", str(tmp_path / "cmp")])
     drawn = []
 
     def capture(base, ranges, rng, *a, **k):
@@ -56,27 +57,24 @@ def held_out_states(monkeypatch, tmp_path, checkpoint, seed: int) -> set:
         raise _Stop
 
     with monkeypatch.context() as mp:
-        mp.setattr(compare, "sample_task", capture)
+        mp.setattr(evaluation, "sample_task", capture)
         for job in jobs:
             if not job.case_study:
                 with pytest.raises(_Stop):
-                    compare.eval_job(job)
+                    evaluation.eval_job(job)
     assert len(drawn) == 40 + 3 * 10  # the held-out tasks and three other scales
     assert all(j.seed == seed for j in jobs)
     return set(drawn)
 
 
 def training_states(cfg: dict, prov: dict) -> set:
-    """Every generator training draws tasks from: the teacher's streams with their counts
-    (the checkpoint's own record), and every stream compare believes training used."""
+    """Every generator training drew tasks from: the streams the checkpoint records (the
+    teacher's and the noisy teacher's), each with the config's task count."""
     seed = int(cfg["seed"])
-    out = set()
-    streams = prov["train_tasks"]["streams"]
-    assert set(streams) <= compare.training_streams(cfg)
-    n = max(int(cfg["patterns"]), int(cfg.get("dagger_patterns", 1)))
-    for s in compare.training_streams(cfg):
-        out |= {_state(patterns.task_rng(seed, s, i)) for i in range(n)}
-    return out
+    streams = compare.training_streams(prov)
+    assert streams == set(prov["train_tasks"]["streams"]) == {0, 1}
+    return {_state(patterns.task_rng(seed, s, i)) for s in streams
+            for i in range(int(cfg["patterns"]))}
 
 
 @pytest.mark.parametrize("checkpoint", CHECKPOINTS, ids=lambda p: p.name)
@@ -85,7 +83,7 @@ def test_held_out_tasks_are_disjoint_from_every_training_stream(monkeypatch, tmp
     prov = torch.load(checkpoint, weights_only=True)["provenance"]
     cfg = prov["config"]
     train = training_states(cfg, prov)
-    assert len(train) == len(compare.training_streams(cfg)) * int(cfg["patterns"])
+    assert len(train) == len(compare.training_streams(prov)) * int(cfg["patterns"])
     # the default seed, the training's own seed, the range ends
     for seed in sorted({12345, int(cfg["seed"]), 0, 1, 2**32 - 1}):
         held = held_out_states(monkeypatch, tmp_path, checkpoint, seed)
@@ -121,21 +119,13 @@ def test_a_seed_beyond_one_word_is_refused_everywhere(capsys):
 
 
 def test_compare_refuses_a_checkpoint_trained_on_the_evaluation_stream(tmp_path, capsys):
-    d = torch.load(CHECKPOINTS[0], weights_only=True)
-    d = copy.deepcopy(d)
-    # ten forms and 100 DAgger rounds: the tenth form's last round is stream 1000
-    d["provenance"]["config"]["forms"] = ["factored"] * 10
-    d["provenance"]["config"]["dagger_rounds"] = 100
-    assert EVAL_STREAM in compare.training_streams(d["provenance"]["config"])
+    """The streams a checkpoint records as drawn (provenance.train_tasks) are checked."""
     path = tmp_path / "leaky.pt"
-    torch.save(d, path)
-    assert compare.main(["--checkpoint", str(path), "--out", str(tmp_path / "o")]) == 2
-    assert f"was trained on stream {EVAL_STREAM}, the held-out stream" in \
-        capsys.readouterr().err
-    assert not (tmp_path / "o").exists()
-    # the streams a checkpoint records as drawn count too
-    d = copy.deepcopy(torch.load(CHECKPOINTS[1], weights_only=True))
-    d["provenance"]["train_tasks"]["streams"] = [0, EVAL_STREAM]
-    torch.save(d, path)
-    assert compare.main(["--checkpoint", str(path), "--out", str(tmp_path / "o")]) == 2
-    assert "the held-out stream" in capsys.readouterr().err
+    for ck in CHECKPOINTS:
+        d = copy.deepcopy(torch.load(ck, weights_only=True))
+        d["provenance"]["train_tasks"]["streams"] = [0, EVAL_STREAM]
+        torch.save(d, path)
+        assert compare.main(["--checkpoint", str(path), "--out", str(tmp_path / "o")]) == 2
+        assert f"was trained on stream {EVAL_STREAM}, the held-out stream" in \
+            capsys.readouterr().err
+        assert not (tmp_path / "o").exists()

@@ -15,9 +15,13 @@ A checkpoint is ``torch.save`` of a plain dict (tensors, dicts, lists, strings, 
     provenance      seed, ranges, code version, config, timings, ...
     metrics         per network: best epoch, validation loss and relative error
 
-Checkpoints written before this layout carry two entries this code ignores: `input_layout`
-(a placeholder `[["factored", 0]]`) and, per network, `odd_inputs: []` with its all-ones
-`odd_sign` buffer (the removed `epi` network's odd symmetry; anything else is refused).
+Loading is strict: every tensor of the networks is in the file with its shape and one
+floating dtype and nothing else is, the teacher's networks are there and no other, and the
+training ranges fit the networks; anything else is a CheckpointError naming the file and the
+key. Checkpoints written before this layout carry two entries of the code that wrote them:
+`input_layout` (the placeholder `[["factored", 0]]`) and, per network, `odd_inputs: []` with
+an all-ones `odd_sign` buffer (the removed `epi` network's odd symmetry); they are accepted
+as exactly that and dropped, anything else there is refused.
 """
 
 from __future__ import annotations
@@ -35,6 +39,8 @@ FORMAT = "puma-ibvs-ann"
 FORMAT_VERSION = 1
 REQUIRED = ("format", "format_version", "network", "state_dict", "num_points", "teacher",
             "form", "period_s", "provenance")
+TEACHER_NETS = {"rives": {"joint", "image", "trans"}, "ibvs": {"joint", "image"}}
+LEGACY_LAYOUT = [["factored", 0]]  # the input_layout entry of older checkpoints
 
 
 def save_checkpoint(path: Path | str, model: GainNetworks, meta: dict) -> Path:
@@ -79,22 +85,37 @@ def validate(d: object, source: str, num_points: int | None = None) -> None:
     if not (isinstance(d["period_s"], float) and d["period_s"] > 0):
         raise CheckpointError(f"{source}: period_s must be a positive float, got "
                               f"{d['period_s']!r}")
+    if d["teacher"] not in TEACHER_NETS:
+        raise CheckpointError(f"{source}: teacher {d['teacher']!r} is not one of "
+                              f"{tuple(TEACHER_NETS)}")
+    if not isinstance(d["state_dict"], dict):
+        raise CheckpointError(f"{source}: state_dict must be a dict of tensors, got "
+                              f"{type(d['state_dict']).__name__}")
     if d["form"] != FORM:
         raise CheckpointError(f"{source}: form {d['form']!r}: this code reads only the "
                               f"{FORM!r} gain networks; retrain with `run.py train`")
+    if "input_layout" in d and _plain_layout(d["input_layout"]) != LEGACY_LAYOUT:
+        raise CheckpointError(f"{source}: wrong input layout {d['input_layout']!r} (the gain "
+                              f"networks build their own inputs; expected {LEGACY_LAYOUT} "
+                              f"or none)")
     net = d["network"]
     if not (isinstance(net, dict) and net.get("form") == FORM
             and isinstance(net.get("nets"), dict)):
         raise CheckpointError(f"{source}: network description without 'nets' ({net!r})")
     names = set(net["nets"])
-    need = {"joint", "image"} | ({"trans"} if d["teacher"] == "rives" else set())
+    need = TEACHER_NETS[d["teacher"]]
     if not need <= names:
         raise CheckpointError(f"{source}: teacher {d['teacher']!r} needs the networks "
-                              f"{sorted(need)}, has {sorted(names)}")
+                              f"{sorted(need)}, has {sorted(names)} (missing "
+                              f"{sorted(need - names)})")
+    if names - need:
+        raise CheckpointError(f"{source}: teacher {d['teacher']!r} has the network(s) "
+                              f"{sorted(names - need)} it does not use (a mislabelled "
+                              f"teacher?)")
     want = {"joint": (10, 6, 6), "image": (4 * n, 6, 2 * n), "trans": (3 * n, 3, 2 * n)}
     for k, c in net["nets"].items():
-        if k not in want or not isinstance(c, dict):
-            raise CheckpointError(f"{source}: unknown network {k!r}")
+        if not isinstance(c, dict):
+            raise CheckpointError(f"{source}: network {k!r} is described by {c!r}")
         got = (c.get("n_in"), c.get("rows"), c.get("cols"))
         if got != want[k]:
             raise CheckpointError(f"{source}: network {k!r} has (inputs, rows, cols) {got}, "
@@ -102,6 +123,61 @@ def validate(d: object, source: str, num_points: int | None = None) -> None:
         if c.get("odd_inputs", []) != []:
             raise CheckpointError(f"{source}: network {k!r} has odd inputs "
                                   f"{c['odd_inputs']!r} (the removed epi form)")
+    _validate_ood_range(d.get("ood_range", {}), net["nets"], source)
+
+
+def _plain_layout(layout: object) -> object:
+    """A layout as [[name, size], ...] lists (tuples as lists) for comparison; else as is."""
+    if isinstance(layout, list | tuple) and all(isinstance(b, list | tuple) for b in layout):
+        return [list(b) for b in layout]
+    return layout
+
+
+def _validate_ood_range(rng: object, nets: dict, source: str) -> None:
+    """ood_range: {network: [min, max, mean, std]}, each of the network's input width."""
+    if not isinstance(rng, dict):
+        raise CheckpointError(f"{source}: ood_range must be a dict, got {type(rng).__name__}")
+    for k, v in rng.items():
+        if k not in nets:
+            raise CheckpointError(f"{source}: ood_range for {k!r}, which is not one of the "
+                                  f"networks {sorted(nets)}")
+        width = nets[k].get("n_in")
+        try:
+            a = torch.as_tensor(v, dtype=torch.float64)
+        except (TypeError, ValueError, RuntimeError) as e:
+            raise CheckpointError(f"{source}: ood_range[{k!r}] is not numeric: {e}") from e
+        if tuple(a.shape) != (4, width):
+            raise CheckpointError(f"{source}: ood_range[{k!r}] has shape {tuple(a.shape)}, "
+                                  f"expected (4, {width}) (min, max, mean, std of its inputs)")
+        if not (torch.all(torch.isfinite(a)) and torch.all(a[3] > 0)):
+            raise CheckpointError(f"{source}: ood_range[{k!r}] has non-finite values or a "
+                                  f"std <= 0")
+
+
+def check_state_dict(sd: dict, expected: dict, source: str) -> None:
+    """The stored tensors are exactly the networks': the same names, each a tensor of the
+    network's shape, all of one floating dtype (so nothing loads with a default or random
+    weight, or silently cast)."""
+    missing = sorted(set(expected) - set(sd))
+    extra = sorted(set(sd) - set(expected))
+    if missing or extra:
+        raise CheckpointError(f"{source}: the weights do not match the gain networks: missing "
+                              f"tensors {missing}, unexpected tensors {extra}")
+    dtypes = set()
+    for k, want in expected.items():
+        t = sd[k]
+        if not isinstance(t, torch.Tensor):
+            raise CheckpointError(f"{source}: state_dict entry {k!r} is a "
+                                  f"{type(t).__name__}, not a tensor")
+        if tuple(t.shape) != tuple(want.shape):
+            raise CheckpointError(f"{source}: tensor {k!r} has shape {tuple(t.shape)}; the "
+                                  f"networks' description needs {tuple(want.shape)}")
+        if not t.dtype.is_floating_point:
+            raise CheckpointError(f"{source}: tensor {k!r} has dtype {t.dtype}, not a floating "
+                                  f"point type")
+        dtypes.add(t.dtype)
+    if len(dtypes) > 1:
+        raise CheckpointError(f"{source}: the tensors mix dtypes {sorted(map(str, dtypes))}")
 
 
 def model_from_state(d: dict, source: str = "<in memory>") -> tuple[GainNetworks, dict]:
@@ -111,15 +187,24 @@ def model_from_state(d: dict, source: str = "<in memory>") -> tuple[GainNetworks
     sd = dict(d["state_dict"])
     for k in [k for k in sd if k.endswith(".odd_sign")]:  # older checkpoints: all ones
         t = sd.pop(k)
-        if not (isinstance(t, torch.Tensor) and bool(torch.all(t == 1))):
+        if not isinstance(t, torch.Tensor):
+            raise CheckpointError(f"{source}: state_dict entry {k!r} is a "
+                                  f"{type(t).__name__}, not a tensor")
+        if not t.dtype.is_floating_point:
+            raise CheckpointError(f"{source}: tensor {k!r} has dtype {t.dtype}, not a floating "
+                                  f"point type")
+        if not bool(torch.all(t == 1)):
             raise CheckpointError(f"{source}: tensor {k!r} is not all ones (the removed epi "
                                   f"form)")
     try:
         configs = {k: {f: c[f] for f in ("n_in", "rows", "cols", "hidden", "activation")}
                    for k, c in d["network"]["nets"].items()}
         model = GainNetworks(configs)
-        dtype = next(iter(sd.values())).dtype if sd else torch.float32
-        model = model.to(dtype)
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:
+        raise CheckpointError(f"{source}: weights do not fit the gain networks: {e}") from e
+    check_state_dict(sd, model.state_dict(), source)
+    try:
+        model = model.to(next(iter(sd.values())).dtype)
         model.load_state_dict(sd, strict=True)
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
         raise CheckpointError(f"{source}: weights do not fit the gain networks: {e}") from e

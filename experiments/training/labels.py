@@ -19,17 +19,19 @@ def image_gain_labels(xy: np.ndarray, Z: np.ndarray, visible: np.ndarray, fx: fl
     """pinv(L_px) diag(fx, fy, ...) (B, 6 or 3, 2N): IBVS's map from the normalized error of
     the visible marks to the camera twist (L_px = the pixel interaction matrix at depths Z);
     translation_only: pinv of its translational block L_v (RIVES phase 2). Hidden marks get
-    zero rows in L, hence zero columns in the result."""
+    zero rows in L, hence zero columns in the result, set as exact zeros (the SVD leaves
+    rounding-level values there that differ between CPUs)."""
     xy = np.asarray(xy, float).reshape(len(xy), -1, 2)
     B, N = xy.shape[:2]
     m = np.asarray(visible, bool).reshape(B, N)
     Zs = np.where(m, np.asarray(Z, float).reshape(B, N), 1.0)
     D = np.tile([fx, fy], N)
     L = interaction_matrix_normalized(xy, Zs) * D[None, :, None]
-    L = L * np.repeat(m, 2, axis=1)[:, :, None]
+    cols = np.repeat(m, 2, axis=1)
+    L = L * cols[:, :, None]
     if translation_only:
         L = L[:, :, :3]
-    return np.linalg.pinv(L) * D[None, None, :]
+    return np.linalg.pinv(L) * D[None, None, :] * cols[:, None, :]
 
 
 def joint_gain_labels(kin: PumaKinematics, q: np.ndarray, sigma_threshold: float,

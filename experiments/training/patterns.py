@@ -159,9 +159,19 @@ def kinematics() -> PumaKinematics:
     return _WORKER_KIN
 
 
+SEED_LIMIT = 2**32  # seeds, streams and task indices are single 32-bit words (task_rng)
+
+
 def task_rng(seed: int, stream: int, index: int) -> np.random.Generator:
     """The generator of task `index` in `stream` (common.seeds: the streams keep training and
-    evaluation tasks disjoint)."""
+    evaluation tasks disjoint).
+
+    Each of seed, stream and index must be in [0, 2^32): numpy's SeedSequence splits a larger
+    integer into several 32-bit words and pads short entropy with zeros, so (a + 2^32 b, s, 0)
+    would draw exactly the task (a, b, s) of another stream."""
+    for name, v in (("seed", seed), ("stream", stream), ("task index", index)):
+        if not 0 <= int(v) < SEED_LIMIT:
+            raise ValueError(f"task {name} must be in [0, 2^32), got {v}")
     return np.random.default_rng(seeds.task(seed, stream, index))
 
 

@@ -83,7 +83,7 @@ class TrainConfig:
     out_dir: str = "out/train"
 
 
-MAX_PATTERNS = 100_000  # bounds of the user-typed sizes
+MAX_PATTERNS = 10**6  # bounds of the user-typed sizes
 MAX_STEPS = 10_000
 MAX_WORKERS = 256
 
@@ -109,8 +109,9 @@ def check_config(cfg: TrainConfig, source: str) -> None:
             raise ValueError(f"{source}: '{key}' {msg}")
 
     req(cfg.teacher in ("rives", "ibvs"), "teacher", f"must be rives or ibvs, got {cfg.teacher!r}")
+    req(0 <= cfg.seed < 2**32, "seed", f"must be in [0, 2^32), got {cfg.seed}")
     req(2 <= cfg.patterns <= MAX_PATTERNS, "patterns",
-        f"must be in [2, {MAX_PATTERNS}] (train and validation tasks)")
+        "must be in [2, 10^6] (train and validation tasks)")
     req(2 <= cfg.steps <= MAX_STEPS, "steps", f"must be in [2, {MAX_STEPS}]")
     req(1 <= cfg.workers <= MAX_WORKERS, "workers", f"must be in [1, {MAX_WORKERS}]")
     req(cfg.noise >= 0 and 0 <= cfg.noise_fraction <= 1, "noise/noise_fraction",
