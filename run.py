@@ -78,11 +78,36 @@ def check_first_word(word: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Every command: exit 2 on bad input (no traceback), 130 / 143 on SIGINT / SIGTERM."""
+    import threading
+
+    from common.signals import handle_stop_signals, stop_exit_code, stop_status
+
     argv = list(sys.argv[1:] if argv is None else argv)
+    if threading.current_thread() is threading.main_thread():
+        handle_stop_signals()
+    try:
+        return _main(argv)
+    except KeyboardInterrupt as e:  # a command that did not catch it: what it wrote stays
+        command = argv[0] if argv and argv[0] in COMMANDS else "run"
+        print(f"\n{stop_status(e)}: run.py {command} stopped; the files it finished are "
+              "kept", file=sys.stderr)
+        return stop_exit_code(e)
+
+
+def _main(argv: list[str]) -> int:
     if argv and argv[0] in COMMANDS:
         import importlib
 
-        return importlib.import_module(COMMANDS[argv[0]][0]).main(argv[1:])
+        from controllers.ann.checkpoint import CheckpointError
+        from experiments.parallel import ParallelError
+        from simulation.scenario import ScenarioError
+
+        try:
+            return importlib.import_module(COMMANDS[argv[0]][0]).main(argv[1:])
+        except (ScenarioError, ParallelError, CheckpointError) as e:  # bad input, named
+            print(f"error: {e}", file=sys.stderr)
+            return 2
     try:
         if argv and not argv[0].startswith("-"):
             check_first_word(argv[0])

@@ -32,11 +32,12 @@ import atexit
 import multiprocessing as mp
 import os
 import secrets
+import sys
 import time
 import traceback
 import zlib
 from collections import deque
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -121,23 +122,89 @@ def _call(fn: Callable, job: Any) -> tuple[Any, str | None, str | None, float]:
             time.perf_counter() - t0
 
 
-def _worker_init() -> None:
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def die_with_parent(driver_pid: int) -> None:
+    """This process gets SIGKILL when its parent (the pool's forkserver, which itself ends
+    when the driver does) exits; if the driver is already gone, exit now."""
+    import ctypes
+    import signal
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    except (OSError, AttributeError):  # not Linux: the driver's finally still ends the pool
+        pass
+    try:
+        os.kill(driver_pid, 0)
+    except ProcessLookupError:  # the driver died before prctl took effect
+        os._exit(1)
+    except PermissionError:
+        pass
+
+
+def _worker_init(driver_pid: int) -> None:
     """In each pool worker (its one math thread comes from the env set by `_pool`)."""
     import threading
 
     from tqdm import tqdm
 
+    from common.signals import ignore_stop_signals
+
+    die_with_parent(driver_pid)
+    ignore_stop_signals()  # Ctrl-C reaches the whole process group: the driver handles it
     tqdm.set_lock(threading.RLock())  # no multiprocessing semaphore to leak on terminate
 
 
 # ----------------------------------------------------------------------------- the driver side
-def run(fn: Callable, jobs: Sequence, *, workers: int | None = None, backend: str | None = None,
-        address: str | None = None, desc: str = "jobs", unit: str = "job",
-        progress: bool = True) -> Iterator[Outcome]:
-    """Run fn(job) for every job; yield an Outcome per job as it finishes (any order).
+def local_worker_limit() -> int:
+    """The most processes a local pool starts: the CPUs this process may use (at least 2)."""
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cpus = os.cpu_count() or 1
+    return max(2, cpus)
 
-    workers: processes (local; default this machine's cores) or tasks in flight (ray; default
-    the cluster's CPUs). backend/address default to `DEFAULTS` (see `use_backend`).
+
+class _Source:
+    """The jobs, drawn lazily; a job is handed out only within `window` of the first job
+    not yet yielded, so the results waiting for their turn stay bounded."""
+
+    def __init__(self, jobs: Iterable, window: int) -> None:
+        self._it = enumerate(jobs)
+        self._peek: tuple[int, Any] | None = None
+        self._done = False
+        self.window = window
+        self.next_out = 0  # the index `run` yields next
+
+    def exhausted(self) -> bool:
+        if self._peek is None and not self._done:
+            self._peek = next(self._it, None)
+            self._done = self._peek is None
+        return self._done
+
+    def take(self, force: bool = False) -> tuple[int, Any] | None:
+        """(index, job), or None when there is none or the window is full."""
+        if self.exhausted():
+            return None
+        if not force and self._peek[0] >= self.next_out + self.window:
+            return None
+        ij, self._peek = self._peek, None
+        return ij
+
+
+def run(fn: Callable, jobs: Iterable, *, workers: int | None = None,
+        backend: str | None = None, address: str | None = None, desc: str = "jobs",
+        unit: str = "job", progress: bool = True, total: int | None = None
+        ) -> Iterator[Outcome]:
+    """Run fn(job) for every job; yield an Outcome per job, in job order.
+
+    jobs: a sequence or any iterable (drawn lazily, so a long run need not hold its job
+    list; give `total` for the progress bar when it has no len). workers: processes (local;
+    default and at most `local_worker_limit()`) or tasks in flight (ray; default the
+    cluster's CPUs). backend/address default to `DEFAULTS` (see `use_backend`). A job whose
+    result is back before an earlier one's waits (at most a few per worker).
     """
     from tqdm import tqdm
 
@@ -146,40 +213,50 @@ def run(fn: Callable, jobs: Sequence, *, workers: int | None = None, backend: st
     check_backend(backend, address)
     if workers is not None and workers < 1:
         raise ParallelError(f"workers must be >= 1, got {workers}")
-    jobs = list(jobs)
-    if not jobs:  # nothing to run (e.g. a resumed run that was complete): start nothing
-        return
+    if total is None and hasattr(jobs, "__len__"):
+        total = len(jobs)
     if backend == "local":
-        workers = workers or max(1, os.cpu_count() or 1)
-        where = "in this process" if workers == 1 or len(jobs) <= 1 else f"{workers} processes"
-        gen = _run_local(fn, jobs, workers)
+        workers = min(workers or local_worker_limit(), local_worker_limit(),
+                      total if total else local_worker_limit())
+        src = _Source(jobs, window=4 * workers)
+        if src.exhausted():  # nothing to run (e.g. a resumed run that was complete)
+            return
+        where = "in this process" if workers == 1 else f"{workers} processes"
+        gen = _run_local(fn, src, workers)
     else:
+        src = _Source(jobs, window=1)
+        if src.exhausted():
+            return
         ray = ensure_ray(address, workers)
         cpus = int(ray.cluster_resources().get("CPU", 1))
         workers = workers or cpus
+        limit = workers if workers < cpus else 2 * cpus  # a queue of one per CPU hides latency
+        src.window = 4 * limit
         where = f"ray, {min(workers, cpus)} of {cpus} CPUs"
-        gen = _run_ray(ray, fn, jobs, workers, cpus)
-    bar = tqdm(total=len(jobs), desc=f"{desc} [{where}]", unit=unit, disable=not progress,
+        gen = _run_ray(ray, fn, src, limit)
+    bar = tqdm(total=total, desc=f"{desc} [{where}]", unit=unit, disable=not progress,
                smoothing=0.05, leave=False)
     failed = 0
+    waiting: dict[int, Outcome] = {}
     try:
         for out in gen:
             failed += not out.ok
             if failed:
                 bar.set_postfix(failed=failed, refresh=False)
             bar.update()
-            yield out
+            waiting[out.index] = out
+            while src.next_out in waiting:
+                ready = waiting.pop(src.next_out)
+                src.next_out += 1
+                yield ready
     finally:
         gen.close()
         bar.close()
 
 
 def run_ordered(fn: Callable, jobs: Sequence, **kwargs) -> list[Outcome]:
-    """`run`, collected back into job order."""
-    outs: list[Outcome | None] = [None] * len(jobs)
-    for out in run(fn, jobs, **kwargs):
-        outs[out.index] = out
-    return outs  # type: ignore[return-value]
+    """`run`, collected in a list (in job order)."""
+    return list(run(fn, jobs, **kwargs))
 
 
 def raise_on_error(outcomes: Sequence[Outcome], what: str) -> list:
@@ -202,38 +279,48 @@ def _died(i: int, job: Any, how: str) -> Outcome:
                    f"({how}); no Python traceback: it was killed or crashed in native code")
 
 
-def _run_local(fn: Callable, jobs: list, workers: int) -> Iterator[Outcome]:
-    if workers == 1 or len(jobs) <= 1:
-        for i, job in enumerate(jobs):
-            yield _outcome(i, job, _call(fn, job))
+def _run_local(fn: Callable, src: _Source, workers: int) -> Iterator[Outcome]:
+    """As completed (run() puts them in order)."""
+    if workers == 1:
+        while (ij := src.take(force=True)) is not None:
+            yield _outcome(*ij, _call(fn, ij[1]))
         return
-    pending = deque(range(len(jobs)))
-    suspects: deque[int] = deque()  # in flight when a worker died: re-run one at a time
-    while pending or suspects:
+    suspects: deque[tuple[int, Any]] = deque()  # in flight when a worker died: one at a time
+    while suspects or not src.exhausted():
         alone = bool(suspects)
-        queue = suspects if alone else pending
-        pool = _pool(1 if alone else workers)
+        size = 1 if alone else workers
+        pool = _pool(size)
         inflight: dict = {}
         try:
-            while queue or inflight:
-                while queue and len(inflight) < (1 if alone else workers):
-                    i = queue.popleft()
-                    inflight[pool.submit(_call, fn, jobs[i])] = i
+            while True:
+                while len(inflight) < size:
+                    if alone:
+                        ij = suspects.popleft() if suspects else None
+                    else:
+                        ij = src.take(force=not inflight)
+                    if ij is None:
+                        break
+                    inflight[pool.submit(_call, fn, ij[1])] = ij
+                if not inflight:
+                    break
                 done, _ = wait(inflight, return_when=FIRST_COMPLETED)
                 broken = []
                 for f in done:
-                    i = inflight.pop(f)
+                    ij = inflight.pop(f)
                     try:
-                        yield _outcome(i, jobs[i], f.result())
+                        res = f.result()
                     except BrokenProcessPool:
-                        broken.append(i)
+                        broken.append(ij)
+                        continue
+                    yield _outcome(*ij, res)
                 if broken:
                     broken += list(inflight.values())
+                    broken.sort(key=lambda x: x[0])
                     if alone:  # it died alone: this job killed it
-                        yield _died(broken[0], jobs[broken[0]], "local pool")
-                        queue.extendleft(reversed(broken[1:]))
+                        yield _died(*broken[0], "local pool")
+                        suspects.extendleft(reversed(broken[1:]))
                     else:
-                        suspects.extend(sorted(broken))
+                        suspects.extend(broken)
                     break
         finally:
             _shutdown(pool)
@@ -245,7 +332,7 @@ def _pool(workers: int) -> ProcessPoolExecutor:
     os.environ.update({k: "1" for k in THREAD_VARS})
     try:
         pool = ProcessPoolExecutor(workers, mp_context=mp.get_context(START_METHOD),
-                                   initializer=_worker_init)
+                                   initializer=_worker_init, initargs=(os.getpid(),))
         for _ in range(workers):  # start them now, while the env says one thread
             pool.submit(int)
         return pool
@@ -279,8 +366,9 @@ def runtime_env() -> dict:
 
 
 def ensure_ray(address: str | None = None, num_cpus: int | None = None):
-    """The `ray` module, connected: reuse an initialized Ray, join `address` / $RAY_ADDRESS,
-    or start a local one on 127.0.0.1 with token authentication."""
+    """The `ray` module, connected. Reuse an initialized Ray; else join `address`, else
+    $RAY_ADDRESS, else the head `ray start` runs on this machine (said on stderr); else, or
+    with address "local", start a private Ray on 127.0.0.1 with token authentication."""
     try:
         import ray
     except ImportError as e:
@@ -289,16 +377,80 @@ def ensure_ray(address: str | None = None, num_cpus: int | None = None):
     if ray.is_initialized():
         return ray
     address = address or os.environ.get("RAY_ADDRESS") or None
-    if address:
-        try:
-            ray.init(address=address, runtime_env=runtime_env(), logging_level="WARNING",
-                     log_to_driver=False)
-        except Exception as e:  # noqa: BLE001 - ConnectionError, RuntimeError, auth errors
-            raise ParallelError(f"--address {address!r}: cannot join the Ray cluster "
-                                f"({type(e).__name__}: {e})") from e
+    if address is None:
+        address = running_head()
+        if address is not None:
+            print(f"ray: joining the head that runs on this machine at {address} (started "
+                  "with `ray start`); --address local starts a private Ray instead",
+                  file=sys.stderr)
+    if address is None or address == "local":
+        start_local_ray(num_cpus or local_worker_limit())
     else:
-        start_local_ray(num_cpus or max(1, os.cpu_count() or 1))
+        join_ray(address)
     return ray
+
+
+def running_head() -> str | None:
+    """The GCS address of a head started with `ray start` on this machine and still running
+    (Ray's ray_current_cluster file under $RAY_TMPDIR or /tmp, and a live gcs_server), else
+    None."""
+    from ray._private import services
+
+    addr = services.find_bootstrap_address(None)
+    if not addr:
+        return None
+    port = addr.rsplit(":", 1)[-1]
+    live = {a.rsplit(":", 1)[-1] for a in services.find_gcs_addresses()}
+    return addr if port in live else None
+
+
+def token_available() -> bool:
+    """Whether this process has a Ray token: $RAY_AUTH_TOKEN, $RAY_AUTH_TOKEN_PATH or
+    ~/.ray/auth_token."""
+    path = os.environ.get("RAY_AUTH_TOKEN_PATH")
+    return bool(os.environ.get("RAY_AUTH_TOKEN") or (path and os.path.isfile(path))
+                or os.path.isfile(os.path.expanduser("~/.ray/auth_token")))
+
+
+def _is_loopback_address(address: str) -> bool:
+    import ipaddress
+
+    host = address.split("://")[-1].rsplit(":", 1)[0].strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def join_ray(address: str) -> None:
+    """Join the cluster at `address`. With a token at hand and RAY_AUTH_MODE unset, token
+    mode is set for this driver (Ray 2.60 sends no token otherwise, and a token head refuses
+    the driver with InvalidAuthToken). A loopback address keeps the driver on loopback."""
+    import ray
+    from ray._private import ray_constants
+
+    if os.environ.get("RAY_AUTH_MODE") is None and token_available():
+        os.environ["RAY_AUTH_MODE"] = "token"
+    saved = ray_constants.ENABLE_RAY_CLUSTER
+    if _is_loopback_address(address):
+        ray_constants.ENABLE_RAY_CLUSTER = False  # else the driver binds the network address
+    try:
+        ray.init(address=address, runtime_env=runtime_env(), logging_level="ERROR",
+                 log_to_driver=False)
+    except Exception as e:  # noqa: BLE001 - ConnectionError, RuntimeError, auth errors
+        if token_available():
+            hint = ("this driver sent the token it has (RAY_AUTH_MODE=token); is it the "
+                    "head's, and is the address right?")
+        else:
+            hint = ("a head with token authentication (RAY_AUTH_MODE=token) refuses a driver "
+                    "without its token: set RAY_AUTH_TOKEN, or RAY_AUTH_TOKEN_PATH to a copy "
+                    "of the head's token file (docs/scale_out.md)")
+        raise ParallelError(f"--address {address!r}: cannot join the Ray cluster "
+                            f"({type(e).__name__}: {str(e)[:300]}); {hint}") from None
+    finally:
+        ray_constants.ENABLE_RAY_CLUSTER = saved
 
 
 def start_local_ray(num_cpus: int) -> None:
@@ -323,8 +475,9 @@ def start_local_ray(num_cpus: int) -> None:
     saved = ray_constants.ENABLE_RAY_CLUSTER
     ray_constants.ENABLE_RAY_CLUSTER = False
     try:
-        ray.init(num_cpus=num_cpus, include_dashboard=False, _node_ip_address=LOOPBACK,
-                 runtime_env=runtime_env(), logging_level="WARNING", log_to_driver=False)
+        ray.init(address="local", num_cpus=num_cpus, include_dashboard=False,
+                 _node_ip_address=LOOPBACK, runtime_env=runtime_env(), logging_level="ERROR",
+                 log_to_driver=False)
     finally:
         ray_constants.ENABLE_RAY_CLUSTER = saved
     if not token_auth_enabled():
@@ -350,28 +503,27 @@ def stop_ray() -> None:
         ray.shutdown()
 
 
-def _run_ray(ray, fn: Callable, jobs: list, workers: int, cpus: int) -> Iterator[Outcome]:
+def _run_ray(ray, fn: Callable, src: _Source, limit: int) -> Iterator[Outcome]:
+    """As completed (run() puts them in order); at most `limit` tasks in flight."""
     remote = ray.remote(num_cpus=1, max_retries=0)(_call)
-    limit = workers if workers < cpus else 2 * cpus  # a queue of one per CPU hides latency
     fn_ref = ray.put(fn)
-    pending = deque(range(len(jobs)))
     inflight: dict = {}
     try:
-        while pending or inflight:
-            while pending and len(inflight) < limit:
-                i = pending.popleft()
-                inflight[remote.remote(fn_ref, jobs[i])] = i
+        while True:
+            while len(inflight) < limit and (ij := src.take(force=not inflight)) is not None:
+                inflight[remote.remote(fn_ref, ij[1])] = ij
+            if not inflight:
+                break
             ready, _ = ray.wait(list(inflight), num_returns=1)
             for ref in ready:
-                i = inflight.pop(ref)
+                i, job = inflight.pop(ref)
                 try:
-                    yield _outcome(i, jobs[i], ray.get(ref))
+                    yield _outcome(i, job, ray.get(ref))
                 except ray.exceptions.RayTaskError as e:  # _call itself failed (unpickling)
-                    yield Outcome(i, jobs[i], None, f"{type(e).__name__}: {e}",
+                    yield Outcome(i, job, None, f"{type(e).__name__}: {e}",
                                   getattr(e, "traceback_str", None) or str(e))
                 except ray.exceptions.RayError as e:  # the worker died, OOM, node lost
-                    yield Outcome(i, jobs[i], None, WORKER_DIED,
-                                  f"{type(e).__name__}: {e}")
+                    yield Outcome(i, job, None, WORKER_DIED, f"{type(e).__name__}: {e}")
     finally:
         for ref in inflight:
             ray.cancel(ref, force=True)

@@ -9,11 +9,13 @@ import time
 from pathlib import Path
 
 from common.io import atomic_savez, atomic_write_json, atomic_write_text
+from common.signals import STOP_STATUSES, stop_exit_code, stop_status
 from experiments.law_reports import law_report
 from experiments.report import format_summary, write_run_figures
 from models.kinematics import PumaKinematics
 from simulation.build import make_law, resolve_task
 from simulation.metrics import camera_positions
+from simulation.preflight import check_task_runs
 from simulation.scenario import Scenario, load_scenario, resolve_scenario_path, scenario_yaml
 from simulation.simulate import CONVERGED, TRACKING, RunResult, simulate_task
 
@@ -36,23 +38,42 @@ def run_scenario(
     figures: bool = True,
 ) -> RunResult:
     """Simulate `scenario` and write metrics.json, log.npz, figures and meshcat.html."""
+    kin = PumaKinematics()
+    task = resolve_task(scenario, kin)
+    check_task_runs(task, kin, label)  # nothing in view / a degenerate camera: refused
+    law = make_law(scenario, task, kin)
     out_dir.mkdir(parents=True, exist_ok=True)
     for name in SOMETIMES_WRITTEN:
         (out_dir / name).unlink(missing_ok=True)
     atomic_write_text(out_dir / "scenario.yaml", scenario_yaml(scenario))
-    kin = PumaKinematics()
-    task = resolve_task(scenario, kin)
-    law = make_law(scenario, task, kin)
-    atomic_write_json(out_dir / "metrics.json", {
-        "status": "running", "controller": scenario.controller.name, "seed": scenario.seed,
-        "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
-    })
-    if meshcat is not None:
-        from simulation.visualization import frame_the_scene
+    started = {"status": "running", "controller": scenario.controller.name,
+               "seed": scenario.seed, "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    atomic_write_json(out_dir / "metrics.json", started)
+    try:
+        if meshcat is not None:
+            from simulation.visualization import frame_the_scene
 
-        frame_the_scene(meshcat, task.X_WT0[:3, 3])
-    result = simulate_task(task, law, meshcat=meshcat, progress=progress, kinematics=kin,
-                           desc=label)
+            frame_the_scene(meshcat, task.X_WT0[:3, 3])
+        result = simulate_task(task, law, meshcat=meshcat, progress=progress, kinematics=kin,
+                               desc=label)
+    except KeyboardInterrupt as e:  # before the simulator loop caught it: nothing ran
+        atomic_write_json(out_dir / "metrics.json", {
+            **started, "status": stop_status(e),
+            "message": f"{stop_status(e)} before the simulation started"})
+        raise
+    try:
+        _write_outputs(scenario, label, out_dir, meshcat, figures, kin, task, law, result)
+    except KeyboardInterrupt as e:  # the run is kept; the figures may be incomplete
+        result.metrics.update(status=stop_status(e), message=f"{stop_status(e)} while "
+                              f"writing the outputs ({result.metrics['message']})")
+        atomic_write_json(out_dir / "metrics.json", result.metrics)
+        raise
+    return result
+
+
+def _write_outputs(scenario: Scenario, label: str, out_dir: Path, meshcat, figures: bool,
+                   kin: PumaKinematics, task, law, result: RunResult) -> None:
+    """log.npz, the figures, meshcat.html, diagram.dot, then metrics.json (last)."""
     atomic_savez(out_dir / "log.npz", uv_desired=task.uv_desired, q_desired=task.q_desired,
                  q0=task.q0, **result.logs)
     if figures:
@@ -76,7 +97,6 @@ def run_scenario(
         atomic_write_text(out_dir / "meshcat.html", meshcat.StaticHtml())
     atomic_write_text(out_dir / "diagram.dot", result.servo.diagram.GetGraphvizString(max_depth=1))
     atomic_write_json(out_dir / "metrics.json", result.metrics)
-    return result
 
 
 def output_label(label: str, overrides: list[str]) -> str:
@@ -128,4 +148,8 @@ def run_named(
                 time.sleep(1.0)
         except KeyboardInterrupt:
             pass
+    if result.status in STOP_STATUSES:
+        print(f"{result.status}: the run up to t = {result.end_time_s:.2f} s is kept in "
+              f"{out_dir}/", file=sys.stderr)
+        return stop_exit_code(result.status)
     return 0 if result.status in SUCCESS_STATUSES else 1

@@ -1,8 +1,10 @@
 """The `Scenario` dataclass, loaded with `pydrake.common.yaml.yaml_load_typed`.
 
 A run is reproducible from its scenario file and seed. Every key has a default here; a YAML
-file overrides what it names. Unknown keys, wrong types and out-of-range values raise
-`ScenarioError` naming the key and where it came from (file or --set).
+file overrides what it names. Unknown keys, a key given twice (with its line), wrong types and
+out-of-range values raise `ScenarioError` naming the key and where it came from (file or
+--set). A --set whose value is a mapping merges into that section
+(`--set 'camera={fx: 900}'` is `--set camera.fx=900`; the section's other keys stay).
 """
 
 
@@ -13,6 +15,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.common.yaml import yaml_dump, yaml_load, yaml_load_typed
 
+from common.yaml_check import YamlError, check_yaml_mapping
 from vision.camera import PinholeCamera
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
@@ -208,6 +211,10 @@ def load_scenario(name_or_path: str, overrides: list[str] | tuple[str, ...] = ()
         data = yaml_load(data=text) or {}
     except Exception as e:  # noqa: BLE001 - the YAML parser raises several types
         raise ScenarioError(f"scenario file {path} is not valid YAML: {e}") from e
+    try:
+        check_yaml_mapping(text, f"scenario file {path}")  # a key given twice, with its line
+    except YamlError as e:
+        raise ScenarioError(str(e)) from None
     if not isinstance(data, dict):
         raise ScenarioError(f"scenario file {path}: top level must be a mapping of keys")
     _check_keys(data, Scenario, str(path), "")
@@ -319,11 +326,25 @@ def _apply_override(data: dict, item: str) -> None:
     except Exception as e:  # noqa: BLE001 - the YAML parser raises several types
         raise ScenarioError(f"{source}: value {raw!r} does not parse: {e}") from e
     _check_value(value, ftype, source, key)
-    node[parts[-1]] = value
+    if isinstance(value, dict) and isinstance(node.get(parts[-1]), dict):
+        # A mapping merges into the section (documented): --set 'camera={fx: 1}' is
+        # --set camera.fx=1, the section's other keys stay as the file gave them.
+        _merge(node[parts[-1]], value)
+    else:
+        node[parts[-1]] = value
     try:
         yaml_load_typed(schema=Scenario, data=yaml_dump(data))
     except (RuntimeError, ValueError, TypeError) as e:
         raise ScenarioError(f"{source}: {e}") from e
+
+
+def _merge(into: dict, new: dict) -> None:
+    """Deep-merge mapping `new` into `into` (mappings merge, everything else replaces)."""
+    for k, v in new.items():
+        if isinstance(v, dict) and isinstance(into.get(k), dict):
+            _merge(into[k], v)
+        else:
+            into[k] = v
 
 
 def _require(cond: bool, source: str, key: str, msg: str) -> None:

@@ -16,6 +16,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 from tqdm import tqdm
 
+from common.signals import stop_status
 from controllers.base import DIAG_INDEX, Fault, ServoLaw, faults_of
 from models.kinematics import PumaKinematics
 from models.puma560 import EFFORT_LIMITS, JOINT_LIMITS_RAD, VELOCITY_LIMITS
@@ -43,7 +44,7 @@ DIVERGED = "diverged"
 DIVERGENCE_RATIO = 2.0  # a growing error must exceed this multiple of the first one
 CHUNK_S = 0.1  # progress-bar granularity (s of simulated time)
 NONFINITE = "nonfinite"
-INTERRUPTED = "interrupted"
+INTERRUPTED = "interrupted"  # SIGINT; "terminated" for SIGTERM (common.signals)
 ERROR = "error"
 
 
@@ -161,8 +162,10 @@ def simulate_task(
             simulator.AdvanceTo(target)
             bar.update(context.get_time() - t_before)
             stopped = watch(context).severity() == EventStatus.Severity.kReachedTermination
-    except KeyboardInterrupt:
-        status, message = INTERRUPTED, f"interrupted by the user at t = {context.get_time():.3f} s"
+    except KeyboardInterrupt as e:  # Ctrl-C or SIGTERM (common.signals): keep what ran
+        status = stop_status(e)
+        how = "by the user" if status == INTERRUPTED else "by SIGTERM"
+        message = f"{status} {how} at t = {context.get_time():.3f} s"
     except Exception as e:  # noqa: BLE001 - reported with its time, never crashed through
         status, message = ERROR, f"{type(e).__name__} at t = {context.get_time():.3f} s: {e}"
     finally:

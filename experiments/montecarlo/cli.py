@@ -13,8 +13,9 @@ from pathlib import Path
 import numpy as np
 
 import experiments.montecarlo.judge as judge
+from common.signals import stop_exit_code, stop_status
 from experiments import parallel
-from experiments.cli import add_batch, add_meshcat, add_output, add_overrides
+from experiments.cli import add_batch, add_meshcat, add_output, add_overrides, float_in, int_in
 from experiments.montecarlo.stream import (
     STREAM_NAME,
     ResumeError,
@@ -34,7 +35,10 @@ from experiments.montecarlo.trials import (
     trial_key,
 )
 from experiments.sampling import MONTECARLO_RANGES, TaskRanges
-from simulation.scenario import CONTROLLERS, DEFAULT_SCENARIO, ScenarioError
+from simulation.scenario import CONTROLLERS, DEFAULT_SCENARIO, MAX_DURATION_S, ScenarioError
+
+MAX_TRIALS = 100_000  # --trials (per configuration)
+MAX_TOTAL_TRIALS = 200_000  # configurations x controllers x trials: rows held by the summary
 
 USAGE = """\
     python run.py montecarlo [--controller ibvs|rives|ann|all] [--trials N] [--seed S]
@@ -50,15 +54,17 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
                     "fault sweeps. Trials stream to OUT/trials.jsonl as they finish; --resume "
                     "redoes only the missing ones.")
     p.add_argument("--controller", default="ibvs", choices=(*CONTROLLERS, "all"))
-    p.add_argument("--trials", type=int, default=50, help="random tasks per configuration")
+    p.add_argument("--trials", type=int_in(1, MAX_TRIALS), default=50,
+                   help=f"random tasks per configuration (at most {MAX_TRIALS}; a run holds at "
+                        f"most {MAX_TOTAL_TRIALS} trials in all)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--scenario", default=DEFAULT_SCENARIO)
     add_overrides(p)  # also faults.intrinsics_error=F and target.speed_mps=S (see the package)
     p.add_argument("--sweep", action="append", default=[], metavar="KEY=v1,v2,...",
                    help="vary KEY over the values, the others at the baseline (repeatable)")
-    p.add_argument("--duration", type=float, default=None,
+    p.add_argument("--duration", type=float_in(0.0, MAX_DURATION_S, lo_open=True), default=None,
                    help="simulated seconds per trial at most (default: the scenario's)")
-    p.add_argument("--stop-after", type=float, default=0.2,
+    p.add_argument("--stop-after", type=float_in(0.0, MAX_DURATION_S), default=0.2,
                    help="stop a trial once the error stayed below converge_px this long (s)")
     p.add_argument("--kinematic", action="store_true",
                    help="dynamics-free fast path (simulation.kinematic_loop; pixel noise only)")
@@ -69,14 +75,8 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
                    help="continue an interrupted run in --out: redo only its missing trials "
                         "(refused if the folder was made with other options)")
     args = p.parse_args(argv)
-    if args.trials < 1:
-        p.error(f"--trials must be >= 1, got {args.trials}")
     if not 0 <= args.seed < 2**32:  # one 32-bit word in trial_rng: no overlap of streams
         p.error(f"--seed must be in [0, 2^32), got {args.seed}")
-    if args.workers is not None and args.workers < 1:
-        p.error(f"--workers must be >= 1, got {args.workers}")
-    if args.duration is not None and not (np.isfinite(args.duration) and args.duration > 0):
-        p.error(f"--duration must be a finite number > 0, got {args.duration}")
     if args.address is not None and args.backend != "ray":
         p.error(f"--address {args.address!r} joins a Ray cluster: it needs --backend ray")
     return args
@@ -167,8 +167,10 @@ def check_controllers(names: list[str], config: Config) -> dict[str, str]:
     """{name: error message} for the controllers that cannot be built on the baseline task."""
     from models.kinematics import PumaKinematics
     from simulation.build import make_law, resolve_task
+    from simulation.preflight import check_task_runs
 
     kin = PumaKinematics()
+    check_task_runs(resolve_task(config.scenario, kin), kin, f"--scenario {config.label}")
     errors = {}
     for name in names:
         s = copy.deepcopy(config.scenario)
@@ -233,7 +235,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     requested = list(CONTROLLERS) if args.controller == "all" else [args.controller]
-    unbuildable = check_controllers(requested, configs[0])
+    total = len(configs) * len(requested) * args.trials
+    if total > MAX_TOTAL_TRIALS:
+        print(f"error: --trials {args.trials} x {len(requested)} controller(s) x "
+              f"{len(configs)} configuration(s) = {total} trials, more than the "
+              f"{MAX_TOTAL_TRIALS} a run may hold (the summary keeps a row per trial in "
+              "memory); split the run", file=sys.stderr)
+        return 2
+    try:
+        unbuildable = check_controllers(requested, configs[0])
+    except ScenarioError as e:  # the baseline task cannot run (simulation.preflight)
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     for name, err in unbuildable.items():
         print(f"error: controller {name!r} cannot be built: {err}", file=sys.stderr)
     controllers = [c for c in requested if c not in unbuildable]
@@ -294,9 +307,9 @@ def main(argv: list[str] | None = None) -> int:
                                 backend=args.backend, address=args.address, desc=desc,
                                 unit="trial", progress=not args.quiet):
             rows.append(stream.append(out.result if out.ok else failed_row(out)))
-    except KeyboardInterrupt:
-        status = "interrupted"
-        print(f"interrupted: {len(rows)} of {len(jobs)} trials done and kept in {stream_path} "
+    except KeyboardInterrupt as e:  # Ctrl-C or SIGTERM: the finished trials are kept
+        status = stop_status(e)
+        print(f"{status}: {len(rows)} of {len(jobs)} trials done and kept in {stream_path} "
               "(--resume continues)", file=sys.stderr)
     except parallel.ParallelError as e:
         print(f"error: {e}", file=sys.stderr)
@@ -311,6 +324,6 @@ def main(argv: list[str] | None = None) -> int:
 
     print(format_table(summary))
     print(f"wall time {meta['wall_time_s']:.1f} s; outputs in {out_dir}/")
-    if status == "interrupted":
-        return 130
+    if status != "finished":
+        return stop_exit_code(status)
     return 1 if unbuildable else 0

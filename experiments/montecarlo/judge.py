@@ -13,6 +13,7 @@ import traceback
 
 import numpy as np
 
+from common.signals import STOP_STATUSES, raise_stop
 from experiments.montecarlo.trials import Job, apply_fault_levels, draw_trial_scenario
 from simulation.scenario import validate
 
@@ -83,6 +84,8 @@ def _run_drake(task, law, kin, stop_after: float) -> dict:
     from simulation.simulate import simulate_task
 
     r = simulate_task(task, law, stop_after_converged_s=stop_after, kinematics=kin)
+    if r.status in STOP_STATUSES:  # Ctrl-C / SIGTERM in this process: the run stops, the
+        raise_stop(r.status)  # trial is not a result (--resume redoes it)
     m = r.metrics
     logs = r.logs
     nan = _has_nan(logs[k] for k in ("state", "command", "diagnostics", "uv", "torque"))
