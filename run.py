@@ -33,7 +33,7 @@ COMMANDS = {
 
 
 def scenario_parser() -> argparse.ArgumentParser:
-    from experiments.cli import add_meshcat, add_overrides
+    from experiments.cli import add_meshcat, add_overrides, out_dir_arg
 
     p = argparse.ArgumentParser(
         prog="run.py",
@@ -44,7 +44,8 @@ def scenario_parser() -> argparse.ArgumentParser:
     p.add_argument("--list", action="store_true", help="list the scenarios and commands")
     add_meshcat(p, starts_meshcat=True)
     p.add_argument("--serve", action="store_true", help="keep the live Meshcat page open")
-    p.add_argument("--out", default=None, help="output root (default: the scenario's, out/)")
+    p.add_argument("--out", default=None, type=out_dir_arg,
+                   help="output root (default: the scenario's, out/)")
     add_overrides(p)
     return p
 
@@ -89,9 +90,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return _main(argv)
     except KeyboardInterrupt as e:  # a command that did not catch it: what it wrote stays
+        from experiments.cli import write_stop_record
+
         command = argv[0] if argv and argv[0] in COMMANDS else "run"
+        path = write_stop_record(stop_status(e))
+        where = f" ({path} says how it ended)" if path else ""
         print(f"\n{stop_status(e)}: run.py {command} stopped; the files it finished are "
-              "kept", file=sys.stderr)
+              f"kept{where}", file=sys.stderr)
         return stop_exit_code(e)
 
 

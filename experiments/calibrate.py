@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.cli import add_meshcat, add_output, add_overrides
+from experiments.cli import add_meshcat, add_output, add_overrides, float_in, int_in, record_stop_in
 from models.kinematics import PumaKinematics
 from simulation.calibration import (
     INTRINSICS,
@@ -148,12 +148,15 @@ def figure_errors(stats: dict, poses: int, trials: int):
 def parse_args(argv: list[str]) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="run.py calibrate", description=__doc__.split("\n\n")[0])
     p.add_argument("--scenario", default=DEFAULT_SCENARIO)
-    p.add_argument("--poses", type=int, default=None, help="views (default: the scenario's)")
-    p.add_argument("--noise", type=float, default=None,
+    p.add_argument("--poses", type=int_in(1, 100), default=None,
+                   help="views (default: the scenario's)")
+    p.add_argument("--noise", type=float_in(0.0, 100.0), default=None,
                    help="pixel noise std in px (default: the scenario's calibration.noise_px)")
     p.add_argument("--method", choices=("lsq", "dlt"), default=None)
-    p.add_argument("--seed", type=int, default=None, help="default: the scenario's seed")
-    p.add_argument("--trials", type=int, default=10, help="trials per noise level of the sweep")
+    p.add_argument("--seed", type=int_in(0, 2**63 - 1), default=None,
+                   help="default: the scenario's seed")
+    p.add_argument("--trials", type=int_in(1, 10_000), default=10,
+                   help="trials per noise level of the sweep (at most 10000)")
     add_overrides(p)
     add_output(p, "out/calibrate")
     add_meshcat(p, starts_meshcat=False)
@@ -178,6 +181,8 @@ def main(argv: list[str] | None = None) -> int:
         if val is not None:
             items.append(f"{key}={val}")
     wall0 = time.perf_counter()
+    record_stop_in(Path(args.out) / "calibration.json", "calibrate", scenario=args.scenario)
+    print(f"calibrate: {args.scenario} -> {args.out}/", flush=True)
     try:
         s = load_scenario(args.scenario, items)
         kin = PumaKinematics()

@@ -23,11 +23,14 @@ import math
 import os
 import socket
 import tempfile
+import time
 from collections.abc import Callable
 from pathlib import Path
 
 LOCAL_HOST = "localhost"
 MAX_WORKERS = 1024  # --workers above this is refused; the local pool uses at most the CPUs
+MAX_TASKS = 100_000  # tasks / patterns / trials of a command that holds its results in memory
+MAX_STEPS = 100_000  # frames of a rollout, epochs, DAgger rounds
 
 
 def int_in(lo: int, hi: int) -> Callable[[str], int]:
@@ -202,3 +205,30 @@ def add_batch(p: argparse.ArgumentParser, workers: int | None = None,
                    help="Ray cluster to join, e.g. HEAD_IP:6379, or 'local' for a private "
                         "Ray on 127.0.0.1 (default: $RAY_ADDRESS, else the head `ray start` "
                         "runs on this machine, else a private one)")
+
+
+# ----------------------------------------------------------------------------- stop status
+_STOP_RECORD: dict = {}
+
+
+def record_stop_in(path: Path | str, command: str, **info) -> None:
+    """Name the JSON file where run.py writes how this command ended if SIGINT or SIGTERM
+    stops it before it wrote its own ({"status": "interrupted" | "terminated", ...}); the
+    files the command finished before the signal are kept."""
+    _STOP_RECORD.clear()
+    _STOP_RECORD.update(path=Path(path), command=command, info=info,
+                        started=time.strftime("%Y-%m-%dT%H:%M:%S"))
+
+
+def write_stop_record(status: str) -> Path | None:
+    """Write the file named by `record_stop_in` (if any) with `status`; its path."""
+    if not _STOP_RECORD:
+        return None
+    from common.io import atomic_write_json
+
+    path = _STOP_RECORD["path"]
+    atomic_write_json(path, {"command": _STOP_RECORD["command"], "status": status,
+                             "started": _STOP_RECORD["started"],
+                             "stopped": time.strftime("%Y-%m-%dT%H:%M:%S"),
+                             **_STOP_RECORD["info"]})
+    return path

@@ -26,7 +26,15 @@ from pathlib import Path
 
 from common import seeds
 from common.paths import PROJECT_ROOT
-from experiments.cli import add_batch
+from experiments.cli import (
+    MAX_STEPS,
+    MAX_TASKS,
+    add_batch,
+    float_in,
+    int_in,
+    out_dir_arg,
+    record_stop_in,
+)
 from experiments.evaluation import (
     EVAL_RANGES,
     EvalJob,
@@ -44,14 +52,18 @@ SWEEP_INDEX_OFFSET = 1000  # the tasks of displacement scale x start at index 10
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="run.py compare", description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", default=str(PROJECT_ROOT / "controllers/ann/default.pt"))
-    p.add_argument("--tasks", type=int, default=50, help="held-out tasks inside the range")
-    p.add_argument("--sweep-tasks", type=int, default=20, help="tasks per displacement scale")
-    p.add_argument("--scales", type=float, nargs="+", default=[0.5, 1.0, 1.5, 2.0, 3.0],
-                   help="displacement scales (1 = the training range)")
-    p.add_argument("--steps", type=int, default=250, help="frames per rollout")
+    p.add_argument("--tasks", type=int_in(1, MAX_TASKS), default=50,
+                   help=f"held-out tasks inside the range (at most {MAX_TASKS})")
+    p.add_argument("--sweep-tasks", type=int_in(1, MAX_TASKS), default=20,
+                   help="tasks per displacement scale")
+    p.add_argument("--scales", type=float_in(0.0, 10.0, lo_open=True), nargs="+",
+                   default=[0.5, 1.0, 1.5, 2.0, 3.0],
+                   help="displacement scales in (0, 10] (1 = the training range)")
+    p.add_argument("--steps", type=int_in(1, MAX_STEPS), default=250,
+                   help=f"frames per rollout (at most {MAX_STEPS})")
     add_batch(p, workers=2)  # --workers, --backend, --address (experiments.parallel)
     p.add_argument("--seed", type=int, default=12345, help="evaluation seed")
-    p.add_argument("--out", default="out/compare")
+    p.add_argument("--out", default="out/compare", type=out_dir_arg)
     p.add_argument("--no-drake", action="store_true", help="skip the Drake-loop case study")
     p.add_argument("--ranges", choices=("fixed", "checkpoint"), default="fixed",
                    help="held-out task ranges: fixed (EVAL_RANGES, default) or the "
@@ -88,6 +100,8 @@ def main(argv: list[str]) -> int:
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    record_stop_in(out / "compare.json", "compare", checkpoint=args.checkpoint)
+    print(f"compare: {args.checkpoint}, {args.tasks} held-out tasks -> {out}/", flush=True)
     progress = not args.quiet
     ck = str(Path(args.checkpoint).resolve())
 

@@ -432,7 +432,7 @@ def join_ray(address: str) -> None:
     from ray._private import ray_constants
 
     if os.environ.get("RAY_AUTH_MODE") is None and token_available():
-        os.environ["RAY_AUTH_MODE"] = "token"
+        _token_mode()
     saved = ray_constants.ENABLE_RAY_CLUSTER
     if _is_loopback_address(address):
         ray_constants.ENABLE_RAY_CLUSTER = False  # else the driver binds the network address
@@ -464,11 +464,8 @@ def start_local_ray(num_cpus: int) -> None:
         os.environ["RAY_AUTH_TOKEN"] = secrets.token_hex(16)  # inherited by Ray's processes
     import ray
     from ray._private import ray_constants
-    from ray._private.authentication.authentication_token_setup import _enable_token_auth
-    from ray._raylet import AuthenticationTokenLoader
 
-    _enable_token_auth()  # RAY_AUTH_MODE=token, and Ray's cached config re-read (as ray.init)
-    AuthenticationTokenLoader.instance().reset_cache()  # pick up RAY_AUTH_TOKEN
+    _token_mode()
 
     # Ray maps a loopback node address to the machine's network address unless "clusters"
     # are off; with them off for this call, GCS, raylet and the object store bind 127.0.0.1.
@@ -486,6 +483,15 @@ def start_local_ray(num_cpus: int) -> None:
     if not _STARTED_RAY:
         atexit.register(stop_ray)
     _STARTED_RAY = True
+
+
+def _token_mode() -> None:
+    """RAY_AUTH_MODE=token for this process, with Ray's cached config and token re-read."""
+    from ray._private.authentication.authentication_token_setup import _enable_token_auth
+    from ray._raylet import AuthenticationTokenLoader
+
+    _enable_token_auth()  # RAY_AUTH_MODE=token, and Ray's cached config re-read (as ray.init)
+    AuthenticationTokenLoader.instance().reset_cache()  # pick up RAY_AUTH_TOKEN(_PATH)
 
 
 def token_auth_enabled() -> bool:

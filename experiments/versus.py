@@ -28,13 +28,15 @@ import numpy as np  # noqa: E402
 
 from common.io import atomic_savefig, atomic_write_json  # noqa: E402
 from common.paths import project_path  # noqa: E402
-from experiments.cli import add_meshcat, add_output, add_overrides  # noqa: E402
+from common.signals import STOP_STATUSES, stop_exit_code, stop_status  # noqa: E402
+from experiments.cli import add_meshcat, add_output, add_overrides, float_in  # noqa: E402
 from experiments.report import plot_feature_paths  # noqa: E402
 from models.kinematics import PumaKinematics  # noqa: E402
 from simulation.build import resolve_task  # noqa: E402
 from simulation.metrics import camera_positions
 from simulation.scenario import (  # noqa: E402
     CONTROLLERS,
+    MAX_DURATION_S,
     Scenario,
     ScenarioError,
     load_scenario,
@@ -67,7 +69,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--controllers", default=DEFAULT_CONTROLLERS,
                    help=f"comma-separated, from {CONTROLLERS} (default {DEFAULT_CONTROLLERS})")
     p.add_argument("--scenario", default="case_study", help="scenario name or YAML path")
-    p.add_argument("--duration", type=float, default=None, help="override duration_s (s)")
+    p.add_argument("--duration", type=float_in(0.0, MAX_DURATION_S, lo_open=True), default=None,
+                   help="override duration_s (s)")
     add_output(p, None)
     add_overrides(p)
     add_meshcat(p, starts_meshcat=False)
@@ -183,14 +186,24 @@ def run_versus(
         check_available(c, s)
     kin = PumaKinematics()
     runs = []
+    status = "finished"
+    print(f"versus: {', '.join(controllers)} on {label} -> {out_dir}/", flush=True)
     for c, s in scenarios.items():
-        result = run_scenario(s, f"{label} [{c}]", out_dir / c, meshcat=None, progress=progress)
+        try:
+            result = run_scenario(s, f"{label} [{c}]", out_dir / c, meshcat=None,
+                                  progress=progress)
+        except KeyboardInterrupt as e:  # outside the simulator loop: that run has no result
+            status = stop_status(e)
+            break
         runs.append({"controller": c, "metrics": result.metrics, "logs": result.logs,
                      "task": resolve_task(s, kin), "kin": kin,
                      "camera_path": camera_path(result.logs, kin)})
+        if result.status in STOP_STATUSES:  # Ctrl-C / SIGTERM: keep what ran, run no more
+            status = result.status
+            break
     converge_px = next(iter(scenarios.values())).converge_px
     rows = [table_row(r["controller"], r["metrics"]) for r in runs]
-    table = {"scenario": label, "converge_px": converge_px, "rows": rows,
+    table = {"scenario": label, "converge_px": converge_px, "rows": rows, "status": status,
              "q0": runs[0]["task"].q0 if runs else None}
     atomic_write_json(out_dir / "versus.json", table)
     fig = figure_versus(runs, f"{label}: {' vs '.join(controllers)} from the same start")
@@ -217,8 +230,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(table["text"])
-    print(f"wall time  {wall:.1f} s for {len(controllers)} runs")
+    print(f"wall time  {wall:.1f} s for {len(table['rows'])} runs")
     print(f"outputs    {out_dir}/versus.json, {out_dir}/versus.png, {out_dir}/<controller>/")
+    if table["status"] in STOP_STATUSES:
+        print(f"{table['status']}: {len(table['rows'])} of {len(controllers)} runs kept",
+              file=sys.stderr)
+        return stop_exit_code(table["status"])
     # 0 only if every controller converged (as run.py SCENARIO does for one).
     return 0 if all(r["status"] == "converged" for r in table["rows"]) else 1
 

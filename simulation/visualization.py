@@ -97,6 +97,12 @@ def start_meshcat(host: str = "localhost", port: int | None = None) -> tuple[Mes
     host. `note` is a warning to print when the view is reachable from the network ("").
     The meshcat's web_url() is the URL that works on this machine.
     """
+    params, note = meshcat_params(host, port)
+    return Meshcat(params), note
+
+
+def meshcat_params(host: str = "localhost", port: int | None = None):
+    """The MeshcatParams `start_meshcat` listens with, and its note (nothing is started)."""
     from pydrake.geometry import MeshcatParams
 
     if not host or any(c.isspace() for c in host):
@@ -108,4 +114,4 @@ def start_meshcat(host: str = "localhost", port: int | None = None) -> tuple[Mes
     if host not in LOOPBACK_HOSTS:
         note = (f"warning: the Meshcat live view listens on {host}, not only on this machine: "
                 "anyone who can reach it can open the scene and its controls")
-    return Meshcat(params), note
+    return params, note

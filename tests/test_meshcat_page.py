@@ -43,9 +43,9 @@ def scene_stats(img: np.ndarray) -> dict:
 
 
 def test_meshcat_recording_renders_robot_and_target(tmp_path):
-    from pydrake.geometry import Meshcat
+    from simulation.visualization import start_meshcat
 
-    meshcat = Meshcat()
+    meshcat, _ = start_meshcat("localhost")  # loopback only, as every test that listens
     meshcat.SetProperty("/Axes", "visible", False)  # its RGB triad would pass for marks
     s = load_scenario("case_study", ["duration_s=0.4"])
     run_scenario(s, "case_study", tmp_path / "run", meshcat=meshcat, progress=False,
@@ -56,7 +56,7 @@ def test_meshcat_recording_renders_robot_and_target(tmp_path):
 
     # Negative control: an empty Meshcat scene must fail the same checks.
     empty = tmp_path / "empty.html"
-    empty_meshcat = Meshcat()
+    empty_meshcat, _ = start_meshcat("localhost")
     empty_meshcat.SetProperty("/Axes", "visible", False)
     empty.write_text(empty_meshcat.StaticHtml())
     blank = scene_stats(screenshot(empty, tmp_path / "empty.png", tmp_path / "profile2"))

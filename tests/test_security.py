@@ -17,7 +17,7 @@ import torch
 from controllers.ann.checkpoint import CheckpointError, load_checkpoint
 from experiments.training.shards import load_shard
 from simulation.scenario import ScenarioError, load_scenario
-from simulation.visualization import start_meshcat
+from simulation.visualization import meshcat_params, start_meshcat
 
 LISTEN = "0A"  # TCP state LISTEN in /proc/net/tcp
 
@@ -65,10 +65,14 @@ def test_live_view_listens_on_loopback_only_and_answers_there():
 
 
 def test_listening_elsewhere_is_explicit_and_warned():
-    meshcat, note = start_meshcat("0.0.0.0")
+    """What 0.0.0.0 would listen with, read from the params: no test listens beyond
+    loopback (the 0.0.0.0 bind itself is Drake's MeshcatParams.host, passed as is)."""
+    params, note = meshcat_params("0.0.0.0", 7123)
     assert "warning" in note and "0.0.0.0" in note
-    assert listening_addresses(meshcat.port()) == {"0.0.0.0"}
-    assert meshcat.web_url() == f"http://localhost:{meshcat.port()}"  # a URL that works here
+    assert params.host == "0.0.0.0" and params.port == 7123
+    assert params.web_url_pattern == "http://localhost:{port}"  # a URL that works here
+    assert meshcat_params("localhost")[1] == ""
+    assert meshcat_params("localhost")[0].host == "localhost"
     with pytest.raises(ValueError, match="meshcat-host"):
         start_meshcat("bad host")
 

@@ -19,7 +19,16 @@ import sys
 from pathlib import Path
 
 from common.paths import PROJECT_ROOT
-from experiments.cli import add_batch
+from experiments.cli import (
+    MAX_STEPS,
+    MAX_TASKS,
+    add_batch,
+    int_in,
+    out_dir_arg,
+    out_file_arg,
+    record_stop_in,
+    yaml_file_arg,
+)
 from experiments.training.train import TRAINING_DIR
 
 DEFAULT_CHECKPOINT = PROJECT_ROOT / "controllers" / "ann" / "default.pt"
@@ -27,16 +36,19 @@ DEFAULT_CHECKPOINT = PROJECT_ROOT / "controllers" / "ann" / "default.pt"
 
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="run.py train", description=__doc__.split("\n\n")[0])
-    p.add_argument("--config", default=str(TRAINING_DIR / "default.yaml"),
+    p.add_argument("--config", default=str(TRAINING_DIR / "default.yaml"), type=yaml_file_arg,
                    help="training config YAML (default: scenarios/training/default.yaml)")
     p.add_argument("--teacher", choices=("rives", "ibvs"), default=None)
-    p.add_argument("--patterns", type=int, default=None, help="teacher rollouts (tasks)")
-    p.add_argument("--epochs", type=int, default=None, help="epochs of the image and trans "
+    p.add_argument("--patterns", type=int_in(1, MAX_TASKS), default=None,
+                   help="teacher rollouts (tasks)")
+    p.add_argument("--epochs", type=int_in(1, MAX_STEPS), default=None, help="epochs of the image and trans "
                    "networks")
     add_batch(p, default_help="the config's workers")  # and --backend, --address
-    p.add_argument("--out", default=None, help="output directory (default: config's out_dir)")
+    p.add_argument("--out", default=None, type=out_dir_arg,
+                   help="output directory (default: config's out_dir)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--install", nargs="?", const=str(DEFAULT_CHECKPOINT), default=None,
+                   type=out_file_arg,
                    metavar="PATH", help="copy the checkpoint to PATH "
                    "(default controllers/ann/default.pt)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -66,6 +78,8 @@ def main(argv: list[str]) -> int:
     out = Path(args.out or cfg.out_dir)
     if not out.is_absolute():
         out = Path.cwd() / out
+    record_stop_in(out / "train.json", "train", config=str(args.config), note="the finished "
+                   "pattern shards in shards/ are kept; a rerun with the same config reuses them")
     print(f"training: teacher {cfg.teacher}, {cfg.patterns} tasks x {cfg.steps} steps, "
           f"{cfg.workers} workers -> {out}/")
     s = train_pipeline(cfg, out, progress=not args.quiet)
