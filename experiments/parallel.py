@@ -122,28 +122,6 @@ def _call(fn: Callable, job: Any) -> tuple[Any, str | None, str | None, float]:
             time.perf_counter() - t0
 
 
-PR_SET_PDEATHSIG = 1  # linux/prctl.h
-
-
-def die_with_parent(driver_pid: int) -> None:
-    """This process gets SIGKILL when its parent (the pool's forkserver, which itself ends
-    when the driver does) exits; if the driver is already gone, exit now."""
-    import ctypes
-    import signal
-
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
-    except (OSError, AttributeError):  # not Linux: the driver's finally still ends the pool
-        pass
-    try:
-        os.kill(driver_pid, 0)
-    except ProcessLookupError:  # the driver died before prctl took effect
-        os._exit(1)
-    except PermissionError:
-        pass
-
-
 def _worker_init(driver_pid: int) -> None:
     """In each pool worker (its one math thread comes from the env set by `_pool`)."""
     import threading
@@ -151,6 +129,7 @@ def _worker_init(driver_pid: int) -> None:
     from tqdm import tqdm
 
     from common.signals import ignore_stop_signals
+    from experiments.parent_death import die_with_parent
 
     die_with_parent(driver_pid)
     ignore_stop_signals()  # Ctrl-C reaches the whole process group: the driver handles it
@@ -328,11 +307,16 @@ def _run_local(fn: Callable, src: _Source, workers: int) -> Iterator[Outcome]:
 
 def _pool(workers: int) -> ProcessPoolExecutor:
     """A forkserver pool whose workers use one math thread each."""
-    saved = {k: os.environ.get(k) for k in THREAD_VARS}
+    from experiments.parent_death import DRIVER_ENV
+
+    saved = {k: os.environ.get(k) for k in (*THREAD_VARS, DRIVER_ENV)}
     os.environ.update({k: "1" for k in THREAD_VARS})
+    os.environ[DRIVER_ENV] = str(os.getpid())  # the forkserver dies with this process
+    ctx = mp.get_context(START_METHOD)
+    ctx.set_forkserver_preload(["__main__", "experiments.parent_death"])
     try:
-        pool = ProcessPoolExecutor(workers, mp_context=mp.get_context(START_METHOD),
-                                   initializer=_worker_init, initargs=(os.getpid(),))
+        pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init,
+                                   initargs=(os.getpid(),))
         for _ in range(workers):  # start them now, while the env says one thread
             pool.submit(int)
         return pool
@@ -548,7 +532,8 @@ class ProbeJob:
 
 
 def probe(job: ProbeJob) -> dict:
-    """Draws from the job's own seed (job_seed(seed, id)); the pid that ran it."""
+    """Draws from the job's own seed (job_seed(seed, id)); the pid that ran it and when it
+    finished (s since the epoch)."""
     import numpy as np
 
     if job.fail == "raise":
@@ -559,4 +544,5 @@ def probe(job: ProbeJob) -> dict:
     x = np.random.default_rng(job_seed(job.seed, job.id)).standard_normal(job.n)
     while time.perf_counter() < t_end:
         np.sort(x)
-    return {"id": job.id, "sum": float(x.sum()), "first": float(x[0]), "pid": os.getpid()}
+    return {"id": job.id, "sum": float(x.sum()), "first": float(x[0]), "pid": os.getpid(),
+            "finished": time.time()}

@@ -22,7 +22,7 @@ def results(outcomes) -> dict[int, dict]:
     out = {}
     for o in outcomes:
         assert o.ok, o.traceback
-        out[o.job.id] = {k: v for k, v in o.result.items() if k != "pid"}
+        out[o.job.id] = {k: v for k, v in o.result.items() if k not in ("pid", "finished")}
     assert sorted(out) == [j.id for j in JOBS]
     return out
 
@@ -83,6 +83,102 @@ def test_on_ray_a_raising_job_and_a_dying_worker_are_recorded(ray_local):
     outs = list(parallel.run(probe, _failing_jobs("die"), backend="ray", workers=2,
                              progress=False))
     _check_one_failure(outs, parallel.WORKER_DIED, "Worker")
+
+
+def test_results_come_in_job_order_when_jobs_finish_in_reverse():
+    # Job 0 busy-works 1.5 s; jobs 1-5 finish at once on the other worker, before it.
+    jobs = [ProbeJob(i, seed=11, n=100, seconds=1.5 if i == 0 else 0.0) for i in range(6)]
+    outs = list(parallel.run(probe, jobs, workers=2, progress=False))
+    assert [o.index for o in outs] == list(range(6))
+    assert [o.job.id for o in outs] == list(range(6))
+    finished = [o.result["finished"] for o in outs]
+    assert all(t < finished[0] for t in finished[1:])  # they did finish first
+
+
+def test_jobs_are_drawn_lazily_within_a_bounded_window():
+    drawn = []
+
+    def jobs():
+        for i in range(40):
+            drawn.append(i)
+            yield ProbeJob(i, seed=11, n=100, seconds=1.0 if i == 0 else 0.0)
+
+    gen = parallel.run(probe, jobs(), workers=2, progress=False, total=40)
+    first = next(gen)
+    assert first.index == 0
+    assert len(drawn) <= 4 * 2 + 1  # the window: 4 jobs per worker past the first not yielded
+    rest = list(gen)
+    assert [o.index for o in rest] == list(range(1, 40)) and len(drawn) == 40
+
+
+def test_the_local_pool_starts_at_most_the_cpus():
+    limit = parallel.local_worker_limit()
+    assert limit == max(2, len(os.sched_getaffinity(0)))
+    jobs = [ProbeJob(i, seed=11, n=100, seconds=0.05) for i in range(3 * limit)]
+    outs = list(parallel.run(probe, jobs, workers=limit + 50, progress=False))
+    assert 1 <= len({o.result["pid"] for o in outs}) <= limit
+
+
+_DRIVER = """
+import sys
+sys.path.insert(0, {root!r})
+from experiments import parallel
+from experiments.parallel import ProbeJob, probe
+jobs = [ProbeJob(i, seconds=120.0) for i in range(4)]
+print("started", flush=True)
+for out in parallel.run(probe, jobs, workers=2, progress=False):
+    print(out.index, flush=True)
+"""
+
+
+def test_workers_die_with_a_killed_driver(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    code = _DRIVER.format(root=str(parallel.PROJECT_ROOT))
+    driver = subprocess.Popen([sys.executable, "-c", code],
+                              stdout=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        assert driver.stdout.readline().strip() == "started"
+        t_end = time.monotonic() + 120
+        workers: set[int] = set()
+        while len(workers) < 2:  # the pool's workers, busy with a job (forkserver children)
+            assert time.monotonic() < t_end, "the pool did not start"
+            workers = {p for p in _descendants(driver.pid) if _busy(p)}
+            time.sleep(0.2)
+        tree = _descendants(driver.pid)
+        assert tree >= workers
+        driver.kill()  # SIGKILL: no finally, no atexit in the driver
+        driver.wait()
+        t_end = time.monotonic() + 60
+        while alive := {p for p in tree if _alive(p)}:
+            assert time.monotonic() < t_end, f"still running after the driver died: {alive}"
+            time.sleep(0.2)
+    finally:
+        try:
+            os.killpg(driver.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
+def _stat(pid: int) -> list[str] | None:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+
+
+def _alive(pid: int) -> bool:
+    st = _stat(pid)
+    return st is not None and st[0] not in ("Z", "X")
+
+
+def _busy(pid: int) -> bool:
+    """A process that has used more than 0.5 s of CPU (a worker in its job)."""
+    st = _stat(pid)
+    return st is not None and (int(st[11]) + int(st[12])) / os.sysconf("SC_CLK_TCK") > 0.5
 
 
 def test_bad_backend_input_is_named():
