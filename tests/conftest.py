@@ -69,6 +69,6 @@ def ray_local():
     so under pytest-xdist they all land in one worker process: still one Ray per run."""
     from experiments import parallel
 
-    ray = parallel.ensure_ray(None, num_cpus=2)
+    ray = parallel.ensure_ray("local", num_cpus=2)  # never a head `ray start` left running
     yield ray
     parallel.stop_ray()

@@ -5,6 +5,7 @@ on loopback only with token authentication. Ray is real (one local Ray per test 
 from __future__ import annotations
 
 import ipaddress
+import json
 import os
 from pathlib import Path
 
@@ -273,3 +274,106 @@ def test_ray_servers_run_with_token_authentication(ray_local):
     for env in servers.values():
         assert env.get(b"RAY_AUTH_MODE") == b"token"
         assert env.get(b"RAY_AUTH_TOKEN") or env.get(b"RAY_AUTH_TOKEN_PATH")
+
+
+# ----------------------------------------------------------------------------- a `ray start` head
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind((parallel.LOOPBACK, 0))
+        return s.getsockname()[1]
+
+
+def _pids_with(text: str) -> set[int]:
+    """Processes whose command line contains `text`, and their children."""
+    found, parent = set(), {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            parent[int(d.name)] = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError):
+            continue
+        if text in cmd:
+            found.add(int(d.name))
+    return found | {p for p, pp in parent.items() if pp in found}
+
+
+@pytest.fixture
+def token_head(tmp_path):
+    """`ray start --head` with token authentication, on loopback only (Ray's single-machine
+    mode, RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0), in a private RAY_TMPDIR; stopped by pid."""
+    import secrets
+    import shutil
+    import signal
+    import subprocess
+    import sys
+    import tempfile
+    import time
+
+    tmp = Path(tempfile.mkdtemp(prefix="rh", dir="/tmp"))  # short: Ray's socket paths
+    token = tmp / "token"
+    token.write_text(secrets.token_hex(16))
+    token.chmod(0o600)
+    port = _free_port()
+    env = {**os.environ, "RAY_TMPDIR": str(tmp), "RAY_AUTH_MODE": "token",
+           "RAY_AUTH_TOKEN_PATH": str(token), "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+    ray_exe = Path(sys.executable).with_name("ray")
+    subprocess.run([str(ray_exe), "start", "--head", "--node-ip-address", parallel.LOOPBACK,
+                    "--port", str(port), "--num-cpus", "1", "--include-dashboard", "false",
+                    "--disable-usage-stats"], env=env, check=True, capture_output=True,
+                   timeout=120)
+    try:
+        yield {"tmp": tmp, "token": token, "port": port, "address": f"127.0.0.1:{port}"}
+    finally:
+        pids = _pids_with(str(tmp))
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            for p in pids:
+                try:
+                    os.kill(p, sig)
+                except ProcessLookupError:
+                    pass
+            time.sleep(2)
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _driver(tmp_path, head: dict, name: str, with_token: bool, *extra: str):
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items()
+           if not k.startswith("RAY_") or k == "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"}
+    env.update(RAY_TMPDIR=str(head["tmp"]), HOME=str(tmp_path), MPLBACKEND="Agg")  # no ~/.ray
+    if with_token:
+        env["RAY_AUTH_TOKEN_PATH"] = str(head["token"])  # the documented file, no RAY_AUTH_MODE
+    out = tmp_path / name
+    r = subprocess.run([sys.executable, "run.py", "montecarlo", "--kinematic", "--trials", "2",
+                        "--backend", "ray", "--workers", "1", "--quiet", "--out", str(out),
+                        *extra], cwd=parallel.PROJECT_ROOT, env=env, capture_output=True,
+                       text=True, timeout=600)
+    return r, out
+
+
+@RAY
+def test_a_token_head_is_joined_with_its_token_and_refuses_a_driver_without(tmp_path,
+                                                                            token_head):
+    # The head listens on loopback only (its processes are found by the private temp dir).
+    inodes = _socket_inodes(_pids_with(str(token_head["tmp"])))
+    mine = [(a, port) for a, port, inode in _listening() if inode in inodes]
+    assert token_head["port"] in {port for _, port in mine}
+    assert all(_is_loopback(a) for a, _ in mine), mine
+    # No --address: the driver finds the running head and joins it with the token file.
+    r, out = _driver(tmp_path, token_head, "joined", True)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert f"joining the head that runs on this machine at {token_head['address']}" in r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["meta"]["backend"] == "ray" and summary["controllers"]["ibvs"]["trials"] == 2
+    # Without the token: refused, with a named error and what to set (exit 2, no traceback).
+    r, out = _driver(tmp_path, token_head, "refused", False, "--address",
+                     token_head["address"])
+    assert r.returncode == 2, r.stderr[-3000:]
+    assert "Traceback" not in r.stderr
+    assert f"--address '{token_head['address']}': cannot join the Ray cluster" in r.stderr
+    assert "refuses a driver without its token" in r.stderr
