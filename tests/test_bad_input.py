@@ -301,3 +301,173 @@ def test_an_interrupted_write_leaves_the_old_file(tmp_path):
         atomic_write(p, half_then_ctrl_c)
     assert json.loads(p.read_text()) == {"status": "converged"}
     assert [x.name for x in tmp_path.iterdir()] == ["metrics.json"]
+
+
+# ----------------------------------------------------------------------------- command lines
+def _refused(capsys, argv: list[str]) -> str:
+    """run.main(argv) exits 2 (argparse's error) before any work; its stderr."""
+    with pytest.raises(SystemExit) as e:
+        run.main(argv)
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    return err
+
+
+@pytest.mark.parametrize("argv, what", [
+    (["montecarlo", "--workers", "100000"], "argument --workers: must be in [1, 1024], got 100000"),
+    (["montecarlo", "--workers", "0"], "argument --workers: must be in [1, 1024], got 0"),
+    (["train", "--workers", "0"], "argument --workers: must be in [1, 1024], got 0"),
+    (["compare", "--workers", "-2"], "argument --workers: must be in [1, 1024], got -2"),
+    (["montecarlo", "--trials", "1000000000000"],
+     "argument --trials: must be in [1, 100000], got 1000000000000"),
+    (["montecarlo", "--trials", "0"], "argument --trials: must be in [1, 100000], got 0"),
+    (["montecarlo", "--duration", "inf"], "argument --duration: must be a finite number"),
+    (["montecarlo", "--stop-after", "nan"], "argument --stop-after: must be a finite number"),
+    (["montecarlo", "--seed", "-1"], "argument --seed: must be in [0, "),
+    (["compare", "--tasks", "0"], "argument --tasks: must be in [1, 100000], got 0"),
+    (["compare", "--tasks", "-3"], "argument --tasks: must be in [1, 100000], got -3"),
+    (["compare", "--sweep-tasks", "0"], "argument --sweep-tasks: must be in [1, 100000]"),
+    (["compare", "--steps", "0"], "argument --steps: must be in [1, 100000], got 0"),
+    (["compare", "--scales", "nan"], "argument --scales: must be a finite number in (0, 10]"),
+    (["compare", "--scales", "1", "0"], "argument --scales: must be a finite number in (0, 10]"),
+    (["train", "--patterns", "10000000"], "argument --patterns: must be in [1, 100000]"),
+    (["train", "--epochs", "0"], "argument --epochs: must be in [1, 100000], got 0"),
+    (["train", "--dagger-rounds", "-1"], "argument --dagger-rounds: must be in [0, 100]"),
+    (["calibrate", "--trials", "0"], "argument --trials: must be in [1, 10000], got 0"),
+    (["calibrate", "--poses", "101"], "argument --poses: must be in [1, 100], got 101"),
+    (["calibrate", "--noise", "-1"], "argument --noise: must be a finite number in [0, 100]"),
+    (["versus", "--duration", "0"], "argument --duration: must be a finite number in (0, 3600]"),
+    (["--meshcat-host", "999.999.1.1"], "argument --meshcat-host: '999.999.1.1' is not "
+     "localhost, this machine's name"),
+])
+def test_sizes_and_values_are_refused_by_name_before_any_work(capsys, argv, what):
+    assert what in _refused(capsys, argv)
+
+
+def test_a_meshcat_host_that_is_not_this_machine_is_refused_at_once(capsys):
+    # 192.0.2.77 (TEST-NET-1) is not an address of this machine: the bind fails, no packet.
+    err = _refused(capsys, ["--meshcat-host", "192.0.2.77"])
+    assert "'192.0.2.77' is not an address of this machine" in err
+
+
+@pytest.mark.parametrize("command", [[], ["montecarlo"], ["calibrate"], ["versus"],
+                                     ["compare"], ["train"]])
+def test_output_folders_are_checked_up_front(capsys, tmp_path, command):
+    afile = tmp_path / "FILE"
+    afile.write_text("x")
+    extra = ["--no-meshcat"] if not command else []
+    err = _refused(capsys, [*command, *extra, "--out", str(afile)])
+    assert f"argument --out: {afile} exists and is not a folder" in err
+    err = _refused(capsys, [*command, *extra, "--out", str(afile / "sub")])
+    assert f"argument --out: cannot write a folder at {afile / 'sub'}" in err
+    err = _refused(capsys, [*command, *extra, "--out", "/proc/no/such/place"])
+    assert "argument --out: cannot write a folder at /proc/no/such/place" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["FILE"]
+
+
+def test_the_out_probe_removes_what_it_made(tmp_path):
+    from experiments.cli import out_dir_arg
+
+    assert out_dir_arg(str(tmp_path / "a" / "b")) == str(tmp_path / "a" / "b")
+    assert list(tmp_path.iterdir()) == []  # probed, then removed again
+    (tmp_path / "kept").mkdir()
+    out_dir_arg(str(tmp_path / "kept"))
+    assert [p.name for p in tmp_path.iterdir()] == ["kept"] and not any(
+        (tmp_path / "kept").iterdir())
+
+
+def test_train_config_and_install_are_checked_up_front(capsys, tmp_path):
+    bad = write(tmp_path, "teacher: [rives\n", "bad.yaml")
+    err = _refused(capsys, ["train", "--config", str(bad)])
+    assert f"argument --config: {bad} is not valid YAML" in err
+    dup = write(tmp_path, "teacher: ibvs\npatterns: 3\nteacher: rives\n", "dup.yaml")
+    err = _refused(capsys, ["train", "--config", str(dup)])
+    assert f"{dup}:3: duplicate key 'teacher' (first given on line 1)" in err
+    err = _refused(capsys, ["train", "--config", str(tmp_path / "none.yaml")])
+    assert "none.yaml is not a file" in err
+    err = _refused(capsys, ["train", "--install", "/proc/no/such/dir/x.pt"])
+    assert "argument --install: cannot write /proc/no/such/dir/x.pt" in err
+    err = _refused(capsys, ["train", "--install", str(tmp_path)])
+    assert f"argument --install: {tmp_path} is a folder" in err
+
+
+def test_montecarlo_refuses_a_run_too_large_for_memory(capsys, tmp_path):
+    rc = run.main(["montecarlo", "--controller", "all", "--trials", "100000", "--out",
+                   str(tmp_path / "mc")])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "100000 x 3 controller(s) x 1 configuration(s) = 300000 trials, more than the " \
+           "200000" in err
+    assert not (tmp_path / "mc").exists()
+
+
+def test_resume_refuses_a_row_with_a_non_integer_trial(capsys, tmp_path):
+    out = tmp_path / "mc"
+    argv = ["montecarlo", "--kinematic", "--trials", "2", "--workers", "1", "--quiet",
+            "--duration", "0.5", "--out", str(out)]
+    assert run.main(argv) == 0
+    capsys.readouterr()
+    lines = (out / "trials.jsonl").read_text().splitlines()
+    row = json.loads(lines[1])
+    row["trial"] = "one"
+    (out / "trials.jsonl").write_text(lines[0] + "\n" + json.dumps(row) + "\n")
+    assert run.main([*argv, "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert f"{out / 'trials.jsonl'}:2: not a trial row: 'trial' is 'one'" in err
+    assert "Traceback" not in err
+
+
+# ----------------------------------------------------------------------------- scenario loader
+def test_a_duplicate_key_is_refused_with_its_line(tmp_path):
+    p = write(tmp_path, "camera:\n  fx: 900\n  fy: 700\n  fx: 1\n")
+    with pytest.raises(ScenarioError, match=rf"{p}:4: duplicate key 'camera.fx' \(first "
+                                            r"given on line 2\)"):
+        load_scenario(str(p))
+    p = write(tmp_path, "seed: 1\ntask:\n  desired_q: [0, 0, 0, 0, 0, 0]\nseed: 2\n", "b.yaml")
+    with pytest.raises(ScenarioError, match=rf"{p}:4: duplicate key 'seed'"):
+        load_scenario(str(p))
+
+
+def test_a_mapping_override_merges_into_the_section(tmp_path):
+    p = write(tmp_path, "camera:\n  fy: 700\n  rate_hz: 25\n")
+    s = load_scenario(str(p), ["camera={fx: 900, cx: 300}"])
+    assert (s.camera.fx, s.camera.cx) == (900.0, 300.0)  # given
+    assert (s.camera.fy, s.camera.rate_hz) == (700.0, 25.0)  # the file's, kept
+    assert s.camera.cy == 240.0  # the default
+    assert load_scenario(str(p), ["camera={fx: 900}"]) == load_scenario(str(p),
+                                                                       ["camera.fx=900"])
+    s = load_scenario("case_study", ["controller={rives: {gain: 2.5}}"])  # nested mappings
+    assert s.controller.rives.gain == 2.5
+    assert s.controller.name == load_scenario("case_study").controller.name
+    with pytest.raises(ScenarioError, match=r"unknown key 'camera.fxx'"):
+        load_scenario(str(p), ["camera={fxx: 900}"])
+
+
+@pytest.mark.parametrize("items, what", [
+    (["camera.fx=1e-9", "camera.fy=1e-9"], "the desired marks span only 4.27e-10 px"),
+    (["camera.fx=20", "camera.fy=20"], "the desired marks span only 8.53 px"),
+    (["task.initial_joint_offset=[2, 0, 0, 0, 0, 0]"], "no mark is in view at the start"),
+])
+def test_a_run_that_cannot_run_is_refused_not_converged(capsys, tmp_path, items, what):
+    argv = ["--no-meshcat", "--out", str(tmp_path)]
+    for item in items:
+        argv += ["--set", item]
+    assert run.main(argv) == 2
+    assert what in capsys.readouterr().err
+    assert not list(tmp_path.rglob("metrics.json"))  # nothing was run or written
+    rc = run.main(["montecarlo", "--kinematic", "--trials", "1", "--out", str(tmp_path / "m"),
+                   *[x for item in items for x in ("--set", item)]])
+    assert rc == 2 and what in capsys.readouterr().err
+
+
+def test_the_preflight_passes_every_shipped_scenario(kin):
+    from simulation.preflight import check_task_runs, desired_spread_px
+    from simulation.scenario import scenario_names
+
+    for name in scenario_names():
+        task = resolve_task(load_scenario(name), kin)
+        check_task_runs(task, kin, name)
+        # the case-study view: 8 marks over a few hundred px (an independent bound, from
+        # fx = 800 px, a 0.14 m target at about 0.3-0.5 m)
+        assert 100 < desired_spread_px(task) < 640
