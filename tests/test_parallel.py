@@ -318,8 +318,10 @@ def token_head(tmp_path):
     token.write_text(secrets.token_hex(16))
     token.chmod(0o600)
     port = _free_port()
-    env = {**os.environ, "RAY_TMPDIR": str(tmp), "RAY_AUTH_MODE": "token",
-           "RAY_AUTH_TOKEN_PATH": str(token), "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}  # not the
+    # session Ray's token (ray_local puts RAY_AUTH_TOKEN in this process's environment)
+    env.update(RAY_TMPDIR=str(tmp), RAY_AUTH_MODE="token", RAY_AUTH_TOKEN_PATH=str(token),
+               RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
     ray_exe = Path(sys.executable).with_name("ray")
     subprocess.run([str(ray_exe), "start", "--head", "--node-ip-address", parallel.LOOPBACK,
                     "--port", str(port), "--num-cpus", "1", "--include-dashboard", "false",
@@ -343,8 +345,7 @@ def _driver(tmp_path, head: dict, name: str, with_token: bool, *extra: str):
     import subprocess
     import sys
 
-    env = {k: v for k, v in os.environ.items()
-           if not k.startswith("RAY_") or k == "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"}
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
     env.update(RAY_TMPDIR=str(head["tmp"]), HOME=str(tmp_path), MPLBACKEND="Agg")  # no ~/.ray
     if with_token:
         env["RAY_AUTH_TOKEN_PATH"] = str(head["token"])  # the documented file, no RAY_AUTH_MODE
