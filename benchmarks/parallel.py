@@ -9,10 +9,10 @@ per job as a ratio to the job's own time,
     overhead per job = (wall x workers - sum of the jobs' own times) / jobs,
 
 the jobs' own times measured inside the worker. Ray is measured warm (its workers already
-started and imported by a first run, as on a long-lived cluster); the local pool is started
-by each run, so its start-up is in its overhead. Also: pool start-up with forkserver vs
-spawn, the driver's own cost per result (tiny jobs), and the scaling projected to 100 cores
-from those measured numbers. Repeats give medians; the machine is shared, so the ratios
+started and imported by a first run, as on a long-lived cluster), and so is the local pool,
+which `experiments.parallel` keeps between runs of the same size. Also: pool start-up with
+forkserver vs spawn, the driver's own cost per result (tiny jobs), and the scaling projected
+to 100 cores from those measured numbers. Repeats give medians; the machine is shared, so the ratios
 (measured in the same run) are the figures to trust.
 """
 
@@ -55,12 +55,14 @@ def start_up(method: str, workers: int) -> float:
 
     saved = parallel.START_METHOD
     parallel.START_METHOD = method
+    parallel.close_pool()  # measure a pool started from nothing
     try:
         t0 = time.perf_counter()
         list(parallel.run(_import_drake, list(range(workers)), workers=workers,
                           progress=False))
         return time.perf_counter() - t0
     finally:
+        parallel.close_pool()
         parallel.START_METHOD = saved
 
 
@@ -83,11 +85,15 @@ def main(argv: list[str] | None = None) -> int:
           f"{args.repeats}:")
     for m in ("forkserver", "spawn"):
         print(f"  {m:10s} {statistics.median(start_up(m, 2) for _ in range(args.repeats)):.2f} s")
-    ray = parallel.ensure_ray(None, num_cpus=2)
+    ray = parallel.ensure_ray("local", num_cpus=2)
     t = time.perf_counter()
     list(parallel.run(run_trial, trial_jobs(4, False), backend="ray", workers=2,
                       progress=False))  # Ray warm-up: workers started, Drake imported
     print(f"ray warm-up (workers start, import Drake): {time.perf_counter() - t:.1f} s")
+    t = time.perf_counter()
+    list(parallel.run(run_trial, trial_jobs(4, False), backend="local", workers=2,
+                      progress=False))  # the local pool is kept between runs, like Ray's
+    print(f"local pool warm-up (workers start, import Drake): {time.perf_counter() - t:.1f} s")
     rows = []
     for loop, n, kin in (("drake", args.trials, False), ("kinematic", args.kinematic_trials,
                                                          True)):

@@ -3,24 +3,33 @@
     for out in run(fn, jobs, backend="local", workers=2, desc="montecarlo ibvs"):
         out.index, out.job, out.result, out.error, out.traceback
 
-`run` takes a list of picklable jobs (each carries its own seed, derived from its id: see
-`job_seed`, so the results do not depend on the backend or the worker count) and a
-module-level function `fn(job)`, and yields an `Outcome` per job *as it finishes*, with a
-tqdm bar that names what runs. A job that raises, or whose worker process dies, gives an
-Outcome with `error` and `traceback`; the other jobs go on.
+`run` takes picklable jobs (a sequence or any iterable, drawn lazily; each carries its own
+seed, derived from its id: see `job_seed`, so the results do not depend on the backend or
+the worker count) and a module-level function `fn(job)`, and yields an `Outcome` per job
+**in job order**, with a tqdm bar that names what runs. A result back before an earlier one
+waits; at most 4 jobs per worker past the first unfinished one are handed out, so what waits
+is bounded. A job that raises, or whose worker process dies, gives an Outcome with `error`
+and `traceback`; the other jobs go on.
 
 Backends
 - `local` (default): `workers` processes (a `forkserver` pool: a clean, Drake-safe
   interpreter per worker, started faster than `spawn`), or this process when workers == 1.
-  One BLAS/OpenMP/torch thread per worker.
-- `ray`: joins the cluster at `address` (or $RAY_ADDRESS); without one it starts a local
-  Ray for this process (num_cpus = workers) that listens on 127.0.0.1 only, with token
+  At most `local_worker_limit()` processes (the CPUs, at least 2) and never more than the
+  jobs. One BLAS/OpenMP/torch thread per worker. The pool is kept between runs of the same
+  size (its workers stay warm, with their caches) and ended when a run leaves it busy or
+  broken, and at exit. Its forkserver and workers die with the driver, even a SIGKILLed one
+  (`experiments.parent_death`); they ignore SIGINT (the driver decides and ends them).
+- `ray`: joins the cluster at `address` (or $RAY_ADDRESS, or the head `ray start` runs on
+  this machine, said on stderr); with none, or address "local", it starts a private Ray
+  for this process (num_cpus = workers) that listens on 127.0.0.1 only, with token
   authentication on (a fresh random token in this process's environment; nothing is written
-  to ~/.ray). The project's code is shipped with a `runtime_env` working_dir, so cluster
-  workers need no install (only the same Python packages). The Ray started here is shut
-  down at exit; a Ray that was already initialized (e.g. by the tests) is reused. Worker
-  output is not echoed to the driver (errors come back in the Outcome; the workers' logs
-  are in Ray's session folder, /tmp/ray/session_latest/logs).
+  to ~/.ray). Joining with a token at hand sets RAY_AUTH_MODE=token for this driver, which
+  Ray 2.60 needs to send it. The project's code is shipped with a `runtime_env` working_dir,
+  so cluster workers need no install (only the same Python packages). The Ray started here
+  is shut down at exit; a Ray that was already initialized (e.g. by the tests) is reused.
+  Worker output is not echoed to the driver, and Ray's log lines below ERROR are not
+  printed (errors come back in the Outcome; the workers' logs are in Ray's session folder,
+  /tmp/ray/session_latest/logs).
 
 Per-process caches (PumaKinematics, loaded checkpoints) are module globals of the job's
 module: every worker process (pool or Ray) builds its own once and keeps it.
@@ -268,8 +277,9 @@ def _run_local(fn: Callable, src: _Source, workers: int) -> Iterator[Outcome]:
     while suspects or not src.exhausted():
         alone = bool(suspects)
         size = 1 if alone else workers
-        pool = _pool(size)
+        pool = _pool(1) if alone else _shared_pool(size)
         inflight: dict = {}
+        clean = False  # the pool is idle and whole: the shared one is kept for the next run
         try:
             while True:
                 while len(inflight) < size:
@@ -281,6 +291,7 @@ def _run_local(fn: Callable, src: _Source, workers: int) -> Iterator[Outcome]:
                         break
                     inflight[pool.submit(_call, fn, ij[1])] = ij
                 if not inflight:
+                    clean = not alone
                     break
                 done, _ = wait(inflight, return_when=FIRST_COMPLETED)
                 broken = []
@@ -302,7 +313,39 @@ def _run_local(fn: Callable, src: _Source, workers: int) -> Iterator[Outcome]:
                         suspects.extend(broken)
                     break
         finally:
-            _shutdown(pool)
+            if not clean:  # jobs still running (Ctrl-C, the caller stopped) or it broke
+                _drop_shared(pool)
+                _shutdown(pool)
+
+
+# The local pool outlives a `run`: its workers stay started, with their imports and
+# per-process caches (kinematics, checkpoints), for the next `run` of the same size (as Ray's
+# workers do). It is ended when a run leaves it busy or broken, and at exit.
+_SHARED: dict[str, Any] = {"pool": None, "size": 0}
+
+
+def _shared_pool(size: int) -> ProcessPoolExecutor:
+    if _SHARED["pool"] is not None and _SHARED["size"] != size:
+        _shutdown(_SHARED["pool"])
+        _SHARED["pool"] = None
+    if _SHARED["pool"] is None:
+        if not _SHARED.get("atexit"):
+            atexit.register(close_pool)
+            _SHARED["atexit"] = True
+        _SHARED.update(pool=_pool(size), size=size)
+    return _SHARED["pool"]
+
+
+def _drop_shared(pool: ProcessPoolExecutor) -> None:
+    if _SHARED["pool"] is pool:
+        _SHARED.update(pool=None, size=0)
+
+
+def close_pool() -> None:
+    """End the kept local pool (at exit; also callable, e.g. before a fork)."""
+    pool, _SHARED["pool"], _SHARED["size"] = _SHARED["pool"], None, 0
+    if pool is not None:
+        _shutdown(pool)
 
 
 def _pool(workers: int) -> ProcessPoolExecutor:

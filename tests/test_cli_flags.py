@@ -36,15 +36,15 @@ def _rows(out: Path) -> list[dict]:
 
 @pytest.fixture
 def pools(monkeypatch):
-    """The sizes of the local pools the executor starts."""
+    """The sizes of the local pools the executor runs jobs on."""
     sizes = []
-    real = parallel._pool
+    real = parallel._shared_pool
 
     def spy(workers):
         sizes.append(workers)
         return real(workers)
 
-    monkeypatch.setattr(parallel, "_pool", spy)
+    monkeypatch.setattr(parallel, "_shared_pool", spy)
     return sizes
 
 

@@ -112,6 +112,19 @@ def test_jobs_are_drawn_lazily_within_a_bounded_window():
     assert [o.index for o in rest] == list(range(1, 40)) and len(drawn) == 40
 
 
+def test_the_local_pool_is_kept_between_runs_and_ended_when_left_busy():
+    def pids(jobs):
+        return {o.result["pid"] for o in parallel.run(probe, jobs, workers=2, progress=False)}
+
+    first = pids(JOBS)
+    assert pids(JOBS) <= first  # the same worker processes: started once, warm
+    gen = parallel.run(probe, [ProbeJob(i, seconds=0.3) for i in range(6)], workers=2,
+                       progress=False)
+    next(gen)
+    gen.close()  # the caller stops with jobs in flight: that pool is ended
+    assert not (pids(JOBS) & first)  # so the next run starts new workers
+
+
 def test_the_local_pool_starts_at_most_the_cpus():
     limit = parallel.local_worker_limit()
     assert limit == max(2, len(os.sched_getaffinity(0)))
