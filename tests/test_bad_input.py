@@ -324,7 +324,7 @@ def _refused(capsys, argv: list[str]) -> str:
     (["montecarlo", "--trials", "0"], "argument --trials: must be in [1, 100000], got 0"),
     (["montecarlo", "--duration", "inf"], "argument --duration: must be a finite number"),
     (["montecarlo", "--stop-after", "nan"], "argument --stop-after: must be a finite number"),
-    (["montecarlo", "--seed", "-1"], "argument --seed: must be in [0, "),
+    (["montecarlo", "--seed", "-1"], "--seed must be in [0, 2^32), got -1"),
     (["compare", "--tasks", "0"], "argument --tasks: must be in [1, 100000], got 0"),
     (["compare", "--tasks", "-3"], "argument --tasks: must be in [1, 100000], got -3"),
     (["compare", "--sweep-tasks", "0"], "argument --sweep-tasks: must be in [1, 100000]"),
@@ -333,7 +333,6 @@ def _refused(capsys, argv: list[str]) -> str:
     (["compare", "--scales", "1", "0"], "argument --scales: must be a finite number in (0, 10]"),
     (["train", "--patterns", "10000000"], "argument --patterns: must be in [1, 100000]"),
     (["train", "--epochs", "0"], "argument --epochs: must be in [1, 100000], got 0"),
-    (["train", "--dagger-rounds", "-1"], "argument --dagger-rounds: must be in [0, 100]"),
     (["calibrate", "--trials", "0"], "argument --trials: must be in [1, 10000], got 0"),
     (["calibrate", "--poses", "101"], "argument --poses: must be in [1, 100], got 101"),
     (["calibrate", "--noise", "-1"], "argument --noise: must be a finite number in [0, 100]"),
@@ -414,7 +413,7 @@ def test_resume_refuses_a_row_with_a_non_integer_trial(capsys, tmp_path):
     (out / "trials.jsonl").write_text(lines[0] + "\n" + json.dumps(row) + "\n")
     assert run.main([*argv, "--resume"]) == 2
     err = capsys.readouterr().err
-    assert f"{out / 'trials.jsonl'}:2: not a trial row: 'trial' is 'one'" in err
+    assert f"{out / 'trials.jsonl'}:2: trial 'one' is not a trial index" in err
     assert "Traceback" not in err
 
 

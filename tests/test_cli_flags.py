@@ -226,18 +226,18 @@ def test_train_flags(tmp_path, pools):
     out, dest = tmp_path / "t", tmp_path / "inst" / "net.pt"
     dest.parent.mkdir()
     rc = run.main(["train", "--config", "scenarios/training/smoke.yaml", "--teacher", "ibvs",
-                   "--patterns", "4", "--dagger-rounds", "1", "--epochs", "2", "--workers", "1",
-                   "--seed", "3", "--backend", "local", "--out", str(out),
-                   "--install", str(dest), "--quiet"])
+                   "--patterns", "4", "--epochs", "2", "--workers", "1", "--seed", "3",
+                   "--backend", "local", "--out", str(out), "--install", str(dest), "--quiet"])
     assert rc == 0
     assert pools == []  # --workers 1 (the config says 2)
     s = json.loads((out / "train.json").read_text())
-    assert s["teacher"] == "ibvs" and s["tasks_teacher"] == 4
-    assert len(s["forms"]["structured"]["rounds"]) == 2  # the teacher round + 1 DAgger round
-    ck = torch.load(out / "ann_structured.pt", weights_only=True)
+    assert s["teacher"] == "ibvs" and s["tasks"] == 4  # --teacher, --patterns
+    assert len(list((out / "shards").rglob("*.npz"))) == 4  # one shard per teacher task
+    ck = torch.load(out / "ann.pt", weights_only=True)
     cfg = ck["provenance"]["config"]
-    assert (cfg["seed"], cfg["patterns"], cfg["optim"]["epochs"]) == (3, 4, 2)
-    assert dest.read_bytes() == (out / "ann_structured.pt").read_bytes()  # --install
+    assert (cfg["seed"], cfg["patterns"], cfg["networks"]["epochs"]) == (3, 4, 2)
+    assert ck["teacher"] == "ibvs"
+    assert dest.read_bytes() == (out / "ann.pt").read_bytes()  # --install
 
 
 def test_train_backend_reaches_the_executor(capsys):

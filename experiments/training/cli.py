@@ -41,8 +41,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--teacher", choices=("rives", "ibvs"), default=None)
     p.add_argument("--patterns", type=int_in(1, MAX_TASKS), default=None,
                    help="teacher rollouts (tasks)")
-    p.add_argument("--epochs", type=int_in(1, MAX_STEPS), default=None, help="epochs of the image and trans "
-                   "networks")
+    p.add_argument("--epochs", type=int_in(1, MAX_STEPS), default=None,
+                   help="epochs of the image and trans networks")
     add_batch(p, default_help="the config's workers")  # and --backend, --address
     p.add_argument("--out", default=None, type=out_dir_arg,
                    help="output directory (default: config's out_dir)")
