@@ -247,7 +247,7 @@ def test_train_backend_reaches_the_executor(capsys):
 
 def test_compare_flags(tmp_path, pools):
     rc = run.main(["compare", "--checkpoint", "controllers/ann/default.pt", "--tasks", "3",
-                   "--sweep-tasks", "2", "--scales", "1.0", "2.0", "--steps", "60", "--forms",
+                   "--sweep-tasks", "2", "--scales", "1.0", "2.0", "--steps", "60",
                    "--no-drake", "--ranges", "checkpoint", "--seed", "7", "--workers", "1",
                    "--quiet", "--out", str(tmp_path)])
     assert rc == 0
@@ -258,7 +258,7 @@ def test_compare_flags(tmp_path, pools):
         == {"1.0": 2, "2.0": 2}
     # --steps 60: the case study stops before RIVES reaches 1 px (at iteration 82, README).
     assert c["case_study"]["teacher_convergence_rate"] == 0.0
-    assert c["drake_case_study"] == {} and c["forms"] == {}  # --no-drake, --forms (none)
+    assert c["drake_case_study"] == {}  # --no-drake
     ck = torch.load(PROJECT_ROOT / "controllers/ann/default.pt", weights_only=True)
     assert c["evaluation_ranges"] == ck["provenance"]["config"]["ranges"]  # --ranges checkpoint
     assert c["evaluation_seed"] == 7
