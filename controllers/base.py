@@ -142,16 +142,27 @@ def empty_diagnostics() -> np.ndarray:
 
 
 class ServoLaw(Protocol):
-    """What VisualServoController and the kinematic loop need of a law."""
+    """What VisualServoController and the kinematic loop need of a law.
+
+    needs_fundamental: whether the law reads Observation.F / epipolar_valid. A law that
+    declares False gets no F estimate (F None or 0, not valid): the Drake loop then has no
+    EpipolarEstimator. A law that does not declare it is given F (`needs_fundamental`).
+    """
 
     name: str
     period_s: float
+    needs_fundamental: bool
 
     def memory_size(self) -> int: ...
 
     def initial_memory(self) -> np.ndarray: ...
 
     def command(self, obs: Observation, memory: np.ndarray) -> Command: ...
+
+
+def needs_fundamental(law: ServoLaw) -> bool:
+    """Whether `law` reads the fundamental matrix (True unless it declares otherwise)."""
+    return bool(getattr(law, "needs_fundamental", True))
 
 
 def finite_or_zero(qdot: np.ndarray, diag: np.ndarray) -> np.ndarray:

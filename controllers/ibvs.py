@@ -138,6 +138,7 @@ class IbvsLaw:
 
     name = "ibvs"
     min_points = 3
+    needs_fundamental = False  # IBVS never reads F: the loop estimates none
 
     def __init__(
         self,

@@ -129,6 +129,7 @@ class RivesLaw:
     """
 
     name = "rives"
+    needs_fundamental = True  # the epipolar phases read F
 
     def __init__(
         self,

@@ -5,6 +5,11 @@
         |                                                                  v
       plant <-- Saturation <-- InverseDynamicsController <-- [Integrator | qdot]  (q_d, v_d)
 
+The EpipolarEstimator is in the diagram only when the law reads F
+(`controllers.base.needs_fundamental`, e.g. RIVES); for a law that does not (IBVS), the
+controller's fundamental and epipolar_status inputs are constant zeros (F = 0, not valid) and
+nothing is estimated or logged per frame.
+
 With task.camera_model == "rendered" the loop's features come from an RgbdSensor and a
 MarkDetector instead (simulation.render_camera.add_rendered_detector, same output ports); the
 projector then stays in the diagram, noise-free, as the logged ground truth (uv_projected).
@@ -35,9 +40,10 @@ from pydrake.systems.primitives import (
     Saturation,
     TrajectorySource,
     VectorLogSink,
+    ZeroOrderHold,
 )
 
-from controllers.base import ServoLaw
+from controllers.base import ServoLaw, needs_fundamental
 from diagrams.epipolar_estimator import EpipolarEstimator
 from diagrams.feature_projector import CameraFeatureProjector
 from diagrams.pose_error import CameraPoseError
@@ -46,10 +52,12 @@ from diagrams.target_pose import TargetPose, target_pose_trajectory
 from models.puma560 import EFFORT_LIMITS, add_puma560, camera_mount
 from simulation.task import ServoTask
 from simulation.visualization import add_camera_frustum, add_desired_pose_marker, add_pedestal
+from vision.epipolar_estimate import EPIPOLAR_STATUS
 
 # Loggers sampled at the camera rate (simulation.simulate.collect_logs aligns them to frames).
 FRAME_LOGGERS = ("uv", "visible", "command", "diagnostics", "memory", "epipolar_status",
                  "fundamental", "pose_error")
+EPIPOLAR_LOGGERS = ("epipolar_status", "fundamental")  # only when the estimator is there
 
 
 @dataclass
@@ -60,7 +68,7 @@ class ServoDiagram:
     plant: MultibodyPlant
     model: object
     projector: CameraFeatureProjector
-    estimator: EpipolarEstimator
+    estimator: EpipolarEstimator | None  # None when the law does not read F
     controller: VisualServoController
     target: TargetPose
     integrator: Integrator
@@ -145,9 +153,17 @@ def add_joint_rate_control(
 
 
 def build_servo_diagram(
-    task: ServoTask, law: ServoLaw, meshcat: Meshcat | None = None
+    task: ServoTask, law: ServoLaw, meshcat: Meshcat | None = None,
+    epipolar: bool | None = None,
 ) -> ServoDiagram:
-    """Wire the loop for `task` with controller `law` (any ServoLaw)."""
+    """Wire the loop for `task` with controller `law` (any ServoLaw).
+
+    epipolar: add the EpipolarEstimator (and log F and its status); None = when the law
+    reads F (`needs_fundamental(law)`). True for a law that does not read F still changes
+    nothing the law computes (it only makes F and its status available in the logs).
+    """
+    if epipolar is None:
+        epipolar = needs_fundamental(law)
     builder = DiagramBuilder()
     plant, scene_graph, model, camera_body = add_arm(builder, task)
     X_BC = camera_mount()
@@ -191,10 +207,26 @@ def build_servo_diagram(
     # The estimator runs half a plant step after the camera's sample, the controller a whole
     # step after it, so each frame flows through the pipeline within one plant step.
     dt = task.torque_control.plant_time_step_s
-    estimator = builder.AddSystem(EpipolarEstimator(n, task.period_s, offset_s=0.5 * dt))
-    builder.Connect(camera_out.uv_port, estimator.uv_port)
-    builder.Connect(desired.get_output_port(), estimator.uv_desired_port)
-    builder.Connect(camera_out.visible_port, estimator.visible_port)
+    estimator = None
+    if epipolar:
+        estimator = builder.AddSystem(EpipolarEstimator(n, task.period_s, offset_s=0.5 * dt))
+        builder.Connect(camera_out.uv_port, estimator.uv_port)
+        builder.Connect(desired.get_output_port(), estimator.uv_desired_port)
+        builder.Connect(camera_out.visible_port, estimator.visible_port)
+        fundamental_port, epipolar_status_port = estimator.fundamental_port, estimator.status_port
+    else:
+        # F = 0, not valid: what the estimator reports when F is undefined. The zeros pass a
+        # ZeroOrderHold sampled when the estimator would be (in C++), so the simulator's
+        # step boundaries, and with them the integration of the command filter and
+        # integrator, are exactly those of the loop with the estimator.
+        zeros = builder.AddNamedSystem("no_fundamental", ConstantVectorSource(np.zeros(9)))
+        hold = builder.AddNamedSystem(
+            "no_fundamental_hold", ZeroOrderHold(task.period_s, 9, 0.5 * dt))
+        builder.Connect(zeros.get_output_port(), hold.get_input_port())
+        fundamental_port = hold.get_output_port()
+        epipolar_status_port = builder.AddNamedSystem(
+            "no_epipolar_status", ConstantVectorSource(np.zeros(len(EPIPOLAR_STATUS)))
+        ).get_output_port()
 
     pose_error = builder.AddSystem(
         CameraPoseError(camera_body.index(), X_BC, task.X_TCd, task.period_s)
@@ -207,8 +239,8 @@ def build_servo_diagram(
     builder.Connect(desired.get_output_port(), controller.uv_desired_port)
     builder.Connect(camera_out.depth_port, controller.depth_port)
     builder.Connect(camera_out.visible_port, controller.visible_port)
-    builder.Connect(estimator.fundamental_port, controller.fundamental_port)
-    builder.Connect(estimator.status_port, controller.epipolar_status_port)
+    builder.Connect(fundamental_port, controller.fundamental_port)
+    builder.Connect(epipolar_status_port, controller.epipolar_status_port)
     builder.Connect(plant.get_state_output_port(model), controller.robot_state_port)
     builder.Connect(pose_error.error_port, controller.pose_error_port)
 
@@ -227,12 +259,15 @@ def build_servo_diagram(
         "command": LogVectorOutput(controller.command_port, builder, T),
         "diagnostics": LogVectorOutput(controller.diagnostics_port, builder, T),
         "memory": LogVectorOutput(controller.memory_port, builder, T),
-        "epipolar_status": LogVectorOutput(estimator.status_port, builder, T),
-        "fundamental": LogVectorOutput(estimator.fundamental_port, builder, T),
         "pose_error": LogVectorOutput(pose_error.error_port, builder, T),
         "target_pose": LogVectorOutput(target_source.get_output_port(), builder, T),
     }
     frame_loggers = FRAME_LOGGERS
+    if estimator is not None:
+        loggers["epipolar_status"] = LogVectorOutput(estimator.status_port, builder, T)
+        loggers["fundamental"] = LogVectorOutput(estimator.fundamental_port, builder, T)
+    else:
+        frame_loggers = tuple(k for k in FRAME_LOGGERS if k not in EPIPOLAR_LOGGERS)
     if rendered:  # the analytic projection alongside the detections
         loggers["uv_projected"] = LogVectorOutput(projector.uv_port, builder, T)
         loggers["visible_projected"] = LogVectorOutput(projector.visible_port, builder, T)

@@ -126,11 +126,13 @@ def simulate_task(
     progress: bool = False,
     kinematics: PumaKinematics | None = None,
     desc: str | None = None,
+    epipolar: bool | None = None,
 ) -> RunResult:
     """Build the diagram, simulate task.duration_s (or until a stop), and summarize.
 
-    desc names the run on its progress bar."""
-    servo = build_servo_diagram(task, law, meshcat)
+    desc names the run on its progress bar. epipolar: estimate (and log) F even for a law
+    that does not read it (None: only when it does; see build_servo_diagram)."""
+    servo = build_servo_diagram(task, law, meshcat, epipolar)
     simulator = Simulator(servo.diagram)
     context = simulator.get_mutable_context()
     servo.set_initial_conditions(context, task.q0)

@@ -25,15 +25,21 @@ from vision.transforms import make_pose, rotation_from_rpy
 LOGGED = ("state", "command", "diagnostics", "uv", "torque", "fundamental", "epipolar_status")
 
 
-def run(name: str, overrides: list[str], kin, law=None, stop_after: float | None = 0.1):
+def run(name: str, overrides: list[str], kin, law=None, stop_after: float | None = 0.1,
+        epipolar: bool | None = True):
+    """epipolar=True: F is estimated and logged whatever the law (see build_servo_diagram)."""
     s = load_scenario(name, overrides)
     task = resolve_task(s, kin)
     law = law(task) if callable(law) else make_law(s, task, kin)
-    return task, simulate_task(task, law, stop_after_converged_s=stop_after, kinematics=kin)
+    return task, simulate_task(task, law, stop_after_converged_s=stop_after, kinematics=kin,
+                               epipolar=epipolar)
 
 
 def assert_no_nan(result) -> None:
-    for key in LOGGED:
+    """No NaN in any log; F and its status are logged when the loop estimates F."""
+    missing = {key for key in LOGGED if key not in result.logs}
+    assert missing <= {"fundamental", "epipolar_status"}, missing
+    for key in set(LOGGED) - missing:
         assert not np.isnan(result.logs[key]).any(), key
 
 

@@ -33,7 +33,7 @@ def test_diagram_has_the_named_parts(case_study, case_task, kin):
 
     servo = build_servo_diagram(case_task, make_law(case_study, case_task, kin))
     names = {s.get_name() for s in servo.diagram.GetSystems()}
-    for expected in ("camera_feature_projector", "epipolar_estimator", "ibvs_controller",
+    for expected in ("camera_feature_projector", "ibvs_controller",
                      "inverse_dynamics_controller", "effort_limits", "target",
                      "target_trajectory", "command_integrator"):
         assert expected in names

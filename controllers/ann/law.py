@@ -138,6 +138,11 @@ class AnnLaw:
                    num_threads, source=f"checkpoint {path}")
 
     @property
+    def needs_fundamental(self) -> bool:
+        """The RIVES-taught law reads F (RivesLaw's phases); the IBVS-taught one does not."""
+        return self.rives is not None
+
+    @property
     def phase_logic(self) -> str | None:
         """"rives" when the law runs RivesLaw's phases and memory (its runs get RIVES's
         phase metrics and figures), else None."""
