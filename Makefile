@@ -14,7 +14,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.project-installed
 PYTEST_ARGS ?=
 
-.PHONY: demo test lint bench browser clean help mutation
+.PHONY: demo test lint bench browser xvfb clean help mutation
 help:
 	@echo "make demo   - set up .venv and run the default scenario (python run.py)"
 	@echo "make test   - set up .venv and run ruff + pytest"
@@ -37,10 +37,17 @@ browser:
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
 	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq chromium >/dev/null; }
 
+# Xvfb, the virtual X server under which Drake's RenderEngineGl renders on a headless machine
+# (camera.renderer: gl | auto; simulation/x_display.py starts and stops it). Debian's package.
+xvfb:
+	@command -v Xvfb >/dev/null 2>&1 || { \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq xvfb >/dev/null; }
+
 demo: $(STAMP)
 	$(PY) run.py
 
-test: $(STAMP) browser
+test: $(STAMP) browser xvfb
 	$(PY) -m ruff check .
 	$(PY) -m pytest -n 2 --dist loadgroup $(PYTEST_ARGS)
 

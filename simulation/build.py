@@ -35,6 +35,7 @@ def resolve_task(s: Scenario, kinematics: PumaKinematics | None = None) -> Servo
         rate_hz=s.camera.rate_hz,
         duration_s=s.duration_s,
         camera_model=s.camera.model,
+        camera_renderer=s.camera.renderer,
         converge_px=s.converge_px,
         divergence_frames=s.divergence_frames,
         seed=s.seed,

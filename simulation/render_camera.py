@@ -6,11 +6,23 @@
   the hues of `vision.mark_detection.MARK_HUES_DEG`, and a grey core block (the box shrunk
   by CORE_INSET_M per side, so that no mark sphere is embedded in it; with the nominal box
   the marks sit on corners, edges and faces, and the box would cut them);
-- a RenderEngineVtk ("vtk") with one point light at the camera centre (frame "camera") and
-  a near-black background;
-- an RgbdSensor on the camera body at X_BC, with CameraInfo (fx, fy, cx, cy) taken from the
-  same PinholeCamera (Drake's and `vision.camera`'s pixel conventions coincide: pixel j
-  covers [j, j+1), tested), colour and depth at the size of that camera.
+- a render engine, RenderEngineGl ("gl") or RenderEngineVtk ("vtk") (`camera.renderer`:
+  auto | gl | vtk, resolved by `choose_renderer`), with one point light at the camera centre
+  (frame "camera") and a near-black background;
+- an RgbdSensor on the camera body at X_BC. The camera is described by Drake's own
+  `CameraConfig` (`camera_config`: intrinsics (fx, fy, cx, cy) and size from the same
+  PinholeCamera, clipping and depth range, the renderer's name, class and parameters, the
+  background), and its colour and depth cameras come from `CameraConfig.MakeCameras()`
+  (Drake's and `vision.camera`'s pixel conventions coincide: pixel j covers [j, j+1),
+  tested). `ApplyCameraConfig` itself is not used: it also adds LCM image publishers and
+  wraps the sensor in a zero-order hold at `fps` (one frame of delay unless the detector's
+  sample is moved); see docs/rendered_camera.md.
+
+RenderEngineGl needs an X display (`simulation.x_display`: $DISPLAY or a virtual Xvfb this
+process starts and always stops); RenderEngineVtk renders headless (EGL). One process
+renders with one of them: GL's GLX context and VTK's EGL one in the same process fail
+(X_GLXMakeCurrent: BadAccess, which ends the process), so once a process has rendered with
+one, `auto` keeps it and asking for the other is an error.
 The camera frustum drawn for Meshcat is removed from the perception role (it lies on the
 image's corner rays). The arm's own visual geometry keeps its perception role: if the arm
 ever enters the view, it occludes, as it would.
@@ -18,19 +30,18 @@ ever enters the view, it occludes, as it would.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from pydrake.geometry import (
     Box,
-    ClippingRange,
-    ColorRenderCamera,
-    DepthRange,
-    DepthRenderCamera,
     GeometryInstance,
     LightParameter,
     MakePhongIllustrationProperties,
+    MakeRenderEngineGl,
     MakeRenderEngineVtk,
     PerceptionProperties,
-    RenderCameraCore,
+    RenderEngineGlParams,
     RenderEngineVtkParams,
     RenderLabel,
     Rgba,
@@ -41,12 +52,14 @@ from pydrake.geometry import (
 from pydrake.math import RigidTransform
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.sensors import CameraInfo, RgbdSensor
+from pydrake.systems.sensors import CameraConfig, CameraInfo, RgbdSensor
 
+from simulation.x_display import DisplayError, ensure_x_display
 from vision.camera import PinholeCamera
 from vision.mark_detection import mark_colors
 
-RENDERER = "vtk"
+RENDERERS = ("auto", "gl", "vtk")  # camera.renderer
+ENGINE_CLASS = {"gl": "RenderEngineGl", "vtk": "RenderEngineVtk"}
 MARK_RADIUS_M = 0.0025
 CORE_SCALE = 0.5  # the rendered core block has this fraction of the box's edge lengths
 CORE_COLOR = np.array([0.45, 0.45, 0.45, 1.0])  # neutral grey: no hue, never a mark
@@ -55,18 +68,107 @@ CLIPPING_M = (0.02, 10.0)
 DEPTH_RANGE_M = (0.03, 8.0)
 
 
+@dataclass(frozen=True)
+class RendererChoice:
+    """The render engine a run uses ("gl" | "vtk") and why (for the run summary)."""
+
+    name: str
+    reason: str
+
+    def __str__(self) -> str:
+        return f"{self.name} ({self.reason})"
+
+
+_family_in_use: str | None = None  # the engine this process has rendered with
+
+
+def choose_renderer(requested: str = "auto") -> RendererChoice:
+    """Resolve camera.renderer: "vtk"; "gl" (an X display: $DISPLAY or a virtual one started
+    here, else DisplayError); "auto": the engine this process already renders with, else gl
+    when an X display exists or can be started, else vtk. Raises ValueError on a request
+    that the process cannot serve (an unknown name, or the other engine than the one in use).
+    """
+    if requested not in RENDERERS:
+        raise ValueError(f"camera.renderer: must be one of {RENDERERS}, got {requested!r}")
+    if requested == "auto" and _family_in_use is not None:
+        return RendererChoice(_family_in_use, "auto: the engine this process renders with")
+    if requested != "auto" and _family_in_use not in (None, requested):
+        raise ValueError(
+            f"camera.renderer={requested}: this process already renders with "
+            f"{ENGINE_CLASS[_family_in_use]}, and Drake's GL and VTK engines cannot share a "
+            f"process (GLX against EGL); use one renderer per process")
+    if requested == "vtk":
+        return RendererChoice("vtk", "RenderEngineVtk, headless EGL")
+    try:
+        display = ensure_x_display()
+    except DisplayError as e:
+        if requested == "gl":
+            raise DisplayError(f"camera.renderer=gl needs an X display: {e}") from e
+        return RendererChoice("vtk", f"auto: no X display for gl ({e})")
+    prefix = "auto: " if requested == "auto" else ""
+    return RendererChoice("gl", f"{prefix}RenderEngineGl on X display {display.name}, "
+                                f"{display.origin}")
+
+
 def core_size(size_m: np.ndarray) -> np.ndarray:
     """Edge lengths (3,) m of the rendered core block of a target box of size size_m."""
     return CORE_SCALE * np.asarray(size_m, float)
 
 
-def make_render_engine_params(lighting_change: float = 0.0) -> RenderEngineVtkParams:
-    """VTK parameters: one point light at the camera centre, intensity 1 + lighting_change."""
+def _light(lighting_change: float) -> LightParameter:
     if not -1.0 < lighting_change <= 4.0:
         raise ValueError(f"lighting_change must be in (-1, 4], got {lighting_change}")
-    light = LightParameter(type="point", frame="camera", position=[0.0, 0.0, 0.0],
-                           intensity=1.0 + lighting_change)
-    return RenderEngineVtkParams(default_clear_color=BACKGROUND, lights=[light])
+    return LightParameter(type="point", frame="camera", position=[0.0, 0.0, 0.0],
+                          intensity=1.0 + lighting_change)
+
+
+def make_render_engine_params(lighting_change: float = 0.0, renderer: str = "vtk"
+                              ) -> RenderEngineVtkParams | RenderEngineGlParams:
+    """The engine's parameters: one point light at the camera centre, intensity
+    1 + lighting_change, the near-black background. renderer: "vtk" | "gl"."""
+    light = _light(lighting_change)
+    if renderer == "gl":
+        return RenderEngineGlParams(default_clear_color=Rgba(*BACKGROUND), lights=[light])
+    if renderer == "vtk":
+        return RenderEngineVtkParams(default_clear_color=BACKGROUND, lights=[light])
+    raise ValueError(f"renderer: expected gl or vtk, got {renderer!r}")
+
+
+def camera_config(camera: PinholeCamera, rate_hz: float, renderer: str = "vtk",
+                  lighting_change: float = 0.0) -> CameraConfig:
+    """Drake's CameraConfig of the rendered camera: the PinholeCamera's size and
+    intrinsics, colour and depth, clipping and depth range, and the render engine's name
+    (= `renderer`), class and parameters."""
+    return CameraConfig(
+        width=camera.width, height=camera.height,
+        focal=CameraConfig.FocalLength(x=camera.fx, y=camera.fy),
+        center_x=camera.cx, center_y=camera.cy,
+        clipping_near=CLIPPING_M[0], clipping_far=CLIPPING_M[1],
+        z_near=DEPTH_RANGE_M[0], z_far=DEPTH_RANGE_M[1],
+        renderer_name=renderer,
+        renderer_class=make_render_engine_params(lighting_change, renderer),
+        background=Rgba(*BACKGROUND, 1.0), name="camera", fps=float(rate_hz),
+        rgb=True, depth=True, label=False)
+
+
+def add_renderer(scene_graph: SceneGraph, config: CameraConfig) -> None:
+    """Add the render engine that `config` names (class and parameters) to scene_graph."""
+    global _family_in_use
+    if scene_graph.HasRenderer(config.renderer_name):
+        return
+    params = config.renderer_class
+    if isinstance(params, RenderEngineGlParams):
+        engine, family = MakeRenderEngineGl(params), "gl"
+    elif isinstance(params, RenderEngineVtkParams):
+        engine, family = MakeRenderEngineVtk(params), "vtk"
+    else:
+        raise ValueError(f"renderer_class {params!r}: expected RenderEngineGlParams or "
+                         f"RenderEngineVtkParams")
+    if _family_in_use not in (None, family):
+        raise ValueError(f"this process already renders with {ENGINE_CLASS[_family_in_use]}; "
+                         f"{ENGINE_CLASS[family]} cannot share the process")
+    _family_in_use = family
+    scene_graph.AddRenderer(config.renderer_name, engine)
 
 
 def perception_properties(rgba: np.ndarray, label: int) -> PerceptionProperties:
@@ -106,13 +208,12 @@ def camera_info(camera: PinholeCamera) -> CameraInfo:
     return CameraInfo(camera.width, camera.height, camera.fx, camera.fy, camera.cx, camera.cy)
 
 
-def make_rgbd_sensor(parent_frame_id, X_PC: RigidTransform, camera: PinholeCamera
+def make_rgbd_sensor(parent_frame_id, X_PC: RigidTransform, config: CameraConfig
                      ) -> RgbdSensor:
-    """An RgbdSensor at X_PC on the geometry frame parent_frame_id (colour and depth)."""
-    core = RenderCameraCore(RENDERER, camera_info(camera), ClippingRange(*CLIPPING_M),
-                            RigidTransform())
-    return RgbdSensor(parent_frame_id, X_PC, ColorRenderCamera(core),
-                      DepthRenderCamera(core, DepthRange(*DEPTH_RANGE_M)))
+    """An RgbdSensor at X_PC on the geometry frame parent_frame_id, with the colour and
+    depth cameras of `config` (CameraConfig.MakeCameras)."""
+    color, depth = config.MakeCameras()
+    return RgbdSensor(parent_frame_id, X_PC, color, depth)
 
 
 def add_rendered_camera(
@@ -121,26 +222,24 @@ def add_rendered_camera(
     plant: MultibodyPlant,
     camera_body,
     X_BC: np.ndarray,
-    camera: PinholeCamera,
+    config: CameraConfig,
     target,
     p_TM: np.ndarray,
     size_m: np.ndarray,
-    lighting_change: float = 0.0,
 ) -> RgbdSensor:
     """Renderer + perception geometry + RgbdSensor on the camera; returns the sensor.
 
-    `target` is the diagram's TargetPose (its source_id and frame_id carry the geometry).
-    The sensor's images are computed on demand: the MarkDetector evaluates them once per
-    camera frame in its periodic update, so the scene is rendered at the camera rate.
+    `config` is the camera's CameraConfig (`camera_config`); `target` is the diagram's
+    TargetPose (its source_id and frame_id carry the geometry). The sensor's images are
+    computed on demand: the MarkDetector evaluates them once per camera frame in its periodic
+    update, so the scene is rendered at the camera rate.
     """
-    if not scene_graph.HasRenderer(RENDERER):
-        scene_graph.AddRenderer(RENDERER, MakeRenderEngineVtk(
-            make_render_engine_params(lighting_change)))
+    add_renderer(scene_graph, config)
     add_target_perception_geometry(scene_graph, target.source_id, target.frame_id, p_TM, size_m)
     remove_frustum_from_perception(scene_graph, plant)
     frame_id = plant.GetBodyFrameIdOrThrow(camera_body.index())
     sensor = builder.AddNamedSystem("rgbd_sensor",
-                                    make_rgbd_sensor(frame_id, RigidTransform(X_BC), camera))
+                                    make_rgbd_sensor(frame_id, RigidTransform(X_BC), config))
     builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
     return sensor
 
@@ -151,23 +250,26 @@ class StaticRenderer:
     tests, the accuracy benchmark and the figures.
 
     render(X_CT) -> (rgba (H, W, 4) uint8, depth (H, W) float32 m) for the target at X_CT
-    (4x4) in the camera frame.
+    (4x4) in the camera frame. renderer: camera.renderer (auto | gl | vtk); the engine used
+    is `self.renderer` (a RendererChoice).
     """
 
     def __init__(self, camera: PinholeCamera, p_TM: np.ndarray, size_m: np.ndarray,
-                 lighting_change: float = 0.0) -> None:
+                 lighting_change: float = 0.0, renderer: str = "auto",
+                 rate_hz: float = 50.0) -> None:
         from pydrake.geometry import FramePoseVector, GeometryFrame
 
+        self.renderer = choose_renderer(renderer)
+        config = camera_config(camera, rate_hz, self.renderer.name, lighting_change)
         builder = DiagramBuilder()
         self.scene_graph = builder.AddSystem(SceneGraph())
-        self.scene_graph.AddRenderer(RENDERER, MakeRenderEngineVtk(
-            make_render_engine_params(lighting_change)))
+        add_renderer(self.scene_graph, config)
         self.source_id = self.scene_graph.RegisterSource("target")
         self.frame_id = self.scene_graph.RegisterFrame(self.source_id, GeometryFrame("target"))
         add_target_perception_geometry(self.scene_graph, self.source_id, self.frame_id,
                                        np.asarray(p_TM, float), size_m)
         self.sensor = builder.AddSystem(
-            make_rgbd_sensor(self.scene_graph.world_frame_id(), RigidTransform(), camera))
+            make_rgbd_sensor(self.scene_graph.world_frame_id(), RigidTransform(), config))
         builder.Connect(self.scene_graph.get_query_output_port(),
                         self.sensor.query_object_input_port())
         builder.ExportInput(self.scene_graph.get_source_pose_port(self.source_id), "poses")
@@ -190,14 +292,17 @@ def add_rendered_detector(builder: DiagramBuilder, scene_graph: SceneGraph, plan
                           X_BC: np.ndarray, task, target):
     """The rendered camera of a ServoTask: renderer + RgbdSensor + MarkDetector, wired.
 
-    Returns the MarkDetector (outputs uv, depth, visible, as CameraFeatureProjector's).
+    Returns (the MarkDetector (outputs uv, depth, visible, as CameraFeatureProjector's), the
+    RendererChoice of task.camera_renderer).
     """
     from diagrams.mark_detector import MarkDetector
     from vision.mark_detection import DetectorParams
 
-    sensor = add_rendered_camera(builder, scene_graph, plant, camera_body, X_BC, task.camera,
-                                 target, task.p_TM, task.target_size_m,
-                                 task.faults.image_lighting_change)
+    choice = choose_renderer(task.camera_renderer)
+    config = camera_config(task.camera, task.rate_hz, choice.name,
+                           task.faults.image_lighting_change)
+    sensor = add_rendered_camera(builder, scene_graph, plant, camera_body, X_BC, config,
+                                 target, task.p_TM, task.target_size_m)
     f = task.faults
     detector = builder.AddSystem(MarkDetector(
         task.camera, task.num_points, task.rate_hz, DetectorParams(mark_radius_m=MARK_RADIUS_M),
@@ -205,4 +310,4 @@ def add_rendered_detector(builder: DiagramBuilder, scene_graph: SceneGraph, plan
         task.seed))
     builder.Connect(sensor.color_image_output_port(), detector.color_image_port)
     builder.Connect(sensor.depth_image_32F_output_port(), detector.depth_image_port)
-    return detector
+    return detector, choice

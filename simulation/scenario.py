@@ -22,6 +22,7 @@ SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 DEFAULT_SCENARIO = "case_study"
 CONTROLLERS = ("ibvs", "rives", "ann")
 CAMERA_MODELS = ("projected", "rendered")
+CAMERA_RENDERERS = ("auto", "gl", "vtk")  # camera.renderer (simulation.render_camera)
 
 
 class ScenarioError(ValueError):
@@ -51,6 +52,9 @@ class CameraParams:
     height: int = 480
     rate_hz: float = 50.0
     model: str = "projected"  # projected (analytic) | rendered (RgbdSensor + MarkDetector)
+    # rendered only: the render engine, auto | gl (RenderEngineGl, needs an X display; a
+    # virtual one is started when there is none) | vtk (RenderEngineVtk, headless)
+    renderer: str = "auto"
     animation: bool = False  # also write camera_view.gif (the camera's images over the run)
 
 
@@ -394,6 +398,8 @@ def validate(s: Scenario, source: str = "<scenario>") -> None:
              f"must be in (0, 1000] Hz, got {c.rate_hz}")
     _require(c.model in CAMERA_MODELS, source, "camera.model",
              f"must be one of {CAMERA_MODELS}, got {c.model!r}")
+    _require(c.renderer in CAMERA_RENDERERS, source, "camera.renderer",
+             f"must be one of {CAMERA_RENDERERS}, got {c.renderer!r}")
     f = s.faults
     for key, hi in (("image_noise_std", 100.0), ("image_blur_px", 10.0)):
         v = getattr(f, key)

@@ -78,6 +78,7 @@ class ServoDiagram:
     frame_loggers: tuple[str, ...] = ()  # loggers sampled at the camera rate
     frame_period_s: float = 0.02
     detector: object | None = None  # the MarkDetector when task.camera_model == "rendered"
+    renderer: object | None = None  # its RendererChoice (engine and why)
 
     def set_initial_conditions(self, root_context, q0: np.ndarray) -> None:
         plant_context = self.plant.GetMyMutableContextFromRoot(root_context)
@@ -196,11 +197,12 @@ def build_servo_diagram(
     builder.Connect(plant.get_body_poses_output_port(), projector.body_poses_port)
     builder.Connect(target.X_WT_port, projector.target_pose_port)
     camera_out = projector  # the system whose uv / depth / visible the loop uses
+    renderer = None
     if rendered:
         from simulation.render_camera import add_rendered_detector
 
-        camera_out = add_rendered_detector(builder, scene_graph, plant, camera_body, X_BC,
-                                           task, target)
+        camera_out, renderer = add_rendered_detector(builder, scene_graph, plant, camera_body,
+                                                     X_BC, task, target)
     desired = builder.AddNamedSystem(
         "desired_features", ConstantVectorSource(task.uv_desired.reshape(-1))
     )
@@ -290,5 +292,5 @@ def build_servo_diagram(
         controller=controller, target=target, integrator=integrator, loggers=loggers,
         visualizer=visualizer, effort_limits=EFFORT_LIMITS * task.faults.torque_limit_scale,
         frame_loggers=frame_loggers, frame_period_s=task.period_s,
-        detector=camera_out if rendered else None,
+        detector=camera_out if rendered else None, renderer=renderer,
     )

@@ -181,6 +181,9 @@ def simulate_task(
     logs = collect_logs(servo, context)
     metrics = summarize(task, logs, law.name, status, message, context.get_time(), wall,
                         kinematics or PumaKinematics())
+    if servo.renderer is not None:  # the rendered camera: which engine, and why
+        metrics["camera_renderer"] = servo.renderer.name
+        metrics["camera_renderer_reason"] = servo.renderer.reason
     return RunResult(metrics["status"], metrics["message"], context.get_time(), logs, metrics,
                      wall, servo)
 
