@@ -9,11 +9,16 @@ its periodic update evaluates the sensor's images, so the scene is rendered once
 Per frame: the image faults (`vision.mark_detection.apply_image_faults`: Gaussian blur,
 Gaussian noise seeded by (seed, frame)), then `detect_marks`, then the projector's faults on
 the measurements (pixel noise seeded as the projector's, latency, dropout).
+
+Regions of interest (roi=True): each mark is searched for in a window around its predicted
+centre (`vision.mark_detection.predict_regions`: the last measurement moved by its last
+motion), with a full-frame search on the first frame, for a mark lost in the last frame and
+when a window fails. The last two measurements the prediction needs are Context state (the
+`track` discrete state group: uv_last (2N), visible_last (N), Z_last (N), uv_prev (2N),
+visible_prev (N)), updated with the frame; a dropped frame leaves them as they were.
 """
 
 from __future__ import annotations
-
-import time
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -23,7 +28,12 @@ from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
 from common import seeds
 from diagrams.ports import declare_state_slices
 from vision.camera import PinholeCamera
-from vision.mark_detection import DetectorParams, apply_image_faults, detect_marks
+from vision.mark_detection import (
+    DetectorParams,
+    apply_image_faults,
+    detect_marks,
+    predict_regions,
+)
 
 
 def image_noise_rng(seed: int, frame_index: int) -> np.random.Generator:
@@ -42,12 +52,14 @@ def detect_frame(
     pixel_noise_px: float = 0.0,
     seed: int = 0,
     frame_index: int = 0,
+    regions: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """One frame: image faults, detection, pixel noise. Returns (image (H, W, 3) uint8 after
-    faults, uv (N, 2) px, Z (N,) m, visible (N,) bool)."""
+    """One frame: image faults, detection (in `regions`, see detect_marks), pixel noise.
+    Returns (image (H, W, 3) uint8 after faults, uv (N, 2) px, Z (N,) m, visible (N,) bool).
+    """
     rng = image_noise_rng(seed, frame_index) if image_noise_std > 0 else None
     img = apply_image_faults(rgba, image_noise_std, image_blur_px, rng)
-    det = detect_marks(img, depth, camera, params, n_marks)
+    det = detect_marks(img, depth, camera, params, n_marks, regions)
     uv = det.uv
     if pixel_noise_px > 0.0:  # the projector's noise, same seeding (measure_marks)
         noise = np.random.default_rng(seeds.pixel_noise(seed, frame_index)).normal(
@@ -71,6 +83,7 @@ class MarkDetector(LeafSystem):
         latency_frames: int = 0,
         dropout: float = 0.0,
         seed: int = 0,
+        roi: bool = True,
     ) -> None:
         super().__init__()
         self.set_name("mark_detector")
@@ -84,9 +97,7 @@ class MarkDetector(LeafSystem):
         self.latency = int(latency_frames)
         self.dropout = float(dropout)
         self.seed = int(seed)
-        # Wall time spent rendering (evaluating the image ports) and detecting, per frame (s).
-        self.render_times_s: list[float] = []
-        self.detect_times_s: list[float] = []
+        self.roi = bool(roi)
 
         self.color_image_port = self.DeclareAbstractInputPort(
             "color_image", AbstractValue.Make(ImageRgba8U()))
@@ -96,6 +107,7 @@ class MarkDetector(LeafSystem):
         self._frame_size = 4 * n  # uv (2N), Z (N), visible (N)
         self._state = self.DeclareDiscreteState(
             BasicVector(np.zeros(self._frame_size * (self.latency + 1))))
+        self._track = self.DeclareDiscreteState(7 * n)  # see the module docstring
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period_s, 0.0, self._sample)
         ports = declare_state_slices(
@@ -104,32 +116,63 @@ class MarkDetector(LeafSystem):
         )
         self.uv_port, self.depth_port, self.visible_port = ports.values()
 
-    def take_frame(self, context: Context, frame_index: int) -> np.ndarray:
+    def track(self, context: Context) -> dict[str, np.ndarray]:
+        """The `track` state by name: uv_last (N, 2) px, visible_last (N,), Z_last (N,) m,
+        uv_prev (N, 2) px, visible_prev (N,) (the last two measured frames)."""
+        x = context.get_discrete_state(self._track).get_value()
+        n = self.N
+        return {"uv_last": x[:2 * n].reshape(n, 2), "visible_last": x[2 * n:3 * n],
+                "Z_last": x[3 * n:4 * n], "uv_prev": x[4 * n:6 * n].reshape(n, 2),
+                "visible_prev": x[6 * n:]}
+
+    def regions(self, track: np.ndarray) -> np.ndarray | None:
+        """The search windows (N, 4) px for the next frame from the `track` state (None: the
+        whole frame, with roi=False)."""
+        if not self.roi:
+            return None
+        n = self.N
+        uv_last, vis_last, Z_last = track[:2 * n], track[2 * n:3 * n], track[3 * n:4 * n]
+        uv_prev, vis_prev = track[4 * n:6 * n], track[6 * n:]
+        return predict_regions(uv_last, vis_last > 0.5, Z_last, uv_prev, vis_prev > 0.5,
+                               self.camera, self.params.mark_radius_m)
+
+    def take_frame(self, context: Context, frame_index: int,
+                   regions: np.ndarray | None = None) -> np.ndarray:
         """One measured frame [uv (2N), Z (N), visible (N)] from the current images."""
-        t0 = time.perf_counter()
         rgba = self.color_image_port.Eval(context).data
         depth = self.depth_image_port.Eval(context).data[..., 0]
-        t1 = time.perf_counter()
         _, uv, Z, visible = detect_frame(
             rgba, depth, self.camera, self.N, self.params, self.image_noise_std,
-            self.image_blur_px, self.noise_px, self.seed, frame_index)
-        self.render_times_s.append(t1 - t0)
-        self.detect_times_s.append(time.perf_counter() - t1)
+            self.image_blur_px, self.noise_px, self.seed, frame_index, regions)
         return np.concatenate([uv.reshape(-1), Z, visible.astype(float)])
+
+    def _new_track(self, frame: np.ndarray, track: np.ndarray) -> np.ndarray:
+        """[this frame's uv, visible, Z; the last frame's uv, visible] (7N)."""
+        n = self.N
+        uv, Z, vis = frame[:2 * n], frame[2 * n:3 * n], frame[3 * n:]
+        return np.concatenate([uv, vis, Z, track[:2 * n], track[2 * n:3 * n]])
 
     def _frame_index(self, context: Context) -> int:
         return int(round(context.get_time() / self.period_s))
 
     def _initialize(self, context: Context, discrete_state: DiscreteValues) -> None:
-        frame = self.take_frame(context, 0)
+        frame = self.take_frame(context, 0)  # the first frame: a full-frame search
         discrete_state.get_mutable_vector(self._state).SetFromVector(
             np.tile(frame, self.latency + 1))
+        discrete_state.get_mutable_vector(self._track).SetFromVector(
+            self._new_track(frame, np.zeros(7 * self.N)))
 
     def _sample(self, context: Context, discrete_state: DiscreteValues) -> None:
         k = self._frame_index(context)
         buffer = context.get_discrete_state(self._state).get_value()
         dropped = self.dropout > 0.0 and (
             np.random.default_rng(seeds.dropout(self.seed, k)).random() < self.dropout)
-        frame = buffer[: self._frame_size].copy() if dropped else self.take_frame(context, k)
+        if dropped:
+            frame = buffer[: self._frame_size].copy()
+        else:
+            track = context.get_discrete_state(self._track).get_value()
+            frame = self.take_frame(context, k, self.regions(track))
+            discrete_state.get_mutable_vector(self._track).SetFromVector(
+                self._new_track(frame, track))
         shifted = np.concatenate([frame, buffer[: -self._frame_size]]) if self.latency else frame
         discrete_state.get_mutable_vector(self._state).SetFromVector(shifted)

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
@@ -131,7 +129,7 @@ def test_rendered_case_study_converges_below_a_pixel(tmp_path):
     assert vis.all()
     err = np.linalg.norm((logs["uv"] - logs["uv_projected"]).reshape(len(vis), 8, 2), axis=2)
     assert err.max() < 0.3
-    assert result.servo.detector is not None and len(result.servo.detector.render_times_s) > 50
+    assert result.servo.detector is not None and result.servo.renderer.name in ("gl", "vtk")
     # The camera-view figure and the animation of this run.
     png, gif = write_camera_figures(tmp_path, task, logs, "test", kin, animation=True)
     assert png.stat().st_size > 10_000
@@ -235,7 +233,6 @@ def _assert_frame(det, ctx, v, noise_px=0.0, seed=0, frame=0):
 
 
 def test_mark_detector_outputs_are_the_projections_of_the_rendered_marks_held_per_frame(views):
-    t_start = time.perf_counter()
     det, ctx, sim = _detector(views, "A")
     sim.Initialize()
     for step, (t, view) in enumerate(((None, "A"), (1e-3, "A"), (0.02 - 1e-6, "A"),
@@ -253,12 +250,14 @@ def test_mark_detector_outputs_are_the_projections_of_the_rendered_marks_held_pe
         assert np.abs(Z[m] - v["Z"][m]).max() < 2e-4
         np.testing.assert_array_equal(uv[~m], 0.0)
         _assert_frame(det, ctx, v)  # and exactly detect_marks' answer on the image
-    # One frame per sample (initialization, t = 0, t = 1 / RATE), each timed: the times are
-    # wall-clock parts of this test's run.
-    elapsed = time.perf_counter() - t_start
-    assert len(det.render_times_s) == len(det.detect_times_s) == 3
-    assert min(det.render_times_s + det.detect_times_s) >= 0.0
-    assert sum(det.render_times_s) + sum(det.detect_times_s) <= elapsed
+    # The track state (Context, not Python attributes) holds the last two measured frames:
+    # B (t = 1 / RATE) and A (t = 0), each exactly detect_marks' answer on its image.
+    track = det.track(ctx)
+    for key, view in (("last", "B"), ("prev", "A")):
+        d = views[view]["det"]
+        np.testing.assert_allclose(track[f"uv_{key}"], d.uv, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(track[f"visible_{key}"], d.visible.astype(float))
+    np.testing.assert_array_equal(track["Z_last"], views["B"]["det"].depth)
     # The outputs are state: no input feeds through to them within a step.
     assert not det.HasAnyDirectFeedthrough()
 

@@ -27,6 +27,7 @@ the sphere's front along the ray to its centre, so Z_centre = depth + r m_z (m t
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -108,13 +109,15 @@ class DetectorParams:
 @dataclass
 class MarkDetections:
     """uv (N, 2) px, depth (N,) m of the mark centres, visible (N,) bool, reason (N,) Reason
-    codes, area (N,) blob pixels. Not-visible marks have uv = 0 and depth = 0 (never NaN)."""
+    codes, area (N,) blob pixels. Not-visible marks have uv = 0 and depth = 0 (never NaN).
+    searched_full (N,) bool: the mark needed a search of the whole frame."""
 
     uv: np.ndarray
     depth: np.ndarray
     visible: np.ndarray
     reason: np.ndarray
     area: np.ndarray
+    searched_full: np.ndarray | None = None  # (N,) bool: found by a full-frame search
 
 
 # ----------------------------------------------------------------------------- geometry
@@ -235,21 +238,62 @@ def level_set_center(camera: PinholeCamera, rows: np.ndarray, cols: np.ndarray,
     at the camera centre is a function of the angle from that ray); each gives the axis
     exactly up to pixel quantization (`cone_axis_center` of its moment conic). The levels'
     estimates are averaged, weighted by their areas, which averages down the quantization.
+
+    The level sets are prefixes of the pixels sorted by brightness, so their moments come
+    from one cumulative sum, and the levels' cones are solved in one batched eigh.
     """
+    values = np.asarray(values)
     peak = float(values.max())
-    total, acc = 0.0, np.zeros(2)
-    for f in levels:
-        sel = values >= f * peak
-        n = int(np.count_nonzero(sel))
-        if n < min_area_px and total > 0.0:
-            break
-        center, cov = _blob_moments(rows[sel], cols[sel])
-        acc += n * (cone_axis_center(camera, moments_conic(center, cov)) if cone_correction
-                    else center)
-        total += n
-    if total == 0.0:
+    order = np.argsort(-values, kind="stable")  # brightest first: each level set a prefix
+    asc = values[order[::-1]]
+    counts = len(values) - np.searchsorted(asc, np.asarray(levels, float) * peak, side="left")
+    # Levels in order until one has fewer than min_area_px pixels (the first always counts).
+    small = np.flatnonzero(counts[1:] < min_area_px)
+    if len(small):
+        counts = counts[:small[0] + 1]
+    if not len(counts) or counts[0] == 0:
         raise ValueError("level_set_center: no level with enough pixels")
-    return acc / total
+    u = cols[order].astype(float) + 0.5
+    v = rows[order].astype(float) + 0.5
+    u_ref, v_ref = u[0], v[0]  # moments about a blob pixel: no cancellation
+    du, dv = u - u_ref, v - v_ref
+    sums = np.cumsum(np.stack([du, dv, du * du, du * dv, dv * dv], axis=1), axis=0)[counts - 1]
+    n = counts.astype(float)
+    mu, mv = sums[:, 0] / n, sums[:, 1] / n
+    cuu = sums[:, 2] / n - mu * mu + 1.0 / 12.0
+    cuv = sums[:, 3] / n - mu * mv
+    cvv = sums[:, 4] / n - mv * mv + 1.0 / 12.0
+    cu, cv = mu + u_ref, mv + v_ref
+    if cone_correction:
+        centers = _cone_axis_centers(camera, cu, cv, cuu, cuv, cvv)
+    else:
+        centers = np.stack([cu, cv], axis=1)
+    return (n[:, None] * centers).sum(axis=0) / n.sum()
+
+
+def _cone_axis_centers(camera: PinholeCamera, cu, cv, cuu, cuv, cvv) -> np.ndarray:
+    """`cone_axis_center(camera, moments_conic(c, cov))` for L ellipses at once (L, 2) px:
+    centres (cu, cv) and covariances [[cuu, cuv], [cuv, cvv]] (L,) each."""
+    det = 4.0 * (cuu * cvv - cuv * cuv)  # det(4 cov) / 4, so A = inv(4 cov) below
+    a11, a12, a22 = cvv / det, -cuv / det, cuu / det
+    b1, b2 = -(a11 * cu + a12 * cv), -(a12 * cu + a22 * cv)
+    c = cu * (a11 * cu + a12 * cv) + cv * (a12 * cu + a22 * cv) - 1.0
+    C = np.empty((len(cu), 3, 3))
+    C[:, 0, 0], C[:, 0, 1], C[:, 0, 2] = a11, a12, b1
+    C[:, 1, 0], C[:, 1, 1], C[:, 1, 2] = a12, a22, b2
+    C[:, 2, 0], C[:, 2, 1], C[:, 2, 2] = b1, b2, c
+    K = camera.K
+    Q = K.T @ C @ K
+    w, V = np.linalg.eigh(0.5 * (Q + np.swapaxes(Q, 1, 2)))
+    s = np.sign(w)
+    if np.any((s[:, 0] == s[:, 1]) & (s[:, 1] == s[:, 2])):
+        raise ValueError("cone_axis_center: the conic is not the image of a real cone")
+    odd = np.where((s[:, 0] != s[:, 1]) & (s[:, 1] == s[:, 2]), 0, 2)
+    a = V[np.arange(len(odd)), :, odd]
+    if np.any(np.abs(a[:, 2]) < 1e-12):
+        raise ValueError("cone_axis_center: cone axis parallel to the image plane")
+    return np.stack([camera.fx * a[:, 0] / a[:, 2] + camera.cx,
+                     camera.fy * a[:, 1] / a[:, 2] + camera.cy], axis=1)
 
 
 def detect_marks(
@@ -258,11 +302,19 @@ def detect_marks(
     camera: PinholeCamera,
     params: DetectorParams | None = None,
     n_marks: int = 8,
+    regions: np.ndarray | None = None,
 ) -> MarkDetections:
     """Detect n_marks spherical marks in rgb (H, W, 3|4) uint8 and depth (H, W[, 1]) m.
 
     Returns centres (projected sphere centres, bias-corrected), centre depths and
     visibility; see the module docstring for the tests a visible mark passes.
+
+    regions: optional (n_marks, 4) int windows [u0, v0, u1, v1) px, one per mark (a row with
+    u1 <= u0: none), e.g. `predict_regions`. A mark with a window is searched for only there;
+    the result is the full-frame one whenever its blob and predicted silhouette lie inside the
+    window. Marks without a window, and marks whose window fails (not visible there, or the
+    blob reaches the window's edge), are searched for in the whole frame.
+    `MarkDetections.searched_full` says which marks needed the whole frame.
     """
     p = params or DetectorParams()
     rgb = np.asarray(rgb)
@@ -278,24 +330,88 @@ def detect_marks(
     Z = np.zeros(n_marks)
     reason = np.full(n_marks, int(Reason.MISSING))
     area = np.zeros(n_marks, dtype=int)
-    rows, cols, k, value = classify_pixels(rgb, p, n_marks)
-    order = np.argsort(k, kind="stable")
-    rows, cols, k, value = rows[order], cols[order], k[order], value[order]
-    bounds = np.searchsorted(k, np.arange(n_marks + 1))
-    for i in range(n_marks):
-        sl = slice(bounds[i], bounds[i + 1])
-        r_i, c_i, v_i = rows[sl], cols[sl], value[sl]
-        if len(r_i) == 0:
-            continue
-        reason[i], uv[i], Z[i], area[i] = _measure_one(r_i, c_i, v_i, depth, camera, p)
+    full = np.ones(n_marks, dtype=bool)  # marks still to search in the whole frame
+    if regions is not None:
+        regions = np.asarray(regions, dtype=int).reshape(n_marks, 4)
+        for i, (u0, v0, u1, v1) in enumerate(regions):
+            u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, W), min(v1, H)
+            if u1 - u0 < 3 or v1 - v0 < 3:
+                continue
+            rows, cols, k, value = classify_pixels(rgb[v0:v1, u0:u1], p, n_marks)
+            sel = k == i
+            r_i, c_i = rows[sel], cols[sel]
+            if len(r_i) == 0:
+                continue
+            # A blob on the window's edge may go on outside it: search the whole frame.
+            if (r_i.min() == 0 and v0 > 0) or (c_i.min() == 0 and u0 > 0) or (
+                    r_i.max() == v1 - v0 - 1 and v1 < H) or (
+                    c_i.max() == u1 - u0 - 1 and u1 < W):
+                continue
+            result = _measure_one(r_i + v0, c_i + u0, value[sel], depth, camera, p,
+                                  window=(u0, v0, u1, v1))
+            if result is not None and result[0] == Reason.VISIBLE:
+                reason[i], uv[i], Z[i], area[i] = result
+                full[i] = False
+    if full.any():
+        rows, cols, k, value = classify_pixels(rgb, p, n_marks)
+        order = np.argsort(k, kind="stable")
+        rows, cols, k, value = rows[order], cols[order], k[order], value[order]
+        bounds = np.searchsorted(k, np.arange(n_marks + 1))
+        for i in np.flatnonzero(full):
+            sl = slice(bounds[i], bounds[i + 1])
+            r_i, c_i, v_i = rows[sl], cols[sl], value[sl]
+            if len(r_i) == 0:
+                continue
+            reason[i], uv[i], Z[i], area[i] = _measure_one(r_i, c_i, v_i, depth, camera, p)
     visible = reason == Reason.VISIBLE
     uv[~visible] = 0.0
     Z[~visible] = 0.0
-    return MarkDetections(uv=uv, depth=Z, visible=visible, reason=reason, area=area)
+    return MarkDetections(uv=uv, depth=Z, visible=visible, reason=reason, area=area,
+                          searched_full=full if regions is not None else np.ones(n_marks, bool))
 
 
-def _measure_one(rows, cols, values, depth, camera: PinholeCamera, p: DetectorParams):
-    """(reason, uv (2,), Z, area) of one mark from its classified pixels."""
+ROI_MARGIN_PX = 4.0  # added to a window's half size beyond the mark's predicted silhouette
+
+
+def predict_regions(
+    uv_last: np.ndarray,
+    visible_last: np.ndarray,
+    Z_last: np.ndarray,
+    uv_prev: np.ndarray,
+    visible_prev: np.ndarray,
+    camera: PinholeCamera,
+    radius_m: float,
+    margin_px: float = ROI_MARGIN_PX,
+) -> np.ndarray:
+    """Search windows (N, 4) int [u0, v0, u1, v1) px around each mark's predicted centre.
+
+    The prediction is the last detection moved by its last motion (uv_last - uv_prev, when
+    the mark was visible in both frames, else no motion). The window's half size covers the
+    predicted silhouette with the occlusion test's ring around it (1.5 r_px + 2 px, r_px =
+    max(fx, fy) r / Z), the motion once more (the prediction's own error), and margin_px.
+    A mark not visible in the last frame has no window (a row of zeros): a full-frame search.
+    """
+    uv_last = np.asarray(uv_last, float).reshape(-1, 2)
+    uv_prev = np.asarray(uv_prev, float).reshape(-1, 2)
+    vis = np.asarray(visible_last, bool) & (np.asarray(Z_last, float) > 0)
+    moving = vis & np.asarray(visible_prev, bool)
+    motion = np.where(moving[:, None], uv_last - uv_prev, 0.0)
+    centre = uv_last + motion
+    Z = np.where(vis, Z_last, 1.0)
+    r_px = max(camera.fx, camera.fy) * radius_m / Z
+    half = 1.5 * r_px + 2.0 + np.abs(motion).max(axis=1) + margin_px
+    out = np.zeros((len(uv_last), 4), dtype=int)
+    lo = np.floor(centre - half[:, None]).astype(int)
+    hi = np.ceil(centre + half[:, None]).astype(int) + 1
+    out[vis] = np.concatenate([lo, hi], axis=1)[vis]
+    return out
+
+
+def _measure_one(rows, cols, values, depth, camera: PinholeCamera, p: DetectorParams,
+                 window: tuple[int, int, int, int] | None = None):
+    """(reason, uv (2,), Z, area) of one mark from its classified pixels, or None when a
+    search `window` (u0, v0, u1, v1) px does not hold the region its tests look at (the
+    predicted silhouette with its ring): then only a full-frame search decides."""
     r0, c0 = rows.min(), cols.min()
     mask = np.zeros((rows.max() - r0 + 1, cols.max() - c0 + 1), dtype=bool)
     mask[rows - r0, cols - c0] = True
@@ -324,27 +440,34 @@ def _measure_one(rows, cols, values, depth, camera: PinholeCamera, p: DetectorPa
     z_s = _bilinear(depth, uv)
     if not np.isfinite(z_s):
         return (int(Reason.NO_DEPTH), *none)
-    ray = camera.K_inv @ np.array([uv[0], uv[1], 1.0])
-    m_z = 1.0 / np.linalg.norm(ray)
+    # Scalar arithmetic from here on (a handful of numbers per mark; numpy's per-call cost
+    # on 3x3 matrices would dominate): the ray, the sphere's centre, its image ellipse.
+    fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy
+    rx, ry = (float(uv[0]) - cx) / fx, (float(uv[1]) - cy) / fy
+    m_z = 1.0 / math.sqrt(rx * rx + ry * ry + 1.0)
     Zc = z_s + r * m_z
-    C_sphere = ray * Zc
-    C_px = pixel_conic(camera, sphere_cone(C_sphere, r))
-    if _silhouette_touches_border(C_px, W, H, p.border_margin_px):
+    Cx, Cy, Cz = rx * Zc, ry * Zc, Zc  # C_sphere, the centre in the camera frame (m)
+    ellipse = _sphere_ellipse(fx, fy, cx, cy, Cx, Cy, Cz, r)
+    if ellipse is None:
         return (int(Reason.BORDER), *none)
-    pred_area = conic_area(C_px)
+    eu, ev, hu, hv, pred_area = ellipse
+    margin = p.border_margin_px
+    if eu - hu < margin or eu + hu > W - margin or ev - hv < margin or ev + hv > H - margin:
+        return (int(Reason.BORDER), *none)
     if area < p.min_fill * pred_area:
         return (int(Reason.OCCLUDED), *none)
     # Every pixel whose ray meets the predicted sphere must see it, not something nearer.
-    ctr = conic_center(C_px)
-    rad = np.sqrt(pred_area / np.pi) * 1.5 + 2.0
-    u0, u1 = int(max(0, np.floor(ctr[0] - rad))), int(min(W, np.ceil(ctr[0] + rad)))
-    v0, v1 = int(max(0, np.floor(ctr[1] - rad))), int(min(H, np.ceil(ctr[1] + rad)))
-    vv, uu = np.mgrid[v0:v1, u0:u1]
-    d = np.stack([(uu + 0.5 - camera.cx) / camera.fx, (vv + 0.5 - camera.cy) / camera.fy,
-                  np.ones(uu.shape)], axis=-1)  # rays with d_z = 1: t = Z
-    dc = d @ C_sphere
-    dd = np.einsum("...i,...i->...", d, d)
-    disc = dc**2 - dd * (C_sphere @ C_sphere - r**2)
+    rad = math.sqrt(pred_area / math.pi) * 1.5 + 2.0
+    u0, u1 = int(max(0, math.floor(eu - rad))), int(min(W, math.ceil(eu + rad)))
+    v0, v1 = int(max(0, math.floor(ev - rad))), int(min(H, math.ceil(ev + rad)))
+    if window is not None and (u0 < window[0] or v0 < window[1] or u1 > window[2]
+                               or v1 > window[3]):  # both are clipped to the image
+        return None
+    dx = ((np.arange(u0, u1) + 0.5 - cx) / fx)[None, :]  # rays (dx, dy, 1): t = Z
+    dy = ((np.arange(v0, v1) + 0.5 - cy) / fy)[:, None]
+    dc = dx * Cx + dy * Cy + Cz
+    dd = dx * dx + dy * dy + 1.0
+    disc = dc * dc - dd * (Cx * Cx + Cy * Cy + Cz * Cz - r * r)
     hit = disc > 0.0
     z_hit = (dc[hit] - np.sqrt(disc[hit])) / dd[hit]
     if np.any(depth[v0:v1, u0:u1][hit] < z_hit - p.occluder_tolerance_m):
@@ -355,12 +478,42 @@ def _measure_one(rows, cols, values, depth, camera: PinholeCamera, p: DetectorPa
 def _bilinear(img: np.ndarray, uv: np.ndarray) -> float:
     """img (H, W) sampled at continuous pixel coordinates uv (2,) (pixel centres at +0.5)."""
     H, W = img.shape
-    x, y = uv[0] - 0.5, uv[1] - 0.5
-    j0, i0 = int(np.clip(np.floor(x), 0, W - 2)), int(np.clip(np.floor(y), 0, H - 2))
+    x, y = float(uv[0]) - 0.5, float(uv[1]) - 0.5
+    j0, i0 = min(max(math.floor(x), 0), W - 2), min(max(math.floor(y), 0), H - 2)
     fx, fy = x - j0, y - i0
-    q = img[i0:i0 + 2, j0:j0 + 2].astype(float)
-    return float((1 - fy) * ((1 - fx) * q[0, 0] + fx * q[0, 1])
-                 + fy * ((1 - fx) * q[1, 0] + fx * q[1, 1]))
+    (q00, q01), (q10, q11) = img[i0:i0 + 2, j0:j0 + 2].tolist()
+    return float((1 - fy) * ((1 - fx) * q00 + fx * q01) + fy * ((1 - fx) * q10 + fx * q11))
+
+
+def _sphere_ellipse(fx: float, fy: float, cx: float, cy: float, Cx: float, Cy: float,
+                    Cz: float, r: float) -> tuple[float, float, float, float, float] | None:
+    """The image of the sphere (centre (Cx, Cy, Cz) m in the camera frame, radius r m):
+    (centre u, v px, half extents along u, v px, area px^2), or None when it is not a
+    bounded ellipse. Scalar form of pixel_conic(sphere_cone(...)) with conic_center,
+    conic_area and the extents of _silhouette_touches_border."""
+    k2 = Cx * Cx + Cy * Cy + Cz * Cz - r * r  # Q = c c^T - k2 I, K^-1 = diag-affine
+    ix, iy = 1.0 / fx, 1.0 / fy
+    ox, oy = -cx / fx, -cy / fy  # normalized x = ix u + ox, y = iy v + oy
+    q11, q12, q13 = Cx * Cx - k2, Cx * Cy, Cx * Cz  # Q's entries
+    q22, q23, q33 = Cy * Cy - k2, Cy * Cz, Cz * Cz - k2
+    # C = Ki^T Q Ki with Ki = [[ix, 0, ox], [0, iy, oy], [0, 0, 1]].
+    a11, a12, a22 = ix * ix * q11, ix * iy * q12, iy * iy * q22
+    b1 = ix * (q11 * ox + q12 * oy + q13)
+    b2 = iy * (q12 * ox + q22 * oy + q23)
+    c = (ox * (q11 * ox + q12 * oy + q13) + oy * (q12 * ox + q22 * oy + q23)
+         + (q13 * ox + q23 * oy + q33))
+    if a11 < 0:  # normalize: A positive definite
+        a11, a12, a22, b1, b2, c = -a11, -a12, -a22, -b1, -b2, -c
+    det = a11 * a22 - a12 * a12
+    if det <= 0:
+        return None
+    eu = -(a22 * b1 - a12 * b2) / det
+    ev = -(a11 * b2 - a12 * b1) / det
+    k = a11 * eu * eu + 2 * a12 * eu * ev + a22 * ev * ev - c
+    if k <= 0:
+        return None
+    return (eu, ev, math.sqrt(k * a22 / det), math.sqrt(k * a11 / det),
+            math.pi * k / math.sqrt(det))
 
 
 def _silhouette_touches_border(C_px: np.ndarray, W: int, H: int, margin: float) -> bool:
