@@ -20,19 +20,25 @@ from __future__ import annotations
 import argparse
 import cProfile
 import pstats
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource
 
-from models.kinematics import PumaKinematics
-from simulation.build import make_law, resolve_task
-from simulation.scenario import load_scenario
-from simulation.servo import add_arm, add_joint_rate_control, build_servo_diagram
-from simulation.simulate import simulate_task
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:  # this tree, not whichever the editable install points at
+    sys.path.insert(0, str(ROOT))
+
+from pydrake.systems.analysis import Simulator  # noqa: E402
+from pydrake.systems.framework import DiagramBuilder  # noqa: E402
+from pydrake.systems.primitives import ConstantVectorSource  # noqa: E402
+
+from models.kinematics import PumaKinematics  # noqa: E402
+from simulation.build import make_law, resolve_task  # noqa: E402
+from simulation.scenario import load_scenario  # noqa: E402
+from simulation.servo import add_arm, add_joint_rate_control, build_servo_diagram  # noqa: E402
+from simulation.simulate import simulate_task  # noqa: E402
 
 
 def floor_simulator(task):

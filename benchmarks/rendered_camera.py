@@ -2,77 +2,134 @@
 """The rendered camera's cost and accuracy on the case study, against the projected camera.
 
 Cost: the case study (IBVS, 5 sim s) with camera.model projected and rendered, interleaved
-`--repeats` times in the same run; median wall time, real-time factor and their ratio, and
-the rendered loop's per-frame render (colour + depth) and detection times.
-Accuracy: along the rendered run's trajectory, detected vs analytic projection of the mark
-centres (RMS, max, px) and depths; and, on the same frames re-rendered, what plain area
-centroids would give, next to the analytic perspective bias of a sphere's image.
+`--repeats` times in the same process, for each render engine (gl, vtk: one process each,
+since Drake's GL and VTK engines cannot share a process); median wall time, real-time factor
+and the ratio to the projected loop of the same process; CPU time too (this process plus,
+for gl, the Xvfb server it renders through), since the machine is shared. Then, on the
+frames of the rendered run re-rendered from the logged postures: render (colour + depth)
+and detection times per frame, detection with regions of interest (as the loop does) and
+full-frame.
+Accuracy: along the rendered run, detected vs analytic projection of the mark centres (RMS,
+max, px); and gl vs vtk detections on the same frames.
 
-    python benchmarks/rendered_camera.py [--repeats 3] [--duration 5] [--json FILE]
+    python benchmarks/rendered_camera.py [--repeats 3] [--duration 5] [--renderers gl,vtk]
+                                         [--json FILE]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from models.kinematics import PumaKinematics
-from simulation.build import make_law, resolve_task
-from simulation.render_camera import MARK_RADIUS_M, StaticRenderer
-from simulation.scenario import load_scenario
-from simulation.simulate import simulate_task
-from vision.mark_detection import DetectorParams, detect_marks, sphere_image_center
-from vision.marks import observe_marks
-from vision.transforms import invert_pose
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+MAX_REPEATS = 20
 
 
-def rms(x: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(np.square(x))))
+def rms(x) -> float:
+    return float(np.sqrt(np.mean(np.square(x)))) if len(x) else float("nan")
 
 
-def run(model: str, duration: float, kin: PumaKinematics):
-    s = load_scenario("case_study", [f"camera.model={model}", f"duration_s={duration}"])
-    task = resolve_task(s, kin)
-    law = make_law(s, task, kin)
-    t0 = time.perf_counter()
-    result = simulate_task(task, law, kinematics=kin)
-    return time.perf_counter() - t0, result, task
+def _cpu_of(pid: int | None) -> float:
+    """utime + stime (s) of process pid (0 if None or gone)."""
+    if pid is None:
+        return 0.0
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (FileNotFoundError, IndexError):
+        return 0.0
 
 
-def accuracy(task, logs, kin: PumaKinematics) -> dict:
-    """Detection errors along the logged trajectory; plain centroids and bias on re-renders."""
-    n = task.num_points
+def worker(renderer: str, repeats: int, duration: float) -> dict:
+    """One process, one engine: projected and rendered runs interleaved, then per frame."""
+    from models.kinematics import PumaKinematics
+    from simulation.build import make_law, resolve_task
+    from simulation.render_camera import MARK_RADIUS_M, StaticRenderer
+    from simulation.scenario import load_scenario
+    from simulation.simulate import simulate_task
+    from simulation.x_display import ensure_x_display
+    from vision.mark_detection import DetectorParams, detect_marks, predict_regions
+    from vision.transforms import invert_pose
+
+    kin = PumaKinematics()
+    xvfb_pid = ensure_x_display().pid if renderer == "gl" else None
+    runs = {"projected": [], "rendered": []}
+    cpu = {"projected": [], "rendered": []}
+    results = {}
+    for _ in range(repeats):  # interleaved, so drifts in machine load hit both alike
+        for model in runs:
+            s = load_scenario("case_study", [f"camera.model={model}", f"duration_s={duration}",
+                                             f"camera.renderer={renderer}"])
+            task = resolve_task(s, kin)
+            law = make_law(s, task, kin)
+            c0, x0, t0 = time.process_time(), _cpu_of(xvfb_pid), time.perf_counter()
+            result = simulate_task(task, law, kinematics=kin)
+            runs[model].append(time.perf_counter() - t0)
+            cpu[model].append(time.process_time() - c0 + _cpu_of(xvfb_pid) - x0)
+            results[model] = (result, task)
+    result, task = results["rendered"]
+    logs, n = result.logs, task.num_points
     vis = logs["visible"].astype(bool)
     frames = len(vis)
     e = np.linalg.norm((logs["uv"] - logs["uv_projected"]).reshape(frames, n, 2), axis=2)[vis]
-    dz = (logs["depth_detected"] - logs["depth_projected"])[vis]
-    # Re-render every 5th frame from the logged posture; plain centroids vs the cone fit.
+    # Per frame, on the logged postures: render, detect (regions as in the loop; full frame).
+    static = StaticRenderer(task.camera, task.p_TM, task.target_size_m, renderer=renderer)
+    params = DetectorParams(mark_radius_m=MARK_RADIUS_M)
     step = max(1, int(round(task.period_s / np.min(np.diff(logs["state_t"])))))
-    renderer = StaticRenderer(task.camera, task.p_TM, task.target_size_m)
-    plain = DetectorParams(mark_radius_m=MARK_RADIUS_M, levels=(0.0,), cone_correction=False)
-    e_plain, e_cone, bias = [], [], []
-    for k in range(0, frames, 5):
+    t_render, c_render, t_roi, t_full, full_searches = [], [], [], [], 0
+    last = prev = None
+    uv_frames = []
+    for k in range(frames):
         q = logs["state"][min(k * step, len(logs["state"]) - 1), :6]
-        X_WC, X_WT = kin.X_WC(q), task.X_WT(k * task.period_s)
-        rgba, depth = renderer.render(invert_pose(X_WC) @ X_WT)
-        uv, _, _ = observe_marks(task.camera, X_WC, X_WT, task.p_TM)
-        p_CM = (task.p_TM @ X_WT[:3, :3].T + X_WT[:3, 3] - X_WC[:3, 3]) @ X_WC[:3, :3]
-        for det, out in ((detect_marks(rgba, depth, task.camera, plain), e_plain),
-                         (detect_marks(rgba, depth, task.camera), e_cone)):
-            out.extend(np.linalg.norm(det.uv - uv, axis=1)[det.visible])
-        bias.extend(np.linalg.norm(sphere_image_center(task.camera, p, MARK_RADIUS_M) - u)
-                    for p, u in zip(p_CM, uv, strict=True))
+        X_CT = invert_pose(kin.X_WC(q)) @ task.X_WT(k * task.period_s)
+        c0, x0, t0 = time.process_time(), _cpu_of(xvfb_pid), time.perf_counter()
+        rgba, depth = static.render(X_CT)
+        t_render.append(time.perf_counter() - t0)
+        c_render.append(time.process_time() - c0 + _cpu_of(xvfb_pid) - x0)
+        regions = None if last is None else predict_regions(
+            last.uv, last.visible, last.depth, prev.uv, prev.visible, task.camera,
+            MARK_RADIUS_M)
+        t0 = time.process_time()
+        det = detect_marks(rgba, depth, task.camera, params, n, regions)
+        t_roi.append(time.process_time() - t0)
+        t0 = time.process_time()
+        full = detect_marks(rgba, depth, task.camera, params, n)
+        t_full.append(time.process_time() - t0)
+        full_searches += int(det.searched_full.sum()) if k else 0
+        if not (np.array_equal(det.visible, full.visible)
+                and np.allclose(det.uv, full.uv, rtol=0, atol=1e-9)):
+            raise RuntimeError(f"frame {k}: the regions' detections differ from the full frame")
+        prev, last = (last if last is not None else det), det
+        uv_frames.append(np.where(det.visible[:, None], det.uv, np.nan))
+    med = {m: float(np.median(w)) for m, w in runs.items()}
+    mcpu = {m: float(np.median(c)) for m, c in cpu.items()}
     return {
-        "frames": frames, "hidden_mark_frames": int((~vis).sum()),
-        "rms_px": rms(e), "max_px": float(e.max()), "depth_error_max_m": float(np.abs(dz).max()),
-        "rerendered_frames": len(range(0, frames, 5)),
-        "cone_fit_rms_px": rms(e_cone), "cone_fit_max_px": float(np.max(e_cone)),
-        "plain_centroid_rms_px": rms(e_plain), "plain_centroid_max_px": float(np.max(e_plain)),
-        "sphere_bias_rms_px": rms(bias), "sphere_bias_max_px": float(np.max(bias)),
+        "renderer": str(result.servo.renderer), "repeats": repeats, "duration_s": duration,
+        "wall_s": runs, "cpu_s": cpu, "wall_s_median": med, "cpu_s_median": mcpu,
+        "real_time_factor": {m: duration / w for m, w in med.items()},
+        "real_time_factor_cpu": {m: duration / c for m, c in mcpu.items()},
+        "ratio_rendered_over_projected": med["rendered"] / med["projected"],
+        "time_to_converge_s": {m: results[m][0].metrics["time_to_converge_s"] for m in runs},
+        "frames": frames, "render_ms_median": 1e3 * float(np.median(t_render)),
+        "render_cpu_ms_median": 1e3 * float(np.median(c_render)),
+        "detect_roi_cpu_ms_median": 1e3 * float(np.median(t_roi)),
+        "detect_roi_cpu_ms_p95": 1e3 * float(np.percentile(t_roi, 95)),
+        "detect_full_cpu_ms_median": 1e3 * float(np.median(t_full)),
+        "full_frame_searches_after_the_first": full_searches,
+        "detection_rms_px": rms(e), "detection_max_px": float(e.max()),
+        "hidden_mark_frames": int((~vis).sum()),
+        "uv_rerendered": np.array(uv_frames).tolist(),
     }
 
 
@@ -80,54 +137,68 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--duration", type=float, default=5.0)
+    ap.add_argument("--renderers", default="gl,vtk")
     ap.add_argument("--json", type=Path, default=None, help="also write the numbers here")
+    ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
-    kin = PumaKinematics()
-    walls = {"projected": [], "rendered": []}
-    render_ms, detect_ms = [], []
-    results = {}
-    for _ in range(args.repeats):  # interleaved, so drifts in machine load hit both alike
-        for model in walls:
-            wall, result, task = run(model, args.duration, kin)
-            walls[model].append(wall)
-            results[model] = (result, task)
-            if model == "rendered":
-                render_ms.extend(1e3 * np.asarray(result.servo.detector.render_times_s))
-                detect_ms.extend(1e3 * np.asarray(result.servo.detector.detect_times_s))
-    med = {m: float(np.median(w)) for m, w in walls.items()}
+    if not 1 <= args.repeats <= MAX_REPEATS:
+        ap.error(f"--repeats must be in [1, {MAX_REPEATS}], got {args.repeats}")
+    if not 0.2 <= args.duration <= 60:
+        ap.error(f"--duration must be in [0.2, 60] s, got {args.duration}")
+    renderers = [r for r in args.renderers.split(",") if r]
+    if not renderers or any(r not in ("gl", "vtk") for r in renderers):
+        ap.error(f"--renderers: a comma-separated list of gl and vtk, got {args.renderers!r}")
+    if args.worker:
+        out = worker(args.worker, args.repeats, args.duration)
+        args.json.write_text(json.dumps(out))
+        return
+    load = os.getloadavg()
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in renderers:  # one process per engine (GL and VTK cannot share one)
+            path = Path(tmp) / f"{r}.json"
+            subprocess.run([sys.executable, __file__, "--worker", r, "--repeats",
+                            str(args.repeats), "--duration", str(args.duration), "--json",
+                            str(path)], check=True, cwd=ROOT)
+            out[r] = json.loads(path.read_text())
     print(f"case study (IBVS), {args.duration:.1f} sim s, camera 50 Hz 640x480, plant 1 kHz, "
-          f"median of {args.repeats}")
-    print(f"{'camera':12s}{'wall (s)':>10s}{'RTF':>8s}{'ratio':>8s}{'converged in':>14s}"
-          f"{'final px':>10s}")
-    for m in walls:
-        met = results[m][0].metrics
-        print(f"{m:12s}{med[m]:10.2f}{args.duration / med[m]:8.2f}"
-              f"{med[m] / med['projected']:8.2f}{met['time_to_converge_s']:12.2f} s"
-              f"{met['final_feature_error_px']:10.3f}")
-    print(f"rendered loop per frame (median of {len(render_ms)}): render colour + depth "
-          f"{np.median(render_ms):.1f} ms, detect {np.median(detect_ms):.1f} ms")
-    result, task = results["rendered"]
-    acc = accuracy(task, result.logs, kin)
-    print(f"detection along the trajectory ({acc['frames']} frames x 8 marks, "
-          f"{acc['hidden_mark_frames']} hidden): RMS {acc['rms_px']:.3f} px, "
-          f"max {acc['max_px']:.3f} px (goals 0.1 / 0.3); depth error max "
-          f"{1e3 * acc['depth_error_max_m']:.3f} mm")
-    print(f"on {acc['rerendered_frames']} re-rendered frames: cone fit RMS "
-          f"{acc['cone_fit_rms_px']:.3f} / max {acc['cone_fit_max_px']:.3f} px; plain area "
-          f"centroid RMS {acc['plain_centroid_rms_px']:.3f} / max "
-          f"{acc['plain_centroid_max_px']:.3f} px; perspective bias of the sphere's image "
-          f"(r = {1e3 * MARK_RADIUS_M:.1f} mm) RMS {acc['sphere_bias_rms_px']:.4f} / max "
-          f"{acc['sphere_bias_max_px']:.4f} px")
+          f"median of {args.repeats}; load average {load[0]:.1f} on {os.cpu_count()} cores")
+    print(f"{'camera':22s}{'wall (s)':>9s}{'RTF':>7s}{'ratio':>7s}{'CPU (s)':>9s}"
+          f"{'RTF(CPU)':>9s}{'to 1 px':>9s}")
+    for r, o in out.items():
+        for m in ("projected", "rendered"):
+            w, c = o["wall_s_median"][m], o["cpu_s_median"][m]
+            name = f"{m} ({r} process)" if m == "projected" else f"rendered, {r}"
+            t = o["time_to_converge_s"][m]
+            print(f"{name:22s}{w:9.2f}{args.duration / w:7.2f}"
+                  f"{w / o['wall_s_median']['projected']:7.2f}{c:9.2f}"
+                  f"{args.duration / c:9.2f}{'-' if t is None else f'{t:.2f} s':>9s}")
+    for r, o in out.items():
+        print(f"{r}: {o['renderer']}")
+        print(f"  per frame (median of {o['frames']}): render colour + depth "
+              f"{o['render_ms_median']:.1f} ms wall / {o['render_cpu_ms_median']:.1f} ms CPU; "
+              f"detect {o['detect_roi_cpu_ms_median']:.2f} ms CPU with regions (p95 "
+              f"{o['detect_roi_cpu_ms_p95']:.2f}), {o['detect_full_cpu_ms_median']:.2f} ms "
+              f"full frame; {o['full_frame_searches_after_the_first']} full-frame mark "
+              f"searches after the first frame")
+        print(f"  detection along the trajectory: RMS {o['detection_rms_px']:.3f} px, max "
+              f"{o['detection_max_px']:.3f} px (goals 0.1 / 0.3), "
+              f"{o['hidden_mark_frames']} hidden mark-frames")
+    if "gl" in out and "vtk" in out:
+        a, b = (np.array(out[r]["uv_rerendered"], float) for r in ("gl", "vtk"))
+        k = min(len(a), len(b))
+        d = np.linalg.norm(a[:k] - b[:k], axis=2)
+        d = d[np.isfinite(d)]
+        print(f"gl vs vtk detections on the same {k} frames: RMS {rms(d):.3f} px, max "
+              f"{d.max():.3f} px")
+        for o in out.values():
+            o.pop("uv_rerendered")
+        out["gl_vs_vtk_px"] = {"rms": rms(d), "max": float(d.max()), "frames": k}
+    else:
+        for o in out.values():
+            o.pop("uv_rerendered")
     if args.json:
-        out = {"repeats": args.repeats, "duration_s": args.duration,
-               "wall_s_median": med, "real_time_factor": {m: args.duration / w
-                                                          for m, w in med.items()},
-               "wall_ratio_rendered_over_projected": med["rendered"] / med["projected"],
-               "render_ms_median": float(np.median(render_ms)),
-               "detect_ms_median": float(np.median(detect_ms)),
-               "time_to_converge_s": {m: results[m][0].metrics["time_to_converge_s"]
-                                      for m in walls},
-               "accuracy": acc}
+        out["load_average"] = load
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(out, indent=2) + "\n")
 
