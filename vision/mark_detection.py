@@ -242,7 +242,33 @@ def level_set_center(camera: PinholeCamera, rows: np.ndarray, cols: np.ndarray,
     The level sets are prefixes of the pixels sorted by brightness, so their moments come
     from one cumulative sum, and the levels' cones are solved in one batched eigh.
     """
+    m = _level_moments(rows, cols, values, levels, min_area_px)
+    if m is None:
+        raise ValueError("level_set_center: no level with enough pixels")
+    if not cone_correction:
+        return _weighted_center(m, m[:, 1:3])
+    centers, ok = _cone_axis_centers(camera, m)
+    if not ok.all():
+        raise ValueError("cone_axis_center: the conic is not the image of a real cone, or its "
+                         "axis is parallel to the image plane")
+    return _weighted_center(m, centers)
+
+
+def _weighted_center(m: np.ndarray, centers: np.ndarray) -> np.ndarray:
+    """The levels' centres (L, 2) averaged with their areas m[:, 0] as weights."""
+    n = m[:, 0]
+    return (n[:, None] * centers).sum(axis=0) / n.sum()
+
+
+def _level_moments(rows: np.ndarray, cols: np.ndarray, values: np.ndarray,
+                   levels: tuple[float, ...], min_area_px: int) -> np.ndarray | None:
+    """Rows [n, cu, cv, cuu, cuv, cvv] (L, 6) of the blob's level sets (level_set_center):
+    area (px), area centroid (px) and covariance (px^2, each pixel square's 1/12 included);
+    None when there is no level. The level sets are prefixes of the pixels sorted by
+    brightness, so all their moments come from one cumulative sum."""
     values = np.asarray(values)
+    if not len(levels) or not len(values):
+        return None
     peak = float(values.max())
     order = np.argsort(-values, kind="stable")  # brightest first: each level set a prefix
     asc = values[order[::-1]]
@@ -251,8 +277,8 @@ def level_set_center(camera: PinholeCamera, rows: np.ndarray, cols: np.ndarray,
     small = np.flatnonzero(counts[1:] < min_area_px)
     if len(small):
         counts = counts[:small[0] + 1]
-    if not len(counts) or counts[0] == 0:
-        raise ValueError("level_set_center: no level with enough pixels")
+    if counts[0] == 0:
+        return None
     u = cols[order].astype(float) + 0.5
     v = rows[order].astype(float) + 0.5
     u_ref, v_ref = u[0], v[0]  # moments about a blob pixel: no cancellation
@@ -260,20 +286,16 @@ def level_set_center(camera: PinholeCamera, rows: np.ndarray, cols: np.ndarray,
     sums = np.cumsum(np.stack([du, dv, du * du, du * dv, dv * dv], axis=1), axis=0)[counts - 1]
     n = counts.astype(float)
     mu, mv = sums[:, 0] / n, sums[:, 1] / n
-    cuu = sums[:, 2] / n - mu * mu + 1.0 / 12.0
-    cuv = sums[:, 3] / n - mu * mv
-    cvv = sums[:, 4] / n - mv * mv + 1.0 / 12.0
-    cu, cv = mu + u_ref, mv + v_ref
-    if cone_correction:
-        centers = _cone_axis_centers(camera, cu, cv, cuu, cuv, cvv)
-    else:
-        centers = np.stack([cu, cv], axis=1)
-    return (n[:, None] * centers).sum(axis=0) / n.sum()
+    return np.stack([n, mu + u_ref, mv + v_ref, sums[:, 2] / n - mu * mu + 1.0 / 12.0,
+                     sums[:, 3] / n - mu * mv, sums[:, 4] / n - mv * mv + 1.0 / 12.0], axis=1)
 
 
-def _cone_axis_centers(camera: PinholeCamera, cu, cv, cuu, cuv, cvv) -> np.ndarray:
-    """`cone_axis_center(camera, moments_conic(c, cov))` for L ellipses at once (L, 2) px:
-    centres (cu, cv) and covariances [[cuu, cuv], [cuv, cvv]] (L,) each."""
+def _cone_axis_centers(camera: PinholeCamera, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`cone_axis_center(camera, moments_conic(c, cov))` for the L ellipses of the moment
+    rows m (L, 6) (`_level_moments`) at once: centres (L, 2) px and ok (L,) bool (False where
+    the conic is not the image of a real cone or its axis is parallel to the image plane;
+    that row's centre is then meaningless)."""
+    cu, cv, cuu, cuv, cvv = m[:, 1], m[:, 2], m[:, 3], m[:, 4], m[:, 5]
     det = 4.0 * (cuu * cvv - cuv * cuv)  # det(4 cov) / 4, so A = inv(4 cov) below
     a11, a12, a22 = cvv / det, -cuv / det, cuu / det
     b1, b2 = -(a11 * cu + a12 * cv), -(a12 * cu + a22 * cv)
@@ -286,14 +308,13 @@ def _cone_axis_centers(camera: PinholeCamera, cu, cv, cuu, cuv, cvv) -> np.ndarr
     Q = K.T @ C @ K
     w, V = np.linalg.eigh(0.5 * (Q + np.swapaxes(Q, 1, 2)))
     s = np.sign(w)
-    if np.any((s[:, 0] == s[:, 1]) & (s[:, 1] == s[:, 2])):
-        raise ValueError("cone_axis_center: the conic is not the image of a real cone")
+    ok = ~((s[:, 0] == s[:, 1]) & (s[:, 1] == s[:, 2]))
     odd = np.where((s[:, 0] != s[:, 1]) & (s[:, 1] == s[:, 2]), 0, 2)
     a = V[np.arange(len(odd)), :, odd]
-    if np.any(np.abs(a[:, 2]) < 1e-12):
-        raise ValueError("cone_axis_center: cone axis parallel to the image plane")
-    return np.stack([camera.fx * a[:, 0] / a[:, 2] + camera.cx,
-                     camera.fy * a[:, 1] / a[:, 2] + camera.cy], axis=1)
+    ok &= np.abs(a[:, 2]) >= 1e-12
+    az = np.where(ok, a[:, 2], 1.0)
+    return np.stack([camera.fx * a[:, 0] / az + camera.cx,
+                     camera.fy * a[:, 1] / az + camera.cy], axis=1), ok
 
 
 def detect_marks(
@@ -333,6 +354,7 @@ def detect_marks(
     full = np.ones(n_marks, dtype=bool)  # marks still to search in the whole frame
     if regions is not None:
         regions = np.asarray(regions, dtype=int).reshape(n_marks, 4)
+        pending = []  # (mark, window, area, level moments) of the blobs found in windows
         for i, (u0, v0, u1, v1) in enumerate(regions):
             u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, W), min(v1, H)
             if u1 - u0 < 3 or v1 - v0 < 3:
@@ -342,16 +364,33 @@ def detect_marks(
             r_i, c_i = rows[sel], cols[sel]
             if len(r_i) == 0:
                 continue
-            # A blob on the window's edge may go on outside it: search the whole frame.
+            # A blob on the window's edge may go on outside it (an early exit: the
+            # silhouette test in _finish_one would send it to the full frame too).
             if (r_i.min() == 0 and v0 > 0) or (c_i.min() == 0 and u0 > 0) or (
                     r_i.max() == v1 - v0 - 1 and v1 < H) or (
                     c_i.max() == u1 - u0 - 1 and u1 < W):
                 continue
-            result = _measure_one(r_i + v0, c_i + u0, value[sel], depth, camera, p,
-                                  window=(u0, v0, u1, v1))
-            if result is not None and result[0] == Reason.VISIBLE:
-                reason[i], uv[i], Z[i], area[i] = result
-                full[i] = False
+            blob = _main_blob(r_i + v0, c_i + u0, value[sel], p)
+            if blob[0] != Reason.VISIBLE:
+                continue
+            moments = _level_moments(blob[1], blob[2], blob[3], p.levels, p.min_area_px)
+            if moments is not None:
+                pending.append((i, (u0, v0, u1, v1), blob[4], moments))
+        if pending:  # every window's levels in one batch
+            stacked = np.concatenate([m for *_, m in pending])
+            centers, ok = (_cone_axis_centers(camera, stacked) if p.cone_correction
+                           else (stacked[:, 1:3], np.ones(len(stacked), bool)))
+            start = 0
+            for i, window, blob_area, m in pending:
+                sl = slice(start, start + len(m))
+                start += len(m)
+                if not ok[sl].all():
+                    continue
+                result = _finish_one(_weighted_center(m, centers[sl]), blob_area, depth,
+                                     camera, p, window)
+                if result is not None and result[0] == Reason.VISIBLE:
+                    reason[i], uv[i], Z[i], area[i] = result
+                    full[i] = False
     if full.any():
         rows, cols, k, value = classify_pixels(rgb, p, n_marks)
         order = np.argsort(k, kind="stable")
@@ -407,30 +446,47 @@ def predict_regions(
     return out
 
 
-def _measure_one(rows, cols, values, depth, camera: PinholeCamera, p: DetectorParams,
-                 window: tuple[int, int, int, int] | None = None):
-    """(reason, uv (2,), Z, area) of one mark from its classified pixels, or None when a
-    search `window` (u0, v0, u1, v1) px does not hold the region its tests look at (the
-    predicted silhouette with its ring): then only a full-frame search decides."""
+def _main_blob(rows, cols, values, p: DetectorParams):
+    """(reason, rows, cols, values, area) of the largest 8-connected piece of one mark's
+    classified pixels; reason VISIBLE when it may be measured, else TOO_SMALL or OCCLUDED
+    (a second piece of real size: the blob is cut, e.g. by a thin occluder)."""
     r0, c0 = rows.min(), cols.min()
     mask = np.zeros((rows.max() - r0 + 1, cols.max() - c0 + 1), dtype=bool)
     mask[rows - r0, cols - c0] = True
     labels, n = ndimage.label(mask, structure=EIGHT_CONNECTED)
+    if n == 1:
+        return int(Reason.VISIBLE) if len(rows) >= p.min_area_px else int(Reason.TOO_SMALL), \
+            rows, cols, values, len(rows)
     sizes = np.bincount(labels.ravel())[1:]
     main = int(np.argmax(sizes)) + 1
     area = int(sizes[main - 1])
-    none = (np.zeros(2), 0.0, area)
     if area < p.min_area_px:
-        return (int(Reason.TOO_SMALL), *none)
-    # A second piece of real size means the blob is cut (e.g. by a thin occluder).
-    if n > 1 and np.sort(sizes)[-2] >= max(p.min_area_px // 4, 0.05 * area):
-        return (int(Reason.OCCLUDED), *none)
+        return int(Reason.TOO_SMALL), rows, cols, values, area
+    if np.sort(sizes)[-2] >= max(p.min_area_px // 4, 0.05 * area):
+        return int(Reason.OCCLUDED), rows, cols, values, area
     in_main = labels[rows - r0, cols - c0] == main
-    rr, cc, vals = rows[in_main], cols[in_main], values[in_main]
+    return int(Reason.VISIBLE), rows[in_main], cols[in_main], values[in_main], area
+
+
+def _measure_one(rows, cols, values, depth, camera: PinholeCamera, p: DetectorParams):
+    """(reason, uv (2,), Z, area) of one mark from its classified pixels."""
+    reason, rr, cc, vals, area = _main_blob(rows, cols, values, p)
+    if reason != Reason.VISIBLE:
+        return (reason, np.zeros(2), 0.0, area)
     try:
         uv = level_set_center(camera, rr, cc, vals, p.levels, p.min_area_px, p.cone_correction)
     except (ValueError, np.linalg.LinAlgError):
-        return (int(Reason.OCCLUDED), *none)
+        return (int(Reason.OCCLUDED), np.zeros(2), 0.0, area)
+    return _finish_one(uv, area, depth, camera, p)
+
+
+def _finish_one(uv: np.ndarray, area: int, depth, camera: PinholeCamera, p: DetectorParams,
+                window: tuple[int, int, int, int] | None = None):
+    """(reason, uv (2,), Z, area) of a blob of `area` px whose centre is uv: its depth, the
+    border, fill and occluder tests; or None when a search `window` (u0, v0, u1, v1) px does
+    not hold the region these tests look at (the predicted silhouette with its ring): then
+    only a full-frame search decides."""
+    none = (np.zeros(2), 0.0, area)
     if depth is None:
         return (int(Reason.VISIBLE), uv, 0.0, area)
     r = p.mark_radius_m
