@@ -3,12 +3,14 @@
 
 Floor: the same plant, command filter, integrator, InverseDynamicsController and effort
 limits, driven by a constant zero joint-rate command (no camera, estimator or controller).
-Full: the case-study diagram (projector, epipolar estimator, pose error, controller, loggers)
-with the IBVS, RIVES or network controller at the camera rate. Target (issue 12): full / floor
-<= 1.5 for each controller. Times are CPU seconds of this process (time.process_time) by
-default, which on a shared machine track the unloaded wall time far better than the wall
-clock (--clock wall for the wall clock); floor and full runs are interleaved and medians are
-quoted. A cProfile pass then says where the full loop's time goes.
+Full: the case-study diagram (projector, epipolar estimator when the law reads F, pose
+error, controller, loggers) with the IBVS, RIVES or network controller at the camera rate;
+for a law that does not read F (IBVS), the same loop estimating F is measured beside it.
+Targets: full / floor <= 1.5 (issue 12), <= 1.8 (issue 25) for each controller. Times are
+CPU seconds of this process (time.process_time) by default, which on a shared machine track
+the unloaded wall time far better than the wall clock (--clock wall for the wall clock);
+floor and full runs are interleaved and medians are quoted. A cProfile pass then says where
+the full loop's time goes.
 
     python benchmarks/closed_loop.py [--controller ibvs|rives|ann|all] [--repeats 5]
                                      [--duration 5] [--rate 50] [--clock cpu|wall]
@@ -34,6 +36,7 @@ from pydrake.systems.analysis import Simulator  # noqa: E402
 from pydrake.systems.framework import DiagramBuilder  # noqa: E402
 from pydrake.systems.primitives import ConstantVectorSource  # noqa: E402
 
+from controllers.base import needs_fundamental  # noqa: E402
 from models.kinematics import PumaKinematics  # noqa: E402
 from simulation.build import make_law, resolve_task  # noqa: E402
 from simulation.scenario import load_scenario  # noqa: E402
@@ -56,8 +59,8 @@ def floor_simulator(task):
     return sim
 
 
-def full_simulator(task, law):
-    servo = build_servo_diagram(task, law)
+def full_simulator(task, law, epipolar=None):
+    servo = build_servo_diagram(task, law, epipolar=epipolar)
     sim = Simulator(servo.diagram)
     servo.set_initial_conditions(sim.get_mutable_context(), task.q0)
     return sim
@@ -96,11 +99,19 @@ def main() -> None:
 
     floor, full = [], {name: [] for name in names}
     run = {name: [] for name in names}
+    # Laws that do not read F run without the estimator; the same loop with it is measured
+    # alongside (the cost of the per-frame work the law does not read).
+    with_f = [name for name, (s, task) in cases.items()
+              if not needs_fundamental(make_law(s, task, kin))]
+    full_f = {name: [] for name in with_f}
     for _ in range(args.repeats):  # interleaved, so drifts in machine load hit all alike
         floor.append(timed(lambda: floor_simulator(task0), args.duration, clock))
         for name, (s, task) in cases.items():
             full[name].append(timed(lambda s=s, task=task: full_simulator(
                 task, make_law(s, task, kin)), args.duration, clock))
+            if name in full_f:
+                full_f[name].append(timed(lambda s=s, task=task: full_simulator(
+                    task, make_law(s, task, kin), epipolar=True), args.duration, clock))
             law = make_law(s, task, kin)
             t0 = clock()
             simulate_task(task, law, kinematics=kin)
@@ -108,13 +119,17 @@ def main() -> None:
     f = float(np.median(floor))
     print(f"closed loop, {args.duration:.1f} sim s, camera {args.rate:.0f} Hz, plant 1 kHz, "
           f"median of {args.repeats}, {args.clock} time")
-    print(f"{'':26s}{'time (s)':>10s}{'RTF':>8s}{'ratio':>8s}  target <= 1.5")
+    print(f"{'':26s}{'time (s)':>10s}{'RTF':>8s}{'ratio':>8s}  target <= 1.5 (1.8)")
     print(f"{'floor (IDC, no vision)':26s}{f:10.3f}{args.duration / f:8.2f}{1.0:8.2f}")
     for name in names:
         g = float(np.median(full[name]))
-        verdict = "met" if g / f <= 1.5 else "NOT met"
+        verdict = "met" if g / f <= 1.5 else ("<= 1.8 met" if g / f <= 1.8 else "NOT met")
         print(f"{f'full loop ({name})':26s}{g:10.3f}{args.duration / g:8.2f}{g / f:8.2f}  "
               f"{verdict}")
+        if name in full_f:
+            h = float(np.median(full_f[name]))
+            print(f"{'  same, estimating F':26s}{h:10.3f}{args.duration / h:8.2f}"
+                  f"{h / f:8.2f}  (F not read by {name}: {100 * (1 - g / h):.1f} % saved)")
     print("a whole run as run.py does it (simulate_task: build, run with its watch, logs, "
           "summary):")
     for name in names:
