@@ -355,27 +355,36 @@ def detect_marks(
     if regions is not None:
         regions = np.asarray(regions, dtype=int).reshape(n_marks, 4)
         pending = []  # (mark, window, area, level moments) of the blobs found in windows
+        windows = []
         for i, (u0, v0, u1, v1) in enumerate(regions):
             u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, W), min(v1, H)
-            if u1 - u0 < 3 or v1 - v0 < 3:
-                continue
-            rows, cols, k, value = classify_pixels(rgb[v0:v1, u0:u1], p, n_marks)
-            sel = k == i
-            r_i, c_i = rows[sel], cols[sel]
-            if len(r_i) == 0:
-                continue
-            # A blob on the window's edge may go on outside it (an early exit: the
-            # silhouette test in _finish_one would send it to the full frame too).
-            if (r_i.min() == 0 and v0 > 0) or (c_i.min() == 0 and u0 > 0) or (
-                    r_i.max() == v1 - v0 - 1 and v1 < H) or (
-                    c_i.max() == u1 - u0 - 1 and u1 < W):
-                continue
-            blob = _main_blob(r_i + v0, c_i + u0, value[sel], p)
-            if blob[0] != Reason.VISIBLE:
-                continue
-            moments = _level_moments(blob[1], blob[2], blob[3], p.levels, p.min_area_px)
-            if moments is not None:
-                pending.append((i, (u0, v0, u1, v1), blob[4], moments))
+            if u1 - u0 >= 3 and v1 - v0 >= 3:
+                windows.append((i, u0, v0, u1, v1))
+        if windows:  # every window's pixels classified in one call
+            crops = [rgb[v0:v1, u0:u1].reshape(-1, rgb.shape[2]) for _, u0, v0, u1, v1 in windows]
+            sizes = np.array([len(c) for c in crops])
+            starts = np.concatenate([[0], np.cumsum(sizes)])
+            idx, _, k_all, value_all = classify_pixels(
+                np.concatenate(crops)[:, None, :], p, n_marks)
+            owner = np.searchsorted(starts, idx, side="right") - 1
+            for w, (i, u0, v0, u1, v1) in enumerate(windows):
+                sel = (owner == w) & (k_all == i)
+                if not sel.any():
+                    continue
+                local = idx[sel] - starts[w]
+                r_i, c_i = local // (u1 - u0), local % (u1 - u0)
+                # A blob on the window's edge may go on outside it (an early exit: the
+                # silhouette test in _finish_one would send it to the full frame too).
+                if (r_i.min() == 0 and v0 > 0) or (c_i.min() == 0 and u0 > 0) or (
+                        r_i.max() == v1 - v0 - 1 and v1 < H) or (
+                        c_i.max() == u1 - u0 - 1 and u1 < W):
+                    continue
+                blob = _main_blob(r_i + v0, c_i + u0, value_all[sel], p)
+                if blob[0] != Reason.VISIBLE:
+                    continue
+                moments = _level_moments(blob[1], blob[2], blob[3], p.levels, p.min_area_px)
+                if moments is not None:
+                    pending.append((i, (u0, v0, u1, v1), blob[4], moments))
         if pending:  # every window's levels in one batch
             stacked = np.concatenate([m for *_, m in pending])
             centers, ok = (_cone_axis_centers(camera, stacked) if p.cone_correction
