@@ -15,6 +15,8 @@ X server this process starts itself, once, on first use:
   atexit, would be wrong: Drake's GL context keeps its X connection open to the end, and Xlib
   ends a process whose server went away with exit code 1 ("XIO: fatal IO error").
   `stop_virtual_display()` stops it explicitly (for a process that rendered nothing).
+  (The kernel's "parent" here is the thread that started the server: call this from a
+  thread that lives as long as the renderer, as the main thread and the pool workers do.)
 
 Tested in tests/test_x_display.py (no Xvfb is left running after any of those exits).
 """

@@ -19,6 +19,7 @@ from simulation.scenario import ScenarioError, load_scenario
 ROOT = Path(__file__).resolve().parent.parent
 CHILD = """
 import os, signal, sys, time
+signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal (xdist ignores it)
 os.environ.pop("DISPLAY", None)
 from simulation.x_display import ensure_x_display
 d = ensure_x_display()
