@@ -41,8 +41,9 @@ SCREEN = "1280x1024x24"
 PR_SET_PDEATHSIG = 1
 
 
-class DisplayError(RuntimeError):
-    """No X display could be found or started."""
+class DisplayError(ValueError):
+    """No X display could be found or started: the setting that asked for one (e.g.
+    camera.renderer=gl) cannot be served here (a ValueError, so the CLI exits 2 with it)."""
 
 
 @dataclass

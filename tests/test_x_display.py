@@ -112,6 +112,22 @@ def test_no_display_and_no_xvfb(monkeypatch):
     assert render_camera.choose_renderer("vtk").name == "vtk"
 
 
+def test_gl_without_a_display_is_exit_2_from_the_cli(monkeypatch, tmp_path, capsys):
+    import run
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.setattr(x_display, "XVFB", "Xvfb-not-installed")
+    monkeypatch.setattr(x_display, "_virtual", None)
+    monkeypatch.setattr(x_display, "_process", None)
+    monkeypatch.setattr(render_camera, "_family_in_use", None)
+    rc = run.main(["case_study", "--set", "camera.model=rendered", "--set",
+                   "camera.renderer=gl", "--set", "duration_s=0.1", "--no-meshcat",
+                   "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "camera.renderer=gl needs an X display" in err
+    assert "Traceback" not in err
+
+
 def test_one_engine_per_process(monkeypatch):
     """After VTK has rendered in a process, auto keeps VTK and gl is refused (not a crash)."""
     monkeypatch.setattr(render_camera, "_family_in_use", "vtk")
