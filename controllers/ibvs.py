@@ -21,6 +21,7 @@ from controllers.base import (
     finite_or_zero,
     record_visibility,
 )
+from controllers.gain_schedule import GainSchedule, normalized_image_error
 from controllers.joint_mapping import (
     limit_joint_rates,
     task_function,
@@ -134,6 +135,8 @@ class IbvsLaw:
     camera: the intrinsics the controller believes (may differ from the projector's).
     Z_desired: (N,) m, the marks' depths at the desired pose (for DESIRED / MEAN).
     depth_scale: multiplies the measured depths (a depth-model error study; 1 = exact).
+    gain_schedule: an adaptive GainSchedule replaces `gain` by lambda(||e||_inf) of the
+    normalized image error; None or a constant one keeps `gain`.
     """
 
     name = "ibvs"
@@ -153,8 +156,11 @@ class IbvsLaw:
         sigma_threshold: float = 0.02,
         max_damping: float = 0.05,
         feedforward: float = 0.0,
+        gain_schedule: GainSchedule | None = None,
     ) -> None:
         self.camera = camera
+        self.schedule = gain_schedule if gain_schedule is not None and gain_schedule.adaptive \
+            else None
         self.kin = kinematics
         self.Z_desired = np.asarray(Z_desired, dtype=float)
         self.period_s = float(period_s)
@@ -188,13 +194,15 @@ class IbvsLaw:
             uv, uv_d, Z, Z_d = obs.uv[m], obs.uv_desired[m], obs.Z[m], self.Z_desired[m]
         if self.depth_scale != 1.0:
             Z = self.depth_scale * Z
+        gain = self.gain if self.schedule is None else self.schedule(
+            normalized_image_error(uv, uv_d, self.camera.fx, self.camera.fy))
         if self.secondary_gain > 0.0:
             g = self.kin.J_C(obs.q) @ joint_limit_gradient(obs.q, self.kin.joint_limits)
-            V_C, _ = ibvs_twist(uv, uv_d, Z, Z_d, self.camera, self.gain, self.policy, g,
+            V_C, _ = ibvs_twist(uv, uv_d, Z, Z_d, self.camera, gain, self.policy, g,
                                 self.secondary_gain)
             return V_C
         L = ibvs_interaction_unchecked(uv, uv_d, Z, Z_d, self.camera, self.policy)
-        return -self.gain * least_squares(L, (uv - uv_d).reshape(-1))
+        return -gain * least_squares(L, (uv - uv_d).reshape(-1))
 
     def command(self, obs: Observation, memory: np.ndarray) -> Command:
         diag = empty_diagnostics()

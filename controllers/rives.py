@@ -50,6 +50,7 @@ from controllers.epipolar_task import (
     rotation_error,
     rotation_from_fundamental,
 )
+from controllers.gain_schedule import GainSchedule
 from controllers.ibvs import IbvsLaw, least_squares
 from models.kinematics import PumaKinematics
 from vision.camera import PinholeCamera
@@ -123,7 +124,9 @@ class RivesLaw:
     camera: intrinsics the controller believes; Z_desired (N,) m (for the phase-3 IBVS);
     gain (1/s); variant "vision" | "egt"; switch_threshold: ||L^+ e|| (rad) that ends phase 1;
     translation_gain: beta of phase 2; final_px: feature error (px) that latches phase 3;
-    spurious_angle / recover_angle (rad): see the module docstring.
+    spurious_angle / recover_angle (rad): see the module docstring. gain_schedule: an adaptive
+    GainSchedule replaces `gain` by lambda(||task||_inf) (phases 1-2: the rotational task in
+    rad; phase 3: IBVS's normalized image error).
     The camera twist goes to joint rates through an IbvsLaw's `to_joint_rates` (DLS on the
     PUMA camera Jacobian plus joint/velocity limit shaping), exactly as IBVS does.
     """
@@ -148,6 +151,7 @@ class RivesLaw:
         rows: str = "exact",
         spurious_angle: float = np.pi / 2,
         recover_angle: float = 0.5,
+        gain_schedule: GainSchedule | None = None,
     ) -> None:
         if variant not in VARIANTS:
             raise ValueError(f"RivesLaw: variant {variant!r}, expected one of {VARIANTS}")
@@ -175,7 +179,9 @@ class RivesLaw:
         # Phase 3 and the joint mapping are IBVS's own (composition, not a copy).
         self.ibvs = IbvsLaw(camera, kinematics, Z_desired, period_s, gain=gain,
                             depth_scale=depth_scale, sigma_threshold=sigma_threshold,
-                            max_damping=max_damping)
+                            max_damping=max_damping, gain_schedule=gain_schedule)
+        self.schedule = gain_schedule if gain_schedule is not None and gain_schedule.adaptive \
+            else None
 
     def memory_size(self) -> int:
         return len(MEMORY)
@@ -252,7 +258,12 @@ class RivesLaw:
                 return V_C, mem[:]
         diag[DIAG_INDEX["phase"]] = 2
         return rives_twist(phi1, self.translation_gradient(obs, uv, uv_d, Z, diag),
-                           self.gain, self.translation_gain), mem[:]
+                           self._gain(phi1), self.translation_gain), mem[:]
+
+    def _gain(self, task: np.ndarray) -> float:
+        """lambda (1/s) for the rotational task `task` (3,) rad of phases 1-2 (the adaptive
+        schedule reads its infinity norm; phase 3 is IBVS's, on the image error)."""
+        return self.gain if self.schedule is None else self.schedule(task)
 
     # -- the inverse maps: the learned law overrides these two (controllers.ann.law) -------
 
@@ -294,9 +305,9 @@ class RivesLaw:
             theta_u = axis_angle_from_rotation(R)
             if np.linalg.norm(theta_u) < self.recover_angle:
                 mem.recovering = 0.0
-            return rotation_twist(theta_u, self.gain)
+            return rotation_twist(theta_u, self._gain(theta_u))
         if mem.phi1_norm >= self.switch_threshold:
-            return rotation_twist(phi1, self.gain)
+            return rotation_twist(phi1, self._gain(phi1))
         # Candidate switch: is this the true alignment or the 180-degree twin?
         try:
             R, _ = rotation_from_fundamental(Fn, xy, xy_d)
@@ -307,7 +318,8 @@ class RivesLaw:
             mem.recovering = 1.0
             mem.spurious_detections += 1.0
             add_fault(diag, Fault.SPURIOUS_EQUILIBRIUM)
-            return rotation_twist(axis_angle_from_rotation(R), self.gain)
+            theta_u = axis_angle_from_rotation(R)
+            return rotation_twist(theta_u, self._gain(theta_u))
         mem.phase = 2.0
         mem.switch_time_s = obs.t
         mem.switch_iteration = k

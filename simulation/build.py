@@ -8,10 +8,12 @@ import numpy as np
 
 from common.paths import project_path
 from controllers.base import ServoLaw
+from controllers.gain_schedule import GainSchedule
 from models.kinematics import PumaKinematics
-from simulation.scenario import Scenario, true_camera
+from simulation.scenario import CONTROLLERS, Scenario, true_camera
 from simulation.task import ServoTask, make_task
 from vision.camera import PinholeCamera
+from vision.transforms import invert_pose
 
 
 def start_configuration(s: Scenario) -> np.ndarray:
@@ -52,6 +54,14 @@ def controller_camera(s: Scenario, task: ServoTask) -> PinholeCamera:
     return cam.with_intrinsics_error(np.asarray(s.faults.intrinsics_error, float))
 
 
+def gain_schedule(s: Scenario) -> GainSchedule:
+    """controller.gain_schedule and controller.adaptive as a GainSchedule (a constant one
+    leaves each law its own gain)."""
+    a = s.controller.adaptive
+    return GainSchedule(s.controller.gain_schedule, lambda_0=a.lambda_0,
+                        lambda_inf=a.lambda_inf, lambda_prime_0=a.lambda_prime_0)
+
+
 def make_law(s: Scenario, task: ServoTask, kinematics: PumaKinematics | None = None) -> ServoLaw:
     """The controller registry: scenario.controller.name -> a ServoLaw."""
     kin = kinematics or PumaKinematics()
@@ -67,14 +77,33 @@ def make_law(s: Scenario, task: ServoTask, kinematics: PumaKinematics | None = N
 
         p = ctl.ibvs
         return IbvsLaw(gain=p.gain, depth_policy=p.depth_policy, depth_scale=depth_scale,
-                       secondary_gain=p.secondary_gain, feedforward=p.feedforward, **common)
+                       secondary_gain=p.secondary_gain, feedforward=p.feedforward,
+                       gain_schedule=gain_schedule(s), **common)
     if ctl.name == "rives":
         from controllers.rives import RivesLaw
 
         p = ctl.rives
         return RivesLaw(gain=p.gain, variant=p.variant, switch_threshold=p.switch_threshold,
                         translation_gain=p.translation_gain, final_px=p.final_px,
-                        depth_scale=depth_scale, **common)
+                        depth_scale=depth_scale, gain_schedule=gain_schedule(s), **common)
+    schedule = gain_schedule(s)
+    if ctl.name == "pbvs":
+        from controllers.pbvs import PbvsLaw
+
+        p = ctl.pbvs
+        return PbvsLaw(p_TM=task.p_TM, X_CdT=invert_pose(task.X_TCd), gain=p.gain,
+                       pose=p.pose, max_rms_px=p.max_rms_px, gain_schedule=schedule, **common)
+    if ctl.name == "ibvs2half":
+        from controllers.ibvs2half import Ibvs2HalfLaw
+
+        return Ibvs2HalfLaw(gain=ctl.ibvs2half.gain, gain_schedule=schedule, **common)
+    if ctl.name == "partitioned":
+        from controllers.partitioned import PartitionedLaw
+
+        p = ctl.partitioned
+        return PartitionedLaw(gain=p.gain, rotation_gain=p.rotation_gain,
+                              translation_gain=p.translation_gain, gain_schedule=schedule,
+                              **common)
     if ctl.name == "ann":
         from controllers.ann.law import AnnLaw
 
@@ -82,4 +111,4 @@ def make_law(s: Scenario, task: ServoTask, kinematics: PumaKinematics | None = N
         return AnnLaw.from_checkpoint(path, camera=cam, kinematics=kin, period_s=task.period_s,
                                       num_points=task.num_points,
                                       ood_threshold=ctl.ann.ood_threshold)
-    raise ValueError(f"controller.name {ctl.name!r}: expected ibvs, rives or ann")
+    raise ValueError(f"controller.name {ctl.name!r}: expected one of {CONTROLLERS}")

@@ -20,7 +20,9 @@ from vision.camera import PinholeCamera
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 DEFAULT_SCENARIO = "case_study"
-CONTROLLERS = ("ibvs", "rives", "ann")
+CONTROLLERS = ("ibvs", "rives", "ann", "pbvs", "ibvs2half", "partitioned")
+GAIN_SCHEDULES = ("constant", "adaptive")
+POSE_SOURCES = ("estimated", "true")
 CAMERA_MODELS = ("projected", "rendered")
 CAMERA_RENDERERS = ("auto", "gl", "vtk")  # camera.renderer (simulation.render_camera)
 
@@ -129,14 +131,55 @@ class AnnParams:
 
 
 @dataclass
+class PbvsParams:
+    """Position-based servo (controllers/pbvs.py), features (c*t_c, theta u)."""
+
+    gain: float = 4.0  # lambda (1/s)
+    pose: str = "estimated"  # estimated (PnP on the marks) | true (ground truth, a reference)
+    max_rms_px: float = 5.0  # largest RMS reprojection error of an accepted pose (px)
+
+
+@dataclass
+class Ibvs2HalfParams:
+    """2 1/2-D visual servoing (controllers/ibvs2half.py)."""
+
+    gain: float = 4.0  # lambda (1/s)
+
+
+@dataclass
+class PartitionedParams:
+    """XY/Z-partitioned IBVS (controllers/partitioned.py)."""
+
+    gain: float = 4.0  # lambda of (v_x, v_y, w_x, w_y) (1/s)
+    rotation_gain: float = 4.0  # gamma of w_z on the segment angle (1/s)
+    translation_gain: float = 2.0  # gamma of v_z on ln(sigma*/sigma) (m/s)
+
+
+@dataclass
+class AdaptiveGainParams:
+    """ViSP's adaptive gain lambda(x) = (l0 - linf) exp(-l0' x / (l0 - linf)) + linf, x the
+    infinity norm of the law's task error (normalized image coordinates, m, rad); defaults
+    from ViSP's documentation example vpAdaptiveGain(4, 0.4, 30)."""
+
+    lambda_0: float = 4.0  # gain at zero error (1/s)
+    lambda_inf: float = 0.4  # gain at infinite error (1/s)
+    lambda_prime_0: float = 30.0  # |slope| of the gain at zero error
+
+
+@dataclass
 class ControllerParams:
-    name: str = "ibvs"  # ibvs | rives | ann
+    name: str = "ibvs"  # ibvs | rives | ann | pbvs | ibvs2half | partitioned
     intrinsics: str = "true"  # true | calibrated (estimated by run.py calibrate's procedure)
     sigma_threshold: float = 0.02  # smallest singular value of J_C where damping starts
     max_damping: float = 0.05  # damping at a singularity
+    gain_schedule: str = "constant"  # constant (each law's gain) | adaptive (see adaptive)
+    adaptive: AdaptiveGainParams = field(default_factory=AdaptiveGainParams)
     ibvs: IbvsParams = field(default_factory=IbvsParams)
     rives: RivesParams = field(default_factory=RivesParams)
     ann: AnnParams = field(default_factory=AnnParams)
+    pbvs: PbvsParams = field(default_factory=PbvsParams)
+    ibvs2half: Ibvs2HalfParams = field(default_factory=Ibvs2HalfParams)
+    partitioned: PartitionedParams = field(default_factory=PartitionedParams)
 
 
 @dataclass
@@ -472,6 +515,24 @@ def validate(s: Scenario, source: str = "<scenario>") -> None:
              "controller.rives.translation_gain", f"must be in [0, {MAX_GAIN:g}]")
     _require(0 <= ctl.rives.final_px <= 1e4, source, "controller.rives.final_px",
              "must be in [0, 1e4] px")
+    _require(ctl.gain_schedule in GAIN_SCHEDULES, source, "controller.gain_schedule",
+             f"must be one of {GAIN_SCHEDULES}, got {ctl.gain_schedule!r}")
+    for key in ("lambda_0", "lambda_inf"):
+        v = getattr(ctl.adaptive, key)
+        _require(0 < v <= MAX_GAIN, source, f"controller.adaptive.{key}",
+                 f"must be in (0, {MAX_GAIN:g}] 1/s, got {v}")
+    _require(0 <= ctl.adaptive.lambda_prime_0 <= 1e6, source, "controller.adaptive.lambda_prime_0",
+             f"must be in [0, 1e6], got {ctl.adaptive.lambda_prime_0}")
+    for key, v in (("pbvs.gain", ctl.pbvs.gain), ("ibvs2half.gain", ctl.ibvs2half.gain),
+                   ("partitioned.gain", ctl.partitioned.gain),
+                   ("partitioned.rotation_gain", ctl.partitioned.rotation_gain),
+                   ("partitioned.translation_gain", ctl.partitioned.translation_gain)):
+        _require(0 < v <= MAX_GAIN, source, f"controller.{key}",
+                 f"must be in (0, {MAX_GAIN:g}], got {v}")
+    _require(ctl.pbvs.pose in POSE_SOURCES, source, "controller.pbvs.pose",
+             f"must be one of {POSE_SOURCES}, got {ctl.pbvs.pose!r}")
+    _require(0 < ctl.pbvs.max_rms_px <= 1e3, source, "controller.pbvs.max_rms_px",
+             f"must be in (0, 1000] px, got {ctl.pbvs.max_rms_px}")
     cal = s.calibration
     _require(1 <= cal.poses <= 100, source, "calibration.poses", "must be in [1, 100]")
     _require(0 <= cal.noise_px <= 100, source, "calibration.noise_px", "must be in [0, 100] px")
