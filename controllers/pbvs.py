@@ -11,7 +11,14 @@ target's origin move straight in the image instead) because the point of PBVS he
 Cartesian path: the camera does not retreat under a large rotation about its axis.
 
 The pose comes from the image: PnP on the known marks (vision.pose_estimation), warm-started
-from the previous frame's estimate, X_CdC = X_CdT X_CT^-1 with X_CdT the desired target pose.
+from the previous frame's estimate, X_CdC = X_CdT X_CT^-1. The desired target pose X_CdT is
+taught by showing: estimated by the same PnP, with the same intrinsics, from the desired
+image (`desired_pose_from_image`), so the law's equilibrium is the desired image even when
+the intrinsics are wrong (a calibration error biases both poses alike). With the true X_CdT
+instead, 200 Monte Carlo trials at 0.5 px noise + 5 % intrinsics error + 1 frame latency
+converged in 0 % (final image error p50 23.6 px). A wrong calibration also leaves a
+reprojection residual of several px (6.7 px RMS on the case study's desired view with 5 %
+errors of mixed signs), hence the default max_rms_px of 20 px.
 pose="true" reads the simulator's ground truth instead (a reference variant, so labelled).
 A frame whose pose cannot be estimated raises Fault.POSE_UNAVAILABLE and commands zero.
 """
@@ -45,6 +52,18 @@ def pbvs_twist(pose_error: np.ndarray, gain: float) -> np.ndarray:
     return -float(gain) * np.asarray(pose_error, dtype=float)
 
 
+def desired_pose_from_image(p_TM: np.ndarray, uv_desired: np.ndarray,
+                            camera: PinholeCamera, max_rms_px: float = 20.0) -> np.ndarray:
+    """X_CdT (4, 4) by PnP from the desired image uv_desired (N, 2) px, all marks visible, with
+    the controller's intrinsics. Raises ValueError, naming the desired view, if it fails."""
+    est = estimate_target_pose(p_TM, uv_desired, np.ones(len(p_TM), bool), camera,
+                               max_rms_px=max_rms_px)
+    if not est.ok or est.X_CT is None:
+        raise ValueError(f"PBVS: the target pose cannot be estimated from the desired image "
+                         f"({est.reason})")
+    return est.X_CT
+
+
 def pose_error_from_target(X_CT: np.ndarray, X_CdT: np.ndarray) -> np.ndarray:
     """[p_CdC expressed in C (m), theta u of R_CdC (rad)] (6,) from the target pose in the
     current (X_CT) and the desired (X_CdT) camera frame, both 4x4 (the same 6-vector as the
@@ -56,7 +75,8 @@ class PbvsLaw:
     """PBVS for the PUMA's eye-in-hand camera (implements controllers.base.ServoLaw).
 
     camera: the intrinsics the controller believes (PnP uses them); p_TM (N, 3) m the marks
-    in the target frame T; X_CdT (4, 4) the target in the desired camera frame; gain (1/s);
+    in the target frame T; X_CdT (4, 4) the target in the desired camera frame (for
+    pose="estimated", pass desired_pose_from_image's, as the registry does); gain (1/s);
     pose "estimated" (PnP) | "true" (ground truth); max_rms_px: the largest RMS reprojection
     error (px) of an accepted estimate. The twist goes to joint rates as IBVS's does.
     """
@@ -73,7 +93,7 @@ class PbvsLaw:
         X_CdT: np.ndarray,
         gain: float = 4.0,
         pose: str = "estimated",
-        max_rms_px: float = 5.0,
+        max_rms_px: float = 20.0,
         gain_schedule: GainSchedule | None = None,
         sigma_threshold: float = 0.02,
         max_damping: float = 0.05,

@@ -7,10 +7,13 @@ Each controller runs the scenario with only `controller.name` changed (its own p
 from the scenario's controller.<name> section or the defaults), through
 experiments.runner.run_scenario, so every run also has its usual outputs in DIR/<name>/.
 The table (versus.json, printed) has per controller: iterations and time to converge_px,
-peak joint speed, camera path length, final feature error, peak torque (and the RIVES phase
-switch); versus.png overlays the feature paths (one panel each) and the camera paths (top
-and side views). Adding a controller is listing it: `--controllers ibvs,rives,ann` (the
-network's checkpoint must exist; if not, the command stops before simulating anything).
+peak joint speed, camera path length, the camera's largest retreat along its axis, final
+feature error, peak torque (and the RIVES phase switch); versus.png overlays the feature
+paths (one panel each), the camera paths (top and side views) and the camera's position
+along its optical axis over time. Adding a controller is listing it:
+`--controllers ibvs,rives,ann` (the network's checkpoint must exist; if not, the command
+stops before simulating anything); `--controllers all` runs every registered law (ibvs,
+rives, ann, pbvs, ibvs2half, partitioned).
 """
 
 from __future__ import annotations
@@ -54,6 +57,7 @@ COLUMNS = (
     ("time_to_converge_s", "t to {px} px (s)", "{:.2f}"),
     ("peak_joint_speed_rad_s", "peak qdot (rad/s)", "{:.3f}"),
     ("camera_path_length_m", "cam path (m)", "{:.3f}"),
+    ("max_camera_retreat_m", "retreat (m)", "{:.3f}"),
     ("final_feature_error_px", "final err (px)", "{:.3f}"),
     ("peak_torque_Nm", "peak torque (N m)", "{:.1f}"),
     ("phase_switch_time_s", "phase switch (s)", "{:.2f}"),
@@ -67,7 +71,8 @@ class VersusError(RuntimeError):
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="run.py versus", description=__doc__.split("\n\n")[0])
     p.add_argument("--controllers", default=DEFAULT_CONTROLLERS,
-                   help=f"comma-separated, from {CONTROLLERS} (default {DEFAULT_CONTROLLERS})")
+                   help=f"comma-separated, from {CONTROLLERS}, or all "
+                        f"(default {DEFAULT_CONTROLLERS})")
     p.add_argument("--scenario", default="case_study", help="scenario name or YAML path")
     p.add_argument("--duration", type=float_in(0.0, MAX_DURATION_S, lo_open=True), default=None,
                    help="override duration_s (s)")
@@ -78,6 +83,9 @@ def parser() -> argparse.ArgumentParser:
 
 
 def parse_controllers(text: str) -> list[str]:
+    """'ibvs,pbvs' -> ['ibvs', 'pbvs']; 'all' -> every controller of CONTROLLERS."""
+    if text.strip() == "all":
+        return list(CONTROLLERS)
     names = [c.strip() for c in text.split(",") if c.strip()]
     if not names:
         raise VersusError("--controllers: give at least one controller name")
@@ -134,8 +142,8 @@ def format_table(rows: list[dict], converge_px: float) -> str:
 def figure_versus(runs: list[dict], title: str):
     """Feature paths (one panel per controller) and camera paths (top and side views)."""
     n = len(runs)
-    fig = plt.figure(figsize=(max(10.0, 4.6 * n), 8.6))
-    gs = fig.add_gridspec(2, max(n, 2))
+    fig = plt.figure(figsize=(max(10.0, 4.6 * n), 12.0))
+    gs = fig.add_gridspec(3, max(n, 2), height_ratios=(1.0, 1.0, 0.6))
     for i, r in enumerate(runs):
         ax = fig.add_subplot(gs[0, i])
         plot_feature_paths(ax, r["logs"]["uv"], r["task"].uv_desired, r["task"].camera)
@@ -165,6 +173,21 @@ def figure_versus(runs: list[dict], title: str):
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
         ax.set_title(f"camera path, {name} (o: start)", fontsize=10)
+    axial = fig.add_subplot(gs[2, :])
+    for i, r in enumerate(runs):
+        pe = r["logs"].get("pose_error")
+        if pe is None or len(pe) == 0:
+            continue
+        axial.plot(r["logs"]["pose_error_t"], pe[:, 2], LINESTYLES[i % len(LINESTYLES)],
+                   color=f"C{i}", lw=1.6, label=f"{r['controller']} (retreat "
+                   f"{r['metrics'].get('max_camera_retreat_m', 0.0):.3f} m)")
+    axial.axhline(0.0, color="k", lw=0.8)
+    axial.set_xlabel("t (s)")
+    axial.set_ylabel("z of p_CdC in C (m)")
+    axial.set_title("the camera along its optical axis (< 0: behind the goal, a retreat)",
+                    fontsize=10)
+    axial.grid(alpha=0.3)
+    axial.legend(fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
     return fig

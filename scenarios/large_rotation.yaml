@@ -12,4 +12,14 @@ controller:
   name: ibvs
   ibvs:
     gain: 2.0
+  # The same lambda for the laws designed against the retreat (run.py versus --scenario
+  # large_rotation --controllers ibvs,pbvs,ibvs2half,partitioned).
+  pbvs:
+    gain: 2.0
+  ibvs2half:
+    gain: 2.0
+  partitioned:
+    gain: 2.0
+    rotation_gain: 2.0
+    translation_gain: 2.0
 duration_s: 6.0

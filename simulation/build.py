@@ -88,11 +88,15 @@ def make_law(s: Scenario, task: ServoTask, kinematics: PumaKinematics | None = N
                         depth_scale=depth_scale, gain_schedule=gain_schedule(s), **common)
     schedule = gain_schedule(s)
     if ctl.name == "pbvs":
-        from controllers.pbvs import PbvsLaw
+        from controllers.pbvs import PbvsLaw, desired_pose_from_image
 
         p = ctl.pbvs
-        return PbvsLaw(p_TM=task.p_TM, X_CdT=invert_pose(task.X_TCd), gain=p.gain,
-                       pose=p.pose, max_rms_px=p.max_rms_px, gain_schedule=schedule, **common)
+        # The desired pose: the truth for the ground-truth variant, else taught by showing
+        # (PnP on the desired image with the controller's intrinsics).
+        X_CdT = invert_pose(task.X_TCd) if p.pose == "true" else desired_pose_from_image(
+            task.p_TM, task.uv_desired, cam, p.max_rms_px)
+        return PbvsLaw(p_TM=task.p_TM, X_CdT=X_CdT, gain=p.gain, pose=p.pose,
+                       max_rms_px=p.max_rms_px, gain_schedule=schedule, **common)
     if ctl.name == "ibvs2half":
         from controllers.ibvs2half import Ibvs2HalfLaw
 

@@ -136,7 +136,7 @@ class PbvsParams:
 
     gain: float = 4.0  # lambda (1/s)
     pose: str = "estimated"  # estimated (PnP on the marks) | true (ground truth, a reference)
-    max_rms_px: float = 5.0  # largest RMS reprojection error of an accepted pose (px)
+    max_rms_px: float = 20.0  # largest RMS reprojection error of an accepted pose (px)
 
 
 @dataclass

@@ -167,3 +167,28 @@ def test_bad_parameters_are_refused_by_name(case_task, kin):
         PbvsLaw(*args, pose="guess")
     with pytest.raises(ValueError, match="gain"):
         PbvsLaw(*args, gain=0.0)
+
+
+def test_the_desired_pose_is_taught_by_showing_so_a_calibration_error_keeps_the_goal(
+        case_task, kin):
+    """With the true intrinsics the PnP desired pose is the true one. With 5 % intrinsics
+    error, at the desired camera pose (image = desired image) the law with the taught pose
+    commands zero, while the same law given the true X_CdT drives the camera away."""
+    from controllers.pbvs import desired_pose_from_image
+
+    p, cam = case_task.p_TM, case_task.camera
+    X_CdT = invert_pose(case_task.X_TCd)
+    np.testing.assert_allclose(desired_pose_from_image(p, case_task.uv_desired, cam), X_CdT,
+                               atol=1e-9)
+    wrong = cam.with_intrinsics_error(np.array([0.05, -0.05, 0.05, -0.05]))
+    taught = desired_pose_from_image(p, case_task.uv_desired, wrong)
+    q = case_task.q_desired
+    uv, Z, vis = observe_marks(cam, kin.X_WC(q), case_task.X_WT0, p)
+    obs = Observation(uv=uv, uv_desired=case_task.uv_desired, Z=Z, visible=vis, q=q)
+    args = (wrong, kin, case_task.Z_desired, case_task.period_s, p)
+    at_goal = PbvsLaw(*args, taught).twist(obs, np.zeros(13), np.zeros(len(DIAG_INDEX)))[0]
+    biased = PbvsLaw(*args, X_CdT).twist(obs, np.zeros(13), np.zeros(len(DIAG_INDEX)))[0]
+    np.testing.assert_allclose(at_goal, 0.0, atol=1e-8)
+    assert np.abs(biased).max() > 1e-2
+    with pytest.raises(ValueError, match="desired image"):
+        desired_pose_from_image(p, case_task.uv_desired, wrong, max_rms_px=1.0)
