@@ -19,7 +19,7 @@ instead, 200 Monte Carlo trials at 0.5 px noise + 5 % intrinsics error + 1 frame
 converged in 0 % (final image error p50 23.6 px). A wrong calibration also leaves a
 reprojection residual of several px (6.7 px RMS on the case study's desired view with 5 %
 errors of mixed signs), hence the default max_rms_px of 20 px.
-pose="true" reads the simulator's ground truth instead (a reference variant, so labelled).
+pose="ground_truth" reads the simulator's true pose instead (a reference variant, so labelled).
 A frame whose pose cannot be estimated raises Fault.POSE_UNAVAILABLE and commands zero.
 """
 
@@ -43,7 +43,7 @@ from vision.errors import VisionError
 from vision.pose_estimation import MIN_MARKS, estimate_target_pose
 from vision.transforms import camera_pose_error, invert_pose
 
-POSE_SOURCES = ("estimated", "true")
+POSE_SOURCES = ("estimated", "ground_truth")
 MEMORY_SIZE = 13  # the previous X_CT's top 3x4 rows (row-major), then 1 if it is valid
 
 
@@ -77,7 +77,7 @@ class PbvsLaw:
     camera: the intrinsics the controller believes (PnP uses them); p_TM (N, 3) m the marks
     in the target frame T; X_CdT (4, 4) the target in the desired camera frame (for
     pose="estimated", pass desired_pose_from_image's, as the registry does); gain (1/s);
-    pose "estimated" (PnP) | "true" (ground truth); max_rms_px: the largest RMS reprojection
+    pose "estimated" (PnP) | "ground_truth"; max_rms_px: the largest RMS reprojection
     error (px) of an accepted estimate. The twist goes to joint rates as IBVS's does.
     """
 
@@ -124,7 +124,7 @@ class PbvsLaw:
         self, obs: Observation, memory: np.ndarray
     ) -> tuple[np.ndarray | None, np.ndarray, str]:
         """(the 6-vector of pose_error_from_target or None, new memory, why not)."""
-        if self.pose == "true":
+        if self.pose == "ground_truth":
             return np.asarray(obs.camera_pose_error, dtype=float), memory, ""
         guess = None
         if memory.shape[0] == MEMORY_SIZE and memory[12] > 0.5:

@@ -93,7 +93,7 @@ def make_law(s: Scenario, task: ServoTask, kinematics: PumaKinematics | None = N
         p = ctl.pbvs
         # The desired pose: the truth for the ground-truth variant, else taught by showing
         # (PnP on the desired image with the controller's intrinsics).
-        X_CdT = invert_pose(task.X_TCd) if p.pose == "true" else desired_pose_from_image(
+        X_CdT = invert_pose(task.X_TCd) if p.pose == "ground_truth" else desired_pose_from_image(
             task.p_TM, task.uv_desired, cam, p.max_rms_px)
         return PbvsLaw(p_TM=task.p_TM, X_CdT=X_CdT, gain=p.gain, pose=p.pose,
                        max_rms_px=p.max_rms_px, gain_schedule=schedule, **common)

@@ -22,7 +22,7 @@ SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 DEFAULT_SCENARIO = "case_study"
 CONTROLLERS = ("ibvs", "rives", "ann", "pbvs", "ibvs2half", "partitioned")
 GAIN_SCHEDULES = ("constant", "adaptive")
-POSE_SOURCES = ("estimated", "true")
+POSE_SOURCES = ("estimated", "ground_truth")
 CAMERA_MODELS = ("projected", "rendered")
 CAMERA_RENDERERS = ("auto", "gl", "vtk")  # camera.renderer (simulation.render_camera)
 
@@ -135,7 +135,7 @@ class PbvsParams:
     """Position-based servo (controllers/pbvs.py), features (c*t_c, theta u)."""
 
     gain: float = 4.0  # lambda (1/s)
-    pose: str = "estimated"  # estimated (PnP on the marks) | true (ground truth, a reference)
+    pose: str = "estimated"  # estimated (PnP on the marks) | ground_truth (a reference)
     max_rms_px: float = 20.0  # largest RMS reprojection error of an accepted pose (px)
 
 

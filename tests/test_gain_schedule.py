@@ -95,7 +95,7 @@ def test_rives_phase1_and_pbvs_use_the_schedule_on_their_own_task_error(case_tas
     pobs = Observation(uv=obs.uv, uv_desired=obs.uv_desired, Z=obs.Z, visible=obs.visible,
                        q=obs.q, camera_pose_error=e)
     law = PbvsLaw(cam, kin, Zd, T, case_task.p_TM, invert_pose(case_task.X_TCd), gain=2.0,
-                  pose="true", gain_schedule=ADAPTIVE)
+                  pose="ground_truth", gain_schedule=ADAPTIVE)
     V, _ = law.twist(pobs, law.initial_memory(), np.zeros(8))
     lam = 3.6 * math.exp(-30.0 * 0.1 / 3.6) + 0.4
     np.testing.assert_allclose(V, -lam * e, rtol=1e-12)

@@ -82,7 +82,7 @@ def test_true_pose_pbvs_moves_the_centre_on_a_straight_line_and_theta_u_decays_e
     X_TCd, X_TC0 = free_setup
     lam, dt, steps = 2.0, 1e-3, 1500
     law = PbvsLaw(case_task.camera, kin, case_task.Z_desired, case_task.period_s,
-                  case_task.p_TM, invert_pose(X_TCd), gain=lam, pose="true")
+                  case_task.p_TM, invert_pose(X_TCd), gain=lam, pose="ground_truth")
     poses, _ = _free_camera(law, X_TC0, X_TCd, steps, dt, case_task.p_TM, case_task.camera)
     # Camera centre in Cd: straight towards the origin, |c*t_c| = |c*t_c(0)| exp(-lam t).
     p = np.array([(invert_pose(X_TCd) @ X)[:3, 3] for X in poses])
@@ -100,7 +100,7 @@ def test_the_pnp_pose_gives_the_true_pose_twist_on_a_clean_frame(case_task, kin,
     X_TCd, X_TC = free_setup
     args = (case_task.camera, kin, case_task.Z_desired, case_task.period_s, case_task.p_TM,
             invert_pose(X_TCd))
-    est, true = PbvsLaw(*args, gain=2.0), PbvsLaw(*args, gain=2.0, pose="true")
+    est, true = PbvsLaw(*args, gain=2.0), PbvsLaw(*args, gain=2.0, pose="ground_truth")
     uv, Z, vis = observe_marks(case_task.camera, X_TC, np.eye(4), case_task.p_TM)
     uv_d, _, _ = observe_marks(case_task.camera, X_TCd, np.eye(4), case_task.p_TM)
     obs = Observation(uv=uv, uv_desired=uv_d, Z=Z, visible=vis, q=np.zeros(6),
