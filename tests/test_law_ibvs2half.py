@@ -166,3 +166,10 @@ def test_plane_triple_takes_the_largest_visible_triangle():
     assert plane_triple(xy, np.ones(5, bool)) == (1, 2, 4)
     assert plane_triple(xy, np.array([1, 1, 1, 1, 0], bool)) == (0, 1, 2)
     assert plane_triple(xy, np.array([1, 1, 0, 0, 0], bool)) is None
+
+
+def test_the_reference_mark_is_the_visible_one_nearest_the_desired_centroid():
+    xy_d = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0], [0.45, 0.5], [0.6, 0.55]])
+    # centroid (0.5083, 0.5083): mark 4 at 0.059, mark 5 at 0.098.
+    assert reference_mark(xy_d, np.ones(6, bool)) == 4
+    assert reference_mark(xy_d, np.array([1, 1, 1, 1, 0, 1], bool)) == 5

@@ -131,3 +131,15 @@ def test_lost_and_collinear_marks_are_statuses(kin):
     np.testing.assert_array_equal(cmd.qdot, np.zeros(6))
     with pytest.raises(ValueError, match="rotation_gain"):
         PartitionedLaw(CAM, kin, Z, 0.02, rotation_gain=0.0)
+
+
+def test_hidden_marks_leave_both_areas_on_the_same_subset(kin):
+    """A pure rotation with the hull's corner mark 1 hidden: sigma and sigma* are taken over
+    the same 4 visible marks, so v_z stays 0 (over all 5 desired marks it would not)."""
+    uv, uv_d, Z = _frame(math.radians(40.0))
+    vis = np.array([1, 0, 1, 1, 1], bool)
+    obs = Observation(uv=uv, uv_desired=uv_d, Z=Z, visible=vis, q=np.zeros(6))
+    V = PartitionedLaw(CAM, kin, Z, 0.02).twist(obs, np.zeros(len(DIAG_INDEX)))
+    assert V[2] == pytest.approx(0.0, abs=1e-12)
+    xy_d = CAM.to_normalized(uv_d)
+    assert hull_sigma(xy_d[vis]) < 0.99 * hull_sigma(xy_d)  # mark 1 is a hull corner
