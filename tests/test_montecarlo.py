@@ -197,7 +197,8 @@ def test_all_runs_the_buildable_controllers_and_names_the_other(tmp_path, capsys
                        "--set", f"controller.ann.checkpoint={missing}")
     assert rc == 1  # not all controllers could be evaluated
     assert "controller 'ann' cannot be built" in capsys.readouterr().err
-    assert sorted({r["controller"] for r in rows}) == ["ibvs", "rives"]
+    assert sorted({r["controller"] for r in rows}) == ["ibvs", "ibvs2half", "partitioned", "pbvs",
+                                                       "rives"]
     assert "does not exist" in s["controllers"]["ann"]["error"]
     assert s["controllers"]["rives"]["trials"] == 3
 
