@@ -7,7 +7,7 @@ from Cd's centre), every point of the plane maps as
     P_C = H P_Cd,   H = R_CCd + p_CCd n^T / d          (the Euclidean homography)
 
 and in normalized image coordinates m = P / Z:  m = (Z_d / Z) H m_d, so Z / Z_d is the scale
-that H gives to a point of the plane (Malis, Chaumette & Boudet 1999, Eq. 5-7).
+that H gives to a point of the plane (Malis, Chaumette & Boudet 1999).
 
 The marks are not coplanar, so (as Malis et al. do) the plane is a *virtual* one through
 three of them. From pixels alone the homography of a three-point plane has two degrees of
