@@ -1,7 +1,7 @@
 """Position-based visual servoing (Chaumette & Hutchinson 2006, Part I, Sec. IV).
 
 Features s = (t, theta u) with the translation t = c*t_c, the current camera's centre in the
-desired camera frame Cd, and theta u of R_CdC = c*R_c; s* = 0. The law (their Eq. 23):
+desired camera frame Cd, and theta u of R_CdC = c*R_c; s* = 0. The law:
 
     v_C = -lambda R_CdC^T t = -lambda p_CdC (expressed in C),   w_C = -lambda theta u
 
@@ -48,7 +48,7 @@ MEMORY_SIZE = 13  # the previous X_CT's top 3x4 rows (row-major), then 1 if it i
 
 
 def pbvs_twist(pose_error: np.ndarray, gain: float) -> np.ndarray:
-    """V_C (6,) = -gain [p_CdC in C (m), theta u of R_CdC (rad)] (the c*t_c form, Eq. 23)."""
+    """V_C (6,) = -gain [p_CdC in C (m), theta u of R_CdC (rad)] (the c*t_c form)."""
     return -float(gain) * np.asarray(pose_error, dtype=float)
 
 
