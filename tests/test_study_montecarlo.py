@@ -65,6 +65,16 @@ POOLED = {  # per controller over both configurations
 }
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _all_is_the_hand_tables_controllers():
+    """`--controller all` runs every registered law; these tests' trials cover three."""
+    import experiments.montecarlo.cli as mc_cli
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(mc_cli, "CONTROLLERS", CONTROLLERS)
+        yield
+
+
 def hand_row(config: str, controller: str, trial: int) -> dict:
     status, conv, err, its, t, faults, nan = TABLE[(config, controller, trial)]
     row = {"config": config, "sweep_key": "faults.pixel_noise_px",
