@@ -132,7 +132,7 @@ def test_bad_schedule_keys_name_the_key(item, key):
 def test_rives_phase2_scales_its_whole_twist_by_lambda_of_the_rotational_task(case_task, kin):
     """Phase 2: V = -lambda [beta grad; phi1] with lambda = lambda(||phi1||_inf)."""
     from controllers.base import frame_observation
-    from controllers.rives import MEM
+    from controllers.rives import RivesMemory
 
     obs = _obs(case_task, kin, case_task.q0)
     fobs = frame_observation(obs.uv, obs.uv_desired, obs.Z, obs.visible, obs.q)
@@ -140,7 +140,7 @@ def test_rives_phase2_scales_its_whole_twist_by_lambda_of_the_rotational_task(ca
     law_c = RivesLaw(cam, kin, Zd, T, gain=2.0)
     law_a = RivesLaw(cam, kin, Zd, T, gain=2.0, gain_schedule=ADAPTIVE)
     mem = law_c.initial_memory()
-    mem[MEM["phase"]] = 2.0
+    RivesMemory(mem).phase = 2.0
     V_c, _ = law_c.camera_twist(fobs, mem.copy(), np.zeros(8))
     V_a, _ = law_a.camera_twist(fobs, mem.copy(), np.zeros(8))
     phi1 = -V_c[3:] / 2.0
