@@ -12,7 +12,7 @@ from experiments import montecarlo as mc
 from experiments.sampling import MONTECARLO_RANGES
 from models.puma560 import JOINT_LIMITS_RAD
 from simulation.build import resolve_task
-from simulation.scenario import load_scenario
+from simulation.scenario import CONTROLLERS, load_scenario
 from vision.marks import observe_marks
 
 
@@ -334,7 +334,7 @@ def test_ray_and_local_backends_give_the_same_trials(tmp_path, ray_local):
                           "all")
     rc2, rows2, s2 = _run(tmp_path, "ray", "--workers", "2", "--kinematic", "--controller",
                           "all", "--backend", "ray")
-    assert rc1 == rc2 == 0 and len(rows1) == 9
+    assert rc1 == rc2 == 0 and len(rows1) == 3 * len(CONTROLLERS)  # every law, 3 trials
     assert _stats(s1) == _stats(s2)
     strip = [{k: v for k, v in r.items() if k not in VOLATILE} for r in rows1]
     assert strip == [{k: v for k, v in r.items() if k not in VOLATILE} for r in rows2]
