@@ -396,8 +396,11 @@ def test_montecarlo_refuses_a_run_too_large_for_memory(capsys, tmp_path):
                    str(tmp_path / "mc")])
     assert rc == 2
     err = capsys.readouterr().err
-    assert "100000 x 3 controller(s) x 1 configuration(s) = 300000 trials, more than the " \
-           "200000" in err
+    from simulation.scenario import CONTROLLERS
+
+    n = len(CONTROLLERS)  # --controller all: every registered law
+    assert f"100000 x {n} controller(s) x 1 configuration(s) = {100000 * n} trials, more than " \
+           "the 200000" in err
     assert not (tmp_path / "mc").exists()
 
 
