@@ -133,7 +133,8 @@ class IbvsLaw:
 
     camera: the intrinsics the controller believes (may differ from the projector's).
     Z_desired: (N,) m, the marks' depths at the desired pose (for DESIRED / MEAN).
-    depth_scale: multiplies the measured depths (a depth-model error study; 1 = exact).
+    The depths of obs.Z are the sensing path's (sensing.depth, with any depth fault applied
+    there: vision.depth_source); the law uses them as they come.
     """
 
     name = "ibvs"
@@ -148,7 +149,6 @@ class IbvsLaw:
         period_s: float,
         gain: float = 4.0,
         depth_policy: DepthPolicy | str = DepthPolicy.CURRENT,
-        depth_scale: float = 1.0,
         secondary_gain: float = 0.0,
         sigma_threshold: float = 0.02,
         max_damping: float = 0.05,
@@ -160,7 +160,6 @@ class IbvsLaw:
         self.period_s = float(period_s)
         self.gain = float(gain)
         self.policy = DepthPolicy(depth_policy)
-        self.depth_scale = float(depth_scale)
         self.secondary_gain = float(secondary_gain)
         self.sigma_threshold = sigma_threshold
         self.max_damping = max_damping
@@ -186,8 +185,6 @@ class IbvsLaw:
             uv, uv_d, Z, Z_d = obs.uv, obs.uv_desired, obs.Z, self.Z_desired
         else:
             uv, uv_d, Z, Z_d = obs.uv[m], obs.uv_desired[m], obs.Z[m], self.Z_desired[m]
-        if self.depth_scale != 1.0:
-            Z = self.depth_scale * Z
         if self.secondary_gain > 0.0:
             g = self.kin.J_C(obs.q) @ joint_limit_gradient(obs.q, self.kin.joint_limits)
             V_C, _ = ibvs_twist(uv, uv_d, Z, Z_d, self.camera, self.gain, self.policy, g,
@@ -219,7 +216,7 @@ class IbvsLaw:
         e_prev, rate, valid = memory[:n2], memory[n2 : 2 * n2], memory[-1] > 0.5
         if V_C is None or not np.all(obs.visible):
             return V_C, np.concatenate([e, np.zeros(n2), [0.0]])
-        L = ibvs_interaction(obs.uv, obs.uv_desired, self.depth_scale * obs.Z, self.Z_desired,
+        L = ibvs_interaction(obs.uv, obs.uv_desired, obs.Z, self.Z_desired,
                              self.camera, self.policy)
         if valid:
             explained = L @ (self.kin.J_C(obs.q) @ obs.qdot_prev)

@@ -142,7 +142,6 @@ class RivesLaw:
         switch_threshold: float = 1e-2,
         translation_gain: float = 1.5,
         final_px: float = 3.0,
-        depth_scale: float = 1.0,
         sigma_threshold: float = 0.02,
         max_damping: float = 0.05,
         rows: str = "exact",
@@ -168,13 +167,12 @@ class RivesLaw:
         self.switch_threshold = float(switch_threshold)
         self.translation_gain = float(translation_gain)
         self.final_px = float(final_px)
-        self.depth_scale = float(depth_scale)
         self.rows = rows
         self.spurious_angle = float(spurious_angle)
         self.recover_angle = float(recover_angle)
         # Phase 3 and the joint mapping are IBVS's own (composition, not a copy).
         self.ibvs = IbvsLaw(camera, kinematics, Z_desired, period_s, gain=gain,
-                            depth_scale=depth_scale, sigma_threshold=sigma_threshold,
+                            sigma_threshold=sigma_threshold,
                             max_damping=max_damping)
 
     def memory_size(self) -> int:
@@ -265,7 +263,7 @@ class RivesLaw:
         """Phase 2's translation gradient (3,) m on the visible marks uv, uv_d (px), Z (m)."""
         if self.variant == "egt":
             return egt_translation_gradient(obs.camera_pose_error)
-        return vision_translation_gradient(uv, uv_d, self.depth_scale * Z, self.camera)
+        return vision_translation_gradient(uv, uv_d, Z, self.camera)
 
     @staticmethod
     def _stalled(mem: RivesMemory, err: float, k: int) -> bool:

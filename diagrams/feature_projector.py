@@ -4,8 +4,9 @@ Inputs   body_poses (the plant's body poses, abstract), X_WT (target pose, abstr
 Outputs  uv (2N px, rows u1 v1 u2 v2 ...), depth (N m), visible (N, 1 = in view and in front)
 
 A frame is taken every 1/rate_hz s and held until the next one, as a real camera does.
-Camera faults are modelled here: seeded pixel noise (px), latency (whole frames), and frame
-dropout (probability that a frame is not delivered; the last one is held).
+The frame faults (seeded pixel noise, latency in whole frames, dropout: a frame not delivered,
+the last one held) act through vision.frame_pipeline.advance_frames, the one pipeline the
+MarkDetector and the kinematic path use too.
 """
 
 from __future__ import annotations
@@ -16,14 +17,14 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
-from common import seeds
 from diagrams.ports import (
     camera_pose_from_body_poses,
     check_port_value,
     declare_state_outputs,
 )
 from vision.camera import PinholeCamera
-from vision.marks import measure_marks
+from vision.frame_pipeline import FrameFaults, advance_frames, initial_frames
+from vision.marks import observe_marks_unchecked
 
 
 class CameraFeatureProjector(LeafSystem):
@@ -47,10 +48,10 @@ class CameraFeatureProjector(LeafSystem):
         self.camera_body_index = camera_body_index
         self.X_BC = np.asarray(X_BC, dtype=float)
         self.period_s = 1.0 / rate_hz
-        self.noise_px = float(noise_px)
-        self.latency = int(latency_frames)
-        self.dropout = float(dropout)
-        self.seed = int(seed)
+        self.faults = FrameFaults(float(noise_px), int(latency_frames), float(dropout), int(seed))
+        self.latency = self.faults.latency_frames
+        self.seed = self.faults.seed
+        self._no_buffer = np.zeros(0)
 
         self.body_poses_port = self.DeclareAbstractInputPort(
             "body_poses", AbstractValue.Make([RigidTransform()])
@@ -77,40 +78,32 @@ class CameraFeatureProjector(LeafSystem):
             self.body_poses_port, context, self.camera_body_index, self.X_BC
         )
 
-    def take_frame(self, context: Context, frame_index: int) -> np.ndarray:
-        """One measured frame [uv (2N), Z (N), visible (N)] with seeded noise."""
+    def capture(self, context: Context) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The exact projection of the marks now: (uv (N, 2) px, Z (N,) m, visible (N,))."""
         X_WT = check_port_value(self, self.target_pose_port, context,
                                 self.target_pose_port.Eval(context).GetAsMatrix4())
         X_WC = check_port_value(self, self.body_poses_port, context, self.X_WC(context))
-        uv, Z, visible = measure_marks(
-            self.camera, X_WC, X_WT, self.p_TM, self.noise_px, self.seed, frame_index,
-        )
-        return np.concatenate([uv.reshape(-1), Z, visible.astype(float)])
+        return observe_marks_unchecked(self.camera, X_WC, X_WT, self.p_TM)
 
     def _frame_index(self, context: Context) -> int:
         return int(round(context.get_time() / self.period_s))
 
     def _initialize(self, context: Context, discrete_state: DiscreteValues) -> None:
-        frame = self.take_frame(context, 0)
-        self._store(discrete_state, np.tile(frame, self.latency + 1) if self.latency else None,
-                    frame)
+        buffer, frame = initial_frames(lambda: self.capture(context), self.camera, self.faults)
+        self._store(discrete_state, buffer if self.latency else None, frame)
 
     def _sample(self, context: Context, discrete_state: DiscreteValues) -> None:
         k = self._frame_index(context)
-        dropped = self.dropout > 0.0 and (
-            np.random.default_rng(seeds.dropout(self.seed, k)).random() < self.dropout
-        )
-        # A dropped frame is never delivered: its slot repeats the last delivered frame, and
-        # the frames already in the latency pipeline move on as usual.
-        if not self.latency:
-            if not dropped:  # (dropped: the outputs, pre-set to the current state, stay)
-                self._store(discrete_state, None, self.take_frame(context, k))
-            return
-        buffer = context.get_discrete_state(self._buffer).get_value()
-        frame = buffer[: self._frame_size].copy() if dropped else self.take_frame(context, k)
-        # buffer[0] is the newest frame; the output is the frame `latency` samples old.
-        shifted = np.concatenate([frame, buffer[: -self._frame_size]])
-        self._store(discrete_state, shifted, shifted[-self._frame_size:])
+        if self.latency:
+            buffer = context.get_discrete_state(self._buffer).get_value()
+        elif self.faults.dropout > 0.0:  # the buffer is the delivered frame itself
+            buffer = np.concatenate([context.get_discrete_state(g).get_value()
+                                     for g in (self._uv, self._depth, self._visible)])
+        else:  # (never read: no frame is dropped and none is held back)
+            buffer = self._no_buffer
+        buffer, frame = advance_frames(buffer, k, lambda: self.capture(context), self.camera,
+                                       self.faults)
+        self._store(discrete_state, buffer if self.latency else None, frame)
 
     def _store(self, discrete_state: DiscreteValues, buffer: np.ndarray | None,
                out: np.ndarray) -> None:

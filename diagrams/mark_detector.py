@@ -7,8 +7,9 @@ The outputs are exactly `CameraFeatureProjector`'s, so the estimator and every c
 run unchanged. A frame is taken every 1/rate_hz s (offset 0, as the projector's) and held;
 its periodic update evaluates the sensor's images, so the scene is rendered once per frame.
 Per frame: the image faults (`vision.mark_detection.apply_image_faults`: Gaussian blur,
-Gaussian noise seeded by (seed, frame)), then `detect_marks`, then the projector's faults on
-the measurements (pixel noise seeded as the projector's, latency, dropout).
+Gaussian noise seeded by (seed, frame)), then `detect_marks`, then the frame faults on the
+measurements through the projector's own pipeline (vision.frame_pipeline.advance_frames:
+pixel noise, latency, dropout).
 
 Regions of interest (roi=True): each mark is searched for in a window around its predicted
 centre (`vision.mark_detection.predict_regions`: the last measurement moved by its last
@@ -28,6 +29,7 @@ from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
 from common import seeds
 from diagrams.ports import declare_state_slices
 from vision.camera import PinholeCamera
+from vision.frame_pipeline import FrameFaults, advance_frames, apply_pixel_noise, initial_frames
 from vision.mark_detection import (
     DetectorParams,
     apply_image_faults,
@@ -60,12 +62,9 @@ def detect_frame(
     rng = image_noise_rng(seed, frame_index) if image_noise_std > 0 else None
     img = apply_image_faults(rgba, image_noise_std, image_blur_px, rng)
     det = detect_marks(img, depth, camera, params, n_marks, regions)
-    uv = det.uv
-    if pixel_noise_px > 0.0:  # the projector's noise, same seeding (measure_marks)
-        noise = np.random.default_rng(seeds.pixel_noise(seed, frame_index)).normal(
-            0.0, pixel_noise_px, uv.shape)
-        uv = np.where(det.visible[:, None], uv + noise, 0.0)
-    return img, uv, det.depth, det.visible
+    uv, visible = apply_pixel_noise(det.uv, det.visible, camera, pixel_noise_px, seed,
+                                    frame_index)  # the frame pipeline's noise
+    return img, uv, det.depth, visible
 
 
 class MarkDetector(LeafSystem):
@@ -93,10 +92,10 @@ class MarkDetector(LeafSystem):
         self.period_s = 1.0 / rate_hz
         self.image_noise_std = float(image_noise_std)
         self.image_blur_px = float(image_blur_px)
-        self.noise_px = float(noise_px)
-        self.latency = int(latency_frames)
-        self.dropout = float(dropout)
-        self.seed = int(seed)
+        self.faults = FrameFaults(float(noise_px), int(latency_frames), float(dropout), int(seed))
+        self.noise_px, self.dropout = self.faults.noise_px, self.faults.dropout
+        self.latency = self.faults.latency_frames
+        self.seed = self.faults.seed
         self.roi = bool(roi)
 
         self.color_image_port = self.DeclareAbstractInputPort(
@@ -136,15 +135,16 @@ class MarkDetector(LeafSystem):
         return predict_regions(uv_last, vis_last > 0.5, Z_last, uv_prev, vis_prev > 0.5,
                                self.camera, self.params.mark_radius_m)
 
-    def take_frame(self, context: Context, frame_index: int,
-                   regions: np.ndarray | None = None) -> np.ndarray:
-        """One measured frame [uv (2N), Z (N), visible (N)] from the current images."""
+    def capture(self, context: Context, frame_index: int,
+                regions: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One frame's detections (uv (N, 2) px, Z (N,) m, visible (N,)) from the current
+        images, image faults applied, before the frame faults (vision.frame_pipeline)."""
         rgba = self.color_image_port.Eval(context).data
         depth = self.depth_image_port.Eval(context).data[..., 0]
         _, uv, Z, visible = detect_frame(
             rgba, depth, self.camera, self.N, self.params, self.image_noise_std,
-            self.image_blur_px, self.noise_px, self.seed, frame_index, regions)
-        return np.concatenate([uv.reshape(-1), Z, visible.astype(float)])
+            self.image_blur_px, 0.0, self.seed, frame_index, regions)
+        return uv, Z, visible
 
     def _new_track(self, frame: np.ndarray, track: np.ndarray) -> np.ndarray:
         """[this frame's uv, visible, Z; the last frame's uv, visible] (7N)."""
@@ -156,23 +156,24 @@ class MarkDetector(LeafSystem):
         return int(round(context.get_time() / self.period_s))
 
     def _initialize(self, context: Context, discrete_state: DiscreteValues) -> None:
-        frame = self.take_frame(context, 0)  # the first frame: a full-frame search
-        discrete_state.get_mutable_vector(self._state).SetFromVector(
-            np.tile(frame, self.latency + 1))
+        buffer, frame = initial_frames(  # the first frame: a full-frame search
+            lambda: self.capture(context, 0), self.camera, self.faults)
+        discrete_state.get_mutable_vector(self._state).SetFromVector(buffer)
         discrete_state.get_mutable_vector(self._track).SetFromVector(
             self._new_track(frame, np.zeros(7 * self.N)))
 
     def _sample(self, context: Context, discrete_state: DiscreteValues) -> None:
         k = self._frame_index(context)
         buffer = context.get_discrete_state(self._state).get_value()
-        dropped = self.dropout > 0.0 and (
-            np.random.default_rng(seeds.dropout(self.seed, k)).random() < self.dropout)
-        if dropped:
-            frame = buffer[: self._frame_size].copy()
-        else:
-            track = context.get_discrete_state(self._track).get_value()
-            frame = self.take_frame(context, k, self.regions(track))
+        track = context.get_discrete_state(self._track).get_value()
+        taken = []  # the frame pipeline captures only a frame that is not dropped
+
+        def capture():
+            taken.append(k)
+            return self.capture(context, k, self.regions(track))
+
+        buffer, _ = advance_frames(buffer, k, capture, self.camera, self.faults)
+        discrete_state.get_mutable_vector(self._state).SetFromVector(buffer)
+        if taken:  # the newest frame in the buffer is the one just measured
             discrete_state.get_mutable_vector(self._track).SetFromVector(
-                self._new_track(frame, track))
-        shifted = np.concatenate([frame, buffer[: -self._frame_size]]) if self.latency else frame
-        discrete_state.get_mutable_vector(self._state).SetFromVector(shifted)
+                self._new_track(buffer[: self._frame_size], track))

@@ -174,6 +174,22 @@ def faults_line(m: dict) -> str:
     return ", ".join(parts) or "none"
 
 
+def _depth_lines(m: dict) -> list[str]:
+    """The summary's depth line: the source, and its error against the truth."""
+    src = m.get("sensing_depth")
+    if src is None:
+        return []
+    err = m.get("depth_relative_error") or {}
+    text = f"depth               {src}" + (" (the simulator's exact depths: an oracle)"
+                                          if src == "true" else "")
+    if src != "true" and err.get("median") is not None:
+        text += (f", relative error median {100 * err['median']:.2f} %, "
+                 f"p95 {100 * err['p95']:.2f} %")
+    if m.get("depth_estimate_failed_frames"):
+        text += f", {m['depth_estimate_failed_frames']} frames without a pose (fallback)"
+    return [text]
+
+
 def format_summary(name: str, m: dict) -> str:
     """The one-screen summary printed at the end of a run (metrics.json's values)."""
     t_conv, t_first = m["time_to_converge_s"], m.get("first_below_threshold_s")
@@ -195,6 +211,8 @@ def format_summary(name: str, m: dict) -> str:
         f"camera path         {m['camera_path_length_m']:.3f} m",
         f"joint limits        {'VIOLATED' if m['joint_limit_violated'] else 'respected'}",
         f"faults              {faults_line(m)}",
+        *_depth_lines(m),
+        *[f"parameter           {note}" for note in m.get("controller_parameters", [])],
         *([f"tracking lag        {m['tracking_lag_px']:.2f} px (max over the last half)"]
           if m.get("tracking_lag_px") is not None else []),
         *([f"rendered camera     {m['camera_renderer']} ({m['camera_renderer_reason']})"]

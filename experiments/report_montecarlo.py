@@ -89,7 +89,11 @@ def figure_success_vs_sweep(summary: dict, key: str, ax=None):
     if ax is None:
         fig, ax = plt.subplots(figsize=(6.0, 3.8))
     controllers = [c for c, st in summary["controllers"].items() if "error" not in st]
-    x = [_numeric(c["sweep_value"]) for c in cfgs]
+    try:
+        x = [_numeric(c["sweep_value"]) for c in cfgs]
+    except (TypeError, ValueError):  # words (sensing.depth=true,desired,...): in sweep order
+        x = list(range(len(cfgs)))
+        ax.set_xticks(x, [str(c["sweep_value"]).lower() for c in cfgs])
     order = np.argsort(x)
     for i, name in enumerate(controllers):
         y = [c["controllers"][name]["convergence_rate"] or 0.0 for c in cfgs]

@@ -83,6 +83,9 @@ def _write_outputs(scenario: Scenario, label: str, out_dir: Path, meshcat, figur
 
             write_camera_figures(out_dir, task, result.logs, label, kin,
                                  animation=scenario.camera.animation)
+    # The scenario's controller parameters the law runs with where they differ from what a
+    # learned law's teacher ran with (controllers.ann.teacher_params).
+    result.metrics["controller_parameters"] = list(getattr(law, "parameter_notes", []))
     # A law that runs another law's phase logic (the RIVES-taught network) reports as that law.
     report = law_report(getattr(law, "phase_logic", None) or scenario.controller.name)
     if report is not None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 
 import numpy as np
 
@@ -22,7 +23,7 @@ def start_configuration(s: Scenario) -> np.ndarray:
 
 def resolve_task(s: Scenario, kinematics: PumaKinematics | None = None) -> ServoTask:
     kin = kinematics or PumaKinematics()
-    return make_task(
+    task = make_task(
         kin,
         true_camera(s),
         q_desired=np.asarray(s.task.desired_q, float),
@@ -39,11 +40,17 @@ def resolve_task(s: Scenario, kinematics: PumaKinematics | None = None) -> Servo
         converge_px=s.converge_px,
         divergence_frames=s.divergence_frames,
         seed=s.seed,
+        sensing=copy.deepcopy(s.sensing),
     )
+    task.controller_camera = controller_camera(s, task)
+    return task
 
 
 def controller_camera(s: Scenario, task: ServoTask) -> PinholeCamera:
-    """The intrinsics the controller believes: the truth with the scenario's error applied."""
+    """The intrinsics the controller believes: the truth with the scenario's error applied
+    (the task's, if resolve_task has set them)."""
+    if task.controller_camera is not None:
+        return task.controller_camera
     cam = task.camera
     if s.controller.intrinsics == "calibrated":
         from simulation.calibration import calibrated_camera
@@ -57,7 +64,6 @@ def make_law(s: Scenario, task: ServoTask, kinematics: PumaKinematics | None = N
     kin = kinematics or PumaKinematics()
     cam = controller_camera(s, task)
     ctl = s.controller
-    depth_scale = 1.0 + s.faults.depth_error
     common = dict(
         camera=cam, kinematics=kin, Z_desired=task.Z_desired, period_s=task.period_s,
         sigma_threshold=ctl.sigma_threshold, max_damping=ctl.max_damping,
@@ -66,7 +72,7 @@ def make_law(s: Scenario, task: ServoTask, kinematics: PumaKinematics | None = N
         from controllers.ibvs import IbvsLaw
 
         p = ctl.ibvs
-        return IbvsLaw(gain=p.gain, depth_policy=p.depth_policy, depth_scale=depth_scale,
+        return IbvsLaw(gain=p.gain, depth_policy=p.depth_policy,
                        secondary_gain=p.secondary_gain, feedforward=p.feedforward, **common)
     if ctl.name == "rives":
         from controllers.rives import RivesLaw
@@ -74,12 +80,14 @@ def make_law(s: Scenario, task: ServoTask, kinematics: PumaKinematics | None = N
         p = ctl.rives
         return RivesLaw(gain=p.gain, variant=p.variant, switch_threshold=p.switch_threshold,
                         translation_gain=p.translation_gain, final_px=p.final_px,
-                        depth_scale=depth_scale, **common)
+                        **common)
     if ctl.name == "ann":
         from controllers.ann.law import AnnLaw
 
         path = project_path(ctl.ann.checkpoint)
         return AnnLaw.from_checkpoint(path, camera=cam, kinematics=kin, period_s=task.period_s,
                                       num_points=task.num_points,
-                                      ood_threshold=ctl.ann.ood_threshold)
+                                      ood_threshold=ctl.ann.ood_threshold,
+                                      scenario_params={"ibvs": dataclasses.asdict(ctl.ibvs),
+                                                       "rives": dataclasses.asdict(ctl.rives)})
     raise ValueError(f"controller.name {ctl.name!r}: expected ibvs, rives or ann")

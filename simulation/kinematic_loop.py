@@ -3,8 +3,11 @@
 Each camera frame: observe the marks from X_WC(q) and estimate F (simulation.task.observe,
 the same functions the diagram's systems call), ask the law (any ServoLaw) for qdot, and
 integrate q <- q + qdot T, as if the arm tracked its joint-rate command perfectly. It is
-used for training patterns, the network-vs-teacher comparison and quick sweeps. It models
-pixel noise; latency, dropout and torque limits need the Drake loop.
+used for training patterns, the network-vs-teacher comparison and quick sweeps. The sensing
+path is the Drake loop's (simulation.task.sense: pixel noise, latency, dropout, the depth
+source and its fault; the controller's intrinsics); what needs the plant or the rendered
+image (torque limits, camera.model: rendered and its image faults) is refused with
+KinematicPathError.
 """
 
 from __future__ import annotations
@@ -15,7 +18,28 @@ import numpy as np
 
 from controllers.base import DIAG_INDEX, Fault, ServoLaw, faults_of
 from models.kinematics import PumaKinematics
-from simulation.task import ServoTask, observe
+from simulation.task import ServoTask, observe, start_sensing
+
+
+class KinematicPathError(ValueError):
+    """The task has a fault or a camera the kinematic path cannot model."""
+
+
+def check_kinematic(task: ServoTask) -> None:
+    """Refuse what the kinematic path cannot model, naming the key (KinematicPathError)."""
+    bad = []
+    if task.faults.torque_limit_scale != 1.0:
+        bad.append(f"faults.torque_limit_scale={task.faults.torque_limit_scale:g} (no "
+                   "dynamics, no torques)")
+    if task.camera_model != "projected":
+        bad.append(f"camera.model={task.camera_model} (no rendered image)")
+    f = task.faults
+    for key in ("image_noise_std", "image_blur_px", "image_lighting_change"):
+        if getattr(f, key):
+            bad.append(f"faults.{key}={getattr(f, key):g} (no rendered image)")
+    if bad:
+        raise KinematicPathError("the kinematic path cannot model " + ", ".join(bad)
+                                 + "; use the Drake loop")
 
 
 @dataclass
@@ -57,16 +81,18 @@ def rollout(
     on_frame(k, obs, command), if given, is called every frame (state recording).
     epipolar=False skips the F estimate (F None, not valid), for laws that never read it.
     """
+    check_kinematic(task)
     T = task.period_s
     K = steps if steps is not None else int(round(task.duration_s / T))
     q = np.array(task.q0 if q0 is None else q0, dtype=float)
+    sensing = start_sensing(task, kinematics, q)
     memory = law.initial_memory()
     qdot_prev = np.zeros(6)
     rec = {k: [] for k in ("t", "q", "uv", "Z", "visible", "qdot", "diagnostics", "pose_error")}
     status, message = "not_converged", f"did not reach {task.converge_px} px in {K} frames"
     for k in range(K):
         t = k * T
-        obs = observe(task, kinematics, q, k, qdot_prev, epipolar=epipolar)
+        obs = observe(task, kinematics, q, k, qdot_prev, epipolar=epipolar, sensing=sensing)
         cmd = law.command(obs, memory)
         if on_frame is not None:
             on_frame(k, obs, cmd)

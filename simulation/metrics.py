@@ -97,3 +97,15 @@ def event_times(t: np.ndarray, events: dict[str, np.ndarray]) -> dict[str, dict]
             out[name] = {"first_time_s": float(t[np.argmax(mask)]), "frames": int(mask.sum()),
                          "fraction": float(np.mean(mask))}
     return out
+
+
+def depth_relative_error(depth: np.ndarray, depth_true: np.ndarray,
+                         visible: np.ndarray) -> dict[str, float | None]:
+    """|Z - Z_true| / Z_true over the visible marks of every frame (depth, depth_true (K, N) m,
+    visible (K, N)): median, 95th percentile and max (None without a visible mark)."""
+    m = (np.asarray(visible) > 0.5) & (np.asarray(depth_true) > 0.0)
+    if not m.any():
+        return {"median": None, "p95": None, "max": None}
+    r = np.abs(depth[m] - depth_true[m]) / depth_true[m]
+    return {"median": float(np.median(r)), "p95": float(np.percentile(r, 95)),
+            "max": float(np.max(r))}

@@ -16,7 +16,11 @@ import numpy as np
 from pydrake.common.yaml import yaml_dump, yaml_load, yaml_load_typed
 
 from common.yaml_check import YamlError, check_yaml_mapping
+from models.target import target_marks
 from vision.camera import PinholeCamera
+from vision.depth_source import DEPTH_SOURCES
+from vision.errors import VisionError
+from vision.pose_estimation import check_pose_model
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 DEFAULT_SCENARIO = "case_study"
@@ -73,6 +77,21 @@ class FaultParams:
     image_noise_std: float = 0.0  # std of Gaussian noise per pixel and channel (8-bit levels)
     image_blur_px: float = 0.0  # std of a Gaussian blur (px)
     image_lighting_change: float = 0.0  # the light's intensity is 1 + this (-0.5 = half)
+
+
+@dataclass
+class SensingParams:
+    """What the controller receives besides the features (vision.depth_source).
+
+    depth: true (the simulator's exact depths: an oracle, no monocular camera measures them)
+    | desired (the marks' depths at the desired pose) | estimated (from the image alone: the
+    target pose by PnP on the known marks, vision.pose_estimation) | measured (the rendered
+    camera's depth image at the detected mark; needs camera.model: rendered). The network's
+    1/Z input uses the same depths.
+    """
+
+    depth: str = "true"
+    pose_max_rms_px: float = 5.0  # estimated: largest RMS reprojection error of a pose (px)
 
 
 @dataclass
@@ -174,6 +193,7 @@ class Scenario:
     task: TaskParams = field(default_factory=TaskParams)
     controller: ControllerParams = field(default_factory=ControllerParams)
     faults: FaultParams = field(default_factory=FaultParams)
+    sensing: SensingParams = field(default_factory=SensingParams)
     torque_control: TorqueControlParams = field(default_factory=TorqueControlParams)
     calibration: CalibrationParams = field(default_factory=CalibrationParams)
     duration_s: float = 5.0
@@ -257,7 +277,16 @@ def _check_keys(data: dict, schema: type, source: str, prefix: str) -> None:
             raise ScenarioError(
                 f"{source}: unknown key '{dotted}' (valid here: {sorted(fields)})"
             )
+        value = data[key] = _word(value, _field_type(schema, key))
         _check_value(value, _field_type(schema, key), source, dotted)
+
+
+def _word(value, ftype):
+    """YAML 1.1 reads the words true / false as booleans; a string key that takes them as
+    values (sensing.depth: true, controller.intrinsics: true) gets the word back."""
+    if ftype is str and isinstance(value, bool):
+        return "true" if value else "false"
+    return value
 
 
 def _check_value(value, ftype, source: str, dotted: str) -> None:
@@ -329,6 +358,7 @@ def _apply_override(data: dict, item: str) -> None:
         value = yaml_load(data=f"v: {raw}")["v"] if raw.strip() else ""
     except Exception as e:  # noqa: BLE001 - the YAML parser raises several types
         raise ScenarioError(f"{source}: value {raw!r} does not parse: {e}") from e
+    value = _word(value, ftype)
     _check_value(value, ftype, source, key)
     if isinstance(value, dict) and isinstance(node.get(parts[-1]), dict):
         # A mapping merges into the section (documented): --set 'camera={fx: 1}' is
@@ -422,6 +452,7 @@ def validate(s: Scenario, source: str = "<scenario>") -> None:
     _require(0 < f.torque_limit_scale <= 10, source, "faults.torque_limit_scale",
              "must be in (0, 10]")
     t = s.target
+    _validate_sensing(s, source)
     _require(len(t.size_m) == 3 and all(0 < x <= 5 for x in t.size_m), source, "target.size_m",
              "must be 3 positive edge lengths (m), at most 5 m")
     _require(t.motion in ("static", "linear", "circular"), source, "target.motion",
@@ -502,6 +533,30 @@ def validate(s: Scenario, source: str = "<scenario>") -> None:
              "must be in [2, 100000] frames")
     _require(0 <= s.torque_control.ki <= 1e6, source, "torque_control.ki", "must be in [0, 1e6]")
     _check_finite(s, source)
+
+
+def _validate_sensing(s: Scenario, source: str) -> None:
+    d = s.sensing.depth
+    _require(d in DEPTH_SOURCES, source, "sensing.depth",
+             f"must be one of {DEPTH_SOURCES}, got {d!r}")
+    _require(not (d == "measured" and s.camera.model != "rendered"), source, "sensing.depth",
+             "measured needs camera.model: rendered (the projected camera has no depth image)")
+    _require(np.isfinite(s.sensing.pose_max_rms_px) and 0 < s.sensing.pose_max_rms_px <= 100,
+             source, "sensing.pose_max_rms_px", "must be in (0, 100] px")
+    if s.controller.name == "ibvs" and s.controller.ibvs.depth_policy == "desired":
+        # That law builds L from the desired view alone and never reads the received depths.
+        for key, on in (("faults.depth_error", s.faults.depth_error != 0.0),
+                        ("sensing.depth", d != "true")):
+            _require(not on, source, key, "has no effect with controller.ibvs.depth_policy: "
+                     "desired (L is built from the desired features and depths alone)")
+    if d == "estimated":
+        t = s.target
+        if len(t.size_m) == 3 and all(np.isfinite(x) and x > 0 for x in t.size_m):
+            try:
+                check_pose_model(target_marks(np.asarray(t.size_m, float)), "target marks")
+            except VisionError as e:
+                _require(False, source, "target.size_m",
+                         f"cannot give a pose for sensing.depth: estimated ({e})")
 
 
 def scenario_yaml(s: Scenario) -> str:

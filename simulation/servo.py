@@ -2,6 +2,7 @@
 
     plant state --> CameraFeatureProjector --> EpipolarEstimator --> VisualServoController
         ^                (uv, Z, visible)          (F, epipoles)          | qdot command
+        |                   `--> [DepthSource (sensing.depth)] --> depth --^
         |                                                                  v
       plant <-- Saturation <-- InverseDynamicsController <-- [Integrator | qdot]  (q_d, v_d)
 
@@ -12,7 +13,8 @@ nothing is estimated or logged per frame.
 
 With task.camera_model == "rendered" the loop's features come from an RgbdSensor and a
 MarkDetector instead (simulation.render_camera.add_rendered_detector, same output ports); the
-projector then stays in the diagram, noise-free, as the logged ground truth (uv_projected).
+projector then stays in the diagram, noise-free but with the same latency and dropout, as the
+logged ground truth (uv_projected) and the source of the true depths (sensing.depth: true).
 
 The target is kinematic geometry driven by a TrajectorySource. Loggers record q, v,
 torques, features, controller diagnostics and the ground-truth camera pose error.
@@ -44,6 +46,7 @@ from pydrake.systems.primitives import (
 )
 
 from controllers.base import ServoLaw, needs_fundamental
+from diagrams.depth_source import DepthSource
 from diagrams.epipolar_estimator import EpipolarEstimator
 from diagrams.feature_projector import CameraFeatureProjector
 from diagrams.pose_error import CameraPoseError
@@ -55,8 +58,10 @@ from simulation.visualization import add_camera_frustum, add_desired_pose_marker
 from vision.epipolar_estimate import EPIPOLAR_STATUS
 
 # Loggers sampled at the camera rate (simulation.simulate.collect_logs aligns them to frames).
+# (depth_true, depth_status: logged only with a DepthSource in the diagram, i.e. not for the
+# frame's own unchanged depths)
 FRAME_LOGGERS = ("uv", "visible", "command", "diagnostics", "memory", "epipolar_status",
-                 "fundamental", "pose_error")
+                 "fundamental", "pose_error", "depth", "depth_true", "depth_status")
 EPIPOLAR_LOGGERS = ("epipolar_status", "fundamental")  # only when the estimator is there
 
 
@@ -79,6 +84,7 @@ class ServoDiagram:
     frame_period_s: float = 0.02
     detector: object | None = None  # the MarkDetector when task.camera_model == "rendered"
     renderer: object | None = None  # its RendererChoice (engine and why)
+    depth_source: DepthSource | None = None
 
     def set_initial_conditions(self, root_context, q0: np.ndarray) -> None:
         plant_context = self.plant.GetMyMutableContextFromRoot(root_context)
@@ -189,8 +195,9 @@ def build_servo_diagram(
     projector = builder.AddSystem(
         CameraFeatureProjector(
             task.camera, task.p_TM, camera_body.index(), X_BC, task.rate_hz,
-            *((0.0, 0, 0.0) if rendered else  # rendered: the projector is the ground truth
-              (task.faults.pixel_noise_px, task.faults.latency_frames, task.faults.dropout)),
+            # rendered: the projector is the ground truth, delivered as the detector's frames
+            0.0 if rendered else task.faults.pixel_noise_px, task.faults.latency_frames,
+            task.faults.dropout,
             task.seed,
         )
     )
@@ -229,6 +236,20 @@ def build_servo_diagram(
         epipolar_status_port = builder.AddNamedSystem(
             "no_epipolar_status", ConstantVectorSource(np.zeros(len(EPIPOLAR_STATUS)))
         ).get_output_port()
+    # The depths the controller receives (sensing.depth and the depth fault), at the
+    # estimator's instant: true from the projector, measured from the detector. When they
+    # are the frame's own unchanged (true or measured, no depth fault) the frame's depth
+    # port feeds the controller directly (the same values, one Python event less a frame).
+    frame_depth = camera_out if task.sensing.depth == "measured" else projector
+    depth_config = task.depth_config()
+    depth_source, depth_port, depth_status_port = None, frame_depth.depth_port, None
+    if not depth_config.identity:
+        depth_source = builder.AddSystem(DepthSource(depth_config, n, task.period_s,
+                                                     offset_s=0.5 * dt))
+        builder.Connect(camera_out.uv_port, depth_source.uv_port)
+        builder.Connect(frame_depth.depth_port, depth_source.frame_depth_port)
+        builder.Connect(camera_out.visible_port, depth_source.visible_port)
+        depth_port, depth_status_port = depth_source.depth_port, depth_source.status_port
 
     pose_error = builder.AddSystem(
         CameraPoseError(camera_body.index(), X_BC, task.X_TCd, task.period_s)
@@ -239,7 +260,7 @@ def build_servo_diagram(
     controller = builder.AddSystem(VisualServoController(law, n, offset_s=dt))
     builder.Connect(camera_out.uv_port, controller.uv_port)
     builder.Connect(desired.get_output_port(), controller.uv_desired_port)
-    builder.Connect(camera_out.depth_port, controller.depth_port)
+    builder.Connect(depth_port, controller.depth_port)
     builder.Connect(camera_out.visible_port, controller.visible_port)
     builder.Connect(fundamental_port, controller.fundamental_port)
     builder.Connect(epipolar_status_port, controller.epipolar_status_port)
@@ -263,7 +284,11 @@ def build_servo_diagram(
         "memory": LogVectorOutput(controller.memory_port, builder, T),
         "pose_error": LogVectorOutput(pose_error.error_port, builder, T),
         "target_pose": LogVectorOutput(target_source.get_output_port(), builder, T),
+        "depth": LogVectorOutput(depth_port, builder, T),  # what the law used
     }
+    if depth_source is not None:  # the truth beside it (else they are the frame's own)
+        loggers["depth_true"] = LogVectorOutput(projector.depth_port, builder, T)
+        loggers["depth_status"] = LogVectorOutput(depth_status_port, builder, T)
     frame_loggers = FRAME_LOGGERS
     if estimator is not None:
         loggers["epipolar_status"] = LogVectorOutput(estimator.status_port, builder, T)
@@ -293,4 +318,5 @@ def build_servo_diagram(
         visualizer=visualizer, effort_limits=EFFORT_LIMITS * task.faults.torque_limit_scale,
         frame_loggers=frame_loggers, frame_period_s=task.period_s,
         detector=camera_out if rendered else None, renderer=renderer,
+        depth_source=depth_source,
     )

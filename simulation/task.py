@@ -15,10 +15,12 @@ import numpy as np
 from controllers.base import EPIPOLAR_VALID, Observation, frame_observation
 from models.kinematics import PumaKinematics
 from models.target import target_marks, target_offset
-from simulation.scenario import FaultParams, TargetParams, TorqueControlParams
+from simulation.scenario import FaultParams, SensingParams, TargetParams, TorqueControlParams
 from vision.camera import PinholeCamera
+from vision.depth_source import DEPTH_STATUS, DepthSourceConfig, initial_pose_memory, sense_depth
 from vision.epipolar_estimate import estimate_epipolar_unchecked
-from vision.marks import measure_marks, observe_marks
+from vision.frame_pipeline import FrameFaults, advance_frames, initial_frames, split_frame
+from vision.marks import observe_marks, observe_marks_unchecked
 from vision.transforms import (
     camera_pose_error_unchecked,
     invert_pose,
@@ -39,6 +41,10 @@ class ServoTask:
     Z_desired: np.ndarray  # (N,) m
     target: TargetParams = field(default_factory=TargetParams)  # size and motion
     faults: FaultParams = field(default_factory=FaultParams)
+    sensing: SensingParams = field(default_factory=SensingParams)
+    # The intrinsics the controller believes (calibrated, or with the scenario's error);
+    # None: the true camera with faults.intrinsics_error.
+    controller_camera: PinholeCamera | None = None
     torque_control: TorqueControlParams = field(default_factory=TorqueControlParams)
     camera_model: str = "projected"  # projected | rendered (simulation.render_camera)
     camera_renderer: str = "auto"  # auto | gl | vtk, for camera_model rendered
@@ -71,6 +77,71 @@ class ServoTask:
     def X_WCd(self, t: float) -> np.ndarray:
         """Desired camera pose at time t (it moves with the target)."""
         return self.X_WT(t) @ self.X_TCd
+
+    def believed_camera(self) -> PinholeCamera:
+        """The intrinsics the controller (and its depth estimate) believes."""
+        if self.controller_camera is not None:
+            return self.controller_camera
+        return self.camera.with_intrinsics_error(np.asarray(self.faults.intrinsics_error, float))
+
+    def frame_faults(self) -> FrameFaults:
+        """The camera's frame faults (vision.frame_pipeline)."""
+        f = self.faults
+        return FrameFaults(float(f.pixel_noise_px), int(f.latency_frames), float(f.dropout),
+                           int(self.seed))
+
+    def depth_config(self) -> DepthSourceConfig:
+        """The depth source and the depth fault (vision.depth_source)."""
+        src = self.sensing.depth
+        return DepthSourceConfig(
+            source=src, depth_error=float(self.faults.depth_error), Z_desired=self.Z_desired,
+            p_TM=self.p_TM if src == "estimated" else None,
+            camera=self.believed_camera() if src == "estimated" else None,
+            max_rms_px=float(self.sensing.pose_max_rms_px))
+
+
+@dataclass
+class SensingState:
+    """The kinematic path's sensing memory between frames: the frame buffer
+    (vision.frame_pipeline) and the depth estimator's warm start (vision.depth_source)."""
+
+    buffer: np.ndarray
+    pose_memory: np.ndarray
+    faults: FrameFaults
+    depth: DepthSourceConfig
+    depth_status: np.ndarray = field(default_factory=lambda: np.zeros(len(DEPTH_STATUS)))
+
+
+def _capture(task: ServoTask, kinematics: PumaKinematics, q: np.ndarray, t: float):
+    return lambda: observe_marks_unchecked(task.camera, kinematics.X_WC(q), task.X_WT(t),
+                                           task.p_TM)
+
+
+def start_sensing(task: ServoTask, kinematics: PumaKinematics, q0: np.ndarray) -> SensingState:
+    """The sensing state at t = 0: frame 0, taken at q0, fills the buffer (as the Drake
+    projector's initialization)."""
+    faults = task.frame_faults()
+    buffer, _ = initial_frames(_capture(task, kinematics, q0, 0.0), task.camera, faults)
+    return SensingState(buffer, initial_pose_memory(), faults, task.depth_config())
+
+
+def sense(
+    task: ServoTask, kinematics: PumaKinematics, q: np.ndarray, frame: int, state: SensingState
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What the controller receives at frame `frame` (posture q (6,) rad): (uv (N, 2) px,
+    Z (N,) m, visible (N,) bool) through the frame faults and the depth source, the same
+    functions the Drake loop's projector and DepthSource call; `state` is updated."""
+    t = frame * task.period_s
+    state.buffer, delivered = advance_frames(state.buffer, frame,
+                                             _capture(task, kinematics, q, t), task.camera,
+                                             state.faults)
+    uv, Z_frame, vis = split_frame(delivered, task.num_points)
+    cfg = state.depth
+    if cfg.identity:
+        return uv, Z_frame, vis
+    Z, state.pose_memory, state.depth_status = sense_depth(cfg, uv, Z_frame, vis,
+                                                           state.pose_memory)
+    return uv, Z, vis
 
 
 def make_task(
@@ -121,21 +192,33 @@ def observe(
     qdot_prev: np.ndarray | None = None,
     uv: np.ndarray | None = None,
     epipolar: bool = True,
+    sensing: SensingState | None = None,
 ) -> Observation:
     """One camera frame as a law sees it, at posture q (6,) rad and frame index `frame`.
 
-    The marks are measured with the task's seeded pixel noise (vision.marks.measure_marks),
-    F is estimated against the desired view, and the ground-truth camera pose error is
-    computed, exactly as the Drake diagram's projector, estimator and pose-error systems do.
-    `uv` (N, 2) px, if given, replaces the measured features (a perturbed frame); depths and
-    visibility stay those of the true projection. epipolar=False skips the F estimate (F is
-    None and not valid), for a law that never reads it.
+    The frame goes through the sensing path (`sense`: pixel noise, latency, dropout, the
+    depth source and its fault), F is estimated against the desired view, and the
+    ground-truth camera pose error is computed, exactly as the Drake diagram's projector,
+    DepthSource, estimator and pose-error systems do. `sensing` carries the buffer and the
+    depth estimate between frames (a rollout's); None starts afresh at this frame, which a
+    task with latency or dropout refuses. `uv` (N, 2) px, if given, replaces the delivered
+    features (a perturbed frame); depths and visibility stay the delivered ones.
+    epipolar=False skips the F estimate (F is None and not valid), for a law that never
+    reads it.
     """
     t = frame * task.period_s
     X_WC = kinematics.X_WC(q)
     X_WT = task.X_WT(t)
-    uv_m, Z, vis = measure_marks(task.camera, X_WC, X_WT, task.p_TM,
-                                           task.faults.pixel_noise_px, task.seed, frame)
+    if sensing is None:
+        f = task.faults
+        if f.latency_frames or f.dropout:
+            raise ValueError(
+                f"observe: faults.latency_frames={f.latency_frames}, faults.dropout={f.dropout} "
+                "need the frames before this one: pass the rollout's SensingState")
+        # No frame is held back or dropped: the buffer is never read.
+        sensing = SensingState(np.zeros(4 * task.num_points), initial_pose_memory(),
+                               task.frame_faults(), task.depth_config())
+    uv_m, Z, vis = sense(task, kinematics, q, frame, sensing)
     pose_error = camera_pose_error_unchecked(X_WC, X_WT @ task.X_TCd)
     if uv is not None:  # a caller's features: the checked path
         return frame_observation(uv, task.uv_desired, Z, vis, q, t=t, qdot_prev=qdot_prev,

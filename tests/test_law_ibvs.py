@@ -141,14 +141,13 @@ def test_ibvs_law_default_damping_near_the_wrist_singularity(case_task, kin):
     np.testing.assert_allclose(qdot, ref, rtol=1e-5, atol=1e-8)
 
 
-def test_ibvs_depth_scale_divides_the_translational_columns(case_task, kin):
-    """depth_scale = 2 (depths believed twice the true ones): the translational block of L is
-    proportional to 1/Z, the rotational one independent of Z, so the law uses
-    L_fd diag(1/2, 1/2, 1/2, 1, 1, 1)."""
-    law = IbvsLaw(case_task.camera, kin, case_task.Z_desired, 0.02, gain=1.0,
-                  depth_scale=2.0)
+def test_ibvs_uses_the_received_depths_as_they_come(case_task, kin):
+    """Depths received twice the true ones (the sensing path's depth fault): the
+    translational block of L is proportional to 1/Z, the rotational one independent of Z, so
+    the law uses L_fd diag(1/2, 1/2, 1/2, 1, 1, 1)."""
+    law = IbvsLaw(case_task.camera, kin, case_task.Z_desired, 0.02, gain=1.0)
     uv, Z, vis = _scene(case_task, kin, case_task.q0)
-    obs = Observation(uv=uv, uv_desired=case_task.uv_desired, Z=Z, visible=vis,
+    obs = Observation(uv=uv, uv_desired=case_task.uv_desired, Z=2.0 * Z, visible=vis,
                       q=case_task.q0)
     L = _L_fd(case_task, case_task.q0) * np.array([0.5, 0.5, 0.5, 1.0, 1.0, 1.0])
     e = (uv - case_task.uv_desired).reshape(-1)

@@ -215,17 +215,18 @@ def test_initial_memory_layout_without_warnings():
     np.testing.assert_array_equal(m[rest], 0.0)
 
 
-def test_phase3_ibvs_gets_the_laws_depth_scale_and_damping_parameters(case_task, kin):
-    """Phase 3 with depth_scale 2, sigma_threshold 0.5 and max_damping 0.1: the IBVS twist uses
+def test_phase3_ibvs_gets_the_received_depths_and_damping_parameters(case_task, kin):
+    """Phase 3 with depths received twice the true ones, sigma_threshold 0.5 and max_damping
+    0.1: the IBVS twist uses
     L_fd diag(1/2, 1/2, 1/2, 1, 1, 1) (translational block ~ 1/Z), and the joint mapping damps
     with d = 0.1 sqrt(1 - (s_min / 0.5)^2), s_min of Drake's J_C(q0) (~0.2 < 0.5)."""
     from vision.marks import observe_marks
 
     q = case_task.q0
     law = RivesLaw(case_task.camera, kin, case_task.Z_desired, 0.02, gain=1.0,
-                   depth_scale=2.0, sigma_threshold=0.5, max_damping=0.1)
+                   sigma_threshold=0.5, max_damping=0.1)
     uv, Z, vis = observe_marks(case_task.camera, kin.X_WC(q), case_task.X_WT0, case_task.p_TM)
-    obs = Observation(uv=uv, uv_desired=case_task.uv_desired, Z=Z, visible=vis, q=q)
+    obs = Observation(uv=uv, uv_desired=case_task.uv_desired, Z=2.0 * Z, visible=vis, q=q)
     mem = law.initial_memory()
     RivesMemory(mem).phase = 3.0
     X_WC = PlantReference().set(q).X_WC().GetAsMatrix4()

@@ -41,6 +41,7 @@ from controllers.ann.checkpoint import load_checkpoint
 from controllers.ann.errors import CheckpointError
 from controllers.ann.inputs import image_input, joint_input, trans_input
 from controllers.ann.network import GainNetworks, NumpyGain
+from controllers.ann.teacher_params import resolve_teacher_params
 from controllers.base import (
     DIAG_INDEX,
     Command,
@@ -86,7 +87,10 @@ class AnnLaw:
                  kinematics: PumaKinematics,
                  period_s: float, num_points: int, ood_threshold: float = 6.0,
                  num_threads: int = 1, Z_desired: np.ndarray | None = None,
-                 source: str = "<in memory>") -> None:
+                 source: str = "<in memory>", scenario_params: dict | None = None) -> None:
+        # The scenario wins: its controller.<teacher> section, compared with the recorded one.
+        tp, self.parameter_notes = resolve_teacher_params(meta, scenario_params, source)
+        self.teacher_params = tp
         if int(meta["num_points"]) != int(num_points):
             raise CheckpointError(f"{source}: trained on {meta['num_points']} features, but the "
                                   f"task has {num_points}")
@@ -107,10 +111,8 @@ class AnnLaw:
         self.N = int(num_points)
         self.ood_threshold = float(ood_threshold)
         torch.set_num_threads(int(num_threads))
-        tp = meta.get("teacher_params", {})
         self.gain = float(tp.get("gain", 4.0))
         self.beta = float(tp.get("translation_gain", 1.5))
-        self.depth_scale = float(tp.get("depth_scale", 1.0))
         self.rives = None
         if self.teacher == "rives":
             if "trans" not in model.nets:
@@ -121,8 +123,7 @@ class AnnLaw:
             if kw.get("variant", "vision") != "vision":
                 raise CheckpointError(f"{source}: only the vision-only RIVES variant is learned")
             self.rives = LearnedRivesLaw(self, camera, None, np.ones(self.N) if Z_desired is
-                                         None else Z_desired, period_s, gain=self.gain,
-                                         depth_scale=self.depth_scale, **kw)
+                                         None else Z_desired, period_s, gain=self.gain, **kw)
         rng = meta.get("ood_range", {})
         self._ood = {k: (np.asarray(v[0], float), np.asarray(v[1], float),
                          np.asarray(v[2], float), np.asarray(v[3], float))
@@ -131,11 +132,17 @@ class AnnLaw:
     @classmethod
     def from_checkpoint(cls, path: Path | str, camera: PinholeCamera,
                         kinematics: PumaKinematics, period_s: float, num_points: int,
-                        ood_threshold: float = 6.0, num_threads: int = 1) -> AnnLaw:
-        """The law of a checkpoint file (controllers.ann.checkpoint.load_checkpoint)."""
+                        ood_threshold: float = 6.0, num_threads: int = 1,
+                        scenario_params: dict[str, dict] | None = None) -> AnnLaw:
+        """The law of a checkpoint file (controllers.ann.checkpoint.load_checkpoint).
+
+        scenario_params: the scenario's controller sections by teacher name ({"ibvs": {...},
+        "rives": {...}}); the one of the checkpoint's teacher is resolved against its
+        recorded parameters (controllers.ann.teacher_params). None: the recorded ones."""
         model, meta = load_checkpoint(path, num_points=num_points)
+        params = None if scenario_params is None else scenario_params.get(meta["teacher"])
         return cls(model, meta, camera, kinematics, period_s, num_points, ood_threshold,
-                   num_threads, source=f"checkpoint {path}")
+                   num_threads, source=f"checkpoint {path}", scenario_params=params)
 
     @property
     def needs_fundamental(self) -> bool:
@@ -174,7 +181,7 @@ class AnnLaw:
         norm = self.camera.to_normalized_unchecked
         xy, xyd = norm(obs.uv), norm(obs.uv_desired)
         full = n_vis == self.N
-        x = image_input(xy, self.depth_scale * obs.Z, m, full)
+        x = image_input(xy, obs.Z, m, full)
         e = (xy - xyd).reshape(-1) if full else np.where(m[:, None], xy - xyd, 0.0).reshape(-1)
         diag[DIAG_INDEX["ood_score"]] = max(diag[DIAG_INDEX["ood_score"]],
                                             self._ood_score("image", x))
@@ -191,7 +198,7 @@ class AnnLaw:
         """RIVES phase 2's L_v^+ e (3,) from the `trans` gain on all N marks."""
         norm = self.camera.to_normalized_unchecked
         xy, xyd = norm(obs.uv), norm(obs.uv_desired)
-        xt = trans_input(xy, self.depth_scale * obs.Z)
+        xt = trans_input(xy, obs.Z)
         diag[DIAG_INDEX["ood_score"]] = max(diag[DIAG_INDEX["ood_score"]],
                                             self._ood_score("trans", xt))
         return self.gains["trans"](xt) @ (xy - xyd).reshape(-1)

@@ -102,6 +102,9 @@ def _run_drake(task, law, kin, stop_after: float) -> dict:
         "max_damping": m["max_damping"], "joint_limit_violated": m["joint_limit_violated"],
         "faults": {k: v["first_time_s"] for k, v in m["faults"].items()},
         "nan": bool(nan or m["status"] == "nonfinite"),
+        # The depths the controller received (sensing.depth) against the truth, this trial.
+        "depth_rel_err_p50": (m.get("depth_relative_error") or {}).get("median"),
+        "depth_rel_err_p95": (m.get("depth_relative_error") or {}).get("p95"),
     }
 
 

@@ -167,7 +167,8 @@ def train_pipeline(cfg: TrainConfig, out_dir: Path, workers: int | None = None,
     N = S["visible"].shape[1]
     period_s = 1.0 / base.camera.rate_hz
     val_state = task_folds(S["stream"], S["task"], cfg.optim.val_fraction, cfg.seed)
-    depth = 1.0 + float(base.faults.depth_error)  # the teacher's depth scale
+    # The states' depths S["Z"] are the ones the teacher received (the sensing path's,
+    # faults.depth_error and sensing.depth included), so they are used as they are.
 
     def jitter(xy):
         return xy + rng.normal(0, p.state_jitter_px / fx, xy.shape)
@@ -201,8 +202,8 @@ def train_pipeline(cfg: TrainConfig, out_dir: Path, workers: int | None = None,
         vis[i, rng.choice(N, size=k, replace=False)] = False
     ok = vis.sum(1) >= 4
     xy, Z, vis, valr = xy[ok], Z[ok], vis[ok], valr[ok]
-    x_img = image_inputs(xy.reshape(len(xy), N, 2), depth * Z, vis)
-    y_img = image_gain_labels(xy, depth * Z, vis, fx, fy)
+    x_img = image_inputs(xy.reshape(len(xy), N, 2), Z, vis)
+    y_img = image_gain_labels(xy, Z, vis, fx, fy)
     net = GainNet(x_img.shape[1], 6, 2 * N, p.hidden, p.activation)
     fits.append(FitJob("image", net.config(), x_img, y_img, valr, p, p.epochs, cfg.seed + 1))
     ood["image"] = _range(x_img)
@@ -214,7 +215,7 @@ def train_pipeline(cfg: TrainConfig, out_dir: Path, workers: int | None = None,
         rep = np.repeat(idx, 1 + p.augment)
         cidx = np.tile(np.arange(1 + p.augment), len(idx))
         xy_t = np.where((cidx > 0)[:, None], jitter(S["xy"][rep]), S["xy"][rep])
-        Zt = depth * S["Z"][rep]
+        Zt = S["Z"][rep]
         x_t = trans_inputs(xy_t, Zt)
         y_t = image_gain_labels(xy_t, Zt, np.ones((len(xy_t), N), bool), fx, fy, True)
         net = GainNet(x_t.shape[1], 3, 2 * N, p.hidden, p.activation)
