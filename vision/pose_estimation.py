@@ -12,7 +12,8 @@ loop always has last frame's pose to start from, which a Gauss-Newton step uses 
   2. refinement: Levenberg-Marquardt on the pixel residuals over a left perturbation of X_CT,
      p_C -> p_C + v + w x p_C, a few iterations.
 The estimate is refused (``ok`` False, ``X_CT`` None, ``reason`` says why) below 4 visible
-marks, with < 6 marks and no guess, on a degenerate (coplanar) DLT, if a mark ends behind the
+marks, with < 6 marks and no guess, on a degenerate (coplanar) DLT, if the refinement does
+not converge (a far warm start: the caller may retry without it), if a mark ends behind the
 camera, or if the RMS reprojection error exceeds ``max_rms_px``. The test compares with
 OpenCV's solvePnP (tests/test_pose_estimation.py).
 """
@@ -23,6 +24,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import lapack
 
 from vision._checks import as_array, check_positive_scalar
 from vision.camera import PinholeCamera
@@ -39,8 +41,8 @@ __all__ = [
 
 MIN_MARKS = 4  # fewest visible marks with which a pose is estimated (from a guess)
 MIN_MARKS_NO_GUESS = 6  # fewest for the DLT initialisation (no previous pose)
-_MAX_ITERS = 12
-_STEP_TOL = 1e-10  # stop when |delta| (m, rad) falls below this
+_MAX_ITERS = 20
+_STEP_TOL = 1e-9  # converged when |delta| (m, rad) falls below this
 
 
 @dataclass(frozen=True)
@@ -136,14 +138,16 @@ def _residual(
 
 def _refine(
     X: np.ndarray, p: np.ndarray, uv: np.ndarray, cam: PinholeCamera
-) -> tuple[np.ndarray, np.ndarray]:
-    """Levenberg-Marquardt on the pixel residuals; returns (X_CT, residuals (n, 2) px)."""
+) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Levenberg-Marquardt on the pixel residuals; returns (X_CT, residuals (n, 2) px,
+    converged: the last step was below _STEP_TOL or no step lowers the cost any more)."""
     R, t = X[:3, :3].copy(), X[:3, 3].copy()
     pc, r = _residual(R, t, p, uv, cam)
     cost = float(np.sum(r * r))
     lam = 1e-6
     n = p.shape[0]
     J = np.zeros((2 * n, 6))
+    converged = False
     for _ in range(_MAX_ITERS):
         X_, Y_, Z_ = pc[:, 0], pc[:, 1], np.maximum(pc[:, 2], 1e-9)
         iz = 1.0 / Z_
@@ -168,7 +172,7 @@ def _refine(
             try:
                 d = -np.linalg.solve(Hd, g)
             except np.linalg.LinAlgError:
-                return np.block([[R, t[:, None]], [np.zeros((1, 3)), np.ones((1, 1))]]), r
+                return np.block([[R, t[:, None]], [np.zeros((1, 3)), np.ones((1, 1))]]), r, False
             dR = _rotation(d[3:])
             R2 = dR @ R
             t2 = dR @ t + d[:3]
@@ -177,16 +181,95 @@ def _refine(
             if cost2 <= cost or lam > 1e6:
                 break
             lam *= 10.0
-        if cost2 > cost:
+        if cost2 > cost:  # no step lowers the cost: at the minimum (to rounding)
+            converged = True
             break
         R, t, pc, r, cost = R2, t2, pc2, r2, cost2
         lam = max(lam * 0.1, 1e-9)
         if float(d @ d) < _STEP_TOL**2:
+            converged = True
             break
     X = np.eye(4)
     X[:3, :3] = R
     X[:3, 3] = t
-    return X, r
+    return X, r, converged
+
+
+_GN_ITERS = 6
+_GN_TOL = 1e-7  # m, rad: a step this small moves a mark at 0.5 m by < 2e-7 m
+_POSV = lapack.dposv
+
+
+def _rotation_list(w0: float, w1: float, w2: float) -> np.ndarray:
+    """Rodrigues in scalar arithmetic for a small rotation vector (rad)."""
+    th2 = w0 * w0 + w1 * w1 + w2 * w2
+    if th2 < 1e-24:
+        a, b = 1.0, 0.5
+    else:
+        th = math.sqrt(th2)
+        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
+    return np.array([
+        [1.0 - b * (w1 * w1 + w2 * w2), b * w0 * w1 - a * w2, b * w0 * w2 + a * w1],
+        [b * w0 * w1 + a * w2, 1.0 - b * (w0 * w0 + w2 * w2), b * w1 * w2 - a * w0],
+        [b * w0 * w2 - a * w1, b * w1 * w2 + a * w0, 1.0 - b * (w0 * w0 + w1 * w1)]])
+
+
+def _gauss_newton(
+    X: np.ndarray, p: np.ndarray, uv: np.ndarray, cam: PinholeCamera
+) -> tuple[np.ndarray, bool, float]:
+    """Undamped Gauss-Newton from a close start (the per-frame warm start): (X_CT, converged,
+    the squared pixel residual before the last step, px^2: the last step is below _GN_TOL).
+
+    The same model and parametrization as _refine, in fewer array operations; it stops as
+    not converged (the caller falls back to _refine) if a step raises the cost or a mark is
+    not in front, so it never returns a worse pose than it was given.
+    """
+    R, t = X[:3, :3], X[:3, 3]
+    n = p.shape[0]
+    xm = (uv[:, 0] - cam.cx) / cam.fx
+    ym = (uv[:, 1] - cam.cy) / cam.fy
+    w = np.concatenate((np.full(n, cam.fx), np.full(n, cam.fy)))
+    A = np.zeros((6, 2 * n))
+    cost = math.inf
+    for _ in range(_GN_ITERS):
+        pc = p @ R.T
+        pc += t
+        Z = pc[:, 2]
+        if Z.min() <= 1e-9:
+            return X, False, cost
+        iz = 1.0 / Z
+        x = pc[:, 0] * iz
+        y = pc[:, 1] * iz
+        r = np.concatenate((x - xm, y - ym))
+        r *= w
+        c = float(r @ r)
+        if c > cost:
+            return X, False, cost
+        cost = c
+        A[0, :n] = iz
+        A[2, :n] = -x * iz
+        xy = x * y
+        A[3, :n] = -xy
+        A[4, :n] = 1.0 + x * x
+        A[5, :n] = -y
+        A[1, n:] = iz
+        A[2, n:] = -y * iz
+        A[3, n:] = -1.0 - y * y
+        A[4, n:] = xy
+        A[5, n:] = x
+        Aw = A * w
+        _, d, info = _POSV(Aw @ Aw.T, Aw @ r)  # Cholesky solve of the normal equations
+        if info != 0:
+            return X, False, cost
+        d0, d1, d2, d3, d4, d5 = (-d).tolist()
+        dR = _rotation_list(d3, d4, d5)
+        X = np.empty((4, 4))
+        X[:3, :3] = R = dR @ R
+        X[:3, 3] = t = dR @ t + (d0, d1, d2)
+        X[3] = (0.0, 0.0, 0.0, 1.0)
+        if d0 * d0 + d1 * d1 + d2 * d2 + d3 * d3 + d4 * d4 + d5 * d5 < _GN_TOL**2:
+            return X, True, cost
+    return X, False, cost
 
 
 def estimate_target_pose(
@@ -216,7 +299,7 @@ def estimate_target_pose(
     n = int(vis.sum())
     if n < MIN_MARKS:
         return _refused(f"{n} visible marks (< {MIN_MARKS})", n)
-    pv, uvv = p[vis], uv[vis]
+    pv, uvv = (p, uv) if n == p.shape[0] else (p[vis], uv[vis])
     if X_CT_guess is not None:
         X0 = as_array(X_CT_guess, "X_CT_guess", tail=(4, 4))
         if X0.ndim != 2:
@@ -227,13 +310,20 @@ def estimate_target_pose(
         X0 = _dlt(pv, camera.to_normalized_unchecked(uvv))
         if X0 is None:
             return _refused("degenerate DLT (the visible marks are coplanar)", n)
-    X, r = _refine(X0, pv, uvv, camera)
+    converged = False
+    if X_CT_guess is not None:  # the per-frame path: Gauss-Newton, LM if it falters
+        X, converged, cost = _gauss_newton(X0, pv, uvv, camera)
+    if not converged:
+        X, r, converged = _refine(X0, pv, uvv, camera)
+        cost = float(np.sum(r * r))
     if not np.all(np.isfinite(X)):
         return _refused("the refinement diverged (non-finite pose)", n)
+    if not converged:
+        return _refused(f"the refinement did not converge in {_MAX_ITERS} iterations", n)
     Z = pv @ X[2, :3] + X[2, 3]
     if np.any(Z <= 0.0):
         return _refused("a visible mark is behind the camera in the estimated pose", n)
-    rms = math.sqrt(float(np.mean(np.sum(r * r, axis=1))))
+    rms = math.sqrt(cost / n)
     if rms > max_rms_px:
         return PoseEstimate(None, False, f"RMS reprojection error {rms:.3g} px > {max_rms_px:g}",
                             rms, n)
