@@ -106,6 +106,7 @@ class Ibvs2HalfLaw:
     """
 
     name = "ibvs2half"
+    needs_fundamental = False  # never reads F: the loop estimates none
     min_points = 3
 
     def __init__(

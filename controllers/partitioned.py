@@ -102,6 +102,7 @@ class PartitionedLaw:
     """
 
     name = "partitioned"
+    needs_fundamental = False  # never reads F: the loop estimates none
     min_points = 3
 
     def __init__(

@@ -82,6 +82,7 @@ class PbvsLaw:
     """
 
     name = "pbvs"
+    needs_fundamental = False  # never reads F: the loop estimates none
 
     def __init__(
         self,

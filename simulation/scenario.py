@@ -610,6 +610,13 @@ def _validate_sensing(s: Scenario, source: str) -> None:
                         ("sensing.depth", d != "true")):
             _require(not on, source, key, "has no effect with controller.ibvs.depth_policy: "
                      "desired (L is built from the desired features and depths alone)")
+    if s.controller.name == "pbvs":
+        # PBVS servoes on the pose it estimates from the marks' pixels (or the true pose for
+        # pose: ground_truth); it never reads the received depths.
+        for key, on in (("faults.depth_error", s.faults.depth_error != 0.0),
+                        ("sensing.depth", d != "true")):
+            _require(not on, source, key, "has no effect with controller.name: pbvs (the law "
+                     "estimates the target's pose from the pixels and never reads the depths)")
     if d == "estimated":
         t = s.target
         if len(t.size_m) == 3 and all(np.isfinite(x) and x > 0 for x in t.size_m):

@@ -20,7 +20,7 @@ import pytest
 
 from simulation.build import make_law, resolve_task
 from simulation.kinematic_loop import rollout
-from simulation.scenario import CONTROLLERS, FaultParams, load_scenario
+from simulation.scenario import CONTROLLERS, FaultParams, ScenarioError, load_scenario
 from simulation.simulate import simulate_task
 
 # fault key -> (its "on" value, where it is exercised)
@@ -39,6 +39,9 @@ LAWS = {name: [f"controller.name={name}"] for name in CONTROLLERS if name != "an
 LAWS["ann"] = ["controller.name=ann"]
 LAWS["ann_ibvs"] = ["controller.name=ann",
                     "controller.ann.checkpoint=controllers/ann/ibvs_taught.pt"]
+# (law, fault) pairs that cannot apply: PBVS estimates its pose from the pixels, never
+# reading the received depths.
+REFUSED = {("pbvs", "depth_error")}
 KINEMATIC_FRAMES = 80  # past RIVES's phase switch (~45 frames), where depth enters its law
 DRAKE_S = {"drake": 0.3, "rendered": 0.1}
 
@@ -72,6 +75,11 @@ def _baseline(law, where, kin):
 @pytest.mark.parametrize("law", list(LAWS))
 def test_turning_a_fault_on_changes_the_controllers_commands(law, fault, kin):
     value, where = FAULT_ON[fault]
+    if (law, fault) in REFUSED:
+        # A fault the law cannot feel is refused at load, by name (never silently flat).
+        with pytest.raises(ScenarioError, match=f"faults.{fault}"):
+            load_scenario("case_study", [*LAWS[law], f"faults.{fault}={value}"])
+        return
     off = _baseline(law, where, kin)
     on = _commands(LAWS[law], [f"faults.{fault}={value}"], where, kin)
     n = min(len(on), len(off))
