@@ -12,7 +12,8 @@ Frames (per camera frame k of a run with seed s):
     image noise         [s, k, 11]          (the rendered camera)
 Tasks (training, evaluation; stream, task index i):
     a task              [s, stream, i]      streams: TRAIN_TEACHER 0, TRAIN_NOISY 1,
-                                            EVAL 1000 (compare's held-out tasks)
+                                            EVAL 1000.. 1019 (compare's held-out
+                                            streams, eval_stream(j))
     its DART noise      [s, stream + 50_000, i]
     its fold            [s, 77, stream, i]  (validation iff the draw < val_fraction)
     label augmentation  [s, 4242]           (the trainer's jitter, drop-out, joint box)
@@ -28,6 +29,8 @@ IMAGE_NOISE_TAG = 11
 TRAIN_TEACHER_STREAM = 0  # teacher rollouts without noise
 TRAIN_NOISY_STREAM = 1  # teacher rollouts with DART noise on the executed command
 EVAL_STREAM = 1000  # experiments.evaluation's held-out tasks; training never draws from it
+MAX_EVAL_STREAMS = 20  # held-out streams EVAL_STREAM .. EVAL_STREAM + 19 (compare --streams)
+BOOTSTRAP_TAG = 4343
 DART_NOISE_OFFSET = 50_000  # the DART noise of a task of stream S comes from S + this
 FOLD_TAG = 77
 AUGMENT_TAG = 4242
@@ -56,6 +59,19 @@ def image_noise(seed: int, frame: int) -> list[int]:
 def task(seed: int, stream: int, index: int) -> list[int]:
     """Task `index` of a task stream (TRAIN_TEACHER_STREAM, TRAIN_NOISY_STREAM, EVAL_STREAM)."""
     return [int(seed), int(stream), int(index)]
+
+
+def eval_stream(j: int) -> int:
+    """The j-th held-out evaluation stream (0 <= j < MAX_EVAL_STREAMS): EVAL_STREAM + j, so
+    the held-out streams are disjoint from the training streams (0, 1) and from each other."""
+    if not 0 <= int(j) < MAX_EVAL_STREAMS:
+        raise ValueError(f"held-out stream index {j}: must be in [0, {MAX_EVAL_STREAMS})")
+    return EVAL_STREAM + int(j)
+
+
+def bootstrap(seed: int) -> list[int]:
+    """The resampling of the evaluation's confidence intervals (experiments.evaluation)."""
+    return [int(seed), BOOTSTRAP_TAG]
 
 
 def dart_noise(seed: int, stream: int, index: int) -> list[int]:

@@ -1,12 +1,15 @@
 """`python run.py compare`: the neural servo against its teacher (the chapter's Figs. 10-14).
 
-    python run.py compare [--checkpoint P] [--tasks N] [--workers K] [--out DIR]
+    python run.py compare [--checkpoint P] [--tasks N] [--streams S] [--workers K] [--out DIR]
                           [--scales 0.5 1 1.5 2 3] [--steps 250] [--ranges fixed|checkpoint]
+                          [--family training|rotation]
 
-The evaluation is experiments.evaluation's (held-out tasks on a stream training never draws
-from, each run by the teacher and the network from the same start, and the case study in the
-Drake loop); the figures and the printed summary are experiments.report_ann's. Step times
-are measured by benchmarks/ann_step.py.
+The evaluation is experiments.evaluation's (N held-out tasks on each of S seed streams
+training never draws from, each run by the teacher and the network from the same start, and
+the case study in the Drake loop); the figures and the printed summary are
+experiments.report_ann's. Step times are measured by benchmarks/ann_step.py. The
+per-stream figures are in compare.json's `streams`, the pooled ones (with 95 % intervals)
+at its top level and in `pooled`, the worst stream's in `worst_stream`.
 
 Metrics (compare.json, atomic, and printed):
   convergence_rate            network below converge_px at the end, held-out tasks in range
@@ -37,9 +40,12 @@ from experiments.cli import (
 )
 from experiments.evaluation import (
     EVAL_RANGES,
+    FAMILIES,
     EvalJob,
     drake_case_study,
     eval_job,
+    held_out_streams,
+    summarize_streams,
     summarize_tasks,
     training_streams,
 )
@@ -53,7 +59,12 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="run.py compare", description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", default=str(PROJECT_ROOT / "controllers/ann/default.pt"))
     p.add_argument("--tasks", type=int_in(1, MAX_TASKS), default=50,
-                   help=f"held-out tasks inside the range (at most {MAX_TASKS})")
+                   help=f"held-out tasks per stream (at most {MAX_TASKS})")
+    p.add_argument("--streams", type=int_in(1, seeds.MAX_EVAL_STREAMS), default=3,
+                   help=f"disjoint held-out seed streams (1..{seeds.MAX_EVAL_STREAMS})")
+    p.add_argument("--family", choices=FAMILIES, default="training",
+                   help="held-out family: training (the case-study ranges) or rotation (the "
+                   "start turned 60-120 deg about the optical axis)")
     p.add_argument("--sweep-tasks", type=int_in(1, MAX_TASKS), default=20,
                    help="tasks per displacement scale")
     p.add_argument("--scales", type=float_in(0.0, 10.0, lo_open=True), nargs="+",
@@ -94,9 +105,10 @@ def main(argv: list[str]) -> int:
     ranges = EVAL_RANGES if args.ranges == "fixed" else TaskRanges(**cfg["ranges"])
     teacher = meta["teacher"]
     used = training_streams(prov)
-    if seeds.EVAL_STREAM in used:
-        print(f"error: {args.checkpoint} was trained on stream {seeds.EVAL_STREAM}, the "
-              f"held-out stream", file=sys.stderr)
+    try:
+        streams = held_out_streams(args.streams, prov)
+    except ValueError as e:
+        print(f"error: {args.checkpoint}: {e}", file=sys.stderr)
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -105,16 +117,19 @@ def main(argv: list[str]) -> int:
     progress = not args.quiet
     ck = str(Path(args.checkpoint).resolve())
 
-    def jobs_for(path, scale, n, offset=0):
-        return [EvalJob(path, base, teacher, ranges, args.seed, offset + i, args.steps, scale)
-                for i in range(n)]
+    def jobs_for(path, scale, n, offset=0, stream=seeds.EVAL_STREAM):
+        return [EvalJob(path, base, teacher, ranges, args.seed, offset + i, args.steps, scale,
+                        stream=stream, family=args.family) for i in range(n)]
 
     t0 = time.perf_counter()
     case = run_jobs([EvalJob(ck, base, teacher, ranges, args.seed, -1, args.steps, 1.0, True)],
                     1, "case study", False, eval_job)[0]
-    main_res = run_jobs(jobs_for(ck, 1.0, args.tasks), args.workers, "held-out tasks",
-                        progress, eval_job)
-    summary = summarize_tasks(main_res)
+    all_jobs = [j for st in streams for j in jobs_for(ck, 1.0, args.tasks, stream=st)]
+    all_res = run_jobs(all_jobs, args.workers, f"held-out tasks ({len(streams)} streams)",
+                       progress, eval_job)
+    main_res = all_res[: args.tasks]  # the first stream (figures, the x1.0 sweep row)
+    by_stream = summarize_streams(all_res, args.seed)
+    summary = by_stream["pooled"]
     sweep = {}
     for sc in args.scales:
         res = main_res[: args.sweep_tasks] if sc == 1.0 else run_jobs(
@@ -136,12 +151,15 @@ def main(argv: list[str]) -> int:
         "evaluation_ranges": dataclasses.asdict(ranges),
         "evaluation_ranges_source": args.ranges,
         "training_streams": sorted(used),
+        "family": args.family,
+        "streams": by_stream["streams"], "worst_stream": by_stream["worst_stream"],
+        "pooled": summary,
         "network_metrics": meta.get("metrics", {}),
         "case_study": summarize_tasks([case]),
         "displacement_sweep": {str(k): v for k, v in sweep.items()},
         "drake_case_study": drake,
         "chapter_target_dq_rad": 4e-6,
-        "evaluation_seed": args.seed, "evaluation_stream": seeds.EVAL_STREAM,
+        "evaluation_seed": args.seed, "evaluation_streams": streams,
         "evaluation_time_s": eval_time,
     }
     atomic_write_json(out / "compare.json", metrics)

@@ -1,10 +1,13 @@
 """The neural servo against its teacher on held-out tasks (what `run.py compare` measures).
 
-Held-out tasks come from a seed stream disjoint from training's (common.seeds.EVAL_STREAM),
-drawn from fixed ranges (EVAL_RANGES: the case-study family's, the `TaskRanges()` defaults),
-or from the checkpoint's own. Every task is run twice in the kinematic loop from the same
-start: once by the teacher law, once by the network (`eval_job`); `summarize_tasks` gives the
-chapter's Fig. 10/14 figures; `drake_case_study` runs the case study in the Drake loop
+Held-out tasks come from seed streams disjoint from training's and from each other
+(common.seeds.eval_stream(j) = 1000 + j), drawn from a fixed family: `training` (EVAL_RANGES:
+the case-study family's, the `TaskRanges()` defaults, or the checkpoint's own ranges) or
+`rotation` (the same, with the start turned 60-120 deg about the optical axis, ROTATION_DEG).
+Every task is run twice in the kinematic loop from the same start: once by the teacher law,
+once by the network (`eval_job`); `summarize_tasks` gives the chapter's Fig. 10/14 figures
+for a list of tasks, `summarize_streams` per stream, pooled (with 95 % intervals) and the
+worst stream; `drake_case_study` runs the case study in the Drake loop
 (simulation.simulate.simulate_task) with both laws.
 """
 
@@ -27,6 +30,8 @@ from simulation.kinematic_loop import rollout
 from simulation.scenario import Scenario
 
 EVAL_RANGES = TaskRanges()  # fixed held-out ranges (the case-study family, default.yaml's)
+ROTATION_DEG = (60.0, 120.0)  # the rotation family: |start turn about the optical axis| (deg)
+FAMILIES = ("training", "rotation")
 ITERATIONS = 60  # the chapter's window for Figs. 10 and 14
 CHAPTER_STEP_ERROR_RAD = 4e-6  # Fig. 10: "within the range of 4e-6 for specific joint angles"
 
@@ -45,6 +50,8 @@ class EvalJob:
     steps: int
     displacement_scale: float = 1.0
     case_study: bool = False  # run the base scenario's own task instead of a random one
+    stream: int = seeds.EVAL_STREAM  # the held-out stream (common.seeds.eval_stream)
+    family: str = "training"  # training | rotation (FAMILIES)
 
 
 _LAWS: dict = {}
@@ -64,15 +71,17 @@ def _ann_law(path: str, task, kin):
 
 def eval_job(job: EvalJob) -> dict:
     """Teacher and network from the same start; per-frame arrays of both."""
-    from controllers.base import DIAG_INDEX
+    from controllers.base import DIAG_INDEX, Fault
     from simulation.build import resolve_task
 
     kin = kinematics()
     if job.case_study:
         task = resolve_task(job.base, kin)
     else:
-        rng = task_rng(job.seed, seeds.EVAL_STREAM, job.index)
-        task, _ = sample_task(job.base, job.ranges, rng, kin, job.displacement_scale)
+        rng = task_rng(job.seed, job.stream, job.index)
+        turn = ROTATION_DEG if job.family == "rotation" else None
+        task, _ = sample_task(job.base, job.ranges, rng, kin, job.displacement_scale,
+                              optical_turn_deg=turn)
     teacher = make_teacher(job.base, job.teacher, task, kin)
     rt = rollout(task, teacher, kin, steps=job.steps)
     law = _ann_law(job.checkpoint, task, kin)
@@ -81,7 +90,7 @@ def eval_job(job: EvalJob) -> dict:
     lab = rec.arrays()
     n = min(len(lab["dq"]), len(rn.dq))
     return {
-        "index": job.index, "scale": job.displacement_scale,
+        "index": job.index, "scale": job.displacement_scale, "stream": job.stream,
         "q_net": rn.q, "q_teacher": rt.q, "dq_net": rn.dq, "dq_teacher": rt.dq,
         "err_net": rn.feature_error_px(), "err_teacher": rt.feature_error_px(),
         "pose_net": rn.pose_error, "pose_teacher": rt.pose_error,
@@ -90,15 +99,36 @@ def eval_job(job: EvalJob) -> dict:
         "uv_desired": task.uv_desired, "camera": task.camera,
         "status_net": rn.status, "status_teacher": rt.status,
         "phase_teacher": rt.diagnostics[:, DIAG_INDEX["phase"]],
+        "phase_net": rn.diagnostics[:, DIAG_INDEX["phase"]],
         "label_err": rn.dq[:n][lab["frame"][:n] < ITERATIONS] - lab["dq"][:n][lab["frame"][:n]
                                                                               < ITERATIONS],
         "ood_max": float(np.max(rn.diagnostics[:, DIAG_INDEX["ood_score"]])),
+        "ood_frames": int(np.count_nonzero(
+            rn.diagnostics[:, DIAG_INDEX["faults"]].astype(int) & int(Fault.OUT_OF_DISTRIBUTION))),
         "converge_px": task.converge_px,
     }
 
 
 def converged(err: np.ndarray, status: str, px: float) -> bool:
-    return status not in ("target_lost", "nonfinite") and len(err) > 0 and err[-1] < px
+    return (status not in ("target_lost", "nonfinite", "out_of_distribution")
+            and len(err) > 0 and err[-1] < px)
+
+
+def switch_frame(phase: np.ndarray | None) -> int:
+    """The first frame in RIVES phase 2 or later (the latched 1 -> 2 switch), -1 if none
+    (IBVS laws report phase 0)."""
+    if phase is None:
+        return -1
+    k = np.nonzero(np.asarray(phase) >= 1.5)[0]
+    return int(k[0]) if len(k) else -1
+
+
+def switch_mismatch(r: dict, n_iter: int = ITERATIONS) -> bool:
+    """Whether the network's loop left RIVES phase 1 on another frame than its teacher's,
+    within the first n_iter frames (the per-step figure's window)."""
+    a, b = switch_frame(r.get("phase_net")), switch_frame(r.get("phase_teacher"))
+    a, b = (x if 0 <= x < n_iter else -1 for x in (a, b))
+    return a != b
 
 
 def summarize_tasks(results: list[dict]) -> dict:
@@ -133,7 +163,85 @@ def summarize_tasks(results: list[dict]) -> dict:
         "joint_traj_diff_max_rad": float(np.max(traj)),
         "final_error_px_median": float(np.median([r["err_net"][-1] for r in results])),
         "ood_max": float(np.max([r["ood_max"] for r in results])),
+        "switch_mismatches": int(sum(switch_mismatch(r) for r in results)),
+        "ood_tasks": int(sum(bool(r.get("ood_frames", 0)) for r in results)),
+        "failed_tasks": [int(r["index"]) for r, c in zip(results, conv_n, strict=True)
+                         if not c],
     }
+
+
+def _step_rms(results: list[dict]) -> float:
+    E = np.concatenate([r["dq_net"][:n] - r["dq_teacher"][:n] for r in results
+                        for n in [min(ITERATIONS, len(r["dq_net"]), len(r["dq_teacher"]))]])
+    return float(np.sqrt(np.mean(E**2)))
+
+
+def _traj_median(results: list[dict]) -> float:
+    return float(np.median([np.max(np.abs(r["q_net"][:n] - r["q_teacher"][:n]))
+                            for r in results
+                            for n in [min(ITERATIONS, len(r["q_net"]), len(r["q_teacher"]))]]))
+
+
+def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """95 % Wilson score interval of a proportion k / n (Wilson 1927)."""
+    if n <= 0:
+        raise ValueError("wilson_interval: n must be > 0")
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return float(max(0.0, c - h)), float(min(1.0, c + h))
+
+
+def bootstrap_interval(results: list[dict], stat, seed: int, resamples: int = 1000,
+                       ) -> tuple[float, float]:
+    """95 % percentile bootstrap interval of stat(tasks), resampling whole tasks (a task's
+    frames are not independent); seeded (common.seeds.bootstrap)."""
+    rng = np.random.default_rng(seeds.bootstrap(seed))
+    n = len(results)
+    vals = [stat([results[i] for i in rng.integers(0, n, n)]) for _ in range(resamples)]
+    lo, hi = np.percentile(vals, [2.5, 97.5])
+    return float(lo), float(hi)
+
+
+STREAM_KEYS = ("tasks", "convergence_rate", "teacher_convergence_rate",
+               "dq_step_error_rms_rad", "dq_step_error_max_rad", "joint_traj_diff_median_rad",
+               "switch_mismatches", "ood_tasks", "failed_tasks", "final_error_px_median")
+WORST = {"convergence_rate": min, "dq_step_error_rms_rad": max,
+         "joint_traj_diff_median_rad": max, "switch_mismatches": max}
+
+
+def summarize_streams(results: list[dict], seed: int, resamples: int = 1000) -> dict:
+    """Per held-out stream (STREAM_KEYS of summarize_tasks), pooled over all (every key of
+    summarize_tasks, plus ci95: Wilson for the convergence rate, task bootstrap for the
+    step RMS and the trajectory median) and the worst stream's value of each WORST key."""
+    by: dict[int, list[dict]] = {}
+    for r in results:
+        by.setdefault(int(r["stream"]), []).append(r)
+    streams = []
+    for st in sorted(by):
+        m = summarize_tasks(by[st])
+        streams.append({"stream": st, **{k: m[k] for k in STREAM_KEYS}})
+    pooled = summarize_tasks(results)
+    k = int(round(pooled["convergence_rate"] * len(results)))
+    pooled["ci95"] = {
+        "convergence_rate": list(wilson_interval(k, len(results))),
+        "dq_step_error_rms_rad": list(bootstrap_interval(results, _step_rms, seed, resamples)),
+        "joint_traj_diff_median_rad": list(bootstrap_interval(results, _traj_median, seed,
+                                                              resamples)),
+    }
+    worst = {key: fn(s[key] for s in streams) for key, fn in WORST.items()}
+    return {"streams": streams, "pooled": pooled, "worst_stream": worst}
+
+
+def held_out_streams(count: int, provenance: dict) -> list[int]:
+    """The first `count` held-out streams (common.seeds.eval_stream); ValueError if one is a
+    stream the checkpoint's training drew from (its provenance)."""
+    out = [seeds.eval_stream(j) for j in range(count)]
+    clash = sorted(set(out) & training_streams(provenance))
+    if clash:
+        raise ValueError(f"held-out streams {clash} are training streams of the checkpoint")
+    return out
 
 
 def training_streams(provenance: dict) -> set[int]:

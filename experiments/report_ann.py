@@ -242,7 +242,9 @@ def format_compare(m: dict) -> str:
         return "n/a" if x is None else format(x, fmt)
 
     lines = [
-        f"network vs teacher  teacher {m['teacher']}, {m['tasks']} held-out tasks",
+        f"network vs teacher  teacher {m['teacher']}, {m['tasks']} held-out tasks"
+        + (f" ({m['family']} family, streams {m['evaluation_streams']}; pooled below)"
+           if "evaluation_streams" in m else ""),
         f"convergence (<1px)  network {100 * m['convergence_rate']:.0f}%, teacher "
         f"{100 * m['teacher_convergence_rate']:.0f}% (in the training range)",
         f"dq step error       RMS {f(m['dq_step_error_rms_rad'])} rad, max "
@@ -260,6 +262,29 @@ def format_compare(m: dict) -> str:
         f"{f(m['checkpoint_train_time_s'], '.1f')} s (recorded when the checkpoint was made, "
         f"{m.get('checkpoint_created')}; not re-measured here)",
     ]
+    ci = m.get("ci95", {})
+    if ci:
+        lines.append(
+            "pooled 95 % CI      convergence "
+            f"{100 * ci['convergence_rate'][0]:.1f}-{100 * ci['convergence_rate'][1]:.1f} %, "
+            f"step RMS {f(ci['dq_step_error_rms_rad'][0])}-"
+            f"{f(ci['dq_step_error_rms_rad'][1])} rad, trajectory median "
+            f"{f(ci['joint_traj_diff_median_rad'][0])}-"
+            f"{f(ci['joint_traj_diff_median_rad'][1])} rad")
+    for st in m.get("streams", []):
+        lines.append(
+            f"stream {st['stream']:<12} {st['tasks']} tasks: converged "
+            f"{100 * st['convergence_rate']:.0f}% (teacher "
+            f"{100 * st['teacher_convergence_rate']:.0f}%), step RMS "
+            f"{f(st['dq_step_error_rms_rad'])} rad, trajectory median "
+            f"{f(st['joint_traj_diff_median_rad'])} rad, switch-frame mismatches "
+            f"{st['switch_mismatches']}, OOD tasks {st['ood_tasks']}")
+    if m.get("worst_stream"):
+        w = m["worst_stream"]
+        lines.append(f"worst stream        converged {100 * w['convergence_rate']:.0f}%, step "
+                     f"RMS {f(w['dq_step_error_rms_rad'])} rad, trajectory median "
+                     f"{f(w['joint_traj_diff_median_rad'])} rad, switch mismatches "
+                     f"{w['switch_mismatches']}")
     for sc, v in m["displacement_sweep"].items():
         lines.append(f"displacement x{sc:<5} network {100 * v['convergence_rate']:.0f}%, "
                      f"teacher {100 * v['teacher_convergence_rate']:.0f}%")

@@ -41,10 +41,13 @@ def sample_task(
     kinematics: PumaKinematics,
     displacement_scale: float = 1.0,
     max_tries: int = 200,
+    optical_turn_deg: tuple[float, float] | None = None,
 ) -> tuple[ServoTask, dict]:
     """A random task around `base`: q*, target pose in the desired camera, start q0.
 
-    The displacement q0 - q* is U(-1, 1) * displacement_rad * displacement_scale per joint.
+    The displacement q0 - q* is U(-1, 1) * displacement_rad * displacement_scale per joint;
+    with optical_turn_deg = (lo, hi), q6's (the tool axis, which the optical axis is parallel
+    to, 3 cm off it) is instead +-U(lo, hi) deg: a start turned about the optical axis.
     Tasks whose desired or start view does not show all marks, or whose postures leave the
     joint limits, are re-drawn (from the same generator, so the result is seeded).
     """
@@ -55,6 +58,9 @@ def sample_task(
         d = draw_task_values(bt, ranges, rng)
         q_des, xyz, rpy, u = d.q_desired, d.target_xyz, d.target_rpy_deg, d.unit
         q0 = q_des + d.displacement(ranges, displacement_scale)
+        if optical_turn_deg is not None:
+            turn = np.deg2rad(rng.uniform(*optical_turn_deg)) * rng.choice((-1.0, 1.0))
+            q0[5] = q_des[5] + turn
         margin = LIMIT_MARGIN_RAD
         if not (kinematics.within_limits(q_des, margin) and kinematics.within_limits(q0, margin)):
             continue
