@@ -37,6 +37,7 @@ class Fault(IntFlag):
     SPURIOUS_EQUILIBRIUM = 32  # epipolar error ~0 with a ~180 deg rotation about the baseline
     OUT_OF_DISTRIBUTION = 64  # learned law's input far outside its training range
     NONFINITE = 128  # the law produced a non-finite command (replaced by zero)
+    OUT_OF_DISTRIBUTION_STOP = 256  # learned law outside its box refuses to command (stop)
 
 
 # Fixed layout of the diagnostics output (one float each).

@@ -22,6 +22,7 @@ controller:
   name: ann
   ann:
     checkpoint: controllers/ann/default.pt
-    ood_threshold: 6.0
+    ood_margin: 0.05            # an input beyond its training box by 5 % of its span: flagged
+    on_out_of_distribution: continue   # continue | teacher (the analytic law) | stop
 duration_s: 5.0
 seed: 0

@@ -85,9 +85,18 @@ def make_law(s: Scenario, task: ServoTask, kinematics: PumaKinematics | None = N
         from controllers.ann.law import AnnLaw
 
         path = project_path(ctl.ann.checkpoint)
+        teacher = None
+        if ctl.ann.on_out_of_distribution == "teacher":  # the analytic law of those frames
+            from controllers.ann.checkpoint import load_checkpoint
+
+            name = load_checkpoint(path, num_points=task.num_points)[1]["teacher"]
+            teacher = make_law(dataclasses.replace(
+                s, controller=dataclasses.replace(ctl, name=name)), task, kin)
         return AnnLaw.from_checkpoint(path, camera=cam, kinematics=kin, period_s=task.period_s,
                                       num_points=task.num_points,
-                                      ood_threshold=ctl.ann.ood_threshold,
+                                      ood_margin=ctl.ann.ood_margin,
                                       scenario_params={"ibvs": dataclasses.asdict(ctl.ibvs),
-                                                       "rives": dataclasses.asdict(ctl.rives)})
+                                                       "rives": dataclasses.asdict(ctl.rives)},
+                                      on_out_of_distribution=ctl.ann.on_out_of_distribution,
+                                      teacher_law=teacher)
     raise ValueError(f"controller.name {ctl.name!r}: expected ibvs, rives or ann")

@@ -54,7 +54,7 @@ class Rollout:
     qdot: np.ndarray  # (K, 6) rad/s, the law's command at frame k
     diagnostics: np.ndarray  # (K, D)
     pose_error: np.ndarray  # (K, 6), ground truth
-    status: str  # converged | not_converged | target_lost | nonfinite
+    status: str  # converged | not_converged | target_lost | nonfinite | out_of_distribution
     message: str
 
     @property
@@ -102,6 +102,10 @@ def rollout(
                          ("pose_error", obs.camera_pose_error)):
             rec[key].append(val)
         faults = faults_of(cmd.diagnostics)
+        if faults & Fault.OUT_OF_DISTRIBUTION_STOP:
+            status, message = "out_of_distribution", f"network input outside its training " \
+                f"box at t = {t:.3f} s"
+            break
         if faults & Fault.TARGET_LOST:
             status, message = "target_lost", f"target lost at t = {t:.3f} s"
             break

@@ -144,7 +144,8 @@ class RivesParams:
 @dataclass
 class AnnParams:
     checkpoint: str = "controllers/ann/default.pt"  # relative to the project root or absolute
-    ood_threshold: float = 6.0  # |z-score| of an input beyond which a frame is flagged
+    ood_margin: float = 0.05  # an input beyond its training box by this share of its span: OOD
+    on_out_of_distribution: str = "continue"  # continue | teacher (analytic law) | stop
 
 
 @dataclass
@@ -495,8 +496,12 @@ def validate(s: Scenario, source: str = "<scenario>") -> None:
              "must be vision or egt")
     _require(bool(ctl.ann.checkpoint.strip()), source, "controller.ann.checkpoint",
              "must be a checkpoint path (relative to the project root or absolute)")
-    _require(0 < ctl.ann.ood_threshold <= 1e6, source, "controller.ann.ood_threshold",
-             f"must be in (0, 1e6], got {ctl.ann.ood_threshold}")
+    _require(0 <= ctl.ann.ood_margin <= 100, source, "controller.ann.ood_margin",
+             f"must be in [0, 100] (a share of each input's training span), got "
+             f"{ctl.ann.ood_margin}")
+    _require(ctl.ann.on_out_of_distribution in ("continue", "teacher", "stop"), source,
+             "controller.ann.on_out_of_distribution",
+             f"must be continue, teacher or stop, got {ctl.ann.on_out_of_distribution!r}")
     _require(0 < ctl.rives.switch_threshold <= 10, source, "controller.rives.switch_threshold",
              "must be in (0, 10] rad")
     _require(0 <= ctl.rives.translation_gain <= MAX_GAIN, source,

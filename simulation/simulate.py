@@ -45,6 +45,7 @@ DIVERGED = "diverged"
 DIVERGENCE_RATIO = 2.0  # a growing error must exceed this multiple of the first one
 CHUNK_S = 0.1  # progress-bar granularity (s of simulated time)
 NONFINITE = "nonfinite"
+OUT_OF_DISTRIBUTION = "out_of_distribution"  # a learned law with on_out_of_distribution: stop
 INTERRUPTED = "interrupted"  # SIGINT; "terminated" for SIGTERM (common.signals)
 ERROR = "error"
 
@@ -90,6 +91,11 @@ class _Watch:
             return self._stop(ctl, NONFINITE, f"non-finite arm state at t = {t:.3f} s")
         if faults & Fault.NONFINITE:
             return self._stop(ctl, NONFINITE, f"non-finite command at t = {t:.3f} s")
+        if faults & Fault.OUT_OF_DISTRIBUTION_STOP:
+            return self._stop(ctl, OUT_OF_DISTRIBUTION,
+                              f"network input outside its training box at t = {t:.3f} s "
+                              f"(ood_score {float(d.ood_score):.3g}; "
+                              f"controller.ann.on_out_of_distribution: stop)")
         if faults & Fault.TARGET_LOST:
             n = int(diag[DIAG_INDEX["n_visible"]])
             return self._stop(ctl, TARGET_LOST, f"target lost at t = {t:.3f} s ({n} marks visible)")

@@ -102,17 +102,75 @@ def test_out_of_distribution_is_flagged(setup):
     obs = observation(task, law, kin)
     mem = law.initial_memory()
     ok = law.command(obs, mem).diagnostics
-    assert ok[DIAG_INDEX["ood_score"]] < law.ood_threshold
+    assert ok[DIAG_INDEX["ood_score"]] <= law.ood_margin
     assert not int(ok[DIAG_INDEX["faults"]]) & int(Fault.OUT_OF_DISTRIBUTION)
     far = dataclasses.replace(obs, q=obs.q + np.array([0, 1.5, 0, 0, 0, 0]))
     d = law.command(far, mem).diagnostics
-    assert d[DIAG_INDEX["ood_score"]] > law.ood_threshold
     assert int(d[DIAG_INDEX["faults"]]) & int(Fault.OUT_OF_DISTRIBUTION)
-    # the z-score by hand, on the joint network's sin(q2) input column
-    lo, hi, mean, std = (np.asarray(v) for v in law.meta["ood_range"]["joint"])
+    # the excess by hand, on the joint network's sin(q2) input column
+    lo, hi = (np.asarray(v) for v in law.meta["ood_range"]["joint"][:2])
     x = joint_inputs(far.q)[0]
-    z = abs(x[0] - mean[0]) / std[0]
-    assert (x[0] < lo[0] or x[0] > hi[0]) and d[DIAG_INDEX["ood_score"]] >= z - 1e-9
+    excess = max(lo[0] - x[0], x[0] - hi[0]) / (hi[0] - lo[0])
+    assert excess > law.ood_margin and d[DIAG_INDEX["ood_score"]] >= excess - 1e-12
+
+
+@pytest.mark.parametrize("ckpt", ["default.pt", "ibvs_taught.pt"])
+def test_ood_flag_at_the_edge_of_every_input(ckpt):
+    """Each input of each network, moved from the box centre to just inside / just beyond
+    its box edge plus the margin (both sides): not flagged / flagged."""
+    from controllers.ann.checkpoint import load_checkpoint
+    from controllers.ann.law import OOD_MARGIN, box_excess
+
+    meta = load_checkpoint(ROOT / "controllers" / "ann" / ckpt)[1]
+    for name, rng in meta["ood_range"].items():
+        lo, hi = np.asarray(rng[0]), np.asarray(rng[1])
+        mid = 0.5 * (lo + hi)
+        span = np.maximum(hi - lo, 1e-6)
+        assert box_excess(mid, lo, hi) == 0.0 and box_excess(hi, lo, hi) == 0.0
+        for i in range(len(lo)):
+            for sign, edge in ((1, hi[i]), (-1, lo[i])):
+                x = mid.copy()
+                x[i] = edge + sign * 0.99 * OOD_MARGIN * span[i]
+                assert box_excess(x, lo, hi) <= OOD_MARGIN, (name, i, sign)
+                x[i] = edge + sign * 1.01 * OOD_MARGIN * span[i]
+                assert box_excess(x, lo, hi) > OOD_MARGIN, (name, i, sign)
+                assert box_excess(x, lo, hi) == pytest.approx(1.01 * OOD_MARGIN)
+
+
+def test_ood_policies_teacher_and_stop(setup):
+    """An OOD frame: `teacher` commands exactly the analytic teacher's qdot (same memory) and
+    keeps the flag; `stop` commands zero and ends a kinematic rollout with its own status;
+    `continue` keeps the network's command."""
+    kin, s, task, law = setup
+    obs = observation(task, law, kin)
+    mem = law.initial_memory()
+    far = dataclasses.replace(obs, q=obs.q + np.array([0, 0.4, 0, 0, 0, 0]))
+
+    def with_policy(policy):
+        sc = dataclasses.replace(s, controller=dataclasses.replace(
+            s.controller, ann=dataclasses.replace(s.controller.ann,
+                                                  on_out_of_distribution=policy)))
+        return make_law(sc, task, kin)
+
+    teacher = make_law(dataclasses.replace(s, controller=dataclasses.replace(
+        s.controller, name="rives")), task, kin)
+    net = with_policy("continue").command(far, mem)
+    t = with_policy("teacher").command(far, mem)
+    ref = teacher.command(far, mem)
+    assert int(net.diagnostics[DIAG_INDEX["faults"]]) & int(Fault.OUT_OF_DISTRIBUTION)
+    np.testing.assert_array_equal(t.qdot, ref.qdot)
+    assert np.max(np.abs(net.qdot - ref.qdot)) > 1e-6  # the network's own differs
+    assert int(t.diagnostics[DIAG_INDEX["faults"]]) & int(Fault.OUT_OF_DISTRIBUTION)
+    stop = with_policy("stop")
+    c = stop.command(far, mem)
+    assert np.array_equal(c.qdot, np.zeros(6))
+    assert int(c.diagnostics[DIAG_INDEX["faults"]]) & int(Fault.OUT_OF_DISTRIBUTION_STOP)
+    # a start outside the box: the kinematic loop ends at frame 0 with the named status
+    far_task = dataclasses.replace(task, q0=task.q0 + np.array([0, 0, 0, 0, 0, 0.75]))
+    r = rollout(far_task, stop, kin, steps=20)
+    assert r.status == "out_of_distribution" and len(r.t) == 1
+    # inside the box the policy changes nothing
+    np.testing.assert_array_equal(stop.command(obs, mem).qdot, law.command(obs, mem).qdot)
 
 
 def test_missing_marks_keep_servoing(setup):

@@ -22,9 +22,17 @@ logic, run once), the gains, and the joint-limit shaping (limit_joint_rates). Th
 
 Missing marks (partial visibility): their entries of s, 1/Z and e are zeroed and the mask
 input says which; `image` is trained with random mark drop-out on the analytic pinv of the
-visible rows, so the law servoes on 3 or more visible marks (fewer: TARGET_LOST). Inputs
-outside the training box raise Fault.OUT_OF_DISTRIBUTION above `ood_threshold` (the score,
-diagnostics["ood_score"], is the largest |z-score| among the inputs outside it).
+visible rows, so the law servoes on 3 or more visible marks (fewer: TARGET_LOST).
+
+Out of distribution: diagnostics["ood_score"] is the largest excess of any network input
+beyond its training box [min, max] (the checkpoint's ood_range), in units of that input's
+training span (max - min): 0 inside the box. A frame whose score exceeds `ood_margin`
+(default OOD_MARGIN = 5 % of the span) raises Fault.OUT_OF_DISTRIBUTION, and
+`on_out_of_distribution` says what the law does then: "continue" (the network's command),
+"teacher" (the analytic teacher law's command for that frame, from the same memory) or
+"stop" (zero command and Fault.OUT_OF_DISTRIBUTION_STOP: the loops end the run with status
+out_of_distribution). q1 is no network's input (J_C in the camera frame does not depend on
+it), so it never leaves a box.
 
 Training (experiments.training.train) needs no DAgger: every label is an analytic function
 of the network's own input.
@@ -74,6 +82,19 @@ class LearnedRivesLaw(RivesLaw):
         return self._law.translation_gradient(obs, diag)
 
 
+OOD_MARGIN = 0.05  # an input may exceed its training box by 5 % of its span before a flag
+OOD_POLICIES = ("continue", "teacher", "stop")
+
+
+def box_excess(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    """Largest excess of x beyond [lo, hi] per entry, in units of the span hi - lo (an
+    entry with a zero span: of 1e-6), 0 inside; x, lo, hi (n,)."""
+    if not ((x < lo) | (x > hi)).any():
+        return 0.0
+    span = np.maximum(hi - lo, 1e-6)
+    return float(np.max(np.maximum(lo - x, x - hi) / span))
+
+
 class AnnLaw:
     """The gain networks in the loop (implements ServoLaw); see the module docstring.
 
@@ -85,9 +106,10 @@ class AnnLaw:
 
     def __init__(self, model: GainNetworks, meta: dict, camera: PinholeCamera,
                  kinematics: PumaKinematics,
-                 period_s: float, num_points: int, ood_threshold: float = 6.0,
+                 period_s: float, num_points: int, ood_margin: float = OOD_MARGIN,
                  num_threads: int = 1, Z_desired: np.ndarray | None = None,
-                 source: str = "<in memory>", scenario_params: dict | None = None) -> None:
+                 source: str = "<in memory>", scenario_params: dict | None = None,
+                 on_out_of_distribution: str = "continue", teacher_law=None) -> None:
         # The scenario wins: its controller.<teacher> section, compared with the recorded one.
         tp, self.parameter_notes = resolve_teacher_params(meta, scenario_params, source)
         self.teacher_params = tp
@@ -98,8 +120,13 @@ class AnnLaw:
             raise CheckpointError(f"{source}: trained at a control period of "
                                   f"{meta['period_s']} s, the task runs at {period_s} s "
                                   f"(dq = qdot T would not match)")
-        if not (np.isfinite(ood_threshold) and ood_threshold > 0):
-            raise ValueError(f"ood_threshold must be > 0, got {ood_threshold}")
+        if not (np.isfinite(ood_margin) and ood_margin >= 0):
+            raise ValueError(f"ood_margin must be finite and >= 0, got {ood_margin}")
+        if on_out_of_distribution not in OOD_POLICIES:
+            raise ValueError(f"on_out_of_distribution {on_out_of_distribution!r}: expected one "
+                             f"of {list(OOD_POLICIES)}")
+        if on_out_of_distribution == "teacher" and teacher_law is None:
+            raise ValueError("on_out_of_distribution 'teacher' needs the analytic teacher law")
         self.model = model.eval()
         # One sample per frame: the numpy forward pass (the same float32 arithmetic).
         self.gains = {k: NumpyGain(n) if n.activation == "tanh" else
@@ -109,7 +136,9 @@ class AnnLaw:
         self.camera, self.kin = camera, kinematics
         self.period_s = float(period_s)
         self.N = int(num_points)
-        self.ood_threshold = float(ood_threshold)
+        self.ood_margin = float(ood_margin)
+        self.on_ood = on_out_of_distribution
+        self.teacher_law = teacher_law
         torch.set_num_threads(int(num_threads))
         self.gain = float(tp.get("gain", 4.0))
         self.beta = float(tp.get("translation_gain", 1.5))
@@ -125,15 +154,16 @@ class AnnLaw:
             self.rives = LearnedRivesLaw(self, camera, None, np.ones(self.N) if Z_desired is
                                          None else Z_desired, period_s, gain=self.gain, **kw)
         rng = meta.get("ood_range", {})
-        self._ood = {k: (np.asarray(v[0], float), np.asarray(v[1], float),
-                         np.asarray(v[2], float), np.asarray(v[3], float))
+        self._ood = {k: (np.asarray(v[0], float), np.asarray(v[1], float))
                      for k, v in rng.items()}
 
     @classmethod
     def from_checkpoint(cls, path: Path | str, camera: PinholeCamera,
                         kinematics: PumaKinematics, period_s: float, num_points: int,
-                        ood_threshold: float = 6.0, num_threads: int = 1,
-                        scenario_params: dict[str, dict] | None = None) -> AnnLaw:
+                        ood_margin: float = OOD_MARGIN, num_threads: int = 1,
+                        scenario_params: dict[str, dict] | None = None,
+                        on_out_of_distribution: str = "continue",
+                        teacher_law=None) -> AnnLaw:
         """The law of a checkpoint file (controllers.ann.checkpoint.load_checkpoint).
 
         scenario_params: the scenario's controller sections by teacher name ({"ibvs": {...},
@@ -141,8 +171,9 @@ class AnnLaw:
         recorded parameters (controllers.ann.teacher_params). None: the recorded ones."""
         model, meta = load_checkpoint(path, num_points=num_points)
         params = None if scenario_params is None else scenario_params.get(meta["teacher"])
-        return cls(model, meta, camera, kinematics, period_s, num_points, ood_threshold,
-                   num_threads, source=f"checkpoint {path}", scenario_params=params)
+        return cls(model, meta, camera, kinematics, period_s, num_points, ood_margin,
+                   num_threads, source=f"checkpoint {path}", scenario_params=params,
+                   on_out_of_distribution=on_out_of_distribution, teacher_law=teacher_law)
 
     @property
     def needs_fundamental(self) -> bool:
@@ -162,14 +193,10 @@ class AnnLaw:
         return np.zeros(0) if self.rives is None else self.rives.initial_memory()
 
     def _ood_score(self, name: str, x: np.ndarray) -> float:
-        """Largest |z-score| of the inputs x outside the training box (0 inside it)."""
+        """box_excess of network `name`'s input x (0 inside its training box)."""
         if name not in self._ood:
             return 0.0
-        lo, hi, mean, std = self._ood[name]
-        out = (x < lo) | (x > hi)
-        if not out.any():
-            return 0.0
-        return float(np.max(np.abs((x[out] - mean[out]) / std[out])))
+        return box_excess(x, *self._ood[name])
 
     def image_twist(self, obs: Observation, diag: np.ndarray) -> np.ndarray | None:
         """-gain M_img e on the visible marks (None below 3 marks: TARGET_LOST)."""
@@ -218,8 +245,17 @@ class AnnLaw:
         xq = joint_input(obs.q)
         diag[DIAG_INDEX["ood_score"]] = max(diag[DIAG_INDEX["ood_score"]],
                                             self._ood_score("joint", xq))
-        if not diag[DIAG_INDEX["ood_score"]] <= self.ood_threshold:
+        if not diag[DIAG_INDEX["ood_score"]] <= self.ood_margin:
             add_fault(diag, Fault.OUT_OF_DISTRIBUTION)
+            if self.on_ood == "stop":
+                add_fault(diag, Fault.OUT_OF_DISTRIBUTION_STOP)
+                return Command(qdot=np.zeros(6), memory=mem, diagnostics=diag)
+            if self.on_ood == "teacher":
+                cmd = self.teacher_law.command(obs, memory)
+                d = cmd.diagnostics.copy()
+                d[DIAG_INDEX["ood_score"]] = diag[DIAG_INDEX["ood_score"]]
+                add_fault(d, Fault.OUT_OF_DISTRIBUTION)
+                return Command(qdot=cmd.qdot, memory=cmd.memory, diagnostics=d)
         qdot = self.gains["joint"](xq) @ V
         qdot, clamped = limit_joint_rates(obs.q, qdot, self.kin.joint_limits, self.period_s,
                                           velocity_limits=VELOCITY_LIMITS)
