@@ -11,14 +11,23 @@ error, and the networks (controllers.ann.network) learn only the smooth gain map
     trans   s (2N), 1/Z (N)               -> L_v^+ diag(fx, fy) (3 x 2N)  RIVES phase 2
 
 Analytic (as in the chapter's Fig. 7): feature extraction, the fundamental matrix Fn, the
-feature error e = s - s* (normalized), the epipolar errors and RIVES's rotational task
-e1 = L_e^+ e (controllers.epipolar_task), RIVES's phase switch and memory (RivesLaw's own
-logic, run once), the gains, and the joint-limit shaping (limit_joint_rates). The commands:
+feature error e = s - s* (normalized), the epipolar errors, RIVES's phase switch and memory
+(RivesLaw's own logic, run once), the gains, and the joint-limit shaping (limit_joint_rates).
+What is analytic in each phase of the command:
 
-    IBVS, RIVES phase 3   V_C = -gain M_img e
-    RIVES phase 1         V_C = (0, -gain e1)
-    RIVES phase 2         V_C = -gain (beta M_tr e, e1)
-    joint change          qdot = M_J(q) V_C, then limit_joint_rates
+    law / phase          camera twist V_C                     analytic                 learned
+    IBVS                 -gain M_img e                        e                        M_img, M_J
+    RIVES 1 (rotation)   (0, -gain e1)                        all of V_C: e1 = L_e^+ e, M_J only
+                                                              the least-squares solve
+                                                              of the epipolar rows
+    RIVES 2 (transl.)    -gain (beta M_tr e, e1)              the rotation e1 (as 1)   M_tr, M_J
+    RIVES 3 (IBVS)       -gain M_img e                        e                        M_img, M_J
+    joint change         qdot = M_J(q) V_C, limit_joint_rates the shaping              M_J
+
+So in RIVES phase 1 the command is exactly the analytic V_C = (0, -gain L_e^+ e) and only
+the joint map M_J stands in for J_C^-1; e1 (a pseudo-inverse of the epipolar rows L_e,
+controllers.epipolar_task.rotation_error) is also RivesLaw's switch test ||e1|| <
+switch_threshold. The law never forms J_C, L or their inverses; it does form L_e^+ e.
 
 Missing marks (partial visibility): their entries of s, 1/Z and e are zeroed and the mask
 input says which; `image` is trained with random mark drop-out on the analytic pinv of the
