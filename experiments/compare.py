@@ -76,6 +76,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=12345, help="evaluation seed")
     p.add_argument("--out", default="out/compare", type=out_dir_arg)
     p.add_argument("--no-drake", action="store_true", help="skip the Drake-loop case study")
+    p.add_argument("--no-baselines", action="store_true",
+                   help="skip the constant mean-gain baseline (every network replaced by its "
+                   "mean training label) on the same held-out tasks")
     p.add_argument("--ranges", choices=("fixed", "checkpoint"), default="fixed",
                    help="held-out task ranges: fixed (EVAL_RANGES, default) or the "
                    "checkpoint's training ranges")
@@ -138,6 +141,22 @@ def main(argv: list[str]) -> int:
         sweep[sc] = {k: v for k, v in summarize_tasks(res).items()
                      if k in ("tasks", "convergence_rate", "teacher_convergence_rate",
                               "final_error_px_median", "ood_max")}
+    baselines = {"teacher": {  # the analytic teacher against itself: zero by definition
+        "convergence_rate": summary["teacher_convergence_rate"],
+        "worst_stream_convergence_rate": min(st["teacher_convergence_rate"]
+                                             for st in by_stream["streams"]),
+        "dq_step_error_rms_rad": 0.0, "joint_traj_diff_median_rad": 0.0}}
+    if not args.no_baselines and meta["form"] == "factored":
+        jobs = [dataclasses.replace(j, law="mean_gain") for j in all_jobs]
+        bres = run_jobs(jobs, args.workers, "mean-gain baseline", progress, eval_job)
+        b = summarize_streams(bres, args.seed)
+        baselines["mean_gain"] = {
+            **{k: b["pooled"][k] for k in ("tasks", "convergence_rate",
+                                             "teacher_convergence_rate",
+                                             "dq_step_error_rms_rad", "dq_step_error_max_rad",
+                                             "joint_traj_diff_median_rad", "ci95",
+                                             "failed_tasks")},
+            "streams": b["streams"], "worst_stream": b["worst_stream"]}
     eval_time = time.perf_counter() - t0
     drake = {} if args.no_drake else drake_case_study(args.checkpoint, base, teacher)
     metrics = {
@@ -153,7 +172,7 @@ def main(argv: list[str]) -> int:
         "training_streams": sorted(used),
         "family": args.family,
         "streams": by_stream["streams"], "worst_stream": by_stream["worst_stream"],
-        "pooled": summary,
+        "pooled": summary, "baselines": baselines, "form": meta["form"],
         "network_metrics": meta.get("metrics", {}),
         "case_study": summarize_tasks([case]),
         "displacement_sweep": {str(k): v for k, v in sweep.items()},

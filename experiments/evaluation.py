@@ -52,21 +52,29 @@ class EvalJob:
     case_study: bool = False  # run the base scenario's own task instead of a random one
     stream: int = seeds.EVAL_STREAM  # the held-out stream (common.seeds.eval_stream)
     family: str = "training"  # training | rotation (FAMILIES)
+    law: str = "network"  # network | mean_gain (the baseline; _ann_law)
 
 
 _LAWS: dict = {}
 
 
-def _ann_law(path: str, task, kin):
-    """The checkpoint's law for `task` (each worker process reads a checkpoint once)."""
+def _ann_law(path: str, task, kin, law: str = "network"):
+    """The checkpoint's law for `task` (each worker process reads a checkpoint once); law
+    "mean_gain": the same law with every network replaced by its mean training label
+    (controllers.ann.network.mean_gain_model, the constant baseline)."""
     from controllers.ann.checkpoint import load_checkpoint
-    from controllers.ann.law import AnnLaw
+    from controllers.ann.law import law_from_model
+    from controllers.ann.network import mean_gain_model
 
     if path not in _LAWS:
         _LAWS[path] = load_checkpoint(path)
     model, meta = _LAWS[path]
-    return AnnLaw(model, meta, task.camera, kin, task.period_s, task.num_points,
-                  num_threads=1, source=f"checkpoint {path}")
+    if law == "mean_gain":
+        model = mean_gain_model(model)
+    elif law != "network":
+        raise ValueError(f"law {law!r}: expected network or mean_gain")
+    return law_from_model(model, meta, task.camera, kin, task.period_s, task.num_points,
+                          num_threads=1, source=f"checkpoint {path}")
 
 
 def eval_job(job: EvalJob) -> dict:
@@ -84,7 +92,7 @@ def eval_job(job: EvalJob) -> dict:
                               optical_turn_deg=turn)
     teacher = make_teacher(job.base, job.teacher, task, kin)
     rt = rollout(task, teacher, kin, steps=job.steps)
-    law = _ann_law(job.checkpoint, task, kin)
+    law = _ann_law(job.checkpoint, task, kin, job.law)
     rec = FrameRecorder(task.period_s, make_teacher(job.base, job.teacher, task, kin))
     rn = rollout(task, law, kin, steps=job.steps, on_frame=rec)
     lab = rec.arrays()

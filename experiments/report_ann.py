@@ -285,6 +285,14 @@ def format_compare(m: dict) -> str:
                      f"RMS {f(w['dq_step_error_rms_rad'])} rad, trajectory median "
                      f"{f(w['joint_traj_diff_median_rad'])} rad, switch mismatches "
                      f"{w['switch_mismatches']}")
+    for name, b in m.get("baselines", {}).items():
+        w = b.get("worst_stream", {})
+        lines.append(
+            f"baseline {name:10s} converged {100 * b['convergence_rate']:.1f}%"
+            + (f" (worst stream {100 * w['convergence_rate']:.0f}%)" if w else "")
+            + f", step RMS {f(b['dq_step_error_rms_rad'])} rad, trajectory median "
+            f"{f(b['joint_traj_diff_median_rad'])} rad"
+            + (" (the teacher itself: zero by definition)" if name == "teacher" else ""))
     for sc, v in m["displacement_sweep"].items():
         lines.append(f"displacement x{sc:<5} network {100 * v['convergence_rate']:.0f}%, "
                      f"teacher {100 * v['teacher_convergence_rate']:.0f}%")

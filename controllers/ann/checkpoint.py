@@ -5,7 +5,8 @@ A checkpoint is ``torch.save`` of a plain dict (tensors, dicts, lists, strings, 
 
     format          "puma-ibvs-ann"
     format_version  FORMAT_VERSION
-    form            "factored" (controllers.ann.network.FORM: gain networks)
+    form            "factored" (controllers.ann.network.FORM: gain networks) or "chapter"
+                    (CHAPTER_FORM: the chapter's one network, controllers.ann.chapter)
     network         GainNetworks.config(): {"form", "nets": {name: GainNet.config()}}
     state_dict      weights and the normalization buffers (in_mean, in_std, out_mean, out_scale)
     num_points      N, the number of image features the networks were trained on
@@ -33,7 +34,7 @@ from pathlib import Path
 import torch
 
 from controllers.ann.errors import CheckpointError
-from controllers.ann.network import FORM, GainNetworks
+from controllers.ann.network import CHAPTER_FORM, FORMS, GainNetworks
 
 FORMAT = "puma-ibvs-ann"
 FORMAT_VERSION = 1
@@ -49,7 +50,8 @@ def save_checkpoint(path: Path | str, model: GainNetworks, meta: dict) -> Path:
     from common.io import atomic_write
 
     d = dict(meta)
-    d.update(format=FORMAT, format_version=FORMAT_VERSION, network=model.config(), form=FORM,
+    d.update(format=FORMAT, format_version=FORMAT_VERSION, network=model.config(),
+             form=model.form,
              state_dict={k: v.detach().cpu().clone() for k, v in model.state_dict().items()})
     validate(d, "<in memory>")
     buf = io.BytesIO()
@@ -91,17 +93,26 @@ def validate(d: object, source: str, num_points: int | None = None) -> None:
     if not isinstance(d["state_dict"], dict):
         raise CheckpointError(f"{source}: state_dict must be a dict of tensors, got "
                               f"{type(d['state_dict']).__name__}")
-    if d["form"] != FORM:
-        raise CheckpointError(f"{source}: form {d['form']!r}: this code reads only the "
-                              f"{FORM!r} gain networks; retrain with `run.py train`")
+    if d["form"] not in FORMS:
+        raise CheckpointError(f"{source}: form {d['form']!r}: this code reads the "
+                              f"{list(FORMS)} networks; retrain with `run.py train`")
     if "input_layout" in d and _plain_layout(d["input_layout"]) != LEGACY_LAYOUT:
         raise CheckpointError(f"{source}: wrong input layout {d['input_layout']!r} (the gain "
                               f"networks build their own inputs; expected {LEGACY_LAYOUT} "
                               f"or none)")
     net = d["network"]
-    if not (isinstance(net, dict) and net.get("form") == FORM
+    if not (isinstance(net, dict) and net.get("form") == d["form"]
             and isinstance(net.get("nets"), dict)):
         raise CheckpointError(f"{source}: network description without 'nets' ({net!r})")
+    if d["form"] == CHAPTER_FORM:
+        c = net["nets"].get("dq")
+        want_in = 6 + 4 * n + 6  # dq_prev, e, s, q (controllers.ann.chapter.chapter_inputs)
+        got = None if not isinstance(c, dict) else (c.get("n_in"), c.get("rows"),
+                                                     c.get("cols"))
+        if set(net["nets"]) != {"dq"} or got != (want_in, 6, 1):
+            raise CheckpointError(f"{source}: the chapter network must be one net 'dq' with "
+                                  f"(inputs, rows, cols) {(want_in, 6, 1)}, got {got}")
+        return
     names = set(net["nets"])
     need = TEACHER_NETS[d["teacher"]]
     if not need <= names:
@@ -117,7 +128,7 @@ def validate(d: object, source: str, num_points: int | None = None) -> None:
         if not isinstance(c, dict):
             raise CheckpointError(f"{source}: network {k!r} is described by {c!r}")
         got = (c.get("n_in"), c.get("rows"), c.get("cols"))
-        if got != want[k]:
+        if got != want[k] and not (k == "joint" and got == (8, 6, 6)):  # q6 analytic
             raise CheckpointError(f"{source}: network {k!r} has (inputs, rows, cols) {got}, "
                                   f"{want[k]} for {n} features")
         if c.get("odd_inputs", []) != []:
@@ -199,7 +210,7 @@ def model_from_state(d: dict, source: str = "<in memory>") -> tuple[GainNetworks
     try:
         configs = {k: {f: c[f] for f in ("n_in", "rows", "cols", "hidden", "activation")}
                    for k, c in d["network"]["nets"].items()}
-        model = GainNetworks(configs)
+        model = GainNetworks(configs, d["form"])
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
         raise CheckpointError(f"{source}: weights do not fit the gain networks: {e}") from e
     check_state_dict(sd, model.state_dict(), source)

@@ -3,7 +3,8 @@
 Image quantities are normalized image coordinates x = K^-1 [u v 1] of the controller's
 camera (camera frame C: X right, Y down), stacked per mark (x1, y1, x2, y2, ...):
 
-    joint   (B, 10)  sin q2..q6, cos q2..q6 (rad)
+    joint   (B, 10)  sin q2..q6, cos q2..q6 (rad); or (B, 8) sin q2..q5, cos q2..q5 when the
+                     wrist roll q6 is applied analytically (wrist_roll_map)
     image   (B, 4N)  s (2N, zero where hidden), 1/Z (N, 1/m, zero where hidden), mask (N)
     trans   (B, 3N)  s (2N), 1/Z (N, 1/m), every mark visible
 
@@ -16,12 +17,38 @@ from __future__ import annotations
 import numpy as np
 
 
-def joint_inputs(q: np.ndarray) -> np.ndarray:
-    """(B, 10): [sin q2..q6, cos q2..q6]. J_C expressed in the camera frame does not depend on
-    q1 (a base rotation moves the whole arm rigidly; tested), and its entries are polynomials
-    in the sines and cosines of the others."""
+def joint_inputs(q: np.ndarray, roll_analytic: bool = False) -> np.ndarray:
+    """(B, 10): [sin q2..q6, cos q2..q6]; roll_analytic: (B, 8) [sin q2..q5, cos q2..q5].
+    J_C expressed in the camera frame does not depend on q1 (a base rotation moves the whole
+    arm rigidly; tested), and its entries are polynomials in the sines and cosines of the
+    others; its dependence on q6 is the exact factor of wrist_roll_map."""
     q = np.atleast_2d(np.asarray(q, float))
-    return np.concatenate([np.sin(q[:, 1:]), np.cos(q[:, 1:])], axis=1)
+    a = q[:, 1:5] if roll_analytic else q[:, 1:]
+    return np.concatenate([np.sin(a), np.cos(a)], axis=1)
+
+
+def _adjoint(R: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Ad of the transform (R, p) on twists (v, w), linear first (6, 6)."""
+    px = np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
+    A = np.zeros((6, 6))
+    A[:3, :3] = A[3:, 3:] = R
+    A[:3, 3:] = px @ R
+    return A
+
+
+def wrist_roll_map(X_FC: np.ndarray, q6: float) -> np.ndarray:
+    """G(q6)^-1 (6, 6), with J_C(q) = G(q6) J_C(q with q6 = 0) exactly (tested).
+
+    The flange F (DH frame 6) turns about its z axis by q6 with the origin fixed, and the
+    camera C is rigid on it (X_FC, 4x4): G(q6) = Ad(X_CF) Ad(Rz(-q6)) Ad(X_FC), a frame change
+    of the camera twist (v, w), not a Jacobian inverse. So J_C(q)^-1 = N(q2..q5) G(q6)^-1 with
+    N = J_C(q2..q5, q6 = 0)^-1: the joint network learns N and the law applies this factor."""
+    c, s = np.cos(q6), np.sin(q6)
+    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    R, p = X_FC[:3, :3], X_FC[:3, 3]
+    A_FC = _adjoint(R, p)
+    A_CF = _adjoint(R.T, -R.T @ p)
+    return A_CF @ _adjoint(Rz, np.zeros(3)) @ A_FC
 
 
 def image_inputs(xy: np.ndarray, Z: np.ndarray, visible: np.ndarray) -> np.ndarray:
@@ -41,9 +68,10 @@ def trans_inputs(xy: np.ndarray, Z: np.ndarray) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- one sample
-def joint_input(q: np.ndarray) -> np.ndarray:
-    """joint_inputs of one posture q (6,) rad: (10,)."""
-    return np.concatenate((np.sin(q[1:]), np.cos(q[1:])))
+def joint_input(q: np.ndarray, roll_analytic: bool = False) -> np.ndarray:
+    """joint_inputs of one posture q (6,) rad: (10,), or (8,) with roll_analytic."""
+    a = q[1:5] if roll_analytic else q[1:]
+    return np.concatenate((np.sin(a), np.cos(a)))
 
 
 def image_input(xy: np.ndarray, Z: np.ndarray, visible: np.ndarray,

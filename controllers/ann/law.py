@@ -6,7 +6,9 @@ feeds the controller, and what the network replaces is the inverse Jacobians (L^
 J_C^-1). This law is exactly that: the command is linear in the analytically computed task
 error, and the networks (controllers.ann.network) learn only the smooth gain maps:
 
-    joint   q (sin, cos of q2..q6)        -> J_C(q)^-1 (6 x 6)   DLS inverse, as the teacher
+    joint   q (sin, cos of q2..q5)        -> J_C(q2..q5, q6 = 0)^-1 (6 x 6)   DLS inverse, as the
+                                             teacher; the wrist roll q6 is the exact factor
+                                             wrist_roll_map (older checkpoints: q2..q6 learned)
     image   s (2N), 1/Z (N), mask (N)     -> L^+ diag(fx, fy)   (6 x 2N)  IBVS, visible subset
     trans   s (2N), 1/Z (N)               -> L_v^+ diag(fx, fy) (3 x 2N)  RIVES phase 2
 
@@ -22,7 +24,9 @@ What is analytic in each phase of the command:
                                                               of the epipolar rows
     RIVES 2 (transl.)    -gain (beta M_tr e, e1)              the rotation e1 (as 1)   M_tr, M_J
     RIVES 3 (IBVS)       -gain M_img e                        e                        M_img, M_J
-    joint change         qdot = M_J(q) V_C, limit_joint_rates the shaping              M_J
+    joint change         qdot = M_J(q2..q5) G(q6)^-1 V_C,     G(q6)^-1 (a frame change M_J
+                         then limit_joint_rates               about the tool axis),
+                                                              the shaping
 
 So in RIVES phase 1 the command is exactly the analytic V_C = (0, -gain L_e^+ e) and only
 the joint map M_J stands in for J_C^-1; e1 (a pseudo-inverse of the epipolar rows L_e,
@@ -56,7 +60,7 @@ import torch
 
 from controllers.ann.checkpoint import load_checkpoint
 from controllers.ann.errors import CheckpointError
-from controllers.ann.inputs import image_input, joint_input, trans_input
+from controllers.ann.inputs import image_input, joint_input, trans_input, wrist_roll_map
 from controllers.ann.network import GainNetworks, NumpyGain
 from controllers.ann.teacher_params import resolve_teacher_params
 from controllers.base import (
@@ -162,6 +166,12 @@ class AnnLaw:
                 raise CheckpointError(f"{source}: only the vision-only RIVES variant is learned")
             self.rives = LearnedRivesLaw(self, camera, None, np.ones(self.N) if Z_desired is
                                          None else Z_desired, period_s, gain=self.gain, **kw)
+        # joint network on q2..q5 (8 inputs): the wrist roll q6 is the exact factor
+        # wrist_roll_map (X_FC from forward kinematics once); on q2..q6 (10): learned too
+        self.roll_analytic = model.nets["joint"].n_in == 8
+        if self.roll_analytic:
+            q = np.zeros(6)
+            self._X_FC = np.linalg.inv(kinematics.X_WF(q)) @ kinematics.X_WC(q)
         rng = meta.get("ood_range", {})
         self._ood = {k: (np.asarray(v[0], float), np.asarray(v[1], float))
                      for k, v in rng.items()}
@@ -173,16 +183,20 @@ class AnnLaw:
                         scenario_params: dict[str, dict] | None = None,
                         on_out_of_distribution: str = "continue",
                         teacher_law=None) -> AnnLaw:
-        """The law of a checkpoint file (controllers.ann.checkpoint.load_checkpoint).
+        """The law of a checkpoint file (controllers.ann.checkpoint.load_checkpoint): an AnnLaw
+        for the factored gain networks, a ChapterLaw (controllers.ann.chapter) for the
+        chapter's network.
 
         scenario_params: the scenario's controller sections by teacher name ({"ibvs": {...},
         "rives": {...}}); the one of the checkpoint's teacher is resolved against its
         recorded parameters (controllers.ann.teacher_params). None: the recorded ones."""
         model, meta = load_checkpoint(path, num_points=num_points)
         params = None if scenario_params is None else scenario_params.get(meta["teacher"])
-        return cls(model, meta, camera, kinematics, period_s, num_points, ood_margin,
-                   num_threads, source=f"checkpoint {path}", scenario_params=params,
-                   on_out_of_distribution=on_out_of_distribution, teacher_law=teacher_law)
+        return law_from_model(model, meta, camera, kinematics, period_s, num_points,
+                              ood_margin=ood_margin, num_threads=num_threads,
+                              source=f"checkpoint {path}", scenario_params=params,
+                              on_out_of_distribution=on_out_of_distribution,
+                              teacher_law=teacher_law)
 
     @property
     def needs_fundamental(self) -> bool:
@@ -251,7 +265,10 @@ class AnnLaw:
         V, mem = self.twist(obs, memory, diag)
         if V is None:
             return Command(qdot=np.zeros(6), memory=mem, diagnostics=diag)
-        xq = joint_input(obs.q)
+        q = obs.q
+        if self.roll_analytic:
+            V = wrist_roll_map(self._X_FC, q[5]) @ V
+        xq = joint_input(q, self.roll_analytic)
         diag[DIAG_INDEX["ood_score"]] = max(diag[DIAG_INDEX["ood_score"]],
                                             self._ood_score("joint", xq))
         if not diag[DIAG_INDEX["ood_score"]] <= self.ood_margin:
@@ -271,3 +288,19 @@ class AnnLaw:
         if clamped:
             add_fault(diag, Fault.JOINT_LIMIT)
         return Command(qdot=finite_or_zero(qdot, diag), memory=mem, diagnostics=diag)
+
+
+def law_from_model(model: GainNetworks, meta: dict, camera: PinholeCamera,
+                   kinematics: PumaKinematics, period_s: float, num_points: int,
+                   num_threads: int = 1, **kw):
+    """AnnLaw (form factored) or ChapterLaw (form chapter) of loaded networks; kw: ood_margin,
+    source, on_out_of_distribution, teacher_law."""
+    from controllers.ann.network import CHAPTER_FORM
+
+    if model.form == CHAPTER_FORM:
+        from controllers.ann.chapter import ChapterLaw
+
+        kw.pop("scenario_params", None)  # the chapter's network has no teacher gains to apply
+        return ChapterLaw(model, meta, camera, kinematics, period_s, num_points, **kw)
+    return AnnLaw(model, meta, camera, kinematics, period_s, num_points,
+                  num_threads=num_threads, **kw)

@@ -17,6 +17,8 @@ from torch import nn
 ACTIVATIONS = {"tanh": nn.Tanh, "silu": nn.SiLU, "gelu": nn.GELU}
 NET_NAMES = ("joint", "image", "trans")
 FORM = "factored"  # the checkpoints' name for this network form
+CHAPTER_FORM = "chapter"  # the chapter's own network: one MLP (dq_prev, e, s, q) -> dq
+FORMS = (FORM, CHAPTER_FORM)
 
 
 class GainNet(nn.Module):
@@ -74,20 +76,29 @@ class GainNet(nn.Module):
 
 
 class GainNetworks(nn.Module):
-    """The container of the gain networks (a ModuleDict, only those the teacher needs)."""
+    """The container of the gain networks (a ModuleDict, only those the teacher needs).
 
-    form = FORM
+    form "factored": joint and image (and trans for RIVES); form "chapter": one net "dq",
+    the chapter's map from (dq_prev, e, s, q) to dq (a 6 x 1 "gain", controllers.ann.chapter).
+    """
 
-    def __init__(self, configs: dict[str, dict]) -> None:
+    def __init__(self, configs: dict[str, dict], form: str = FORM) -> None:
         super().__init__()
-        unknown = set(configs) - set(NET_NAMES)
-        if unknown or "joint" not in configs or "image" not in configs:
-            raise ValueError(f"gain networks {sorted(configs)}: expected joint and image (and "
-                             f"trans for RIVES)")
+        if form == CHAPTER_FORM:
+            if set(configs) != {"dq"}:
+                raise ValueError(f"chapter network {sorted(configs)}: expected one net 'dq'")
+        elif form == FORM:
+            unknown = set(configs) - set(NET_NAMES)
+            if unknown or "joint" not in configs or "image" not in configs:
+                raise ValueError(f"gain networks {sorted(configs)}: expected joint and image "
+                                 f"(and trans for RIVES)")
+        else:
+            raise ValueError(f"network form {form!r}: expected one of {list(FORMS)}")
+        self.form = form
         self.nets = nn.ModuleDict({k: GainNet(**v) for k, v in configs.items()})
 
     def config(self) -> dict:
-        return {"form": FORM, "nets": {k: n.config() for k, n in self.nets.items()}}
+        return {"form": self.form, "nets": {k: n.config() for k, n in self.nets.items()}}
 
     def gain(self, name: str, x: np.ndarray) -> np.ndarray:
         """M(x) (B, rows, cols) of network `name` for inputs x (B, n_in), by torch."""
@@ -95,6 +106,20 @@ class GainNetworks(nn.Module):
         with torch.inference_mode():
             return net(torch.as_tensor(np.atleast_2d(x), dtype=net.in_mean.dtype)).numpy().astype(
                 float)
+
+
+def mean_gain_model(model: GainNetworks) -> GainNetworks:
+    """A copy of `model` whose every net outputs its mean training label, whatever its input
+    (the last layer zeroed, so M(x) = out_mean): the constant mean-gain baseline."""
+    import copy
+
+    m = copy.deepcopy(model)
+    with torch.no_grad():
+        for net in m.nets.values():
+            last = [x for x in net.mlp if isinstance(x, nn.Linear)][-1]
+            last.weight.zero_()
+            last.bias.zero_()
+    return m.eval()
 
 
 class NumpyGain:

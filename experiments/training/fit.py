@@ -9,6 +9,7 @@ entries (the chapter's Eq. 38 in training units), keeping the best validation ep
 from __future__ import annotations
 
 import copy
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,12 +32,13 @@ def task_folds(stream: np.ndarray, task: np.ndarray, val_fraction: float,
 
 
 def fit_gain(net: GainNet, x: np.ndarray, y: np.ndarray, val: np.ndarray, params,
-             epochs: int, seed: int, label: str, threads: int = 2) -> dict:
+             epochs: int, seed: int, label: str, threads: int = 2,
+             on_epoch=None) -> dict:
     """Fit `net` to labels y (B, rows, cols) at inputs x (B, n_in); val (B,) marks the
     validation samples; params: batch_size, lr, lr_min (experiments.training.train's
     NetworkParams); threads: torch's intra-op threads (the fit jobs use 1 each). Returns the
     history (per-epoch train and val loss, best epoch, relative RMS error of the validation
-    gains)."""
+    gains). on_epoch(epoch, epochs) is called after each epoch (progress)."""
     torch.manual_seed(seed)
     torch.set_num_threads(threads)
     net.fit_normalization(x[~val], y[~val])
@@ -76,6 +78,8 @@ def fit_gain(net: GainNet, x: np.ndarray, y: np.ndarray, val: np.ndarray, params
                                f"{epoch}")
         if v < best[0]:
             best = (v, copy.deepcopy(net.state_dict()), epoch)
+        if on_epoch is not None:
+            on_epoch(epoch + 1, epochs)
     net.load_state_dict(best[1])
     net.eval()
     with torch.no_grad():
@@ -99,13 +103,37 @@ class FitJob:
     epochs: int
     seed: int
     dtype: str = "float32"
+    progress_path: str | None = None  # written after every epoch: "epoch epochs"
+
+
+def write_progress(path: str | None, epoch: int, epochs: int) -> None:
+    """The epoch count of a running fit, for the driver's progress bar (a tiny atomic write;
+    a driver on another machine simply sees none)."""
+    if path is None:
+        return
+    from common.io import atomic_write_text
+
+    atomic_write_text(path, f"{epoch} {epochs}\n")
+
+
+def read_progress(path) -> int:
+    """The epochs done of a fit (0 if its file is missing or unreadable)."""
+    try:
+        return int(open(path).read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 0
 
 
 def run_fit_job(job: FitJob) -> tuple[str, dict, dict, dict]:
-    """(name, network config, fitted state_dict, history) of one FitJob."""
+    """(name, network config, fitted state_dict, history) of one FitJob; the history carries
+    cpu_time_s and cpu_pid: the CPU time its worker process has used so far."""
+    import time
+
     dtype = torch.float64 if job.dtype == "float64" else torch.float32
     torch.manual_seed(job.seed)  # the initial weights too (a worker's RNG is not seeded)
     net = GainNet(**job.config).to(dtype)
     hist = fit_gain(net, job.x, job.y, job.val, job.params, job.epochs, job.seed, job.name,
-                    threads=1)
+                    threads=1, on_epoch=lambda e, n: write_progress(job.progress_path, e, n))
+    hist["cpu_time_s"] = time.process_time()  # the worker's so far (start-up included)
+    hist["cpu_pid"] = os.getpid()
     return job.name, job.config, {k: v.detach().clone() for k, v in net.state_dict().items()}, hist

@@ -15,6 +15,7 @@ not depend on the number of worker processes.
 
 
 import dataclasses
+import os
 import subprocess
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -183,14 +184,16 @@ def task_rng(seed: int, stream: int, index: int) -> np.random.Generator:
 
 def record_states(task, law: ServoLaw, kin: PumaKinematics, steps: int,
                   skip_epipolar: bool) -> dict[str, np.ndarray]:
-    """The teacher's rollout of `task`; per frame: q (6,), xy (2N,) normalized, Z (N,) m,
-    visible (N,), Fn (9,) and has_Fn (the law's normalized F, controllers.epipolar_task),
-    phase, dq (6,) rad (the law's own, noise-free command times T), frame."""
+    """The teacher's rollout of `task`; per frame: q (6,), xy and xy_desired (2N,) normalized,
+    Z (N,) m, visible (N,), Fn (9,) and has_Fn (the law's normalized F,
+    controllers.epipolar_task), phase, dq (6,) rad (the law's own, noise-free command times
+    T), dq_prev (6,) rad (the previous executed command times T, DART noise included),
+    frame."""
     from simulation.kinematic_loop import rollout
 
     camera = task.camera
-    rows: dict[str, list] = {k: [] for k in ("q", "xy", "Z", "visible", "Fn", "has_Fn",
-                                             "phase", "dq", "frame")}
+    rows: dict[str, list] = {k: [] for k in ("q", "xy", "xy_desired", "Z", "visible", "Fn",
+                                             "has_Fn", "phase", "dq", "dq_prev", "frame")}
     T = task.period_s
 
     def on_frame(k, obs, cmd):
@@ -202,6 +205,8 @@ def record_states(task, law: ServoLaw, kin: PumaKinematics, steps: int,
                                            m, camera)
         rows["q"].append(obs.q.copy())
         rows["xy"].append(camera.to_normalized(obs.uv).reshape(-1))
+        rows["xy_desired"].append(camera.to_normalized(obs.uv_desired).reshape(-1))
+        rows["dq_prev"].append(obs.qdot_prev * T)  # the executed previous change (rad)
         rows["Z"].append(np.asarray(obs.Z, float).copy())
         rows["visible"].append(m.copy())
         rows["Fn"].append(np.zeros(9) if Fn is None else Fn.reshape(-1))
@@ -231,7 +236,10 @@ class StateJob:
 
 
 def run_state_job(job: StateJob) -> dict[str, np.ndarray]:
-    """record_states of one job, plus per-frame task and stream columns."""
+    """record_states of one job, plus per-frame task and stream columns, and cpu_s (1,): the
+    CPU time (s) its worker process cpu_pid (1,) has used so far, start-up included."""
+    import time
+
     kin = kinematics()
     task, _ = sample_task(job.base, job.ranges, task_rng(job.seed, job.stream, job.index), kin)
     law = make_teacher(job.base, job.teacher, task, kin)
@@ -242,6 +250,8 @@ def run_state_job(job: StateJob) -> dict[str, np.ndarray]:
     out = record_states(task, law, kin, job.steps, job.teacher == "ibvs")
     out["task"] = np.full(len(out["q"]), job.index, np.int64)
     out["stream"] = np.full(len(out["q"]), job.stream, np.int64)
+    out["cpu_s"] = np.array([time.process_time()])
+    out["cpu_pid"] = np.array([os.getpid()])
     return out
 
 

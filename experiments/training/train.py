@@ -8,6 +8,7 @@ executor (experiments.training.fit) and writes out_dir/{ann.pt, learning_curve.p
 train.json}.
 """
 
+import contextlib
 import dataclasses
 import os
 import time
@@ -20,8 +21,14 @@ import torch
 from common import seeds
 from common.paths import PROJECT_ROOT
 from controllers.ann.inputs import image_inputs, joint_inputs, trans_inputs
-from controllers.ann.network import ACTIVATIONS, GainNet, GainNetworks
-from experiments.training.fit import FitJob, run_fit_job, task_folds
+from controllers.ann.network import ACTIVATIONS, CHAPTER_FORM, FORMS, GainNet, GainNetworks
+from experiments.training.fit import (
+    FitJob,
+    read_progress,
+    run_fit_job,
+    task_folds,
+    write_progress,
+)
 from experiments.training.labels import image_gain_labels, joint_gain_labels
 from experiments.training.patterns import (
     StateJob,
@@ -50,6 +57,7 @@ class NetworkParams:
     activation: str = "tanh"  # tanh | silu | gelu
     joint_samples: int = 200_000  # uniform postures in the joint box (cheap labels)
     joint_box_scale: float = 3.0  # box = posture range + this x displacement (around q*_case)
+    joint_roll_analytic: bool = False  # joint net on q2..q5, q6 by wrist_roll_map (exact)
     state_jitter_px: float = 0.5  # pixel jitter of the augmented state copies
     augment: int = 2  # jittered copies of every recorded state
     dropout_fraction: float = 0.3  # image net: share of copies with 1-2 marks hidden
@@ -71,6 +79,7 @@ class TrainConfig:
     description: str = ""
     scenario: str = "case_study"  # base task; q*, target and start are drawn around it
     teacher: str = "rives"  # rives | ibvs
+    form: str = "factored"  # factored (gain networks) | chapter (the chapter's one network)
     patterns: int = 400  # teacher rollouts (tasks)
     steps: int = 100  # frames per rollout
     ranges: TaskRanges = field(default_factory=TaskRanges)
@@ -110,6 +119,7 @@ def check_config(cfg: TrainConfig, source: str) -> None:
 
     req(cfg.teacher in ("rives", "ibvs"), "teacher", f"must be rives or ibvs, got {cfg.teacher!r}")
     req(0 <= cfg.seed < 2**32, "seed", f"must be in [0, 2^32), got {cfg.seed}")
+    req(cfg.form in FORMS, "form", f"must be one of {list(FORMS)}, got {cfg.form!r}")
     req(2 <= cfg.patterns <= MAX_PATTERNS, "patterns",
         "must be in [2, 10^6] (train and validation tasks)")
     req(2 <= cfg.steps <= MAX_STEPS, "steps", f"must be in [2, {MAX_STEPS}]")
@@ -151,7 +161,7 @@ def train_pipeline(cfg: TrainConfig, out_dir: Path, workers: int | None = None,
     kin = kinematics()
     dtype = torch.float64 if cfg.optim.dtype == "float64" else torch.float32
     t0 = time.perf_counter()
-    cpu0 = _cpu_seconds()
+    cpu0 = time.process_time()
     n_noisy = int(round(cfg.noise_fraction * cfg.patterns)) if cfg.noise > 0 else 0
     jobs = [StateJob(base, cfg.teacher, cfg.ranges, cfg.seed, seeds.TRAIN_TEACHER_STREAM, i,
                      cfg.steps) for i in range(cfg.patterns - n_noisy)]
@@ -159,7 +169,8 @@ def train_pipeline(cfg: TrainConfig, out_dir: Path, workers: int | None = None,
                       cfg.steps, cfg.noise) for i in range(n_noisy)]
     res = run_sharded(run_state_job, jobs, out_dir / "shards", workers,
                       f"states ({cfg.teacher})", progress)
-    S = {k: np.concatenate([r[k] for r in res]) for k in res[0]}
+    S = {k: np.concatenate([r[k] for r in res]) for k in res[0] if k not in JOB_CPU_KEYS}
+    state_cpu = [(r.get("cpu_pid", [os.getpid()])[0], r.get("cpu_s", [0.0])[0]) for r in res]
     gen_time = time.perf_counter() - t0
     rng = np.random.default_rng(seeds.augmentation(cfg.seed))
     cam = _camera_of(base, kin)
@@ -174,67 +185,83 @@ def train_pipeline(cfg: TrainConfig, out_dir: Path, workers: int | None = None,
         return xy + rng.normal(0, p.state_jitter_px / fx, xy.shape)
 
     t1 = time.perf_counter()
+    if progress:
+        print(f"labels: {len(S['q'])} states ({time.perf_counter() - t0:.0f} s so far)",
+              flush=True)
     fits: list[FitJob] = []
     ood: dict[str, list] = {}
-    # --- joint: postures from the states (with jitter) and uniform in the joint box
-    lo, hi = _joint_box(base, cfg.ranges, p.joint_box_scale, kin)
-    q_box = rng.uniform(lo, hi, (p.joint_samples, 6))
-    q_st = S["q"][::2] + rng.normal(0, 0.02, S["q"][::2].shape)
-    qs = np.concatenate([q_box, q_st])
-    ctl = base.controller
-    y = joint_gain_labels(kin, qs, float(ctl.sigma_threshold), float(ctl.max_damping))
-    val = rng.uniform(size=len(qs)) < cfg.optim.val_fraction
-    xq = joint_inputs(qs)
-    net = GainNet(xq.shape[1], 6, 6, p.joint_hidden, p.activation)
-    fits.append(FitJob("joint", net.config(), xq, y, val, p, p.joint_epochs, cfg.seed))
-    ood["joint"] = _range(xq)
-    # --- image: all recorded states + jittered copies, random drop-out of 1-2 marks
-    xy = np.repeat(S["xy"], 1 + p.augment, axis=0)
-    Z = np.repeat(S["Z"], 1 + p.augment, axis=0)
-    vis = np.repeat(S["visible"], 1 + p.augment, axis=0)
-    valr = np.repeat(val_state, 1 + p.augment)
-    copy_idx = np.tile(np.arange(1 + p.augment), len(S["q"]))
-    xy = np.where((copy_idx > 0)[:, None], jitter(xy), xy)
-    drop = (rng.uniform(size=len(xy)) < p.dropout_fraction) & (copy_idx > 0)
-    vis = vis.copy()
-    for i in np.nonzero(drop)[0]:
-        k = rng.integers(1, 3)
-        vis[i, rng.choice(N, size=k, replace=False)] = False
-    ok = vis.sum(1) >= 4
-    xy, Z, vis, valr = xy[ok], Z[ok], vis[ok], valr[ok]
-    x_img = image_inputs(xy.reshape(len(xy), N, 2), Z, vis)
-    y_img = image_gain_labels(xy, Z, vis, fx, fy)
-    net = GainNet(x_img.shape[1], 6, 2 * N, p.hidden, p.activation)
-    fits.append(FitJob("image", net.config(), x_img, y_img, valr, p, p.epochs, cfg.seed + 1))
-    ood["image"] = _range(x_img)
-    if cfg.teacher == "rives":
-        # trans: phase-2 states (all marks), jittered, and phase 1 for coverage around it
-        m2 = np.all(S["visible"], axis=1) & (np.abs(S["phase"] - 2) < 0.5)
-        m2 |= np.all(S["visible"], axis=1) & (S["phase"] < 1.5)
-        idx = np.nonzero(m2)[0]
-        rep = np.repeat(idx, 1 + p.augment)
-        cidx = np.tile(np.arange(1 + p.augment), len(idx))
-        xy_t = np.where((cidx > 0)[:, None], jitter(S["xy"][rep]), S["xy"][rep])
-        Zt = S["Z"][rep]
-        x_t = trans_inputs(xy_t, Zt)
-        y_t = image_gain_labels(xy_t, Zt, np.ones((len(xy_t), N), bool), fx, fy, True)
-        net = GainNet(x_t.shape[1], 3, 2 * N, p.hidden, p.activation)
-        fits.append(FitJob("trans", net.config(), x_t, y_t, val_state[rep], p, p.epochs,
-                           cfg.seed + 3))
-        ood["trans"] = _range(x_t)
+    if cfg.form == CHAPTER_FORM:
+        fits, ood = _chapter_fit(cfg, S, N)
+    else:
+        # --- joint: postures from the states (with jitter) and uniform in the joint box
+        lo, hi = _joint_box(base, cfg.ranges, p.joint_box_scale, kin)
+        q_box = rng.uniform(lo, hi, (p.joint_samples, 6))
+        q_st = S["q"][::2] + rng.normal(0, 0.02, S["q"][::2].shape)
+        qs = np.concatenate([q_box, q_st])
+        if p.joint_roll_analytic:  # the label is J_C^-1 at q6 = 0 (wrist_roll_map does q6)
+            qs[:, 5] = 0.0
+        ctl = base.controller
+        y = joint_gain_labels(kin, qs, float(ctl.sigma_threshold), float(ctl.max_damping))
+        val = rng.uniform(size=len(qs)) < cfg.optim.val_fraction
+        xq = joint_inputs(qs, p.joint_roll_analytic)
+        net = GainNet(xq.shape[1], 6, 6, p.joint_hidden, p.activation)
+        fits.append(FitJob("joint", net.config(), xq, y, val, p, p.joint_epochs, cfg.seed))
+        ood["joint"] = _range(xq)
+        # --- image: all recorded states + jittered copies, random drop-out of 1-2 marks
+        xy = np.repeat(S["xy"], 1 + p.augment, axis=0)
+        Z = np.repeat(S["Z"], 1 + p.augment, axis=0)
+        vis = np.repeat(S["visible"], 1 + p.augment, axis=0)
+        valr = np.repeat(val_state, 1 + p.augment)
+        copy_idx = np.tile(np.arange(1 + p.augment), len(S["q"]))
+        xy = np.where((copy_idx > 0)[:, None], jitter(xy), xy)
+        drop = (rng.uniform(size=len(xy)) < p.dropout_fraction) & (copy_idx > 0)
+        vis = vis.copy()
+        for i in np.nonzero(drop)[0]:
+            k = rng.integers(1, 3)
+            vis[i, rng.choice(N, size=k, replace=False)] = False
+        ok = vis.sum(1) >= 4
+        xy, Z, vis, valr = xy[ok], Z[ok], vis[ok], valr[ok]
+        x_img = image_inputs(xy.reshape(len(xy), N, 2), Z, vis)
+        y_img = image_gain_labels(xy, Z, vis, fx, fy)
+        net = GainNet(x_img.shape[1], 6, 2 * N, p.hidden, p.activation)
+        fits.append(FitJob("image", net.config(), x_img, y_img, valr, p, p.epochs, cfg.seed + 1))
+        ood["image"] = _range(x_img)
+        if cfg.teacher == "rives":
+            # trans: phase-2 states (all marks), jittered, and phase 1 for coverage around it
+            m2 = np.all(S["visible"], axis=1) & (np.abs(S["phase"] - 2) < 0.5)
+            m2 |= np.all(S["visible"], axis=1) & (S["phase"] < 1.5)
+            idx = np.nonzero(m2)[0]
+            rep = np.repeat(idx, 1 + p.augment)
+            cidx = np.tile(np.arange(1 + p.augment), len(idx))
+            xy_t = np.where((cidx > 0)[:, None], jitter(S["xy"][rep]), S["xy"][rep])
+            Zt = S["Z"][rep]
+            x_t = trans_inputs(xy_t, Zt)
+            y_t = image_gain_labels(xy_t, Zt, np.ones((len(xy_t), N), bool), fx, fy, True)
+            net = GainNet(x_t.shape[1], 3, 2 * N, p.hidden, p.activation)
+            fits.append(FitJob("trans", net.config(), x_t, y_t, val_state[rep], p, p.epochs,
+                               cfg.seed + 3))
+            ood["trans"] = _range(x_t)
     label_time = time.perf_counter() - t1
+    prog_dir = out_dir / "fit_progress"
+    prog_dir.mkdir(exist_ok=True)
     for f in fits:
         f.dtype = cfg.optim.dtype
-    results = run_jobs(fits, min(workers, len(fits)), "fit gain networks", progress,
-                       run_fit_job)
-    model = GainNetworks({name: c for name, c, _, _ in results}).to(dtype)
+        f.progress_path = str(prog_dir / f.name)
+        write_progress(f.progress_path, 0, f.epochs)
+    with epoch_bar(fits, progress):
+        results = run_jobs(fits, min(workers, len(fits)), "fit gain networks", False,
+                           run_fit_job)
+    model = GainNetworks({name: c for name, c, _, _ in results}, cfg.form).to(dtype)
     hists = {}
     for name, _, sd, hist in results:
         model.nets[name].load_state_dict(sd)
         hists[name] = hist
     model.eval()
     train_time = time.perf_counter() - t1
-    cpu_time = _cpu_seconds() - cpu0
+    # the state and the fit pools are distinct processes (a pool per run_jobs call)
+    worker_cpu = _worker_cpu(state_cpu) + _worker_cpu([(h["cpu_pid"], h["cpu_time_s"])
+                                                       for h in hists.values()])
+    cpu_time = time.process_time() - cpu0 + worker_cpu
     load = list(os.getloadavg())
     metrics = {k: {kk: h[kk] for kk in ("best_epoch", "best_val", "n_train", "n_val",
                                          "val_rel_rmse")} for k, h in hists.items()}
@@ -268,10 +295,63 @@ def train_pipeline(cfg: TrainConfig, out_dir: Path, workers: int | None = None,
     return summary
 
 
-def _cpu_seconds() -> float:
-    """User + system CPU time of this process and its reaped children (the worker pools)."""
-    t = os.times()
-    return t.user + t.system + t.children_user + t.children_system
+def _chapter_fit(cfg: TrainConfig, S: dict, N: int) -> tuple[list, dict]:
+    """The chapter's one network (controllers.ann.chapter): the states with every mark
+    visible, inputs (dq_prev, e, s, q), label the teacher's dq (Eq. 38 on z-scored units)."""
+    from controllers.ann.chapter import chapter_inputs
+
+    p = cfg.networks
+    ok = np.all(S["visible"], axis=1)
+    x = chapter_inputs(S["dq_prev"][ok], S["xy"][ok], S["xy_desired"][ok], S["q"][ok])
+    y = S["dq"][ok][:, :, None]
+    val = task_folds(S["stream"], S["task"], cfg.optim.val_fraction, cfg.seed)[ok]
+    net = GainNet(x.shape[1], 6, 1, p.hidden, p.activation)
+    return [FitJob("dq", net.config(), x, y, val, p, p.epochs, cfg.seed + 5)], {"dq": _range(x)}
+
+
+JOB_CPU_KEYS = ("cpu_s", "cpu_pid")  # a state job's own CPU time, not a per-state column
+
+
+def _worker_cpu(jobs: list[tuple[int, float]]) -> float:
+    """CPU seconds of the worker processes, from each job's (pid, CPU time of its process so
+    far): the largest report per process, summed over processes other than this one (a job
+    run here is already in this process's time). Start-up and imports are included; what a
+    worker does after its last job is not."""
+    me, last = os.getpid(), {}
+    for pid, c in jobs:
+        if int(pid) != me:
+            last[int(pid)] = max(last.get(int(pid), 0.0), float(c))
+    return float(sum(last.values()))
+
+
+@contextlib.contextmanager
+def epoch_bar(fits: list, progress: bool):
+    """A progress bar over the epochs of every fit, updated twice a second from the files
+    the fit workers write after each epoch (experiments.training.fit.write_progress)."""
+    import threading
+
+    from tqdm import tqdm
+
+    bar = tqdm(total=sum(f.epochs for f in fits), desc=f"fit {len(fits)} gain networks "
+               f"({', '.join(f.name for f in fits)})", unit="epoch", disable=not progress,
+               leave=False)
+    stop = threading.Event()
+
+    def poll():
+        while True:
+            done = sum(min(read_progress(f.progress_path), f.epochs) for f in fits)
+            bar.update(done - bar.n)
+            if stop.wait(0.5):
+                return
+
+    th = threading.Thread(target=poll, daemon=True)
+    th.start()
+    try:
+        yield bar
+    finally:
+        stop.set()
+        th.join()
+        bar.close()
 
 
 def _range(x: np.ndarray) -> list:

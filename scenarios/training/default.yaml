@@ -22,6 +22,7 @@ networks:
   activation: tanh
   joint_samples: 150000      # uniform postures in the joint box (cheap analytic labels)
   joint_box_scale: 1.5       # box = q*_case +- (posture range + 1.5 x displacement)
+  joint_roll_analytic: true  # joint network on q2..q5; the wrist roll q6 exactly (wrist_roll_map)
   state_jitter_px: 0.5       # pixel jitter of the augmented state copies
   augment: 2                 # jittered copies per recorded state
   dropout_fraction: 0.3      # image network: share of copies with 1-2 marks hidden
