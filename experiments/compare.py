@@ -76,6 +76,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=12345, help="evaluation seed")
     p.add_argument("--out", default="out/compare", type=out_dir_arg)
     p.add_argument("--no-drake", action="store_true", help="skip the Drake-loop case study")
+    p.add_argument("--newton-steps", type=int, default=0, choices=range(4), metavar="0..3",
+                   help="refine the network's joint map by this many steps with the forward "
+                   "Jacobian J_C (controller.ann.newton_steps; 0: the network alone)")
     p.add_argument("--no-baselines", action="store_true",
                    help="skip the constant mean-gain baseline (every network replaced by its "
                    "mean training label) on the same held-out tasks")
@@ -122,7 +125,8 @@ def main(argv: list[str]) -> int:
 
     def jobs_for(path, scale, n, offset=0, stream=seeds.EVAL_STREAM):
         return [EvalJob(path, base, teacher, ranges, args.seed, offset + i, args.steps, scale,
-                        stream=stream, family=args.family) for i in range(n)]
+                        stream=stream, family=args.family, newton_steps=args.newton_steps)
+                for i in range(n)]
 
     t0 = time.perf_counter()
     case = run_jobs([EvalJob(ck, base, teacher, ranges, args.seed, -1, args.steps, 1.0, True)],
@@ -173,6 +177,7 @@ def main(argv: list[str]) -> int:
         "family": args.family,
         "streams": by_stream["streams"], "worst_stream": by_stream["worst_stream"],
         "pooled": summary, "baselines": baselines, "form": meta["form"],
+        "newton_steps": args.newton_steps,
         "network_metrics": meta.get("metrics", {}),
         "case_study": summarize_tasks([case]),
         "displacement_sweep": {str(k): v for k, v in sweep.items()},

@@ -53,12 +53,13 @@ class EvalJob:
     stream: int = seeds.EVAL_STREAM  # the held-out stream (common.seeds.eval_stream)
     family: str = "training"  # training | rotation (FAMILIES)
     law: str = "network"  # network | mean_gain (the baseline; _ann_law)
+    newton_steps: int = 0  # AnnLaw's forward-Jacobian refinement of the joint map
 
 
 _LAWS: dict = {}
 
 
-def _ann_law(path: str, task, kin, law: str = "network"):
+def _ann_law(path: str, task, kin, law: str = "network", newton_steps: int = 0):
     """The checkpoint's law for `task` (each worker process reads a checkpoint once); law
     "mean_gain": the same law with every network replaced by its mean training label
     (controllers.ann.network.mean_gain_model, the constant baseline)."""
@@ -74,7 +75,8 @@ def _ann_law(path: str, task, kin, law: str = "network"):
     elif law != "network":
         raise ValueError(f"law {law!r}: expected network or mean_gain")
     return law_from_model(model, meta, task.camera, kin, task.period_s, task.num_points,
-                          num_threads=1, source=f"checkpoint {path}")
+                          num_threads=1, source=f"checkpoint {path}",
+                          newton_steps=newton_steps)
 
 
 def eval_job(job: EvalJob) -> dict:
@@ -92,7 +94,7 @@ def eval_job(job: EvalJob) -> dict:
                               optical_turn_deg=turn)
     teacher = make_teacher(job.base, job.teacher, task, kin)
     rt = rollout(task, teacher, kin, steps=job.steps)
-    law = _ann_law(job.checkpoint, task, kin, job.law)
+    law = _ann_law(job.checkpoint, task, kin, job.law, job.newton_steps)
     rec = FrameRecorder(task.period_s, make_teacher(job.base, job.teacher, task, kin))
     rn = rollout(task, law, kin, steps=job.steps, on_frame=rec)
     lab = rec.arrays()

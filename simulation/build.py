@@ -98,5 +98,5 @@ def make_law(s: Scenario, task: ServoTask, kinematics: PumaKinematics | None = N
                                       scenario_params={"ibvs": dataclasses.asdict(ctl.ibvs),
                                                        "rives": dataclasses.asdict(ctl.rives)},
                                       on_out_of_distribution=ctl.ann.on_out_of_distribution,
-                                      teacher_law=teacher)
+                                      teacher_law=teacher, newton_steps=ctl.ann.newton_steps)
     raise ValueError(f"controller.name {ctl.name!r}: expected ibvs, rives or ann")

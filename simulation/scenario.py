@@ -146,6 +146,7 @@ class AnnParams:
     checkpoint: str = "controllers/ann/default.pt"  # relative to the project root or absolute
     ood_margin: float = 0.05  # an input beyond its training box by this share of its span: OOD
     on_out_of_distribution: str = "continue"  # continue | teacher (analytic law) | stop
+    newton_steps: int = 0  # refine the joint network by steps with the forward J_C (0..3)
 
 
 @dataclass
@@ -499,6 +500,8 @@ def validate(s: Scenario, source: str = "<scenario>") -> None:
     _require(0 <= ctl.ann.ood_margin <= 100, source, "controller.ann.ood_margin",
              f"must be in [0, 100] (a share of each input's training span), got "
              f"{ctl.ann.ood_margin}")
+    _require(0 <= ctl.ann.newton_steps <= 3, source, "controller.ann.newton_steps",
+             f"must be in [0, 3], got {ctl.ann.newton_steps}")
     _require(ctl.ann.on_out_of_distribution in ("continue", "teacher", "stop"), source,
              "controller.ann.on_out_of_distribution",
              f"must be continue, teacher or stop, got {ctl.ann.on_out_of_distribution!r}")

@@ -223,3 +223,21 @@ def test_shipped_ibvs_taught_checkpoint_servoes_the_case_study():
     law = make_law(s, task, kin)
     r = rollout(task, law, kin, steps=int(task.duration_s / task.period_s))
     assert r.feature_error_px()[-1] < 1.0
+
+
+def test_newton_step_refines_the_joint_map_with_the_forward_jacobian(setup):
+    """newton_steps = 1: qdot1 = qdot0 + M (V - J_C qdot0); the camera-twist residual
+    |J_C qdot - V| falls from the network's error to about its square (checked: >= 20x)."""
+    kin, _, task, law = setup
+    obs = observation(task, law, kin, k=3)
+    mem = law.initial_memory()
+    refined = AnnLaw(law.model, law.meta, task.camera, kin, task.period_s, 8,
+                     newton_steps=1)
+    V, _ = law.twist(obs, mem, np.zeros(len(law.command(obs, mem).diagnostics)))
+    q0 = law.command(obs, mem).qdot
+    q1 = refined.command(obs, mem).qdot
+    J = kin.J_C(obs.q)
+    r0, r1 = np.linalg.norm(J @ q0 - V), np.linalg.norm(J @ q1 - V)
+    assert r0 > 1e-6 and r1 < r0 / 20, (r0, r1)
+    with pytest.raises(ValueError, match="newton_steps"):
+        AnnLaw(law.model, law.meta, task.camera, kin, task.period_s, 8, newton_steps=4)

@@ -97,6 +97,7 @@ class LearnedRivesLaw(RivesLaw):
 
 OOD_MARGIN = 0.05  # an input may exceed its training box by 5 % of its span before a flag
 OOD_POLICIES = ("continue", "teacher", "stop")
+MAX_NEWTON_STEPS = 3
 
 
 def box_excess(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
@@ -122,7 +123,8 @@ class AnnLaw:
                  period_s: float, num_points: int, ood_margin: float = OOD_MARGIN,
                  num_threads: int = 1, Z_desired: np.ndarray | None = None,
                  source: str = "<in memory>", scenario_params: dict | None = None,
-                 on_out_of_distribution: str = "continue", teacher_law=None) -> None:
+                 on_out_of_distribution: str = "continue", teacher_law=None,
+                 newton_steps: int = 0) -> None:
         # The scenario wins: its controller.<teacher> section, compared with the recorded one.
         tp, self.parameter_notes = resolve_teacher_params(meta, scenario_params, source)
         self.teacher_params = tp
@@ -149,6 +151,10 @@ class AnnLaw:
         self.camera, self.kin = camera, kinematics
         self.period_s = float(period_s)
         self.N = int(num_points)
+        if not 0 <= int(newton_steps) <= MAX_NEWTON_STEPS:
+            raise ValueError(f"newton_steps must be in [0, {MAX_NEWTON_STEPS}], got "
+                             f"{newton_steps}")
+        self.newton_steps = int(newton_steps)
         self.ood_margin = float(ood_margin)
         self.on_ood = on_out_of_distribution
         self.teacher_law = teacher_law
@@ -182,7 +188,7 @@ class AnnLaw:
                         ood_margin: float = OOD_MARGIN, num_threads: int = 1,
                         scenario_params: dict[str, dict] | None = None,
                         on_out_of_distribution: str = "continue",
-                        teacher_law=None) -> AnnLaw:
+                        teacher_law=None, **kw) -> AnnLaw:
         """The law of a checkpoint file (controllers.ann.checkpoint.load_checkpoint): an AnnLaw
         for the factored gain networks, a ChapterLaw (controllers.ann.chapter) for the
         chapter's network.
@@ -196,7 +202,7 @@ class AnnLaw:
                               ood_margin=ood_margin, num_threads=num_threads,
                               source=f"checkpoint {path}", scenario_params=params,
                               on_out_of_distribution=on_out_of_distribution,
-                              teacher_law=teacher_law)
+                              teacher_law=teacher_law, **kw)
 
     @property
     def needs_fundamental(self) -> bool:
@@ -266,8 +272,7 @@ class AnnLaw:
         if V is None:
             return Command(qdot=np.zeros(6), memory=mem, diagnostics=diag)
         q = obs.q
-        if self.roll_analytic:
-            V = wrist_roll_map(self._X_FC, q[5]) @ V
+        G = wrist_roll_map(self._X_FC, q[5]) if self.roll_analytic else None
         xq = joint_input(q, self.roll_analytic)
         diag[DIAG_INDEX["ood_score"]] = max(diag[DIAG_INDEX["ood_score"]],
                                             self._ood_score("joint", xq))
@@ -282,7 +287,12 @@ class AnnLaw:
                 d[DIAG_INDEX["ood_score"]] = diag[DIAG_INDEX["ood_score"]]
                 add_fault(d, Fault.OUT_OF_DISTRIBUTION)
                 return Command(qdot=cmd.qdot, memory=cmd.memory, diagnostics=d)
-        qdot = self.gains["joint"](xq) @ V
+        M = self.gains["joint"](xq)
+        if G is not None:
+            M = M @ G
+        qdot = M @ V
+        for _ in range(self.newton_steps):  # refine with the forward Jacobian (no inverse)
+            qdot = qdot + M @ (V - self.kin.J_C(q) @ qdot)
         qdot, clamped = limit_joint_rates(obs.q, qdot, self.kin.joint_limits, self.period_s,
                                           velocity_limits=VELOCITY_LIMITS)
         if clamped:
@@ -294,13 +304,14 @@ def law_from_model(model: GainNetworks, meta: dict, camera: PinholeCamera,
                    kinematics: PumaKinematics, period_s: float, num_points: int,
                    num_threads: int = 1, **kw):
     """AnnLaw (form factored) or ChapterLaw (form chapter) of loaded networks; kw: ood_margin,
-    source, on_out_of_distribution, teacher_law."""
+    source, on_out_of_distribution, teacher_law, newton_steps (AnnLaw only)."""
     from controllers.ann.network import CHAPTER_FORM
 
     if model.form == CHAPTER_FORM:
         from controllers.ann.chapter import ChapterLaw
 
         kw.pop("scenario_params", None)  # the chapter's network has no teacher gains to apply
+        kw.pop("newton_steps", None)
         return ChapterLaw(model, meta, camera, kinematics, period_s, num_points, **kw)
     return AnnLaw(model, meta, camera, kinematics, period_s, num_points,
                   num_threads=num_threads, **kw)
