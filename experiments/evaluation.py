@@ -135,7 +135,10 @@ def switch_frame(phase: np.ndarray | None) -> int:
 
 def switch_mismatch(r: dict, n_iter: int = ITERATIONS) -> bool:
     """Whether the network's loop left RIVES phase 1 on another frame than its teacher's,
-    within the first n_iter frames (the per-step figure's window)."""
+    within the first n_iter frames (the per-step figure's window). False for a network that
+    runs no RIVES phases (phase 0 throughout: IBVS-taught, the chapter's network)."""
+    if not np.any(np.asarray(r.get("phase_net", [0.0])) > 0.5):
+        return False
     a, b = switch_frame(r.get("phase_net")), switch_frame(r.get("phase_teacher"))
     a, b = (x if 0 <= x < n_iter else -1 for x in (a, b))
     return a != b
