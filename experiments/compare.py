@@ -50,7 +50,7 @@ from experiments.evaluation import (
     training_streams,
 )
 from experiments.training.patterns import TaskRanges, run_jobs
-from simulation.scenario import load_scenario
+from simulation.scenario import AnnParams, load_scenario
 
 SWEEP_INDEX_OFFSET = 1000  # the tasks of displacement scale x start at index 1000 x
 
@@ -76,9 +76,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=12345, help="evaluation seed")
     p.add_argument("--out", default="out/compare", type=out_dir_arg)
     p.add_argument("--no-drake", action="store_true", help="skip the Drake-loop case study")
-    p.add_argument("--newton-steps", type=int, default=0, choices=range(4), metavar="0..3",
+    p.add_argument("--newton-steps", type=int, default=AnnParams().newton_steps,
+                   choices=range(4), metavar="0..3",
                    help="refine the network's joint map by this many steps with the forward "
-                   "Jacobian J_C (controller.ann.newton_steps; 0: the network alone)")
+                   "Jacobian J_C (default: controller.ann.newton_steps's; 0: the network "
+                   "alone; the mean-gain baseline always runs with 0)")
     p.add_argument("--no-baselines", action="store_true",
                    help="skip the constant mean-gain baseline (every network replaced by its "
                    "mean training label) on the same held-out tasks")
@@ -151,7 +153,7 @@ def main(argv: list[str]) -> int:
                                              for st in by_stream["streams"]),
         "dq_step_error_rms_rad": 0.0, "joint_traj_diff_median_rad": 0.0}}
     if not args.no_baselines and meta["form"] == "factored":
-        jobs = [dataclasses.replace(j, law="mean_gain") for j in all_jobs]
+        jobs = [dataclasses.replace(j, law="mean_gain", newton_steps=0) for j in all_jobs]
         bres = run_jobs(jobs, args.workers, "mean-gain baseline", progress, eval_job)
         b = summarize_streams(bres, args.seed)
         baselines["mean_gain"] = {

@@ -24,5 +24,6 @@ controller:
     checkpoint: controllers/ann/ibvs_taught.pt
     ood_margin: 0.05            # an input beyond its training box by 5 % of its span: flagged
     on_out_of_distribution: continue   # continue | teacher (the analytic law) | stop
+    newton_steps: 1             # Newton steps on the joint network's map with the forward J_C
 duration_s: 5.0
 seed: 0

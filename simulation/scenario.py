@@ -146,7 +146,7 @@ class AnnParams:
     checkpoint: str = "controllers/ann/default.pt"  # relative to the project root or absolute
     ood_margin: float = 0.05  # an input beyond its training box by this share of its span: OOD
     on_out_of_distribution: str = "continue"  # continue | teacher (analytic law) | stop
-    newton_steps: int = 0  # refine the joint network by steps with the forward J_C (0..3)
+    newton_steps: int = 1  # Newton steps on the joint network's map with the forward J_C (0..3)
 
 
 @dataclass

@@ -76,17 +76,31 @@ def test_ports_match_ibvs_controller(setup):
     assert ("joint_velocity_command", 6) in a[1]
 
 
-def test_command_does_not_use_the_jacobian(setup):
+def test_command_does_not_use_the_jacobian_without_newton_steps(setup):
+    """newton_steps = 0: a kinematics whose J_C raises gives the same command; the shipped
+    scenario's newton_steps = 1 calls the forward J_C once per frame (no inverse)."""
     kin, _, task, law = setup
     obs = observation(task, law, kin)
+    calls = []
 
     class NoJacobian(PumaKinematics):
         def J_C(self, q):  # noqa: N802
             raise AssertionError("the network must not call J_C")
 
+    class Counting(PumaKinematics):
+        def J_C(self, q):  # noqa: N802
+            calls.append(1)
+            return super().J_C(q)
+
     blind = AnnLaw(law.model, law.meta, task.camera, NoJacobian(), task.period_s, 8)
+    plain = AnnLaw(law.model, law.meta, task.camera, kin, task.period_s, 8)
     mem = law.initial_memory()
-    np.testing.assert_array_equal(blind.command(obs, mem).qdot, law.command(obs, mem).qdot)
+    np.testing.assert_array_equal(blind.command(obs, mem).qdot, plain.command(obs, mem).qdot)
+    assert law.newton_steps == 1
+    counted = AnnLaw(law.model, law.meta, task.camera, Counting(), task.period_s, 8,
+                     newton_steps=1)
+    np.testing.assert_array_equal(counted.command(obs, mem).qdot, law.command(obs, mem).qdot)
+    assert len(calls) == 1
 
 
 def test_zero_command_at_zero_error(setup):
@@ -233,8 +247,9 @@ def test_newton_step_refines_the_joint_map_with_the_forward_jacobian(setup):
     mem = law.initial_memory()
     refined = AnnLaw(law.model, law.meta, task.camera, kin, task.period_s, 8,
                      newton_steps=1)
-    V, _ = law.twist(obs, mem, np.zeros(len(law.command(obs, mem).diagnostics)))
-    q0 = law.command(obs, mem).qdot
+    plain = AnnLaw(law.model, law.meta, task.camera, kin, task.period_s, 8)
+    V, _ = plain.twist(obs, mem, np.zeros(len(plain.command(obs, mem).diagnostics)))
+    q0 = plain.command(obs, mem).qdot
     q1 = refined.command(obs, mem).qdot
     J = kin.J_C(obs.q)
     r0, r1 = np.linalg.norm(J @ q0 - V), np.linalg.norm(J @ q1 - V)
