@@ -256,3 +256,26 @@ def test_newton_step_refines_the_joint_map_with_the_forward_jacobian(setup):
     assert r0 > 1e-6 and r1 < r0 / 20, (r0, r1)
     with pytest.raises(ValueError, match="newton_steps"):
         AnnLaw(law.model, law.meta, task.camera, kin, task.period_s, 8, newton_steps=4)
+
+
+@pytest.mark.parametrize("item, key", [
+    ("controller.ann.on_out_of_distribution=pause", "on_out_of_distribution"),
+    ("controller.ann.ood_margin=-0.1", "ood_margin"),
+    ("controller.ann.newton_steps=7", "newton_steps"),
+])
+def test_bad_ood_and_newton_settings_name_the_key(item, key):
+    with pytest.raises(ValueError, match=rf"controller\.ann\.{key}"):
+        load_scenario("ann", [item])
+
+
+def test_stop_policy_ends_the_drake_loop_with_its_status(setup):
+    """on_out_of_distribution: stop, a start beyond the joint box: the Drake run ends at its
+    first frame with status out_of_distribution (named, with its time)."""
+    from simulation.simulate import simulate_task
+
+    kin, s, task, _ = setup
+    sc = load_scenario("ann", ["controller.ann.on_out_of_distribution=stop"])
+    far = dataclasses.replace(task, q0=task.q0 + np.array([0, 0, 0, 0, 0, 0.75]))
+    res = simulate_task(far, make_law(sc, far, kin), kinematics=kin)
+    assert res.status == "out_of_distribution", res.message
+    assert res.end_time_s < 0.1 and "training box" in res.message
