@@ -133,7 +133,7 @@ def test_ood_flag_at_the_edge_of_every_input(ckpt):
     """Each input of each network, moved from the box centre to just inside / just beyond
     its box edge plus the margin (both sides): not flagged / flagged."""
     from controllers.ann.checkpoint import load_checkpoint
-    from controllers.ann.law import OOD_MARGIN, box_excess
+    from controllers.ann.ood import OOD_MARGIN, box_excess
 
     meta = load_checkpoint(ROOT / "controllers" / "ann" / ckpt)[1]
     for name, rng in meta["ood_range"].items():

@@ -20,8 +20,8 @@ from __future__ import annotations
 import numpy as np
 
 from controllers.ann.errors import CheckpointError
-from controllers.ann.law import OOD_MARGIN, OOD_POLICIES, box_excess
 from controllers.ann.network import CHAPTER_FORM, GainNetworks, NumpyGain
+from controllers.ann.ood import OOD_MARGIN, OOD_POLICIES, box_excess
 from controllers.base import (
     DIAG_INDEX,
     Command,

@@ -62,6 +62,7 @@ from controllers.ann.checkpoint import load_checkpoint
 from controllers.ann.errors import CheckpointError
 from controllers.ann.inputs import image_input, joint_input, trans_input, wrist_roll_map
 from controllers.ann.network import GainNetworks, NumpyGain
+from controllers.ann.ood import OOD_MARGIN, OOD_POLICIES, box_excess
 from controllers.ann.teacher_params import resolve_teacher_params
 from controllers.base import (
     DIAG_INDEX,
@@ -95,18 +96,7 @@ class LearnedRivesLaw(RivesLaw):
         return self._law.translation_gradient(obs, diag)
 
 
-OOD_MARGIN = 0.05  # an input may exceed its training box by 5 % of its span before a flag
-OOD_POLICIES = ("continue", "teacher", "stop")
-MAX_NEWTON_STEPS = 3
-
-
-def box_excess(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
-    """Largest excess of x beyond [lo, hi] per entry, in units of the span hi - lo (an
-    entry with a zero span: of 1e-6), 0 inside; x, lo, hi (n,)."""
-    if not ((x < lo) | (x > hi)).any():
-        return 0.0
-    span = np.maximum(hi - lo, 1e-6)
-    return float(np.max(np.maximum(lo - x, x - hi) / span))
+MAX_NEWTON_STEPS = 3  # controller.ann.newton_steps's bound
 
 
 class AnnLaw:
