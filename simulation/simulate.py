@@ -94,7 +94,7 @@ class _Watch:
         if faults & Fault.OUT_OF_DISTRIBUTION_STOP:
             return self._stop(ctl, OUT_OF_DISTRIBUTION,
                               f"network input outside its training box at t = {t:.3f} s "
-                              f"(ood_score {float(d.ood_score):.3g}; "
+                              f"(ood_score {float(diag[DIAG_INDEX['ood_score']]):.3g}; "
                               f"controller.ann.on_out_of_distribution: stop)")
         if faults & Fault.TARGET_LOST:
             n = int(diag[DIAG_INDEX["n_visible"]])
