@@ -121,7 +121,8 @@ def main(argv: list[str]) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     record_stop_in(out / "compare.json", "compare", checkpoint=args.checkpoint)
-    print(f"compare: {args.checkpoint}, {args.tasks} held-out tasks -> {out}/", flush=True)
+    print(f"compare: {args.checkpoint}, {args.tasks} held-out tasks x {len(streams)} streams "
+          f"{streams} -> {out}/", flush=True)
     progress = not args.quiet
     ck = str(Path(args.checkpoint).resolve())
 
@@ -147,6 +148,8 @@ def main(argv: list[str]) -> int:
         sweep[sc] = {k: v for k, v in summarize_tasks(res).items()
                      if k in ("tasks", "convergence_rate", "teacher_convergence_rate",
                               "final_error_px_median", "ood_max")}
+    eval_time = time.perf_counter() - t0
+    drake = {} if args.no_drake else drake_case_study(args.checkpoint, base, teacher)
     baselines = {"teacher": {  # the analytic teacher against itself: zero by definition
         "convergence_rate": summary["teacher_convergence_rate"],
         "worst_stream_convergence_rate": min(st["teacher_convergence_rate"]
@@ -163,8 +166,6 @@ def main(argv: list[str]) -> int:
                                              "joint_traj_diff_median_rad", "ci95",
                                              "failed_tasks")},
             "streams": b["streams"], "worst_stream": b["worst_stream"]}
-    eval_time = time.perf_counter() - t0
-    drake = {} if args.no_drake else drake_case_study(args.checkpoint, base, teacher)
     metrics = {
         "checkpoint": args.checkpoint, "teacher": teacher,
         **summary,

@@ -253,7 +253,8 @@ def held_out_streams(count: int, provenance: dict) -> list[int]:
     out = [seeds.eval_stream(j) for j in range(count)]
     clash = sorted(set(out) & training_streams(provenance))
     if clash:
-        raise ValueError(f"held-out streams {clash} are training streams of the checkpoint")
+        raise ValueError(f"was trained on stream {', '.join(map(str, clash))}, the held-out "
+                         f"stream(s) {out}")
     return out
 
 

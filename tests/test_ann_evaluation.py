@@ -35,7 +35,7 @@ def test_held_out_streams_are_disjoint_from_training_and_each_other():
     s = held_out_streams(3, prov)
     assert s == [1000, 1001, 1002]
     assert len(set(s)) == 3 and not set(s) & {0, 1}
-    with pytest.raises(ValueError, match=r"\[1001\]"):
+    with pytest.raises(ValueError, match="was trained on stream 1001, the held-out"):
         held_out_streams(3, {"train_tasks": {"streams": [0, 1001]}})
     with pytest.raises(ValueError, match="stream index"):
         seeds.eval_stream(seeds.MAX_EVAL_STREAMS)

@@ -254,7 +254,8 @@ def test_compare_flags(tmp_path, pools):
     assert pools == []
     c = json.loads((tmp_path / "compare.json").read_text())
     assert c["teacher"] == "rives" and c["checkpoint"] == "controllers/ann/default.pt"
-    assert c["tasks"] == 3 and {k: v["tasks"] for k, v in c["displacement_sweep"].items()} \
+    assert c["tasks"] == 3 * 3 and [st["tasks"] for st in c["streams"]] == [3, 3, 3]
+    assert {k: v["tasks"] for k, v in c["displacement_sweep"].items()} \
         == {"1.0": 2, "2.0": 2}
     # --steps 60: the case study stops before RIVES reaches 1 px (at iteration 82, README).
     assert c["case_study"]["teacher_convergence_rate"] == 0.0

@@ -45,6 +45,8 @@ def held_out_states(monkeypatch, tmp_path, checkpoint, seed: int) -> set:
     with monkeypatch.context() as mp:
         mp.setattr(compare, "run_jobs", record)
         mp.setattr(compare, "summarize_tasks", lambda res: {"tasks": len(res)})
+        mp.setattr(compare, "summarize_streams", lambda res, seed: {
+            "streams": [], "pooled": {"tasks": len(res)}, "worst_stream": {}})
         mp.setattr(compare, "drake_case_study", stop)  # called after every batch of tasks
         with pytest.raises(_Stop):
             compare.main(["--checkpoint", str(checkpoint), "--tasks", "40", "--sweep-tasks",
@@ -62,7 +64,7 @@ def held_out_states(monkeypatch, tmp_path, checkpoint, seed: int) -> set:
             if not job.case_study:
                 with pytest.raises(_Stop):
                     evaluation.eval_job(job)
-    assert len(drawn) == 40 + 3 * 10  # the held-out tasks and three other scales
+    assert len(drawn) == 3 * 40 + 3 * 10  # 3 held-out streams and three other scales
     assert all(j.seed == seed for j in jobs)
     return set(drawn)
 
@@ -87,7 +89,7 @@ def test_held_out_tasks_are_disjoint_from_every_training_stream(monkeypatch, tmp
     # the default seed, the training's own seed, the range ends
     for seed in sorted({12345, int(cfg["seed"]), 0, 1, 2**32 - 1}):
         held = held_out_states(monkeypatch, tmp_path, checkpoint, seed)
-        assert len(held) == 70  # 70 distinct tasks
+        assert len(held) == 150  # 150 distinct tasks
         assert not held & train, seed
 
 

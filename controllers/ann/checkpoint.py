@@ -34,7 +34,7 @@ from pathlib import Path
 import torch
 
 from controllers.ann.errors import CheckpointError
-from controllers.ann.network import CHAPTER_FORM, FORMS, GainNetworks
+from controllers.ann.network import CHAPTER_FORM, FORM, FORMS, GainNetworks
 
 FORMAT = "puma-ibvs-ann"
 FORMAT_VERSION = 1
@@ -94,8 +94,9 @@ def validate(d: object, source: str, num_points: int | None = None) -> None:
         raise CheckpointError(f"{source}: state_dict must be a dict of tensors, got "
                               f"{type(d['state_dict']).__name__}")
     if d["form"] not in FORMS:
-        raise CheckpointError(f"{source}: form {d['form']!r}: this code reads the "
-                              f"{list(FORMS)} networks; retrain with `run.py train`")
+        raise CheckpointError(f"{source}: form {d['form']!r}: this code reads only the "
+                              f"{FORM!r} gain networks and the {CHAPTER_FORM!r} network; "
+                              f"retrain with `run.py train`")
     if "input_layout" in d and _plain_layout(d["input_layout"]) != LEGACY_LAYOUT:
         raise CheckpointError(f"{source}: wrong input layout {d['input_layout']!r} (the gain "
                               f"networks build their own inputs; expected {LEGACY_LAYOUT} "
