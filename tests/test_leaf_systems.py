@@ -723,8 +723,9 @@ def _numpy_gain(sd: dict, name: str, x: np.ndarray, rows: int, cols: int) -> np.
 
 @pytest.mark.parametrize("hidden", [(), (3,)])
 def test_controller_with_the_shipped_ibvs_taught_network_matches_a_numpy_forward_pass(hidden):
-    """qdot = M_J(sin, cos of q2..q6) (-gain M_img([s, 1/Z, mask]) e), e zero at hidden marks:
-    the gain networks (controllers.ann.law) recomputed by hand from their weights."""
+    """qdot = M_J(sin, cos of q2..q5) G(q6)^-1 (-gain M_img([s, 1/Z, mask]) e), e zero at
+    hidden marks, G(q6)^-1 the exact wrist roll (controllers.ann.inputs.wrist_roll_map): the
+    gain networks (controllers.ann.law) recomputed by hand from their weights."""
     from common.paths import project_path
     from controllers.ann.law import AnnLaw
 
@@ -746,8 +747,14 @@ def test_controller_with_the_shipped_ibvs_taught_network_matches_a_numpy_forward
     x_img = np.r_[np.where(mask[:, None], s, 0.0).reshape(-1),
                   np.where(mask, 1.0 / values["depth"], 0.0), mask.astype(float)]
     V = -gain * _numpy_gain(ckpt["state_dict"], "image", x_img, 6, 2 * N) @ e
-    x_q = np.r_[np.sin(Q[1:]), np.cos(Q[1:])]
-    expected = _numpy_gain(ckpt["state_dict"], "joint", x_q, 6, 6) @ V
+    from controllers.ann.inputs import wrist_roll_map
+
+    assert ckpt["network"]["nets"]["joint"]["n_in"] == 8  # q2..q5, the roll exact
+    x_q = np.r_[np.sin(Q[1:5]), np.cos(Q[1:5])]
+    kin = _kinematics()
+    X_FC = np.linalg.inv(kin.X_WF(np.zeros(6))) @ kin.X_WC(np.zeros(6))
+    expected = _numpy_gain(ckpt["state_dict"], "joint", x_q, 6, 6) @ wrist_roll_map(
+        X_FC, Q[5]) @ V
     assert np.all(np.abs(expected) < VELOCITY_LIMITS)  # no shaping applies here
     sim.AdvanceTo(1.5e-3)
     qdot = ctl.command_port.Eval(ctx)

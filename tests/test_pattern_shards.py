@@ -10,6 +10,7 @@ import pytest
 from experiments.training import patterns
 from experiments.training.patterns import StateJob, TaskRanges, run_jobs
 from experiments.training.shards import run_sharded
+from experiments.training.train import JOB_CPU_KEYS
 
 
 def _table(base, shard_dir=None, workers=1, steps=8):
@@ -21,8 +22,12 @@ def _table(base, shard_dir=None, workers=1, steps=8):
 
 
 def _same(a: dict, b: dict) -> None:
+    """The same states; the jobs' CPU-time reports (cpu_s, cpu_pid: measurements of the
+    process that ran them, not states) differ from run to run."""
     assert a.keys() == b.keys()
     for k in a:
+        if k in JOB_CPU_KEYS:
+            continue
         assert a[k].dtype == b[k].dtype and np.array_equal(a[k], b[k]), k
 
 
