@@ -54,6 +54,7 @@ class ChapterLaw:
 
     name = "ann"
     phase_logic = None
+    needs_fundamental = False  # it never reads F (controllers.base.needs_fundamental)
 
     def __init__(self, model: GainNetworks, meta: dict, camera: PinholeCamera,
                  kinematics: PumaKinematics, period_s: float, num_points: int,
@@ -92,7 +93,6 @@ class ChapterLaw:
     def command(self, obs: Observation, memory: np.ndarray) -> Command:
         diag = empty_diagnostics()
         record_visibility(diag, obs)
-        diag[DIAG_INDEX["epipolar_valid"]] = float(obs.epipolar_valid)
         if not np.all(obs.visible):
             add_fault(diag, Fault.TARGET_LOST)
             return Command(qdot=np.zeros(6), memory=memory, diagnostics=diag)
