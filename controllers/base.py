@@ -38,6 +38,7 @@ class Fault(IntFlag):
     OUT_OF_DISTRIBUTION = 64  # learned law's input far outside its training range
     NONFINITE = 128  # the law produced a non-finite command (replaced by zero)
     POSE_UNAVAILABLE = 256  # a law's pose/rotation estimate failed this frame; zero command
+    OUT_OF_DISTRIBUTION_STOP = 512  # learned law outside its box refuses to command (stop)
 
 
 # Fixed layout of the diagnostics output (one float each).

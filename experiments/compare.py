@@ -1,12 +1,15 @@
 """`python run.py compare`: the neural servo against its teacher (the chapter's Figs. 10-14).
 
-    python run.py compare [--checkpoint P] [--tasks N] [--workers K] [--out DIR]
+    python run.py compare [--checkpoint P] [--tasks N] [--streams S] [--workers K] [--out DIR]
                           [--scales 0.5 1 1.5 2 3] [--steps 250] [--ranges fixed|checkpoint]
+                          [--family training|rotation]
 
-The evaluation is experiments.evaluation's (held-out tasks on a stream training never draws
-from, each run by the teacher and the network from the same start, and the case study in the
-Drake loop); the figures and the printed summary are experiments.report_ann's. Step times
-are measured by benchmarks/ann_step.py.
+The evaluation is experiments.evaluation's (N held-out tasks on each of S seed streams
+training never draws from, each run by the teacher and the network from the same start, and
+the case study in the Drake loop); the figures and the printed summary are
+experiments.report_ann's. Step times are measured by benchmarks/ann_step.py. The
+per-stream figures are in compare.json's `streams`, the pooled ones (with 95 % intervals)
+at its top level and in `pooled`, the worst stream's in `worst_stream`.
 
 Metrics (compare.json, atomic, and printed):
   convergence_rate            network below converge_px at the end, held-out tasks in range
@@ -37,14 +40,17 @@ from experiments.cli import (
 )
 from experiments.evaluation import (
     EVAL_RANGES,
+    FAMILIES,
     EvalJob,
     drake_case_study,
     eval_job,
+    held_out_streams,
+    summarize_streams,
     summarize_tasks,
     training_streams,
 )
 from experiments.training.patterns import TaskRanges, run_jobs
-from simulation.scenario import load_scenario
+from simulation.scenario import AnnParams, load_scenario
 
 SWEEP_INDEX_OFFSET = 1000  # the tasks of displacement scale x start at index 1000 x
 
@@ -53,7 +59,12 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="run.py compare", description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", default=str(PROJECT_ROOT / "controllers/ann/default.pt"))
     p.add_argument("--tasks", type=int_in(1, MAX_TASKS), default=50,
-                   help=f"held-out tasks inside the range (at most {MAX_TASKS})")
+                   help=f"held-out tasks per stream (at most {MAX_TASKS})")
+    p.add_argument("--streams", type=int_in(1, seeds.MAX_EVAL_STREAMS), default=3,
+                   help=f"disjoint held-out seed streams (1..{seeds.MAX_EVAL_STREAMS})")
+    p.add_argument("--family", choices=FAMILIES, default="training",
+                   help="held-out family: training (the case-study ranges) or rotation (the "
+                   "start turned 60-120 deg about the optical axis)")
     p.add_argument("--sweep-tasks", type=int_in(1, MAX_TASKS), default=20,
                    help="tasks per displacement scale")
     p.add_argument("--scales", type=float_in(0.0, 10.0, lo_open=True), nargs="+",
@@ -65,6 +76,14 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=12345, help="evaluation seed")
     p.add_argument("--out", default="out/compare", type=out_dir_arg)
     p.add_argument("--no-drake", action="store_true", help="skip the Drake-loop case study")
+    p.add_argument("--newton-steps", type=int, default=AnnParams().newton_steps,
+                   choices=range(4), metavar="0..3",
+                   help="refine the network's joint map by this many steps with the forward "
+                   "Jacobian J_C (default: controller.ann.newton_steps's; 0: the network "
+                   "alone; the mean-gain baseline always runs with 0)")
+    p.add_argument("--no-baselines", action="store_true",
+                   help="skip the constant mean-gain baseline (every network replaced by its "
+                   "mean training label) on the same held-out tasks")
     p.add_argument("--ranges", choices=("fixed", "checkpoint"), default="fixed",
                    help="held-out task ranges: fixed (EVAL_RANGES, default) or the "
                    "checkpoint's training ranges")
@@ -94,27 +113,33 @@ def main(argv: list[str]) -> int:
     ranges = EVAL_RANGES if args.ranges == "fixed" else TaskRanges(**cfg["ranges"])
     teacher = meta["teacher"]
     used = training_streams(prov)
-    if seeds.EVAL_STREAM in used:
-        print(f"error: {args.checkpoint} was trained on stream {seeds.EVAL_STREAM}, the "
-              f"held-out stream", file=sys.stderr)
+    try:
+        streams = held_out_streams(args.streams, prov)
+    except ValueError as e:
+        print(f"error: {args.checkpoint}: {e}", file=sys.stderr)
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     record_stop_in(out / "compare.json", "compare", checkpoint=args.checkpoint)
-    print(f"compare: {args.checkpoint}, {args.tasks} held-out tasks -> {out}/", flush=True)
+    print(f"compare: {args.checkpoint}, {args.tasks} held-out tasks x {len(streams)} streams "
+          f"{streams} -> {out}/", flush=True)
     progress = not args.quiet
     ck = str(Path(args.checkpoint).resolve())
 
-    def jobs_for(path, scale, n, offset=0):
-        return [EvalJob(path, base, teacher, ranges, args.seed, offset + i, args.steps, scale)
+    def jobs_for(path, scale, n, offset=0, stream=seeds.EVAL_STREAM):
+        return [EvalJob(path, base, teacher, ranges, args.seed, offset + i, args.steps, scale,
+                        stream=stream, family=args.family, newton_steps=args.newton_steps)
                 for i in range(n)]
 
     t0 = time.perf_counter()
     case = run_jobs([EvalJob(ck, base, teacher, ranges, args.seed, -1, args.steps, 1.0, True)],
                     1, "case study", False, eval_job)[0]
-    main_res = run_jobs(jobs_for(ck, 1.0, args.tasks), args.workers, "held-out tasks",
-                        progress, eval_job)
-    summary = summarize_tasks(main_res)
+    all_jobs = [j for st in streams for j in jobs_for(ck, 1.0, args.tasks, stream=st)]
+    all_res = run_jobs(all_jobs, args.workers, f"held-out tasks ({len(streams)} streams)",
+                       progress, eval_job)
+    main_res = all_res[: args.tasks]  # the first stream (figures, the x1.0 sweep row)
+    by_stream = summarize_streams(all_res, args.seed)
+    summary = by_stream["pooled"]
     sweep = {}
     for sc in args.scales:
         res = main_res[: args.sweep_tasks] if sc == 1.0 else run_jobs(
@@ -125,6 +150,22 @@ def main(argv: list[str]) -> int:
                               "final_error_px_median", "ood_max")}
     eval_time = time.perf_counter() - t0
     drake = {} if args.no_drake else drake_case_study(args.checkpoint, base, teacher)
+    baselines = {"teacher": {  # the analytic teacher against itself: zero by definition
+        "convergence_rate": summary["teacher_convergence_rate"],
+        "worst_stream_convergence_rate": min(st["teacher_convergence_rate"]
+                                             for st in by_stream["streams"]),
+        "dq_step_error_rms_rad": 0.0, "joint_traj_diff_median_rad": 0.0}}
+    if not args.no_baselines and meta["form"] == "factored":
+        jobs = [dataclasses.replace(j, law="mean_gain", newton_steps=0) for j in all_jobs]
+        bres = run_jobs(jobs, args.workers, "mean-gain baseline", progress, eval_job)
+        b = summarize_streams(bres, args.seed)
+        baselines["mean_gain"] = {
+            **{k: b["pooled"][k] for k in ("tasks", "convergence_rate",
+                                             "teacher_convergence_rate",
+                                             "dq_step_error_rms_rad", "dq_step_error_max_rad",
+                                             "joint_traj_diff_median_rad", "ci95",
+                                             "failed_tasks")},
+            "streams": b["streams"], "worst_stream": b["worst_stream"]}
     metrics = {
         "checkpoint": args.checkpoint, "teacher": teacher,
         **summary,
@@ -136,12 +177,16 @@ def main(argv: list[str]) -> int:
         "evaluation_ranges": dataclasses.asdict(ranges),
         "evaluation_ranges_source": args.ranges,
         "training_streams": sorted(used),
+        "family": args.family,
+        "streams": by_stream["streams"], "worst_stream": by_stream["worst_stream"],
+        "pooled": summary, "baselines": baselines, "form": meta["form"],
+        "newton_steps": args.newton_steps,
         "network_metrics": meta.get("metrics", {}),
         "case_study": summarize_tasks([case]),
         "displacement_sweep": {str(k): v for k, v in sweep.items()},
         "drake_case_study": drake,
         "chapter_target_dq_rad": 4e-6,
-        "evaluation_seed": args.seed, "evaluation_stream": seeds.EVAL_STREAM,
+        "evaluation_seed": args.seed, "evaluation_streams": streams,
         "evaluation_time_s": eval_time,
     }
     atomic_write_json(out / "compare.json", metrics)

@@ -76,17 +76,31 @@ def test_ports_match_ibvs_controller(setup):
     assert ("joint_velocity_command", 6) in a[1]
 
 
-def test_command_does_not_use_the_jacobian(setup):
+def test_command_does_not_use_the_jacobian_without_newton_steps(setup):
+    """newton_steps = 0: a kinematics whose J_C raises gives the same command; the shipped
+    scenario's newton_steps = 1 calls the forward J_C once per frame (no inverse)."""
     kin, _, task, law = setup
     obs = observation(task, law, kin)
+    calls = []
 
     class NoJacobian(PumaKinematics):
         def J_C(self, q):  # noqa: N802
             raise AssertionError("the network must not call J_C")
 
+    class Counting(PumaKinematics):
+        def J_C(self, q):  # noqa: N802
+            calls.append(1)
+            return super().J_C(q)
+
     blind = AnnLaw(law.model, law.meta, task.camera, NoJacobian(), task.period_s, 8)
+    plain = AnnLaw(law.model, law.meta, task.camera, kin, task.period_s, 8)
     mem = law.initial_memory()
-    np.testing.assert_array_equal(blind.command(obs, mem).qdot, law.command(obs, mem).qdot)
+    np.testing.assert_array_equal(blind.command(obs, mem).qdot, plain.command(obs, mem).qdot)
+    assert law.newton_steps == 1
+    counted = AnnLaw(law.model, law.meta, task.camera, Counting(), task.period_s, 8,
+                     newton_steps=1)
+    np.testing.assert_array_equal(counted.command(obs, mem).qdot, law.command(obs, mem).qdot)
+    assert len(calls) == 1
 
 
 def test_zero_command_at_zero_error(setup):
@@ -102,17 +116,75 @@ def test_out_of_distribution_is_flagged(setup):
     obs = observation(task, law, kin)
     mem = law.initial_memory()
     ok = law.command(obs, mem).diagnostics
-    assert ok[DIAG_INDEX["ood_score"]] < law.ood_threshold
+    assert ok[DIAG_INDEX["ood_score"]] <= law.ood_margin
     assert not int(ok[DIAG_INDEX["faults"]]) & int(Fault.OUT_OF_DISTRIBUTION)
     far = dataclasses.replace(obs, q=obs.q + np.array([0, 1.5, 0, 0, 0, 0]))
     d = law.command(far, mem).diagnostics
-    assert d[DIAG_INDEX["ood_score"]] > law.ood_threshold
     assert int(d[DIAG_INDEX["faults"]]) & int(Fault.OUT_OF_DISTRIBUTION)
-    # the z-score by hand, on the joint network's sin(q2) input column
-    lo, hi, mean, std = (np.asarray(v) for v in law.meta["ood_range"]["joint"])
+    # the excess by hand, on the joint network's sin(q2) input column
+    lo, hi = (np.asarray(v) for v in law.meta["ood_range"]["joint"][:2])
     x = joint_inputs(far.q)[0]
-    z = abs(x[0] - mean[0]) / std[0]
-    assert (x[0] < lo[0] or x[0] > hi[0]) and d[DIAG_INDEX["ood_score"]] >= z - 1e-9
+    excess = max(lo[0] - x[0], x[0] - hi[0]) / (hi[0] - lo[0])
+    assert excess > law.ood_margin and d[DIAG_INDEX["ood_score"]] >= excess - 1e-12
+
+
+@pytest.mark.parametrize("ckpt", ["default.pt", "ibvs_taught.pt"])
+def test_ood_flag_at_the_edge_of_every_input(ckpt):
+    """Each input of each network, moved from the box centre to just inside / just beyond
+    its box edge plus the margin (both sides): not flagged / flagged."""
+    from controllers.ann.checkpoint import load_checkpoint
+    from controllers.ann.ood import OOD_MARGIN, box_excess
+
+    meta = load_checkpoint(ROOT / "controllers" / "ann" / ckpt)[1]
+    for name, rng in meta["ood_range"].items():
+        lo, hi = np.asarray(rng[0]), np.asarray(rng[1])
+        mid = 0.5 * (lo + hi)
+        span = np.maximum(hi - lo, 1e-6)
+        assert box_excess(mid, lo, hi) == 0.0 and box_excess(hi, lo, hi) == 0.0
+        for i in range(len(lo)):
+            for sign, edge in ((1, hi[i]), (-1, lo[i])):
+                x = mid.copy()
+                x[i] = edge + sign * 0.99 * OOD_MARGIN * span[i]
+                assert box_excess(x, lo, hi) <= OOD_MARGIN, (name, i, sign)
+                x[i] = edge + sign * 1.01 * OOD_MARGIN * span[i]
+                assert box_excess(x, lo, hi) > OOD_MARGIN, (name, i, sign)
+                assert box_excess(x, lo, hi) == pytest.approx(1.01 * OOD_MARGIN)
+
+
+def test_ood_policies_teacher_and_stop(setup):
+    """An OOD frame: `teacher` commands exactly the analytic teacher's qdot (same memory) and
+    keeps the flag; `stop` commands zero and ends a kinematic rollout with its own status;
+    `continue` keeps the network's command."""
+    kin, s, task, law = setup
+    obs = observation(task, law, kin)
+    mem = law.initial_memory()
+    far = dataclasses.replace(obs, q=obs.q + np.array([0, 0.4, 0, 0, 0, 0]))
+
+    def with_policy(policy):
+        sc = dataclasses.replace(s, controller=dataclasses.replace(
+            s.controller, ann=dataclasses.replace(s.controller.ann,
+                                                  on_out_of_distribution=policy)))
+        return make_law(sc, task, kin)
+
+    teacher = make_law(dataclasses.replace(s, controller=dataclasses.replace(
+        s.controller, name="rives")), task, kin)
+    net = with_policy("continue").command(far, mem)
+    t = with_policy("teacher").command(far, mem)
+    ref = teacher.command(far, mem)
+    assert int(net.diagnostics[DIAG_INDEX["faults"]]) & int(Fault.OUT_OF_DISTRIBUTION)
+    np.testing.assert_array_equal(t.qdot, ref.qdot)
+    assert np.max(np.abs(net.qdot - ref.qdot)) > 1e-6  # the network's own differs
+    assert int(t.diagnostics[DIAG_INDEX["faults"]]) & int(Fault.OUT_OF_DISTRIBUTION)
+    stop = with_policy("stop")
+    c = stop.command(far, mem)
+    assert np.array_equal(c.qdot, np.zeros(6))
+    assert int(c.diagnostics[DIAG_INDEX["faults"]]) & int(Fault.OUT_OF_DISTRIBUTION_STOP)
+    # a start outside the box: the kinematic loop ends at frame 0 with the named status
+    far_task = dataclasses.replace(task, q0=task.q0 + np.array([0, 0, 0, 0, 0, 0.75]))
+    r = rollout(far_task, stop, kin, steps=20)
+    assert r.status == "out_of_distribution" and len(r.t) == 1
+    # inside the box the policy changes nothing
+    np.testing.assert_array_equal(stop.command(obs, mem).qdot, law.command(obs, mem).qdot)
 
 
 def test_missing_marks_keep_servoing(setup):
@@ -165,3 +237,45 @@ def test_shipped_ibvs_taught_checkpoint_servoes_the_case_study():
     law = make_law(s, task, kin)
     r = rollout(task, law, kin, steps=int(task.duration_s / task.period_s))
     assert r.feature_error_px()[-1] < 1.0
+
+
+def test_newton_step_refines_the_joint_map_with_the_forward_jacobian(setup):
+    """newton_steps = 1: qdot1 = qdot0 + M (V - J_C qdot0); the camera-twist residual
+    |J_C qdot - V| falls from the network's error to about its square (checked: >= 20x)."""
+    kin, _, task, law = setup
+    obs = observation(task, law, kin, k=3)
+    mem = law.initial_memory()
+    refined = AnnLaw(law.model, law.meta, task.camera, kin, task.period_s, 8,
+                     newton_steps=1)
+    plain = AnnLaw(law.model, law.meta, task.camera, kin, task.period_s, 8)
+    V, _ = plain.twist(obs, mem, np.zeros(len(plain.command(obs, mem).diagnostics)))
+    q0 = plain.command(obs, mem).qdot
+    q1 = refined.command(obs, mem).qdot
+    J = kin.J_C(obs.q)
+    r0, r1 = np.linalg.norm(J @ q0 - V), np.linalg.norm(J @ q1 - V)
+    assert r0 > 1e-6 and r1 < r0 / 20, (r0, r1)
+    with pytest.raises(ValueError, match="newton_steps"):
+        AnnLaw(law.model, law.meta, task.camera, kin, task.period_s, 8, newton_steps=4)
+
+
+@pytest.mark.parametrize("item, key", [
+    ("controller.ann.on_out_of_distribution=pause", "on_out_of_distribution"),
+    ("controller.ann.ood_margin=-0.1", "ood_margin"),
+    ("controller.ann.newton_steps=7", "newton_steps"),
+])
+def test_bad_ood_and_newton_settings_name_the_key(item, key):
+    with pytest.raises(ValueError, match=rf"controller\.ann\.{key}"):
+        load_scenario("ann", [item])
+
+
+def test_stop_policy_ends_the_drake_loop_with_its_status(setup):
+    """on_out_of_distribution: stop, a start beyond the joint box: the Drake run ends at its
+    first frame with status out_of_distribution (named, with its time)."""
+    from simulation.simulate import simulate_task
+
+    kin, s, task, _ = setup
+    sc = load_scenario("ann", ["controller.ann.on_out_of_distribution=stop"])
+    far = dataclasses.replace(task, q0=task.q0 + np.array([0, 0, 0, 0, 0, 0.75]))
+    res = simulate_task(far, make_law(sc, far, kin), kinematics=kin)
+    assert res.status == "out_of_distribution", res.message
+    assert res.end_time_s < 0.1 and "training box" in res.message

@@ -6,25 +6,46 @@ feeds the controller, and what the network replaces is the inverse Jacobians (L^
 J_C^-1). This law is exactly that: the command is linear in the analytically computed task
 error, and the networks (controllers.ann.network) learn only the smooth gain maps:
 
-    joint   q (sin, cos of q2..q6)        -> J_C(q)^-1 (6 x 6)   DLS inverse, as the teacher
+    joint   q (sin, cos of q2..q5)        -> J_C(q2..q5, q6 = 0)^-1 (6 x 6)   DLS inverse, as the
+                                             teacher; the wrist roll q6 is the exact factor
+                                             wrist_roll_map (older checkpoints: q2..q6 learned)
     image   s (2N), 1/Z (N), mask (N)     -> L^+ diag(fx, fy)   (6 x 2N)  IBVS, visible subset
     trans   s (2N), 1/Z (N)               -> L_v^+ diag(fx, fy) (3 x 2N)  RIVES phase 2
 
 Analytic (as in the chapter's Fig. 7): feature extraction, the fundamental matrix Fn, the
-feature error e = s - s* (normalized), the epipolar errors and RIVES's rotational task
-e1 = L_e^+ e (controllers.epipolar_task), RIVES's phase switch and memory (RivesLaw's own
-logic, run once), the gains, and the joint-limit shaping (limit_joint_rates). The commands:
+feature error e = s - s* (normalized), the epipolar errors, RIVES's phase switch and memory
+(RivesLaw's own logic, run once), the gains, and the joint-limit shaping (limit_joint_rates).
+What is analytic in each phase of the command:
 
-    IBVS, RIVES phase 3   V_C = -gain M_img e
-    RIVES phase 1         V_C = (0, -gain e1)
-    RIVES phase 2         V_C = -gain (beta M_tr e, e1)
-    joint change          qdot = M_J(q) V_C, then limit_joint_rates
+    law / phase          camera twist V_C                     analytic                 learned
+    IBVS                 -gain M_img e                        e                        M_img, M_J
+    RIVES 1 (rotation)   (0, -gain e1)                        all of V_C: e1 = L_e^+ e, M_J only
+                                                              the least-squares solve
+                                                              of the epipolar rows
+    RIVES 2 (transl.)    -gain (beta M_tr e, e1)              the rotation e1 (as 1)   M_tr, M_J
+    RIVES 3 (IBVS)       -gain M_img e                        e                        M_img, M_J
+    joint change         qdot = M_J(q2..q5) G(q6)^-1 V_C,     G(q6)^-1 (a frame change M_J
+                         then limit_joint_rates               about the tool axis),
+                                                              the shaping
+
+So in RIVES phase 1 the command is exactly the analytic V_C = (0, -gain L_e^+ e) and only
+the joint map M_J stands in for J_C^-1; e1 (a pseudo-inverse of the epipolar rows L_e,
+controllers.epipolar_task.rotation_error) is also RivesLaw's switch test ||e1|| <
+switch_threshold. The law never forms J_C, L or their inverses; it does form L_e^+ e.
 
 Missing marks (partial visibility): their entries of s, 1/Z and e are zeroed and the mask
 input says which; `image` is trained with random mark drop-out on the analytic pinv of the
-visible rows, so the law servoes on 3 or more visible marks (fewer: TARGET_LOST). Inputs
-outside the training box raise Fault.OUT_OF_DISTRIBUTION above `ood_threshold` (the score,
-diagnostics["ood_score"], is the largest |z-score| among the inputs outside it).
+visible rows, so the law servoes on 3 or more visible marks (fewer: TARGET_LOST).
+
+Out of distribution: diagnostics["ood_score"] is the largest excess of any network input
+beyond its training box [min, max] (the checkpoint's ood_range), in units of that input's
+training span (max - min): 0 inside the box. A frame whose score exceeds `ood_margin`
+(default OOD_MARGIN = 5 % of the span) raises Fault.OUT_OF_DISTRIBUTION, and
+`on_out_of_distribution` says what the law does then: "continue" (the network's command),
+"teacher" (the analytic teacher law's command for that frame, from the same memory) or
+"stop" (zero command and Fault.OUT_OF_DISTRIBUTION_STOP: the loops end the run with status
+out_of_distribution). q1 is no network's input (J_C in the camera frame does not depend on
+it), so it never leaves a box.
 
 Training (experiments.training.train) needs no DAgger: every label is an analytic function
 of the network's own input.
@@ -39,8 +60,9 @@ import torch
 
 from controllers.ann.checkpoint import load_checkpoint
 from controllers.ann.errors import CheckpointError
-from controllers.ann.inputs import image_input, joint_input, trans_input
+from controllers.ann.inputs import image_input, joint_input, trans_input, wrist_roll_map
 from controllers.ann.network import GainNetworks, NumpyGain
+from controllers.ann.ood import OOD_MARGIN, OOD_POLICIES, box_excess
 from controllers.ann.teacher_params import resolve_teacher_params
 from controllers.base import (
     DIAG_INDEX,
@@ -74,6 +96,9 @@ class LearnedRivesLaw(RivesLaw):
         return self._law.translation_gradient(obs, diag)
 
 
+MAX_NEWTON_STEPS = 3  # controller.ann.newton_steps's bound
+
+
 class AnnLaw:
     """The gain networks in the loop (implements ServoLaw); see the module docstring.
 
@@ -85,9 +110,11 @@ class AnnLaw:
 
     def __init__(self, model: GainNetworks, meta: dict, camera: PinholeCamera,
                  kinematics: PumaKinematics,
-                 period_s: float, num_points: int, ood_threshold: float = 6.0,
+                 period_s: float, num_points: int, ood_margin: float = OOD_MARGIN,
                  num_threads: int = 1, Z_desired: np.ndarray | None = None,
-                 source: str = "<in memory>", scenario_params: dict | None = None) -> None:
+                 source: str = "<in memory>", scenario_params: dict | None = None,
+                 on_out_of_distribution: str = "continue", teacher_law=None,
+                 newton_steps: int = 0) -> None:
         # The scenario wins: its controller.<teacher> section, compared with the recorded one.
         tp, self.parameter_notes = resolve_teacher_params(meta, scenario_params, source)
         self.teacher_params = tp
@@ -98,8 +125,13 @@ class AnnLaw:
             raise CheckpointError(f"{source}: trained at a control period of "
                                   f"{meta['period_s']} s, the task runs at {period_s} s "
                                   f"(dq = qdot T would not match)")
-        if not (np.isfinite(ood_threshold) and ood_threshold > 0):
-            raise ValueError(f"ood_threshold must be > 0, got {ood_threshold}")
+        if not (np.isfinite(ood_margin) and ood_margin >= 0):
+            raise ValueError(f"ood_margin must be finite and >= 0, got {ood_margin}")
+        if on_out_of_distribution not in OOD_POLICIES:
+            raise ValueError(f"on_out_of_distribution {on_out_of_distribution!r}: expected one "
+                             f"of {list(OOD_POLICIES)}")
+        if on_out_of_distribution == "teacher" and teacher_law is None:
+            raise ValueError("on_out_of_distribution 'teacher' needs the analytic teacher law")
         self.model = model.eval()
         # One sample per frame: the numpy forward pass (the same float32 arithmetic).
         self.gains = {k: NumpyGain(n) if n.activation == "tanh" else
@@ -109,7 +141,13 @@ class AnnLaw:
         self.camera, self.kin = camera, kinematics
         self.period_s = float(period_s)
         self.N = int(num_points)
-        self.ood_threshold = float(ood_threshold)
+        if not 0 <= int(newton_steps) <= MAX_NEWTON_STEPS:
+            raise ValueError(f"newton_steps must be in [0, {MAX_NEWTON_STEPS}], got "
+                             f"{newton_steps}")
+        self.newton_steps = int(newton_steps)
+        self.ood_margin = float(ood_margin)
+        self.on_ood = on_out_of_distribution
+        self.teacher_law = teacher_law
         torch.set_num_threads(int(num_threads))
         self.gain = float(tp.get("gain", 4.0))
         self.beta = float(tp.get("translation_gain", 1.5))
@@ -124,25 +162,37 @@ class AnnLaw:
                 raise CheckpointError(f"{source}: only the vision-only RIVES variant is learned")
             self.rives = LearnedRivesLaw(self, camera, None, np.ones(self.N) if Z_desired is
                                          None else Z_desired, period_s, gain=self.gain, **kw)
+        # joint network on q2..q5 (8 inputs): the wrist roll q6 is the exact factor
+        # wrist_roll_map (X_FC from forward kinematics once); on q2..q6 (10): learned too
+        self.roll_analytic = model.nets["joint"].n_in == 8
+        if self.roll_analytic:
+            q = np.zeros(6)
+            self._X_FC = np.linalg.inv(kinematics.X_WF(q)) @ kinematics.X_WC(q)
         rng = meta.get("ood_range", {})
-        self._ood = {k: (np.asarray(v[0], float), np.asarray(v[1], float),
-                         np.asarray(v[2], float), np.asarray(v[3], float))
+        self._ood = {k: (np.asarray(v[0], float), np.asarray(v[1], float))
                      for k, v in rng.items()}
 
     @classmethod
     def from_checkpoint(cls, path: Path | str, camera: PinholeCamera,
                         kinematics: PumaKinematics, period_s: float, num_points: int,
-                        ood_threshold: float = 6.0, num_threads: int = 1,
-                        scenario_params: dict[str, dict] | None = None) -> AnnLaw:
-        """The law of a checkpoint file (controllers.ann.checkpoint.load_checkpoint).
+                        ood_margin: float = OOD_MARGIN, num_threads: int = 1,
+                        scenario_params: dict[str, dict] | None = None,
+                        on_out_of_distribution: str = "continue",
+                        teacher_law=None, **kw) -> AnnLaw:
+        """The law of a checkpoint file (controllers.ann.checkpoint.load_checkpoint): an AnnLaw
+        for the factored gain networks, a ChapterLaw (controllers.ann.chapter) for the
+        chapter's network.
 
         scenario_params: the scenario's controller sections by teacher name ({"ibvs": {...},
         "rives": {...}}); the one of the checkpoint's teacher is resolved against its
         recorded parameters (controllers.ann.teacher_params). None: the recorded ones."""
         model, meta = load_checkpoint(path, num_points=num_points)
         params = None if scenario_params is None else scenario_params.get(meta["teacher"])
-        return cls(model, meta, camera, kinematics, period_s, num_points, ood_threshold,
-                   num_threads, source=f"checkpoint {path}", scenario_params=params)
+        return law_from_model(model, meta, camera, kinematics, period_s, num_points,
+                              ood_margin=ood_margin, num_threads=num_threads,
+                              source=f"checkpoint {path}", scenario_params=params,
+                              on_out_of_distribution=on_out_of_distribution,
+                              teacher_law=teacher_law, **kw)
 
     @property
     def needs_fundamental(self) -> bool:
@@ -162,14 +212,10 @@ class AnnLaw:
         return np.zeros(0) if self.rives is None else self.rives.initial_memory()
 
     def _ood_score(self, name: str, x: np.ndarray) -> float:
-        """Largest |z-score| of the inputs x outside the training box (0 inside it)."""
+        """box_excess of network `name`'s input x (0 inside its training box)."""
         if name not in self._ood:
             return 0.0
-        lo, hi, mean, std = self._ood[name]
-        out = (x < lo) | (x > hi)
-        if not out.any():
-            return 0.0
-        return float(np.max(np.abs((x[out] - mean[out]) / std[out])))
+        return box_excess(x, *self._ood[name])
 
     def image_twist(self, obs: Observation, diag: np.ndarray) -> np.ndarray | None:
         """-gain M_img e on the visible marks (None below 3 marks: TARGET_LOST)."""
@@ -215,14 +261,47 @@ class AnnLaw:
         V, mem = self.twist(obs, memory, diag)
         if V is None:
             return Command(qdot=np.zeros(6), memory=mem, diagnostics=diag)
-        xq = joint_input(obs.q)
+        q = obs.q
+        G = wrist_roll_map(self._X_FC, q[5]) if self.roll_analytic else None
+        xq = joint_input(q, self.roll_analytic)
         diag[DIAG_INDEX["ood_score"]] = max(diag[DIAG_INDEX["ood_score"]],
                                             self._ood_score("joint", xq))
-        if not diag[DIAG_INDEX["ood_score"]] <= self.ood_threshold:
+        if not diag[DIAG_INDEX["ood_score"]] <= self.ood_margin:
             add_fault(diag, Fault.OUT_OF_DISTRIBUTION)
-        qdot = self.gains["joint"](xq) @ V
+            if self.on_ood == "stop":
+                add_fault(diag, Fault.OUT_OF_DISTRIBUTION_STOP)
+                return Command(qdot=np.zeros(6), memory=mem, diagnostics=diag)
+            if self.on_ood == "teacher":
+                cmd = self.teacher_law.command(obs, memory)
+                d = cmd.diagnostics.copy()
+                d[DIAG_INDEX["ood_score"]] = diag[DIAG_INDEX["ood_score"]]
+                add_fault(d, Fault.OUT_OF_DISTRIBUTION)
+                return Command(qdot=cmd.qdot, memory=cmd.memory, diagnostics=d)
+        M = self.gains["joint"](xq)
+        if G is not None:
+            M = M @ G
+        qdot = M @ V
+        for _ in range(self.newton_steps):  # refine with the forward Jacobian (no inverse)
+            qdot = qdot + M @ (V - self.kin.J_C(q) @ qdot)
         qdot, clamped = limit_joint_rates(obs.q, qdot, self.kin.joint_limits, self.period_s,
                                           velocity_limits=VELOCITY_LIMITS)
         if clamped:
             add_fault(diag, Fault.JOINT_LIMIT)
         return Command(qdot=finite_or_zero(qdot, diag), memory=mem, diagnostics=diag)
+
+
+def law_from_model(model: GainNetworks, meta: dict, camera: PinholeCamera,
+                   kinematics: PumaKinematics, period_s: float, num_points: int,
+                   num_threads: int = 1, **kw):
+    """AnnLaw (form factored) or ChapterLaw (form chapter) of loaded networks; kw: ood_margin,
+    source, on_out_of_distribution, teacher_law, newton_steps (AnnLaw only)."""
+    from controllers.ann.network import CHAPTER_FORM
+
+    if model.form == CHAPTER_FORM:
+        from controllers.ann.chapter import ChapterLaw
+
+        kw.pop("scenario_params", None)  # the chapter's network has no teacher gains to apply
+        kw.pop("newton_steps", None)
+        return ChapterLaw(model, meta, camera, kinematics, period_s, num_points, **kw)
+    return AnnLaw(model, meta, camera, kinematics, period_s, num_points,
+                  num_threads=num_threads, **kw)

@@ -15,6 +15,7 @@ not depend on the number of worker processes.
 
 
 import dataclasses
+import os
 import subprocess
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -41,10 +42,13 @@ def sample_task(
     kinematics: PumaKinematics,
     displacement_scale: float = 1.0,
     max_tries: int = 200,
+    optical_turn_deg: tuple[float, float] | None = None,
 ) -> tuple[ServoTask, dict]:
     """A random task around `base`: q*, target pose in the desired camera, start q0.
 
-    The displacement q0 - q* is U(-1, 1) * displacement_rad * displacement_scale per joint.
+    The displacement q0 - q* is U(-1, 1) * displacement_rad * displacement_scale per joint;
+    with optical_turn_deg = (lo, hi), q6's (the tool axis, which the optical axis is parallel
+    to, 3 cm off it) is instead +-U(lo, hi) deg: a start turned about the optical axis.
     Tasks whose desired or start view does not show all marks, or whose postures leave the
     joint limits, are re-drawn (from the same generator, so the result is seeded).
     """
@@ -55,6 +59,9 @@ def sample_task(
         d = draw_task_values(bt, ranges, rng)
         q_des, xyz, rpy, u = d.q_desired, d.target_xyz, d.target_rpy_deg, d.unit
         q0 = q_des + d.displacement(ranges, displacement_scale)
+        if optical_turn_deg is not None:
+            turn = np.deg2rad(rng.uniform(*optical_turn_deg)) * rng.choice((-1.0, 1.0))
+            q0[5] = q_des[5] + turn
         margin = LIMIT_MARGIN_RAD
         if not (kinematics.within_limits(q_des, margin) and kinematics.within_limits(q0, margin)):
             continue
@@ -177,14 +184,16 @@ def task_rng(seed: int, stream: int, index: int) -> np.random.Generator:
 
 def record_states(task, law: ServoLaw, kin: PumaKinematics, steps: int,
                   skip_epipolar: bool) -> dict[str, np.ndarray]:
-    """The teacher's rollout of `task`; per frame: q (6,), xy (2N,) normalized, Z (N,) m,
-    visible (N,), Fn (9,) and has_Fn (the law's normalized F, controllers.epipolar_task),
-    phase, dq (6,) rad (the law's own, noise-free command times T), frame."""
+    """The teacher's rollout of `task`; per frame: q (6,), xy and xy_desired (2N,) normalized,
+    Z (N,) m, visible (N,), Fn (9,) and has_Fn (the law's normalized F,
+    controllers.epipolar_task), phase, dq (6,) rad (the law's own, noise-free command times
+    T), dq_prev (6,) rad (the previous executed command times T, DART noise included),
+    frame."""
     from simulation.kinematic_loop import rollout
 
     camera = task.camera
-    rows: dict[str, list] = {k: [] for k in ("q", "xy", "Z", "visible", "Fn", "has_Fn",
-                                             "phase", "dq", "frame")}
+    rows: dict[str, list] = {k: [] for k in ("q", "xy", "xy_desired", "Z", "visible", "Fn",
+                                             "has_Fn", "phase", "dq", "dq_prev", "frame")}
     T = task.period_s
 
     def on_frame(k, obs, cmd):
@@ -196,6 +205,8 @@ def record_states(task, law: ServoLaw, kin: PumaKinematics, steps: int,
                                            m, camera)
         rows["q"].append(obs.q.copy())
         rows["xy"].append(camera.to_normalized(obs.uv).reshape(-1))
+        rows["xy_desired"].append(camera.to_normalized(obs.uv_desired).reshape(-1))
+        rows["dq_prev"].append(obs.qdot_prev * T)  # the executed previous change (rad)
         rows["Z"].append(np.asarray(obs.Z, float).copy())
         rows["visible"].append(m.copy())
         rows["Fn"].append(np.zeros(9) if Fn is None else Fn.reshape(-1))
@@ -225,7 +236,10 @@ class StateJob:
 
 
 def run_state_job(job: StateJob) -> dict[str, np.ndarray]:
-    """record_states of one job, plus per-frame task and stream columns."""
+    """record_states of one job, plus per-frame task and stream columns, and cpu_s (1,): the
+    CPU time (s) its worker process cpu_pid (1,) has used so far, start-up included."""
+    import time
+
     kin = kinematics()
     task, _ = sample_task(job.base, job.ranges, task_rng(job.seed, job.stream, job.index), kin)
     law = make_teacher(job.base, job.teacher, task, kin)
@@ -236,6 +250,8 @@ def run_state_job(job: StateJob) -> dict[str, np.ndarray]:
     out = record_states(task, law, kin, job.steps, job.teacher == "ibvs")
     out["task"] = np.full(len(out["q"]), job.index, np.int64)
     out["stream"] = np.full(len(out["q"]), job.stream, np.int64)
+    out["cpu_s"] = np.array([time.process_time()])
+    out["cpu_pid"] = np.array([os.getpid()])
     return out
 
 
