@@ -21,7 +21,7 @@ import numpy as np
 
 from controllers.ann.errors import CheckpointError
 from controllers.ann.network import CHAPTER_FORM, GainNetworks, NumpyGain
-from controllers.ann.ood import OOD_MARGIN, OOD_POLICIES, box_excess
+from controllers.ann.ood import OOD_MARGIN, OOD_POLICIES, apply_ood_policy, box_excess
 from controllers.base import (
     DIAG_INDEX,
     Command,
@@ -100,17 +100,10 @@ class ChapterLaw:
         x = chapter_inputs(obs.qdot_prev * self.period_s, norm(obs.uv), norm(obs.uv_desired),
                            obs.q)[0]
         diag[DIAG_INDEX["ood_score"]] = box_excess(x, *self._box)
-        if not diag[DIAG_INDEX["ood_score"]] <= self.ood_margin:
-            add_fault(diag, Fault.OUT_OF_DISTRIBUTION)
-            if self.on_ood == "stop":
-                add_fault(diag, Fault.OUT_OF_DISTRIBUTION_STOP)
-                return Command(qdot=np.zeros(6), memory=memory, diagnostics=diag)
-            if self.on_ood == "teacher":
-                cmd = self.teacher_law.command(obs, memory)
-                d = cmd.diagnostics.copy()
-                d[DIAG_INDEX["ood_score"]] = diag[DIAG_INDEX["ood_score"]]
-                add_fault(d, Fault.OUT_OF_DISTRIBUTION)
-                return Command(qdot=cmd.qdot, memory=cmd.memory, diagnostics=d)
+        cmd = apply_ood_policy(diag, self.on_ood, self.ood_margin, self.teacher_law, obs,
+                               memory, stop_memory=memory)
+        if cmd is not None:
+            return cmd
         qdot = self.net(x)[:, 0] / self.period_s
         qdot, clamped = limit_joint_rates(obs.q, qdot, self.kin.joint_limits, self.period_s,
                                           velocity_limits=VELOCITY_LIMITS)

@@ -62,7 +62,7 @@ from controllers.ann.checkpoint import load_checkpoint
 from controllers.ann.errors import CheckpointError
 from controllers.ann.inputs import image_input, joint_input, trans_input, wrist_roll_map
 from controllers.ann.network import GainNetworks, NumpyGain
-from controllers.ann.ood import OOD_MARGIN, OOD_POLICIES, box_excess
+from controllers.ann.ood import OOD_MARGIN, OOD_POLICIES, apply_ood_policy, box_excess
 from controllers.ann.teacher_params import resolve_teacher_params
 from controllers.base import (
     DIAG_INDEX,
@@ -266,17 +266,10 @@ class AnnLaw:
         xq = joint_input(q, self.roll_analytic)
         diag[DIAG_INDEX["ood_score"]] = max(diag[DIAG_INDEX["ood_score"]],
                                             self._ood_score("joint", xq))
-        if not diag[DIAG_INDEX["ood_score"]] <= self.ood_margin:
-            add_fault(diag, Fault.OUT_OF_DISTRIBUTION)
-            if self.on_ood == "stop":
-                add_fault(diag, Fault.OUT_OF_DISTRIBUTION_STOP)
-                return Command(qdot=np.zeros(6), memory=mem, diagnostics=diag)
-            if self.on_ood == "teacher":
-                cmd = self.teacher_law.command(obs, memory)
-                d = cmd.diagnostics.copy()
-                d[DIAG_INDEX["ood_score"]] = diag[DIAG_INDEX["ood_score"]]
-                add_fault(d, Fault.OUT_OF_DISTRIBUTION)
-                return Command(qdot=cmd.qdot, memory=cmd.memory, diagnostics=d)
+        cmd = apply_ood_policy(diag, self.on_ood, self.ood_margin, self.teacher_law, obs,
+                               memory, stop_memory=mem)
+        if cmd is not None:
+            return cmd
         M = self.gains["joint"](xq)
         if G is not None:
             M = M @ G

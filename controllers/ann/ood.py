@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from controllers.base import DIAG_INDEX, Command, Fault, ServoLaw, add_fault
+
 OOD_MARGIN = 0.05  # an input may exceed its training box by 5 % of its span before a flag
 OOD_POLICIES = ("continue", "teacher", "stop")
 
@@ -16,3 +18,24 @@ def box_excess(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
         return 0.0
     span = np.maximum(hi - lo, 1e-6)
     return float(np.max(np.maximum(lo - x, x - hi) / span))
+
+
+def apply_ood_policy(diag: np.ndarray, on_ood: str, ood_margin: float, teacher_law: ServoLaw | None,
+                     obs, memory: np.ndarray, stop_memory: np.ndarray) -> Command | None:
+    """What a learned law does on a frame whose diag["ood_score"] exceeds `ood_margin`: flag
+    OUT_OF_DISTRIBUTION, then "stop" (zero command, OUT_OF_DISTRIBUTION_STOP, `stop_memory`)
+    or "teacher" (the analytic law's command for this frame, with the score and the flag);
+    None when the frame is in distribution or the policy is "continue" (the law goes on)."""
+    if diag[DIAG_INDEX["ood_score"]] <= ood_margin:
+        return None
+    add_fault(diag, Fault.OUT_OF_DISTRIBUTION)
+    if on_ood == "stop":
+        add_fault(diag, Fault.OUT_OF_DISTRIBUTION_STOP)
+        return Command(qdot=np.zeros(6), memory=stop_memory, diagnostics=diag)
+    if on_ood == "teacher":
+        cmd = teacher_law.command(obs, memory)
+        d = cmd.diagnostics.copy()
+        d[DIAG_INDEX["ood_score"]] = diag[DIAG_INDEX["ood_score"]]
+        add_fault(d, Fault.OUT_OF_DISTRIBUTION)
+        return Command(qdot=cmd.qdot, memory=cmd.memory, diagnostics=d)
+    return None
