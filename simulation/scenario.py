@@ -301,8 +301,22 @@ def load_scenario(name_or_path: str, overrides: list[str] | tuple[str, ...] = ()
             if any(k == key or k.startswith(key + ".") for k in _named_keys(e.key)):
                 raise ScenarioError(f"--set {item!r}: '{e.key}' {e.detail}", e.key,
                                     e.detail) from e
+        if overrides and _valid_without_overrides(name_or_path):
+            # Another key's check failed because of the overrides (e.g. --set camera.width=1
+            # puts the file's camera.cx outside the image): name them all.
+            given = ", ".join(f"--set {item!r}" for item in overrides)
+            raise ScenarioError(f"{given} (on {path}): '{e.key}' {e.detail}", e.key,
+                                e.detail) from e
         raise
     return scenario
+
+
+def _valid_without_overrides(name_or_path: str) -> bool:
+    try:
+        load_scenario(name_or_path)
+    except ScenarioError:
+        return False
+    return True
 
 
 def _named_keys(key: str) -> list[str]:

@@ -101,6 +101,19 @@ def test_set_overrides_that_do_not_parse_name_the_set(item, what):
     assert f"--set {item!r}" in str(e.value) and what in str(e.value)
 
 
+def test_an_override_that_breaks_another_keys_check_is_named(tmp_path):
+    # camera.width=1 is valid alone but puts the file's camera.cx (320 px) outside the image.
+    with pytest.raises(ScenarioError) as e:
+        load_scenario("case_study", ["camera.width=1", "seed=3"])
+    msg = str(e.value)
+    assert "--set 'camera.width=1'" in msg and "--set 'seed=3'" in msg
+    assert "'camera.cx' must lie in the image" in msg and "case_study.yaml" in msg
+    # A file that is bad on its own is still reported as the file's fault, with no --set.
+    with pytest.raises(ScenarioError) as e:
+        load_scenario(str(write(tmp_path, "camera:\n  cx: 5000\n")), ["seed=3"])
+    assert "--set" not in str(e.value) and "'camera.cx' must lie in the image" in str(e.value)
+
+
 def test_run_py_returns_2_and_prints_the_error(capsys, tmp_path):
     assert run.main(["--no-meshcat", "--out", str(tmp_path), "--set", "camera.fx=abc"]) == 2
     err = capsys.readouterr().err
