@@ -26,10 +26,12 @@ from simulation.scenario import load_scenario
 def test_shipped_training_configs_parse():
     from experiments.training.train import TRAINING_DIR
 
-    for name in ("default", "ibvs", "smoke"):
-        cfg = load_train_config(TRAINING_DIR / f"{name}.yaml")
-        assert cfg.teacher in ("rives", "ibvs")
-        assert len(cfg.networks.hidden) == 2  # the chapter's four layers
+    paths = sorted(TRAINING_DIR.glob("*.yaml"))  # every shipped config, new ones too
+    assert {p.stem for p in paths} >= {"default", "ibvs", "smoke", "chapter"}
+    for path in paths:
+        cfg = load_train_config(path)
+        assert cfg.teacher in ("rives", "ibvs"), path
+        assert len(cfg.networks.hidden) == 2, path  # the chapter's four layers
 
 
 def test_bad_training_config_names_the_key(tmp_path):

@@ -26,7 +26,6 @@ networks:
   lr_min: 1.0e-5
 optim:
   val_fraction: 0.1      # of the tasks (fold = the task's own seeded draw, fixed per task)
-  threads: 1
   dtype: float32
 seed: 0
 workers: 2
