@@ -31,7 +31,8 @@ What is analytic in each phase of the command:
 So in RIVES phase 1 the command is exactly the analytic V_C = (0, -gain L_e^+ e) and only
 the joint map M_J stands in for J_C^-1; e1 (a pseudo-inverse of the epipolar rows L_e,
 controllers.epipolar_task.rotation_error) is also RivesLaw's switch test ||e1|| <
-switch_threshold. The law never forms J_C, L or their inverses; it does form L_e^+ e.
+switch_threshold. The law never forms L or an inverse of J_C or L; it does form L_e^+ e, and
+with newton_steps > 0 the forward J_C (one Newton refinement of M_J per step).
 
 Missing marks (partial visibility): their entries of s, 1/Z and e are zeroed and the mask
 input says which; `image` is trained with random mark drop-out on the analytic pinv of the
@@ -103,7 +104,7 @@ class AnnLaw:
     """The gain networks in the loop (implements ServoLaw); see the module docstring.
 
     teacher "ibvs": no memory. teacher "rives": RivesLaw's phase memory and switch logic.
-    kinematics: joint limits only (the law never forms J_C or L).
+    kinematics: joint limits, and the forward J_C for newton_steps > 0 (never L or an inverse).
     """
 
     name = "ann"
