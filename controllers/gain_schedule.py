@@ -71,6 +71,12 @@ def constant(gain: float) -> GainSchedule:
     return GainSchedule("constant", float(gain))
 
 
+def schedule_or_constant(schedule: GainSchedule | None, gain: float) -> GainSchedule:
+    """A law's schedule: `schedule` if it is adaptive, else the constant one of `gain` (1/s)
+    (a constant schedule or None both mean the law's own gain)."""
+    return schedule if schedule is not None and schedule.adaptive else constant(gain)
+
+
 def normalized_image_error(uv: np.ndarray, uv_desired: np.ndarray, fx: float,
                            fy: float) -> np.ndarray:
     """(uv - uv_desired) / (fx, fy) (N, 2): the pixel error in normalized image coordinates."""

@@ -30,7 +30,7 @@ from controllers.base import (
     empty_diagnostics,
     record_visibility,
 )
-from controllers.gain_schedule import GainSchedule, constant
+from controllers.gain_schedule import GainSchedule, schedule_or_constant
 from controllers.ibvs import IbvsLaw
 from models.kinematics import PumaKinematics
 from vision.camera import PinholeCamera
@@ -125,8 +125,7 @@ class Ibvs2HalfLaw:
         self.camera = camera
         self.Z_desired = np.asarray(Z_desired, dtype=float)
         self.period_s = float(period_s)
-        self.schedule = gain_schedule if gain_schedule is not None and gain_schedule.adaptive \
-            else constant(gain)
+        self.schedule = schedule_or_constant(gain_schedule, gain)
         self.joints = IbvsLaw(camera, kinematics, Z_desired, period_s, gain=gain,
                               sigma_threshold=sigma_threshold, max_damping=max_damping)
 

@@ -34,7 +34,7 @@ from controllers.base import (
     empty_diagnostics,
     record_visibility,
 )
-from controllers.gain_schedule import GainSchedule, constant, normalized_image_error
+from controllers.gain_schedule import GainSchedule, normalized_image_error, schedule_or_constant
 from controllers.ibvs import IbvsLaw, least_squares
 from models.kinematics import PumaKinematics
 from vision.camera import PinholeCamera
@@ -126,8 +126,7 @@ class PartitionedLaw:
         self.period_s = float(period_s)
         self.rotation_gain = float(rotation_gain)
         self.translation_gain = float(translation_gain)
-        self.schedule = gain_schedule if gain_schedule is not None and gain_schedule.adaptive \
-            else constant(gain)
+        self.schedule = schedule_or_constant(gain_schedule, gain)
         self.joints = IbvsLaw(camera, kinematics, Z_desired, period_s, gain=gain,
                               sigma_threshold=sigma_threshold, max_damping=max_damping)
 

@@ -35,7 +35,7 @@ from controllers.base import (
     empty_diagnostics,
     record_visibility,
 )
-from controllers.gain_schedule import GainSchedule, constant
+from controllers.gain_schedule import GainSchedule, schedule_or_constant
 from controllers.ibvs import IbvsLaw
 from models.kinematics import PumaKinematics
 from vision.camera import PinholeCamera
@@ -109,9 +109,7 @@ class PbvsLaw:
         self.X_CdT = np.asarray(X_CdT, dtype=float)
         self.pose = pose
         self.max_rms_px = float(max_rms_px)
-        self.schedule = gain_schedule if gain_schedule is not None else constant(gain)
-        if not self.schedule.adaptive:
-            self.schedule = constant(gain)
+        self.schedule = schedule_or_constant(gain_schedule, gain)
         self.joints = IbvsLaw(camera, kinematics, Z_desired, period_s, gain=gain,
                               sigma_threshold=sigma_threshold, max_damping=max_damping)
 

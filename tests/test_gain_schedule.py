@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from controllers.base import Observation
-from controllers.gain_schedule import GainSchedule, adaptive_gain
+from controllers.gain_schedule import GainSchedule, adaptive_gain, constant, schedule_or_constant
 from controllers.ibvs import IbvsLaw
 from controllers.pbvs import PbvsLaw
 from controllers.rives import RivesLaw, rotation_twist
@@ -146,3 +146,12 @@ def test_rives_phase2_scales_its_whole_twist_by_lambda_of_the_rotational_task(ca
     phi1 = -V_c[3:] / 2.0
     lam = 3.6 * math.exp(-30.0 * float(np.max(np.abs(phi1))) / 3.6) + 0.4
     np.testing.assert_allclose(V_a, V_c * lam / 2.0, rtol=1e-9, atol=1e-12)
+
+
+def test_a_law_keeps_its_own_gain_unless_the_schedule_is_adaptive():
+    # None and a constant schedule of another gain both mean the law's own gain (2 1/s).
+    for given in (None, constant(7.0)):
+        s = schedule_or_constant(given, 2.0)
+        assert s.kind == "constant" and s(np.array([0.3, -5.0])) == 2.0
+    assert schedule_or_constant(ADAPTIVE, 2.0) is ADAPTIVE
+    assert schedule_or_constant(ADAPTIVE, 2.0)(np.array([0.1])) == pytest.approx(1.96455355)
