@@ -23,6 +23,11 @@ Calibration: [s, 11].
 
 from __future__ import annotations
 
+# A seed is one 32-bit word. numpy's SeedSequence splits a larger int into 32-bit words, so
+# seed lo + 2^32 hi would turn pixel noise [seed, k] into [lo, hi, k]: the dropout stream
+# [lo, hi, 1] of seed lo at frame hi. Every seed a user types is checked against this.
+SEED_LIMIT = 2**32
+
 DROPOUT_TAG = 1
 IMAGE_NOISE_TAG = 11
 

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from common.seeds import SEED_LIMIT
 from experiments.cli import add_meshcat, add_output, add_overrides, float_in, int_in, record_stop_in
 from models.kinematics import PumaKinematics
 from simulation.calibration import (
@@ -153,7 +154,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--noise", type=float_in(0.0, 100.0), default=None,
                    help="pixel noise std in px (default: the scenario's calibration.noise_px)")
     p.add_argument("--method", choices=("lsq", "dlt"), default=None)
-    p.add_argument("--seed", type=int_in(0, 2**63 - 1), default=None,
+    p.add_argument("--seed", type=int_in(0, SEED_LIMIT - 1), default=None,
                    help="default: the scenario's seed")
     p.add_argument("--trials", type=int_in(1, 10_000), default=10,
                    help="trials per noise level of the sweep (at most 10000)")

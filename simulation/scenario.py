@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.common.yaml import yaml_dump, yaml_load, yaml_load_typed
 
+from common.seeds import SEED_LIMIT
 from common.yaml_check import YamlError, check_yaml_mapping
 from models.target import target_marks
 from vision.camera import PinholeCamera
@@ -611,7 +612,7 @@ def validate(s: Scenario, source: str = "<scenario>") -> None:
         qa = np.asarray(q)
         _require(bool(np.all((qa >= JOINT_LIMITS_RAD[:, 0]) & (qa <= JOINT_LIMITS_RAD[:, 1]))),
                  source, key, f"puts the arm outside the joint limits: {np.round(qa, 3).tolist()}")
-    _require(0 <= s.seed < 2**63, source, "seed", f"must be in [0, 2^63), got {s.seed}")
+    _require(0 <= s.seed < SEED_LIMIT, source, "seed", f"must be in [0, 2^32), got {s.seed}")
     _require(2 <= s.divergence_frames <= 100_000, source, "divergence_frames",
              "must be in [2, 100000] frames")
     _require(0 <= s.torque_control.ki <= 1e6, source, "torque_control.ki", "must be in [0, 1e6]")

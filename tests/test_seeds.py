@@ -2,6 +2,7 @@
 they were named: the stored figures, reference trajectories and checkpoints depend on them."""
 
 import numpy as np
+import pytest
 
 from common import seeds
 
@@ -47,3 +48,28 @@ def test_streams_of_different_kinds_never_coincide():
     lists += [tuple(seeds.montecarlo_trial(s, i, st)) for st in (7, 8, 9)]
     lists += [tuple(seeds.augmentation(s)), tuple(seeds.calibration(s))]
     assert len(set(lists)) == len(lists)
+
+
+def test_a_seed_above_one_word_would_alias_another_stream_and_is_refused():
+    """numpy splits seed lo + 2^32 hi into the words [lo, hi]: that seed's pixel noise at
+    frame 1 would be seed lo's dropout draw at frame hi. So a scenario seed and calibrate's
+    --seed stop at 2^32 - 1 (the others were bounded already: test_bad_input,
+    test_study_compare)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from simulation.scenario import ScenarioError, load_scenario
+
+    lo, hi = 5, 3
+    alias = np.random.default_rng(seeds.pixel_noise(lo + 2**32 * hi, 1)).normal(size=4)
+    np.testing.assert_array_equal(alias,
+                                  np.random.default_rng(seeds.dropout(lo, hi)).normal(size=4))
+    assert seeds.SEED_LIMIT == 2**32
+    assert load_scenario("case_study", [f"seed={2**32 - 1}"]).seed == 2**32 - 1
+    with pytest.raises(ScenarioError, match=r"'seed' must be in \[0, 2\^32\), got 4294967296"):
+        load_scenario("case_study", [f"seed={2**32}"])
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run([sys.executable, str(root / "run.py"), "calibrate", "--seed", str(2**32)],
+                       capture_output=True, text=True, cwd=root, timeout=120)
+    assert r.returncode == 2 and "--seed" in r.stderr and "4294967296" in r.stderr, r.stderr
