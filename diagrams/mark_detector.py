@@ -59,9 +59,12 @@ def detect_frame(
     """One frame: image faults, detection (in `regions`, see detect_marks), pixel noise.
     Returns (image (H, W, 3) uint8 after faults, uv (N, 2) px, Z (N,) m, visible (N,) bool).
     """
-    rng = image_noise_rng(seed, frame_index) if image_noise_std > 0 else None
-    img = apply_image_faults(rgba, image_noise_std, image_blur_px, rng)
-    det = detect_marks(img, depth, camera, params, n_marks, regions)
+    if image_noise_std == 0.0 and image_blur_px == 0.0:  # no copy: detection reads RGB
+        img, det = rgba[..., :3], detect_marks(rgba, depth, camera, params, n_marks, regions)
+    else:
+        rng = image_noise_rng(seed, frame_index) if image_noise_std > 0 else None
+        img = apply_image_faults(rgba, image_noise_std, image_blur_px, rng)
+        det = detect_marks(img, depth, camera, params, n_marks, regions)
     uv, visible = apply_pixel_noise(det.uv, det.visible, camera, pixel_noise_px, seed,
                                     frame_index)  # the frame pipeline's noise
     return img, uv, det.depth, visible

@@ -37,7 +37,6 @@ from pydrake.systems.primitives import (
     ConstantVectorSource,
     FirstOrderLowPassFilter,
     Integrator,
-    LogVectorOutput,
     Multiplexer,
     Saturation,
     TrajectorySource,
@@ -53,6 +52,7 @@ from diagrams.pose_error import CameraPoseError
 from diagrams.servo_controller import VisualServoController
 from diagrams.target_pose import TargetPose, target_pose_trajectory
 from models.puma560 import EFFORT_LIMITS, add_puma560, camera_mount
+from simulation.log_bundle import LogBundle
 from simulation.task import ServoTask
 from simulation.visualization import add_camera_frustum, add_desired_pose_marker, add_pedestal
 from vision.epipolar_estimate import EPIPOLAR_STATUS
@@ -77,7 +77,8 @@ class ServoDiagram:
     controller: VisualServoController
     target: TargetPose
     integrator: Integrator
-    loggers: dict[str, VectorLogSink] = field(default_factory=dict)
+    loggers: dict[str, VectorLogSink] = field(default_factory=dict)  # one per log bundle
+    log_bundles: tuple[LogBundle, ...] = ()  # what each logger records (signal names)
     visualizer: MeshcatVisualizer | None = None
     effort_limits: np.ndarray = field(default_factory=lambda: EFFORT_LIMITS.copy())
     frame_loggers: tuple[str, ...] = ()  # loggers sampled at the camera rate
@@ -85,6 +86,13 @@ class ServoDiagram:
     detector: object | None = None  # the MarkDetector when task.camera_model == "rendered"
     renderer: object | None = None  # its RendererChoice (engine and why)
     depth_source: DepthSource | None = None
+
+    def logged_port(self, name: str):
+        """The output port whose values the log `name` records (e.g. "depth")."""
+        for bundle in self.log_bundles:
+            if name in bundle.ports:
+                return bundle.ports[name]
+        raise KeyError(f"no log named {name!r}")
 
     def set_initial_conditions(self, root_context, q0: np.ndarray) -> None:
         plant_context = self.plant.GetMyMutableContextFromRoot(root_context)
@@ -271,39 +279,40 @@ def build_servo_diagram(
         builder, plant, model, task, controller.command_port
     )
 
-    # Loggers.
+    # Loggers: one per period (simulation.log_bundle), the signals multiplexed into it.
     T = task.period_s
-    loggers = {
-        "state": LogVectorOutput(plant.get_state_output_port(model), builder, T / 4),
-        "torque": LogVectorOutput(saturation.get_output_port(), builder, dt),
-        "torque_requested": LogVectorOutput(idc.get_output_port_control(), builder, dt),
-        "uv": LogVectorOutput(camera_out.uv_port, builder, T),
-        "visible": LogVectorOutput(camera_out.visible_port, builder, T),
-        "command": LogVectorOutput(controller.command_port, builder, T),
-        "diagnostics": LogVectorOutput(controller.diagnostics_port, builder, T),
-        "memory": LogVectorOutput(controller.memory_port, builder, T),
-        "pose_error": LogVectorOutput(pose_error.error_port, builder, T),
-        "target_pose": LogVectorOutput(target_source.get_output_port(), builder, T),
-        "depth": LogVectorOutput(depth_port, builder, T),  # what the law used
+    plant_rate, state_rate, camera_rate = (LogBundle("plant_step", dt),
+                                           LogBundle("state", T / 4), LogBundle("frame", T))
+    state_rate.add("state", plant.get_state_output_port(model))
+    plant_rate.add("torque", saturation.get_output_port())
+    plant_rate.add("torque_requested", idc.get_output_port_control())
+    frame_signals = {
+        "uv": camera_out.uv_port, "visible": camera_out.visible_port,
+        "command": controller.command_port, "diagnostics": controller.diagnostics_port,
+        "memory": controller.memory_port, "pose_error": pose_error.error_port,
+        "target_pose": target_source.get_output_port(),
+        "depth": depth_port,  # what the law used
     }
     if depth_source is not None:  # the truth beside it (else they are the frame's own)
-        loggers["depth_true"] = LogVectorOutput(projector.depth_port, builder, T)
-        loggers["depth_status"] = LogVectorOutput(depth_status_port, builder, T)
+        frame_signals["depth_true"] = projector.depth_port
+        frame_signals["depth_status"] = depth_status_port
     frame_loggers = FRAME_LOGGERS
     if estimator is not None:
-        loggers["epipolar_status"] = LogVectorOutput(estimator.status_port, builder, T)
-        loggers["fundamental"] = LogVectorOutput(estimator.fundamental_port, builder, T)
+        frame_signals["epipolar_status"] = estimator.status_port
+        frame_signals["fundamental"] = estimator.fundamental_port
     else:
         frame_loggers = tuple(k for k in FRAME_LOGGERS if k not in EPIPOLAR_LOGGERS)
     if rendered:  # the analytic projection alongside the detections
-        loggers["uv_projected"] = LogVectorOutput(projector.uv_port, builder, T)
-        loggers["visible_projected"] = LogVectorOutput(projector.visible_port, builder, T)
-        loggers["depth_detected"] = LogVectorOutput(camera_out.depth_port, builder, T)
-        loggers["depth_projected"] = LogVectorOutput(projector.depth_port, builder, T)
+        frame_signals.update(uv_projected=projector.uv_port,
+                             visible_projected=projector.visible_port,
+                             depth_detected=camera_out.depth_port,
+                             depth_projected=projector.depth_port)
         frame_loggers += ("uv_projected", "visible_projected", "depth_detected",
                           "depth_projected")
-    for name, logger in loggers.items():
-        logger.set_name(f"log_{name}")
+    for name, port in frame_signals.items():
+        camera_rate.add(name, port)
+    log_bundles = (state_rate, plant_rate, camera_rate)
+    loggers = {bundle.name: bundle.build(builder) for bundle in log_bundles}
 
     visualizer = None
     if meshcat is not None:
@@ -315,7 +324,8 @@ def build_servo_diagram(
     return ServoDiagram(
         diagram=diagram, plant=plant, model=model, projector=projector, estimator=estimator,
         controller=controller, target=target, integrator=integrator, loggers=loggers,
-        visualizer=visualizer, effort_limits=EFFORT_LIMITS * task.faults.torque_limit_scale,
+        log_bundles=log_bundles, visualizer=visualizer,
+        effort_limits=EFFORT_LIMITS * task.faults.torque_limit_scale,
         frame_loggers=frame_loggers, frame_period_s=task.period_s,
         detector=camera_out if rendered else None, renderer=renderer,
         depth_source=depth_source,

@@ -203,13 +203,14 @@ def collect_logs(servo: ServoDiagram, root_context) -> dict[str, np.ndarray]:
     initialization). Those logs are re-stamped here: row k is frame k, taken at k T.
     """
     logs = {}
-    for name, logger in servo.loggers.items():
-        log = logger.FindLog(root_context)
-        t, data = np.asarray(log.sample_times()), np.asarray(log.data()).T
-        if name in servo.frame_loggers and len(t) > 1:
-            t, data = t[1:] - servo.frame_period_s, data[1:]
-        logs[f"{name}_t"] = t
-        logs[name] = data
+    for bundle in servo.log_bundles:
+        t_all, signals = bundle.read(root_context)
+        for name, data in signals.items():
+            t = t_all.copy()
+            if name in servo.frame_loggers and len(t) > 1:
+                t, data = t[1:] - servo.frame_period_s, data[1:]
+            logs[f"{name}_t"] = t
+            logs[name] = data
     return logs
 
 

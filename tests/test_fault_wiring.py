@@ -75,7 +75,9 @@ def test_drake_controller_reads_the_sensing_paths_ports(kin):
     sv = build_servo_diagram(task, law)
     cm = sv.diagram.connection_map()
     c, p = sv.controller, sv.projector
-    assert sv.depth_source is None and "depth_status" not in sv.loggers
+    assert sv.depth_source is None
+    with pytest.raises(KeyError):
+        sv.logged_port("depth_status")
     assert cm[(c, c.depth_port.get_index())] == (p, p.depth_port.get_index())
     _, task, law = _setup(["faults.depth_error=0.1"], kin)
     sv = build_servo_diagram(task, law)
@@ -90,9 +92,9 @@ def test_drake_controller_reads_the_sensing_paths_ports(kin):
     assert source(c, c.depth_port) == (d, d.depth_port.get_index())
     assert source(d, d.frame_depth_port) == (p, p.depth_port.get_index())
     assert source(d, d.uv_port) == (p, p.uv_port.get_index())
-    assert sv.loggers["depth"].get_input_port().size() == 8
-    assert source(sv.loggers["depth"], sv.loggers["depth"].get_input_port()) == (
-        d, d.depth_port.get_index())
+    logged = sv.logged_port("depth")
+    assert logged.size() == 8
+    assert (logged.get_system(), logged.get_index()) == (d, d.depth_port.get_index())
 
 
 @pytest.mark.parametrize("depth", ["true", "measured"])

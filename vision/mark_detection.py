@@ -339,7 +339,11 @@ def detect_marks(
     """
     p = params or DetectorParams()
     rgb = np.asarray(rgb)
-    depth = np.asarray(depth, dtype=float).reshape(rgb.shape[:2]) if depth is not None else None
+    if depth is not None:  # float32 as rendered (no copy: a few pixels are read per mark)
+        depth = np.asarray(depth)
+        if depth.dtype not in (np.float32, np.float64):
+            depth = depth.astype(float)
+        depth = depth.reshape(rgb.shape[:2])
     if rgb.ndim != 3 or rgb.shape[2] not in (3, 4) or rgb.dtype != np.uint8:
         raise ValueError(f"detect_marks: rgb must be (H, W, 3|4) uint8, got {rgb.shape} "
                          f"{rgb.dtype}")
