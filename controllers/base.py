@@ -149,6 +149,9 @@ class ServoLaw(Protocol):
     needs_fundamental: whether the law reads Observation.F / epipolar_valid. A law that
     declares False gets no F estimate (F None or 0, not valid): the Drake loop then has no
     EpipolarEstimator. A law that does not declare it is given F (`needs_fundamental`).
+    needs_pose_error: whether the law reads Observation.camera_pose_error (the ground truth);
+    with False the Drake loop has no CameraPoseError (its log is computed from the logged
+    states after the run). A law that does not declare it is given it (`needs_pose_error`).
     """
 
     name: str
@@ -165,6 +168,12 @@ class ServoLaw(Protocol):
 def needs_fundamental(law: ServoLaw) -> bool:
     """Whether `law` reads the fundamental matrix (True unless it declares otherwise)."""
     return bool(getattr(law, "needs_fundamental", True))
+
+
+def needs_pose_error(law: ServoLaw) -> bool:
+    """Whether `law` reads the ground-truth camera pose error (True unless it declares
+    otherwise)."""
+    return bool(getattr(law, "needs_pose_error", True))
 
 
 def finite_or_zero(qdot: np.ndarray, diag: np.ndarray) -> np.ndarray:

@@ -143,6 +143,7 @@ class IbvsLaw:
     name = "ibvs"
     min_points = 3
     needs_fundamental = False  # IBVS never reads F: the loop estimates none
+    needs_pose_error = False  # nor the ground-truth pose error
 
     def __init__(
         self,

@@ -103,6 +103,7 @@ class PartitionedLaw:
 
     name = "partitioned"
     needs_fundamental = False  # never reads F: the loop estimates none
+    needs_pose_error = False  # nor the ground-truth pose error
     min_points = 3
 
     def __init__(

@@ -113,6 +113,11 @@ class PbvsLaw:
         self.joints = IbvsLaw(camera, kinematics, Z_desired, period_s, gain=gain,
                               sigma_threshold=sigma_threshold, max_damping=max_damping)
 
+    @property
+    def needs_pose_error(self) -> bool:
+        """The ground-truth variant reads the camera pose error."""
+        return self.pose == "ground_truth"
+
     def memory_size(self) -> int:
         return MEMORY_SIZE if self.pose == "estimated" else 0
 

@@ -181,6 +181,11 @@ class RivesLaw:
         self.schedule = gain_schedule if gain_schedule is not None and gain_schedule.adaptive \
             else None
 
+    @property
+    def needs_pose_error(self) -> bool:
+        """The egt variant reads the ground-truth camera pose error."""
+        return self.variant == "egt"
+
     def memory_size(self) -> int:
         return len(MEMORY)
 

@@ -44,18 +44,19 @@ from pydrake.systems.primitives import (
     ZeroOrderHold,
 )
 
-from controllers.base import ServoLaw, needs_fundamental
+from controllers.base import ServoLaw, needs_fundamental, needs_pose_error
 from diagrams.depth_source import DepthSource
 from diagrams.epipolar_estimator import EpipolarEstimator
 from diagrams.feature_projector import CameraFeatureProjector
 from diagrams.pose_error import CameraPoseError
 from diagrams.servo_controller import VisualServoController
-from diagrams.target_pose import TargetPose, target_pose_trajectory
+from diagrams.target_pose import TargetPose, pose_from_vector, target_pose_trajectory
 from models.puma560 import EFFORT_LIMITS, add_puma560, camera_mount
 from simulation.log_bundle import LogBundle
 from simulation.task import ServoTask
 from simulation.visualization import add_camera_frustum, add_desired_pose_marker, add_pedestal
 from vision.epipolar_estimate import EPIPOLAR_STATUS
+from vision.transforms import camera_pose_error_unchecked
 
 # Loggers sampled at the camera rate (simulation.simulate.collect_logs aligns them to frames).
 # (depth_true, depth_status: logged only with a DepthSource in the diagram, i.e. not for the
@@ -86,6 +87,10 @@ class ServoDiagram:
     detector: object | None = None  # the MarkDetector when task.camera_model == "rendered"
     renderer: object | None = None  # its RendererChoice (engine and why)
     depth_source: DepthSource | None = None
+    pose_error: CameraPoseError | None = None  # None when the law does not read it
+    camera_body_index: object | None = None  # the camera's plant body, with X_BC and X_TCd:
+    X_BC: np.ndarray | None = None  # what camera_pose_errors needs
+    X_TCd: np.ndarray | None = None
 
     def logged_port(self, name: str):
         """The output port whose values the log `name` records (e.g. "depth")."""
@@ -93,6 +98,20 @@ class ServoDiagram:
             if name in bundle.ports:
                 return bundle.ports[name]
         raise KeyError(f"no log named {name!r}")
+
+    def camera_pose_errors(self, q: np.ndarray, target_pose: np.ndarray) -> np.ndarray:
+        """The ground-truth camera pose errors (K, 6) at joint positions q (K, 6) rad and
+        target poses (K, 6) [p_WT m, rpy_WT rad]: what CameraPoseError computes (the same
+        plant body pose, the same TargetPose X_WT and error function)."""
+        context = self.plant.CreateDefaultContext()
+        body = self.plant.get_body(self.camera_body_index)
+        out = np.zeros((len(q), 6))
+        for k in range(len(q)):
+            self.plant.SetPositions(context, self.model, q[k])
+            X_WC = self.plant.EvalBodyPoseInWorld(context, body).GetAsMatrix4() @ self.X_BC
+            X_WT = pose_from_vector(target_pose[k]).GetAsMatrix4()
+            out[k] = camera_pose_error_unchecked(X_WC, X_WT @ self.X_TCd)
+        return out
 
     def set_initial_conditions(self, root_context, q0: np.ndarray) -> None:
         plant_context = self.plant.GetMyMutableContextFromRoot(root_context)
@@ -169,16 +188,18 @@ def add_joint_rate_control(
 
 def build_servo_diagram(
     task: ServoTask, law: ServoLaw, meshcat: Meshcat | None = None,
-    epipolar: bool | None = None,
+    epipolar: bool | None = None, pose_error: bool | None = None,
 ) -> ServoDiagram:
     """Wire the loop for `task` with controller `law` (any ServoLaw).
 
     epipolar: add the EpipolarEstimator (and log F and its status); None = when the law
     reads F (`needs_fundamental(law)`). True for a law that does not read F still changes
     nothing the law computes (it only makes F and its status available in the logs).
+    pose_error: add the CameraPoseError; None = when the law reads it (`needs_pose_error`).
     """
     if epipolar is None:
         epipolar = needs_fundamental(law)
+    with_pose_error = needs_pose_error(law) if pose_error is None else bool(pose_error)
     builder = DiagramBuilder()
     plant, scene_graph, model, camera_body = add_arm(builder, task)
     X_BC = camera_mount()
@@ -195,7 +216,11 @@ def build_servo_diagram(
         task.X_WT0, task.target.motion, task.duration_s, task.target.velocity_mps,
         task.target.radius_m, task.target.period_s,
     )
-    target_source = builder.AddNamedSystem("target_trajectory", TrajectorySource(traj))
+    # A static target's pose is a constant (the same values as its trajectory's: a first-order
+    # hold through equal samples), so nothing downstream is recomputed as time advances.
+    source = (ConstantVectorSource(traj.value(0.0).reshape(-1))
+              if task.target.motion == "static" else TrajectorySource(traj))
+    target_source = builder.AddNamedSystem("target_trajectory", source)
     builder.Connect(target_source.get_output_port(), target.pose_vector_port)
     builder.Connect(target.geometry_pose_port, scene_graph.get_source_pose_port(target.source_id))
 
@@ -259,11 +284,19 @@ def build_servo_diagram(
         builder.Connect(camera_out.visible_port, depth_source.visible_port)
         depth_port, depth_status_port = depth_source.depth_port, depth_source.status_port
 
-    pose_error = builder.AddSystem(
-        CameraPoseError(camera_body.index(), X_BC, task.X_TCd, task.period_s)
-    )
-    builder.Connect(plant.get_body_poses_output_port(), pose_error.body_poses_port)
-    builder.Connect(target.X_WT_port, pose_error.target_pose_port)
+    # The ground-truth pose error, in the loop only for a law that reads it; otherwise its
+    # log is computed after the run from the logged states (ServoDiagram.camera_pose_errors).
+    pose_error = None
+    if with_pose_error:
+        pose_error = builder.AddSystem(
+            CameraPoseError(camera_body.index(), X_BC, task.X_TCd, task.period_s)
+        )
+        builder.Connect(plant.get_body_poses_output_port(), pose_error.body_poses_port)
+        builder.Connect(target.X_WT_port, pose_error.target_pose_port)
+        pose_error_port = pose_error.error_port
+    else:
+        pose_error_port = builder.AddNamedSystem(
+            "no_pose_error", ConstantVectorSource(np.zeros(6))).get_output_port()
 
     controller = builder.AddSystem(VisualServoController(law, n, offset_s=dt))
     builder.Connect(camera_out.uv_port, controller.uv_port)
@@ -273,7 +306,7 @@ def build_servo_diagram(
     builder.Connect(fundamental_port, controller.fundamental_port)
     builder.Connect(epipolar_status_port, controller.epipolar_status_port)
     builder.Connect(plant.get_state_output_port(model), controller.robot_state_port)
-    builder.Connect(pose_error.error_port, controller.pose_error_port)
+    builder.Connect(pose_error_port, controller.pose_error_port)
 
     integrator, idc, saturation = add_joint_rate_control(
         builder, plant, model, task, controller.command_port
@@ -289,10 +322,11 @@ def build_servo_diagram(
     frame_signals = {
         "uv": camera_out.uv_port, "visible": camera_out.visible_port,
         "command": controller.command_port, "diagnostics": controller.diagnostics_port,
-        "memory": controller.memory_port, "pose_error": pose_error.error_port,
-        "target_pose": target_source.get_output_port(),
+        "memory": controller.memory_port, "target_pose": target_source.get_output_port(),
         "depth": depth_port,  # what the law used
     }
+    if pose_error is not None:
+        frame_signals["pose_error"] = pose_error.error_port
     if depth_source is not None:  # the truth beside it (else they are the frame's own)
         frame_signals["depth_true"] = projector.depth_port
         frame_signals["depth_status"] = depth_status_port
@@ -328,5 +362,6 @@ def build_servo_diagram(
         effort_limits=EFFORT_LIMITS * task.faults.torque_limit_scale,
         frame_loggers=frame_loggers, frame_period_s=task.period_s,
         detector=camera_out if rendered else None, renderer=renderer,
-        depth_source=depth_source,
+        depth_source=depth_source, pose_error=pose_error,
+        camera_body_index=camera_body.index(), X_BC=X_BC, X_TCd=task.X_TCd,
     )

@@ -211,6 +211,12 @@ def collect_logs(servo: ServoDiagram, root_context) -> dict[str, np.ndarray]:
                 t, data = t[1:] - servo.frame_period_s, data[1:]
             logs[f"{name}_t"] = t
             logs[name] = data
+    if servo.pose_error is None:  # not in the loop: from the states at the frame times
+        t = logs["uv_t"]
+        rows = np.minimum(np.searchsorted(logs["state_t"], t - 1e-9), len(logs["state_t"]) - 1)
+        logs["pose_error_t"] = t.copy()
+        logs["pose_error"] = servo.camera_pose_errors(logs["state"][rows, :6],
+                                                      logs["target_pose"][: len(t)])
     return logs
 
 
