@@ -52,6 +52,7 @@ class CameraFeatureProjector(LeafSystem):
         self.latency = self.faults.latency_frames
         self.seed = self.faults.seed
         self._no_buffer = np.zeros(0)
+        self._faultless = self.faults == FrameFaults(seed=self.faults.seed)
 
         self.body_poses_port = self.DeclareAbstractInputPort(
             "body_poses", AbstractValue.Make([RigidTransform()])
@@ -93,6 +94,12 @@ class CameraFeatureProjector(LeafSystem):
         self._store(discrete_state, buffer if self.latency else None, frame)
 
     def _sample(self, context: Context, discrete_state: DiscreteValues) -> None:
+        if self._faultless:  # the frame as taken (what advance_frames returns without faults)
+            uv, Z, visible = self.capture(context)
+            discrete_state.get_mutable_vector(self._uv).SetFromVector(uv.reshape(-1))
+            discrete_state.get_mutable_vector(self._depth).SetFromVector(Z)
+            discrete_state.get_mutable_vector(self._visible).SetFromVector(visible)
+            return
         k = self._frame_index(context)
         if self.latency:
             buffer = context.get_discrete_state(self._buffer).get_value()

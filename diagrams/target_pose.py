@@ -3,8 +3,8 @@
 The target is kinematic geometry (a SceneGraph source, not a plant body): its pose X_WT(t)
 comes from a `TrajectorySource` over a PiecewisePolynomial of [p_WT (m), rpy_WT (rad)]
 (models.target.target_offset, the motion the kinematic loop uses too). X_WT is computed from
-the input on every evaluation and cached by Drake's output port (the projector reads it once
-per camera frame); the system keeps no state of its own.
+the input (the last input's RigidTransform is reused while the input is unchanged, e.g. a
+static target) and cached by Drake's output port; the system keeps no state of its own.
 """
 
 from __future__ import annotations
@@ -74,11 +74,18 @@ class TargetPose(LeafSystem):
         if illustrate:
             self._register_geometry(scene_graph, p_TM, size_m)
         self.pose_vector_port = self.DeclareVectorInputPort("pose_vector", 6)
+        # Both depend on the pose vector alone (Drake still recomputes them as time advances:
+        # a ConstantVectorSource's output depends on time too), so the last vector's
+        # RigidTransform is kept and reused while the vector is unchanged (a pure memo).
+        pose_vector = {self.input_port_ticket(self.pose_vector_port.get_index())}
+        self._memo: tuple[bytes, RigidTransform] = (b"", RigidTransform())
         self.X_WT_port = self.DeclareAbstractOutputPort(
-            "X_WT", lambda: AbstractValue.Make(RigidTransform()), self._calc_X_WT
+            "X_WT", lambda: AbstractValue.Make(RigidTransform()), self._calc_X_WT,
+            prerequisites_of_calc=pose_vector,
         )
         self.geometry_pose_port = self.DeclareAbstractOutputPort(
-            "geometry_pose", lambda: AbstractValue.Make(FramePoseVector()), self._calc_geometry
+            "geometry_pose", lambda: AbstractValue.Make(FramePoseVector()), self._calc_geometry,
+            prerequisites_of_calc=pose_vector,
         )
 
     def _register_geometry(self, scene_graph: SceneGraph, p_TM: np.ndarray, size_m) -> None:
@@ -93,10 +100,17 @@ class TargetPose(LeafSystem):
         geom.set_illustration_properties(MakePhongIllustrationProperties(np.asarray(rgba)))
         scene_graph.RegisterGeometry(self.source_id, self.frame_id, geom)
 
+    def _X_WT(self, context: Context) -> RigidTransform:
+        x = self.pose_vector_port.Eval(context)
+        key = x.tobytes()
+        if key != self._memo[0]:
+            self._memo = (key, pose_from_vector(x))
+        return self._memo[1]
+
     def _calc_X_WT(self, context: Context, output) -> None:
-        output.set_value(pose_from_vector(self.pose_vector_port.Eval(context)))
+        output.set_value(self._X_WT(context))
 
     def _calc_geometry(self, context: Context, output) -> None:
         poses = output.get_mutable_value()
         poses.clear()
-        poses.set_value(self.frame_id, pose_from_vector(self.pose_vector_port.Eval(context)))
+        poses.set_value(self.frame_id, self._X_WT(context))
