@@ -23,15 +23,20 @@ class LogBundle:
         self.period_s = float(period_s)
         self.ports: dict[str, OutputPort] = {}
         self.columns: dict[str, slice] = {}
+        self.every: dict[str, int] = {}
         self.sink: VectorLogSink | None = None
 
-    def add(self, name: str, port: OutputPort) -> None:
-        """Log `port` (a vector output port, any size, 0 too) under `name`."""
+    def add(self, name: str, port: OutputPort, every: int = 1) -> None:
+        """Log `port` (a vector output port, any size, 0 too) under `name`, keeping every
+        `every`-th sample (from the first): a signal logged `every` times slower."""
+        if int(every) < 1:
+            raise ValueError(f"log bundle {self.name!r}: every must be >= 1, got {every}")
         if name in self.ports:
             raise ValueError(f"log bundle {self.name!r}: signal {name!r} added twice")
         if self.sink is not None:
             raise RuntimeError(f"log bundle {self.name!r} is built; cannot add {name!r}")
         self.ports[name] = port
+        self.every[name] = int(every)
 
     def build(self, builder: DiagramBuilder) -> VectorLogSink:
         """Add the Multiplexer (one signal: none) and the logger to `builder`."""
@@ -53,8 +58,9 @@ class LogBundle:
         self.sink.set_name(f"log_{self.name}")
         return self.sink
 
-    def read(self, root_context: Context) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """(sample times (T,), {signal name: samples (T, size)}) from the root context."""
+    def read(self, root_context: Context) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """{signal name: (sample times (T,), samples (T, size))} from the root context."""
         log = self.sink.FindLog(root_context)
         t, data = np.asarray(log.sample_times()), np.asarray(log.data()).T
-        return t, {name: np.array(data[:, cols]) for name, cols in self.columns.items()}
+        return {name: (t[::self.every[name]].copy(), np.array(data[::self.every[name], cols]))
+                for name, cols in self.columns.items()}

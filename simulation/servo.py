@@ -314,9 +314,15 @@ def build_servo_diagram(
 
     # Loggers: one per period (simulation.log_bundle), the signals multiplexed into it.
     T = task.period_s
-    plant_rate, state_rate, camera_rate = (LogBundle("plant_step", dt),
-                                           LogBundle("state", T / 4), LogBundle("frame", T))
-    state_rate.add("state", plant.get_state_output_port(model))
+    plant_rate, camera_rate = LogBundle("plant_step", dt), LogBundle("frame", T)
+    state_every = (T / 4) / dt  # the state at T / 4: every few plant steps when it divides
+    if abs(state_every - round(state_every)) < 1e-9:
+        plant_rate.add("state", plant.get_state_output_port(model), round(state_every))
+        log_bundles = (plant_rate, camera_rate)
+    else:
+        state_rate = LogBundle("state", T / 4)
+        state_rate.add("state", plant.get_state_output_port(model))
+        log_bundles = (state_rate, plant_rate, camera_rate)
     plant_rate.add("torque", saturation.get_output_port())
     plant_rate.add("torque_requested", idc.get_output_port_control())
     frame_signals = {
@@ -345,7 +351,6 @@ def build_servo_diagram(
                           "depth_projected")
     for name, port in frame_signals.items():
         camera_rate.add(name, port)
-    log_bundles = (state_rate, plant_rate, camera_rate)
     loggers = {bundle.name: bundle.build(builder) for bundle in log_bundles}
 
     visualizer = None

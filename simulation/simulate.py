@@ -204,9 +204,7 @@ def collect_logs(servo: ServoDiagram, root_context) -> dict[str, np.ndarray]:
     """
     logs = {}
     for bundle in servo.log_bundles:
-        t_all, signals = bundle.read(root_context)
-        for name, data in signals.items():
-            t = t_all.copy()
+        for name, (t, data) in bundle.read(root_context).items():
             if name in servo.frame_loggers and len(t) > 1:
                 t, data = t[1:] - servo.frame_period_s, data[1:]
             logs[f"{name}_t"] = t
