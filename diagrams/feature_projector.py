@@ -81,9 +81,11 @@ class CameraFeatureProjector(LeafSystem):
 
     def capture(self, context: Context) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The exact projection of the marks now: (uv (N, 2) px, Z (N,) m, visible (N,))."""
-        X_WT = check_port_value(self, self.target_pose_port, context,
-                                self.target_pose_port.Eval(context).GetAsMatrix4())
-        X_WC = check_port_value(self, self.body_poses_port, context, self.X_WC(context))
+        X_WT = self.target_pose_port.Eval(context).GetAsMatrix4()
+        X_WC = self.X_WC(context)
+        if not (np.isfinite(X_WT).all() and np.isfinite(X_WC).all()):  # name the port
+            check_port_value(self, self.target_pose_port, context, X_WT)
+            check_port_value(self, self.body_poses_port, context, X_WC)
         return observe_marks_unchecked(self.camera, X_WC, X_WT, self.p_TM)
 
     def _frame_index(self, context: Context) -> int:
