@@ -16,8 +16,15 @@ MarkDetector instead (simulation.render_camera.add_rendered_detector, same outpu
 projector then stays in the diagram, noise-free but with the same latency and dropout, as the
 logged ground truth (uv_projected) and the source of the true depths (sensing.depth: true).
 
-The target is kinematic geometry driven by a TrajectorySource. Loggers record q, v,
-torques, features, controller diagnostics and the ground-truth camera pose error.
+Likewise the CameraPoseError (ground truth) is there only for a law that reads it
+(`controllers.base.needs_pose_error`, e.g. RIVES egt); otherwise the controller's
+camera_pose_error input is zeros and the pose_error log is computed after the run from the
+logged states (`ServoDiagram.camera_pose_errors`, the same numbers).
+
+The target is kinematic geometry driven by a TrajectorySource (a constant source when it is
+static). The loop logs q, v, torques, features, controller diagnostics and the ground-truth
+camera pose error through one logger per period (simulation.log_bundle): every system costs
+the simulator something at every plant step, whatever its rate.
 """
 
 from __future__ import annotations
