@@ -6,14 +6,18 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from models.target import target_marks
 from vision import PinholeCamera
 from vision.errors import DegenerateGeometryError, InsufficientPointsError, VisionError
 from vision.pose_estimation import (
+    _gauss_newton,
+    _gn_coefficients,
     check_pose_model,
     estimate_target_pose,
+    estimate_target_pose_unchecked,
     mark_depths,
 )
 
@@ -131,3 +135,71 @@ def test_bad_shapes_are_named():
         estimate_target_pose(P_TM, uv[:, :1], np.ones(8, bool), CAM)
     with pytest.raises(VisionError, match="X_CT_guess"):
         estimate_target_pose(P_TM, uv, np.ones(8, bool), CAM, X_CT_guess=np.eye(3))
+
+
+def _pixels_after(X: np.ndarray, xi: np.ndarray) -> np.ndarray:
+    """uv (8, 2) of the marks after the left perturbation p_C -> exp([w]x) p_C + v, xi = (v, w)."""
+    Xp = X.copy()
+    R = Rotation.from_rotvec(xi[3:]).as_matrix()
+    Xp[:3, :3] = R @ X[:3, :3]
+    Xp[:3, 3] = R @ X[:3, 3] + xi[:3]
+    return _project(Xp)[0]
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_gn_coefficients_give_the_pixel_jacobian_by_finite_differences(seed):
+    """The per-mark rows [fx J_u, r_u, fy J_v, r_v] from _gn_coefficients: the residual is the
+    reprojection error, the Jacobian the central difference of the pixels (1e-6 step)."""
+    X = _pose(seed)
+    uv_meas = _project(_pose(seed + 50))[0]  # any pixels: the residual is their difference
+    W = np.c_[P_TM, np.ones(8)] @ X.T
+    V = W / W[:, 2:3]
+    O = np.c_[(V[:, :, None] * V[:, None, :]).reshape(8, 16), uv_meas]
+    M = (O @ _gn_coefficients(CAM.fx, CAM.fy, CAM.cx, CAM.cy)).reshape(8, 2, 7)
+    uv = _project(X)[0]
+    np.testing.assert_allclose(M[:, :, 6], uv - uv_meas, rtol=0, atol=1e-9)
+    h = 1e-6
+    for j in range(6):
+        e = np.zeros(6)
+        e[j] = h
+        d_uv = (_pixels_after(X, e) - _pixels_after(X, -e)) / (2 * h)
+        np.testing.assert_allclose(M[:, :, j], d_uv, rtol=1e-6, atol=1e-4)
+
+
+def _least_squares_pose(uv: np.ndarray, X0: np.ndarray) -> np.ndarray:
+    """A peer minimiser of the same reprojection error: scipy's LM to 1e-15."""
+    def res(xi):
+        return (_pixels_after(X0, xi) - uv).ravel()
+    xi = least_squares(res, np.zeros(6), method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15).x
+    X = X0.copy()
+    R = Rotation.from_rotvec(xi[3:]).as_matrix()
+    X[:3, :3] = R @ X0[:3, :3]
+    X[:3, 3] = R @ X0[:3, 3] + xi[:3]
+    return X
+
+
+@pytest.mark.parametrize("noise_px", [0.0, 0.5, 2.0])
+def test_warm_started_gauss_newton_tracks_the_minimum_along_a_sequence(noise_px):
+    """The per-frame path: 30 frames of a target turning and approaching, each estimate
+    warm-started from the previous one, by Gauss-Newton alone (no LM fallback), lands within
+    5e-7 (m, rad entries of X_CT) of scipy's minimum and gives its depths to 1e-7 m."""
+    rng = np.random.default_rng(7)
+    X_true = _pose(11)
+    X = estimate_target_pose(P_TM, _project(X_true)[0], np.ones(8, bool), CAM).X_CT
+    for k in range(30):
+        X_true = X_true.copy()
+        X_true[:3, :3] = Rotation.from_rotvec([0.01, -0.02, 0.015]).as_matrix() @ X_true[:3, :3]
+        X_true[:3, 3] += [0.002, -0.001, -0.004]
+        uv = _project(X_true)[0] + rng.normal(0.0, noise_px, (8, 2))
+        X_gn, converged, cost = _gauss_newton(X, P_TM, uv, CAM)
+        assert converged, k
+        X_ls = _least_squares_pose(uv, X)
+        np.testing.assert_allclose(X_gn, X_ls, rtol=0, atol=5e-7)
+        np.testing.assert_allclose(mark_depths(X_gn, P_TM), mark_depths(X_ls, P_TM), rtol=0,
+                                   atol=1e-7)
+        # the squared residual it reports is that of the pose before its last step
+        assert cost >= np.sum((_project(X_ls)[0] - uv) ** 2) - 1e-9
+        est = estimate_target_pose_unchecked(P_TM, uv, np.ones(8, bool), CAM, X, 5.0)
+        assert est.ok
+        np.testing.assert_array_equal(est.X_CT, X_gn)
+        X = X_gn

@@ -32,7 +32,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vision.camera import PinholeCamera
-from vision.pose_estimation import check_pose_model, estimate_target_pose, mark_depths
+from vision.pose_estimation import (
+    check_pose_model,
+    estimate_target_pose_unchecked,
+    mark_depths,
+)
 
 __all__ = [
     "DEPTH_SOURCES",
@@ -68,7 +72,8 @@ class DepthSourceConfig:
             if self.p_TM is None or self.camera is None:
                 raise ValueError("depth source 'estimated' needs the mark model p_TM and the "
                                  "controller's camera")
-            check_pose_model(self.p_TM, "target marks (sensing.depth: estimated)")
+            object.__setattr__(self, "p_TM", check_pose_model(
+                self.p_TM, "target marks (sensing.depth: estimated)"))
 
     @property
     def identity(self) -> bool:
@@ -88,13 +93,11 @@ def sense_depth(
     """(Z (N,) m delivered, new memory (POSE_MEMORY,), status (3,): DEPTH_STATUS) for one
     delivered frame: uv (N, 2) px, the frame's own depths Z_frame (N,) m, visible (N,) bool.
     """
-    status = np.zeros(len(DEPTH_STATUS))
-    if cfg.source in ("true", "measured"):
-        Z = Z_frame
-    elif cfg.source == "desired":
-        Z = cfg.Z_desired
-    else:
+    if cfg.source == "estimated":
         Z, memory, status = _estimated(cfg, uv, visible, memory)
+    else:
+        Z = cfg.Z_desired if cfg.source == "desired" else Z_frame
+        status = np.zeros(len(DEPTH_STATUS))
     if cfg.depth_error != 0.0:
         Z = (1.0 + cfg.depth_error) * Z
     return np.array(Z, dtype=float), memory, status
@@ -102,14 +105,19 @@ def sense_depth(
 
 def _estimated(cfg: DepthSourceConfig, uv: np.ndarray, visible: np.ndarray,
                memory: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    # The unchecked kernel: cfg was checked at construction, the frame by its producer.
     have = memory[16] > 0.5
     guess = memory[:16].reshape(4, 4) if have else None
-    est = estimate_target_pose(cfg.p_TM, uv, visible, cfg.camera, guess, cfg.max_rms_px)
+    est = estimate_target_pose_unchecked(cfg.p_TM, uv, visible, cfg.camera, guess,
+                                         cfg.max_rms_px)
     if not est.ok and guess is not None and est.n_used >= 6:
         # The warm start may be far off after a jump: retry from the DLT.
-        est = estimate_target_pose(cfg.p_TM, uv, visible, cfg.camera, None, cfg.max_rms_px)
+        est = estimate_target_pose_unchecked(cfg.p_TM, uv, visible, cfg.camera, None,
+                                             cfg.max_rms_px)
     if est.ok:
-        memory = np.concatenate([est.X_CT.reshape(16), [1.0]])
+        memory = np.empty(POSE_MEMORY)
+        memory[:16] = est.X_CT.reshape(16)
+        memory[16] = 1.0
         return (mark_depths(est.X_CT, cfg.p_TM), memory,
                 np.array([1.0, est.rms_px, float(est.n_used)]))
     status = np.array([0.0, 0.0, float(est.n_used)])

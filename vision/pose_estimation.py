@@ -9,8 +9,12 @@ loop always has last frame's pose to start from, which a Gauss-Newton step uses 
   1. initial pose: ``X_CT_guess`` if given (the previous frame's estimate), else the
      calibrated DLT: [R | t] from >= 6 non-coplanar marks in normalized coordinates (12
      unknowns, SVD), R projected onto SO(3), scale from its singular values;
-  2. refinement: Levenberg-Marquardt on the pixel residuals over a left perturbation of X_CT,
-     p_C -> p_C + v + w x p_C, a few iterations.
+  2. refinement over a left perturbation of X_CT, p_C -> p_C + v + w x p_C: from a warm
+     start undamped Gauss-Newton in a few array products per iteration (the per-frame path,
+     usually two iterations: ~35 us a frame, benchmarks/depth_estimate.py), Levenberg-
+     Marquardt on the pixel residuals from the DLT or when Gauss-Newton falters.
+The per-frame path (vision.depth_source) calls ``estimate_target_pose_unchecked``; the
+public ``estimate_target_pose`` checks its inputs, then calls it.
 The estimate is refused (``ok`` False, ``X_CT`` None, ``reason`` says why) below 4 visible
 marks, with < 6 marks and no guess, on a degenerate (coplanar) DLT, if the refinement does
 not converge (a far warm start: the caller may retry without it), if a mark ends behind the
@@ -20,6 +24,7 @@ OpenCV's solvePnP (tests/test_pose_estimation.py).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -36,6 +41,7 @@ __all__ = [
     "PoseEstimate",
     "check_pose_model",
     "estimate_target_pose",
+    "estimate_target_pose_unchecked",
     "mark_depths",
 ]
 
@@ -196,12 +202,49 @@ def _refine(
 
 
 _GN_ITERS = 6
-_GN_TOL = 1e-7  # m, rad: a step this small moves a mark at 0.5 m by < 2e-7 m
+# When the per-frame Gauss-Newton stops (m, rad). From the previous frame's pose the steps
+# shrink as ~5e-3, ~1e-5, ~3e-8 (the case study, 0.5 px noise: linear convergence, the
+# ratio of successive steps rho ~ 2e-3; without noise quadratic). After a step s with
+# rho = s / (previous step) < 1/2 the pose is ~ s rho / (1 - rho) from the minimum (the
+# a-posteriori estimate of a linearly converging iteration): it stops when that is below
+# _GN_TOL, or after any step below _GN_STEP_TOL (the first one has no rho).
+_GN_TOL = 1e-7
+_GN_STEP_TOL = 1e-5
 _POSV = lapack.dposv
 
 
-def _rotation_list(w0: float, w1: float, w2: float) -> np.ndarray:
-    """Rodrigues in scalar arithmetic for a small rotation vector (rad)."""
+@functools.lru_cache(maxsize=16)
+def _gn_coefficients(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
+    """C (18, 14): one mark's weighted Jacobian rows and residuals [fx J_u, r_u, fy J_v, r_v]
+    (px per m or rad, px) as a linear map of O = [vec(V V^T) (16), u, v], V = [x, y, 1, 1/Z].
+
+    With p_C' = p_C + v + w x p_C the rows of the interaction matrix are
+    J_u = [1/Z, 0, -x/Z, -xy, 1 + x^2, -y], J_v = [0, 1/Z, -y/Z, -(1 + y^2), xy, x], and
+    r_u = fx x + cx - u, r_v = fy y + cy - v: every entry is a sum of products V_a V_b.
+    """
+    X, Y, ONE, IZ = range(4)
+
+    def o(a: int, b: int) -> int:
+        return 4 * a + b
+
+    C = np.zeros((18, 14))
+    for col, terms, f in (
+        (0, ((IZ, ONE),), fx), (2, ((X, IZ),), -fx), (3, ((X, Y),), -fx),
+        (4, ((ONE, ONE), (X, X)), fx), (5, ((Y, ONE),), -fx), (6, ((X, ONE),), fx),
+        (8, ((IZ, ONE),), fy), (9, ((Y, IZ),), -fy), (10, ((ONE, ONE), (Y, Y)), -fy),
+        (11, ((X, Y),), fy), (12, ((X, ONE),), fy), (13, ((Y, ONE),), fy),
+    ):
+        for a, b in terms:
+            C[o(a, b), col] = f
+    C[o(ONE, ONE), 6] = cx
+    C[o(ONE, ONE), 13] = cy
+    C[16, 6] = -1.0
+    C[17, 13] = -1.0
+    return C
+
+
+def _left_step(v0: float, v1: float, v2: float, w0: float, w1: float, w2: float) -> np.ndarray:
+    """The 4x4 left perturbation exp([w]x), v: p -> R(w) p + v (Rodrigues in scalars)."""
     th2 = w0 * w0 + w1 * w1 + w2 * w2
     if th2 < 1e-24:
         a, b = 1.0, 0.5
@@ -209,66 +252,56 @@ def _rotation_list(w0: float, w1: float, w2: float) -> np.ndarray:
         th = math.sqrt(th2)
         a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
     return np.array([
-        [1.0 - b * (w1 * w1 + w2 * w2), b * w0 * w1 - a * w2, b * w0 * w2 + a * w1],
-        [b * w0 * w1 + a * w2, 1.0 - b * (w0 * w0 + w2 * w2), b * w1 * w2 - a * w0],
-        [b * w0 * w2 - a * w1, b * w1 * w2 + a * w0, 1.0 - b * (w0 * w0 + w1 * w1)]])
+        [1.0 - b * (w1 * w1 + w2 * w2), b * w0 * w1 - a * w2, b * w0 * w2 + a * w1, v0],
+        [b * w0 * w1 + a * w2, 1.0 - b * (w0 * w0 + w2 * w2), b * w1 * w2 - a * w0, v1],
+        [b * w0 * w2 - a * w1, b * w1 * w2 + a * w0, 1.0 - b * (w0 * w0 + w1 * w1), v2],
+        [0.0, 0.0, 0.0, 1.0]])
 
 
 def _gauss_newton(
     X: np.ndarray, p: np.ndarray, uv: np.ndarray, cam: PinholeCamera
 ) -> tuple[np.ndarray, bool, float]:
     """Undamped Gauss-Newton from a close start (the per-frame warm start): (X_CT, converged,
-    the squared pixel residual before the last step, px^2: the last step is below _GN_TOL).
+    the squared pixel residual before the last step, px^2; converged: see _GN_TOL).
 
-    The same model and parametrization as _refine, in fewer array operations; it stops as
-    not converged (the caller falls back to _refine) if a step raises the cost or a mark is
-    not in front, so it never returns a worse pose than it was given.
+    The same model and parametrization as _refine. Per iteration: the marks in C in one
+    product, V = [x, y, 1, 1/Z] per mark, their pairwise products with the pixels (n, 18),
+    one product with _gn_coefficients gives every mark's Jacobian rows and residuals, one
+    more the normal equations [H g; g^T cost] (7x7), a 6x6 Cholesky solve (LAPACK posv). It
+    stops as not converged (the caller falls back to _refine) if the cost rises or is not
+    finite, or the normal equations are singular, so it never returns a worse pose than it
+    was given.
     """
-    R, t = X[:3, :3], X[:3, 3]
     n = p.shape[0]
-    xm = (uv[:, 0] - cam.cx) / cam.fx
-    ym = (uv[:, 1] - cam.cy) / cam.fy
-    w = np.concatenate((np.full(n, cam.fx), np.full(n, cam.fy)))
-    A = np.zeros((6, 2 * n))
+    ph = np.empty((n, 4))
+    ph[:, :3] = p
+    ph[:, 3] = 1.0
+    O = np.empty((n, 18))
+    O[:, 16:] = uv
+    VV = O[:, :16].reshape(n, 4, 4)  # a view: the products are written into O
+    C = _gn_coefficients(cam.fx, cam.fy, cam.cx, cam.cy)
     cost = math.inf
+    prev = 0.0  # the previous step's size (none yet)
     for _ in range(_GN_ITERS):
-        pc = p @ R.T
-        pc += t
-        Z = pc[:, 2]
-        if Z.min() <= 1e-9:
-            return X, False, cost
-        iz = 1.0 / Z
-        x = pc[:, 0] * iz
-        y = pc[:, 1] * iz
-        r = np.concatenate((x - xm, y - ym))
-        r *= w
-        c = float(r @ r)
-        if c > cost:
+        W = ph.dot(X.T)  # (n, 4): [X, Y, Z, 1] in C
+        V = W / W[:, 2:3]
+        np.multiply(V[:, :, None], V[:, None, :], out=VV)
+        A = O.dot(C).reshape(2 * n, 7)  # rows [fx J_u, r_u], [fy J_v, r_v] per mark
+        G = A.T.dot(A)
+        c = float(G[6, 6])
+        if not c <= cost or not math.isfinite(c):
             return X, False, cost
         cost = c
-        A[0, :n] = iz
-        A[2, :n] = -x * iz
-        xy = x * y
-        A[3, :n] = -xy
-        A[4, :n] = 1.0 + x * x
-        A[5, :n] = -y
-        A[1, n:] = iz
-        A[2, n:] = -y * iz
-        A[3, n:] = -1.0 - y * y
-        A[4, n:] = xy
-        A[5, n:] = x
-        Aw = A * w
-        _, d, info = _POSV(Aw @ Aw.T, Aw @ r)  # Cholesky solve of the normal equations
+        _, d, info = _POSV(G[:6, :6], G[:6, 6])  # H d = J^T r; the step is -d
         if info != 0:
             return X, False, cost
-        d0, d1, d2, d3, d4, d5 = (-d).tolist()
-        dR = _rotation_list(d3, d4, d5)
-        X = np.empty((4, 4))
-        X[:3, :3] = R = dR @ R
-        X[:3, 3] = t = dR @ t + (d0, d1, d2)
-        X[3] = (0.0, 0.0, 0.0, 1.0)
-        if d0 * d0 + d1 * d1 + d2 * d2 + d3 * d3 + d4 * d4 + d5 * d5 < _GN_TOL**2:
+        d0, d1, d2, d3, d4, d5 = d.tolist()
+        X = _left_step(-d0, -d1, -d2, -d3, -d4, -d5).dot(X)
+        step = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2 + d3 * d3 + d4 * d4 + d5 * d5)
+        rho = step / prev if prev > 0.0 else 1.0
+        if step < _GN_STEP_TOL or (rho < 0.5 and step * rho < _GN_TOL * (1.0 - rho)):
             return X, True, cost
+        prev = step
     return X, False, cost
 
 
@@ -296,32 +329,50 @@ def estimate_target_pose(
             f"p_TM {p.shape}, uv {uv.shape}, visible {vis.shape}: expected (N, 3), (N, 2), (N,)"
         )
     max_rms_px = check_positive_scalar(max_rms_px, "max_rms_px")
-    n = int(vis.sum())
-    if n < MIN_MARKS:
-        return _refused(f"{n} visible marks (< {MIN_MARKS})", n)
-    pv, uvv = (p, uv) if n == p.shape[0] else (p[vis], uv[vis])
+    X0 = None
     if X_CT_guess is not None:
         X0 = as_array(X_CT_guess, "X_CT_guess", tail=(4, 4))
         if X0.ndim != 2:
             raise VisionError(f"X_CT_guess: expected shape (4, 4), got {X0.shape}")
+    return estimate_target_pose_unchecked(p, uv, vis, camera, X0, max_rms_px)
+
+
+def estimate_target_pose_unchecked(
+    p_TM: np.ndarray,
+    uv: np.ndarray,
+    visible: np.ndarray,
+    camera: PinholeCamera,
+    X_CT_guess: np.ndarray | None,
+    max_rms_px: float,
+) -> PoseEstimate:
+    """:func:`estimate_target_pose` without its input checks, for the per-frame path
+    (vision.depth_source.sense_depth): p_TM (N, 3) m, uv (N, 2) px float arrays finite on the
+    visible rows (the caller's contract: the Drake loop checks its input ports, the kinematic
+    path projects finite marks), visible (N,) bool, X_CT_guess (4, 4) or None, max_rms_px > 0.
+    """
+    n = int(np.count_nonzero(visible))
+    if n < MIN_MARKS:
+        return _refused(f"{n} visible marks (< {MIN_MARKS})", n)
+    pv, uvv = (p_TM, uv) if n == p_TM.shape[0] else (p_TM[visible], uv[visible])
+    converged = False
+    if X_CT_guess is not None:  # the per-frame path: Gauss-Newton, LM if it falters
+        X0 = X_CT_guess
+        X, converged, cost = _gauss_newton(X0, pv, uvv, camera)
     elif n < MIN_MARKS_NO_GUESS:
         return _refused(f"{n} visible marks and no previous pose (< {MIN_MARKS_NO_GUESS})", n)
     else:
         X0 = _dlt(pv, camera.to_normalized_unchecked(uvv))
         if X0 is None:
             return _refused("degenerate DLT (the visible marks are coplanar)", n)
-    converged = False
-    if X_CT_guess is not None:  # the per-frame path: Gauss-Newton, LM if it falters
-        X, converged, cost = _gauss_newton(X0, pv, uvv, camera)
     if not converged:
         X, r, converged = _refine(X0, pv, uvv, camera)
         cost = float(np.sum(r * r))
-    if not np.all(np.isfinite(X)):
-        return _refused("the refinement diverged (non-finite pose)", n)
+        if not np.all(np.isfinite(X)):
+            return _refused("the refinement diverged (non-finite pose)", n)
     if not converged:
         return _refused(f"the refinement did not converge in {_MAX_ITERS} iterations", n)
-    Z = pv @ X[2, :3] + X[2, 3]
-    if np.any(Z <= 0.0):
+    Z = pv.dot(X[2, :3])
+    if Z.min() + X[2, 3] <= 0.0:
         return _refused("a visible mark is behind the camera in the estimated pose", n)
     rms = math.sqrt(cost / n)
     if rms > max_rms_px:
