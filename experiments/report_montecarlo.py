@@ -32,6 +32,8 @@ NAME = 10
 def _fmt(fmt: str, v) -> str:
     if v is None:
         return "-"
+    if isinstance(v, str):  # "inf" as summary.json writes it (experiments.montecarlo.stream)
+        return v
     return fmt.format(v)
 
 

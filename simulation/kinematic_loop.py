@@ -18,6 +18,7 @@ import numpy as np
 
 from controllers.base import DIAG_INDEX, Fault, ServoLaw, faults_of
 from models.kinematics import PumaKinematics
+from simulation.scenario import FaultParams
 from simulation.task import ServoTask, observe, start_sensing
 
 
@@ -25,18 +26,31 @@ class KinematicPathError(ValueError):
     """The task has a fault or a camera the kinematic path cannot model."""
 
 
+# What the kinematic path models: the whole sensing path the Drake loop's camera and
+# DepthSource run (simulation.task.sense), so every fault acting there.
+MODELLED_FAULTS = ("faults.pixel_noise_px", "faults.latency_frames", "faults.dropout",
+                   "faults.intrinsics_error", "faults.depth_error")
+
+
+def unmodelled(faults: FaultParams, camera_model: str) -> list[str]:
+    """What the kinematic path cannot model in these faults and camera, each as
+    'key=value (why)'; empty when it models them all (MODELLED_FAULTS, any sensing.depth
+    but measured, which needs the rendered camera)."""
+    bad = []
+    if faults.torque_limit_scale != 1.0:
+        bad.append(f"faults.torque_limit_scale={faults.torque_limit_scale:g} (no dynamics, "
+                   "no torques)")
+    if camera_model != "projected":
+        bad.append(f"camera.model={camera_model} (no rendered image)")
+    for key in ("image_noise_std", "image_blur_px", "image_lighting_change"):
+        if getattr(faults, key):
+            bad.append(f"faults.{key}={getattr(faults, key):g} (no rendered image)")
+    return bad
+
+
 def check_kinematic(task: ServoTask) -> None:
     """Refuse what the kinematic path cannot model, naming the key (KinematicPathError)."""
-    bad = []
-    if task.faults.torque_limit_scale != 1.0:
-        bad.append(f"faults.torque_limit_scale={task.faults.torque_limit_scale:g} (no "
-                   "dynamics, no torques)")
-    if task.camera_model != "projected":
-        bad.append(f"camera.model={task.camera_model} (no rendered image)")
-    f = task.faults
-    for key in ("image_noise_std", "image_blur_px", "image_lighting_change"):
-        if getattr(f, key):
-            bad.append(f"faults.{key}={getattr(f, key):g} (no rendered image)")
+    bad = unmodelled(task.faults, task.camera_model)
     if bad:
         raise KinematicPathError("the kinematic path cannot model " + ", ".join(bad)
                                  + "; use the Drake loop")

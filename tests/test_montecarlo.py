@@ -158,8 +158,7 @@ def test_sweep_writes_one_config_per_value_and_a_figure(tmp_path):
     by = {(r["config"], r["trial"]): r for r in rows}
     for i in "012":
         assert by[(labels[0], i)]["desired_q"] == by[(labels[1], i)]["desired_q"]
-    assert mc.main(["--kinematic", "--set", "faults.latency_frames=1", "--out",
-                    str(tmp_path / "x")]) == 2  # not modelled there: refused, not ignored
+
 
 
 def test_exceptions_in_a_trial_are_counted_not_raised(tmp_path, monkeypatch):
@@ -356,3 +355,120 @@ def test_the_printed_table_keeps_its_columns_apart(tmp_path):
     ends = [m.end() for m in re.finditer(r"\S+(?: \S+)*", head)][1:-1]
     cells = [m.end() for m in re.finditer(r"\S+", line)][1:len(COLUMNS) + 1]
     assert ends == cells  # each value right-aligned under its header
+
+
+# ------------------------------------------------------------- --kinematic: faults it models
+def _kinematic_trial(monkeypatch, overrides: list[str], trial: int = 2):
+    """Run trial `trial` of a --kinematic Monte Carlo configuration as the command does
+    (judge.run_trial), recording what the law received each frame: (row, task, obs, q)."""
+    cfg = mc.make_config("case_study", overrides, 0.4, "baseline")
+    mc.check_kinematic([cfg])  # accepted
+    seen = {}
+    real = mc.judge._rollout
+
+    def recording(task, law, kin):
+        seen["task"], seen["obs"] = task, []
+        from simulation.kinematic_loop import rollout
+
+        r = rollout(task, law, kin, on_frame=lambda k, o, c: seen["obs"].append(o))
+        seen["q"] = r.q
+        assert np.array_equal(real(task, law, kin).q, r.q)  # the same trial as the command's
+        return r
+
+    monkeypatch.setattr(mc.judge, "_rollout", recording)
+    job = mc.Job(0, "ibvs", trial, cfg, MONTECARLO_RANGES, 3, 0.2, True)
+    row = mc.run_trial(job)
+    assert row["status"] != "exception", row.get("traceback")
+    return row, seen["task"], seen["obs"], seen["q"]
+
+
+def _exact_uv(task, kin, q) -> np.ndarray:
+    """The marks' pixels (N, 2) from posture q, projected by hand (static target)."""
+    X_WC = kin.X_WC(q)
+    p_WM = task.p_TM @ task.X_WT0[:3, :3].T + task.X_WT0[:3, 3]
+    p_CM = (p_WM - X_WC[:3, 3]) @ X_WC[:3, :3]
+    c = task.camera
+    return np.column_stack([c.fx * p_CM[:, 0] / p_CM[:, 2] + c.cx,
+                            c.fy * p_CM[:, 1] / p_CM[:, 2] + c.cy])
+
+
+@pytest.mark.parametrize("k", [1, 3])
+def test_kinematic_trial_latency_delays_the_laws_uv_by_exactly_k_frames(monkeypatch, kin, k):
+    row, task, obs, q = _kinematic_trial(monkeypatch, [f"faults.latency_frames={k}"])
+    assert len(obs) > 2 * k + 2
+    for j, o in enumerate(obs):
+        np.testing.assert_allclose(o.uv, _exact_uv(task, kin, q[max(j - k, 0)]), atol=1e-9)
+        if j >= k:  # and not by k - 1 or k + 1
+            assert np.abs(o.uv - _exact_uv(task, kin, q[j - k + 1])).max() > 1e-6
+
+
+def test_kinematic_trial_dropout_holds_the_documented_frames(monkeypatch, kin):
+    row, task, obs, q = _kinematic_trial(monkeypatch, ["faults.dropout=0.4"])
+    dropped = [j for j in range(len(obs))
+               if np.random.default_rng([task.seed, j, 1]).random() < 0.4]
+    assert 2 <= len(dropped) < len(obs) - 2
+    src = 0
+    for j, o in enumerate(obs):
+        src = src if j in dropped else j
+        np.testing.assert_allclose(o.uv, _exact_uv(task, kin, q[src]), atol=1e-9)
+
+
+@pytest.mark.parametrize("overrides, named", [
+    (["faults.torque_limit_scale=0.5"], "faults.torque_limit_scale=0.5 (no dynamics"),
+    (["camera.model=rendered"], "camera.model=rendered (no rendered image)"),
+    (["camera.model=rendered", "faults.image_blur_px=1"], "faults.image_blur_px=1 (no rendered"),
+])
+def test_kinematic_refuses_only_what_it_cannot_model_by_name(tmp_path, capsys, overrides,
+                                                              named):
+    args = [x for o in overrides for x in ("--set", o)]
+    assert mc.main(["--kinematic", *args, "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert named in err and "--kinematic" in err and "(baseline)" in err
+    assert "latency" not in err and "dropout" not in err
+    # The same scenario is accepted with the Drake loop (the refusal is --kinematic's).
+    mc.make_config("case_study", overrides, 0.4, "baseline")
+
+
+def test_every_fault_key_is_modelled_by_the_kinematic_path_or_refused_by_name():
+    """A fault key added later must be classified: either in MODELLED_FAULTS (the shared
+    sensing path) or named by unmodelled() when set."""
+    import dataclasses
+
+    from simulation.kinematic_loop import MODELLED_FAULTS, unmodelled
+    from simulation.scenario import FaultParams
+
+    assert unmodelled(FaultParams(), "projected") == []
+    for f in dataclasses.fields(FaultParams):
+        key = f"faults.{f.name}"
+        if key in MODELLED_FAULTS:
+            continue
+        faults = FaultParams(**{f.name: 0.5})
+        named = unmodelled(faults, "projected")
+        assert len(named) == 1 and named[0].startswith(f"{key}=0.5 ("), key
+
+
+def test_sweep_labels_print_the_values_as_typed(tmp_path):
+    """sensing.depth=true is a word (YAML would read it as the bool True); numbers, lists and
+    words are written back as YAML, the word as the scenario holds it."""
+    configs = mc.make_configs(mc.parse_args([
+        "--sweep", "sensing.depth=true,desired", "--sweep", "faults.pixel_noise_px=0,0.5",
+        "--sweep", "faults.intrinsics_error=[0.05, 0, 0, 0]", "--out", str(tmp_path)]))
+    assert [c.label for c in configs] == [
+        "sensing.depth=true", "sensing.depth=desired", "faults.pixel_noise_px=0",
+        "faults.pixel_noise_px=0.5", "faults.intrinsics_error=[0.05, 0, 0, 0]"]
+    assert [c.sweep_value for c in configs[:2]] == ["true", "desired"]
+    assert [c.scenario.sensing.depth for c in configs[:2]] == ["true", "desired"]
+    assert configs[0].overrides == ["sensing.depth=true"]
+    assert configs[4].scenario.faults.intrinsics_error == [0.05, 0.0, 0.0, 0.0]
+    assert mc.cli._yaml_value("a: b") == '"a: b"'  # bare text that YAML reads otherwise
+    assert mc.cli._yaml_value([True, None, "x"]) == "[true, null, x]"
+
+
+def test_a_controller_the_scenario_refuses_is_reported_before_any_trial():
+    """pbvs never reads the depths: with sensing.depth set, every trial would be refused by
+    the scenario's own check; the command names it at the start as not built instead."""
+    cfg = mc.make_config("case_study", ["sensing.depth=desired"], 0.4, "baseline")
+    errors = mc.check_controllers(["ibvs", "pbvs"], cfg)
+    assert list(errors) == ["pbvs"]
+    assert "'sensing.depth' has no effect with controller.name: pbvs" in errors["pbvs"]
+    assert mc.check_controllers(["pbvs"], mc.make_config("case_study", [], 0.4, "b")) == {}

@@ -100,8 +100,8 @@ ARGS = ["--kinematic", "--controller", "all", "--trials", "3", "--seed", "1",
         "--sweep", "faults.pixel_noise_px=0,1", "--workers", "1", "--quiet"]
 
 
-def _json(x: float) -> float | None:
-    return None if x == INF else pytest.approx(x, abs=1e-12)  # summary.json: inf as null
+def _json(x: float) -> float | str:
+    return "inf" if x == INF else pytest.approx(x, abs=1e-12)  # summary.json: inf as "inf"
 
 
 def assert_stats(st: dict, want: dict) -> None:
@@ -130,6 +130,18 @@ def check_hand_summary(out) -> None:
     assert s["controllers"]["ibvs"]["fault_flags"] == {"singular": 1, "target_lost": 1}
     # measured errors are true + 0.5: ibvs over both configs 0.6, 0.7, 0.8, 0.9, 3.0, inf
     assert s["controllers"]["ibvs"]["measured_final_error_px_p50"] == pytest.approx(0.8)
+    # The file holds the infinite p95 as the string "inf"; read_summary gives the float back
+    # and the table made from it prints "inf" in the p95 column, as the run's own table.
+    assert '"final_error_px_p95": "inf"' in (out / "summary.json").read_text()
+    back = mc.read_summary(out / "summary.json")
+    assert back["controllers"]["ibvs"]["final_error_px_p95"] == INF
+    assert back["controllers"]["ann"]["final_error_px_p95"] == pytest.approx(50.0)
+    assert back["configs"][0]["label"] == A
+    from experiments.report_montecarlo import format_table
+
+    row = next(x for x in format_table(back).splitlines() if x.startswith("ibvs"))
+    assert row.split()[4] == "inf"
+    assert format_table(s) == format_table(back)
 
 
 def test_the_summary_of_known_trials_per_configuration_and_controller(tmp_path, monkeypatch):

@@ -28,6 +28,8 @@ trials run on `experiments.parallel` (local pool or Ray).
 Outputs in --out: trials.jsonl (streamed, one line per finished trial), run.json (the
 fingerprint --resume checks), and at the end (atomic) trials.csv, summary.json, summary.txt
 and figures (success rate against each swept key; the distribution of final errors).
+summary.json writes a non-finite statistic as the string "inf" ("-inf", "nan"; null is "no
+data"); `read_summary` reads it back as the float.
 """
 
 import experiments.montecarlo.judge as judge
@@ -51,9 +53,12 @@ from experiments.montecarlo.judge import (
 )
 from experiments.montecarlo.stream import (
     CSV_FIELDS,
+    NONFINITE_TEXT,
     STREAM_NAME,
     ResumeError,
+    encode_summary,
     read_stream,
+    read_summary,
     rows_to_csv,
     write_outputs,
 )
@@ -80,10 +85,11 @@ from experiments.montecarlo.trials import (
 
 __all__ = [
     "CSV_FIELDS", "EXCEPTION_STATUSES", "FAULT_STREAM", "INTRINSICS_KEY", "MAX_DRAWS",
-    "MOTION_STREAM", "SETTLED_STATUSES", "SPEED_KEY", "STREAM_NAME", "TASK_STREAM",
-    "VOLATILE_STATS", "Config", "Job", "ResumeError", "_judge", "_run_kinematic",
-    "apply_fault_levels", "build_summary", "check_controllers", "check_kinematic",
-    "draw_trial_scenario", "fingerprint", "judge", "main", "make_config", "make_configs",
-    "parse_args", "parse_sweep", "read_stream", "rows_to_csv", "run_trial", "split_special",
-    "summarize_rows", "trial_key", "trial_rng", "true_feature_error_px", "write_outputs",
+    "MOTION_STREAM", "NONFINITE_TEXT", "SETTLED_STATUSES", "SPEED_KEY", "STREAM_NAME",
+    "TASK_STREAM", "VOLATILE_STATS", "Config", "Job", "ResumeError", "_judge",
+    "_run_kinematic", "apply_fault_levels", "build_summary", "check_controllers",
+    "check_kinematic", "draw_trial_scenario", "encode_summary", "fingerprint", "judge", "main",
+    "make_config", "make_configs", "parse_args", "parse_sweep", "read_stream", "read_summary",
+    "rows_to_csv", "run_trial", "split_special", "summarize_rows", "trial_key", "trial_rng",
+    "true_feature_error_px", "write_outputs",
 ]

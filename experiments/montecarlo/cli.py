@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import json
 import os
 import sys
 import time
@@ -67,7 +68,10 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--stop-after", type=float_in(0.0, MAX_DURATION_S), default=0.2,
                    help="stop a trial once the error stayed below converge_px this long (s)")
     p.add_argument("--kinematic", action="store_true",
-                   help="dynamics-free fast path (simulation.kinematic_loop; pixel noise only)")
+                   help="dynamics-free fast path (simulation.kinematic_loop): the Drake "
+                        "loop's sensing path (pixel noise, latency, dropout, intrinsics and "
+                        "depth errors, sensing.depth true|desired|estimated); refuses torque "
+                        "limits and the rendered camera")
     add_batch(p)
     add_output(p, "out/montecarlo")
     add_meshcat(p, starts_meshcat=False)
@@ -129,7 +133,35 @@ def parse_sweep(item: str) -> tuple[str, list]:
 
 
 def _yaml_value(v) -> str:
-    return "[" + ", ".join(_yaml_value(x) for x in v) + "]" if isinstance(v, list) else repr(v)
+    """A parsed YAML value as YAML text, as a user types it: true / false / null, numbers,
+    [a, b], words bare (double-quoted only if bare text would read back as another value).
+    The configuration's label and its --set override."""
+    if isinstance(v, list):
+        return "[" + ", ".join(_yaml_value(x) for x in v) + "]"
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if v is None:
+        return "null"
+    if isinstance(v, str):
+        from pydrake.common.yaml import yaml_load
+
+        try:
+            if yaml_load(data=f"v: {v}")["v"] == v:
+                return v
+        except Exception:  # noqa: BLE001, S110 - not valid bare: quoted below
+            pass
+        return json.dumps(v)
+    return repr(v)
+
+
+def _scenario_word(s, key: str) -> str | None:
+    """The scenario's value at a dotted key if it is a word (a str field), else None."""
+    v = s
+    for part in key.split("."):
+        if not hasattr(v, part):
+            return None
+        v = getattr(v, part)
+    return v if isinstance(v, str) else None
 
 
 def make_config(scenario_name: str, base_items: list[str], duration_s: float | None, label: str,
@@ -139,16 +171,21 @@ def make_config(scenario_name: str, base_items: list[str], duration_s: float | N
 
     generic, special = split_special(base_items, "--set")
     key = value = None
+    swept = []
     if sweep is not None:
         key, value = sweep
-        g, sp = split_special([f"{key}={_yaml_value(value)}"], "--sweep")
+        swept = [f"{key}={_yaml_value(value)}"]
+        g, sp = split_special(swept, "--sweep")
         generic += g
         special.update(sp)
     duration = [] if duration_s is None else [f"duration_s={duration_s}"]
     s = load_scenario(scenario_name, [*duration, *generic])
+    if key is not None:  # a word key holds what the scenario made of it (true, not True)
+        word = _scenario_word(s, key)
+        value = value if word is None else word
     return Config(label=label, scenario=s, intrinsics_level=special.get(INTRINSICS_KEY),
                   speed_mps=special.get(SPEED_KEY), sweep_key=key or "", sweep_value=value,
-                  overrides=list(base_items) + ([f"{key}={_yaml_value(value)}"] if key else []))
+                  overrides=list(base_items) + swept)
 
 
 def make_configs(args: argparse.Namespace) -> list[Config]:
@@ -168,6 +205,7 @@ def check_controllers(names: list[str], config: Config) -> dict[str, str]:
     from models.kinematics import PumaKinematics
     from simulation.build import make_law, resolve_task
     from simulation.preflight import check_task_runs
+    from simulation.scenario import validate
 
     kin = PumaKinematics()
     check_task_runs(resolve_task(config.scenario, kin), kin, f"--scenario {config.label}")
@@ -176,6 +214,9 @@ def check_controllers(names: list[str], config: Config) -> dict[str, str]:
         s = copy.deepcopy(config.scenario)
         s.controller.name = name
         try:
+            # The scenario's own checks with this controller (e.g. sensing.depth with pbvs,
+            # which never reads the depths), as every trial will run them.
+            validate(s, f"--controller {name}")
             make_law(s, resolve_task(s, kin), kin)
         except Exception as e:  # noqa: BLE001 - reported by name, the others still run
             errors[name] = f"{type(e).__name__}: {e}"
@@ -183,17 +224,16 @@ def check_controllers(names: list[str], config: Config) -> dict[str, str]:
 
 
 def check_kinematic(configs: list[Config]) -> None:
+    """Refuse, by key and reason, what the kinematic path cannot model (ScenarioError): the
+    check of simulation.kinematic_loop, on every configuration before any trial runs."""
+    from simulation.kinematic_loop import unmodelled
+
     for cfg in configs:
-        f = cfg.scenario.faults
-        bad = [k for k, v in (("faults.latency_frames", f.latency_frames),
-                              ("faults.dropout", f.dropout),
-                              ("faults.torque_limit_scale", f.torque_limit_scale - 1.0),
-                              ("camera.model", cfg.scenario.camera.model != "projected")) if v]
+        bad = unmodelled(cfg.scenario.faults, cfg.scenario.camera.model)
         if bad:
-            raise ScenarioError(f"--kinematic: {', '.join(bad)} ({cfg.label}) are not modelled "
-                                "by the kinematic loop; drop --kinematic to use the Drake loop")
-
-
+            raise ScenarioError(f"--kinematic: the kinematic path cannot model "
+                                f"{', '.join(bad)} ({cfg.label}); drop --kinematic to use "
+                                "the Drake loop")
 
 
 def fingerprint(args: argparse.Namespace, configs: list[Config], controllers: list[str],

@@ -15,6 +15,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -158,13 +159,49 @@ def rows_to_csv(rows: list[dict]) -> str:
     return buf.getvalue()
 
 
+# summary.json: JSON has no Infinity or NaN, and null already means "no data" (a median of
+# no converged trial); a non-finite statistic (a p95 final error where more than 5 % of the
+# trials never converged) is written as one of these strings, and read back as the float.
+NONFINITE_TEXT = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
+
+
+def _nonfinite_to_text(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _nonfinite_to_text(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_nonfinite_to_text(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return "nan" if math.isnan(x) else ("inf" if x > 0 else "-inf")
+    return x
+
+
+def _text_to_nonfinite(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _text_to_nonfinite(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_text_to_nonfinite(v) for v in x]
+    if isinstance(x, str) and x in NONFINITE_TEXT:
+        return NONFINITE_TEXT[x]
+    return x
+
+
+def encode_summary(summary: dict) -> dict:
+    """The summary as summary.json holds it: plain JSON, non-finite floats as NONFINITE_TEXT."""
+    return _nonfinite_to_text(to_plain(summary))
+
+
+def read_summary(path: Path) -> dict:
+    """summary.json read back: the strings of NONFINITE_TEXT are floats again."""
+    return _text_to_nonfinite(json.loads(Path(path).read_text(encoding="utf-8")))
+
+
 def write_outputs(out_dir: Path, rows: list[dict], summary: dict, final: bool) -> None:
     from common.io import atomic_write_json, atomic_write_text
     from experiments.report_montecarlo import format_table
 
     rows = sorted(rows, key=lambda r: (r["config"], r["controller"], r["trial"]))
     atomic_write_text(out_dir / "trials.csv", rows_to_csv(rows))
-    atomic_write_json(out_dir / "summary.json", summary)
+    atomic_write_json(out_dir / "summary.json", encode_summary(summary))
     atomic_write_text(out_dir / "summary.txt", format_table(summary) + "\n")
     if final:
         from experiments.report_montecarlo import write_figures
