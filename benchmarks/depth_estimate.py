@@ -1,11 +1,12 @@
 """Benchmark: the per-frame depth estimate (sensing.depth: estimated) along a servo run.
 
-    python benchmarks/depth_estimate.py [--repeats 5] [--noise 0.5] [--controller ibvs]
+    python benchmarks/depth_estimate.py [--repeats 5] [--noise 0.5] [--controller ibvs] [--seed 0]
 
 The frames are those of the case study's kinematic run (the controller's delivered uv and
-visibility, with `--noise` px of pixel noise), replayed in order so each estimate is
-warm-started from the previous one, as in the loop. Per frame, three things are timed as
-CPU time of this process (time.process_time, alternating, median over repeats):
+visibility, with `--noise` px of pixel noise drawn from the scenario seed `--seed`),
+replayed in order so each estimate is warm-started from the previous one, as in the loop.
+Per frame, three things are timed as CPU time of this process (time.process_time,
+alternating, median over repeats):
 
   ours      vision.depth_source.sense_depth (PnP on the 8 marks warm-started + the depths)
   opencv    cv2.solvePnP(SOLVEPNP_ITERATIVE, useExtrinsicGuess) from the same warm start
@@ -38,10 +39,10 @@ from vision.depth_source import DepthSourceConfig, initial_pose_memory, sense_de
 from vision.epipolar_estimate import estimate_epipolar_unchecked  # noqa: E402
 
 
-def frames(noise: float, controller: str):
+def frames(noise: float, controller: str, seed: int = 0):
     kin = PumaKinematics()
     s = load_scenario("case_study", [f"controller.name={controller}",
-                                     f"faults.pixel_noise_px={noise}"])
+                                     f"faults.pixel_noise_px={noise}", f"seed={seed}"])
     task = resolve_task(s, kin)
     r = rollout(task, make_law(s, task, kin), kin)
     return task, r.uv, r.Z, r.visible
@@ -85,10 +86,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=5, choices=range(1, 101), metavar="1..100")
     ap.add_argument("--noise", type=float, default=0.5)
     ap.add_argument("--controller", default="ibvs", choices=("ibvs", "rives"))
+    ap.add_argument("--seed", type=int, default=0, choices=range(0, 1000), metavar="0..999",
+                    help="the scenario seed (the pixel noise's stream)")
     args = ap.parse_args(argv)
     if not 0.0 <= args.noise <= 10.0:
         ap.error(f"--noise must be in [0, 10] px, got {args.noise}")
-    task, uv, Z_true, vis = frames(args.noise, args.controller)
+    task, uv, Z_true, vis = frames(args.noise, args.controller, args.seed)
     cam = task.believed_camera()
     cfg = DepthSourceConfig("estimated", 0.0, task.Z_desired, task.p_TM, cam)
     ours, cv, epi = [], [], []
@@ -100,7 +103,8 @@ def main(argv: list[str] | None = None) -> int:
         epi.append(time_epipolar(task, uv, vis))
     o, c, e = (1e6 * float(np.median(x)) for x in (ours, cv, epi))
     rel = np.abs(Z_ours - Z_true) / Z_true
-    print(f"{len(uv)} frames of the case study ({args.controller}, {args.noise} px noise), "
+    print(f"{len(uv)} frames of the case study ({args.controller}, {args.noise} px noise, "
+          f"seed {args.seed}), "
           f"{args.repeats} repeats, CPU time per frame (median):")
     print(f"  ours (sense_depth, estimated)  {o:8.1f} us")
     print(f"  OpenCV solvePnP (guess)        {c:8.1f} us   ours / OpenCV   {o / c:.2f}")
