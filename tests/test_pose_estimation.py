@@ -203,3 +203,15 @@ def test_warm_started_gauss_newton_tracks_the_minimum_along_a_sequence(noise_px)
         assert est.ok
         np.testing.assert_array_equal(est.X_CT, X_gn)
         X = X_gn
+
+
+def test_gauss_newton_gives_up_on_a_start_with_a_mark_behind_the_camera():
+    """From a start with the target behind the camera Gauss-Newton reports not converged
+    (the caller then refines by LM or from the DLT) instead of iterating on mirrored marks."""
+    X = _pose(4)
+    uv, _ = _project(X)
+    behind = X.copy()
+    behind[:3, 3] = [0.0, 0.0, -0.5]
+    X_gn, converged, _ = _gauss_newton(behind, P_TM, uv, CAM)
+    assert not converged
+    np.testing.assert_array_equal(X_gn, behind)

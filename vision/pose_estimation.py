@@ -268,9 +268,9 @@ def _gauss_newton(
     product, V = [x, y, 1, 1/Z] per mark, their pairwise products with the pixels (n, 18),
     one product with _gn_coefficients gives every mark's Jacobian rows and residuals, one
     more the normal equations [H g; g^T cost] (7x7), a 6x6 Cholesky solve (LAPACK posv). It
-    stops as not converged (the caller falls back to _refine) if the cost rises or is not
-    finite, or the normal equations are singular, so it never returns a worse pose than it
-    was given.
+    stops as not converged (the caller falls back to _refine) if a mark is not in front, the
+    cost rises or is not finite, or the normal equations are singular, so it never returns a
+    worse pose than it was given.
     """
     n = p.shape[0]
     ph = np.empty((n, 4))
@@ -284,6 +284,8 @@ def _gauss_newton(
     prev = 0.0  # the previous step's size (none yet)
     for _ in range(_GN_ITERS):
         W = ph.dot(X.T)  # (n, 4): [X, Y, Z, 1] in C
+        if W[:, 2].min() <= 1e-9:  # a mark not in front: not this method's case
+            return X, False, cost
         V = W / W[:, 2:3]
         np.multiply(V[:, :, None], V[:, None, :], out=VV)
         A = O.dot(C).reshape(2 * n, 7)  # rows [fx J_u, r_u], [fy J_v, r_v] per mark
