@@ -106,6 +106,16 @@ def make_law(s: Scenario, task: ServoTask, kinematics: PumaKinematics | None = N
     if ctl.name == "ibvs2half":
         from controllers.ibvs2half import Ibvs2HalfLaw
 
+        if s.sensing.depth == "estimated":
+            # Its error log(Z / Z*) needs Z* from the source Z comes from: the desired image's
+            # depths estimated with the controller's intrinsics (taught by showing), so the
+            # estimate's scale bias under an intrinsics error cancels in the ratio.
+            from controllers.pbvs import desired_pose_from_image
+            from vision.pose_estimation import mark_depths
+
+            X_CdT = desired_pose_from_image(task.p_TM, task.uv_desired, cam,
+                                            s.sensing.pose_max_rms_px)
+            common["Z_desired"] = mark_depths(X_CdT, task.p_TM)
         return Ibvs2HalfLaw(gain=ctl.ibvs2half.gain, gain_schedule=schedule, **common)
     if ctl.name == "partitioned":
         from controllers.partitioned import PartitionedLaw

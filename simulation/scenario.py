@@ -94,7 +94,10 @@ class SensingParams:
     """
 
     depth: str = "true"
-    pose_max_rms_px: float = 5.0  # estimated: largest RMS reprojection error of a pose (px)
+    # estimated: largest RMS reprojection error of an accepted pose (px). A 5 % calibration
+    # error with fx and fy off in opposite senses leaves ~7 px on the case study's view (no
+    # rigid pose explains it): 20 px, as PBVS's gate, so such a camera still gets estimates.
+    pose_max_rms_px: float = 20.0
 
 
 @dataclass

@@ -223,3 +223,56 @@ def test_run_py_refuses_bad_sensing_with_exit_2_and_no_traceback(overrides, text
     err = capsys.readouterr().err
     assert text in err and "Traceback" not in err
     assert not any(tmp_path.iterdir())  # refused before anything ran
+
+
+# ------------------------------------------------------- estimated depth, miscalibrated camera
+def _believed_K(s, task):
+    from simulation.build import controller_camera
+
+    return controller_camera(s, task).K
+
+
+def test_estimated_depth_serves_a_camera_with_focal_errors_of_opposite_signs(kin):
+    """fx 5 % long and fy 5 % short: no rigid pose explains the image (RMS ~7 px on the case
+    study's view), yet the pose is estimated (the default gate, 20 px, is PBVS's) and its
+    depths are OpenCV's solvePnP depths with the same intrinsics."""
+    import cv2
+
+    from simulation.build import resolve_task
+    from simulation.task import sense, start_sensing
+
+    s = load_scenario("case_study", ["sensing.depth=estimated",
+                                     "faults.intrinsics_error=[0.05, -0.05, 0.05, -0.05]"])
+    task = resolve_task(s, kin)
+    state = start_sensing(task, kin, task.q0)
+    uv, Z, vis = sense(task, kin, task.q0, 0, state)
+    ok, rms, n_used = state.depth_status
+    assert ok == 1.0 and n_used == 8 and 5.0 < rms < 20.0
+    _, rvec, tvec = cv2.solvePnP(task.p_TM, uv, _believed_K(s, task), None,
+                                 flags=cv2.SOLVEPNP_ITERATIVE)
+    R = cv2.Rodrigues(rvec)[0]
+    np.testing.assert_allclose(Z, task.p_TM @ R[2] + tvec[2, 0], rtol=1e-5)
+
+
+def test_ibvs2half_with_estimated_depth_rests_at_the_goal_under_an_intrinsics_error(kin):
+    """Its error term log(Z / Z*) compares the estimated depth with Z* estimated the same way
+    from the desired image (OpenCV's solvePnP depths with the believed intrinsics), so at the
+    desired posture the command is zero although both depths are ~5 % off the truth."""
+    import cv2
+
+    from simulation.build import make_law, resolve_task
+    from simulation.task import observe, start_sensing
+
+    s = load_scenario("case_study", ["controller.name=ibvs2half", "sensing.depth=estimated",
+                                     "faults.intrinsics_error=[0.05, 0.05, 0.05, 0.05]"])
+    task = resolve_task(s, kin)
+    law = make_law(s, task, kin)
+    _, rvec, tvec = cv2.solvePnP(task.p_TM, task.uv_desired, _believed_K(s, task), None,
+                                 flags=cv2.SOLVEPNP_ITERATIVE)
+    Z_star = task.p_TM @ cv2.Rodrigues(rvec)[0][2] + tvec[2, 0]
+    np.testing.assert_allclose(law.Z_desired, Z_star, rtol=1e-6)
+    assert np.all(np.abs(law.Z_desired / task.Z_desired - 1.0) > 0.01)  # not the true Z*
+    q = task.q_desired
+    obs = observe(task, kin, q, 0, sensing=start_sensing(task, kin, q))
+    qdot = law.command(obs, law.initial_memory()).qdot
+    assert np.abs(qdot).max() < 1e-6

@@ -63,7 +63,7 @@ class DepthSourceConfig:
     Z_desired: np.ndarray = field(default_factory=lambda: np.zeros(0))
     p_TM: np.ndarray | None = None
     camera: PinholeCamera | None = None
-    max_rms_px: float = 5.0
+    max_rms_px: float = 20.0  # as sensing.pose_max_rms_px
 
     def __post_init__(self) -> None:
         if self.source not in DEPTH_SOURCES:
