@@ -11,7 +11,7 @@ loop always has last frame's pose to start from, which a Gauss-Newton step uses 
      unknowns, SVD), R projected onto SO(3), scale from its singular values;
   2. refinement over a left perturbation of X_CT, p_C -> p_C + v + w x p_C: from a warm
      start undamped Gauss-Newton in a few array products per iteration (the per-frame path,
-     usually two iterations: ~35 us a frame, benchmarks/depth_estimate.py), Levenberg-
+     usually two iterations: ~40 us a frame, benchmarks/depth_estimate.py), Levenberg-
      Marquardt on the pixel residuals from the DLT or when Gauss-Newton falters.
 The per-frame path (vision.depth_source) calls ``estimate_target_pose_unchecked``; the
 public ``estimate_target_pose`` checks its inputs, then calls it.
