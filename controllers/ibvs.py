@@ -141,6 +141,9 @@ class IbvsLaw:
     """
 
     name = "ibvs"
+    # The inverse maps the law applies (what a network taught by it learns, controllers.ann):
+    # J_C^-1 (joint rates) and L^+ of the visible marks' interaction rows (image).
+    inverse_maps = ("joint", "image")
     min_points = 3
     needs_fundamental = False  # IBVS never reads F: the loop estimates none
     needs_pose_error = False  # nor the ground-truth pose error

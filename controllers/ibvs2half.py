@@ -51,16 +51,24 @@ def extended_point_jacobians(x: float, y: float, Z: float) -> tuple[np.ndarray, 
     return L_v, L_w
 
 
+def point_translation_inverse(x: float, y: float, Z: float) -> np.ndarray:
+    """L_v^-1 (3, 3) of extended_point_jacobians' L_v, in closed form (Z in m)."""
+    return Z * np.array([[-1.0, 0.0, -x], [0.0, -1.0, -y], [0.0, 0.0, -1.0]])
+
+
 def ibvs2half_twist(
     xy: np.ndarray, xy_desired: np.ndarray, Z: float, Z_desired: float,
-    theta_u: np.ndarray, gain: float,
+    theta_u: np.ndarray, gain: float, L_v_inv: np.ndarray | None = None,
 ) -> np.ndarray:
     """V_C (6,) (v m/s, w rad/s in C) for the reference mark at normalized xy (2,) (desired
-    xy_desired), depths Z, Z_desired m, and theta u (3,) rad of R_CdC."""
+    xy_desired), depths Z, Z_desired m, and theta u (3,) rad of R_CdC; L_v_inv (3, 3): the
+    map applied to the compensated error e_t - L_w theta u (None: point_translation_inverse,
+    the analytic one; a network taught by this law passes its own)."""
     x, y = float(xy[0]), float(xy[1])
     e_t = np.array([x - xy_desired[0], y - xy_desired[1], math.log(Z / Z_desired)])
     _, L_w = extended_point_jacobians(x, y, Z)
-    L_v_inv = Z * np.array([[-1.0, 0.0, -x], [0.0, -1.0, -y], [0.0, 0.0, -1.0]])
+    if L_v_inv is None:
+        L_v_inv = point_translation_inverse(x, y, Z)
     theta_u = np.asarray(theta_u, dtype=float)
     v = -gain * (L_v_inv @ (e_t - L_w @ theta_u))
     return np.concatenate([v, -gain * theta_u])
@@ -106,6 +114,9 @@ class Ibvs2HalfLaw:
     """
 
     name = "ibvs2half"
+    # The inverse maps the law applies (controllers.ann): J_C^-1 and L_v^-1 of the reference
+    # mark's extended coordinates (point: (x, y, Z) -> 3 x 3).
+    inverse_maps = ("joint", "point")
     needs_fundamental = False  # never reads F: the loop estimates none
     needs_pose_error = False  # nor the ground-truth pose error
     min_points = 3
@@ -136,8 +147,10 @@ class Ibvs2HalfLaw:
     def initial_memory(self) -> np.ndarray:
         return np.zeros(0)
 
-    def twist(self, obs: Observation, diag: np.ndarray) -> np.ndarray | None:
-        """The camera twist (6,), or None (too few marks, or a degenerate plane)."""
+    def twist(self, obs: Observation, diag: np.ndarray,
+              point_map=None) -> np.ndarray | None:
+        """The camera twist (6,), or None (too few marks, or a degenerate plane).
+        point_map(x, y, Z) -> (3, 3): the L_v^-1 to apply (None: the analytic one)."""
         n_vis = record_visibility(diag, obs)
         if n_vis < self.min_points:
             add_fault(diag, Fault.TARGET_LOST)
@@ -156,8 +169,10 @@ class Ibvs2HalfLaw:
             return None
         r = reference_mark(xy_d, obs.visible)
         e = np.concatenate([xy[r] - xy_d[r], [math.log(obs.Z[r] / self.Z_desired[r])], theta_u])
+        L_v_inv = None if point_map is None else point_map(float(xy[r, 0]), float(xy[r, 1]),
+                                                            float(obs.Z[r]))
         return ibvs2half_twist(xy[r], xy_d[r], float(obs.Z[r]), float(self.Z_desired[r]),
-                               theta_u, self.schedule(e))
+                               theta_u, self.schedule(e), L_v_inv)
 
     def command(self, obs: Observation, memory: np.ndarray) -> Command:
         diag = empty_diagnostics()

@@ -82,13 +82,17 @@ def z_twist(theta: float, theta_desired: float, sigma: float, sigma_desired: flo
 
 
 def partitioned_twist(
-    L: np.ndarray, e: np.ndarray, V_z: np.ndarray, gain: float
+    L: np.ndarray, e: np.ndarray, V_z: np.ndarray, gain: float,
+    M_xy: np.ndarray | None = None,
 ) -> np.ndarray:
     """V_C (6,) from the pixel interaction matrix L (2M, 6), the pixel error e (2M,), the z
-    twist V_z = (v_z, w_z) and the gain lambda (1/s)."""
+    twist V_z = (v_z, w_z) and the gain lambda (1/s); M_xy (4, 2M): the map applied to the
+    compensated error lambda e + L_z V_z (None: L_xy^+ by least squares; a network taught by
+    this law passes its own)."""
     L_xy, L_z = L[:, XY_COLUMNS], L[:, Z_COLUMNS]
+    r = gain * e + L_z @ V_z
     V = np.empty(6)
-    V[XY_COLUMNS] = -least_squares(L_xy, gain * e + L_z @ V_z)
+    V[XY_COLUMNS] = -(least_squares(L_xy, r) if M_xy is None else M_xy @ r)
     V[Z_COLUMNS] = V_z
     return V
 
@@ -102,6 +106,9 @@ class PartitionedLaw:
     """
 
     name = "partitioned"
+    # The inverse maps the law applies (controllers.ann): J_C^-1 and L_xy^+, the pseudo-inverse
+    # of the visible marks' (v_x, v_y, w_x, w_y) interaction columns (xy).
+    inverse_maps = ("joint", "xy")
     needs_fundamental = False  # never reads F: the loop estimates none
     needs_pose_error = False  # nor the ground-truth pose error
     min_points = 3
@@ -137,8 +144,10 @@ class PartitionedLaw:
     def initial_memory(self) -> np.ndarray:
         return np.zeros(0)
 
-    def twist(self, obs: Observation, diag: np.ndarray) -> np.ndarray | None:
-        """The camera twist (6,), or None when fewer than 3 marks are visible."""
+    def twist(self, obs: Observation, diag: np.ndarray, xy_map=None) -> np.ndarray | None:
+        """The camera twist (6,), or None when fewer than 3 marks are visible.
+        xy_map(obs) -> (4, 2M): the L_xy^+ to apply to the visible marks' pixel rows (None:
+        the analytic least squares)."""
         n_vis = record_visibility(diag, obs)
         if n_vis < self.min_points:
             add_fault(diag, Fault.TARGET_LOST)
@@ -157,7 +166,8 @@ class PartitionedLaw:
         c = self.camera
         L = interaction_matrix_unchecked(uv, obs.Z[m], c.fx, c.fy, c.cx, c.cy)
         gain = self.schedule(normalized_image_error(uv, uv_d, c.fx, c.fy))
-        return partitioned_twist(L, (uv - uv_d).reshape(-1), V_z, gain)
+        M_xy = None if xy_map is None else xy_map(obs)
+        return partitioned_twist(L, (uv - uv_d).reshape(-1), V_z, gain, M_xy)
 
     def command(self, obs: Observation, memory: np.ndarray) -> Command:
         diag = empty_diagnostics()

@@ -82,6 +82,10 @@ class PbvsLaw:
     """
 
     name = "pbvs"
+    # The inverse maps the law applies (controllers.ann): J_C^-1 only. With s = (c*t_c,
+    # theta u) the interaction matrix is block diagonal, and L_thetau^-1 theta u = theta u
+    # exactly, so the twist needs no image- or task-side inverse.
+    inverse_maps = ("joint",)
     needs_fundamental = False  # never reads F: the loop estimates none
 
     def __init__(

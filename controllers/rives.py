@@ -132,6 +132,9 @@ class RivesLaw:
     """
 
     name = "rives"
+    # The inverse maps the law applies (controllers.ann): J_C^-1, L^+ (phase 3) and L_v^+
+    # (phase 2's translation); L_e^+ (phase 1) stays analytic (it does not generalize).
+    inverse_maps = ("joint", "image", "trans")
     needs_fundamental = True  # the epipolar phases read F
 
     def __init__(

@@ -52,7 +52,15 @@ from experiments.evaluation import (
 from experiments.training.patterns import TaskRanges, run_jobs
 from simulation.scenario import AnnParams, load_scenario
 
-SWEEP_INDEX_OFFSET = 1000  # the tasks of displacement scale x start at index 1000 x
+SCALE_RESOLUTION = 1000  # displacement scales are told apart to 1e-3
+
+
+def sweep_offset(scale: float) -> int:
+    """The first task index of displacement scale `scale` in (0, 10]: (1 + round(1000 scale))
+    x MAX_TASKS, so each scale's tasks (at most MAX_TASKS) are disjoint from every other
+    scale's and from the held-out tasks (0..MAX_TASKS), and the same whatever other scales
+    are run; below 2^32 (task_rng's bound)."""
+    return (1 + int(round(SCALE_RESOLUTION * scale))) * MAX_TASKS
 
 
 def parser() -> argparse.ArgumentParser:
@@ -95,6 +103,11 @@ def main(argv: list[str]) -> int:
     args = parser().parse_args(argv)
     if not 0 <= args.seed < 2**32:  # task_rng's words: a larger seed could draw training's tasks
         print(f"error: --seed must be in [0, 2^32), got {args.seed}", file=sys.stderr)
+        return 2
+    milli = [int(round(SCALE_RESOLUTION * s)) for s in args.scales]
+    if len(set(milli)) < len(milli) or min(milli) < 1:
+        print(f"error: --scales {args.scales}: scales must be >= 0.001 and differ by at least "
+              f"0.001 (each scale has its own held-out tasks)", file=sys.stderr)
         return 2
     from common.io import atomic_write_json
     from experiments import parallel
@@ -143,7 +156,7 @@ def main(argv: list[str]) -> int:
     sweep = {}
     for sc in args.scales:
         res = main_res[: args.sweep_tasks] if sc == 1.0 else run_jobs(
-            jobs_for(ck, sc, args.sweep_tasks, offset=int(SWEEP_INDEX_OFFSET * sc)), args.workers,
+            jobs_for(ck, sc, args.sweep_tasks, offset=sweep_offset(sc)), args.workers,
             f"scale {sc}", progress, eval_job)
         sweep[sc] = {k: v for k, v in summarize_tasks(res).items()
                      if k in ("tasks", "convergence_rate", "teacher_convergence_rate",

@@ -59,10 +59,13 @@ class EvalJob:
 _LAWS: dict = {}
 
 
-def _ann_law(path: str, task, kin, law: str = "network", newton_steps: int = 0):
+def _ann_law(path: str, task, kin, law: str = "network", newton_steps: int = 0,
+             teacher_law=None):
     """The checkpoint's law for `task` (each worker process reads a checkpoint once); law
     "mean_gain": the same law with every network replaced by its mean training label
-    (controllers.ann.network.mean_gain_model, the constant baseline)."""
+    (controllers.ann.network.mean_gain_model, the constant baseline); teacher_law: the
+    task's analytic teacher (needed by PBVS-, 2 1/2-D- and partitioned-taught networks,
+    which run its twist)."""
     from controllers.ann.checkpoint import load_checkpoint
     from controllers.ann.law import law_from_model
     from controllers.ann.network import mean_gain_model
@@ -76,7 +79,7 @@ def _ann_law(path: str, task, kin, law: str = "network", newton_steps: int = 0):
         raise ValueError(f"law {law!r}: expected network or mean_gain")
     return law_from_model(model, meta, task.camera, kin, task.period_s, task.num_points,
                           num_threads=1, source=f"checkpoint {path}",
-                          newton_steps=newton_steps)
+                          newton_steps=newton_steps, teacher_law=teacher_law)
 
 
 def eval_job(job: EvalJob) -> dict:
@@ -94,7 +97,8 @@ def eval_job(job: EvalJob) -> dict:
                               optical_turn_deg=turn)
     teacher = make_teacher(job.base, job.teacher, task, kin)
     rt = rollout(task, teacher, kin, steps=job.steps)
-    law = _ann_law(job.checkpoint, task, kin, job.law, job.newton_steps)
+    law = _ann_law(job.checkpoint, task, kin, job.law, job.newton_steps,
+                   make_teacher(job.base, job.teacher, task, kin))
     rec = FrameRecorder(task.period_s, make_teacher(job.base, job.teacher, task, kin))
     rn = rollout(task, law, kin, steps=job.steps, on_frame=rec)
     lab = rec.arrays()
@@ -275,7 +279,8 @@ def drake_case_study(checkpoint: str, base: Scenario, teacher: str) -> dict:
     task = resolve_task(base, kin)
     out = {}
     laws = {"ann": AnnLaw.from_checkpoint(checkpoint, task.camera, kin, task.period_s,
-                                          task.num_points),
+                                          task.num_points,
+                                          teacher_law=make_teacher(base, teacher, task, kin)),
             teacher: make_teacher(base, teacher, task, kin)}
     for name, law in laws.items():
         r = simulate_task(task, law, kinematics=kin)

@@ -156,10 +156,25 @@ def test_a_wrong_legacy_input_layout_is_refused(tmp_path, shipped, layout):
     load_checkpoint(write(tmp_path, d), num_points=8)
 
 
-def test_an_unknown_teacher_is_refused(tmp_path, shipped):
+@pytest.mark.parametrize("teacher", ["ann", "visp", "IBVS"])
+def test_an_unknown_teacher_is_refused(tmp_path, shipped, teacher):
     d = copy.deepcopy(shipped["ibvs"])
-    d["teacher"] = "pbvs"
-    refused(tmp_path, d, r"teacher 'pbvs' is not one of \('rives', 'ibvs'\)")
+    d["teacher"] = teacher
+    refused(tmp_path, d, rf"teacher '{teacher}' is not one of \('rives', 'ibvs', 'pbvs', "
+            r"'ibvs2half', 'partitioned'\)")
+
+
+@pytest.mark.parametrize("teacher, extra", [("pbvs", "image"), ("partitioned", "image"),
+                                            ("ibvs2half", "image")])
+def test_networks_relabelled_with_another_teacher_are_refused(tmp_path, shipped, teacher,
+                                                              extra):
+    """The IBVS-taught networks (joint, image) under a teacher that declares other maps: the
+    maps must be the teacher's (controllers.ann.teachers)."""
+    d = copy.deepcopy(shipped["ibvs"])
+    d["teacher"] = teacher
+    pattern = (rf"teacher '{teacher}' has the network\(s\) \['{extra}'\] it does not use"
+               if teacher == "pbvs" else rf"teacher '{teacher}' needs the networks")
+    refused(tmp_path, d, pattern)
 
 
 def test_a_mis_shaped_training_range_is_named(tmp_path, shipped):

@@ -15,7 +15,7 @@ from controllers.ann.law import AnnLaw
 from controllers.ann.network import GainNet
 from controllers.base import DIAG_INDEX, Fault
 from experiments.training.fit import task_folds
-from experiments.training.labels import image_gain_labels, joint_gain_labels
+from experiments.training.labels import TRANS_COLUMNS, image_gain_labels, joint_gain_labels
 from experiments.training.patterns import TaskRanges, sample_task, task_rng
 from models.kinematics import PumaKinematics, damped_pinv, dls_damping
 from simulation.build import make_law, resolve_task
@@ -58,7 +58,8 @@ def test_image_labels_are_the_pinv_of_the_visible_interaction_rows():
     np.testing.assert_allclose(M @ e_n.reshape(-1),
                                np.linalg.pinv(L) @ (uv - uvd)[vis].reshape(-1), rtol=1e-9,
                                atol=1e-12)
-    Mt = image_gain_labels(xy[None], Z[None], np.ones((1, 8), bool), cam.fx, cam.fy, True)[0]
+    Mt = image_gain_labels(xy[None], Z[None], np.ones((1, 8), bool), cam.fx, cam.fy,
+                           TRANS_COLUMNS)[0]
     Lv = interaction_matrix(uv, Z, cam)[:, :3]
     np.testing.assert_allclose(Mt, np.linalg.pinv(Lv) * np.tile([cam.fx, cam.fy], 8), rtol=1e-9)
 

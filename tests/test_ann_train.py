@@ -27,17 +27,17 @@ def test_shipped_training_configs_parse():
     from experiments.training.train import TRAINING_DIR
 
     paths = sorted(TRAINING_DIR.glob("*.yaml"))  # every shipped config, new ones too
-    assert {p.stem for p in paths} >= {"default", "ibvs", "smoke", "chapter"}
+    assert {p.stem for p in paths} >= {"default", "ibvs", "smoke", "chapter", "partitioned"}
     for path in paths:
         cfg = load_train_config(path)
-        assert cfg.teacher in ("rives", "ibvs"), path
+        assert cfg.teacher in ("rives", "ibvs", "pbvs", "ibvs2half", "partitioned"), path
         assert len(cfg.networks.hidden) == 2, path  # the chapter's four layers
 
 
 def test_bad_training_config_names_the_key(tmp_path):
     p = tmp_path / "bad.yaml"
     p.write_text("teacher: magic\n")
-    with pytest.raises(ValueError, match="bad.yaml: 'teacher' must be rives or ibvs"):
+    with pytest.raises(ValueError, match="bad.yaml: teacher 'magic' is not one of"):
         load_train_config(p)
     p.write_text("dagger_rounds: 2\n")  # a removed key is refused, not ignored
     with pytest.raises(ValueError, match="bad.yaml: does not match TrainConfig"):

@@ -10,7 +10,8 @@ A checkpoint is ``torch.save`` of a plain dict (tensors, dicts, lists, strings, 
     network         GainNetworks.config(): {"form", "nets": {name: GainNet.config()}}
     state_dict      weights and the normalization buffers (in_mean, in_std, out_mean, out_scale)
     num_points      N, the number of image features the networks were trained on
-    teacher         "rives" | "ibvs";  teacher_params: its gains (controller.<teacher>)
+    teacher         one of controllers.ann.teachers.TEACHERS (rives, ibvs, pbvs, ibvs2half,
+                    partitioned); teacher_params: its gains (controller.<teacher>)
     period_s        control period T of the teacher's rollouts (dq = qdot T)
     ood_range       per network: [min, max, mean, std] of its training inputs
     provenance      seed, ranges, code version, config, timings, ...
@@ -35,12 +36,12 @@ import torch
 
 from controllers.ann.errors import CheckpointError
 from controllers.ann.network import CHAPTER_FORM, FORM, FORMS, GainNetworks
+from controllers.ann.teachers import JOINT_SHAPES, TEACHER_NETS, TEACHERS, net_shape
 
 FORMAT = "puma-ibvs-ann"
 FORMAT_VERSION = 1
 REQUIRED = ("format", "format_version", "network", "state_dict", "num_points", "teacher",
             "form", "period_s", "provenance")
-TEACHER_NETS = {"rives": {"joint", "image", "trans"}, "ibvs": {"joint", "image"}}
 LEGACY_LAYOUT = [["factored", 0]]  # the input_layout entry of older checkpoints
 
 
@@ -87,9 +88,9 @@ def validate(d: object, source: str, num_points: int | None = None) -> None:
     if not (isinstance(d["period_s"], float) and d["period_s"] > 0):
         raise CheckpointError(f"{source}: period_s must be a positive float, got "
                               f"{d['period_s']!r}")
-    if d["teacher"] not in TEACHER_NETS:
+    if d["teacher"] not in TEACHERS:
         raise CheckpointError(f"{source}: teacher {d['teacher']!r} is not one of "
-                              f"{tuple(TEACHER_NETS)}")
+                              f"{TEACHERS}")
     if not isinstance(d["state_dict"], dict):
         raise CheckpointError(f"{source}: state_dict must be a dict of tensors, got "
                               f"{type(d['state_dict']).__name__}")
@@ -124,14 +125,14 @@ def validate(d: object, source: str, num_points: int | None = None) -> None:
         raise CheckpointError(f"{source}: teacher {d['teacher']!r} has the network(s) "
                               f"{sorted(names - need)} it does not use (a mislabelled "
                               f"teacher?)")
-    want = {"joint": (10, 6, 6), "image": (4 * n, 6, 2 * n), "trans": (3 * n, 3, 2 * n)}
     for k, c in net["nets"].items():
         if not isinstance(c, dict):
             raise CheckpointError(f"{source}: network {k!r} is described by {c!r}")
         got = (c.get("n_in"), c.get("rows"), c.get("cols"))
-        if got != want[k] and not (k == "joint" and got == (8, 6, 6)):  # q6 analytic
+        want = net_shape(k, n)
+        if got != want and not (k == "joint" and got in JOINT_SHAPES):  # q6 learned (older)
             raise CheckpointError(f"{source}: network {k!r} has (inputs, rows, cols) {got}, "
-                                  f"{want[k]} for {n} features")
+                                  f"{want} for {n} features")
         if c.get("odd_inputs", []) != []:
             raise CheckpointError(f"{source}: network {k!r} has odd inputs "
                                   f"{c['odd_inputs']!r} (the removed epi form)")

@@ -7,6 +7,8 @@ camera (camera frame C: X right, Y down), stacked per mark (x1, y1, x2, y2, ...)
                      wrist roll q6 is applied analytically (wrist_roll_map)
     image   (B, 4N)  s (2N, zero where hidden), 1/Z (N, 1/m, zero where hidden), mask (N)
     trans   (B, 3N)  s (2N), 1/Z (N, 1/m), every mark visible
+    xy      (B, 4N)  as image (partitioned IBVS's L_xy^+)
+    point   (B, 3)   x, y, Z (m) of one mark (2 1/2-D's reference mark)
 
 The batch builders take (B, ...) arrays (training, evaluation); the law's per-frame path
 calls the one-sample builders below them, the same layout without the batch reshapes.
@@ -65,6 +67,11 @@ def trans_inputs(xy: np.ndarray, Z: np.ndarray) -> np.ndarray:
     """(B, 3N): [s (2N), 1/Z (N)] (all marks visible)."""
     xy = np.asarray(xy, float).reshape(len(xy), -1)
     return np.concatenate([xy, 1.0 / np.asarray(Z, float).reshape(len(xy), -1)], axis=1)
+
+
+def point_inputs(xy: np.ndarray, Z: np.ndarray) -> np.ndarray:
+    """(B, 3): [x, y, Z] of one mark per row, xy (B, 2) normalized, Z (B,) m."""
+    return np.column_stack([np.asarray(xy, float).reshape(-1, 2), np.asarray(Z, float)])
 
 
 # ----------------------------------------------------------------------------- one sample

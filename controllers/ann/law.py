@@ -11,6 +11,12 @@ error, and the networks (controllers.ann.network) learn only the smooth gain map
                                              wrist_roll_map (older checkpoints: q2..q6 learned)
     image   s (2N), 1/Z (N), mask (N)     -> L^+ diag(fx, fy)   (6 x 2N)  IBVS, visible subset
     trans   s (2N), 1/Z (N)               -> L_v^+ diag(fx, fy) (3 x 2N)  RIVES phase 2
+    xy      s (2N), 1/Z (N), mask (N)     -> L_xy^+ diag(fx, fy) (4 x 2N) partitioned IBVS
+    point   x, y, Z of the reference mark -> L_v^-1 (3 x 3)     2 1/2-D
+
+Any law can teach (controllers.ann.teachers): the networks are the maps its class declares
+(`inverse_maps`), and the rest of the command is the teacher's own code, run once on its own
+instance with the networks in place of its inverse maps:
 
 Analytic (as in the chapter's Fig. 7): feature extraction, the fundamental matrix Fn, the
 feature error e = s - s* (normalized), the epipolar errors, RIVES's phase switch and memory
@@ -24,6 +30,11 @@ What is analytic in each phase of the command:
                                                               of the epipolar rows
     RIVES 2 (transl.)    -gain (beta M_tr e, e1)              the rotation e1 (as 1)   M_tr, M_J
     RIVES 3 (IBVS)       -gain M_img e                        e                        M_img, M_J
+    PBVS                 -gain (c*t_c in C, theta u)          all of V_C (PnP pose)    M_J only
+    2 1/2-D              (-gain M_pt (e_t - L_w theta u),     theta u, e_t, L_w        M_pt, M_J
+                          -gain theta u)
+    partitioned          xy: -M_xy (gain e + L_z V_z),        V_z, e, L_z              M_xy, M_J
+                         z: V_z = (v_z, w_z) of its features
     joint change         qdot = M_J(q2..q5) G(q6)^-1 V_C,     G(q6)^-1 (a frame change M_J
                          then limit_joint_rates               about the tool axis),
                                                               the shaping
@@ -65,6 +76,7 @@ from controllers.ann.inputs import image_input, joint_input, trans_input, wrist_
 from controllers.ann.network import GainNetworks, NumpyGain
 from controllers.ann.ood import OOD_MARGIN, OOD_POLICIES, apply_ood_policy, box_excess
 from controllers.ann.teacher_params import resolve_teacher_params
+from controllers.ann.teachers import TEACHER_NETS, TEACHERS
 from controllers.base import (
     DIAG_INDEX,
     Command,
@@ -104,7 +116,11 @@ class AnnLaw:
     """The gain networks in the loop (implements ServoLaw); see the module docstring.
 
     teacher "ibvs": no memory. teacher "rives": RivesLaw's phase memory and switch logic.
-    kinematics: joint limits, and the forward J_C for newton_steps > 0 (never L or an inverse).
+    teacher "pbvs", "ibvs2half", "partitioned": `teacher_law` is required, the analytic law of
+    that name built for the task (simulation.build.make_law: PBVS's marks and desired pose,
+    2 1/2-D's desired depths); its own twist runs with the networks in its inverse maps (and
+    its memory: PBVS's previous pose). kinematics: joint limits, and the forward J_C for
+    newton_steps > 0 (never L or an inverse).
     """
 
     name = "ann"
@@ -152,6 +168,21 @@ class AnnLaw:
         torch.set_num_threads(int(num_threads))
         self.gain = float(tp.get("gain", 4.0))
         self.beta = float(tp.get("translation_gain", 1.5))
+        if self.teacher not in TEACHERS:
+            raise CheckpointError(f"{source}: teacher {self.teacher!r} is not one of "
+                                  f"{TEACHERS}")
+        missing = sorted(TEACHER_NETS[self.teacher] - set(model.nets))
+        if missing:
+            raise CheckpointError(f"{source}: a {self.teacher}-taught model needs the "
+                                  f"network(s) {missing}")
+        self.inner = None  # the analytic teacher whose twist runs with the networks' maps
+        if self.teacher in ("pbvs", "ibvs2half", "partitioned"):
+            if teacher_law is None or getattr(teacher_law, "name", None) != self.teacher:
+                got = None if teacher_law is None else getattr(teacher_law, "name", "?")
+                raise ValueError(f"{source}: a {self.teacher}-taught network runs its "
+                                 f"teacher's own twist: pass the task's analytic "
+                                 f"{self.teacher} law as teacher_law (got {got!r})")
+            self.inner = teacher_law
         self.rives = None
         if self.teacher == "rives":
             if "trans" not in model.nets:
@@ -197,7 +228,7 @@ class AnnLaw:
 
     @property
     def needs_fundamental(self) -> bool:
-        """The RIVES-taught law reads F (RivesLaw's phases); the IBVS-taught one does not."""
+        """The RIVES-taught law reads F (RivesLaw's phases); the others do not."""
         return self.rives is not None
 
     @property
@@ -206,17 +237,42 @@ class AnnLaw:
         phase metrics and figures), else None."""
         return None if self.rives is None else "rives"
 
+    def _memory_owner(self):
+        return self.rives if self.rives is not None else self.inner
+
     def memory_size(self) -> int:
-        return 0 if self.rives is None else self.rives.memory_size()
+        owner = self._memory_owner()
+        return 0 if owner is None else owner.memory_size()
 
     def initial_memory(self) -> np.ndarray:
-        return np.zeros(0) if self.rives is None else self.rives.initial_memory()
+        owner = self._memory_owner()
+        return np.zeros(0) if owner is None else owner.initial_memory()
 
     def _ood_score(self, name: str, x: np.ndarray) -> float:
         """box_excess of network `name`'s input x (0 inside its training box)."""
         if name not in self._ood:
             return 0.0
         return box_excess(x, *self._ood[name])
+
+    def _gain(self, name: str, x: np.ndarray, diag: np.ndarray) -> np.ndarray:
+        """Network `name`'s map at input x, its OOD score recorded in diag."""
+        diag[DIAG_INDEX["ood_score"]] = max(diag[DIAG_INDEX["ood_score"]],
+                                            self._ood_score(name, x))
+        return self.gains[name](x)
+
+    def xy_map(self, obs: Observation, diag: np.ndarray) -> np.ndarray:
+        """Partitioned IBVS's L_xy^+ on the visible marks' pixel rows (4, 2M), from the `xy`
+        network (which maps normalized errors: its columns divided by fx, fy)."""
+        m = np.asarray(obs.visible, bool)
+        xy = self.camera.to_normalized_unchecked(obs.uv)
+        x = image_input(xy, obs.Z, m, bool(np.all(m)))
+        D = np.tile([self.camera.fx, self.camera.fy], self.N)
+        return (self._gain("xy", x, diag) / D)[:, np.repeat(m, 2)]
+
+    def point_map(self, x: float, y: float, Z: float, diag: np.ndarray) -> np.ndarray:
+        """2 1/2-D's L_v^-1 (3, 3) of the reference mark at normalized (x, y), depth Z m, from
+        the `point` network."""
+        return self._gain("point", np.array([x, y, Z]), diag)
 
     def image_twist(self, obs: Observation, diag: np.ndarray) -> np.ndarray | None:
         """-gain M_img e on the visible marks (None below 3 marks: TARGET_LOST)."""
@@ -252,10 +308,18 @@ class AnnLaw:
 
     def twist(self, obs: Observation, memory: np.ndarray, diag: np.ndarray):
         """(V_C (6,) or None, new memory): IBVS, or RIVES's own phase logic and memory with
-        the networks in place of its inverse maps (LearnedRivesLaw)."""
-        if self.rives is None:
-            return self.ibvs_twist(obs, diag), memory
-        return self.rives.camera_twist(obs, memory, diag)
+        the networks in place of its inverse maps (LearnedRivesLaw); PBVS, 2 1/2-D and
+        partitioned IBVS: the teacher's own twist with the networks' maps."""
+        if self.rives is not None:
+            return self.rives.camera_twist(obs, memory, diag)
+        if self.teacher == "pbvs":  # V_C is all analytic: only J_C^-1 is learned
+            return self.inner.twist(obs, memory, diag)
+        if self.teacher == "ibvs2half":
+            return self.inner.twist(obs, diag, point_map=lambda x, y, Z: self.point_map(
+                x, y, Z, diag)), memory
+        if self.teacher == "partitioned":
+            return self.inner.twist(obs, diag, xy_map=lambda o: self.xy_map(o, diag)), memory
+        return self.ibvs_twist(obs, diag), memory
 
     def command(self, obs: Observation, memory: np.ndarray) -> Command:
         diag = empty_diagnostics()

@@ -2,10 +2,10 @@
 
 Each `GainNet` is a four-layer MLP that outputs a gain matrix M(x) (rows x cols) standing in
 for one of the analytic inverse maps (controllers.ann.law): the command is M times an
-analytically computed task error. `GainNetworks` holds the ones a teacher needs (joint and
-image; trans for RIVES). Input z-scores (`in_mean`, `in_std`) and output scaling (`out_mean`,
-`out_scale`) are buffers, so they travel with the weights. `NumpyGain` is one net's forward
-pass for one sample in numpy (the per-frame path).
+analytically computed task error. `GainNetworks` holds the ones a teacher needs (joint, and
+the teacher's own maps: controllers.ann.teachers). Input z-scores (`in_mean`, `in_std`) and
+output scaling (`out_mean`, `out_scale`) are buffers, so they travel with the weights.
+`NumpyGain` is one net's forward pass for one sample in numpy (the per-frame path).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import torch
 from torch import nn
 
 ACTIVATIONS = {"tanh": nn.Tanh, "silu": nn.SiLU, "gelu": nn.GELU}
-NET_NAMES = ("joint", "image", "trans")
+NET_NAMES = ("joint", "image", "trans", "xy", "point")  # controllers.ann.teachers
 FORM = "factored"  # the checkpoints' name for this network form
 CHAPTER_FORM = "chapter"  # the chapter's own network: one MLP (dq_prev, e, s, q) -> dq
 FORMS = (FORM, CHAPTER_FORM)
@@ -78,7 +78,8 @@ class GainNet(nn.Module):
 class GainNetworks(nn.Module):
     """The container of the gain networks (a ModuleDict, only those the teacher needs).
 
-    form "factored": joint and image (and trans for RIVES); form "chapter": one net "dq",
+    form "factored": joint and the teacher's maps (controllers.ann.teachers); form "chapter":
+    one net "dq",
     the chapter's map from (dq_prev, e, s, q) to dq (a 6 x 1 "gain", controllers.ann.chapter).
     """
 
@@ -89,9 +90,9 @@ class GainNetworks(nn.Module):
                 raise ValueError(f"chapter network {sorted(configs)}: expected one net 'dq'")
         elif form == FORM:
             unknown = set(configs) - set(NET_NAMES)
-            if unknown or "joint" not in configs or "image" not in configs:
-                raise ValueError(f"gain networks {sorted(configs)}: expected joint and image "
-                                 f"(and trans for RIVES)")
+            if unknown or "joint" not in configs:
+                raise ValueError(f"gain networks {sorted(configs)}: expected joint and the "
+                                 f"teacher's maps among {list(NET_NAMES)}")
         else:
             raise ValueError(f"network form {form!r}: expected one of {list(FORMS)}")
         self.form = form

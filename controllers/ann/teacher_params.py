@@ -7,9 +7,14 @@ from controllers.ann.errors import CheckpointError
 
 # What a network can serve when the scenario's value differs from the one its teacher was
 # run with: the gain networks learn only the inverse maps, so the analytic gains and the
-# RIVES phase thresholds around them are the scenario's; everything else must match.
+# RIVES phase thresholds around them are the scenario's; everything else must match. PBVS,
+# 2 1/2-D and partitioned IBVS keep every parameter analytic (their networks learn only the
+# inverse maps, controllers.ann.teachers), so the scenario's values serve.
 SERVED = {"ibvs": ("gain",),
-                      "rives": ("gain", "translation_gain", "switch_threshold", "final_px")}
+          "rives": ("gain", "translation_gain", "switch_threshold", "final_px"),
+          "pbvs": ("gain", "pose", "max_rms_px"),
+          "ibvs2half": ("gain",),
+          "partitioned": ("gain", "rotation_gain", "translation_gain")}
 
 
 def resolve_teacher_params(

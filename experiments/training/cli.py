@@ -1,6 +1,7 @@
 """`python run.py train`: the teacher's rollouts and the gain networks of the neural servo.
 
-    python run.py train [--config scenarios/training/default.yaml] [--teacher rives|ibvs]
+    python run.py train [--config scenarios/training/default.yaml]
+                        [--teacher rives|ibvs|pbvs|ibvs2half|partitioned]
                         [--patterns N] [--epochs E] [--workers K] [--out DIR] [--seed S]
                         [--install [PATH]]
 
@@ -19,6 +20,7 @@ import sys
 from pathlib import Path
 
 from common.paths import PROJECT_ROOT
+from controllers.ann.teachers import TEACHERS
 from experiments.cli import (
     MAX_STEPS,
     MAX_TASKS,
@@ -38,7 +40,8 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="run.py train", description=__doc__.split("\n\n")[0])
     p.add_argument("--config", default=str(TRAINING_DIR / "default.yaml"), type=yaml_file_arg,
                    help="training config YAML (default: scenarios/training/default.yaml)")
-    p.add_argument("--teacher", choices=("rives", "ibvs"), default=None)
+    p.add_argument("--teacher", choices=TEACHERS, default=None,
+                   help="the law whose inverse maps the networks learn (not ann)")
     p.add_argument("--patterns", type=int_in(1, MAX_TASKS), default=None,
                    help="teacher rollouts (tasks)")
     p.add_argument("--epochs", type=int_in(1, MAX_STEPS), default=None,

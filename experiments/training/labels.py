@@ -13,12 +13,16 @@ import numpy as np
 from models.kinematics import PumaKinematics, damped_pinv, dls_damping
 from vision.interaction import interaction_matrix_normalized
 
+TRANS_COLUMNS = (0, 1, 2)  # v of (v, w): RIVES phase 2's L_v
+XY_COLUMNS = (0, 1, 3, 4)  # v_x, v_y, w_x, w_y: partitioned IBVS's L_xy
+
 
 def image_gain_labels(xy: np.ndarray, Z: np.ndarray, visible: np.ndarray, fx: float,
-                      fy: float, translation_only: bool = False) -> np.ndarray:
-    """pinv(L_px) diag(fx, fy, ...) (B, 6 or 3, 2N): IBVS's map from the normalized error of
-    the visible marks to the camera twist (L_px = the pixel interaction matrix at depths Z);
-    translation_only: pinv of its translational block L_v (RIVES phase 2). Hidden marks get
+                      fy: float, columns: tuple[int, ...] | None = None) -> np.ndarray:
+    """pinv(L_px) diag(fx, fy, ...) (B, 6 or len(columns), 2N): IBVS's map from the
+    normalized error of the visible marks to the camera twist (L_px = the pixel interaction
+    matrix at depths Z); columns: pinv of those columns of L_px only (TRANS_COLUMNS: RIVES
+    phase 2's L_v; XY_COLUMNS: partitioned IBVS's L_xy). Hidden marks get
     zero rows in L, hence zero columns in the result, set as exact zeros (the SVD leaves
     rounding-level values there that differ between CPUs)."""
     xy = np.asarray(xy, float).reshape(len(xy), -1, 2)
@@ -29,9 +33,17 @@ def image_gain_labels(xy: np.ndarray, Z: np.ndarray, visible: np.ndarray, fx: fl
     L = interaction_matrix_normalized(xy, Zs) * D[None, :, None]
     cols = np.repeat(m, 2, axis=1)
     L = L * cols[:, :, None]
-    if translation_only:
-        L = L[:, :, :3]
+    if columns is not None:
+        L = L[:, :, list(columns)]
     return np.linalg.pinv(L) * D[None, None, :] * cols[:, None, :]
+
+
+def point_gain_labels(x: np.ndarray) -> np.ndarray:
+    """L_v^-1 (B, 3, 3) of the extended coordinates (x, y, log Z) of one mark at inputs x
+    (B, 3) = (x, y, Z m) (controllers.ibvs2half, 2 1/2-D's translation map)."""
+    from controllers.ibvs2half import point_translation_inverse
+
+    return np.stack([point_translation_inverse(*row) for row in np.asarray(x, float)])
 
 
 def joint_gain_labels(kin: PumaKinematics, q: np.ndarray, sigma_threshold: float,

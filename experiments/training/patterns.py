@@ -1,6 +1,6 @@
 """The teacher's rollouts for the neural servo (chapter Fig. 6): tasks, teachers, states.
 
-A teacher law (rives or ibvs) runs in the kinematic fast path
+A teacher law (any of controllers.ann.teachers.TEACHERS) runs in the kinematic fast path
 (`simulation.kinematic_loop.rollout`, the same kinematics, projection, F estimation and law
 code as the Drake loop) on seeded tasks; `record_states` keeps, per frame, the state the
 gain networks' inputs are built from (q, normalized marks, depths, visibility, Fn, phase) and
@@ -25,7 +25,16 @@ import numpy as np
 from common import seeds
 from common.io import to_plain
 from common.paths import PROJECT_ROOT
-from controllers.base import DIAG_INDEX, Command, Fault, Observation, ServoLaw, faults_of
+from controllers.ann.teachers import check_teacher
+from controllers.base import (
+    DIAG_INDEX,
+    Command,
+    Fault,
+    Observation,
+    ServoLaw,
+    faults_of,
+    needs_fundamental,
+)
 from controllers.epipolar_task import normalized_fundamental
 from experiments.sampling import LIMIT_MARGIN_RAD, TaskRanges, draw_task_values
 from models.kinematics import PumaKinematics
@@ -85,8 +94,7 @@ def make_teacher(base: Scenario, teacher: str, task: ServoTask,
     """The teacher law exactly as `run.py` would build it (simulation.build.make_law)."""
     from simulation.build import make_law
 
-    if teacher not in ("ibvs", "rives"):
-        raise ValueError(f"teacher {teacher!r}: expected rives or ibvs")
+    check_teacher(teacher, "make_teacher")
     s = dataclasses.replace(base, controller=dataclasses.replace(base.controller, name=teacher))
     return make_law(s, task, kinematics)
 
@@ -140,6 +148,7 @@ class PerturbedLaw:
     def __init__(self, law: ServoLaw, noise: float, rng: np.random.Generator) -> None:
         self.law, self.noise, self.rng = law, float(noise), rng
         self.name, self.period_s = law.name, law.period_s
+        self.needs_fundamental = needs_fundamental(law)
 
     def memory_size(self) -> int:
         return self.law.memory_size()
@@ -215,7 +224,8 @@ def record_states(task, law: ServoLaw, kin: PumaKinematics, steps: int,
         rows["dq"].append(c.qdot * T)
         rows["frame"].append(k)
 
-    # IBVS never reads F: skipping its estimate saves ~40 % of a rollout's time.
+    # A law that never reads F (all but RIVES): skipping its estimate saves ~40 % of a
+    # rollout's time.
     rollout(task, law, kin, steps=steps, on_frame=on_frame, epipolar=not skip_epipolar)
     return {k: np.array(v) for k, v in rows.items()}
 
@@ -243,11 +253,12 @@ def run_state_job(job: StateJob) -> dict[str, np.ndarray]:
     kin = kinematics()
     task, _ = sample_task(job.base, job.ranges, task_rng(job.seed, job.stream, job.index), kin)
     law = make_teacher(job.base, job.teacher, task, kin)
+    skip_epipolar = not needs_fundamental(law)
     if job.noise > 0:
         law = PerturbedLaw(law, job.noise,
                            np.random.default_rng(seeds.dart_noise(job.seed, job.stream,
                                                                   job.index)))
-    out = record_states(task, law, kin, job.steps, job.teacher == "ibvs")
+    out = record_states(task, law, kin, job.steps, skip_epipolar)
     out["task"] = np.full(len(out["q"]), job.index, np.int64)
     out["stream"] = np.full(len(out["q"]), job.stream, np.int64)
     out["cpu_s"] = np.array([time.process_time()])

@@ -20,8 +20,9 @@ import torch
 
 from common import seeds
 from common.paths import PROJECT_ROOT
-from controllers.ann.inputs import image_inputs, joint_inputs, trans_inputs
+from controllers.ann.inputs import image_inputs, joint_inputs, point_inputs, trans_inputs
 from controllers.ann.network import ACTIVATIONS, CHAPTER_FORM, FORMS, GainNet, GainNetworks
+from controllers.ann.teachers import TEACHER_NETS, check_teacher
 from experiments.training.fit import (
     FitJob,
     read_progress,
@@ -29,7 +30,13 @@ from experiments.training.fit import (
     task_folds,
     write_progress,
 )
-from experiments.training.labels import image_gain_labels, joint_gain_labels
+from experiments.training.labels import (
+    TRANS_COLUMNS,
+    XY_COLUMNS,
+    image_gain_labels,
+    joint_gain_labels,
+    point_gain_labels,
+)
 from experiments.training.patterns import (
     StateJob,
     TaskRanges,
@@ -78,7 +85,7 @@ class OptimParams:
 class TrainConfig:
     description: str = ""
     scenario: str = "case_study"  # base task; q*, target and start are drawn around it
-    teacher: str = "rives"  # rives | ibvs
+    teacher: str = "rives"  # rives | ibvs | pbvs | ibvs2half | partitioned (not ann)
     form: str = "factored"  # factored (gain networks) | chapter (the chapter's one network)
     patterns: int = 400  # teacher rollouts (tasks)
     steps: int = 100  # frames per rollout
@@ -117,7 +124,7 @@ def check_config(cfg: TrainConfig, source: str) -> None:
         if not cond:
             raise ValueError(f"{source}: '{key}' {msg}")
 
-    req(cfg.teacher in ("rives", "ibvs"), "teacher", f"must be rives or ibvs, got {cfg.teacher!r}")
+    check_teacher(cfg.teacher, source)
     req(0 <= cfg.seed < 2**32, "seed", f"must be in [0, 2^32), got {cfg.seed}")
     req(cfg.form in FORMS, "form", f"must be one of {list(FORMS)}, got {cfg.form!r}")
     req(2 <= cfg.patterns <= MAX_PATTERNS, "patterns",
@@ -207,7 +214,8 @@ def train_pipeline(cfg: TrainConfig, out_dir: Path, workers: int | None = None,
         net = GainNet(xq.shape[1], 6, 6, p.joint_hidden, p.activation)
         fits.append(FitJob("joint", net.config(), xq, y, val, p, p.joint_epochs, cfg.seed))
         ood["joint"] = _range(xq)
-        # --- image: all recorded states + jittered copies, random drop-out of 1-2 marks
+        maps = TEACHER_NETS[cfg.teacher]  # the inverse maps the teacher declares
+        # --- image / xy: all recorded states + jittered copies, random drop-out of 1-2 marks
         xy = np.repeat(S["xy"], 1 + p.augment, axis=0)
         Z = np.repeat(S["Z"], 1 + p.augment, axis=0)
         vis = np.repeat(S["visible"], 1 + p.augment, axis=0)
@@ -222,11 +230,33 @@ def train_pipeline(cfg: TrainConfig, out_dir: Path, workers: int | None = None,
         ok = vis.sum(1) >= 4
         xy, Z, vis, valr = xy[ok], Z[ok], vis[ok], valr[ok]
         x_img = image_inputs(xy.reshape(len(xy), N, 2), Z, vis)
-        y_img = image_gain_labels(xy, Z, vis, fx, fy)
-        net = GainNet(x_img.shape[1], 6, 2 * N, p.hidden, p.activation)
-        fits.append(FitJob("image", net.config(), x_img, y_img, valr, p, p.epochs, cfg.seed + 1))
-        ood["image"] = _range(x_img)
-        if cfg.teacher == "rives":
+        for name, cols, seed in (("image", None, 1), ("xy", XY_COLUMNS, 7)):
+            if name not in maps:
+                continue
+            y_img = image_gain_labels(xy, Z, vis, fx, fy, cols)
+            net = GainNet(x_img.shape[1], y_img.shape[1], 2 * N, p.hidden, p.activation)
+            fits.append(FitJob(name, net.config(), x_img, y_img, valr, p, p.epochs,
+                               cfg.seed + seed))
+            ood[name] = _range(x_img)
+        if "point" in maps:
+            # point: 2 1/2-D's reference mark (the visible mark nearest the desired centroid)
+            # of every state, with jittered copies
+            from controllers.ibvs2half import reference_mark
+
+            xyd = S["xy_desired"].reshape(-1, N, 2)
+            ref = np.array([reference_mark(d, v) for d, v in zip(xyd, S["visible"],
+                                                                  strict=True)])
+            k = np.arange(len(ref))
+            rep = np.repeat(k, 1 + p.augment)
+            cidx = np.tile(np.arange(1 + p.augment), len(k))
+            xr = S["xy"].reshape(-1, N, 2)[k, ref][rep]
+            xr = np.where((cidx > 0)[:, None], jitter(xr), xr)
+            x_p = point_inputs(xr, S["Z"][k, ref][rep])
+            net = GainNet(3, 3, 3, p.hidden, p.activation)
+            fits.append(FitJob("point", net.config(), x_p, point_gain_labels(x_p),
+                               val_state[rep], p, p.epochs, cfg.seed + 9))
+            ood["point"] = _range(x_p)
+        if "trans" in maps:
             # trans: phase-2 states (all marks), jittered, and phase 1 for coverage around it
             m2 = np.all(S["visible"], axis=1) & (np.abs(S["phase"] - 2) < 0.5)
             m2 |= np.all(S["visible"], axis=1) & (S["phase"] < 1.5)
@@ -236,7 +266,8 @@ def train_pipeline(cfg: TrainConfig, out_dir: Path, workers: int | None = None,
             xy_t = np.where((cidx > 0)[:, None], jitter(S["xy"][rep]), S["xy"][rep])
             Zt = S["Z"][rep]
             x_t = trans_inputs(xy_t, Zt)
-            y_t = image_gain_labels(xy_t, Zt, np.ones((len(xy_t), N), bool), fx, fy, True)
+            y_t = image_gain_labels(xy_t, Zt, np.ones((len(xy_t), N), bool), fx, fy,
+                                    TRANS_COLUMNS)
             net = GainNet(x_t.shape[1], 3, 2 * N, p.hidden, p.activation)
             fits.append(FitJob("trans", net.config(), x_t, y_t, val_state[rep], p, p.epochs,
                                cfg.seed + 3))
