@@ -125,21 +125,23 @@ def make_law(s: Scenario, task: ServoTask, kinematics: PumaKinematics | None = N
                               translation_gain=p.translation_gain, gain_schedule=schedule,
                               **common)
     if ctl.name == "ann":
+        from controllers.ann.checkpoint import load_checkpoint
         from controllers.ann.law import AnnLaw
+        from controllers.ann.teachers import TEACHERS
 
         path = project_path(ctl.ann.checkpoint)
+        name = load_checkpoint(path, num_points=task.num_points)[1]["teacher"]
         teacher = None
-        if ctl.ann.on_out_of_distribution == "teacher":  # the analytic law of those frames
-            from controllers.ann.checkpoint import load_checkpoint
-
-            name = load_checkpoint(path, num_points=task.num_points)[1]["teacher"]
+        # The analytic teacher: for on_out_of_distribution "teacher" (the law of those frames),
+        # and for PBVS, 2 1/2-D and partitioned teachers, whose own twist the network runs.
+        if ctl.ann.on_out_of_distribution == "teacher" or name not in ("ibvs", "rives"):
             teacher = make_law(dataclasses.replace(
                 s, controller=dataclasses.replace(ctl, name=name)), task, kin)
         return AnnLaw.from_checkpoint(path, camera=cam, kinematics=kin, period_s=task.period_s,
                                       num_points=task.num_points,
                                       ood_margin=ctl.ann.ood_margin,
-                                      scenario_params={"ibvs": dataclasses.asdict(ctl.ibvs),
-                                                       "rives": dataclasses.asdict(ctl.rives)},
+                                      scenario_params={t: dataclasses.asdict(getattr(ctl, t))
+                                                       for t in TEACHERS},
                                       on_out_of_distribution=ctl.ann.on_out_of_distribution,
                                       teacher_law=teacher, newton_steps=ctl.ann.newton_steps)
     raise ValueError(f"controller.name {ctl.name!r}: expected one of {CONTROLLERS}")
