@@ -241,3 +241,52 @@ def test_gain_net_shapes_follow_net_shape():
     for name in ("image", "trans", "xy", "point", "joint"):
         n_in, rows, cols = net_shape(name, N)
         assert GainNet(n_in, rows, cols, [4])(torch.zeros(2, n_in)).shape == (2, rows, cols)
+
+
+@pytest.mark.parametrize("teacher, nets", [("pbvs", {"joint"}), ("ibvs2half", {"joint", "point"}),
+                                           ("partitioned", {"joint", "xy"})])
+def test_the_pipeline_trains_each_new_teacher_and_the_scenario_runs_it(tmp_path, teacher,
+                                                                      nets):
+    """A seconds-long training of each new teacher (the smoke config's sizes): the networks
+    are the teacher's maps, the checkpoint records the teacher, and a scenario's
+    controller.ann section runs it (the registry gives the law the task's analytic teacher)."""
+    from experiments.training.train import NetworkParams, TrainConfig, train_pipeline
+    from simulation.build import make_law
+
+    cfg = TrainConfig(scenario="case_study", teacher=teacher, patterns=6, steps=20,
+                      networks=NetworkParams(hidden=[8], joint_hidden=[8], joint_samples=500,
+                                             epochs=2, joint_epochs=2),
+                      seed=3, workers=1)
+    summary = train_pipeline(cfg, tmp_path, workers=1, progress=False)
+    assert set(summary["nets"]) == nets
+    model, meta = load_checkpoint(summary["checkpoint"], num_points=N)
+    assert meta["teacher"] == teacher and set(meta["ood_range"]) == nets
+    assert meta["teacher_params"] == dataclasses.asdict(
+        getattr(load_scenario("case_study").controller, teacher))
+    s = load_scenario("case_study")
+    s = dataclasses.replace(s, controller=dataclasses.replace(
+        s.controller, name="ann", ann=dataclasses.replace(s.controller.ann,
+                                                          checkpoint=summary["checkpoint"])))
+    kin = PumaKinematics()
+    task = resolve_task(s, kin)
+    law = make_law(s, task, kin)
+    assert isinstance(law, AnnLaw) and law.inner.name == teacher
+    r = rollout(task, law, kin, steps=5, epipolar=False)
+    assert np.all(np.isfinite(r.dq)) and np.any(np.abs(r.dq) > 0)
+
+
+def test_the_partitioned_taught_checkpoint_servoes_the_case_study():
+    """The shipped partitioned-taught network (scenario ann_partitioned) in the kinematic loop:
+    the case study's 99.5 px start to below 1 px, within 2 frames of its teacher's time."""
+    from simulation.build import make_law
+
+    kin = PumaKinematics()
+    out = {}
+    for name in ("ann_partitioned", "partitioned"):
+        s = load_scenario(name)
+        task = resolve_task(s, kin)
+        law = make_law(s, task, kin)
+        err = rollout(task, law, kin, steps=150, epipolar=False).feature_error_px()
+        assert err[0] > 90.0 and err[-1] < 1e-2, (name, err[0], err[-1])
+        out[name] = int(np.argmax(err < 1.0))
+    assert abs(out["ann_partitioned"] - out["partitioned"]) <= 2, out
