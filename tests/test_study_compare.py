@@ -131,3 +131,37 @@ def test_compare_refuses_a_checkpoint_trained_on_the_evaluation_stream(tmp_path,
         assert f"was trained on stream {EVAL_STREAM}, the held-out stream" in \
             capsys.readouterr().err
         assert not (tmp_path / "o").exists()
+
+
+def test_sweep_tasks_are_disjoint_across_scales_beyond_500_tasks(monkeypatch, tmp_path,
+                                                                 capsys):
+    """Each displacement scale draws its own tasks: with 600 tasks per stream and per scale,
+    no generator repeats (before, scale x0.5's tasks started at index 500 of the first
+    held-out stream and so re-drew its tasks 500-599, scaled). Scales that would share their
+    tasks (closer than 1e-3) are refused."""
+    jobs = []
+
+    def record(batch, workers, desc, progress=True, fn=None):
+        jobs.extend(batch)
+        return [{} for _ in batch]
+
+    def stop(*a, **k):
+        raise _Stop
+
+    with monkeypatch.context() as mp:
+        mp.setattr(compare, "run_jobs", record)
+        mp.setattr(compare, "summarize_tasks", lambda res: {"tasks": len(res)})
+        mp.setattr(compare, "summarize_streams", lambda res, seed: {
+            "streams": [], "pooled": {"tasks": len(res)}, "worst_stream": {}})
+        mp.setattr(compare, "drake_case_study", stop)
+        with pytest.raises(_Stop):
+            compare.main(["--checkpoint", str(CHECKPOINTS[1]), "--tasks", "600",
+                          "--sweep-tasks", "600", "--scales", "0.5", "1", "1.5", "10",
+                          "--quiet", "--out", str(tmp_path / "cmp")])
+    random = [j for j in jobs if not j.case_study]
+    assert len(random) == 3 * 600 + 3 * 600
+    states = {_state(patterns.task_rng(j.seed, j.stream, j.index)) for j in random}
+    assert len(states) == len(random)
+    assert max(j.index for j in random) < 2**32
+    assert compare.main(["--scales", "0.5", "0.5004", "--quiet"]) == 2
+    assert "differ by at least 0.001" in capsys.readouterr().err
