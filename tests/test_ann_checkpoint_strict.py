@@ -15,12 +15,14 @@ from controllers.ann.checkpoint import CheckpointError, load_checkpoint
 
 RIVES_TAUGHT = ROOT / "controllers" / "ann" / "default.pt"
 IBVS_TAUGHT = ROOT / "controllers" / "ann" / "ibvs_taught.pt"
+PARTITIONED_TAUGHT = ROOT / "controllers" / "ann" / "partitioned_taught.pt"
 
 
 @pytest.fixture(scope="module")
 def shipped():
     return {"rives": torch.load(RIVES_TAUGHT, weights_only=True),
-            "ibvs": torch.load(IBVS_TAUGHT, weights_only=True)}
+            "ibvs": torch.load(IBVS_TAUGHT, weights_only=True),
+            "partitioned": torch.load(PARTITIONED_TAUGHT, weights_only=True)}
 
 
 def write(tmp_path, d, name="changed.pt"):
@@ -41,7 +43,7 @@ def refused(tmp_path, d, *patterns):
     return msg
 
 
-@pytest.mark.parametrize("teacher", ["rives", "ibvs"])
+@pytest.mark.parametrize("teacher", ["rives", "ibvs", "partitioned"])
 def test_an_unchanged_copy_loads_with_the_stored_weights(tmp_path, shipped, teacher):
     d = copy.deepcopy(shipped[teacher])
     model, meta = load_checkpoint(write(tmp_path, d), num_points=8)
@@ -201,3 +203,19 @@ def test_the_command_line_refuses_a_checkpoint_without_a_network(tmp_path, shipp
     err = capsys.readouterr().err
     assert rc == 2, err
     assert str(path) in err and "nets.image.mlp.4.weight" in err and "Traceback" not in err
+
+
+def test_the_partitioned_taught_checkpoint_holds_exactly_its_maps(tmp_path, shipped):
+    """joint and xy (L_xy^+: 4 x 16 for 8 marks); an image network added, or xy dropped, is
+    refused by name."""
+    d = shipped["partitioned"]
+    assert d["teacher"] == "partitioned"
+    assert {k: (c["n_in"], c["rows"], c["cols"]) for k, c in d["network"]["nets"].items()} == {
+        "joint": (8, 6, 6), "xy": (32, 4, 16)}
+    e = copy.deepcopy(d)
+    e["network"]["nets"]["image"] = copy.deepcopy(shipped["ibvs"]["network"]["nets"]["image"])
+    refused(tmp_path, e, r"teacher 'partitioned' has the network\(s\) \['image'\] it does not use")
+    e = copy.deepcopy(d)
+    del e["network"]["nets"]["xy"]
+    refused(tmp_path, e, r"teacher 'partitioned' needs the networks \['joint', 'xy'\]",
+            r"missing \['xy'\]")

@@ -6,7 +6,7 @@
 # (the labels are analytic functions of each network's own inputs).
 description: "RIVES-taught neural servo (gain networks) around the chapter's case study (the shipped default.pt)"
 scenario: rives          # base task and teacher gains (same task as case_study.yaml)
-teacher: rives           # rives | ibvs
+teacher: rives           # rives | ibvs | pbvs | ibvs2half | partitioned (controllers/ann/teachers.py)
 patterns: 300            # teacher rollouts (tasks), seeded per task: states for the image networks
 steps: 120               # frames per rollout
 ranges:

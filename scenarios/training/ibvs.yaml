@@ -6,7 +6,7 @@
 # (the labels are analytic functions of each network's own inputs).
 description: "IBVS-taught neural servo (gain networks) around the chapter's case study (ibvs_taught.pt)"
 scenario: rives          # base task and teacher gains (same task as case_study.yaml)
-teacher: ibvs           # rives | ibvs
+teacher: ibvs           # rives | ibvs | pbvs | ibvs2half | partitioned (controllers/ann/teachers.py)
 patterns: 600            # teacher rollouts (tasks), seeded per task: states for the image networks
 steps: 40                # frames per rollout (more distinct tasks, shorter rollouts)
 ranges:

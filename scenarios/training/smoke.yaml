@@ -1,9 +1,10 @@
 # Tiny training config for smoke runs (seconds): python run.py train --config scenarios/training/smoke.yaml
-# Not a shipped checkpoint's config (those are default.yaml and ibvs.yaml).
+# Not a shipped checkpoint's config (those are default.yaml, ibvs.yaml, chapter.yaml and
+# partitioned.yaml). Any law teaches: --teacher rives|ibvs|pbvs|ibvs2half|partitioned.
 # Loaded with pydrake.common.yaml.yaml_load_typed into experiments.training.train.TrainConfig.
 description: "Tiny config for smoke tests"
 scenario: rives          # base task and teacher gains (same task as case_study.yaml)
-teacher: rives           # rives | ibvs
+teacher: rives           # rives | ibvs | pbvs | ibvs2half | partitioned (controllers/ann/teachers.py)
 patterns: 12
 steps: 60
 ranges:
