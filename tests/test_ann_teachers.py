@@ -290,3 +290,23 @@ def test_the_partitioned_taught_checkpoint_servoes_the_case_study():
         assert err[0] > 90.0 and err[-1] < 1e-2, (name, err[0], err[-1])
         out[name] = int(np.argmax(err < 1.0))
     assert abs(out["ann_partitioned"] - out["partitioned"]) <= 2, out
+
+
+@pytest.mark.parametrize(("teacher", "pose", "reads"), [
+    ("pbvs", "ground_truth", True), ("pbvs", "estimated", False),
+    ("ibvs", None, False), ("rives", None, False), ("partitioned", None, False),
+])
+def test_a_network_reads_the_pose_error_only_through_a_ground_truth_pbvs_teacher(
+        case, teacher, pose, reads):
+    """The Drake loop adds CameraPoseError only for a law that reads it: a PBVS-taught network
+    runs PBVS's own twist, so it reads it exactly when its PBVS teacher does."""
+    from controllers.base import needs_pose_error
+
+    base, kin, task = case
+    if pose is not None:
+        base = load_scenario("case_study", [f"controller.pbvs.pose={pose}"])
+    teacher_law = (make_teacher(base, teacher, task, kin)
+                   if teacher in ("pbvs", "ibvs2half", "partitioned") else None)
+    law = AnnLaw(_model(teacher), _meta(teacher, base, task.period_s), task.camera, kin,
+                 task.period_s, N, teacher_law=teacher_law)
+    assert needs_pose_error(law) is reads

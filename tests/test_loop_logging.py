@@ -93,6 +93,8 @@ def test_the_pose_error_log_without_the_system_is_the_systems(kin, overrides):
     ("case_study", ["controller.name=pbvs", "controller.pbvs.pose=estimated"], False),
     ("case_study", ["controller.name=ibvs2half"], False),
     ("case_study", ["controller.name=partitioned"], False),
+    ("ann", [], False), ("ann_ibvs", [], False), ("ann_chapter", [], False),
+    ("ann_partitioned", [], False),
 ])
 def test_each_law_declares_whether_it_reads_the_pose_error(kin, scenario, overrides, reads):
     s = load_scenario(scenario, overrides)

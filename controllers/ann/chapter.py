@@ -55,6 +55,7 @@ class ChapterLaw:
     name = "ann"
     phase_logic = None
     needs_fundamental = False  # it never reads F (controllers.base.needs_fundamental)
+    needs_pose_error = False  # nor the ground-truth pose error
 
     def __init__(self, model: GainNetworks, meta: dict, camera: PinholeCamera,
                  kinematics: PumaKinematics, period_s: float, num_points: int,

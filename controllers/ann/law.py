@@ -85,6 +85,7 @@ from controllers.base import (
     add_fault,
     empty_diagnostics,
     finite_or_zero,
+    needs_pose_error,
     record_visibility,
 )
 from controllers.joint_mapping import limit_joint_rates
@@ -230,6 +231,12 @@ class AnnLaw:
     def needs_fundamental(self) -> bool:
         """The RIVES-taught law reads F (RivesLaw's phases); the others do not."""
         return self.rives is not None
+
+    @property
+    def needs_pose_error(self) -> bool:
+        """Only a PBVS teacher run on the ground-truth pose reads the simulator's pose error
+        (its twist is the teacher's own); the learned RIVES law is the vision-only variant."""
+        return self.inner is not None and needs_pose_error(self.inner)
 
     @property
     def phase_logic(self) -> str | None:
