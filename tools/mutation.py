@@ -77,6 +77,55 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_epipolar_estimator.py", "tests/test_rendered_camera.py",
                   "tests/test_speed_kernels.py", "tests/test_diagram_ports.py"],
     },
+    # simulation/ without the three modules whose behaviour is a process or a picture, not a
+    # value (docs/mutation.md): x_display.py (Xvfb's process handling, tested by killing
+    # processes), render_camera.py (GL/VTK scene setup, tested by rendering: seconds a test)
+    # and visualization.py (Meshcat's dressing: colours and frustum lines).
+    "simulation": {
+        "source_paths": ["simulation/"],
+        "only_mutate": ["simulation/build.py", "simulation/calibration.py",
+                        "simulation/kinematic_loop.py", "simulation/metrics.py",
+                        "simulation/preflight.py", "simulation/scenario.py",
+                        "simulation/servo.py", "simulation/simulate.py", "simulation/task.py"],
+        "tests": ["tests/test_scenarios.py", "tests/test_bad_input.py",
+                  "tests/test_fault_wiring.py", "tests/test_faults.py",
+                  "tests/test_fault_matrix.py", "tests/test_sensing_path.py",
+                  "tests/test_servo_loop.py", "tests/test_metrics_io.py", "tests/test_seeds.py",
+                  "tests/test_calibrate.py", "tests/test_study_calibrate.py",
+                  "tests/test_set_fuzz.py", "tests/test_study_montecarlo.py",
+                  "tests/test_montecarlo.py", "tests/test_law_inputs.py", "tests/test_rives.py",
+                  "tests/test_ann_law.py", "tests/test_new_law_registry.py",
+                  "tests/test_large_rotation_laws.py", "tests/test_ann_scenario_params.py",
+                  "tests/test_gain_schedule.py", "tests/test_versus.py",
+                  "tests/test_cli_flags.py"],
+        "deselect": "not ray",
+    },
+    # experiments/ without what is a process, a Ray cluster or a picture (docs/mutation.md):
+    # parent_death.py (prctl; tested by SIGKILLing a driver), ann_singularity.py (a research
+    # script of multi-minute Drake runs), report_camera.py (the rendered camera's replay
+    # figures and GIF), and, by pattern, the figure functions and the Ray glue of parallel.py
+    # (the Ray tests start a Ray of their own: tens of seconds, and two runs collide).
+    "experiments": {
+        "source_paths": ["experiments/"],
+        "only_mutate": [],
+        "do_not_mutate": ["experiments/parent_death.py", "experiments/ann_singularity.py",
+                          "experiments/report_camera.py"],
+        "do_not_mutate_patterns": [
+            r"^def (figure_|plot_|write_\w*figures|_draw|_image_axes|_save\b)",
+            r"^def (runtime_env|ensure_ray|running_head|token_available|_is_loopback_address"
+            r"|join_ray|start_local_ray|_token_mode|token_auth_enabled|stop_ray|_run_ray)\b",
+        ],
+        "tests": ["tests/test_study_montecarlo.py", "tests/test_study_compare.py",
+                  "tests/test_study_training.py", "tests/test_study_calibrate.py",
+                  "tests/test_montecarlo.py", "tests/test_cli_flags.py",
+                  "tests/test_bad_input.py", "tests/test_metrics_io.py",
+                  "tests/test_parallel.py", "tests/test_pattern_shards.py",
+                  "tests/test_seeds.py", "tests/test_calibrate.py", "tests/test_versus.py",
+                  "tests/test_report_depth.py", "tests/test_ann_evaluation.py",
+                  "tests/test_ann_train.py", "tests/test_ann_gain_networks.py",
+                  "tests/test_rives.py", "tests/test_new_law_registry.py"],
+        "deselect": "not ray and not token_head",
+    },
 }
 COPY = ["common", "vision", "models", "controllers", "diagrams", "simulation", "experiments",
         "scenarios", "tests", "run.py", "pyproject.toml"]
@@ -100,6 +149,8 @@ def prepare(name: str, spec: dict) -> Path:
         else:
             shutil.copy2(src, work / item)
     tests = [t for t in spec["tests"] if (ROOT / t).exists()]
+    if spec.get("deselect"):  # -k: the stats run collects the selection with it
+        tests += ["-k", spec["deselect"]]
     section = [
         "", "[tool.mutmut]",
         f"source_paths = {toml_list(spec['source_paths'])}",
@@ -109,18 +160,20 @@ def prepare(name: str, spec: dict) -> Path:
         'disable_mutation_types = ["string.wrap", "string.lower", "string.upper", '
         '"string.method.swap"]',
     ]
-    if spec["only_mutate"]:
-        section.append(f"only_mutate = {toml_list(spec['only_mutate'])}")
+    for key in ("only_mutate", "do_not_mutate", "do_not_mutate_patterns"):
+        if spec.get(key):
+            section.append(f"{key} = {toml_list(spec[key])}")
     with open(work / "pyproject.toml", "a") as f:
         f.write("\n".join(section) + "\n")
     return work
 
 
 def mutmut(work: Path, *args: str, nice: bool = False, log=None) -> subprocess.CompletedProcess:
-    exe = Path(sys.executable).with_name("mutmut")
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}  # mutants/ must win
     env.update(MPLBACKEND="Agg", HYPOTHESIS_PROFILE="mutation")
-    cmd = (["nice", "-n", "19"] if nice else []) + [str(exe), *args]
+    # `python -m mutmut`, not the venv's `mutmut` script: a script's shebang names the
+    # interpreter of the venv it was installed from, which a moved or shared venv may lack.
+    cmd = (["nice", "-n", "19"] if nice else []) + [sys.executable, "-m", "mutmut", *args]
     return subprocess.run(cmd, cwd=work, env=env, text=True, stdout=log or subprocess.PIPE,
                           stderr=subprocess.STDOUT)
 
