@@ -118,10 +118,13 @@ PACKAGES: dict[str, dict] = {
         "only_mutate": [],
         "do_not_mutate": ["experiments/parent_death.py", "experiments/ann_singularity.py",
                           "experiments/report_camera.py"],
-        "do_not_mutate_patterns": [
-            r"^def (figure_|plot_|write_\w*figures|_draw|_image_axes|_save\b)",
-            r"^def (runtime_env|ensure_ray|running_head|token_available|_is_loopback_address"
-            r"|join_ray|start_local_ray|_token_mode|token_auth_enabled|stop_ray|_run_ray)\b",
+        # module.function names (regex, whole name) whose mutants are not sampled
+        "skip_functions": [
+            r"experiments\.\w+\.(figure_\w*|plot_\w*|write_\w*figures|_draw\w*|_image_axes"
+            r"|_save)",
+            r"experiments\.parallel\.(runtime_env|ensure_ray|running_head|token_available"
+            r"|_is_loopback_address|join_ray|start_local_ray|_token_mode|token_auth_enabled"
+            r"|stop_ray|_run_ray)",
         ],
         "tests": ["tests/test_study_montecarlo.py", "tests/test_study_compare.py",
                   "tests/test_study_training.py", "tests/test_study_calibrate.py",
@@ -168,7 +171,7 @@ def prepare(name: str, spec: dict) -> Path:
         'disable_mutation_types = ["string.wrap", "string.lower", "string.upper", '
         '"string.method.swap"]',
     ]
-    for key in ("only_mutate", "do_not_mutate", "do_not_mutate_patterns"):
+    for key in ("only_mutate", "do_not_mutate"):
         if spec.get(key):
             section.append(f"{key} = {toml_list(spec[key])}")
     with open(work / "pyproject.toml", "a") as f:
@@ -200,6 +203,18 @@ def module_of(mutant: str) -> str:
     return mutant.split(".x\u01c1")[0].split(".x_")[0]
 
 
+def function_of(mutant: str) -> str:
+    """'pkg.mod.x_fn__mutmut_3' -> 'pkg.mod.fn'; a method's 'pkg.mod.xǁClsǁfn__mutmut_3' ->
+    'pkg.mod.Cls.fn'."""
+    module = module_of(mutant)
+    rest = mutant[len(module) + 1:].rsplit("__mutmut_", 1)[0]
+    return f"{module}.{rest[2:] if rest.startswith('x_') else rest[2:].replace(chr(0x1c1), '.')}"
+
+
+def skipped(spec: dict, mutant: str) -> bool:
+    return any(re.fullmatch(p, function_of(mutant)) for p in spec.get("skip_functions", []))
+
+
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     if n == 0:
         return (float("nan"), float("nan"))
@@ -210,13 +225,14 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return (c - h, c + h)
 
 
-def sample_names(work: Path, size: int, seed: int = 0,
-                 only: list[str] | None = None) -> tuple[list[str], int]:
+def sample_names(work: Path, size: int, seed: int = 0, only: list[str] | None = None,
+                 spec: dict | None = None) -> tuple[list[str], int]:
     """Generate the mutants and the test map (a run filtered to no mutant stops right after
     them), then a seeded sample of `size` names (all with size 0) of those in the modules
-    `only` (all modules when empty), and the total count of those."""
+    `only` (all modules when empty) and not in the package's skip_functions, and the total
+    count of those."""
     mutmut(work, "run", "__no_such_mutant__", nice=True)
-    names = sorted(results(work))
+    names = sorted(n for n in results(work) if not skipped(spec or {}, n))
     if only:
         names = [n for n in names if module_of(n) in only]
         if not names:
@@ -279,7 +295,8 @@ def main(argv=None) -> int:
         total = None
         if not args.report_only:
             work = prepare(name, PACKAGES[name])
-            names, total = sample_names(work, args.sample, args.seed, args.only)
+            names, total = sample_names(work, args.sample, args.seed, args.only,
+                                        PACKAGES[name])
             with open(OUT / f"{name}.log", "w") as log:
                 mutmut(work, "run", "--max-children", str(args.jobs), *names, nice=True,
                        log=log)
