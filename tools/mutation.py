@@ -225,12 +225,12 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return (c - h, c + h)
 
 
-def sample_names(work: Path, size: int, seed: int = 0, only: list[str] | None = None,
-                 spec: dict | None = None) -> tuple[list[str], int]:
+def sample_names(work: Path, size: int, seeds: list[int], only: list[str] | None = None,
+                 spec: dict | None = None) -> tuple[dict[int, list[str]], int]:
     """Generate the mutants and the test map (a run filtered to no mutant stops right after
-    them), then a seeded sample of `size` names (all with size 0) of those in the modules
-    `only` (all modules when empty) and not in the package's skip_functions, and the total
-    count of those."""
+    them), then per seed a seeded sample of `size` names (all with size 0) of those in the
+    modules `only` (all modules when empty) and not in the package's skip_functions, and the
+    total count of those."""
     mutmut(work, "run", "__no_such_mutant__", nice=True)
     names = sorted(n for n in results(work) if not skipped(spec or {}, n))
     if only:
@@ -238,13 +238,18 @@ def sample_names(work: Path, size: int, seed: int = 0, only: list[str] | None = 
         if not names:
             raise SystemExit(f"--only {' '.join(only)}: no mutant is in these modules")
     if size and size < len(names):
-        return sorted(random.Random(seed).sample(names, size)), len(names)
-    return names, len(names)
+        return {s: sorted(random.Random(s).sample(names, size)) for s in seeds}, len(names)
+    return {s: names for s in seeds}, len(names)
 
 
 def summarize(name: str, work: Path, seconds: float, total: int | None = None,
-              sample: dict | None = None) -> dict:
-    status = {m: s for m, s in results(work).items() if s != "not checked"}
+              sample: dict | None = None, names: list[str] | None = None,
+              suffix: str = "") -> dict:
+    """Counts of the checked mutants (of `names` only, if given), written to
+    out/mutation/<name><suffix>.json and <name><suffix>_survivors.txt."""
+    keep = set(names) if names is not None else None
+    status = {m: s for m, s in results(work).items()
+              if s != "not checked" and (keep is None or m in keep)}
     counts = Counter(status.values())
     per_module: dict[str, Counter] = {}
     for m, s in status.items():
@@ -255,7 +260,7 @@ def summarize(name: str, work: Path, seconds: float, total: int | None = None,
         return sum(c.get(k, 0) for k in KILLED) / n if n else float("nan")
 
     survivors = sorted(m for m, s in status.items() if s not in KILLED + ("skipped",))
-    with open(OUT / f"{name}_survivors.txt", "w") as f:
+    with open(OUT / f"{name}{suffix}_survivors.txt", "w") as f:
         for m in survivors:
             f.write(f"=== {m}: {status[m]}\n{mutmut(work, 'show', m).stdout}\n")
     n_run = sum(counts.values()) - counts.get("skipped", 0)
@@ -270,7 +275,7 @@ def summarize(name: str, work: Path, seconds: float, total: int | None = None,
         "tests": PACKAGES[name]["tests"], "sample": sample,
         "survivors": {m: status[m] for m in survivors},
     }
-    (OUT / f"{name}.json").write_text(json.dumps(summary, indent=1))
+    (OUT / f"{name}{suffix}.json").write_text(json.dumps(summary, indent=1))
     return summary
 
 
@@ -280,9 +285,10 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=2, help="mutmut --max-children")
     ap.add_argument("--sample", type=int, default=200,
                     help="run a seeded sample of this many mutants per package (0: all)")
-    ap.add_argument("--seed", type=int, default=0,
+    ap.add_argument("--seed", type=int, nargs="+", default=[0],
                     help="seed of the sample (0 is the reference sample; tests written "
-                    "against one sample are measured on another)")
+                    "against one sample are measured on another); several seeds run their "
+                    "samples' union once and report each sample")
     ap.add_argument("--only", nargs="+", default=[], metavar="MODULE",
                     help="only mutants of these modules, e.g. vision.mark_detection")
     ap.add_argument("--report-only", action="store_true",
@@ -292,24 +298,28 @@ def main(argv=None) -> int:
     for name in args.packages:
         t0 = time.monotonic()
         work = OUT / name
-        total = None
+        total, samples = None, {seed: None for seed in args.seed}
         if not args.report_only:
             work = prepare(name, PACKAGES[name])
-            names, total = sample_names(work, args.sample, args.seed, args.only,
-                                        PACKAGES[name])
+            samples, total = sample_names(work, args.sample, args.seed, args.only,
+                                          PACKAGES[name])
+            union = sorted(set().union(*samples.values()))
             with open(OUT / f"{name}.log", "w") as log:
-                mutmut(work, "run", "--max-children", str(args.jobs), *names, nice=True,
+                mutmut(work, "run", "--max-children", str(args.jobs), *union, nice=True,
                        log=log)
-        s = summarize(name, work, time.monotonic() - t0, total,
-                      {"size": args.sample, "seed": args.seed, "only": args.only})
-        c = s["counts"]
-        lo, hi = s["kill_rate_95ci"]
-        print(f"{name}: {s['kill_rate']:.1%} killed (95 % CI {lo:.1%}-{hi:.1%}): "
-              f"{c.get('killed', 0)} killed, {c.get('timeout', 0)} timeout, "
-              f"{c.get('survived', 0)} survived, {c.get('no tests', 0)} no tests of "
-              f"{s['mutants_run']} run ({total} generated), {s['seconds']} s")
-        for mod, v in s["modules"].items():
-            print(f"    {mod:40s} {v['kill_rate']:.1%}  {v['counts']}")
+        for seed, names in samples.items():
+            suffix = "" if len(samples) == 1 else f"_seed{seed}"
+            s = summarize(name, work, time.monotonic() - t0, total,
+                          {"size": args.sample, "seed": seed, "only": args.only}, names,
+                          suffix)
+            c = s["counts"]
+            lo, hi = s["kill_rate_95ci"]
+            print(f"{name} (seed {seed}): {s['kill_rate']:.1%} killed (95 % CI "
+                  f"{lo:.1%}-{hi:.1%}): {c.get('killed', 0)} killed, {c.get('timeout', 0)} "
+                  f"timeout, {c.get('survived', 0)} survived, {c.get('no tests', 0)} no tests "
+                  f"of {s['mutants_run']} run ({total} generated), {s['seconds']} s")
+            for mod, v in s["modules"].items():
+                print(f"    {mod:40s} {v['kill_rate']:.1%}  {v['counts']}")
     return 0
 
 
