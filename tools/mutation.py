@@ -95,17 +95,19 @@ PACKAGES: dict[str, dict] = {
                         "simulation/kinematic_loop.py", "simulation/metrics.py",
                         "simulation/preflight.py", "simulation/scenario.py",
                         "simulation/servo.py", "simulation/simulate.py", "simulation/task.py"],
-        "tests": ["tests/test_scenarios.py", "tests/test_bad_input.py",
-                  "tests/test_fault_wiring.py", "tests/test_faults.py",
-                  "tests/test_fault_matrix.py", "tests/test_sensing_path.py",
+        # not test_fault_matrix.py (every law x every rendered image fault: 25 s of GL
+        # rendering) nor the subprocess-heavy test_cli_flags.py: each mutant of scenario.py
+        # reaches nearly every test, so the list is kept to tests of a second or two
+        "tests": ["tests/test_mut_scenario_bounds.py", "tests/test_mut_build_wiring.py",
+                  "tests/test_mut_run_summary.py", "tests/test_scenarios.py",
+                  "tests/test_bad_input.py", "tests/test_fault_wiring.py",
+                  "tests/test_faults.py", "tests/test_sensing_path.py",
                   "tests/test_servo_loop.py", "tests/test_metrics_io.py", "tests/test_seeds.py",
                   "tests/test_calibrate.py", "tests/test_study_calibrate.py",
-                  "tests/test_set_fuzz.py", "tests/test_study_montecarlo.py",
-                  "tests/test_montecarlo.py", "tests/test_law_inputs.py", "tests/test_rives.py",
-                  "tests/test_ann_law.py", "tests/test_new_law_registry.py",
-                  "tests/test_large_rotation_laws.py", "tests/test_ann_scenario_params.py",
-                  "tests/test_gain_schedule.py", "tests/test_versus.py",
-                  "tests/test_cli_flags.py"],
+                  "tests/test_law_inputs.py", "tests/test_rives.py", "tests/test_ann_law.py",
+                  "tests/test_new_law_registry.py", "tests/test_large_rotation_laws.py",
+                  "tests/test_ann_scenario_params.py", "tests/test_gain_schedule.py",
+                  "tests/test_versus.py"],
         "deselect": "not ray",
     },
     # experiments/ without what is a process, a Ray cluster or a picture (docs/mutation.md):
@@ -126,7 +128,9 @@ PACKAGES: dict[str, dict] = {
             r"|_is_loopback_address|join_ray|start_local_ray|_token_mode|token_auth_enabled"
             r"|stop_ray|_run_ray)",
         ],
-        "tests": ["tests/test_study_montecarlo.py", "tests/test_study_compare.py",
+        "tests": ["tests/test_mut_montecarlo_summary.py", "tests/test_mut_report_text.py",
+                  "tests/test_mut_study_stats.py", "tests/test_mut_montecarlo_args.py",
+                  "tests/test_study_montecarlo.py", "tests/test_study_compare.py",
                   "tests/test_study_training.py", "tests/test_study_calibrate.py",
                   "tests/test_montecarlo.py", "tests/test_cli_flags.py",
                   "tests/test_bad_input.py", "tests/test_metrics_io.py",
@@ -135,7 +139,7 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_report_depth.py", "tests/test_ann_evaluation.py",
                   "tests/test_ann_train.py", "tests/test_ann_gain_networks.py",
                   "tests/test_rives.py", "tests/test_new_law_registry.py"],
-        "deselect": "not ray and not token_head",
+        "deselect": "not ray and not token_head and not serve_keeps and not meshcat_host",
     },
 }
 COPY = ["common", "vision", "models", "controllers", "diagrams", "simulation", "experiments",
@@ -179,12 +183,15 @@ def prepare(name: str, spec: dict) -> Path:
     return work
 
 
+NICE = 19  # --nice
+
+
 def mutmut(work: Path, *args: str, nice: bool = False, log=None) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}  # mutants/ must win
     env.update(MPLBACKEND="Agg", HYPOTHESIS_PROFILE="mutation")
     # `python -m mutmut`, not the venv's `mutmut` script: a script's shebang names the
     # interpreter of the venv it was installed from, which a moved or shared venv may lack.
-    cmd = (["nice", "-n", "19"] if nice else []) + [sys.executable, "-m", "mutmut", *args]
+    cmd = (["nice", "-n", str(NICE)] if nice else []) + [sys.executable, "-m", "mutmut", *args]
     return subprocess.run(cmd, cwd=work, env=env, text=True, stdout=log or subprocess.PIPE,
                           stderr=subprocess.STDOUT)
 
@@ -293,7 +300,11 @@ def main(argv=None) -> int:
                     help="only mutants of these modules, e.g. vision.mark_detection")
     ap.add_argument("--report-only", action="store_true",
                     help="summarize an existing out/mutation/<package> run")
+    ap.add_argument("--nice", type=int, default=19, choices=range(0, 20), metavar="0..19",
+                    help="niceness of the mutmut runs (default 19)")
     args = ap.parse_args(argv)
+    global NICE
+    NICE = args.nice
     OUT.mkdir(parents=True, exist_ok=True)
     for name in args.packages:
         t0 = time.monotonic()
