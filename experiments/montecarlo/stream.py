@@ -62,6 +62,7 @@ def read_stream(path: Path) -> list[dict]:
     rows, good_end = [], 0
     for n, line in enumerate(lines):
         if not line:
+            good_end += n < len(lines) - 1  # a blank line keeps its newline
             continue
         last = n == len(lines) - 1  # no newline after it: the write was cut
         try:
