@@ -172,6 +172,10 @@ def prepare(name: str, spec: dict) -> Path:
         f"also_copy = {toml_list([c + '/' for c in COPY if (ROOT / c).is_dir()] + ['run.py'])}",
         f"pytest_add_cli_args_test_selection = {toml_list(tests)}",
         'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q", "-x"]',
+        # The clean run in xdist workers, not in mutmut's own process: a test that renders
+        # (GL or VTK) there leaves a GL context that every forked mutant inherits, and a
+        # mutant's test that renders then aborts (SIGABRT, "suspicious").
+        'pytest_add_cli_args_clean_run = ["-n", "2"]',
         'disable_mutation_types = ["string.wrap", "string.lower", "string.upper", '
         '"string.method.swap"]',
     ]
