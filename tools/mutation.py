@@ -130,6 +130,7 @@ PACKAGES: dict[str, dict] = {
         ],
         "tests": ["tests/test_mut_montecarlo_summary.py", "tests/test_mut_report_text.py",
                   "tests/test_mut_study_stats.py", "tests/test_mut_montecarlo_args.py",
+                  "tests/test_mut_trial_stream.py",
                   "tests/test_study_montecarlo.py", "tests/test_study_compare.py",
                   "tests/test_study_training.py", "tests/test_study_calibrate.py",
                   "tests/test_montecarlo.py", "tests/test_cli_flags.py",
