@@ -97,10 +97,10 @@ def test_the_calibration_errors_of_a_known_displacement_in_their_units():
     table = error_table([view(dfx=8.0), view(dfx=-16.0), view(dfx=4.0)], CAM)
     assert table["fx_rel"] == {"median_abs": pytest.approx(0.01), "max_abs": pytest.approx(0.02)}
     stats = sweep_statistics({"lsq": {0.5: {"fx_rel": [0.01, -0.02, 0.03, 0.0, 0.04,
-                                                       0.05, -0.06, 0.07, 0.08, 0.09, 0.1]}}})
+                                                       0.05, -0.2, 0.07, 0.08, 0.09, 0.1]}}})
     st = stats["lsq"][0.5]["fx_rel"]
     assert st["median_abs"] == pytest.approx(0.05)
-    assert st["p90_abs"] == pytest.approx(0.09)  # numpy's linear percentile of 11 values
+    assert st["p90_abs"] == pytest.approx(0.1)  # |.|: 0 .. 0.1 and 0.2; the 10th of 11
 
 
 def test_the_calibration_report_states_the_errors_in_percent_degrees_and_mm():
