@@ -19,7 +19,7 @@ help:
 	@echo "make demo   - set up .venv and run the default scenario (python run.py)"
 	@echo "make test   - set up .venv and run ruff + pytest"
 	@echo "make bench  - run the benchmarks"
-	@echo "make mutation - mutation testing (mutmut) of vision/, the laws, diagrams/ (slow; not CI)"
+	@echo "make mutation - mutation testing (mutmut) of vision/, the laws, diagrams/, simulation/, experiments/ (slow; not CI)"
 
 $(PY):
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found (set PYTHON=...)"; exit 1; }
@@ -62,9 +62,9 @@ bench: $(STAMP)
 	$(PY) benchmarks/rendered_camera.py
 
 # Mutation testing (tools/mutation.py, docs/mutation.md): a sample of MUTATION_SAMPLE mutants
-# per package (0 = all) drawn with MUTATION_SEED, MUTATION_JOBS workers, under nice. About 4
-# minutes per sample of the three packages on 2 idle cores; not CI.
-MUTATION_PACKAGES ?= vision laws diagrams
+# per package (0 = all) drawn with MUTATION_SEED (several: one run of their union), MUTATION_JOBS
+# workers, under nice. Tens of minutes for the five packages on 2 idle cores; not CI.
+MUTATION_PACKAGES ?= vision laws diagrams simulation experiments
 MUTATION_SAMPLE ?= 200
 MUTATION_SEED ?= 0
 MUTATION_JOBS ?= 2

@@ -1,15 +1,18 @@
 """Mutation testing with mutmut 3, one package at a time, each with its own fast tests.
 
-    python tools/mutation.py vision laws diagrams      # `make mutation` runs all three
-    python tools/mutation.py vision --jobs 1           # one package, one worker
+    python tools/mutation.py                            # `make mutation`: all five packages
+    python tools/mutation.py vision --jobs 1            # one package, one worker
+    python tools/mutation.py simulation --seed 0 1 2    # three samples in one run
 
 mutmut 3 mutates a copy of the tree (`mutants/`) and reads its configuration from
 pyproject.toml, which has room for one configuration only; this script gives each package its
 own: it copies the project into out/mutation/<package>/, appends a [tool.mutmut] section
 (what to mutate, which tests run) to the copy's pyproject.toml, runs `mutmut run` there under
-`nice`, and writes out/mutation/<package>.json (counts and every mutant's status) and the
-diffs of the survivors to out/mutation/<package>_survivors.txt. Nothing in the work tree
-changes. mutmut maps every test to the functions it calls and runs, per mutant, only the
+`nice` (`python -m mutmut`, not the venv's `mutmut` script, whose shebang may name another
+venv's interpreter), and writes out/mutation/<package>.json (counts and every mutant's status)
+and the diffs of the survivors to out/mutation/<package>_survivors.txt (with several seeds,
+<package>_seed<S>.json and <package>_seed<S>_survivors.txt per sample). Nothing in the work
+tree changes. mutmut maps every test to the functions it calls and runs, per mutant, only the
 selected tests that reach the mutated function.
 
 String mutations (mutmut's string.* types: XX-wrapping, case changes) are disabled: in these
@@ -20,7 +23,9 @@ comparisons, numbers, names, keywords, arguments, assignments, lambdas, ...) are
 Sampling: with --sample N (default 200) a seeded random sample of N of the package's mutants
 is run (all of them with --sample 0). The kill rate of the sample estimates the package's,
 with a 95 % Wilson interval in the report; the sample is the same on every run of the same
-code (random.Random(0) over the sorted mutant names).
+code (random.Random(seed) over the sorted mutant names). A package may leave modules out
+(only_mutate / do_not_mutate) and functions out of the sample (skip_functions: figure
+drawing, the Ray glue); docs/mutation.md says which and why.
 
 Kill rate = (killed + timeout) / (run - skipped); "no tests" (no selected test reaches the
 function) and "survived" count against it. Not run by CI: it takes tens of minutes.
