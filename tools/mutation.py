@@ -104,7 +104,8 @@ PACKAGES: dict[str, dict] = {
         # rendering) nor the subprocess-heavy test_cli_flags.py: each mutant of scenario.py
         # reaches nearly every test, so the list is kept to tests of a second or two
         "tests": ["tests/test_mut_scenario_bounds.py", "tests/test_mut_build_wiring.py",
-                  "tests/test_mut_run_summary.py", "tests/test_scenarios.py",
+                  "tests/test_mut_run_summary.py", "tests/test_mut_observe.py",
+                  "tests/test_mut_calibration_rig.py", "tests/test_scenarios.py",
                   "tests/test_bad_input.py", "tests/test_fault_wiring.py",
                   "tests/test_faults.py", "tests/test_sensing_path.py",
                   "tests/test_servo_loop.py", "tests/test_metrics_io.py", "tests/test_seeds.py",
@@ -135,7 +136,8 @@ PACKAGES: dict[str, dict] = {
         ],
         "tests": ["tests/test_mut_montecarlo_summary.py", "tests/test_mut_report_text.py",
                   "tests/test_mut_study_stats.py", "tests/test_mut_montecarlo_args.py",
-                  "tests/test_mut_trial_stream.py",
+                  "tests/test_mut_trial_stream.py", "tests/test_mut_study_text.py",
+                  "tests/test_mut_train_config.py", "tests/test_mut_trial_draws.py",
                   "tests/test_study_montecarlo.py", "tests/test_study_compare.py",
                   "tests/test_study_training.py", "tests/test_study_calibrate.py",
                   "tests/test_montecarlo.py", "tests/test_cli_flags.py",
