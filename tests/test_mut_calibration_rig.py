@@ -79,3 +79,11 @@ def test_the_calibrated_camera_is_the_median_of_the_views():
     assert (c.width, c.height) == (1280, 960)
     s = load_scenario("case_study")
     assert true_camera(s).width == 640
+
+
+def test_each_joint_of_a_view_is_drawn_on_its_own(kin):
+    s = load_scenario("case_study", ["calibration.poses=4", "calibration.noise_px=0"])
+    spread = np.array([0.05, 0.05, 0.05, 0.10, 0.10, 0.20])
+    for v in calibration_views(s, kin):
+        u = (v.q - np.asarray(s.task.desired_q)) / spread  # U(-1, 1) per joint
+        assert np.ptp(u) > 1e-3, u

@@ -101,3 +101,48 @@ def test_the_kinematic_path_takes_frame_k_at_k_periods(case_task, kin):
     assert r.status == "not_converged" and r.message == "did not reach 1.0 px in 5 frames"
     r = rollout(case_task, law, kin, steps=1)
     assert r.dq.shape == (1, 6) and np.all(r.dq == 0.0)  # one frame: no period to scale by
+
+
+class FlagLaw:
+    """A law of this test: qdot = 0.01 every frame, flagging `fault` from frame `at` on."""
+
+    name, needs_fundamental = "flag", False
+
+    def __init__(self, fault, at, period_s):
+        self.fault, self.at, self.period_s = fault, at, period_s
+
+    def memory_size(self):
+        return 1
+
+    def initial_memory(self):
+        return np.zeros(1)
+
+    def command(self, obs, memory):
+        from controllers.base import DIAG_INDEX, Command, add_fault, empty_diagnostics
+
+        diag = empty_diagnostics()
+        diag[DIAG_INDEX["feature_error_px"]] = 5.0
+        k = int(memory[0])
+        if k >= self.at:
+            add_fault(diag, self.fault)
+        return Command(np.full(6, 0.01), np.array([k + 1.0]), diag)
+
+
+@pytest.mark.parametrize("fault,status,text", [
+    ("NONFINITE", "nonfinite", "non-finite command at t = 0.060 s"),
+    ("TARGET_LOST", "target_lost", "target lost at t = 0.060 s"),
+    ("OUT_OF_DISTRIBUTION_STOP", "out_of_distribution",
+     "network input outside its training box at t = 0.060 s"),
+])
+def test_the_kinematic_path_stops_at_the_frame_a_fatal_fault_is_raised(case_task, kin, fault,
+                                                                       status, text):
+    from controllers.base import Fault
+
+    law = FlagLaw(Fault[fault], 3, case_task.period_s)
+    r = rollout(case_task, law, kin, steps=10, epipolar=False)
+    assert (r.status, r.message) == (status, text)
+    assert len(r.t) == 4  # frames 0..3, the faulted one recorded
+    np.testing.assert_allclose(r.q[3] - r.q[0], 3 * 0.01 * case_task.period_s)
+    ok = rollout(case_task, FlagLaw(Fault.SINGULAR, 0, case_task.period_s), kin, steps=4,
+                 epipolar=False)
+    assert ok.status == "not_converged" and len(ok.t) == 4  # not a fatal fault
