@@ -160,3 +160,18 @@ def test_an_adaptive_schedule_reaches_every_analytic_law(name, kin_module):
     law = make_law(s, resolve_task(s, kin_module), kin_module)
     g = law.schedule
     assert (g.kind, g.lambda_0, g.lambda_inf, g.lambda_prime_0) == ("adaptive", 5.0, 0.5, 20.0)
+
+
+def test_pbvs_with_wrong_intrinsics_learns_a_wrong_goal_unless_given_the_truth(kin_module):
+    sets = ["controller.name=pbvs", "faults.intrinsics_error=[0.1, 0.1, 0, 0]"]
+    truths = {}
+    for pose in ("estimated", "ground_truth"):
+        s = load_scenario("case_study", [*sets, f"controller.pbvs.pose={pose}"])
+        task = resolve_task(s, kin_module)
+        truths[pose] = (make_law(s, task, kin_module).X_CdT, invert_pose(task.X_TCd))
+    X, X_true = truths["ground_truth"]
+    np.testing.assert_allclose(X, X_true, atol=1e-12)
+    X, X_true = truths["estimated"]
+    # shown the desired image through a 10 % longer focal length, PnP puts the target
+    # farther away: about 10 % of its 0.45 m depth
+    assert X[2, 3] - X_true[2, 3] == pytest.approx(0.045, abs=0.01)
