@@ -121,7 +121,7 @@ CASES = [
     one("torque_control.ki", [0.0, 1e6], [-0.1, 1e6 + 1]),
     one("torque_control.plant_time_step_s", [1e-6, 0.01], [0.0, 0.0101]),
     one("torque_control.command_filter_s", [1e-9], [0.0, -0.01]),
-    one("seed", [0, 2**63 - 1], [-1, 2**63]),
+    one("seed", [0, 2**32 - 1], [-1, 2**32]),
     one("divergence_frames", [2, 100_000], [1, 100_001]),
     one("sensing.depth", ["true", "desired", "estimated"], ["oracle", "measured"]),
     one("sensing.depth", ["measured"], [], extra=RENDERED),
