@@ -99,7 +99,8 @@ PACKAGES: dict[str, dict] = {
         "only_mutate": ["simulation/build.py", "simulation/calibration.py",
                         "simulation/kinematic_loop.py", "simulation/metrics.py",
                         "simulation/preflight.py", "simulation/scenario.py",
-                        "simulation/servo.py", "simulation/simulate.py", "simulation/task.py"],
+                        "simulation/servo.py", "simulation/simulate.py", "simulation/task.py",
+                        "simulation/log_bundle.py"],
         # not test_fault_matrix.py (every law x every rendered image fault: 25 s of GL
         # rendering) nor the subprocess-heavy test_cli_flags.py: each mutant of scenario.py
         # reaches nearly every test, so the list is kept to tests of a second or two
@@ -113,7 +114,7 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_law_inputs.py", "tests/test_rives.py", "tests/test_ann_law.py",
                   "tests/test_new_law_registry.py", "tests/test_large_rotation_laws.py",
                   "tests/test_ann_scenario_params.py", "tests/test_gain_schedule.py",
-                  "tests/test_versus.py"],
+                  "tests/test_versus.py", "tests/test_loop_logging.py"],
         "deselect": "not ray",
     },
     # experiments/ without what is a process, a Ray cluster or a picture (docs/mutation.md):
