@@ -146,3 +146,46 @@ def test_the_kinematic_path_stops_at_the_frame_a_fatal_fault_is_raised(case_task
     ok = rollout(case_task, FlagLaw(Fault.SINGULAR, 0, case_task.period_s), kin, steps=4,
                  epipolar=False)
     assert ok.status == "not_converged" and len(ok.t) == 4  # not a fatal fault
+
+
+def test_the_target_moves_as_its_motion_says(case_task):
+    import dataclasses
+
+    from simulation.scenario import TargetParams
+
+    r, T = 0.05, 8.0
+    circ = dataclasses.replace(case_task, target=TargetParams(motion="circular", radius_m=r,
+                                                              period_s=T))
+    p0 = circ.X_WT0[:3, 3]
+    # a circle in the world x-y plane through the start, one turn per period, along +y first
+    np.testing.assert_allclose(circ.X_WT(T / 4)[:3, 3] - p0, [-r, r, 0.0], atol=1e-12)
+    np.testing.assert_allclose(circ.X_WT(T / 2)[:3, 3] - p0, [-2 * r, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(circ.X_WT(T)[:3, 3] - p0, 0.0, atol=1e-12)
+    np.testing.assert_allclose(circ.X_WT(T / 4)[:3, :3], circ.X_WT0[:3, :3])
+    lin = dataclasses.replace(case_task, target=TargetParams(motion="linear",
+                                                             velocity_mps=[0.01, -0.02, 0.0]))
+    np.testing.assert_allclose(lin.X_WT(3.0)[:3, 3] - p0, [0.03, -0.06, 0.0], atol=1e-12)
+    np.testing.assert_allclose(case_task.X_WT(3.0), case_task.X_WT0)  # static
+    assert case_task.X_WT(3.0) is not case_task.X_WT0
+
+
+class EchoLaw(FlagLaw):
+    """qdot = 0.01 (k + 1) at frame k; records the qdot_prev each frame received."""
+
+    def __init__(self, period_s):
+        super().__init__(None, 10**9, period_s)
+        self.seen = []
+
+    def command(self, obs, memory):
+        cmd = super().command(obs, memory)
+        self.seen.append(np.array(obs.qdot_prev))
+        return type(cmd)(cmd.qdot * (memory[0] + 1.0), cmd.memory, cmd.diagnostics)
+
+
+def test_each_kinematic_frame_receives_the_previous_command(case_task, kin):
+    law = EchoLaw(case_task.period_s)
+    r = rollout(case_task, law, kin, steps=4, epipolar=False)
+    np.testing.assert_allclose(law.seen[0], 0.0)
+    for k in range(1, 4):
+        np.testing.assert_allclose(law.seen[k], r.qdot[k - 1])
+        np.testing.assert_allclose(law.seen[k], 0.01 * k)
