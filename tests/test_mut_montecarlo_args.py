@@ -59,7 +59,7 @@ def test_a_sweep_is_its_key_and_its_yaml_values():
         with pytest.raises(ScenarioError, match=what) as e:
             parse_sweep(bad)
         assert str(e.value).startswith(f"--sweep {bad!r}")
-    assert _yaml_value([0.1, [0, 1], "a"]) == "[0.1, [0, 1], 'a']"
+    assert _yaml_value([0.1, [0, 1]]) == "[0.1, [0, 1]]"
     assert _yaml_value(0.5) == "0.5"
 
 

@@ -34,7 +34,6 @@ def cfg_with(**kw) -> TrainConfig:
 
 
 CASES = [  # (key named, [accepted], [refused]) as {attribute path: value}
-    ("teacher", [{"teacher": "ibvs"}, {"teacher": "rives"}], [{"teacher": "pbvs"}]),
     ("seed", [{"seed": 0}, {"seed": 2**32 - 1}], [{"seed": -1}, {"seed": 2**32}]),
     ("form", [{"form": "chapter"}, {"form": "factored"}], [{"form": "joint"}]),
     ("patterns", [{"patterns": 2}, {"patterns": 10**6}], [{"patterns": 1},
@@ -110,3 +109,10 @@ def test_the_joint_box_is_the_posture_range_plus_the_scaled_displacement_within_
     lo, hi = _joint_box(base, r, 1e3, kin)
     np.testing.assert_allclose(lo, lim[:, 0] + 0.05)
     np.testing.assert_allclose(hi, lim[:, 1] - 0.05)
+
+
+def test_any_law_may_teach_and_another_name_is_refused():
+    for name in ("rives", "ibvs", "pbvs", "ibvs2half", "partitioned"):
+        check_config(cfg_with(teacher=name), "t.yaml")
+    with pytest.raises(ValueError, match=r"^t\.yaml: teacher 'ibvs3' is not one of"):
+        check_config(cfg_with(teacher="ibvs3"), "t.yaml")
