@@ -30,9 +30,9 @@ def _state(rng: np.random.Generator) -> tuple[int, int]:
     return int(s["state"]), int(s["inc"])
 
 
-def held_out_states(monkeypatch, tmp_path, checkpoint, seed: int) -> set:
-    """The generators of every random task `compare` evaluates (run through its main, the
-    rollouts cut off where each task is drawn)."""
+def compare_jobs(monkeypatch, argv: list[str]) -> list:
+    """The jobs `compare.main(argv)` submits, without running them (its batches are recorded
+    and answered empty; it stops at the Drake case study, which follows every batch)."""
     jobs = []
 
     def record(batch, workers, desc, progress=True, fn=None):
@@ -47,11 +47,18 @@ def held_out_states(monkeypatch, tmp_path, checkpoint, seed: int) -> set:
         mp.setattr(compare, "summarize_tasks", lambda res: {"tasks": len(res)})
         mp.setattr(compare, "summarize_streams", lambda res, seed: {
             "streams": [], "pooled": {"tasks": len(res)}, "worst_stream": {}})
-        mp.setattr(compare, "drake_case_study", stop)  # called after every batch of tasks
+        mp.setattr(compare, "drake_case_study", stop)
         with pytest.raises(_Stop):
-            compare.main(["--checkpoint", str(checkpoint), "--tasks", "40", "--sweep-tasks",
-                          "10", "--scales", "0.5", "1", "2", "3", "--seed", str(seed),
-                          "--quiet", "--out", str(tmp_path / "cmp")])
+            compare.main(argv)
+    return jobs
+
+
+def held_out_states(monkeypatch, tmp_path, checkpoint, seed: int) -> set:
+    """The generators of every random task `compare` evaluates (run through its main, the
+    rollouts cut off where each task is drawn)."""
+    jobs = compare_jobs(monkeypatch, [
+        "--checkpoint", str(checkpoint), "--tasks", "40", "--sweep-tasks", "10", "--scales",
+        "0.5", "1", "2", "3", "--seed", str(seed), "--quiet", "--out", str(tmp_path / "cmp")])
     drawn = []
 
     def capture(base, ranges, rng, *a, **k):
@@ -139,25 +146,9 @@ def test_sweep_tasks_are_disjoint_across_scales_beyond_500_tasks(monkeypatch, tm
     no generator repeats (before, scale x0.5's tasks started at index 500 of the first
     held-out stream and so re-drew its tasks 500-599, scaled). Scales that would share their
     tasks (closer than 1e-3) are refused."""
-    jobs = []
-
-    def record(batch, workers, desc, progress=True, fn=None):
-        jobs.extend(batch)
-        return [{} for _ in batch]
-
-    def stop(*a, **k):
-        raise _Stop
-
-    with monkeypatch.context() as mp:
-        mp.setattr(compare, "run_jobs", record)
-        mp.setattr(compare, "summarize_tasks", lambda res: {"tasks": len(res)})
-        mp.setattr(compare, "summarize_streams", lambda res, seed: {
-            "streams": [], "pooled": {"tasks": len(res)}, "worst_stream": {}})
-        mp.setattr(compare, "drake_case_study", stop)
-        with pytest.raises(_Stop):
-            compare.main(["--checkpoint", str(CHECKPOINTS[1]), "--tasks", "600",
-                          "--sweep-tasks", "600", "--scales", "0.5", "1", "1.5", "10",
-                          "--quiet", "--out", str(tmp_path / "cmp")])
+    jobs = compare_jobs(monkeypatch, [
+        "--checkpoint", str(CHECKPOINTS[1]), "--tasks", "600", "--sweep-tasks", "600",
+        "--scales", "0.5", "1", "1.5", "10", "--quiet", "--out", str(tmp_path / "cmp")])
     random = [j for j in jobs if not j.case_study]
     assert len(random) == 3 * 600 + 3 * 600
     states = {_state(patterns.task_rng(j.seed, j.stream, j.index)) for j in random}
