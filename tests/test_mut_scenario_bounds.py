@@ -9,10 +9,9 @@ mutants of simulation/, docs/mutation.md).
 
 from __future__ import annotations
 
-import copy
-
 import numpy as np
 import pytest
+from dotted import with_fields
 
 from simulation.scenario import Scenario, ScenarioError, validate
 
@@ -23,14 +22,7 @@ RENDERED = {"camera.model": "rendered"}
 
 
 def scenario_with(settings: dict) -> Scenario:
-    s = copy.deepcopy(Scenario())
-    for dotted, value in settings.items():
-        *path, last = dotted.split(".")
-        node = s
-        for p in path:
-            node = getattr(node, p)
-        setattr(node, last, value)
-    return s
+    return with_fields(Scenario(), settings)
 
 
 # (key named by the error, [accepted settings], [refused settings]); a setting is

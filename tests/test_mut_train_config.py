@@ -5,11 +5,11 @@ message states. Written against surviving mutants of experiments/ (docs/mutation
 
 from __future__ import annotations
 
-import copy
 import os
 
 import numpy as np
 import pytest
+from dotted import with_fields
 
 from experiments.sampling import TaskRanges
 from experiments.training.train import (
@@ -23,14 +23,7 @@ from simulation.scenario import Scenario
 
 
 def cfg_with(**kw) -> TrainConfig:
-    c = copy.deepcopy(TrainConfig())
-    for dotted, v in kw.items():
-        *path, last = dotted.split("__")
-        node = c
-        for p in path:
-            node = getattr(node, p)
-        setattr(node, last, v)
-    return c
+    return with_fields(TrainConfig(), kw, sep="__")
 
 
 CASES = [  # (key named, [accepted], [refused]) as {attribute path: value}
