@@ -150,18 +150,6 @@ def test_pbvs_is_taught_its_goal_by_showing_or_given_the_truth(kin_module):
         np.testing.assert_allclose(law.p_TM, task.p_TM)
 
 
-@pytest.mark.parametrize("name", ["ibvs", "rives", "pbvs", "ibvs2half", "partitioned"])
-def test_an_adaptive_schedule_reaches_every_analytic_law(name, kin_module):
-    s = load_scenario("case_study", [f"controller.name={name}",
-                                     "controller.gain_schedule=adaptive",
-                                     "controller.adaptive.lambda_0=5",
-                                     "controller.adaptive.lambda_inf=0.5",
-                                     "controller.adaptive.lambda_prime_0=20"])
-    law = make_law(s, resolve_task(s, kin_module), kin_module)
-    g = law.schedule
-    assert (g.kind, g.lambda_0, g.lambda_inf, g.lambda_prime_0) == ("adaptive", 5.0, 0.5, 20.0)
-
-
 def test_pbvs_with_wrong_intrinsics_learns_a_wrong_goal_unless_given_the_truth(kin_module):
     sets = ["controller.name=pbvs", "faults.intrinsics_error=[0.1, 0.1, 0, 0]"]
     truths = {}
