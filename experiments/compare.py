@@ -29,6 +29,7 @@ from pathlib import Path
 
 from common import seeds
 from common.paths import PROJECT_ROOT
+from common.seeds import SEED_LIMIT
 from experiments.cli import (
     MAX_STEPS,
     MAX_TASKS,
@@ -101,7 +102,7 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str]) -> int:
     args = parser().parse_args(argv)
-    if not 0 <= args.seed < 2**32:  # task_rng's words: a larger seed could draw training's tasks
+    if not 0 <= args.seed < SEED_LIMIT:  # one word (common.seeds.SEED_LIMIT)
         print(f"error: --seed must be in [0, 2^32), got {args.seed}", file=sys.stderr)
         return 2
     milli = [int(round(SCALE_RESOLUTION * s)) for s in args.scales]

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 import experiments.montecarlo.judge as judge
+from common.seeds import SEED_LIMIT
 from common.signals import stop_exit_code, stop_status
 from experiments import parallel
 from experiments.cli import add_batch, add_meshcat, add_output, add_overrides, float_in, int_in
@@ -79,7 +80,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
                    help="continue an interrupted run in --out: redo only its missing trials "
                         "(refused if the folder was made with other options)")
     args = p.parse_args(argv)
-    if not 0 <= args.seed < 2**32:  # one 32-bit word in trial_rng: no overlap of streams
+    if not 0 <= args.seed < SEED_LIMIT:  # one 32-bit word in trial_rng: no overlap of streams
         p.error(f"--seed must be in [0, 2^32), got {args.seed}")
     if args.address is not None and args.backend != "ray":
         p.error(f"--address {args.address!r} joins a Ray cluster: it needs --backend ray")

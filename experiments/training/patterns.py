@@ -25,6 +25,7 @@ import numpy as np
 from common import seeds
 from common.io import to_plain
 from common.paths import PROJECT_ROOT
+from common.seeds import SEED_LIMIT  # seeds, streams and task indices: one 32-bit word each
 from controllers.ann.teachers import check_teacher
 from controllers.base import (
     DIAG_INDEX,
@@ -173,9 +174,6 @@ def kinematics() -> PumaKinematics:
     if _WORKER_KIN is None:
         _WORKER_KIN = PumaKinematics()
     return _WORKER_KIN
-
-
-SEED_LIMIT = 2**32  # seeds, streams and task indices are single 32-bit words (task_rng)
 
 
 def task_rng(seed: int, stream: int, index: int) -> np.random.Generator:

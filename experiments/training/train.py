@@ -20,6 +20,7 @@ import torch
 
 from common import seeds
 from common.paths import PROJECT_ROOT
+from common.seeds import SEED_LIMIT
 from controllers.ann.inputs import image_inputs, joint_inputs, point_inputs, trans_inputs
 from controllers.ann.network import ACTIVATIONS, CHAPTER_FORM, FORMS, GainNet, GainNetworks
 from controllers.ann.teachers import TEACHER_NETS, check_teacher
@@ -125,7 +126,7 @@ def check_config(cfg: TrainConfig, source: str) -> None:
             raise ValueError(f"{source}: '{key}' {msg}")
 
     check_teacher(cfg.teacher, source)
-    req(0 <= cfg.seed < 2**32, "seed", f"must be in [0, 2^32), got {cfg.seed}")
+    req(0 <= cfg.seed < SEED_LIMIT, "seed", f"must be in [0, 2^32), got {cfg.seed}")
     req(cfg.form in FORMS, "form", f"must be one of {list(FORMS)}, got {cfg.form!r}")
     req(2 <= cfg.patterns <= MAX_PATTERNS, "patterns",
         "must be in [2, 10^6] (train and validation tasks)")
