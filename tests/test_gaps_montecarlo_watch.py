@@ -75,8 +75,45 @@ def test_a_drawn_trial_is_the_row_it_reports(seed, trial, kin, case_study):
         np.sqrt(np.sum(np.square(k.initial_joint_offset))), rel=1e-12)
     # The target's depth in the desired camera frame is the z it was placed at.
     assert drawn["target_depth_m"] == pytest.approx(k.target_xyz_in_camera[2], abs=1e-9)
-    # The base scenario is untouched (the trial works on a copy).
-    assert case_study.task.initial_q != [] or case_study.task.desired_q != k.desired_q
+    # The start view sees every mark (else the trial is redrawn).
+    from simulation.build import resolve_task
+    from vision.marks import observe_marks
+
+    task = resolve_task(s, kin)
+    _, _, vis = observe_marks(task.camera, kin.X_WC(task.q0), task.X_WT0, task.p_TM)
+    assert np.all(vis)
+
+
+def test_the_base_scenario_is_left_alone(kin, case_study):
+    before = copy.deepcopy(case_study)
+    draw_trial_scenario(case_study, MONTECARLO_RANGES, 0, 0, kin)
+    assert case_study == before
+
+
+def test_desired_postures_are_clipped_to_the_limits_less_the_margin(kin, case_study):
+    """A family wide enough that the drawn desired postures fall past the joint limits:
+    the kept draw (the `draws`-th of the trial's stream) is clipped, by hand, to
+    [lower limit + margin, upper limit - margin]; joints land on both edges."""
+    import dataclasses
+
+    from experiments.montecarlo.trials import TASK_STREAM, trial_rng
+    from experiments.sampling import draw_task_values
+
+    wide = dataclasses.replace(MONTECARLO_RANGES, posture_range_rad=[4.0] * 6)
+    lo = np.deg2rad(LIMITS_DEG[:, 0]) + LIMIT_MARGIN_RAD
+    hi = np.deg2rad(LIMITS_DEG[:, 1]) - LIMIT_MARGIN_RAD
+    at_lo = at_hi = 0
+    for trial in range(6):
+        s, drawn = draw_trial_scenario(case_study, wide, 1, trial, kin)
+        rng = trial_rng(1, trial, TASK_STREAM)
+        for _ in range(drawn["draws"]):  # each attempt: the four task draws, then a seed
+            d = draw_task_values(case_study.task, wide, rng)
+            rng.integers(0, 2**31 - 1)
+        q = np.asarray(s.task.desired_q)
+        np.testing.assert_allclose(q, np.minimum(np.maximum(d.q_desired, lo), hi), atol=1e-12)
+        at_lo += int(np.sum(np.isclose(q, lo, rtol=0, atol=1e-12)))
+        at_hi += int(np.sum(np.isclose(q, hi, rtol=0, atol=1e-12)))
+    assert at_lo >= 1 and at_hi >= 1
 
 
 def test_the_draw_count_of_a_first_draw_that_is_valid(kin, case_study):
