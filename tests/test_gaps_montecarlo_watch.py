@@ -293,12 +293,12 @@ def test_stop_after_converged_holds_exactly_that_long():
 
 def test_divergence_is_against_the_first_error_and_ten_times_the_threshold():
     # divergence_frames = 3: three growths in a row, and err > max(10 px, 2 x errors[0]).
-    # errors[0] = 8 at frame 2: the bar is 16 px. 9 < 12 < 15 < 17: the third growth at
-    # 15 px is under the bar, the fourth (17 px) stops the run at frame 6.
+    # errors[0] = 8 at frame 2: the bar is 16 px. 9 < 12 < 16 < 16.5: the third growth, at
+    # 16 px, is on the bar (not past it), the fourth (16.5 px) stops the run at frame 6.
     rig = _Rig()
-    assert rig.run([8.0, 9.0, 12.0, 15.0, 17.0]) == 6
+    assert rig.run([8.0, 9.0, 12.0, 16.0, 16.5]) == 6
     assert rig.watch.status == "diverged"
-    assert rig.watch.message == "feature error grew for 3 frames, 17.0 px at t = 1.500 s"
+    assert rig.watch.message == "feature error grew for 3 frames, 16.5 px at t = 1.500 s"
     # The second error (30) is not the reference: 8 -> 30 -> 31 -> 32 grows 3 times, and
     # 32 > 2 x 8 stops it at frame 5 (a reference of 30 would need 60 px).
     rig = _Rig()
