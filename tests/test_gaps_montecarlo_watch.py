@@ -393,3 +393,24 @@ def test_a_nested_nonfinite_value_names_the_file_and_the_key():
     with pytest.raises(ScenarioError) as e:
         _check_finite(s, "my_scenario.yaml")
     assert str(e.value) == "my_scenario.yaml: 'target.velocity_mps[1]' must be finite, got nan"
+
+
+def test_the_usage_line_names_every_controller_and_every_flag(monkeypatch):
+    """montecarlo's usage line is written by hand: it names each law --controller takes and
+    each option the parser has (it said ibvs|rives|ann|all after three laws were added, and
+    left out --stop-after, --no-progress and --no-meshcat)."""
+    import argparse
+
+    usage = mc_cli.USAGE
+    assert "[--controller ibvs|rives|ann|pbvs|ibvs2half|partitioned|all]" in usage
+    flags = set()
+    parse = argparse.ArgumentParser.parse_args
+
+    def capture(self, args=None, namespace=None):
+        flags.update(o for a in self._actions for o in a.option_strings if o.startswith("--"))
+        return parse(self, args, namespace)
+
+    monkeypatch.setattr(argparse.ArgumentParser, "parse_args", capture)
+    mc_cli.parse_args([])
+    assert "--trials" in flags and "--resume" in flags
+    assert sorted(f for f in flags - {"--help"} if f"[{f}" not in usage) == []

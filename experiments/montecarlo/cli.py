@@ -42,11 +42,12 @@ from simulation.scenario import CONTROLLERS, DEFAULT_SCENARIO, MAX_DURATION_S, S
 MAX_TRIALS = 100_000  # --trials (per configuration)
 MAX_TOTAL_TRIALS = 200_000  # configurations x controllers x trials: rows held by the summary
 
-USAGE = """\
-    python run.py montecarlo [--controller ibvs|rives|ann|all] [--trials N] [--seed S]
-        [--scenario NAME] [--set KEY=VALUE ...] [--sweep KEY=v1,v2,...] [--duration S]
-        [--kinematic] [--workers K] [--backend local|ray] [--address ADDR] [--out DIR]
-        [--resume] [--quiet]"""
+USAGE = f"""\
+    python run.py montecarlo [--controller {'|'.join(CONTROLLERS)}|all]
+        [--trials N] [--seed S] [--scenario NAME] [--set KEY=VALUE ...]
+        [--sweep KEY=v1,v2,...] [--duration S] [--stop-after S] [--kinematic]
+        [--workers K] [--backend local|ray] [--address ADDR] [--out DIR] [--resume]
+        [--quiet] [--no-progress] [--no-meshcat]"""
 
 
 def parse_args(argv: list[str]) -> argparse.Namespace:
