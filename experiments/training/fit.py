@@ -45,11 +45,10 @@ def fit_gain(net: GainNet, x: np.ndarray, y: np.ndarray, val: np.ndarray, params
     dt = net.in_mean.dtype
     with torch.no_grad():
         zt = net.zscore(torch.as_tensor(x[~val], dtype=dt))
-        yt = (torch.as_tensor(y[~val].reshape(int((~val).sum()), -1), dtype=dt)
-              - net.out_mean) / net.out_scale
+        y2 = y.reshape(len(y), -1)  # (B, rows * cols); a fold may be empty (few tasks)
+        yt = (torch.as_tensor(y2[~val], dtype=dt) - net.out_mean) / net.out_scale
         zv = net.zscore(torch.as_tensor(x[val], dtype=dt))
-        yv = (torch.as_tensor(y[val].reshape(int(val.sum()), -1), dtype=dt)
-              - net.out_mean) / net.out_scale
+        yv = (torch.as_tensor(y2[val], dtype=dt) - net.out_mean) / net.out_scale
     opt = torch.optim.Adam(net.parameters(), lr=params.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=epochs, eta_min=params.lr_min)
     gen = torch.Generator().manual_seed(seed)
