@@ -236,3 +236,97 @@ def test_fit_gain_without_validation_samples_tracks_the_training_loss():
                  threads=1)
     assert h["val"] == h["train"] and h["val_rel_rmse"] == 0 and h["n_val"] == 0
     assert h["train"][-1] < h["train"][0]
+
+
+# --- training.train.train_pipeline: the two teacher streams, the nets' sample counts --------
+
+def test_train_pipeline_splits_the_tasks_between_the_streams(tmp_path):
+    from common import seeds
+    from experiments.training.patterns import StateJob
+    from experiments.training.train import load_train_config, train_pipeline
+    from simulation.scenario import load_scenario
+
+    cfg = load_train_config("scenarios/training/smoke.yaml")
+    net = dataclasses.replace(cfg.networks, hidden=[8], joint_hidden=[8], joint_samples=100,
+                              epochs=1, joint_epochs=1, augment=1, dropout_fraction=0.0)
+    # seed 0: none of these four tasks falls in the validation fold (a small run's usual
+    # case: the fit must then validate on its training loss, not crash)
+    cfg = dataclasses.replace(cfg, networks=net, patterns=4, steps=12, noise=0.2,
+                              noise_fraction=0.75, seed=0, workers=1)
+    s = train_pipeline(cfg, tmp_path, workers=1, progress=False)
+    # round(0.75 * 4) = 3 noisy rollouts on the noisy stream, 1 on the teacher's
+    shards = {p.name: np.load(p) for p in (tmp_path / "shards").glob("*.npz")}
+    T, D = seeds.TRAIN_TEACHER_STREAM, seeds.TRAIN_NOISY_STREAM
+    assert sorted(shards) == sorted([f"stream{T:05d}_task000000.npz"]
+                                    + [f"stream{D:05d}_task{i:06d}.npz" for i in range(3)])
+    base = load_scenario(cfg.scenario)
+    for st, i, noise in [(T, 0, 0.0), (D, 0, 0.2), (D, 1, 0.2), (D, 2, 0.2)]:
+        job = StateJob(base, cfg.teacher, cfg.ranges, 0, st, i, 12, noise)
+        assert str(shards[f"stream{st:05d}_task{i:06d}.npz"]["fingerprint"]) \
+            == fingerprint(job), (st, i)
+    ck = torch.load(tmp_path / "ann.pt", weights_only=True)
+    assert ck["provenance"]["train_tasks"] == {"streams": [T, D], "counts": [1, 3]}
+    n_states = sum(len(z["q"]) for z in shards.values())
+    assert s["n_states"] == n_states and s["tasks"] == 4
+    nets = s["nets"]
+    # joint: the 100 box samples and every second state (jittered)
+    assert nets["joint"]["n_train"] + nets["joint"]["n_val"] == 100 + (n_states + 1) // 2
+    assert 0 < nets["joint"]["n_val"] < 100  # its own per-sample fold (val_fraction 0.2)
+    # image: every state with >= 4 marks, once as recorded and once jittered (augment 1)
+    seen = sum(int(np.sum(z["visible"].sum(1) >= 4)) for z in shards.values())
+    assert (nets["image"]["n_train"], nets["image"]["n_val"]) == (2 * seen, 0)
+    assert nets["image"]["val_rel_rmse"] == 0
+
+
+# --- compare.main: --newton-steps, --ranges fixed and the mean-gain baseline reach the jobs --
+
+def test_compare_flags_reach_the_jobs(tmp_path, monkeypatch):
+    import run
+    from common.paths import PROJECT_ROOT
+    from experiments import compare
+    from experiments.evaluation import EVAL_RANGES
+    from experiments.training.patterns import TaskRanges
+
+    batches = {}
+    real = compare.run_jobs
+
+    def spy(jobs, workers, desc, *a, **k):  # records each batch, runs it for real
+        batches[desc] = list(jobs)
+        return real(jobs, workers, desc, *a, **k)
+
+    monkeypatch.setattr(compare, "run_jobs", spy)
+    # default.pt, its recorded training ranges halved (the shipped checkpoints all record
+    # EVAL_RANGES, so --ranges could not be told apart on them)
+    ck = torch.load(PROJECT_ROOT / "controllers/ann/default.pt", weights_only=True)
+    rec = ck["provenance"]["config"]["ranges"]
+    ck["provenance"]["config"]["ranges"] = {k: [0.5 * v for v in vs] for k, vs in rec.items()}
+    ck_path = tmp_path / "halved.pt"
+    torch.save(ck, ck_path)
+    assert TaskRanges(**ck["provenance"]["config"]["ranges"]) != EVAL_RANGES
+    assert ck["form"] == "factored"  # the mean-gain baseline runs on a factored network
+    assert run.main(["compare", "--checkpoint", str(ck_path), "--tasks", "2", "--streams", "1",
+                     "--sweep-tasks", "1", "--scales", "1.0", "--steps", "60", "--no-drake",
+                     "--newton-steps", "2", "--workers", "1", "--quiet",
+                     "--out", str(tmp_path / "o")]) == 0
+    c = json.loads((tmp_path / "o" / "compare.json").read_text())
+    held = batches["held-out tasks (1 streams)"]
+    base = batches["mean-gain baseline"]
+    assert len(held) == len(base) == 2
+    # --newton-steps 2 reaches every network job; the baseline runs the mean gain with 0
+    assert [(j.law, j.newton_steps) for j in held] == [("network", 2)] * 2
+    assert [(j.law, j.newton_steps) for j in base] == [("mean_gain", 0)] * 2
+    assert [dataclasses.replace(j, law="network", newton_steps=2) for j in base] == held
+    # --ranges fixed (the default): the held-out ranges are EVAL_RANGES, not the checkpoint's
+    assert all(j.ranges == EVAL_RANGES for j in held + batches["case study"])
+    assert c["evaluation_ranges"] == dataclasses.asdict(EVAL_RANGES)
+    assert c["evaluation_ranges_source"] == "fixed" and c["newton_steps"] == 2
+    # the baseline's figures are its own runs' (the constant gain tracks the teacher worse)
+    mg = c["baselines"]["mean_gain"]
+    assert mg["tasks"] == 2 and mg["dq_step_error_rms_rad"] > 10 * c["dq_step_error_rms_rad"]
+    assert len(mg["streams"]) == 1 and mg["worst_stream"]["tasks"] == 2
+    t = c["baselines"]["teacher"]
+    assert t["dq_step_error_rms_rad"] == 0.0 and t["joint_traj_diff_median_rad"] == 0.0
+    assert t["convergence_rate"] == c["teacher_convergence_rate"]
+    assert t["worst_stream_convergence_rate"] == c["streams"][0]["teacher_convergence_rate"]
+    assert c["displacement_sweep"]["1.0"]["tasks"] == 1  # the first held-out task
+    assert c["form"] == "factored" and c["tasks"] == 2
