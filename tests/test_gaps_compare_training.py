@@ -323,7 +323,8 @@ def test_compare_flags_reach_the_jobs(tmp_path, monkeypatch):
     # the baseline's figures are its own runs' (the constant gain tracks the teacher worse)
     mg = c["baselines"]["mean_gain"]
     assert mg["tasks"] == 2 and mg["dq_step_error_rms_rad"] > 10 * c["dq_step_error_rms_rad"]
-    assert len(mg["streams"]) == 1 and mg["worst_stream"]["tasks"] == 2
+    assert len(mg["streams"]) == 1 and mg["streams"][0]["tasks"] == 2
+    assert mg["worst_stream"]["convergence_rate"] == mg["convergence_rate"]  # one stream
     t = c["baselines"]["teacher"]
     assert t["dq_step_error_rms_rad"] == 0.0 and t["joint_traj_diff_median_rad"] == 0.0
     assert t["convergence_rate"] == c["teacher_convergence_rate"]
