@@ -12,7 +12,6 @@ import json
 from types import SimpleNamespace
 
 import numpy as np
-import pytest
 import torch
 
 from experiments.evaluation import switch_mismatch
@@ -20,7 +19,6 @@ from experiments.report_ann import format_compare
 from experiments.training.fit import fit_gain
 from experiments.training.shards import fingerprint
 from experiments.versus import camera_path
-
 
 # --- evaluation.switch_mismatch: the no-RIVES-phases guard ----------------------------------
 
@@ -44,6 +42,7 @@ def test_switch_mismatch_guard_and_window():
     assert not switch_mismatch({"phase_net": _phases(10), "phase_teacher": teacher})
     # Switches after the window (60 frames) both count as "none".
     assert not switch_mismatch({"phase_net": _phases(61), "phase_teacher": _phases(70)})
+    assert not switch_mismatch({"phase_net": _phases(60), "phase_teacher": _phases(70)})
     assert switch_mismatch({"phase_net": _phases(59), "phase_teacher": _phases(70)})
     assert not switch_mismatch({"phase_net": _phases(59), "phase_teacher": _phases(70)},
                                n_iter=50)
@@ -170,12 +169,14 @@ def test_fingerprint_tells_apart_what_decides_a_shard():
         (_A(1), _B(1)),                                 # the dataclass's name
         (_A(1, 2), _A(2, 1)),                           # field values by name
         (_A(1, 0), _A(1, 1)),                           # a later field
+        (_A(1, 2), dataclasses.make_dataclass("_A", ["x", "z"])(1, 2)),  # the field names
         ({"a": 1}, {"b": 1}), ({"a": 1}, {"a": 2}),     # dict keys and values
         ({1: 0}, {"1": 0}),                             # a key's type (its repr)
         ([[1, 2], [3]], [[1], [2, 3]]),                 # nesting (each sequence's length)
-        ([1, 2], [2, 1]), ([1], [1, 1]),
+        ([1, 2], [2, 1]), ([1], [1, 1]), ([1, 2], [12]),
         (np.zeros((2, 3)), np.zeros((3, 2))),           # an array's shape
         (np.zeros(2, np.float32), np.zeros(1, np.float64)),  # its dtype (the same 8 bytes)
+        (np.zeros(2, np.float32), np.zeros(2, np.int32)),  # (the same shape too)
         (np.array([1.0, 2.0]), np.array([1.0, 3.0])),   # its bytes
         (torch.tensor([1.0]), torch.tensor([2.0])),     # a tensor's values
         (1.0, 1), ("a", "b"), (None, 0),
@@ -252,9 +253,9 @@ def test_train_pipeline_splits_the_tasks_between_the_streams(tmp_path):
     # seed 0: none of these four tasks falls in the validation fold (a small run's usual
     # case: the fit must then validate on its training loss, not crash)
     cfg = dataclasses.replace(cfg, networks=net, patterns=4, steps=12, noise=0.2,
-                              noise_fraction=0.75, seed=0, workers=1)
+                              noise_fraction=0.7, seed=0, workers=1)
     s = train_pipeline(cfg, tmp_path, workers=1, progress=False)
-    # round(0.75 * 4) = 3 noisy rollouts on the noisy stream, 1 on the teacher's
+    # round(0.7 * 4) = 3 noisy rollouts on the noisy stream, 1 on the teacher's
     shards = {p.name: np.load(p) for p in (tmp_path / "shards").glob("*.npz")}
     T, D = seeds.TRAIN_TEACHER_STREAM, seeds.TRAIN_NOISY_STREAM
     assert sorted(shards) == sorted([f"stream{T:05d}_task000000.npz"]
@@ -305,7 +306,7 @@ def test_compare_flags_reach_the_jobs(tmp_path, monkeypatch):
     assert TaskRanges(**ck["provenance"]["config"]["ranges"]) != EVAL_RANGES
     assert ck["form"] == "factored"  # the mean-gain baseline runs on a factored network
     assert run.main(["compare", "--checkpoint", str(ck_path), "--tasks", "2", "--streams", "1",
-                     "--sweep-tasks", "1", "--scales", "1.0", "--steps", "60", "--no-drake",
+                     "--sweep-tasks", "1", "--scales", "1.0", "--steps", "120", "--no-drake",
                      "--newton-steps", "2", "--workers", "1", "--quiet",
                      "--out", str(tmp_path / "o")]) == 0
     c = json.loads((tmp_path / "o" / "compare.json").read_text())
@@ -327,7 +328,7 @@ def test_compare_flags_reach_the_jobs(tmp_path, monkeypatch):
     assert mg["worst_stream"]["convergence_rate"] == mg["convergence_rate"]  # one stream
     t = c["baselines"]["teacher"]
     assert t["dq_step_error_rms_rad"] == 0.0 and t["joint_traj_diff_median_rad"] == 0.0
-    assert t["convergence_rate"] == c["teacher_convergence_rate"]
+    assert t["convergence_rate"] == c["teacher_convergence_rate"] > 0  # 120 steps: RIVES converges
     assert t["worst_stream_convergence_rate"] == c["streams"][0]["teacher_convergence_rate"]
     assert c["displacement_sweep"]["1.0"]["tasks"] == 1  # the first held-out task
     assert c["form"] == "factored" and c["tasks"] == 2
