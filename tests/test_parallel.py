@@ -117,12 +117,18 @@ def test_the_local_pool_is_kept_between_runs_and_ended_when_left_busy():
         return {o.result["pid"] for o in parallel.run(probe, jobs, workers=2, progress=False)}
 
     first = pids(JOBS)
-    assert pids(JOBS) <= first  # the same worker processes: started once, warm
+    pool = parallel._SHARED["pool"]
+    # its worker processes (the stdlib keeps no public handle): a run's jobs may all land on
+    # one of them, so each run's pids are compared with the pool's, not with the other run's
+    workers = set(pool._processes)
+    assert first <= workers and len(workers) == 2
+    again = pids(JOBS)
+    assert parallel._SHARED["pool"] is pool and again <= workers  # started once, kept warm
     gen = parallel.run(probe, [ProbeJob(i, seconds=0.3) for i in range(6)], workers=2,
                        progress=False)
     next(gen)
     gen.close()  # the caller stops with jobs in flight: that pool is ended
-    assert not (pids(JOBS) & first)  # so the next run starts new workers
+    assert not (pids(JOBS) & workers)  # so the next run starts new workers
 
 
 def test_the_local_pool_starts_at_most_the_cpus():
