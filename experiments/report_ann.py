@@ -51,11 +51,14 @@ def figure_dq_error(case: dict, results: list[dict], teacher: str, n_iter: int =
     axes[0].set_ylabel(r"$\Delta q_{net} - \Delta q_{" + teacher + "}$ (rad)")
     axes[0].set_title(f"Fig. 10: network minus {teacher}, per-step joint change (case study)")
     axes[0].legend(fontsize=8, ncol=6)
-    E = np.full((len(results), n_iter), np.nan)
-    for i, r in enumerate(results):
-        m = min(n_iter, len(r["dq_net"]), len(r["dq_teacher"]))
+    # the iterations some task has (a run of fewer steps than n_iter, or tasks that all stop
+    # early, would leave all-NaN columns: numpy warns and the curves break)
+    lengths = [min(n_iter, len(r["dq_net"]), len(r["dq_teacher"])) for r in results]
+    n_k = max(lengths, default=0)
+    E = np.full((len(results), n_k), np.nan)
+    for i, (r, m) in enumerate(zip(results, lengths, strict=True)):
         E[i, :m] = np.max(np.abs(r["dq_net"][:m] - r["dq_teacher"][:m]), axis=1)
-    k = np.arange(n_iter)
+    k = np.arange(n_k)
     axes[1].semilogy(k, np.nanmedian(E, axis=0), label="median task")
     axes[1].fill_between(k, np.nanpercentile(E, 10, axis=0), np.nanpercentile(E, 90, axis=0),
                          alpha=0.3, label="10-90%")
@@ -65,9 +68,8 @@ def figure_dq_error(case: dict, results: list[dict], teacher: str, n_iter: int =
     axes[1].set_title(f"held-out tasks ({len(results)})")
     axes[1].legend(fontsize=8)
     # The chapter's claim is per joint: the median task's |difference| for each joint.
-    J = np.full((len(results), n_iter, 6), np.nan)
-    for i, r in enumerate(results):
-        m = min(n_iter, len(r["dq_net"]), len(r["dq_teacher"]))
+    J = np.full((len(results), n_k, 6), np.nan)
+    for i, (r, m) in enumerate(zip(results, lengths, strict=True)):
         J[i, :m] = np.abs(r["dq_net"][:m] - r["dq_teacher"][:m])
     for j in range(6):
         axes[2].semilogy(k, np.nanmedian(J[:, :, j], axis=0), label=JOINTS[j])

@@ -332,3 +332,25 @@ def test_compare_flags_reach_the_jobs(tmp_path, monkeypatch):
     assert t["worst_stream_convergence_rate"] == c["streams"][0]["teacher_convergence_rate"]
     assert c["displacement_sweep"]["1.0"]["tasks"] == 1  # the first held-out task
     assert c["form"] == "factored" and c["tasks"] == 2
+
+
+def test_fig10_of_runs_shorter_than_its_window_has_no_empty_iterations():
+    """`compare --steps N` with N < 60: the per-step curves stop at the longest task (before,
+    the columns no task reached were all NaN: numpy's All-NaN warning, an error here)."""
+    import warnings
+
+    from experiments.report_ann import figure_dq_error
+
+    def task(n, d):
+        return {"dq_net": np.full((n, 6), d), "dq_teacher": np.zeros((n, 6))}
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fig = figure_dq_error(task(40, 1e-5), [task(10, 1e-4), task(30, 1e-3)], "rives")
+    median = fig.axes[1].get_lines()[0]
+    np.testing.assert_array_equal(median.get_xdata(), np.arange(30))
+    y = median.get_ydata()
+    np.testing.assert_allclose(y[:10], np.median([1e-4, 1e-3]))  # both tasks
+    np.testing.assert_allclose(y[10:], 1e-3)  # only the longer one
+    worst = fig.axes[1].get_lines()[1]
+    np.testing.assert_allclose(worst.get_ydata(), 1e-3)
