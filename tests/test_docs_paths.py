@@ -147,6 +147,17 @@ def _commands() -> set[str]:
     raise AssertionError("run.py has no COMMANDS")
 
 
+@cache
+def _extras() -> set[str]:
+    """The distributions pyproject.toml's optional extras install (not in the test venv)."""
+    import tomllib
+
+    extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"].get(
+        "optional-dependencies", {})
+    return {re.split(r"[<>=!~\[; ]", req, maxsplit=1)[0].lower()
+            for reqs in extras.values() for req in reqs}
+
+
 def missing_commands(doc: Path) -> list[str]:
     text = _text(doc)
     commands = _commands()
@@ -160,8 +171,9 @@ def missing_commands(doc: Path) -> list[str]:
         name = m.group(1)
         if name.split(".")[0] in PACKAGES:
             found = _module_file(name.split("."))[0] is not None
-        else:  # a tool of the environment (pytest, pip)
-            found = importlib.util.find_spec(name.split(".")[0]) is not None
+        else:  # a tool of the environment (pytest, pip) or of an extra (mutmut: `make mutation`)
+            found = (importlib.util.find_spec(name.split(".")[0]) is not None
+                     or name.split(".")[0] in _extras())
         if not found:
             bad.append(f"python -m {name}: no such module")
     for m in re.finditer(r"`make ([a-z][\w-]*)|^make ([a-z][\w-]*)", text, re.M):
