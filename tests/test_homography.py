@@ -109,3 +109,19 @@ def test_degenerate_triples_are_refused_by_name():
         decompose_homography_known_normal(np.eye(3), np.array([0.0, 0.0, 2.0]), 0.5)
     with pytest.raises(VisionError, match="distance"):
         decompose_homography_known_normal(np.eye(3), np.array([0.0, 0.0, 1.0]), 0.0)
+
+
+def test_a_near_collinear_triple_is_refused_whatever_its_image_size():
+    """Collinearity is judged scale-free: |det [m1 m2 m3]| / (|m1| |m2| |m3|) of the columns
+    m = (x, y, 1) (the sine-like spread), so three marks 2e-9 off a line far out in the image
+    are refused. By hand, for (0, 0), (10, 0), (20, e): det = 10 e, the norms 1, sqrt(101),
+    sqrt(401 + e^2): spread = 10 e / 201.25 = 5.0e-10 for e = 1.006e-8 (<= 1e-9: refused),
+    5.0e-8 for e = 1.006e-6 (accepted)."""
+    for e, refused in ((1.006e-8, True), (1.006e-6, False)):
+        xy = np.array([[0.0, 0.0], [10.0, 0.0], [20.0, e]])
+        if refused:
+            with pytest.raises(DegenerateGeometryError, match="collinear in the desired image"):
+                virtual_plane_homography(xy, xy, np.ones(3))
+        else:
+            np.testing.assert_allclose(virtual_plane_homography(xy, xy, np.ones(3)), np.eye(3),
+                                       atol=1e-6)

@@ -215,3 +215,17 @@ def test_gauss_newton_gives_up_on_a_start_with_a_mark_behind_the_camera():
     X_gn, converged, _ = _gauss_newton(behind, P_TM, uv, CAM)
     assert not converged
     np.testing.assert_array_equal(X_gn, behind)
+
+
+def test_visibility_given_as_0_1_numbers_means_the_same_marks():
+    """The loop's visibility port carries 0.0 / 1.0: it is the same mask as the booleans (read
+    as indices, [1, 0, 1, ...] would pick marks 0 and 1 instead)."""
+    X = _pose(3)
+    uv, _ = _project(X)
+    vis = np.array([1, 0, 1, 1, 0, 1, 1, 1], bool)
+    uv_bad = uv.copy()
+    uv_bad[~vis] = 1e4
+    for mask in (vis.astype(float), vis.astype(int)):
+        est = estimate_target_pose(P_TM, uv_bad, mask, CAM)
+        assert est.ok and est.n_used == 6
+        np.testing.assert_allclose(est.X_CT, X, atol=1e-8)

@@ -65,7 +65,8 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_vision_epipolar_edges.py", "tests/test_vision_rotations.py",
                   "tests/test_vision_observation.py", "tests/test_vision_calibration_edges.py",
                   "tests/test_pose_estimation.py", "tests/test_homography.py",
-                  "tests/test_sensing_path.py", "tests/test_fault_wiring.py"],
+                  "tests/test_sensing_path.py", "tests/test_fault_wiring.py",
+                  "tests/test_mark_roi.py", "tests/test_rendered_camera.py"],
     },
     "laws": {
         "source_paths": ["controllers/"],
