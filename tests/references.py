@@ -69,3 +69,15 @@ def fd_interaction(cam, X_WC, p_WM, h=1e-6) -> np.ndarray:
         dn = project_by_hand(cam, twist_exp(X_WC, -d), p_WM)[0]
         cols.append((up - dn).reshape(-1) / (2 * h))
     return np.column_stack(cols)
+
+
+def random_target_pose(seed: int, turn_rad: float, shift_m: float,
+                       depth_m: tuple[float, float]) -> np.ndarray:
+    """A seeded random X_CT (4, 4): turned by a rotation vector uniform in +-turn_rad per
+    axis, the target shifted uniformly +-shift_m in x and y and depth_m[0]..[1] m ahead."""
+    rng = np.random.default_rng(seed)
+    X = np.eye(4)
+    X[:3, :3] = Rotation.from_rotvec(rng.uniform(-turn_rad, turn_rad, 3)).as_matrix()
+    X[:3, 3] = [rng.uniform(-shift_m, shift_m), rng.uniform(-shift_m, shift_m),
+                rng.uniform(*depth_m)]
+    return X

@@ -202,3 +202,17 @@ def test_the_checks_find_what_is_missing(tmp_path, monkeypatch):
                  "montecarol", "make nope", "vision.nope"):
         assert what in joined, what
     assert "experiments/" not in joined  # an existing folder passes
+
+
+def test_a_tool_counts_when_installed_or_named_by_an_extra(tmp_path, monkeypatch):
+    """`python -m X` of a tool outside the project: found when installed or when one of
+    pyproject.toml's optional extras installs it (mutmut: `make mutation`; a clean clone's
+    test venv has no mutmut), refused otherwise."""
+    page = tmp_path / "page.md"
+    page.write_text("`python -m mutmut run`, `python -m pytest`, `python -m nosuchtool`.\n")
+    _text.cache_clear()
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "mutmut" else real(name, *a))
+    bad = missing_commands(page)
+    assert bad == ["python -m nosuchtool: no such module"]

@@ -6,6 +6,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from references import random_target_pose
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
@@ -27,11 +28,7 @@ P_TM = target_marks(np.array([0.14, 0.10, 0.08]))
 
 def _pose(seed: int) -> np.ndarray:
     """A random X_CT with the target 0.35-0.7 m ahead, turned up to 40 degrees."""
-    rng = np.random.default_rng(seed)
-    X = np.eye(4)
-    X[:3, :3] = Rotation.from_rotvec(rng.uniform(-0.7, 0.7, 3)).as_matrix()
-    X[:3, 3] = [rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), rng.uniform(0.35, 0.7)]
-    return X
+    return random_target_pose(seed, 0.7, 0.05, (0.35, 0.7))
 
 
 def _project(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
+from references import random_target_pose
 
 from models.target import target_marks
 from simulation.scenario import ScenarioError, load_scenario
@@ -91,11 +91,7 @@ def test_pixel_noise_is_the_documented_draw_on_visible_marks_and_hides_marks_pus
 
 
 def _pose(seed: int) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    X = np.eye(4)
-    X[:3, :3] = Rotation.from_rotvec(rng.uniform(-0.4, 0.4, 3)).as_matrix()
-    X[:3, 3] = [rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), rng.uniform(0.35, 0.6)]
-    return X
+    return random_target_pose(seed, 0.4, 0.03, (0.35, 0.6))
 
 
 P_TM = target_marks(np.array([0.14, 0.10, 0.08]))
