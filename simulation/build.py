@@ -11,7 +11,13 @@ from common.paths import project_path
 from controllers.base import ServoLaw
 from controllers.gain_schedule import GainSchedule
 from models.kinematics import PumaKinematics
-from simulation.scenario import CONTROLLERS, Scenario, true_camera
+from simulation.scenario import (
+    CONTROLLERS,
+    Scenario,
+    ScenarioError,
+    depth_source_unusable,
+    true_camera,
+)
 from simulation.task import ServoTask, make_task
 from vision.camera import PinholeCamera
 from vision.transforms import invert_pose
@@ -131,6 +137,10 @@ def make_law(s: Scenario, task: ServoTask, kinematics: PumaKinematics | None = N
 
         path = project_path(ctl.ann.checkpoint)
         name = load_checkpoint(path, num_points=task.num_points)[1]["teacher"]
+        reason = depth_source_unusable(name, s.sensing.depth)
+        if reason is not None:
+            raise ScenarioError(f"{path}: 'sensing.depth' {reason} (the network's teacher)",
+                                "sensing.depth", reason)
         teacher = None
         # The analytic teacher: for on_out_of_distribution "teacher" (the law of those frames),
         # and for PBVS, 2 1/2-D and partitioned teachers, whose own twist the network runs.

@@ -622,6 +622,18 @@ def validate(s: Scenario, source: str = "<scenario>") -> None:
     _check_finite(s, source)
 
 
+def depth_source_unusable(law: str, depth: str) -> str | None:
+    """Why the law named law (a controller.name, or a network's teacher) cannot servo on the
+    depth source depth (a sensing.depth value), or None. 2 1/2-D's depth feature
+    log(Z / Z*) and its virtual plane's depth ratios are identically 0 and 1 with the desired
+    depths (Z = Z*): it never corrects the depth error (0 of 20 trials converged, kinematic
+    loop, seed 0, no faults)."""
+    if law == "ibvs2half" and depth == "desired":
+        return ("desired cannot serve controller ibvs2half: its depth error log(Z / Z*) is then "
+                "always 0, so it never servoes the distance (use estimated or true)")
+    return None
+
+
 def _validate_sensing(s: Scenario, source: str) -> None:
     d = s.sensing.depth
     _require(d in DEPTH_SOURCES, source, "sensing.depth",
@@ -643,6 +655,8 @@ def _validate_sensing(s: Scenario, source: str) -> None:
                         ("sensing.depth", d != "true")):
             _require(not on, source, key, "has no effect with controller.name: pbvs (the law "
                      "estimates the target's pose from the pixels and never reads the depths)")
+    reason = depth_source_unusable(s.controller.name, d)
+    _require(reason is None, source, "sensing.depth", reason or "")
     if d == "estimated":
         t = s.target
         if len(t.size_m) == 3 and all(np.isfinite(x) and x > 0 for x in t.size_m):

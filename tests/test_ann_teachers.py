@@ -310,3 +310,30 @@ def test_a_network_reads_the_pose_error_only_through_a_ground_truth_pbvs_teacher
     law = AnnLaw(_model(teacher), _meta(teacher, base, task.period_s), task.camera, kin,
                  task.period_s, N, teacher_law=teacher_law)
     assert needs_pose_error(law) is reads
+
+
+@pytest.mark.parametrize("depth, refused", [("desired", True), ("estimated", False),
+                                            ("true", False)])
+def test_a_2half_taught_network_is_refused_the_desired_depths_as_its_teacher_is(
+        case, tmp_path, depth, refused):
+    """2 1/2-D's log(Z / Z*) is identically 0 on the desired depths (0 of 20 converged):
+    the scenario refuses controller ibvs2half with them, and the build refuses a network
+    whose teacher is ibvs2half the same way, naming the checkpoint and the key."""
+    from simulation.build import make_law
+    from simulation.scenario import ScenarioError
+
+    base, kin, task = case
+    path = save_checkpoint(tmp_path / "half.pt", _model("ibvs2half"),
+                           _meta("ibvs2half", base, task.period_s))
+    s = load_scenario("case_study", ["controller.name=ann", f"controller.ann.checkpoint={path}",
+                                     f"sensing.depth={depth}"])
+    if not refused:
+        assert make_law(s, task, kin).teacher == "ibvs2half"
+        return
+    with pytest.raises(ScenarioError) as e:
+        make_law(s, task, kin)
+    assert e.value.key == "sensing.depth" and str(path) in str(e.value)
+    assert "cannot serve controller ibvs2half" in str(e.value)
+    with pytest.raises(ScenarioError) as e:
+        load_scenario("case_study", ["controller.name=ibvs2half", "sensing.depth=desired"])
+    assert e.value.key == "sensing.depth" and "cannot serve controller ibvs2half" in str(e.value)
