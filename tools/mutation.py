@@ -115,7 +115,8 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_law_inputs.py", "tests/test_rives.py", "tests/test_ann_law.py",
                   "tests/test_new_law_registry.py", "tests/test_large_rotation_laws.py",
                   "tests/test_ann_scenario_params.py", "tests/test_gain_schedule.py",
-                  "tests/test_versus.py", "tests/test_loop_logging.py"],
+                  "tests/test_versus.py", "tests/test_loop_logging.py",
+                  "tests/test_mut_simulation_seed4.py"],
         "deselect": "not ray",
     },
     # experiments/ without what is a process, a Ray cluster or a picture (docs/mutation.md):
