@@ -1,7 +1,12 @@
 """`MarkDetector`: the feature-extraction block between a rendered camera and the controller.
 
-Inputs   color_image (ImageRgba8U, abstract), depth_image (ImageDepth32F m, abstract)
+Inputs   color_image (ImageRgba8U, abstract), depth_image (ImageDepth32F m, abstract; only
+         with depth_image=True)
 Outputs  uv (2N px, rows u1 v1 u2 v2 ...), depth (N m), visible (N, 1 = detected)
+
+With depth_image=False the detector reads the colour image only (the sensor then renders no
+depth image): the depths are the marks' distances from their known radius and image size,
+and the occluder test is by colour (`vision.mark_detection.detect_marks` with depth None).
 
 The outputs are exactly `CameraFeatureProjector`'s, so the estimator and every controller
 run unchanged. A frame is taken every 1/rate_hz s (offset 0, as the projector's) and held;
@@ -86,6 +91,7 @@ class MarkDetector(LeafSystem):
         dropout: float = 0.0,
         seed: int = 0,
         roi: bool = True,
+        depth_image: bool = True,
     ) -> None:
         super().__init__()
         self.set_name("mark_detector")
@@ -104,7 +110,7 @@ class MarkDetector(LeafSystem):
         self.color_image_port = self.DeclareAbstractInputPort(
             "color_image", AbstractValue.Make(ImageRgba8U()))
         self.depth_image_port = self.DeclareAbstractInputPort(
-            "depth_image", AbstractValue.Make(ImageDepth32F()))
+            "depth_image", AbstractValue.Make(ImageDepth32F())) if depth_image else None
         n = self.N
         self._frame_size = 4 * n  # uv (2N), Z (N), visible (N)
         self._state = self.DeclareDiscreteState(
@@ -143,7 +149,8 @@ class MarkDetector(LeafSystem):
         """One frame's detections (uv (N, 2) px, Z (N,) m, visible (N,)) from the current
         images, image faults applied, before the frame faults (vision.frame_pipeline)."""
         rgba = self.color_image_port.Eval(context).data
-        depth = self.depth_image_port.Eval(context).data[..., 0]
+        depth = (None if self.depth_image_port is None
+                 else self.depth_image_port.Eval(context).data[..., 0])
         _, uv, Z, visible = detect_frame(
             rgba, depth, self.camera, self.N, self.params, self.image_noise_std,
             self.image_blur_px, 0.0, self.seed, frame_index, regions)

@@ -307,7 +307,17 @@ def add_rendered_detector(builder: DiagramBuilder, scene_graph: SceneGraph, plan
     detector = builder.AddSystem(MarkDetector(
         task.camera, task.num_points, task.rate_hz, DetectorParams(mark_radius_m=MARK_RADIUS_M),
         f.image_noise_std, f.image_blur_px, f.pixel_noise_px, f.latency_frames, f.dropout,
-        task.seed))
+        task.seed, depth_image=needs_depth_image(task)))
     builder.Connect(sensor.color_image_output_port(), detector.color_image_port)
-    builder.Connect(sensor.depth_image_32F_output_port(), detector.depth_image_port)
+    if detector.depth_image_port is not None:
+        builder.Connect(sensor.depth_image_32F_output_port(), detector.depth_image_port)
     return detector, choice
+
+
+def needs_depth_image(task) -> bool:
+    """Whether the rendered loop of a ServoTask renders depth: when a law reads measured
+    depth (sensing.depth: measured), or with image faults (blur or noise: the detector's
+    colour-only occluder test is exact only on unfaulted images; measured:
+    docs/rendered_camera.md). Else colour only (the depth pass costs ~2 ms a frame with gl)."""
+    f = task.faults
+    return task.sensing.depth == "measured" or f.image_noise_std > 0 or f.image_blur_px > 0

@@ -84,6 +84,22 @@ def test_sub_pixel_centres_and_depths_on_ray_cast_spheres():
     assert np.abs(np.concatenate(dz)).max() < 2e-4
 
 
+def test_without_a_depth_image_the_centres_are_the_same_and_the_depths_from_the_size():
+    # Colour only: the same centres; each ball's distance from its known radius and the
+    # size of its image (ray-cast Lambert shading), within a few per cent of the truth.
+    rng = np.random.default_rng(5)
+    dz = []
+    for _ in range(4):
+        p = grid_spheres(rng.uniform(0.35, 0.6), rng.uniform(-7, 7, 2))
+        rgb, depth = ray_cast(p, COLORS)
+        with_depth, colour = detect_marks(rgb, depth, CAM), detect_marks(rgb, None, CAM)
+        assert colour.visible.all(), colour.reason
+        np.testing.assert_array_equal(colour.uv, with_depth.uv)
+        dz.append(colour.depth / CAM.project(p)[1] - 1.0)
+    dz = np.concatenate(dz)
+    assert np.abs(dz).max() < 0.06 and abs(dz.mean()) < 0.02
+
+
 def test_perspective_bias_of_a_sphere_matches_a_supersampled_silhouette():
     # A large sphere near the image corner: its silhouette's area centroid (supersampled
     # 8x8 per pixel) is sphere_image_center, not the projection of its centre.
@@ -122,7 +138,8 @@ def test_association_is_by_colour_not_by_position():
     np.testing.assert_allclose(det.uv[perm], uv, atol=0.3)
 
 
-def test_missing_small_border_and_occluded_marks_are_not_visible():
+@pytest.mark.parametrize("with_depth", [True, False])  # False: colour only, no depth image
+def test_missing_small_border_and_occluded_marks_are_not_visible(with_depth):
     p = grid_spheres()
     p[1, :2] += [0.0, -0.07]  # mark 1 above the image: missing
     p[2] = CAM.to_normalized(np.array([[639.0, 60.0]]))[0].tolist() + [1.0]  # cut by the border
@@ -134,7 +151,7 @@ def test_missing_small_border_and_occluded_marks_are_not_visible():
     u6, v6 = CAM.project(p[6:7])[0][0]
     plates = [(0.40, u6 - 20, u6, v6 - 20, v6 + 20)]
     rgb, depth = ray_cast(p, COLORS, plates=plates)
-    det = detect_marks(rgb, depth, CAM)
+    det = detect_marks(rgb, depth if with_depth else None, CAM)
     assert det.reason[1] == Reason.MISSING
     assert det.reason[2] == Reason.BORDER
     assert det.reason[5] == Reason.TOO_SMALL
@@ -144,7 +161,8 @@ def test_missing_small_border_and_occluded_marks_are_not_visible():
     assert np.all(det.uv[~det.visible] == 0.0) and np.all(np.isfinite(det.uv))
 
 
-def test_a_mark_partly_behind_another_mark_is_occluded():
+@pytest.mark.parametrize("with_depth", [True, False])
+def test_a_mark_partly_behind_another_mark_is_occluded(with_depth):
     p = grid_spheres()
     # Mark 0 behind mark 3: same ray, 3 px off in the image, 5 cm farther.
     ray = CAM.to_normalized(np.array([[320.0, 240.0]]))[0]
@@ -152,7 +170,7 @@ def test_a_mark_partly_behind_another_mark_is_occluded():
     far_ray = CAM.to_normalized(np.array([[323.0, 240.0]]))[0]
     p[0] = [*(far_ray * 0.50), 0.50]
     rgb, depth = ray_cast(p, COLORS)
-    det = detect_marks(rgb, depth, CAM)
+    det = detect_marks(rgb, depth if with_depth else None, CAM)
     assert det.reason[0] == Reason.OCCLUDED
     assert det.visible[3]
 

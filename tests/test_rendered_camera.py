@@ -48,22 +48,24 @@ def test_drake_pixel_convention_matches_pinhole_camera():
         np.testing.assert_allclose([cols.mean() + 0.5, rows.mean() + 0.5], expected, atol=0.15)
 
 
-def test_render_and_detect_match_the_projection_on_known_poses(renderer):
+@pytest.mark.parametrize("with_depth", [True, False])  # False: colour only, as the loop
+def test_render_and_detect_match_the_projection_on_known_poses(renderer, with_depth):
     errors, dz = [], []
     for rpy_deg, xyz in (((0, 0, 0), (0.0, 0.0, 0.45)), ((15, -10, 30), (0.03, -0.02, 0.40)),
                          ((-12, 20, -60), (-0.05, 0.04, 0.55))):
         X_CT = make_pose(rotation_from_rpy(np.deg2rad(rpy_deg)), np.array(xyz))
         rgba, depth = renderer.render(X_CT)
-        det = detect_marks(rgba, depth, CAM)
+        det = detect_marks(rgba, depth if with_depth else None, CAM)
         uv, Z, vis = observe_marks(CAM, np.eye(4), X_CT, P_TM)
         assert vis.all()
         assert det.visible.sum() >= 7, det.reason
         e = np.linalg.norm(det.uv - uv, axis=1)[det.visible]
         errors.append(e)
-        dz.append((det.depth - Z)[det.visible])
+        dz.append((det.depth / Z - 1.0)[det.visible])
     e = np.concatenate(errors)
     assert np.sqrt(np.mean(e**2)) < 0.1 and e.max() < 0.3
-    assert np.abs(np.concatenate(dz)).max() < 2e-4
+    # With depth: the depth image's 0.2 mm at ~0.45 m; colour only: from the marks' size.
+    assert np.abs(np.concatenate(dz)).max() < (4e-4 if with_depth else 0.06)
 
 
 def _ray_blocked_by_core(p_TM: np.ndarray, i: int, X_CT: np.ndarray) -> bool:
@@ -78,7 +80,8 @@ def _ray_blocked_by_core(p_TM: np.ndarray, i: int, X_CT: np.ndarray) -> bool:
     return bool(t_near <= t_far and 0.0 < t_near < 1.0)
 
 
-def test_self_occlusion_and_leaving_the_view_are_flagged(renderer):
+@pytest.mark.parametrize("with_depth", [True, False])
+def test_self_occlusion_and_leaving_the_view_are_flagged(renderer, with_depth):
     # Turn the target about its y axis: marks go behind the core block. Whenever the ray to
     # a mark's centre crosses the block (independent slab test) the detector must not call
     # it visible, though the projector does (in the image, in front).
@@ -86,7 +89,8 @@ def test_self_occlusion_and_leaving_the_view_are_flagged(renderer):
     for yaw in np.arange(0.0, 360.0, 15.0):
         X_CT = make_pose(rotation_from_rpy(np.deg2rad([20.0, yaw, 0.0])),
                          np.array([0.0, 0.0, 0.45]))
-        det = detect_marks(*renderer.render(X_CT), CAM)
+        rgba, depth = renderer.render(X_CT)
+        det = detect_marks(rgba, depth if with_depth else None, CAM)
         _, _, vis = observe_marks(CAM, np.eye(4), X_CT, P_TM)
         assert vis.all()
         for i in range(8):
@@ -98,7 +102,8 @@ def test_self_occlusion_and_leaving_the_view_are_flagged(renderer):
     # Shift the target right until its right marks leave the image.
     X_CT = make_pose(np.eye(3), np.array([0.32, 0.0, 0.45]))
     uv, _, vis = observe_marks(CAM, np.eye(4), X_CT, P_TM)
-    det = detect_marks(*renderer.render(X_CT), CAM)
+    rgba, depth = renderer.render(X_CT)
+    det = detect_marks(rgba, depth if with_depth else None, CAM)
     assert not vis.all()
     assert not det.visible[~vis].any()
     near_border = np.abs(uv[:, 0] - CAM.width) < 8 * 800 * MARK_RADIUS_M / 0.45
@@ -114,6 +119,30 @@ def test_detector_ports_are_the_projectors():
                 for i in range(system.num_output_ports())]
 
     assert ports(detector) == ports(projector) == [("uv", 16), ("depth", 8), ("visible", 8)]
+
+
+def test_the_loop_renders_depth_only_when_something_reads_it():
+    # Colour only by default: the detector has no depth_image port, so the RgbdSensor's depth
+    # output is connected to nothing and never rendered; with sensing.depth: measured (or an
+    # image fault) it is there and fed by the sensor.
+    from simulation.servo import build_servo_diagram
+
+    kin = PumaKinematics()
+    for overrides, want in (([], False), (["sensing.depth=measured"], True),
+                            (["faults.image_blur_px=0.5"], True),
+                            (["sensing.depth=desired"], False)):
+        s = load_scenario("case_study", ["camera.model=rendered", *overrides])
+        task = resolve_task(s, kin)
+        sd = build_servo_diagram(task, make_law(s, task, kin))
+        det = sd.detector
+        assert (det.depth_image_port is not None) is want, overrides
+        names = [det.get_input_port(i).get_name() for i in range(det.num_input_ports())]
+        assert names == (["color_image", "depth_image"] if want else ["color_image"])
+        # The sensor's outputs that feed a system: colour, and depth only when wanted.
+        sensor = sd.diagram.GetSubsystemByName("rgbd_sensor")
+        read = {sensor.get_output_port(i).get_name()
+                for src, i in sd.diagram.connection_map().values() if src is sensor}
+        assert read == ({"color_image", "depth_image_32f"} if want else {"color_image"}), read
 
 
 def test_rendered_case_study_converges_below_a_pixel(tmp_path):

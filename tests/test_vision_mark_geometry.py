@@ -18,7 +18,9 @@ from vision.mark_detection import (
     Reason,
     _bilinear,
     _blob_moments,
+    _main_blob,
     _silhouette_touches_border,
+    angular_radius,
     apply_image_faults,
     classify_pixels,
     cone_axis_center,
@@ -413,9 +415,36 @@ def test_detect_marks_without_depth_reports_visible_discs_at_their_centres() -> 
     det = detect_marks(rgb, None, SMALL, DetectorParams(cone_correction=False), n_marks=3)
     assert det.reason.tolist() == [Reason.VISIBLE, Reason.MISSING, Reason.VISIBLE]
     np.testing.assert_allclose(det.uv, [[20.0, 20.0], [0.0, 0.0], [44.0, 28.0]], atol=1e-12)
-    np.testing.assert_array_equal(det.depth, 0.0)
     assert det.visible.tolist() == [True, False, True]
     assert det.area[0] == det.area[2] > 100 and det.area[1] == 0
+    # Without depth, the distance of a ball of the default radius (2.5 mm) whose first level
+    # contour (grey 38.5 of a flat 200) is this disc: Z ~ r f k / rho, rho = sqrt(area / pi)
+    # px, k = sqrt(1 - (38.5 / 200)^2) (the contour's size against the silhouette's).
+    k = math.sqrt(1.0 - (38.5 / 200.0) ** 2)
+    Z = 0.0025 * 100.0 * k / math.sqrt(det.area[0] / math.pi)
+    np.testing.assert_allclose(det.depth[[0, 2]], Z, rtol=6e-3)
+    assert det.depth[1] == 0.0
+
+
+def _tan2_of_contour(s: float, grey: float, peak: float) -> float:
+    """tan^2 of the half-angle of the contour at `grey` of a ball of angular radius asin(s)
+    shaded peak cos(incidence): sin(beta) = s sqrt(1 - (grey / peak)^2)."""
+    sin2 = s * s * (1.0 - (grey / peak) ** 2)
+    return sin2 / (1.0 - sin2)
+
+
+@pytest.mark.parametrize("s, peak", [(0.02, 204.0), (0.006, 102.0), (0.05, 60.0)])
+def test_angular_radius_inverts_the_lambert_contour_of_the_first_level(s, peak) -> None:
+    # The first level's contour lies half a grey level below ceil(0.15 * 255) = 39 (the
+    # default levels start at 0).
+    got, k = angular_radius(_tan2_of_contour(s, 38.5, peak), peak, DetectorParams())
+    assert got == pytest.approx(s, rel=1e-12)
+    assert k == pytest.approx(math.sqrt(1.0 - (38.5 / peak) ** 2), rel=1e-12)
+    # A first level at half the peak: the larger of its bound and 39, less half a grey level.
+    grey = max(math.ceil(0.5 * peak), 39) - 0.5
+    got, _ = angular_radius(_tan2_of_contour(s, grey, peak), peak,
+                            DetectorParams(levels=(0.5, 0.7)))
+    assert got == pytest.approx(s, rel=1e-12)
 
 
 def sphere_image(centre, radius=0.08, hue=0.0, cam=SMALL):
@@ -592,9 +621,13 @@ def test_detect_marks_joins_pixels_touching_only_at_corners() -> None:
     r, c = int(rr[k]), int(cc[k])
     rgb = base.copy()
     rgb[r + 1:r + 3, c + 1:c + 4] = base[r, c]
+    rows, cols, _, values = classify_pixels(rgb, DetectorParams(), 1)
+    reason, *_, area = _main_blob(rows, cols, values, DetectorParams(min_area_px=22))
+    assert reason == Reason.VISIBLE
+    assert area == len(rr) + 6
+    # (The blob is no ball's image: without a depth image the colour occluder test says so.)
     det = detect_marks(rgb, None, SMALL, DetectorParams(min_area_px=22, cone_correction=False), 1)
-    assert det.reason[0] == Reason.VISIBLE
-    assert det.area[0] == len(rr) + 6
+    assert det.reason[0] == Reason.OCCLUDED and det.area[0] == len(rr) + 6
 
 
 def gaussian_nearest_1d(row: np.ndarray, sigma: float) -> np.ndarray:

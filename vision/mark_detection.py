@@ -247,11 +247,31 @@ def level_set_center(camera: PinholeCamera, rows: np.ndarray, cols: np.ndarray,
         raise ValueError("level_set_center: no level with enough pixels")
     if not cone_correction:
         return _weighted_center(m, m[:, 1:3])
-    centers, ok = _cone_axis_centers(camera, m)
+    centers, ok, _ = _cone_axis_centers(camera, m)
     if not ok.all():
         raise ValueError("cone_axis_center: the conic is not the image of a real cone, or its "
                          "axis is parallel to the image plane")
     return _weighted_center(m, centers)
+
+
+def angular_radius(tan2_level0: float, peak: float, p: DetectorParams
+                   ) -> tuple[float, float]:
+    """(r / |c|, k): the sine of a ball's angular radius (|c| its centre's distance, m) from
+    the half-angle beta of its first level set's cone (tan^2 beta, `_cone_axis_centers`) and
+    the blob's peak brightness (0-255), the depth of a mark of known size from colour alone;
+    and k = sqrt(1 - f^2), the first level's contour's size relative to the silhouette's.
+
+    Lambert shading from a light at the camera centre is peak cos(incidence), and a ray at
+    angle beta from the centre's ray meets the ball at sin(incidence) = |c| sin(beta) / r, so
+    the level-f contour is the cone sin(beta) = (r / |c|) sqrt(1 - f^2). The first level set
+    holds the pixels at least max(levels[0] peak, min_value 255) bright, 8-bit values
+    rounded: its contour lies half a grey level below that bound.
+    """
+    bound = max(math.ceil(p.levels[0] * peak), math.ceil(p.min_value * 255.0))
+    f = min((bound - 0.5) / peak, 0.999)
+    sin_beta = math.sqrt(tan2_level0 / (1.0 + tan2_level0))
+    k = math.sqrt(1.0 - f * f)
+    return sin_beta / k, k
 
 
 def _weighted_center(m: np.ndarray, centers: np.ndarray) -> np.ndarray:
@@ -290,11 +310,16 @@ def _level_moments(rows: np.ndarray, cols: np.ndarray, values: np.ndarray,
                      sums[:, 3] / n - mu * mv, sums[:, 4] / n - mv * mv + 1.0 / 12.0], axis=1)
 
 
-def _cone_axis_centers(camera: PinholeCamera, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _cone_axis_centers(camera: PinholeCamera, m: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """`cone_axis_center(camera, moments_conic(c, cov))` for the L ellipses of the moment
-    rows m (L, 6) (`_level_moments`) at once: centres (L, 2) px and ok (L,) bool (False where
+    rows m (L, 6) (`_level_moments`) at once: centres (L, 2) px, ok (L,) bool (False where
     the conic is not the image of a real cone or its axis is parallel to the image plane;
-    that row's centre is then meaningless)."""
+    that row's centre is then meaningless) and tan^2 (L,) of each cone's half-angle beta.
+
+    A circular cone of axis a (unit) and half-angle beta is m^T (a a^T - cos^2 beta I) m = 0:
+    eigenvalue sin^2 beta along a, -cos^2 beta twice, so tan^2 beta = -w_odd / w_pair (the
+    pair's mean, for a cone made elliptical by pixel quantization)."""
     cu, cv, cuu, cuv, cvv = m[:, 1], m[:, 2], m[:, 3], m[:, 4], m[:, 5]
     det = 4.0 * (cuu * cvv - cuv * cuv)  # det(4 cov) / 4, so A = inv(4 cov) below
     a11, a12, a22 = cvv / det, -cuv / det, cuu / det
@@ -310,11 +335,14 @@ def _cone_axis_centers(camera: PinholeCamera, m: np.ndarray) -> tuple[np.ndarray
     s = np.sign(w)
     ok = ~((s[:, 0] == s[:, 1]) & (s[:, 1] == s[:, 2]))
     odd = np.where((s[:, 0] != s[:, 1]) & (s[:, 1] == s[:, 2]), 0, 2)
-    a = V[np.arange(len(odd)), :, odd]
+    rows = np.arange(len(odd))
+    a = V[rows, :, odd]
     ok &= np.abs(a[:, 2]) >= 1e-12
     az = np.where(ok, a[:, 2], 1.0)
+    pair = 0.5 * (w.sum(axis=1) - w[rows, odd])
+    tan2 = np.where(ok, -w[rows, odd] / np.where(ok, pair, 1.0), 0.0)
     return np.stack([camera.fx * a[:, 0] / az + camera.cx,
-                     camera.fy * a[:, 1] / az + camera.cy], axis=1), ok
+                     camera.fy * a[:, 1] / az + camera.cy], axis=1), ok, tan2
 
 
 def detect_marks(
@@ -388,19 +416,24 @@ def detect_marks(
                     continue
                 moments = _level_moments(blob[1], blob[2], blob[3], p.levels, p.min_area_px)
                 if moments is not None:
-                    pending.append((i, (u0, v0, u1, v1), blob[4], moments))
+                    pending.append((i, (u0, v0, u1, v1), blob, moments))
         if pending:  # every window's levels in one batch
             stacked = np.concatenate([m for *_, m in pending])
-            centers, ok = (_cone_axis_centers(camera, stacked) if p.cone_correction
-                           else (stacked[:, 1:3], np.ones(len(stacked), bool)))
+            if p.cone_correction or depth is None:  # without depth: the cones' angles
+                centers, ok, tan2 = _cone_axis_centers(camera, stacked)
+            if not p.cone_correction:
+                centers = stacked[:, 1:3]
+                ok = np.ones(len(stacked), bool) if depth is not None else ok
             start = 0
-            for i, window, blob_area, m in pending:
+            for i, window, blob, m in pending:
                 sl = slice(start, start + len(m))
                 start += len(m)
                 if not ok[sl].all():
                     continue
-                result = _finish_one(_weighted_center(m, centers[sl]), blob_area, depth,
-                                     camera, p, window)
+                angular = (None if depth is not None else
+                           angular_radius(float(tan2[sl.start]), float(blob[3].max()), p))
+                result = _finish_one(_weighted_center(m, centers[sl]), blob[4], depth,
+                                     camera, p, window, blob[1:3], angular)
                 if result is not None and result[0] == Reason.VISIBLE:
                     reason[i], uv[i], Z[i], area[i] = result
                     full[i] = False
@@ -490,31 +523,49 @@ def _measure_one(rows, cols, values, depth, camera: PinholeCamera, p: DetectorPa
         uv = level_set_center(camera, rr, cc, vals, p.levels, p.min_area_px, p.cone_correction)
     except (ValueError, np.linalg.LinAlgError):
         return (int(Reason.OCCLUDED), np.zeros(2), 0.0, area)
-    return _finish_one(uv, area, depth, camera, p)
+    angular = None
+    if depth is None:  # the ball's angular size from its first level set's cone
+        m = _level_moments(rr, cc, vals, p.levels, p.min_area_px)
+        _, ok, tan2 = _cone_axis_centers(camera, m[:1])
+        if not ok[0]:
+            return (int(Reason.OCCLUDED), np.zeros(2), 0.0, area)
+        angular = angular_radius(float(tan2[0]), float(vals.max()), p)
+    return _finish_one(uv, area, depth, camera, p, None, (rr, cc), angular)
 
 
 def _finish_one(uv: np.ndarray, area: int, depth, camera: PinholeCamera, p: DetectorParams,
-                window: tuple[int, int, int, int] | None = None):
+                window: tuple[int, int, int, int] | None = None,
+                blob: tuple[np.ndarray, np.ndarray] | None = None,
+                angular: tuple[float, float] | None = None):
     """(reason, uv (2,), Z, area) of a blob of `area` px whose centre is uv: its depth, the
     border, fill and occluder tests; or None when a search `window` (u0, v0, u1, v1) px does
     not hold the region these tests look at (the predicted silhouette with its ring): then
-    only a full-frame search decides."""
+    only a full-frame search decides.
+
+    Without a depth image (depth None) the centre's distance is r / (r/|c|) (`angular`: r/|c|
+    from the blob's colour and its first level's contour size, `angular_radius`) and the
+    occluder test is the blob's own pixels `blob` (rows, cols): every pixel whose centre lies
+    INNER_MARGIN_PX inside the predicted first level's contour must have the mark's colour
+    (what is inside a ball's silhouette is the ball, or something in front of it)."""
     none = (np.zeros(2), 0.0, area)
-    if depth is None:
-        return (int(Reason.VISIBLE), uv, 0.0, area)
     r = p.mark_radius_m
-    H, W = depth.shape
-    # Depth of the sphere's front along the ray through the recovered centre (bilinear),
-    # then the centre's depth: the ray m (unit) meets the sphere at |C| - r.
-    z_s = _bilinear(depth, uv)
-    if not np.isfinite(z_s):
-        return (int(Reason.NO_DEPTH), *none)
+    fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy
+    W, H = camera.width, camera.height
     # Scalar arithmetic from here on (a handful of numbers per mark; numpy's per-call cost
     # on 3x3 matrices would dominate): the ray, the sphere's centre, its image ellipse.
-    fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy
     rx, ry = (float(uv[0]) - cx) / fx, (float(uv[1]) - cy) / fy
     m_z = 1.0 / math.sqrt(rx * rx + ry * ry + 1.0)
-    Zc = z_s + r * m_z
+    if depth is None:
+        if angular is None or not 0.0 < angular[0] < 1.0:
+            return (int(Reason.OCCLUDED), *none)
+        Zc = r / angular[0] * m_z  # |c| m_z
+    else:
+        # Depth of the sphere's front along the ray through the recovered centre
+        # (bilinear), then the centre's depth: the ray m (unit) meets the sphere at |C| - r.
+        z_s = _bilinear(depth, uv)
+        if not np.isfinite(z_s):
+            return (int(Reason.NO_DEPTH), *none)
+        Zc = z_s + r * m_z
     Cx, Cy, Cz = rx * Zc, ry * Zc, Zc  # C_sphere, the centre in the camera frame (m)
     ellipse = _sphere_ellipse(fx, fy, cx, cy, Cx, Cy, Cz, r)
     if ellipse is None:
@@ -532,6 +583,11 @@ def _finish_one(uv: np.ndarray, area: int, depth, camera: PinholeCamera, p: Dete
     if window is not None and (u0 < window[0] or v0 < window[1] or u1 > window[2]
                                or v1 > window[3]):  # both are clipped to the image
         return None
+    if depth is None:
+        if not _fills_inner_silhouette(blob, eu, ev, pred_area, angular[1], (u0, v0, u1, v1),
+                                       (fx, fy, cx, cy, Cx, Cy, Cz, r)):
+            return (int(Reason.OCCLUDED), *none)
+        return (int(Reason.VISIBLE), uv, float(Zc), area)
     dx = ((np.arange(u0, u1) + 0.5 - cx) / fx)[None, :]  # rays (dx, dy, 1): t = Z
     dy = ((np.arange(v0, v1) + 0.5 - cy) / fy)[:, None]
     dc = dx * Cx + dy * Cy + Cz
@@ -542,6 +598,38 @@ def _finish_one(uv: np.ndarray, area: int, depth, camera: PinholeCamera, p: Dete
     if np.any(depth[v0:v1, u0:u1][hit] < z_hit - p.occluder_tolerance_m):
         return (int(Reason.OCCLUDED), *none)
     return (int(Reason.VISIBLE), uv, float(Zc), area)
+
+
+INNER_MARGIN_PX = 0.3  # the colour occluder test looks this far inside the first contour (px)
+
+
+def _fills_inner_silhouette(blob: tuple[np.ndarray, np.ndarray], eu: float, ev: float,
+                            pred_area: float, contour: float, bounds: tuple[int, int, int, int],
+                            sphere: tuple[float, ...]) -> bool:
+    """True when every pixel whose centre lies about INNER_MARGIN_PX inside the predicted
+    silhouette scaled by `contour` (the first level set's contour; the silhouette is the image
+    of `sphere` = (fx, fy, cx, cy, Cx, Cy, Cz, r): intrinsics px, the ball's centre in the
+    camera frame and radius m; its ellipse's centre (eu, ev) px and area pred_area px^2) is
+    one of the blob's pixels (rows, cols); bounds (u0, v0, u1, v1) px hold the silhouette."""
+    rows, cols = blob
+    u0, v0, u1, v1 = bounds
+    fx, fy, cx, cy, Cx, Cy, Cz, r = sphere
+    # The silhouette is {pixel centres whose ray meets the ball}; its mean radius is
+    # sqrt(area / pi), so shrinking it by the margin scales it by (1 - margin / radius).
+    scale = contour * (1.0 - INNER_MARGIN_PX / (contour * math.sqrt(pred_area / math.pi)))
+    if scale <= 0.0:
+        return True
+    uu = np.arange(u0, u1) + 0.5
+    vv = np.arange(v0, v1) + 0.5
+    du = (uu - eu)[None, :] / scale + eu  # the inner ellipse scaled out to the silhouette
+    dv = (vv - ev)[:, None] / scale + ev
+    dx, dy = (du - cx) / fx, (dv - cy) / fy
+    dc = dx * Cx + dy * Cy + Cz
+    inside = dc * dc - (dx * dx + dy * dy + 1.0) * (Cx * Cx + Cy * Cy + Cz * Cz - r * r) > 0.0
+    mine = np.zeros(inside.shape, dtype=bool)
+    sel = (rows >= v0) & (rows < v1) & (cols >= u0) & (cols < u1)
+    mine[rows[sel] - v0, cols[sel] - u0] = True
+    return bool(np.all(mine[inside]))
 
 
 def _bilinear(img: np.ndarray, uv: np.ndarray) -> float:
