@@ -6,9 +6,10 @@ Cost: the case study (IBVS, 5 sim s) with camera.model projected and rendered, i
 since Drake's GL and VTK engines cannot share a process); median wall time, real-time factor
 and the ratio to the projected loop of the same process; CPU time too (this process plus,
 for gl, the Xvfb server it renders through), since the machine is shared. Then, on the
-frames of the rendered run re-rendered from the logged postures: render (colour + depth)
-and detection times per frame, detection with regions of interest (as the loop does) and
-full-frame.
+frames of the rendered run re-rendered from the logged postures: render times per frame
+(colour, as the loop renders it without measured depth, and the depth pass), and detection
+times (colour only, as the loop: with regions of interest and full-frame; with the depth
+image, full-frame).
 Accuracy: along the rendered run, detected vs analytic projection of the mark centres (RMS,
 max, px); and gl vs vtk detections on the same frames.
 
@@ -51,6 +52,12 @@ def _cpu_of(pid: int | None) -> float:
         return 0.0
 
 
+def _rel_error(Z: np.ndarray, Z_true: np.ndarray, visible: np.ndarray) -> dict:
+    """Mean and max |Z / Z_true - 1| over the visible marks."""
+    e = np.abs(Z[visible] / Z_true[visible] - 1.0)
+    return {"mean": float(e.mean()), "max": float(e.max())}
+
+
 def worker(renderer: str, repeats: int, duration: float) -> dict:
     """One process, one engine: projected and rendered runs interleaved, then per frame."""
     from models.kinematics import PumaKinematics
@@ -87,25 +94,35 @@ def worker(renderer: str, repeats: int, duration: float) -> dict:
     static = StaticRenderer(task.camera, task.p_TM, task.target_size_m, renderer=renderer)
     params = DetectorParams(mark_radius_m=MARK_RADIUS_M)
     step = max(1, int(round(task.period_s / np.min(np.diff(logs["state_t"])))))
-    t_render, c_render, t_roi, t_full, full_searches = [], [], [], [], 0
+    t_render, c_render, c_depth, t_roi, t_full, t_depth = [], [], [], [], [], []
+    full_searches = 0
     last = prev = None
     uv_frames = []
     for k in range(frames):
         q = logs["state"][min(k * step, len(logs["state"]) - 1), :6]
         X_CT = invert_pose(kin.X_WC(q)) @ task.X_WT(k * task.period_s)
         c0, x0, t0 = time.process_time(), _cpu_of(xvfb_pid), time.perf_counter()
-        rgba, depth = static.render(X_CT)
+        rgba = static.render_color(X_CT)
         t_render.append(time.perf_counter() - t0)
         c_render.append(time.process_time() - c0 + _cpu_of(xvfb_pid) - x0)
+        c0, x0 = time.process_time(), _cpu_of(xvfb_pid)
+        depth = np.array(static.sensor.depth_image_32F_output_port().Eval(
+            static._sensor_context).data)[..., 0]  # the depth pass alone (same pose)
+        c_depth.append(time.process_time() - c0 + _cpu_of(xvfb_pid) - x0)
         regions = None if last is None else predict_regions(
             last.uv, last.visible, last.depth, prev.uv, prev.visible, task.camera,
             MARK_RADIUS_M)
         t0 = time.process_time()
-        det = detect_marks(rgba, depth, task.camera, params, n, regions)
+        det = detect_marks(rgba, None, task.camera, params, n, regions)  # as the loop
         t_roi.append(time.process_time() - t0)
         t0 = time.process_time()
-        full = detect_marks(rgba, depth, task.camera, params, n)
+        full = detect_marks(rgba, None, task.camera, params, n)
         t_full.append(time.process_time() - t0)
+        t0 = time.process_time()
+        with_depth = detect_marks(rgba, depth, task.camera, params, n)
+        t_depth.append(time.process_time() - t0)
+        if not np.array_equal(with_depth.visible, full.visible):
+            raise RuntimeError(f"frame {k}: colour-only and depth visibility differ")
         full_searches += int(det.searched_full.sum()) if k else 0
         if not (np.array_equal(det.visible, full.visible)
                 and np.allclose(det.uv, full.uv, rtol=0, atol=1e-9)):
@@ -123,11 +140,16 @@ def worker(renderer: str, repeats: int, duration: float) -> dict:
         "time_to_converge_s": {m: results[m][0].metrics["time_to_converge_s"] for m in runs},
         "frames": frames, "render_ms_median": 1e3 * float(np.median(t_render)),
         "render_cpu_ms_median": 1e3 * float(np.median(c_render)),
+        "render_cpu_ms_mean": 1e3 * float(np.mean(c_render)),
+        "depth_pass_cpu_ms_mean": 1e3 * float(np.mean(c_depth)),
+        "detect_with_depth_cpu_ms_median": 1e3 * float(np.median(t_depth)),
         "detect_roi_cpu_ms_median": 1e3 * float(np.median(t_roi)),
         "detect_roi_cpu_ms_p95": 1e3 * float(np.percentile(t_roi, 95)),
         "detect_full_cpu_ms_median": 1e3 * float(np.median(t_full)),
         "full_frame_searches_after_the_first": full_searches,
         "detection_rms_px": rms(e), "detection_max_px": float(e.max()),
+        "depth_from_size_rel_error": _rel_error(logs["depth_detected"], logs["depth_projected"],
+                                                vis),
         "hidden_mark_frames": int((~vis).sum()),
         "uv_rerendered": np.array(uv_frames).tolist(),
     }
@@ -175,12 +197,18 @@ def main() -> None:
                   f"{args.duration / c:9.2f}{'-' if t is None else f'{t:.2f} s':>9s}")
     for r, o in out.items():
         print(f"{r}: {o['renderer']}")
-        print(f"  per frame (median of {o['frames']}): render colour + depth "
-              f"{o['render_ms_median']:.1f} ms wall / {o['render_cpu_ms_median']:.1f} ms CPU; "
-              f"detect {o['detect_roi_cpu_ms_median']:.2f} ms CPU with regions (p95 "
-              f"{o['detect_roi_cpu_ms_p95']:.2f}), {o['detect_full_cpu_ms_median']:.2f} ms "
-              f"full frame; {o['full_frame_searches_after_the_first']} full-frame mark "
+        print(f"  per frame (median of {o['frames']}): render colour (the loop) "
+              f"{o['render_ms_median']:.1f} ms wall / {o['render_cpu_ms_median']:.1f} ms CPU "
+              f"(mean {o['render_cpu_ms_mean']:.1f}), the depth pass it skips "
+              f"{o['depth_pass_cpu_ms_mean']:.1f} ms CPU (mean); "
+              f"detect colour only {o['detect_roi_cpu_ms_median']:.2f} ms CPU with regions "
+              f"(p95 {o['detect_roi_cpu_ms_p95']:.2f}), {o['detect_full_cpu_ms_median']:.2f} ms "
+              f"full frame, {o['detect_with_depth_cpu_ms_median']:.2f} ms with the depth "
+              f"image; {o['full_frame_searches_after_the_first']} full-frame mark "
               f"searches after the first frame")
+        z = o["depth_from_size_rel_error"]
+        print(f"  depths from the marks' size (colour only): mean {100 * z['mean']:.2f} %, "
+              f"max {100 * z['max']:.2f} % off")
         print(f"  detection along the trajectory: RMS {o['detection_rms_px']:.3f} px, max "
               f"{o['detection_max_px']:.3f} px (goals 0.1 / 0.3), "
               f"{o['hidden_mark_frames']} hidden mark-frames")

@@ -250,7 +250,8 @@ class StaticRenderer:
     tests, the accuracy benchmark and the figures.
 
     render(X_CT) -> (rgba (H, W, 4) uint8, depth (H, W) float32 m) for the target at X_CT
-    (4x4) in the camera frame. renderer: camera.renderer (auto | gl | vtk); the engine used
+    (4x4) in the camera frame; render_color(X_CT) -> rgba only (no depth pass, as the loop
+    without measured depth). renderer: camera.renderer (auto | gl | vtk); the engine used
     is `self.renderer` (a RendererChoice).
     """
 
@@ -278,11 +279,14 @@ class StaticRenderer:
         self._poses = FramePoseVector()
         self._sensor_context = self.sensor.GetMyContextFromRoot(self.context)
 
-    def render(self, X_CT: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def render_color(self, X_CT: np.ndarray) -> np.ndarray:
         self._poses.clear()
         self._poses.set_value(self.frame_id, RigidTransform(np.asarray(X_CT, float)))
         self.diagram.get_input_port(0).FixValue(self.context, self._poses)
-        rgba = np.array(self.sensor.color_image_output_port().Eval(self._sensor_context).data)
+        return np.array(self.sensor.color_image_output_port().Eval(self._sensor_context).data)
+
+    def render(self, X_CT: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        rgba = self.render_color(X_CT)
         depth = np.array(
             self.sensor.depth_image_32F_output_port().Eval(self._sensor_context).data)[..., 0]
         return rgba, depth

@@ -22,6 +22,16 @@ too little of its predicted silhouette, or some pixel whose ray meets the predic
 sees something nearer than the sphere's surface. The predicted sphere comes from the
 recovered centre, r, and the depth image: bilinearly sampled at the recovered centre it is
 the sphere's front along the ray to its centre, so Z_centre = depth + r m_z (m the unit ray).
+
+Without a depth image (depth None: the rendered loop when no law reads measured depth, so
+the sensor renders colour only) the distance comes from the mark's known radius and the
+angle its first level set subtends (`angular_radius`: 1.6-2 % mean, 5 % max error along the
+case study), and the occluder test is by colour: every pixel 0.3 px inside the predicted
+first contour must have the mark's colour (a ball's silhouette shows the ball or something
+in front of it). Measured against the depth test on 2256 rendered mark views (case study,
+a turning target, random views): no visible mark flagged, 3 of ~110 occluded ones missed
+(largest centre error 0.37 px), unfaulted images; with blur the colour test misfires, so the
+loop renders depth whenever image faults are on (docs/rendered_camera.md).
 """
 
 from __future__ import annotations
@@ -353,10 +363,12 @@ def detect_marks(
     n_marks: int = 8,
     regions: np.ndarray | None = None,
 ) -> MarkDetections:
-    """Detect n_marks spherical marks in rgb (H, W, 3|4) uint8 and depth (H, W[, 1]) m.
+    """Detect n_marks spherical marks in rgb (H, W, 3|4) uint8 and depth (H, W[, 1]) m or
+    None (colour only: depths from the marks' size, the occluder test by colour).
 
     Returns centres (projected sphere centres, bias-corrected), centre depths and
-    visibility; see the module docstring for the tests a visible mark passes.
+    visibility; see the module docstring for the tests a visible mark passes. The centres
+    do not depend on the depth image.
 
     regions: optional (n_marks, 4) int windows [u0, v0, u1, v1) px, one per mark (a row with
     u1 <= u0: none), e.g. `predict_regions`. A mark with a window is searched for only there;
