@@ -26,12 +26,13 @@ the sphere's front along the ray to its centre, so Z_centre = depth + r m_z (m t
 Without a depth image (depth None: the rendered loop when no law reads measured depth, so
 the sensor renders colour only) the distance comes from the mark's known radius and the
 angle its first level set subtends (`angular_radius`: 1.6-2 % mean, 5 % max error along the
-case study), and the occluder test is by colour: every pixel 0.3 px inside the predicted
+case study), and the occluder test is by colour: every pixel 0.2 px inside the predicted
 first contour must have the mark's colour (a ball's silhouette shows the ball or something
-in front of it). Measured against the depth test on 2256 rendered mark views (case study,
-a turning target, random views): no visible mark flagged, 3 of ~110 occluded ones missed
-(largest centre error 0.37 px), unfaulted images; with blur the colour test misfires, so the
-loop renders depth whenever image faults are on (docs/rendered_camera.md).
+in front of it). Measured against the depth test on 5712 rendered mark views of unfaulted
+images (case study, a turning target, random views; gl and vtk): no visible mark flagged,
+0-3 of the 10-17 occluded ones per set called visible (centre errors <= 0.09 px, one 0.91 px
+at half the light). Under blur the colour test misfires, so the loop renders depth whenever
+image faults are on (docs/rendered_camera.md).
 """
 
 from __future__ import annotations
@@ -612,7 +613,9 @@ def _finish_one(uv: np.ndarray, area: int, depth, camera: PinholeCamera, p: Dete
     return (int(Reason.VISIBLE), uv, float(Zc), area)
 
 
-INNER_MARGIN_PX = 0.3  # the colour occluder test looks this far inside the first contour (px)
+# The colour occluder test looks this far inside the first contour (px): at 0.1 px it flags
+# 2-5 % of the visible marks of unfaulted renders, at 0.2 none (measured, both engines).
+INNER_MARGIN_PX = 0.2
 
 
 def _fills_inner_silhouette(blob: tuple[np.ndarray, np.ndarray], eu: float, ev: float,
