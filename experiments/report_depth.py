@@ -59,6 +59,37 @@ def _pct(x: float) -> str:
     return f"{100 * x:.2f} %" if x >= 1e-4 or x == 0.0 else f"{100 * x:.1e} %"
 
 
+def figure_depth(labels: list[str], controllers: list[str], groups_at: list[tuple],
+                 out: Path) -> None:
+    """Left: the share converged per (folder label, depth source, controller); right: the
+    per-trial 95th percentiles of the received depths' relative error (%), written to
+    `out`. `groups_at` holds (x position, controller index, source, summarize(...))."""
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11.0, 4.0))
+    width = 0.8 / max(1, len(controllers))
+    xt = [j * (len(SOURCES) + 1) + s for j in range(len(labels)) for s in range(len(SOURCES))]
+    xl = [f"{src}\n{label}" if s == 1 else src for label in labels
+          for s, src in enumerate(SOURCES)]
+    for x0, i, src, m in groups_at:
+        x = x0 - 0.4 + (i + 0.5) * width
+        ax0.bar(x, 100 * m["converged"], width, color=f"C{i}",
+                label=controllers[i] if x0 == 0 else None)
+        if len(m["depth_p95"]) and src != "true":
+            ax1.boxplot(100 * m["depth_p95"], positions=[x], widths=0.8 * width,
+                        showfliers=True, boxprops={"color": f"C{i}"},
+                        medianprops={"color": f"C{i}"})
+    for ax in (ax0, ax1):
+        ax.set_xticks(xt, xl, fontsize=7)
+        ax.grid(alpha=0.3, axis="y")
+    ax0.set_ylabel("trials converged (%)")
+    ax0.set_ylim(80, 100.5)
+    ax0.legend(fontsize=8, loc="lower left")
+    ax0.set_title("convergence by depth source", fontsize=9)
+    ax1.set_ylabel("per-trial 95th percentile of |Z - Z_true| / Z_true (%)")
+    ax1.set_title("error of the depths received (desired, estimated)", fontsize=9)
+    fig.tight_layout()
+    atomic_savefig(fig, out, dpi=110)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if len(argv) < 2 or len(argv) > 10:
@@ -77,47 +108,28 @@ def main(argv: list[str] | None = None) -> int:
         pooled[label] = load_rows(path, name, pooled.get(label))
     runs = list(pooled.items())
     controllers = sorted({c for _, g in runs for c, _ in g})
-    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11.0, 4.0))
-    width = 0.8 / max(1, len(controllers))
     print("| faults | controller | depth | trials | converged | final err p50 (px) | "
           "iterations p50 | depth rel. error: median of trial medians / of trial p95 / "
           "worst trial p95 |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
-    xt, xl = [], []
+    groups_at = []  # (x position, controller index, source, summary) of each bar
     for j, (label, groups) in enumerate(runs):
         for s, src in enumerate(SOURCES):
             x0 = j * (len(SOURCES) + 1) + s
-            xt.append(x0)
-            xl.append(f"{src}\n{label}" if s == 1 else src)
             for i, c in enumerate(controllers):
                 rows = groups.get((c, src))
                 if not rows:
                     continue
                 m = summarize(rows)
-                ax0.bar(x0 - 0.4 + (i + 0.5) * width, 100 * m["converged"], width,
-                        color=f"C{i}", label=c if (j, s) == (0, 0) else None)
+                groups_at.append((x0, i, src, m))
                 d50, d95 = m["depth_p50"], m["depth_p95"]
-                if len(d95) and src != "true":
-                    ax1.boxplot(100 * d95, positions=[x0 - 0.4 + (i + 0.5) * width],
-                                widths=0.8 * width, showfliers=True,
-                                boxprops={"color": f"C{i}"}, medianprops={"color": f"C{i}"})
                 dtext = (f"{_pct(np.median(d50))} / {_pct(np.median(d95))} / "
                          f"{_pct(d95.max())}" if len(d95) else "-")
                 fails = (" (" + ", ".join(m["failures"]) + ")") if m["failures"] else ""
                 print(f"| {label} | {c} | {src} | {m['trials']} | "
                       f"{100 * m['converged']:.1f} %{fails} | {m['err_p50']:.3f} | "
                       f"{m['iterations_p50']:.0f} | {dtext} |")
-    for ax in (ax0, ax1):
-        ax.set_xticks(xt, xl, fontsize=7)
-        ax.grid(alpha=0.3, axis="y")
-    ax0.set_ylabel("trials converged (%)")
-    ax0.set_ylim(80, 100.5)
-    ax0.legend(fontsize=8, loc="lower left")
-    ax0.set_title("convergence by depth source", fontsize=9)
-    ax1.set_ylabel("per-trial 95th percentile of |Z - Z_true| / Z_true (%)")
-    ax1.set_title("error of the depths received (desired, estimated)", fontsize=9)
-    fig.tight_layout()
-    atomic_savefig(fig, out, dpi=110)
+    figure_depth([label for label, _ in runs], controllers, groups_at, out)
     print(f"\nwrote {out}")
     return 0
 
