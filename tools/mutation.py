@@ -124,6 +124,8 @@ PACKAGES: dict[str, dict] = {
     # script of multi-minute Drake runs), report_camera.py (the rendered camera's replay
     # figures and GIF), and, by pattern, the figure functions and the Ray glue of parallel.py
     # (the Ray tests start a Ray of their own: tens of seconds, and two runs collide).
+    # A figure script's drawing is in its figure_* function (report_depth.figure_depth);
+    # the numbers it prints stay in main and are mutated.
     "experiments": {
         "source_paths": ["experiments/"],
         "only_mutate": [],
@@ -149,7 +151,16 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_seeds.py", "tests/test_calibrate.py", "tests/test_versus.py",
                   "tests/test_report_depth.py", "tests/test_ann_evaluation.py",
                   "tests/test_ann_train.py", "tests/test_ann_gain_networks.py",
-                  "tests/test_rives.py", "tests/test_new_law_registry.py"],
+                  "tests/test_rives.py", "tests/test_new_law_registry.py",
+                  # the tests of the survivors of seed 1 and the others that reach
+                  # experiments/ code in-process (run.py, the training pipeline, the
+                  # checkpoints compare loads, shard loading); not test_meshcat_page.py
+                  # (Chromium: 8 s a run), not test_signals.py (subprocesses only)
+                  "tests/test_gaps_compare_training.py",
+                  "tests/test_gaps_montecarlo_watch.py", "tests/test_mut_experiments_gaps.py",
+                  "tests/test_ann_teachers.py", "tests/test_ann_chapter.py",
+                  "tests/test_ann_scenario_params.py", "tests/test_ann_checkpoint_strict.py",
+                  "tests/test_scenarios.py", "tests/test_security.py"],
         "deselect": "not ray and not token_head and not serve_keeps and not meshcat_host",
     },
 }

@@ -1,0 +1,267 @@
+"""The defaults a user relies on reach the work they control, and the gaps of experiments/
+that mutation testing showed (docs/mutation.md): what `run.py compare`, `montecarlo`, `train`,
+`calibrate` and `versus` do when a flag is not given (the values the help texts, README and
+docs/ann.md state), the chapter network's training set, and a run's stale outputs.
+
+Each command runs for real up to the point where its jobs are handed to the executor; the
+executor is replaced by a recorder that stops the command there (no job runs)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common import seeds
+from common.paths import PROJECT_ROOT
+
+
+class _Stop(Exception):
+    """Raised by a recorder where the command would start its jobs."""
+
+
+# ----------------------------------------------------------------------------- compare
+def test_compare_defaults_are_three_streams_of_50_tasks_at_seed_12345(tmp_path, monkeypatch):
+    """README's compare table: "worst of 3 streams x 50 tasks"; --seed 12345, --steps 250,
+    --workers 2, the default checkpoint controllers/ann/default.pt, --ranges fixed
+    (EVAL_RANGES), --family training, newton_steps 1 (docs/ann.md)."""
+    from experiments import compare
+    from experiments.evaluation import EVAL_RANGES
+
+    batches = []
+
+    def recorder(jobs, workers, desc, *a, **k):
+        batches.append((desc, list(jobs), workers))
+        if desc == "case study":
+            return [None]
+        raise _Stop
+
+    monkeypatch.setattr(compare, "run_jobs", recorder)
+    with pytest.raises(_Stop):
+        compare.main(["--no-drake", "--quiet", "--out", str(tmp_path / "c")])
+    (d0, case, w0), (d1, held, w1) = batches
+    default_pt = str((PROJECT_ROOT / "controllers/ann/default.pt").resolve())
+    assert d0 == "case study" and w0 == 1 and len(case) == 1
+    assert case[0].case_study and case[0].index == -1 and case[0].checkpoint == default_pt
+    assert d1 == "held-out tasks (3 streams)" and w1 == 2
+    assert len(held) == 150
+    streams = [seeds.eval_stream(j) for j in range(3)]
+    assert [(j.stream, j.index) for j in held] == [(s, i) for s in streams for i in range(50)]
+    for j in case + held:
+        assert (j.seed, j.steps, j.ranges, j.checkpoint) == (12345, 250, EVAL_RANGES,
+                                                              default_pt)
+    for j in held:
+        assert (j.family, j.newton_steps, j.law, j.displacement_scale) == (
+            "training", 1, "network", 1.0)
+    a = compare.parser().parse_args([])
+    assert a.out == "out/compare" and a.sweep_tasks == 20
+    assert a.scales == [0.5, 1.0, 1.5, 2.0, 3.0]  # the displacement sweep's x0.5 .. x3
+    assert (a.no_drake, a.no_baselines, a.quiet) == (False, False, False)
+
+
+# ----------------------------------------------------------------------------- montecarlo
+def test_montecarlo_defaults_are_50_ibvs_trials_of_seed_0_on_every_cpu(tmp_path, monkeypatch):
+    """USAGE and --help: --controller ibvs, --trials 50 (per configuration), --seed 0,
+    --stop-after 0.2 s, the Drake loop unless --kinematic, a local pool of all CPUs, the
+    case study; the recorder stops the run as Ctrl-C would (exit 130, nothing ran)."""
+    from experiments import parallel
+    from experiments.montecarlo import cli as mc_cli
+    from simulation.scenario import load_scenario
+
+    calls = []
+
+    def recorder(fn, jobs, **kwargs):
+        calls.append((list(jobs), kwargs))
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(parallel, "run", recorder)
+    out = tmp_path / "mc"
+    assert mc_cli.main(["--quiet", "--out", str(out)]) == 130
+    [(jobs, kw)] = calls
+    assert [(j.controller, j.trial, j.config_index) for j in jobs] == [
+        ("ibvs", i, 0) for i in range(50)]
+    for j in jobs:
+        assert (j.seed, j.stop_after_converged_s, j.kinematic) == (0, 0.2, False)
+        assert j.config.scenario == load_scenario("case_study")
+    assert kw["workers"] == max(1, os.cpu_count() or 1)
+    assert (kw["backend"], kw["address"], kw["progress"]) == ("local", None, False)
+    meta = json.loads((out / "summary.json").read_text())["meta"]
+    assert (meta["trials_per_config"], meta["seed"], meta["loop"]) == (50, 0, "drake")
+    assert meta["status"] == "interrupted"
+    assert mc_cli.parse_args([]).out == "out/montecarlo"
+
+
+# ----------------------------------------------------------------------------- train
+def _train_config(tmp_path: Path) -> Path:
+    p = tmp_path / "cfg.yaml"
+    p.write_text("teacher: ibvs\npatterns: 7\nsteps: 12\nseed: 11\nworkers: 1\n"
+                 f"out_dir: {tmp_path / 'from_config'}\n")
+    return p
+
+
+@pytest.fixture
+def train_calls(monkeypatch):
+    import experiments.training.train as train
+
+    calls = []
+
+    def recorder(cfg, out, **kw):
+        calls.append((cfg, Path(out)))
+        raise _Stop
+
+    monkeypatch.setattr(train, "train_pipeline", recorder)
+    return calls
+
+
+def test_train_without_flags_runs_the_config_as_written(tmp_path, train_calls):
+    from experiments.training import cli
+    from experiments.training.train import load_train_config
+
+    path = _train_config(tmp_path)
+    with pytest.raises(_Stop):
+        cli.main(["--config", str(path), "--quiet"])
+    [(cfg, out)] = train_calls
+    assert cfg == load_train_config(path)  # no flag overrides anything
+    assert (cfg.teacher, cfg.patterns, cfg.seed, cfg.workers) == ("ibvs", 7, 11, 1)
+    assert out == tmp_path / "from_config"  # --out's default: the config's out_dir
+
+
+def test_train_flags_override_the_config(tmp_path, train_calls):
+    from experiments.training import cli
+    from experiments.training.train import load_train_config
+
+    path = _train_config(tmp_path)
+    with pytest.raises(_Stop):
+        cli.main(["--config", str(path), "--quiet", "--teacher", "pbvs", "--patterns", "3",
+                  "--seed", "5", "--workers", "2", "--epochs", "4",
+                  "--out", str(tmp_path / "o")])
+    [(cfg, out)] = train_calls
+    base = load_train_config(path)
+    assert cfg == dataclasses.replace(base, teacher="pbvs", patterns=3, seed=5, workers=2,
+                                      networks=dataclasses.replace(base.networks, epochs=4))
+    assert out == tmp_path / "o"
+
+
+def test_train_default_config_is_scenarios_training_default(tmp_path, train_calls,
+                                                             monkeypatch):
+    from experiments.training import cli
+    from experiments.training.train import load_train_config
+
+    monkeypatch.chdir(tmp_path)  # a relative out_dir is under the working directory
+    with pytest.raises(_Stop):
+        cli.main(["--quiet"])
+    [(cfg, out)] = train_calls
+    default = load_train_config(PROJECT_ROOT / "scenarios/training/default.yaml")
+    assert cfg == default
+    assert out == tmp_path / default.out_dir
+    assert cli.parser().parse_args(["--install"]).install == str(
+        PROJECT_ROOT / "controllers/ann/default.pt")  # --install's default destination
+    assert cli.parser().parse_args([]).install is None  # nothing installed unless asked
+
+
+# ----------------------------------------------------------------------------- calibrate
+def test_calibrate_defaults_are_the_scenarios_and_ten_trials(tmp_path, monkeypatch):
+    """--poses, --noise, --method, --seed default to the scenario's calibration section and
+    seed; --trials to 10 per noise level; each flag, when given, replaces its key."""
+    from experiments import calibrate
+    from simulation.scenario import load_scenario
+
+    calls = []
+
+    def recorder(s, kin, poses, trials, seed, levels, progress=True):
+        calls.append((s, poses, trials, seed, levels))
+        raise _Stop
+
+    monkeypatch.setattr(calibrate, "noise_sweep", recorder)
+    with pytest.raises(_Stop):
+        calibrate.main(["--quiet", "--out", str(tmp_path / "a")])
+    with pytest.raises(_Stop):
+        calibrate.main(["--quiet", "--out", str(tmp_path / "b"), "--poses", "7", "--noise",
+                        "0.25", "--method", "dlt", "--seed", "3", "--trials", "2"])
+    (s0, poses0, trials0, seed0, levels0), (s1, poses1, trials1, seed1, levels1) = calls
+    base = load_scenario("case_study")
+    assert s0 == base
+    assert (poses0, trials0, seed0) == (base.calibration.poses, 10, base.seed)
+    assert base.calibration.noise_px in levels0
+    assert (s1.calibration.poses, s1.calibration.noise_px, s1.calibration.method, s1.seed) \
+        == (7, 0.25, "dlt", 3)
+    assert (poses1, trials1, seed1) == (7, 2, 3) and 0.25 in levels1
+    assert list(levels1) == sorted(levels1)
+
+
+# ----------------------------------------------------------------------------- versus
+def test_versus_defaults_to_ibvs_and_rives_on_the_case_study():
+    """README: `run.py versus` is ibvs vs rives from the same start."""
+    from experiments.versus import parse_controllers, parser
+
+    a = parser().parse_args([])
+    assert parse_controllers(a.controllers) == ["ibvs", "rives"]
+    assert a.scenario == "case_study" and a.duration is None and a.overrides == []
+
+
+# ----------------------------------------------------------------------------- _chapter_fit
+def test_the_chapter_network_trains_on_the_states_with_every_mark_visible():
+    """The chapter's one network (controllers.ann.chapter): inputs (dq_prev, e, s, q) of the
+    states whose 8 marks are all visible, label the teacher's dq, the task folds of those
+    states, 6 outputs, seed cfg.seed + 5 (docstring of _chapter_fit)."""
+    from controllers.ann.chapter import chapter_inputs
+    from experiments.training.fit import task_folds
+    from experiments.training.train import TrainConfig, _chapter_fit
+
+    rng = np.random.default_rng(3)
+    n, N = 9, 8
+    vis = np.ones((n, N), bool)
+    vis[[1, 4, 8], [0, 7, 3]] = False  # states 1, 4, 8 miss one mark each
+    S = {"visible": vis, "dq_prev": rng.normal(size=(n, 6)), "xy": rng.normal(size=(n, 2 * N)),
+         "xy_desired": rng.normal(size=(n, 2 * N)), "q": rng.normal(size=(n, 6)),
+         "dq": rng.normal(size=(n, 6)), "stream": np.full(n, 3), "task": np.arange(n) // 2}
+    cfg = TrainConfig(form="chapter", seed=21)
+    [job], ood = _chapter_fit(cfg, S, N)
+    keep = [0, 2, 3, 5, 6, 7]
+    x = chapter_inputs(S["dq_prev"][keep], S["xy"][keep], S["xy_desired"][keep], S["q"][keep])
+    assert job.name == "dq" and job.seed == 26 and job.epochs == cfg.networks.epochs
+    np.testing.assert_array_equal(job.x, x)
+    np.testing.assert_array_equal(job.y, S["dq"][keep].reshape(6, 6, 1))
+    folds = task_folds(S["stream"], S["task"], cfg.optim.val_fraction, 21)
+    np.testing.assert_array_equal(job.val, folds[keep])
+    assert job.params is cfg.networks
+    # a 6 x 1 gain on the 6 + 16 + 16 + 6 = 44 inputs, the config's hidden layers
+    assert (job.config["n_in"], job.config["rows"], job.config["cols"]) == (44, 6, 1)
+    assert job.config["hidden"] == cfg.networks.hidden
+    assert job.config["activation"] == cfg.networks.activation
+    assert list(ood) == ["dq"]
+    np.testing.assert_allclose(ood["dq"][0], x.min(0))
+    np.testing.assert_allclose(ood["dq"][1], x.max(0))
+
+
+# ----------------------------------------------------------------------------- runner
+def test_a_run_removes_the_sometimes_written_files_of_an_earlier_run(tmp_path):
+    """A run without Meshcat, the figures off: meshcat.html, the RIVES figures and the camera
+    view of an earlier run in the same folder are gone; log.npz, diagram.dot and the final
+    metrics.json are written; a file the run does not write is kept."""
+    from experiments.runner import SOMETIMES_WRITTEN, run_scenario
+    from simulation.scenario import load_scenario
+
+    out = tmp_path / "run"
+    out.mkdir()
+    for name in SOMETIMES_WRITTEN:
+        (out / name).write_text("stale")
+    (out / "notes.txt").write_text("kept")
+    s = load_scenario("case_study", ["duration_s=0.1"])
+    result = run_scenario(s, "case_study", out, progress=False, figures=False)
+    assert not any((out / name).exists() for name in SOMETIMES_WRITTEN)
+    assert (out / "notes.txt").read_text() == "kept"
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["status"] == result.status != "running"
+    assert m["controller_parameters"] == []  # IBVS runs the scenario's own parameters
+    assert "digraph" in (out / "diagram.dot").read_text()
+    logs = np.load(out / "log.npz")
+    # the start: desired_q + initial_joint_offset (TaskParams), by hand
+    np.testing.assert_allclose(logs["q0"], np.add(s.task.desired_q, s.task.initial_joint_offset),
+                               atol=1e-12)
+    np.testing.assert_allclose(logs["q_desired"], s.task.desired_q, atol=1e-12)
+    assert logs["state_t"][-1] == pytest.approx(0.1, abs=0.011)
