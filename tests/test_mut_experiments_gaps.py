@@ -265,3 +265,64 @@ def test_a_run_removes_the_sometimes_written_files_of_an_earlier_run(tmp_path):
                                atol=1e-12)
     np.testing.assert_allclose(logs["q_desired"], s.task.desired_q, atol=1e-12)
     assert logs["state_t"][-1] == pytest.approx(0.1, abs=0.011)
+
+
+# ----------------------------------------------------------------------------- shards
+@dataclasses.dataclass(frozen=True)
+class _ShardJob:
+    stream: int
+    index: int
+    value: float
+    fail: bool = False
+
+
+_RAN: list[int] = []  # the jobs _shard_fn ran (in this process: workers=1)
+
+
+def _shard_fn(job: _ShardJob) -> dict:
+    _RAN.append(job.index)
+    if job.fail:
+        raise ValueError(f"job {job.index} refuses")
+    return {"x": job.value * np.arange(3.0), "label": np.array(f"task {job.index}")}
+
+
+def test_shards_come_back_in_job_order_and_a_failure_names_its_job(tmp_path):
+    from experiments.training.shards import load_shard, run_sharded
+
+    d = tmp_path / "shards"
+    jobs = [_ShardJob(2, i, float(i)) for i in (4, 1, 7)]
+    _RAN.clear()
+    res = run_sharded(_shard_fn, jobs, d, 1, "t", progress=False)
+    assert [r["label"] for r in res] == ["task 4", "task 1", "task 7"]
+    assert all(type(r["label"]) is str for r in res)  # a 0-d text array back to str
+    for r, v in zip(res, (4.0, 1.0, 7.0), strict=True):
+        np.testing.assert_array_equal(r["x"], [0.0, v, 2 * v])
+    assert sorted(p.name for p in d.glob("*.npz")) == [
+        "stream00002_task000001.npz", "stream00002_task000004.npz",
+        "stream00002_task000007.npz"]
+    # a shard without a fingerprint (not this code's) is recomputed, the others reused
+    np.savez(d / "stream00002_task000001.npz", x=np.zeros(3), label=np.array("task 1"))
+    _RAN.clear()
+    run_sharded(_shard_fn, jobs, d, 1, "t", progress=False)
+    assert _RAN == [1]
+    # a rerun with two new jobs, the second of which fails: the first's shard is kept, the
+    # error names 1 failure of the 2 jobs run and the failed job's index in the job list (4)
+    more = [*jobs, _ShardJob(2, 8, 8.0), _ShardJob(2, 9, 9.0, fail=True)]
+    _RAN.clear()
+    with pytest.raises(RuntimeError, match=r"^t: 1 of 2 jobs failed; the first, job 4 "
+                       r"\(.*index=9.*\): ValueError: job 9 refuses"):
+        run_sharded(_shard_fn, more, d, 1, "t", progress=False)
+    assert _RAN == [8, 9]
+    r8, fp8 = load_shard(d / "stream00002_task000008.npz")
+    np.testing.assert_array_equal(r8["x"], [0.0, 8.0, 16.0])
+    assert len(fp8) == 64 and not (d / "stream00002_task000009.npz").exists()
+
+
+def test_an_unreadable_shard_is_a_value_error_naming_it(tmp_path):
+    from experiments.training.shards import load_shard
+
+    for i, data in enumerate((b"PK\x03\x04 a torn zip", b"neither zip nor npy")):
+        p = tmp_path / f"stream00000_task{i:06d}.npz"
+        p.write_bytes(data)
+        with pytest.raises(ValueError, match=f"state shard {p}: cannot read it"):
+            load_shard(p)

@@ -78,7 +78,8 @@ def run_sharded(fn: Callable, jobs: list, shard_dir: Path | str, workers: int, d
                 progress: bool = True) -> list[dict]:
     """fn(job) for every job without a valid shard, each result saved as it finishes; then
     every job's result read back from its shard, in job order. Raises after the run (the
-    finished shards kept) if a job failed."""
+    finished shards kept) if a job failed, naming how many of the jobs run failed and the
+    first one's index in `jobs`."""
     shard_dir = Path(shard_dir)
     shard_dir.mkdir(parents=True, exist_ok=True)
     fps = [fingerprint(j) for j in jobs]
@@ -87,16 +88,15 @@ def run_sharded(fn: Callable, jobs: list, shard_dir: Path | str, workers: int, d
         p = shard_path(shard_dir, job)
         if not (p.is_file() and _shard_fingerprint(p) == fps[i]):
             todo.append(i)
-    failed = []
+    outs = []  # with each job's index in `jobs` (not in `todo`), for the error message
     for out in parallel.run(fn, [jobs[i] for i in todo], workers=workers,
                             desc=f"{desc}, {len(jobs) - len(todo)} shards reused",
                             unit="task", progress=progress):
         i = todo[out.index]
         if out.ok:
             _save(shard_path(shard_dir, jobs[i]), out.result, fps[i])
-        else:
-            failed.append(out)
-    parallel.raise_on_error(failed, desc)
+        outs.append(dataclasses.replace(out, index=i, result=None))
+    parallel.raise_on_error(outs, desc)
     return [load_shard(shard_path(shard_dir, j))[0] for j in jobs]
 
 
