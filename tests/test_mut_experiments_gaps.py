@@ -326,3 +326,69 @@ def test_an_unreadable_shard_is_a_value_error_naming_it(tmp_path):
         p.write_bytes(data)
         with pytest.raises(ValueError, match=f"state shard {p}: cannot read it"):
             load_shard(p)
+
+
+# ----------------------------------------------------------------------------- judge
+def test_a_kinematic_trials_row_is_its_rollout_by_hand(monkeypatch, kin):
+    """judge.run_trial with --kinematic: the row's errors, iterations, times, conditioning
+    and damping are those of the trial's own rollout, worked out here from its per-frame
+    arrays (RMS over the visible marks; converged from the first frame after the last one
+    at or above converge_px); the sweep point, controller and trial are the job's."""
+    from controllers.base import DIAG_INDEX
+    from experiments.montecarlo import cli as mc_cli
+    from experiments.montecarlo import judge
+    from experiments.montecarlo.trials import Job
+    from experiments.sampling import MONTECARLO_RANGES
+
+    cfg = mc_cli.make_config("case_study", [], 4.0, "controller.ibvs.gain=2",
+                             ("controller.ibvs.gain", 2))
+    seen = {}
+    real = judge._rollout
+
+    def recording(task, law, k):
+        seen["task"], seen["r"] = task, real(task, law, k)
+        return seen["r"]
+
+    monkeypatch.setattr(judge, "_rollout", recording)
+    row = judge.run_trial(Job(0, "ibvs", 3, cfg, MONTECARLO_RANGES, 4, 0.2, True))
+    task, r = seen["task"], seen["r"]
+    assert row["status"] == r.status and row["message"] == r.message
+    assert (row["config"], row["sweep_key"], row["sweep_value"], row["controller"],
+            row["trial"]) == ("controller.ibvs.gain=2", "controller.ibvs.gain", 2, "ibvs", 3)
+    d = np.linalg.norm(r.uv - task.uv_desired[None], axis=2)  # (K, N) px
+    err = np.sqrt(np.array([np.mean(d[k][r.visible[k]] ** 2) for k in range(len(d))]))
+    assert row["initial_error_px"] == pytest.approx(err[0], rel=1e-9)
+    assert row["final_error_px"] == pytest.approx(err[-1], rel=1e-9)
+    above = np.flatnonzero(err >= task.converge_px)
+    k_conv = 0 if len(above) == 0 else above[-1] + 1
+    assert k_conv < len(err), "the trial should converge in 4 s"
+    assert row["time_to_converge_s"] == pytest.approx(r.t[k_conv], abs=1e-12)
+    assert row["iterations"] == round(r.t[k_conv] / task.period_s)
+    assert row["end_time_s"] == pytest.approx(r.t[-1], abs=1e-12)
+    dg = r.diagnostics
+    assert row["max_jacobian_condition"] == np.max(dg[:, DIAG_INDEX["jacobian_condition"]])
+    assert row["max_damping"] == np.max(dg[:, DIAG_INDEX["damping"]])
+    assert (row["torque_saturation_fraction"], row["joint_limit_violated"], row["nan"]) == (
+        0.0, False, False)
+    assert row["converged"] is (row["final_true_error_px"] < task.converge_px) is True
+    assert row["wall_time_s"] > 0
+
+
+def test_a_trial_that_raises_is_an_exception_row(monkeypatch):
+    """An exception inside a trial is its row (status, type and message, traceback, not
+    converged), never raised."""
+    from experiments.montecarlo import cli as mc_cli
+    from experiments.montecarlo import judge
+    from experiments.montecarlo.trials import Job
+    from experiments.sampling import MONTECARLO_RANGES
+
+    def boom(task, law, k):
+        raise ZeroDivisionError("injected in the rollout")
+
+    monkeypatch.setattr(judge, "_rollout", boom)
+    cfg = mc_cli.make_config("case_study", [], 0.2, "baseline")
+    row = judge.run_trial(Job(0, "rives", 1, cfg, MONTECARLO_RANGES, 0, 0.2, True))
+    assert row["status"] == "exception" and row["converged"] is False
+    assert row["message"] == "ZeroDivisionError: injected in the rollout"
+    assert "ZeroDivisionError" in row["traceback"] and "boom" in row["traceback"]
+    assert (row["controller"], row["trial"], row["config"]) == ("rives", 1, "baseline")
