@@ -392,3 +392,49 @@ def test_a_trial_that_raises_is_an_exception_row(monkeypatch):
     assert row["message"] == "ZeroDivisionError: injected in the rollout"
     assert "ZeroDivisionError" in row["traceback"] and "boom" in row["traceback"]
     assert (row["controller"], row["trial"], row["config"]) == ("rives", 1, "baseline")
+
+
+# ----------------------------------------------------------------------------- runner
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    """A real 0.1 s case-study run (not converged) and the scenario it ran."""
+    from experiments.runner import run_scenario
+    from simulation.scenario import load_scenario
+
+    s = load_scenario("case_study", ["duration_s=0.1"])
+    out = tmp_path_factory.mktemp("short")
+    return s, run_scenario(s, "case_study", out, progress=False, figures=False)
+
+
+def test_run_named_says_what_ran_where_and_exits_1_when_not_converged(tmp_path, capsys):
+    from experiments.runner import run_named
+    from simulation.scenario import load_scenario
+
+    rc = run_named("case_study", ["duration_s=0.1"], tmp_path, False, False)
+    assert rc == 1  # 0.1 s does not converge: exit 1
+    out = capsys.readouterr().out.splitlines()
+    desc = load_scenario("case_study").description
+    assert out[0] == f"case_study: {desc} [with duration_s=0.1]"
+    folder = tmp_path / "case_study__duration_s=0.1"
+    assert out[-1] == f"outputs             {folder}/"
+    m = json.loads((folder / "metrics.json").read_text())
+    assert m["status"] == "not_converged" and m["end_time_s"] == pytest.approx(0.1, abs=1e-9)
+
+
+@pytest.mark.parametrize("status, code", [("converged", 0), ("tracking", 0),
+                                          ("target_lost", 1), ("interrupted", 130),
+                                          ("terminated", 143)])
+def test_run_named_exit_code_of_each_status(short_run, tmp_path, monkeypatch, capsys, status,
+                                            code):
+    """0 for converged and tracking, 130 / 143 for a stopped run (with where it is kept), 1
+    for any other end."""
+    import experiments.runner as runner
+
+    _, result = short_run
+    fake = dataclasses.replace(result, status=status,
+                               metrics={**result.metrics, "status": status})
+    monkeypatch.setattr(runner, "run_scenario", lambda *a, **k: fake)
+    assert runner.run_named("case_study", [], tmp_path, False, False) == code
+    err = capsys.readouterr().err
+    kept = f"{status}: the run up to t = {result.end_time_s:.2f} s is kept in {tmp_path}"
+    assert (kept in err) is (code > 1)
