@@ -438,3 +438,57 @@ def test_run_named_exit_code_of_each_status(short_run, tmp_path, monkeypatch, ca
     err = capsys.readouterr().err
     kept = f"{status}: the run up to t = {result.end_time_s:.2f} s is kept in {tmp_path}"
     assert (kept in err) is (code > 1)
+
+
+# ----------------------------------------------------------------------------- calibrate
+def test_the_noise_sweep_is_every_trials_views_for_both_methods(kin):
+    """noise_sweep: per method and noise level, each error over trials x views, trial t
+    seeded seed + 1000 t (the procedure's own views, simulation.calibration), and each
+    trial's median-camera relative error of fx, fy, cx, cy."""
+    from experiments.calibrate import noise_sweep
+    from simulation.calibration import calibration_views
+    from simulation.scenario import load_scenario, true_camera
+
+    s = load_scenario("case_study")
+    cam = true_camera(s)
+    sweep = noise_sweep(s, kin, 3, 2, 40, levels=(0.0, 0.5), progress=False)
+    assert list(sweep) == ["lsq", "dlt"]
+    for method in ("lsq", "dlt"):
+        assert list(sweep[method]) == [0.0, 0.5]
+        for noise in (0.0, 0.5):
+            acc = sweep[method][noise]
+            views = [v for t in (0, 1) for v in calibration_views(s, kin, 3, noise, method,
+                                                                   seed=40 + 1000 * t)]
+            for k in ("fx_rel", "rotation_deg", "position_mm", "reprojection_px"):
+                np.testing.assert_allclose(acc[k], [v.errors(cam)[k] for v in views],
+                                           rtol=1e-12, atol=1e-15)
+            for k, idx in (("fx", (0, 0)), ("fy", (1, 1)), ("cx", (0, 2)), ("cy", (1, 2))):
+                # trial t's camera: the median over its 3 views' K (entry idx)
+                want = [(np.median([v.K[idx] for v in views[3 * t:3 * t + 3]])
+                         - getattr(cam, k)) / getattr(cam, k) for t in (0, 1)]
+                np.testing.assert_allclose(acc[f"{k}_rel_median_camera"], want, rtol=1e-12,
+                                           atol=1e-15)
+    # noise-free views of either method recover the camera; 0.5 px does not exactly
+    assert max(np.abs(sweep["dlt"][0.0]["fx_rel"])) < 1e-6
+    assert max(np.abs(sweep["dlt"][0.5]["fx_rel"])) > 1e-6
+
+
+def test_sweep_statistics_and_the_error_table_by_hand():
+    from experiments.calibrate import error_table, sweep_statistics
+
+    st = sweep_statistics({"lsq": {0.5: {"fx_rel": [1.0, -2.0, 3.0, -4.0]}}})
+    # |x| = 1, 2, 3, 4: median 2.5; 90th percentile 3 + 0.7 (4 - 3) = 3.7 (linear)
+    assert st == {"lsq": {0.5: {"fx_rel": {"median_abs": 2.5,
+                                           "p90_abs": pytest.approx(3.7, abs=1e-12)}}}}
+
+    class _View:
+        def __init__(self, e):
+            self.e = e
+
+        def errors(self, camera):
+            return self.e
+
+    views = [_View({"a": -3.0, "b": 0.5}), _View({"a": 1.0, "b": -0.25}),
+             _View({"a": 2.0, "b": 4.0})]
+    assert error_table(views, None) == {"a": {"median_abs": 2.0, "max_abs": 3.0},
+                                        "b": {"median_abs": 0.5, "max_abs": 4.0}}
