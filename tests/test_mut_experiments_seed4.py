@@ -1,0 +1,117 @@
+"""Tests for the killable survivors of experiments/' held-out mutation sample of seed 4
+(docs/mutation.md), written after that sample was measured (so not in its figure): the
+printed and recorded outputs they change, against values worked out by hand."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from common import seeds
+
+
+def test_a_checkpoint_without_recorded_streams_was_trained_on_the_two_training_streams():
+    """A checkpoint whose provenance predates `train_tasks` (the shipped ones did) is taken
+    as trained on the teacher and the noisy streams, so compare refuses those two."""
+    from experiments.evaluation import held_out_streams, training_streams
+
+    both = {seeds.TRAIN_TEACHER_STREAM, seeds.TRAIN_NOISY_STREAM}
+    assert training_streams({}) == both
+    assert training_streams({"train_tasks": {}}) == both
+    assert training_streams({"train_tasks": {"streams": [5, "6"]}}) == {5, 6}
+    assert held_out_streams(2, {}) == [seeds.eval_stream(0), seeds.eval_stream(1)]
+
+
+def test_the_displacement_lines_print_each_rate_in_percent():
+    from experiments.report_ann import format_compare
+
+    m = {"teacher": "rives", "tasks": 4, "convergence_rate": 1.0,
+         "teacher_convergence_rate": 1.0, "dq_step_error_rms_rad": 1e-6,
+         "dq_step_error_max_rad": 2e-6,
+         "dq_step_error_by_joint": {"median_abs_rad": [0.0] * 6,
+                                    "within_chapter_fraction": [1.0] * 6},
+         "dq_label_error_rms_rad": None, "dq_label_error_max_rad": None,
+         "joint_traj_diff_median_rad": 0.0, "checkpoint_generation_time_s": None,
+         "checkpoint_train_time_s": None,
+         "displacement_sweep": {"0.5": {"convergence_rate": 1.0,
+                                        "teacher_convergence_rate": 0.25},
+                                "3.0": {"convergence_rate": 0.75,
+                                        "teacher_convergence_rate": 1.0}},
+         "drake_case_study": {}}
+    lines = format_compare(m).split("\n")
+    assert lines[-2:] == ["displacement x0.5   network 100%, teacher 25%",
+                          "displacement x3.0   network 75%, teacher 100%"]
+
+
+def test_the_phase_table_counts_a_phase_0_teacher_as_phase_3():
+    """IBVS-like teachers report phase 0: their iterations are the table's phase 3 (the
+    docstring), with the max-over-joints |dq_net - dq_teacher| of each iteration."""
+    from experiments.report_ann import phase_error_table
+
+    dq_t = np.zeros((4, 6))
+    dq_n = np.zeros((4, 6))
+    dq_n[:, 2] = [1e-3, -2e-3, 3e-3, 4e-3]
+    r0 = {"dq_net": dq_n, "dq_teacher": dq_t, "phase_teacher": np.array([0, 0, 0, 0.0])}
+    r1 = {"dq_net": dq_n[:3], "dq_teacher": dq_t[:3], "phase_teacher": np.array([1, 2, 2.0])}
+    t = phase_error_table([r0, r1], n_iter=5)
+    assert sorted(t) == [1, 2, 3]
+    nan = np.nan
+    np.testing.assert_array_equal(t[3], [[1e-3, 2e-3, 3e-3, 4e-3, nan], [nan] * 5])
+    np.testing.assert_array_equal(t[1], [[nan] * 5, [1e-3, nan, nan, nan, nan]])
+    np.testing.assert_array_equal(t[2], [[nan] * 5, [nan, 2e-3, 3e-3, nan, nan]])
+
+
+def test_the_calibration_report_names_its_method_and_the_command_its_outputs(tmp_path,
+                                                                             capsys):
+    from experiments.calibrate import main
+
+    out = tmp_path / "cal"
+    assert main(["--poses", "6", "--trials", "1", "--method", "dlt", "--noise", "0.1",
+                 "--out", str(out), "--quiet"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    first = (out / "calibration.txt").read_text().splitlines()[0]
+    assert first == "calibration of case_study: 6 views, noise 0.1 px, method dlt"
+    assert first in lines
+    assert lines[-1] == f"outputs    {out}/"
+
+
+def test_a_runs_log_holds_the_desired_features(tmp_path):
+    from experiments.runner import run_scenario
+    from models.kinematics import PumaKinematics
+    from simulation.build import resolve_task
+    from simulation.scenario import load_scenario
+
+    s = load_scenario("case_study", ["duration_s=0.06"])
+    run_scenario(s, "case_study", tmp_path, progress=False, figures=False)
+    logs = np.load(tmp_path / "log.npz")
+    task = resolve_task(s, PumaKinematics())
+    # the desired view: the marks projected from the desired posture (the task's own)
+    np.testing.assert_allclose(logs["uv_desired"], task.uv_desired, atol=1e-9)
+    assert logs["uv_desired"].shape == (8, 2)
+
+
+def test_a_sweep_value_may_hold_an_equals_sign():
+    """Output folders of this project hold '=' (case_study__controller.name=rives): a path
+    swept as a value keeps it."""
+    from experiments.montecarlo.cli import parse_sweep
+
+    assert parse_sweep("controller.ann.checkpoint=out/a__x=1/ann.pt,b.pt") == (
+        "controller.ann.checkpoint", ["out/a__x=1/ann.pt", "b.pt"])
+
+
+def test_recorded_states_hold_the_normalized_f_as_nine_numbers(kin):
+    """record_states' Fn is (frames, 9) (its docstring): RIVES's normalized F, unit
+    Frobenius norm, flattened row by row."""
+    from experiments.training.patterns import record_states
+    from simulation.build import make_law, resolve_task
+    from simulation.scenario import load_scenario
+
+    s = load_scenario("rives")
+    task = resolve_task(s, kin)
+    S = {k: np.array(v) for k, v in record_states(task, make_law(s, task, kin), kin, 6,
+                                                  False).items()}
+    assert S["Fn"].shape == (6, 9) and S["has_Fn"].all()
+    np.testing.assert_allclose(np.linalg.norm(S["Fn"], axis=1), 1.0, atol=1e-9)
+    assert json.dumps(S["frame"].tolist()) == "[0, 1, 2, 3, 4, 5]"
+
