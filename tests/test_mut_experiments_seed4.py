@@ -115,3 +115,19 @@ def test_recorded_states_hold_the_normalized_f_as_nine_numbers(kin):
     np.testing.assert_allclose(np.linalg.norm(S["Fn"], axis=1), 1.0, atol=1e-9)
     assert json.dumps(S["frame"].tolist()) == "[0, 1, 2, 3, 4, 5]"
 
+
+
+def test_summary_json_round_trips_every_nonfinite_float(tmp_path):
+    """summary.json is plain JSON: nan, +inf and -inf as text, read back as the floats."""
+    import math
+
+    from experiments.montecarlo.stream import encode_summary, read_summary
+
+    s = {"a": float("-inf"), "b": [1.5, float("inf"), {"c": float("nan")}]}
+    enc = encode_summary(s)
+    assert enc["a"] == "-inf" and enc["b"][1] == "inf" and enc["b"][2]["c"] == "nan"
+    p = tmp_path / "summary.json"
+    p.write_text(json.dumps(enc, allow_nan=False))  # no bare NaN or Infinity in the file
+    back = read_summary(p)
+    assert back["a"] == -math.inf and back["b"][:2] == [1.5, math.inf]
+    assert math.isnan(back["b"][2]["c"])
