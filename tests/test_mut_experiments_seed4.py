@@ -131,3 +131,19 @@ def test_summary_json_round_trips_every_nonfinite_float(tmp_path):
     back = read_summary(p)
     assert back["a"] == -math.inf and back["b"][:2] == [1.5, math.inf]
     assert math.isnan(back["b"][2]["c"])
+
+
+def test_montecarlo_seed_is_one_32_bit_word(capsys):
+    """--seed in [0, 2^32): its edges accepted, one past each refused with exit 2 naming it."""
+    from experiments.montecarlo.cli import parse_args
+
+    assert parse_args(["--seed", "0"]).seed == 0
+    assert parse_args(["--seed", str(2**32 - 1)]).seed == 2**32 - 1
+    for bad in ("-1", str(2**32)):
+        try:
+            parse_args(["--seed", bad])
+        except SystemExit as e:
+            assert e.code == 2
+        else:
+            raise AssertionError(f"--seed {bad} was accepted")
+        assert f"--seed must be in [0, 2^32), got {bad}" in capsys.readouterr().err
