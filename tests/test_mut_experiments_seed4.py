@@ -147,3 +147,31 @@ def test_montecarlo_seed_is_one_32_bit_word(capsys):
         else:
             raise AssertionError(f"--seed {bad} was accepted")
         assert f"--seed must be in [0, 2^32), got {bad}" in capsys.readouterr().err
+
+
+def test_the_live_view_host_is_an_address_of_this_machine():
+    """--meshcat-host's check binds a socket there: loopback (v4, and v6 where the machine
+    has it) is accepted as the address, TEST-NET-1's 192.0.2.1 (RFC 5737: never a host's)
+    is refused with an argparse error naming it."""
+    import argparse
+    import socket
+
+    from experiments.cli import meshcat_host_arg
+
+    assert meshcat_host_arg(" 127.0.0.1 ") == "127.0.0.1"
+    assert meshcat_host_arg("localhost") == "localhost"
+    if socket.has_ipv6:
+        try:
+            with socket.socket(socket.AF_INET6) as s:
+                s.bind(("::1", 0))
+            v6 = True
+        except OSError:
+            v6 = False
+        if v6:
+            assert meshcat_host_arg("::1") == "::1"
+    try:
+        meshcat_host_arg("192.0.2.1")
+    except argparse.ArgumentTypeError as e:
+        assert "'192.0.2.1' is not an address of this machine" in str(e)
+    else:
+        raise AssertionError("192.0.2.1 was accepted")
