@@ -175,3 +175,33 @@ def test_the_live_view_host_is_an_address_of_this_machine():
         assert "'192.0.2.1' is not an address of this machine" in str(e)
     else:
         raise AssertionError("192.0.2.1 was accepted")
+
+
+def test_the_fit_anneals_the_learning_rate_from_lr_to_lr_min(monkeypatch):
+    """fit_gain's schedule: epoch e of E runs at lr_min + (lr - lr_min)(1 + cos(pi e / E))/2
+    (cosine annealing to the floor lr_min), read from the optimizer at each step."""
+    import math
+    from types import SimpleNamespace
+
+    import torch
+
+    from controllers.ann.network import GainNet
+    from experiments.training.fit import fit_gain
+
+    seen = []
+
+    class RecordingAdam(torch.optim.Adam):
+        def step(self, *a, **k):
+            seen.append(self.param_groups[0]["lr"])
+            return super().step(*a, **k)
+
+    monkeypatch.setattr(torch.optim, "Adam", RecordingAdam)
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(16, 2))
+    y = rng.normal(size=(16, 2, 1))
+    torch.manual_seed(0)
+    net = GainNet(2, 2, 1, hidden=[4], activation="tanh").double()
+    fit_gain(net, x, y, np.zeros(16, bool), SimpleNamespace(batch_size=16, lr=0.3, lr_min=0.1),
+             4, seed=1, label="t", threads=1)
+    want = [0.1 + 0.2 * (1 + math.cos(math.pi * e / 4)) / 2 for e in range(4)]
+    np.testing.assert_allclose(seen, want, rtol=1e-12)  # one batch an epoch
