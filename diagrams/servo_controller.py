@@ -5,11 +5,18 @@ Every controller (ibvs, rives, ann) has these ports, so a diagram swaps them by 
 inputs   uv (2N px), uv_desired (2N px), depth (N m), visible (N, 0/1),
          fundamental (9, row-major F with uv_desired^T F uv = 0), epipolar_status (4),
          robot_state (12: q rad, v rad/s), camera_pose_error (6, ground truth)
+         (fundamental, epipolar_status and camera_pose_error are optional: left unconnected,
+         for a law that does not read them, the law sees F = 0, not valid, and a zero pose
+         error; so the diagram needs no constant source for them)
 outputs  joint_velocity_command (6 rad/s, held between frames), diagnostics (see
          controllers.base.DIAGNOSTICS), memory (the law's memory_size() floats)
 
 The law runs in a periodic discrete update at the camera rate. Its offset defaults to one
 plant step after the camera's sample, so the command uses the frame just taken.
+`boundary_offset_s` adds a no-op periodic publish at that offset: a simulator step boundary
+where a system left out of the diagram (the EpipolarEstimator, for a law that does not read
+F) would have had its update, so that the integration of the continuous command filter, and
+with it the trajectory, is exactly that of the loop with the system.
 """
 
 from __future__ import annotations
@@ -31,7 +38,8 @@ from vision.epipolar_estimate import EPIPOLAR_STATUS
 
 
 class VisualServoController(LeafSystem):
-    def __init__(self, law: ServoLaw, num_points: int, offset_s: float = 1e-3) -> None:
+    def __init__(self, law: ServoLaw, num_points: int, offset_s: float = 1e-3,
+                 boundary_offset_s: float | None = None) -> None:
         super().__init__()
         self.law = law
         self.N = num_points
@@ -58,23 +66,37 @@ class VisualServoController(LeafSystem):
             "diagnostics": np.zeros(self._d)})
         self._command, self._memory, self._diagnostics = groups.values()
         self.DeclarePeriodicDiscreteUpdateEvent(law.period_s, offset_s, self._update)
+        if boundary_offset_s is not None:
+            self.DeclarePeriodicPublishEvent(law.period_s, boundary_offset_s, self._boundary)
         self.command_port = ports["joint_velocity_command"]
         self.memory_port = ports["memory"]
         self.diagnostics_port = ports["diagnostics"]
-        self._input_ports = [
-            self.uv_port, self.uv_desired_port, self.depth_port, self.visible_port,
-            self.fundamental_port, self.epipolar_status_port, self.robot_state_port,
-            self.pose_error_port,
-        ]
+        self._required_ports = [self.uv_port, self.uv_desired_port, self.depth_port,
+                                self.visible_port, self.robot_state_port]
+        # (port, what the law sees when it is not connected), read-only
+        self._optional = [(self.fundamental_port, np.zeros(9)),
+                          (self.epipolar_status_port, np.zeros(len(EPIPOLAR_STATUS))),
+                          (self.pose_error_port, np.zeros(6))]
+        for _, default in self._optional:
+            default.setflags(write=False)
+
+    def _boundary(self, context: Context) -> None:
+        """Nothing: the event only makes the simulator stop at its time (see the module)."""
 
     def set_memory(self, context: Context, memory: np.ndarray) -> None:
         """Start the law from `memory` (e.g. a RIVES phase) instead of its initial memory."""
         context.SetDiscreteState(self._memory, np.asarray(memory, dtype=float))
 
     def observation(self, context: Context) -> Observation:
-        """Read and check every input (a non-finite value raises, naming port and system)."""
-        uv, uv_d, depth, visible, F, status, x, pose_error = read_finite_inputs(
-            self, self._input_ports, context)
+        """Read and check every input (a non-finite value raises, naming port and system);
+        an unconnected optional input is its default (F = 0, not valid; zero pose error)."""
+        connected = [port.HasValue(context) for port, _ in self._optional]
+        ports = self._required_ports + [
+            port for (port, _), c in zip(self._optional, connected, strict=True) if c]
+        values = iter(read_finite_inputs(self, ports, context))
+        uv, uv_d, depth, visible, x = (next(values) for _ in range(5))
+        F, status, pose_error = (next(values) if c else default for (_, default), c in
+                                 zip(self._optional, connected, strict=True))
         n = self.N
         return Observation(
             uv=uv.reshape(n, 2),

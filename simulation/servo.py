@@ -8,8 +8,8 @@
 
 The EpipolarEstimator is in the diagram only when the law reads F
 (`controllers.base.needs_fundamental`, e.g. RIVES); for a law that does not (IBVS), the
-controller's fundamental and epipolar_status inputs are constant zeros (F = 0, not valid) and
-nothing is estimated or logged per frame.
+controller's fundamental and epipolar_status inputs are left unconnected (the law sees F = 0,
+not valid) and nothing is estimated or logged per frame.
 
 With task.camera_model == "rendered" the loop's features come from an RgbdSensor and a
 MarkDetector instead (simulation.render_camera.add_rendered_detector, same output ports); the
@@ -18,8 +18,8 @@ logged ground truth (uv_projected) and the source of the true depths (sensing.de
 
 Likewise the CameraPoseError (ground truth) is there only for a law that reads it
 (`controllers.base.needs_pose_error`, e.g. RIVES egt); otherwise the controller's
-camera_pose_error input is zeros and the pose_error log is computed after the run from the
-logged states (`ServoDiagram.camera_pose_errors`, the same numbers).
+camera_pose_error input is unconnected (zeros) and the pose_error log is computed after the
+run from the logged states (`ServoDiagram.camera_pose_errors`, the same numbers).
 
 The target is kinematic geometry driven by a TrajectorySource (a constant source when it is
 static). The loop logs q, v, torques, features, controller diagnostics and the ground-truth
@@ -48,7 +48,6 @@ from pydrake.systems.primitives import (
     Saturation,
     TrajectorySource,
     VectorLogSink,
-    ZeroOrderHold,
 )
 
 from controllers.base import ServoLaw, needs_fundamental, needs_pose_error
@@ -62,7 +61,6 @@ from models.puma560 import EFFORT_LIMITS, add_puma560, camera_mount
 from simulation.log_bundle import LogBundle
 from simulation.task import ServoTask
 from simulation.visualization import add_camera_frustum, add_desired_pose_marker, add_pedestal
-from vision.epipolar_estimate import EPIPOLAR_STATUS
 from vision.transforms import camera_pose_error_unchecked
 
 # Loggers sampled at the camera rate (simulation.simulate.collect_logs aligns them to frames).
@@ -264,18 +262,12 @@ def build_servo_diagram(
         builder.Connect(camera_out.visible_port, estimator.visible_port)
         fundamental_port, epipolar_status_port = estimator.fundamental_port, estimator.status_port
     else:
-        # F = 0, not valid: what the estimator reports when F is undefined. The zeros pass a
-        # ZeroOrderHold sampled when the estimator would be (in C++), so the simulator's
-        # step boundaries, and with them the integration of the command filter and
+        # The controller's fundamental and epipolar_status inputs stay unconnected: the law
+        # sees F = 0, not valid (what the estimator reports when F is undefined), and the
+        # controller keeps a step boundary at the estimator's instant (a no-op publish), so
+        # the simulator's steps, and with them the integration of the command filter and
         # integrator, are exactly those of the loop with the estimator.
-        zeros = builder.AddNamedSystem("no_fundamental", ConstantVectorSource(np.zeros(9)))
-        hold = builder.AddNamedSystem(
-            "no_fundamental_hold", ZeroOrderHold(task.period_s, 9, 0.5 * dt))
-        builder.Connect(zeros.get_output_port(), hold.get_input_port())
-        fundamental_port = hold.get_output_port()
-        epipolar_status_port = builder.AddNamedSystem(
-            "no_epipolar_status", ConstantVectorSource(np.zeros(len(EPIPOLAR_STATUS)))
-        ).get_output_port()
+        fundamental_port = epipolar_status_port = None
     # The depths the controller receives (sensing.depth and the depth fault), at the
     # estimator's instant: true from the projector, measured from the detector. When they
     # are the frame's own unchanged (true or measured, no depth fault) the frame's depth
@@ -302,18 +294,20 @@ def build_servo_diagram(
         builder.Connect(target.X_WT_port, pose_error.target_pose_port)
         pose_error_port = pose_error.error_port
     else:
-        pose_error_port = builder.AddNamedSystem(
-            "no_pose_error", ConstantVectorSource(np.zeros(6))).get_output_port()
+        pose_error_port = None  # unconnected: the law sees zeros
 
-    controller = builder.AddSystem(VisualServoController(law, n, offset_s=dt))
+    controller = builder.AddSystem(VisualServoController(
+        law, n, offset_s=dt, boundary_offset_s=None if epipolar else 0.5 * dt))
     builder.Connect(camera_out.uv_port, controller.uv_port)
     builder.Connect(desired.get_output_port(), controller.uv_desired_port)
     builder.Connect(depth_port, controller.depth_port)
     builder.Connect(camera_out.visible_port, controller.visible_port)
-    builder.Connect(fundamental_port, controller.fundamental_port)
-    builder.Connect(epipolar_status_port, controller.epipolar_status_port)
     builder.Connect(plant.get_state_output_port(model), controller.robot_state_port)
-    builder.Connect(pose_error_port, controller.pose_error_port)
+    for source, port in ((fundamental_port, controller.fundamental_port),
+                         (epipolar_status_port, controller.epipolar_status_port),
+                         (pose_error_port, controller.pose_error_port)):
+        if source is not None:  # (optional inputs: unconnected, the law sees zeros)
+            builder.Connect(source, port)
 
     integrator, idc, saturation = add_joint_rate_control(
         builder, plant, model, task, controller.command_port
