@@ -16,6 +16,8 @@ calls the one-sample builders below them, the same layout without the batch resh
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -44,13 +46,29 @@ def wrist_roll_map(X_FC: np.ndarray, q6: float) -> np.ndarray:
     The flange F (DH frame 6) turns about its z axis by q6 with the origin fixed, and the
     camera C is rigid on it (X_FC, 4x4): G(q6) = Ad(X_CF) Ad(Rz(-q6)) Ad(X_FC), a frame change
     of the camera twist (v, w), not a Jacobian inverse. So J_C(q)^-1 = N(q2..q5) G(q6)^-1 with
-    N = J_C(q2..q5, q6 = 0)^-1: the joint network learns N and the law applies this factor."""
-    c, s = np.cos(q6), np.sin(q6)
-    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    R, p = X_FC[:3, :3], X_FC[:3, 3]
-    A_FC = _adjoint(R, p)
-    A_CF = _adjoint(R.T, -R.T @ p)
-    return A_CF @ _adjoint(Rz, np.zeros(3)) @ A_FC
+    N = J_C(q2..q5, q6 = 0)^-1: the joint network learns N and the law applies this factor.
+    One call; the per-frame path keeps a WristRollMap (the same arithmetic)."""
+    return WristRollMap(X_FC)(q6)
+
+
+class WristRollMap:
+    """wrist_roll_map for one camera mount X_FC (4x4): its two constant adjoints Ad(X_FC) and
+    Ad(X_CF) are made once, so a call (q6 rad -> G(q6)^-1 (6, 6)) forms only the roll's
+    block-diagonal adjoint and two 6x6 products."""
+
+    def __init__(self, X_FC: np.ndarray) -> None:
+        R, p = X_FC[:3, :3], X_FC[:3, 3]
+        self.A_FC = _adjoint(R, p)
+        self.A_CF = _adjoint(R.T, -R.T @ p)
+
+    def __call__(self, q6: float) -> np.ndarray:
+        c, s = math.cos(q6), math.sin(q6)
+        A = np.zeros((6, 6))  # Ad(Rz(q6)) about the flange origin: diag(Rz, Rz)
+        A[0, 0] = A[1, 1] = A[3, 3] = A[4, 4] = c
+        A[1, 0] = A[4, 3] = s
+        A[0, 1] = A[3, 4] = -s
+        A[2, 2] = A[5, 5] = 1.0
+        return self.A_CF @ A @ self.A_FC
 
 
 def image_inputs(xy: np.ndarray, Z: np.ndarray, visible: np.ndarray) -> np.ndarray:

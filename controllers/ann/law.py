@@ -72,7 +72,7 @@ import torch
 
 from controllers.ann.checkpoint import load_checkpoint
 from controllers.ann.errors import CheckpointError
-from controllers.ann.inputs import image_input, joint_input, trans_input, wrist_roll_map
+from controllers.ann.inputs import WristRollMap, image_input, joint_input, trans_input
 from controllers.ann.network import GainNetworks, NumpyGain
 from controllers.ann.ood import OOD_MARGIN, OOD_POLICIES, apply_ood_policy, box_excess
 from controllers.ann.teacher_params import resolve_teacher_params
@@ -201,6 +201,7 @@ class AnnLaw:
         if self.roll_analytic:
             q = np.zeros(6)
             self._X_FC = np.linalg.inv(kinematics.X_WF(q)) @ kinematics.X_WC(q)
+            self._roll = WristRollMap(self._X_FC)
         rng = meta.get("ood_range", {})
         self._ood = {k: (np.asarray(v[0], float), np.asarray(v[1], float))
                      for k, v in rng.items()}
@@ -334,7 +335,7 @@ class AnnLaw:
         if V is None:
             return Command(qdot=np.zeros(6), memory=mem, diagnostics=diag)
         q = obs.q
-        G = wrist_roll_map(self._X_FC, q[5]) if self.roll_analytic else None
+        G = self._roll(q[5]) if self.roll_analytic else None
         xq = joint_input(q, self.roll_analytic)
         diag[DIAG_INDEX["ood_score"]] = max(diag[DIAG_INDEX["ood_score"]],
                                             self._ood_score("joint", xq))
