@@ -82,6 +82,23 @@ MEMORY = (
     "best_frame",  # phase 2: frame of the last 1 % improvement
 )
 RivesMemory = namedview("RivesMemory", MEMORY)
+
+
+class _FrameMemory:
+    """The memory (MEMORY's names) as plain Python floats for one frame of the law: read from
+    the memory vector, changed by name, written back with `vector()`. (A RivesMemory
+    namedview would name the entries as well, but each of its ~15 reads and writes a frame
+    costs ~0.5 us against ~30 ns here, on the per-frame path.)"""
+
+    __slots__ = MEMORY
+
+    def __init__(self, memory: np.ndarray) -> None:
+        for name, value in zip(MEMORY, np.asarray(memory, dtype=float).tolist(), strict=True):
+            setattr(self, name, value)
+
+    def vector(self) -> np.ndarray:
+        """A new memory vector (len(MEMORY),) of the current values."""
+        return np.array([getattr(self, name) for name in MEMORY], dtype=float)
 FINAL_BY_ERROR = 1.0
 FINAL_BY_INVALID_F = 2.0
 FINAL_BY_STALL = 3.0
@@ -207,7 +224,7 @@ class RivesLaw:
 
     # -- the free-camera law -------------------------------------------------------------
 
-    def _enter_final(self, mem: RivesMemory, t: float, reason: float) -> None:
+    def _enter_final(self, mem: _FrameMemory, t: float, reason: float) -> None:
         mem.phase = 3.0
         mem.final_time_s = t
         mem.final_reason = reason
@@ -220,7 +237,7 @@ class RivesLaw:
         Fills diag (feature error, n_visible, phase, epipolar_valid, faults). None means too
         few marks (TARGET_LOST). Never returns a non-finite twist.
         """
-        mem = RivesMemory(np.array(memory, dtype=float, copy=True))
+        mem = _FrameMemory(memory)  # (a copy: the caller's memory is left as it is)
         k = int(mem.frame)
         mem.frame = k + 1
         m = np.asarray(obs.visible, dtype=bool)
@@ -253,7 +270,7 @@ class RivesLaw:
         if phase == 3:
             if valid:
                 self._record_epipolar(mem, Fn, self.camera.to_normalized_unchecked(uv))
-            return self.final_twist(obs, diag), mem[:]
+            return self.final_twist(obs, diag), mem.vector()
 
         record_visibility(diag, obs, err)
         xy = self.camera.to_normalized_unchecked(uv)
@@ -261,10 +278,10 @@ class RivesLaw:
         if phase == 1:
             V_C = self._phase1(obs, mem, diag, Fn, xy, phi1, k, uv_d)
             if V_C is not None:
-                return V_C, mem[:]
+                return V_C, mem.vector()
         diag[DIAG_INDEX["phase"]] = 2
         return rives_twist(phi1, self.translation_gradient(obs, uv, uv_d, Z, diag),
-                           self._gain(phi1), self.translation_gain), mem[:]
+                           self._gain(phi1), self.translation_gain), mem.vector()
 
     def _gain(self, task: np.ndarray) -> float:
         """lambda (1/s) for the rotational task `task` (3,) rad of phases 1-2 (the adaptive
@@ -285,14 +302,14 @@ class RivesLaw:
         return vision_translation_gradient(uv, uv_d, Z, self.camera)
 
     @staticmethod
-    def _stalled(mem: RivesMemory, err: float, k: int) -> bool:
+    def _stalled(mem: _FrameMemory, err: float, k: int) -> bool:
         """Track phase 2's best error; True after STALL_FRAMES frames without 1 % progress."""
         if err < 0.99 * mem.best_error_px:
             mem.best_error_px = err
             mem.best_frame = k
         return k - mem.best_frame >= STALL_FRAMES
 
-    def _record_epipolar(self, mem: RivesMemory, Fn: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    def _record_epipolar(self, mem: _FrameMemory, Fn: np.ndarray, xy: np.ndarray) -> np.ndarray:
         phi1, e, _ = rotation_error(Fn, xy, self.rows)
         mem.e_norm = math.sqrt(float(np.dot(e, e)))
         mem.phi1_norm = math.sqrt(float(np.dot(phi1, phi1)))
