@@ -49,6 +49,6 @@ class DepthSource(LeafSystem):
         memory = context.get_discrete_state(self._memory).get_value()
         Z_out, memory, status = sense_depth(self.config, uv.reshape(self.N, 2), Z, vis > 0.5,
                                             memory)
-        discrete_state.get_mutable_vector(self._depth).SetFromVector(Z_out)
-        discrete_state.get_mutable_vector(self._status).SetFromVector(status)
-        discrete_state.get_mutable_vector(self._memory).SetFromVector(memory)
+        discrete_state.set_value(self._depth, Z_out)
+        discrete_state.set_value(self._status, status)
+        discrete_state.set_value(self._memory, memory)

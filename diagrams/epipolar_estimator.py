@@ -47,7 +47,7 @@ class EpipolarEstimator(LeafSystem):
         F, e_cur, e_des, status = estimate_epipolar_unchecked(
             uv.reshape(n, 2), uv_d.reshape(n, 2), vis > 0.5)
         g = self._groups
-        discrete_state.get_mutable_vector(g["fundamental"]).SetFromVector(F.reshape(9))
-        discrete_state.get_mutable_vector(g["epipole_current"]).SetFromVector(e_cur)
-        discrete_state.get_mutable_vector(g["epipole_desired"]).SetFromVector(e_des)
-        discrete_state.get_mutable_vector(g["status"]).SetFromVector(status)
+        discrete_state.set_value(g["fundamental"], F.reshape(9))
+        discrete_state.set_value(g["epipole_current"], e_cur)
+        discrete_state.set_value(g["epipole_desired"], e_des)
+        discrete_state.set_value(g["status"], status)

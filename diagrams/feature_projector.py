@@ -98,9 +98,9 @@ class CameraFeatureProjector(LeafSystem):
     def _sample(self, context: Context, discrete_state: DiscreteValues) -> None:
         if self._faultless:  # the frame as taken (what advance_frames returns without faults)
             uv, Z, visible = self.capture(context)
-            discrete_state.get_mutable_vector(self._uv).SetFromVector(uv.reshape(-1))
-            discrete_state.get_mutable_vector(self._depth).SetFromVector(Z)
-            discrete_state.get_mutable_vector(self._visible).SetFromVector(visible)
+            discrete_state.set_value(self._uv, uv.reshape(-1))
+            discrete_state.set_value(self._depth, Z)
+            discrete_state.set_value(self._visible, visible)
             return
         k = self._frame_index(context)
         if self.latency:
@@ -120,8 +120,8 @@ class CameraFeatureProjector(LeafSystem):
         out = [uv (2N), Z (N), visible (N)]."""
         n = self.N
         if buffer is not None:
-            discrete_state.get_mutable_vector(self._buffer).SetFromVector(buffer)
-        discrete_state.get_mutable_vector(self._uv).SetFromVector(out[: 2 * n])
-        discrete_state.get_mutable_vector(self._depth).SetFromVector(out[2 * n : 3 * n])
-        discrete_state.get_mutable_vector(self._visible).SetFromVector(out[3 * n :])
+            discrete_state.set_value(self._buffer, buffer)
+        discrete_state.set_value(self._uv, out[: 2 * n])
+        discrete_state.set_value(self._depth, out[2 * n : 3 * n])
+        discrete_state.set_value(self._visible, out[3 * n :])
 

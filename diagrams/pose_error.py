@@ -50,6 +50,5 @@ class CameraPoseError(LeafSystem):
         X_WT = check_port_value(self, self.target_pose_port, context,
                                 self.target_pose_port.Eval(context).GetAsMatrix4())
         X_WC = check_port_value(self, self.body_poses_port, context, self.X_WC(context))
-        discrete_state.get_mutable_vector(self._state).SetFromVector(
-            camera_pose_error_unchecked(X_WC, X_WT @ self.X_TCd)
-        )
+        discrete_state.set_value(self._state,
+                                 camera_pose_error_unchecked(X_WC, X_WT @ self.X_TCd))

@@ -123,8 +123,8 @@ class VisualServoController(LeafSystem):
         if not np.isfinite(new_memory).all():
             new_memory = memory
             add_fault(diagnostics, Fault.NONFINITE)
-        discrete_state.get_mutable_vector(self._command).SetFromVector(qdot)
+        discrete_state.set_value(self._command, qdot)
         if self._m:
-            discrete_state.get_mutable_vector(self._memory).SetFromVector(new_memory)
-        discrete_state.get_mutable_vector(self._diagnostics).SetFromVector(diagnostics)
+            discrete_state.set_value(self._memory, new_memory)
+        discrete_state.set_value(self._diagnostics, diagnostics)
 
