@@ -149,12 +149,16 @@ class NumpyGain:
         W, b = self.layers[-1]  # the output scale and offset into the last
         self.layers[-1] = (buf["out_scale"][:, None] * W,
                            buf["out_scale"] * b + buf["out_mean"])
+        self._hidden = self.layers[:-1]
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """M(x) (rows, cols) as float, for one input x (n_in,)."""
         z = np.asarray(x, dtype=self.dtype)
-        for i, (W, b) in enumerate(self.layers):
-            z = W @ z + b
-            if i < len(self.layers) - 1:
-                z = np.tanh(z)
+        for W, b in self._hidden:  # (in place: the same arithmetic, fewer temporaries)
+            z = np.dot(W, z)
+            z += b
+            np.tanh(z, out=z)
+        W, b = self.layers[-1]
+        z = np.dot(W, z)
+        z += b
         return z.reshape(self.shape).astype(float)
