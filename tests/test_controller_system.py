@@ -130,3 +130,74 @@ def test_leaf_system_ports_and_update(case_task, kin):
     np.testing.assert_allclose(_J_C(obs.q) @ qdot, V, rtol=1e-6, atol=1e-8)
     sim.AdvanceTo(0.015)
     np.testing.assert_array_equal(ctl.command_port.Eval(ctx), qdot)  # held
+
+
+class _Recorder:
+    """A law that records the observations it is given and commands zero."""
+
+    name, period_s, needs_fundamental, needs_pose_error = "recorder", 0.02, False, False
+
+    def __init__(self) -> None:
+        self.seen: list[Observation] = []
+
+    def memory_size(self) -> int:
+        return 0
+
+    def initial_memory(self) -> np.ndarray:
+        return np.zeros(0)
+
+    def command(self, obs: Observation, memory: np.ndarray):
+        from controllers.base import Command, empty_diagnostics
+
+        self.seen.append(obs)
+        return Command(qdot=np.zeros(6), memory=memory, diagnostics=empty_diagnostics())
+
+
+@pytest.mark.parametrize("connected", [(), ("fundamental",), ("camera_pose_error",),
+                                       ("fundamental", "epipolar_status", "camera_pose_error")])
+def test_unconnected_optional_inputs_reach_the_law_as_no_f_and_zero_pose_error(case_task,
+                                                                              connected):
+    """fundamental, epipolar_status and camera_pose_error may be left unconnected (a law that
+    does not read them): the law then sees F = 0, not valid, and a zero pose error; a
+    connected one is passed as given."""
+    law = _Recorder()
+    ctl = VisualServoController(law, 8)
+    ctx = ctl.CreateDefaultContext()
+    uv_d = case_task.uv_desired.reshape(-1)
+    required = {"uv": uv_d + 3.0, "uv_desired": uv_d, "depth": case_task.Z_desired,
+                "visible": np.ones(8), "robot_state": np.r_[case_task.q0, np.zeros(6)]}
+    given = {"fundamental": np.arange(1.0, 10.0), "epipolar_status": np.array([1.0, 0, 0, 8]),
+             "camera_pose_error": np.array([0.1, -0.2, 0.3, 0.01, 0.02, -0.03])}
+    for name, v in required.items():
+        ctl.GetInputPort(name).FixValue(ctx, v)
+    for name in connected:
+        ctl.GetInputPort(name).FixValue(ctx, given[name])
+    sim = Simulator(ctl, ctx)
+    sim.AdvanceTo(0.0015)  # the update at offset 1 ms
+    assert len(law.seen) == 1
+    obs = law.seen[0]
+    np.testing.assert_array_equal(obs.uv.reshape(-1), uv_d + 3.0)
+    np.testing.assert_array_equal(obs.q, case_task.q0)
+    F = given["fundamental"] if "fundamental" in connected else np.zeros(9)
+    np.testing.assert_array_equal(obs.F.reshape(-1), F)
+    assert obs.epipolar_valid is ("epipolar_status" in connected)
+    pose = given["camera_pose_error"] if "camera_pose_error" in connected else np.zeros(6)
+    np.testing.assert_array_equal(obs.camera_pose_error, pose)
+
+
+def test_a_boundary_event_makes_the_simulator_stop_at_its_offset(case_task):
+    """boundary_offset_s adds a step boundary each period (no state changes): the
+    simulator takes one step more per period than without it."""
+    steps = {}
+    for offset in (None, 0.0005):
+        ctl = VisualServoController(_Recorder(), 8, boundary_offset_s=offset)
+        ctx = ctl.CreateDefaultContext()
+        uv_d = case_task.uv_desired.reshape(-1)
+        for name, v in {"uv": uv_d, "uv_desired": uv_d, "depth": case_task.Z_desired,
+                        "visible": np.ones(8),
+                        "robot_state": np.r_[case_task.q0, np.zeros(6)]}.items():
+            ctl.GetInputPort(name).FixValue(ctx, v)
+        sim = Simulator(ctl, ctx)
+        sim.AdvanceTo(0.1)  # 5 periods: updates at 1, 21, 41, 61, 81 ms
+        steps[offset] = sim.get_num_steps_taken()
+    assert steps[0.0005] == steps[None] + 5
