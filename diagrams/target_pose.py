@@ -3,8 +3,10 @@
 The target is kinematic geometry (a SceneGraph source, not a plant body): its pose X_WT(t)
 comes from a `TrajectorySource` over a PiecewisePolynomial of [p_WT (m), rpy_WT (rad)]
 (models.target.target_offset, the motion the kinematic loop uses too). X_WT is computed from
-the input (the last input's RigidTransform is reused while the input is unchanged, e.g. a
-static target) and cached by Drake's output port; the system keeps no state of its own.
+the input (the last input's RigidTransform is reused while the input is unchanged) and cached
+by Drake's output port; the system keeps no state of its own. A static target's pose can be
+given at construction instead (`static_pose`): both outputs then depend on nothing, so Drake
+computes them once per context, not at every frame.
 """
 
 from __future__ import annotations
@@ -64,9 +66,11 @@ class TargetPose(LeafSystem):
     """
 
     def __init__(self, scene_graph: SceneGraph, p_TM: np.ndarray, size_m: np.ndarray,
-                 illustrate: bool = True) -> None:
+                 illustrate: bool = True, static_pose: np.ndarray | None = None) -> None:
         """illustrate=False registers no box and no marks (a rendered camera registers the
-        geometry it renders, with the illustration role too: Meshcat draws what it sees)."""
+        geometry it renders, with the illustration role too: Meshcat draws what it sees).
+        static_pose: [p_WT (3) m, rpy_WT (3) rad] of a target that does not move; the
+        pose_vector input is then not read (leave it unconnected)."""
         super().__init__()
         self.set_name("target")
         self.source_id = scene_graph.RegisterSource("target")
@@ -79,6 +83,10 @@ class TargetPose(LeafSystem):
         # RigidTransform is kept and reused while the vector is unchanged (a pure memo).
         pose_vector = {self.input_port_ticket(self.pose_vector_port.get_index())}
         self._memo: tuple[bytes, RigidTransform] = (b"", RigidTransform())
+        self._static = None
+        if static_pose is not None:
+            self._static = pose_from_vector(np.asarray(static_pose, dtype=float))
+            pose_vector = {self.nothing_ticket()}
         self.X_WT_port = self.DeclareAbstractOutputPort(
             "X_WT", lambda: AbstractValue.Make(RigidTransform()), self._calc_X_WT,
             prerequisites_of_calc=pose_vector,
@@ -101,6 +109,8 @@ class TargetPose(LeafSystem):
         scene_graph.RegisterGeometry(self.source_id, self.frame_id, geom)
 
     def _X_WT(self, context: Context) -> RigidTransform:
+        if self._static is not None:
+            return self._static
         x = self.pose_vector_port.Eval(context)
         key = x.tobytes()
         if key != self._memo[0]:

@@ -212,21 +212,25 @@ def build_servo_diagram(
     # Target: TrajectorySource -> TargetPose (X_WT and geometry poses).
     n = task.num_points
     rendered = task.camera_model == "rendered"  # then the rendered geometry is the one drawn
-    target = builder.AddSystem(TargetPose(scene_graph, task.p_TM, task.target_size_m,
-                                          illustrate=not rendered))
-    add_desired_pose_marker(target, scene_graph, task.X_TCd, task.camera)
-    lowest = np.min((task.X_WT0[:3, :3] @ task.p_TM.T)[2]) + task.X_WT0[2, 3]
-    add_pedestal(scene_graph, target.source_id, np.r_[task.X_WT0[:2, 3], lowest - 0.01])
     traj = target_pose_trajectory(
         task.X_WT0, task.target.motion, task.duration_s, task.target.velocity_mps,
         task.target.radius_m, task.target.period_s,
     )
     # A static target's pose is a constant (the same values as its trajectory's: a first-order
-    # hold through equal samples), so nothing downstream is recomputed as time advances.
-    source = (ConstantVectorSource(traj.value(0.0).reshape(-1))
-              if task.target.motion == "static" else TrajectorySource(traj))
+    # hold through equal samples): TargetPose takes it at construction, so X_WT and the
+    # geometry poses are computed once, and the constant source only feeds the log.
+    static = task.target.motion == "static"
+    pose0 = traj.value(0.0).reshape(-1)
+    target = builder.AddSystem(TargetPose(scene_graph, task.p_TM, task.target_size_m,
+                                          illustrate=not rendered,
+                                          static_pose=pose0 if static else None))
+    add_desired_pose_marker(target, scene_graph, task.X_TCd, task.camera)
+    lowest = np.min((task.X_WT0[:3, :3] @ task.p_TM.T)[2]) + task.X_WT0[2, 3]
+    add_pedestal(scene_graph, target.source_id, np.r_[task.X_WT0[:2, 3], lowest - 0.01])
+    source = ConstantVectorSource(pose0) if static else TrajectorySource(traj)
     target_source = builder.AddNamedSystem("target_trajectory", source)
-    builder.Connect(target_source.get_output_port(), target.pose_vector_port)
+    if not static:
+        builder.Connect(target_source.get_output_port(), target.pose_vector_port)
     builder.Connect(target.geometry_pose_port, scene_graph.get_source_pose_port(target.source_id))
 
     # Camera -> epipolar estimator -> controller.

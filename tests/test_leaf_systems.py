@@ -236,6 +236,35 @@ def test_target_pose_follows_every_change_of_its_pose_vector():
             np.testing.assert_allclose(X.translation(), x[:3], atol=1e-15)
 
 
+def test_a_static_target_pose_needs_no_input_and_is_computed_once():
+    """static_pose: X_WT and geometry_pose are that pose (scipy's rotation), with the
+    pose_vector input unconnected, and are computed once however far time advances."""
+    p_TM = target_marks(np.array([0.14, 0.10, 0.08]))
+    x = np.array([0.31, -0.12, 0.57, 0.4, -0.3, 1.1])
+    calls = []
+
+    class Counted(TargetPose):
+        def _calc_X_WT(self, context, output):
+            calls.append(context.get_time())
+            super()._calc_X_WT(context, output)
+
+    builder = DiagramBuilder()
+    sg = builder.AddSystem(SceneGraph())
+    target = builder.AddSystem(Counted(sg, p_TM, np.array([0.14, 0.10, 0.08]), static_pose=x))
+    builder.Connect(target.geometry_pose_port, sg.get_source_pose_port(target.source_id))
+    diagram = builder.Build()
+    ctx = diagram.CreateDefaultContext()
+    tctx = target.GetMyContextFromRoot(ctx)
+    R_ref = Rotation.from_euler("xyz", x[3:]).as_matrix()  # Drake's rpy is extrinsic xyz
+    for t in (0.0, 0.5, 2.0):
+        ctx.SetTime(t)
+        for X in (target.X_WT_port.Eval(tctx),
+                  target.geometry_pose_port.Eval(tctx).value(target.frame_id)):
+            np.testing.assert_allclose(X.rotation().matrix(), R_ref, atol=1e-14)
+            np.testing.assert_allclose(X.translation(), x[:3], atol=1e-15)
+    assert calls == [0.0]  # once: later times reuse the cached value
+
+
 def test_target_pose_trajectory_is_sampled_at_sample_hz_over_the_duration():
     """Breaks at k / sample_hz from 0 to the duration (200 Hz by default); the circle is
     exact at the breaks (1e-12: rounding only), of radius 0 and period 1 s by default."""
