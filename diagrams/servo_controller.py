@@ -21,6 +21,8 @@ with it the trajectory, is exactly that of the loop with the system.
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
@@ -71,14 +73,18 @@ class VisualServoController(LeafSystem):
         self.command_port = ports["joint_velocity_command"]
         self.memory_port = ports["memory"]
         self.diagnostics_port = ports["diagnostics"]
-        self._required_ports = [self.uv_port, self.uv_desired_port, self.depth_port,
-                                self.visible_port, self.robot_state_port]
-        # (port, what the law sees when it is not connected), read-only
-        self._optional = [(self.fundamental_port, np.zeros(9)),
-                          (self.epipolar_status_port, np.zeros(len(EPIPOLAR_STATUS))),
-                          (self.pose_error_port, np.zeros(6))]
-        for _, default in self._optional:
+        required = [self.uv_port, self.uv_desired_port, self.depth_port, self.visible_port,
+                    self.robot_state_port]
+        # The optional inputs and what the law sees when one is not connected (read-only),
+        # and the ports read for each combination of them connected.
+        self._optional_ports = (self.fundamental_port, self.epipolar_status_port,
+                                self.pose_error_port)
+        self._defaults = (np.zeros(9), np.zeros(len(EPIPOLAR_STATUS)), np.zeros(6))
+        for default in self._defaults:
             default.setflags(write=False)
+        self._ports_when = {
+            c: required + [p for p, ci in zip(self._optional_ports, c, strict=True) if ci]
+            for c in itertools.product((False, True), repeat=3)}
 
     def _boundary(self, context: Context) -> None:
         """Nothing: the event only makes the simulator stop at its time (see the module)."""
@@ -90,13 +96,14 @@ class VisualServoController(LeafSystem):
     def observation(self, context: Context) -> Observation:
         """Read and check every input (a non-finite value raises, naming port and system);
         an unconnected optional input is its default (F = 0, not valid; zero pose error)."""
-        connected = [port.HasValue(context) for port, _ in self._optional]
-        ports = self._required_ports + [
-            port for (port, _), c in zip(self._optional, connected, strict=True) if c]
-        values = iter(read_finite_inputs(self, ports, context))
-        uv, uv_d, depth, visible, x = (next(values) for _ in range(5))
-        F, status, pose_error = (next(values) if c else default for (_, default), c in
-                                 zip(self._optional, connected, strict=True))
+        F_port, status_port, pose_port = self._optional_ports
+        connected = (F_port.HasValue(context), status_port.HasValue(context),
+                     pose_port.HasValue(context))
+        values = read_finite_inputs(self, self._ports_when[connected], context)
+        uv, uv_d, depth, visible, x = values[:5]
+        given = iter(values[5:])
+        F, status, pose_error = (next(given) if c else default for c, default in
+                                 zip(connected, self._defaults, strict=True))
         n = self.N
         return Observation(
             uv=uv.reshape(n, 2),
