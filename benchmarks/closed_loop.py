@@ -12,16 +12,24 @@ the unloaded wall time far better than the wall clock (--clock wall for the wall
 floor and full runs are interleaved and medians are quoted. A cProfile pass then says where
 the full loop's time goes.
 
+`--against DIR` (a checkout of other code, e.g. `git worktree add /tmp/base main`) measures
+the floor and the full loops of this code and of DIR's, each repeat in two processes of its
+own, alternated (so load drifts hit both alike), and prints both codes' ratios and their
+change instead (no profile).
+
     python benchmarks/closed_loop.py [--controller ibvs|rives|ann|all] [--repeats 5]
                                      [--duration 5] [--rate 50] [--clock cpu|wall]
-                                     [--no-profile]
+                                     [--no-profile] [--against DIR]
 """
 
 from __future__ import annotations
 
 import argparse
 import cProfile
+import json
+import os
 import pstats
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -29,8 +37,11 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:  # this tree, not whichever the editable install points at
-    sys.path.insert(0, str(ROOT))
+# Whose code runs: this tree, not whichever the editable install points at (an --against
+# worker: the other checkout's, named by CLOSED_LOOP_CODE).
+CODE = Path(os.environ.get("CLOSED_LOOP_CODE", ROOT))
+if str(CODE) not in sys.path:
+    sys.path.insert(0, str(CODE))
 
 from pydrake.systems.analysis import Simulator  # noqa: E402
 from pydrake.systems.framework import DiagramBuilder  # noqa: E402
@@ -78,6 +89,51 @@ def timed(make, duration: float, clock=time.process_time) -> float:
     return clock() - t0
 
 
+def worker(names: list[str], overrides: list[str], duration: float, clock) -> dict:
+    """One sample of the floor and of each controller's full loop (s), this process's code."""
+    kin = PumaKinematics()
+    cases = {n: load_scenario(SCENARIOS[n], overrides) for n in names}
+    tasks = {n: resolve_task(s, kin) for n, s in cases.items()}
+    out = {"floor": timed(lambda: floor_simulator(tasks[names[0]]), duration, clock)}
+    for n, s in cases.items():
+        out[n] = timed(lambda s=s, n=n: full_simulator(tasks[n], make_law(s, tasks[n], kin)),
+                       duration, clock)
+    return out
+
+
+def _sample_of(code_dir: Path, args, names: list[str]) -> dict:
+    """worker() run by `code_dir`'s copy of this script's code, in a process of its own."""
+    env = {**os.environ, "CLOSED_LOOP_CODE": str(code_dir)}
+    out = subprocess.run(
+        [sys.executable, str(Path(__file__).resolve()), "--worker", ",".join(names),
+         "--duration", str(args.duration), "--rate", str(args.rate), "--clock", args.clock],
+        cwd=code_dir, env=env, check=True, capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def against(args, names: list[str]) -> None:
+    """Both codes' full loop / floor, samples alternated between them (see the docstring)."""
+    other = args.against.resolve()
+    if not (other / "simulation" / "servo.py").is_file():
+        raise SystemExit(f"error: --against {args.against}: not a checkout of this project")
+    samples = {"this": [], "against": []}
+    for _ in range(args.repeats):
+        samples["this"].append(_sample_of(ROOT, args, names))
+        samples["against"].append(_sample_of(other, args, names))
+    ratios = {}
+    for code, runs in samples.items():
+        floor = float(np.median([r["floor"] for r in runs]))
+        ratios[code] = {n: float(np.median([r[n] for r in runs])) / floor for n in names}
+        ratios[code]["floor"] = floor
+    print(f"closed loop, {args.duration:.1f} sim s, median of {args.repeats} samples per code, "
+          f"alternated, each in its own process, {args.clock} time; against {other}")
+    print(f"{'full loop / floor':22s}{'this':>8s}{'against':>9s}{'change':>9s}")
+    print(f"{'floor (s)':22s}{ratios['this']['floor']:8.3f}{ratios['against']['floor']:9.3f}")
+    for n in names:
+        a, b = ratios["this"][n], ratios["against"][n]
+        print(f"{n:22s}{a:8.2f}{b:9.2f}{100 * (a / b - 1):+8.1f}%")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--controller", default="all", choices=[*SCENARIOS, "all"])
@@ -86,11 +142,22 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=50.0)
     ap.add_argument("--clock", default="cpu", choices=list(CLOCKS))
     ap.add_argument("--no-profile", action="store_true")
+    ap.add_argument("--against", type=Path, default=None,
+                    help="a checkout of other code to measure in the same run")
+    ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if not 1 <= args.repeats <= 100:
+        raise SystemExit(f"error: --repeats must be in [1, 100], got {args.repeats}")
     clock = CLOCKS[args.clock]
-    kin = PumaKinematics()
     names = list(SCENARIOS) if args.controller == "all" else [args.controller]
     overrides = [f"camera.rate_hz={args.rate}", f"duration_s={args.duration}"]
+    if args.worker:
+        print(json.dumps(worker(args.worker.split(","), overrides, args.duration, clock)))
+        return
+    if args.against:
+        against(args, names)
+        return
+    kin = PumaKinematics()
     cases = {}
     for name in names:
         s = load_scenario(SCENARIOS[name], overrides)
