@@ -94,11 +94,12 @@ def worker(names: list[str], overrides: list[str], duration: float, clock) -> di
     kin = PumaKinematics()
     cases = {n: load_scenario(SCENARIOS[n], overrides) for n in names}
     tasks = {n: resolve_task(s, kin) for n, s in cases.items()}
-    out = {"floor": timed(lambda: floor_simulator(tasks[names[0]]), duration, clock)}
+    makes = {"floor": lambda: floor_simulator(tasks[names[0]])}
     for n, s in cases.items():
-        out[n] = timed(lambda s=s, n=n: full_simulator(tasks[n], make_law(s, tasks[n], kin)),
-                       duration, clock)
-    return out
+        makes[n] = lambda s=s, n=n: full_simulator(tasks[n], make_law(s, tasks[n], kin))
+    for make in makes.values():  # a short warm-up: first-call costs are not the loop's
+        timed(make, min(duration, 0.2), clock)
+    return {n: timed(make, duration, clock) for n, make in makes.items()}
 
 
 def _sample_of(code_dir: Path, args, names: list[str]) -> dict:
