@@ -223,7 +223,8 @@ def bootstrap_interval(results: list[dict], stat, seed: int, resamples: int = 10
 
 STREAM_KEYS = ("tasks", "convergence_rate", "teacher_convergence_rate",
                "dq_step_error_rms_rad", "dq_step_error_max_rad", "joint_traj_diff_median_rad",
-               "switch_mismatches", "ood_tasks", "failed_tasks", "final_error_px_median")
+               "switch_mismatches", "ood_tasks", "failed_tasks", "final_error_px_median",
+               "dq_step_error_by_joint")
 WORST = {"convergence_rate": min, "dq_step_error_rms_rad": max,
          "joint_traj_diff_median_rad": max, "switch_mismatches": max}
 
@@ -231,7 +232,8 @@ WORST = {"convergence_rate": min, "dq_step_error_rms_rad": max,
 def summarize_streams(results: list[dict], seed: int, resamples: int = 1000) -> dict:
     """Per held-out stream (STREAM_KEYS of summarize_tasks), pooled over all (every key of
     summarize_tasks, plus ci95: Wilson for the convergence rate, task bootstrap for the
-    step RMS and the trajectory median) and the worst stream's value of each WORST key."""
+    step RMS and the trajectory median) and the worst stream's value of each WORST key and,
+    per joint, of the median step difference."""
     by: dict[int, list[dict]] = {}
     for r in results:
         by.setdefault(int(r["stream"]), []).append(r)
@@ -248,6 +250,9 @@ def summarize_streams(results: list[dict], seed: int, resamples: int = 1000) -> 
                                                               resamples)),
     }
     worst = {key: fn(s[key] for s in streams) for key, fn in WORST.items()}
+    # per joint, the largest of the streams' median |dq_net - dq_teacher| (the chapter's 4e-6)
+    worst["dq_step_error_median_abs_by_joint_rad"] = np.max(
+        [s["dq_step_error_by_joint"]["median_abs_rad"] for s in streams], axis=0).tolist()
     return {"streams": streams, "pooled": pooled, "worst_stream": worst}
 
 

@@ -286,7 +286,11 @@ def format_compare(m: dict) -> str:
         lines.append(f"worst stream        converged {100 * w['convergence_rate']:.0f}%, step "
                      f"RMS {f(w['dq_step_error_rms_rad'])} rad, trajectory median "
                      f"{f(w['joint_traj_diff_median_rad'])} rad, switch mismatches "
-                     f"{w['switch_mismatches']}")
+                     f"{w['switch_mismatches']}"
+                     + ("; per-joint median |diff| " + " ".join(
+                         f(v) for v in w["dq_step_error_median_abs_by_joint_rad"])
+                        + " rad (q1..q6)"
+                        if "dq_step_error_median_abs_by_joint_rad" in w else ""))
     for name, b in m.get("baselines", {}).items():
         w = b.get("worst_stream", {})
         lines.append(

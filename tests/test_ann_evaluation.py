@@ -77,6 +77,20 @@ def test_per_stream_pooled_and_worst_stream_against_hand_values():
     assert 1e-5 - 1e-12 <= lo <= p["dq_step_error_rms_rad"] <= hi <= 3e-5 + 1e-12
 
 
+def test_per_joint_median_per_stream_and_worst_stream_against_hand_values():
+    # each task's step difference is constant per joint over its 60-iteration window, so a
+    # stream's per-joint median is the median over its tasks' constants (two tasks: the mean)
+    a1, a2 = np.array([1, 2, 3, 4, 5, 6]) * 1e-6, np.array([3, 2, 1, 8, 5, 2]) * 1e-6
+    b1 = np.array([2, 1, 1, 1, 9, 1]) * 1e-6
+    res = [_task(1000, 0, a1), _task(1000, 1, a2), _task(1001, 0, b1), _task(1001, 1, b1)]
+    m = summarize_streams(res, seed=0, resamples=20)
+    a, b = (st["dq_step_error_by_joint"]["median_abs_rad"] for st in m["streams"])
+    assert a == pytest.approx((a1 + a2) / 2, rel=1e-12)
+    assert b == pytest.approx(b1, rel=1e-12)
+    worst = m["worst_stream"]["dq_step_error_median_abs_by_joint_rad"]
+    assert worst == pytest.approx(np.array([2, 2, 2, 6, 9, 4]) * 1e-6, rel=1e-12)
+
+
 def test_switch_frame_and_mismatch():
     assert switch_frame(np.array([1, 1, 1, 2, 2, 3.0])) == 3
     assert switch_frame(np.zeros(5)) == -1  # an IBVS law
