@@ -122,7 +122,8 @@ def time_laws(checkpoint: str, base: Scenario, teacher_name: str, batch: int = 1
     cam = task.camera
     teacher = make_teacher(base, teacher_name, task, kin)
     ibvs = make_teacher(base, "ibvs", task, kin)
-    ann = AnnLaw.from_checkpoint(checkpoint, cam, kin, task.period_s, task.num_points)
+    ann = AnnLaw.from_checkpoint(checkpoint, cam, kin, task.period_s, task.num_points,
+                                 newton_steps=base.controller.ann.newton_steps)
     model, gain = ann.model, ann.gain
     obs_list = []
     rollout(task, teacher, kin, steps=60, on_frame=lambda k, o, c: obs_list.append(o))
@@ -138,11 +139,15 @@ def time_laws(checkpoint: str, base: Scenario, teacher_name: str, batch: int = 1
         "step_time_by_phase": step_times_by_phase(ann, teacher, task, kin, repeats),
     }
     core_one, core_batch = network_cores(ann, model, cam, gain, obs, obs_b)
+    alone_one, alone_batch = network_cores(ann, model, cam, gain, obs, obs_b, newton_steps=0)
+    out["newton_steps"] = ann.newton_steps
     out["core_time_ann_us"] = _median_us(core_one, repeats, 20)
+    out["core_time_ann_alone_us"] = _median_us(alone_one, repeats, 20)
     out["core_time_analytic_us"] = _median_us(
         lambda: analytic_core(obs, kin, cam, gain), repeats, 20)
     reps = max(5, repeats // 3)
     out["batch_step_time_ann_us"] = _median_us(core_batch, reps) / batch
+    out["batch_step_time_ann_alone_us"] = _median_us(alone_batch, reps) / batch
     out["batch_step_time_teacher_us"] = _median_us(
         lambda: analytic_batch(obs_b, kin, cam, gain), reps) / batch
     out["batch_step_time_teacher_loop_us"] = _median_us(
@@ -151,11 +156,16 @@ def time_laws(checkpoint: str, base: Scenario, teacher_name: str, batch: int = 1
     return out
 
 
-def network_cores(ann, model, cam, gain: float, obs, obs_b):
+def network_cores(ann, model, cam, gain: float, obs, obs_b, newton_steps: int | None = None):
     """(one-sample core, batch core) of an AnnLaw: the joint and image gain networks and their
-    products (the IBVS path); one sample through the law's numpy forward passes (ann.gains),
-    a batch through torch (model.gain)."""
-    from controllers.ann.inputs import image_inputs, joint_inputs
+    products (the IBVS path), as the law forms them: the wrist roll factor G(q6)
+    (wrist_roll_map) for a joint network on q2..q5, then `newton_steps` refinements with the
+    forward J_C (default: the law's; 0: the network alone). One sample through the law's numpy
+    forward passes (ann.gains), a batch through torch (model.gain)."""
+    from controllers.ann.inputs import image_inputs, joint_inputs, wrist_roll_map
+
+    steps = ann.newton_steps if newton_steps is None else newton_steps
+    roll = ann.roll_analytic
 
     def core(o_list):
         xy = np.stack([cam.to_normalized(o.uv) for o in o_list])
@@ -164,20 +174,34 @@ def network_cores(ann, model, cam, gain: float, obs, obs_b):
                                                                         for o in o_list]))
         V = -gain * np.einsum("bij,bj->bi", model.gain("image", x),
                              (xy - xyd).reshape(len(o_list), -1))
-        Mj = model.gain("joint", joint_inputs(np.stack([o.q for o in o_list])))
-        return np.einsum("bij,bj->bi", Mj, V)
+        q = np.stack([o.q for o in o_list])
+        M = model.gain("joint", joint_inputs(q, roll))
+        if roll:
+            M = M @ np.stack([wrist_roll_map(ann._X_FC, qi[5]) for qi in q])
+        qdot = np.einsum("bij,bj->bi", M, V)
+        if steps:
+            J = np.stack([ann.kin.J_C(qi) for qi in q])  # the plant has no batch Jacobian
+            for _ in range(steps):
+                qdot = qdot + np.einsum("bij,bj->bi", M,
+                                        V - np.einsum("bij,bj->bi", J, qdot))
+        return qdot
 
     def core_one(o):
         xy, xyd = cam.to_normalized(o.uv), cam.to_normalized(o.uv_desired)
         x = image_inputs(xy[None], o.Z[None], o.visible[None])[0]
         V = -gain * ann.gains["image"](x) @ (xy - xyd).reshape(-1)
-        return ann.gains["joint"](joint_inputs(o.q)[0]) @ V
+        M = ann.gains["joint"](joint_inputs(o.q[None], roll)[0])
+        if roll:
+            M = M @ wrist_roll_map(ann._X_FC, o.q[5])
+        qdot = M @ V
+        for _ in range(steps):
+            qdot = qdot + M @ (V - ann.kin.J_C(o.q) @ qdot)
+        return qdot
 
     one, batch = core_one(obs), core([obs])[0]  # the two paths time the same map
     if not np.allclose(one, batch, rtol=1e-4, atol=1e-9):
         raise RuntimeError(f"network_cores: numpy and torch paths differ: {one} vs {batch}")
     return (lambda: core_one(obs)), (lambda: core(obs_b))
-
 
 
 def main() -> int:
