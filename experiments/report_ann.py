@@ -137,7 +137,7 @@ def figure_targets(results: list[dict], max_tasks: int = 20):
 
 def figure_joint_diff(case: dict, results: list[dict], teacher: str, n_iter: int = 60):
     """Fig. 14: joint-space difference network - teacher along the trajectories."""
-    fig, axes = plt.subplots(3, 1, figsize=(7.0, 8.6), sharex=True)
+    fig, axes = plt.subplots(2, 1, figsize=(7.0, 6.0), sharex=True)
     n = min(len(case["q_net"]), len(case["q_teacher"]))
     d = case["q_net"][:n] - case["q_teacher"][:n]
     for j in range(6):
