@@ -118,7 +118,7 @@ def figure_pose(case: dict, period_s: float = 0.02):
 
 def figure_targets(results: list[dict], max_tasks: int = 20):
     """Fig. 13: the network converging for different target postures (held-out tasks)."""
-    fig, axes = plt.subplots(3, 1, figsize=(7.0, 8.6), sharex=True)
+    fig, axes = plt.subplots(2, 1, figsize=(7.0, 6.0), sharex=True)
     for r in results[:max_tasks]:
         k = np.arange(len(r["err_net"]))
         axes[0].semilogy(k, np.maximum(r["err_net"], 1e-6), lw=0.8)
