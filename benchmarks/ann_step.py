@@ -73,7 +73,7 @@ def step_times_by_phase(ann, teacher, task, kin, repeats: int = 30,
     rollout(task, teacher, kin, steps=250, on_frame=record)
     groups: dict[str, list] = {}
     for o, m in frames:
-        key = str(int(round(RivesMemory(m).phase))) if teacher.name == "rives" else "ibvs"
+        key = str(int(round(RivesMemory(m).phase))) if teacher.name == "rives" else teacher.name
         groups.setdefault(key, []).append((o, m))
     out = {}
     for key, fr in sorted(groups.items()):
@@ -109,7 +109,8 @@ def time_laws(checkpoint: str, base: Scenario, teacher_name: str, batch: int = 1
               repeats: int = 30) -> dict:
     """Median step times (us): the full law step of the network, its teacher and IBVS (one
     sample, and per phase: step_times_by_phase), and the core (the networks vs J_C + pinv(L)
-    + solve), one sample and per sample in a batch of `batch` states of the base scenario."""
+    + solve), one sample and per sample in a batch of `batch` states of the base scenario;
+    the cores only for a checkpoint with an image network (IBVS and RIVES teachers)."""
     import torch
 
     from controllers.ann.law import AnnLaw
@@ -123,7 +124,8 @@ def time_laws(checkpoint: str, base: Scenario, teacher_name: str, batch: int = 1
     teacher = make_teacher(base, teacher_name, task, kin)
     ibvs = make_teacher(base, "ibvs", task, kin)
     ann = AnnLaw.from_checkpoint(checkpoint, cam, kin, task.period_s, task.num_points,
-                                 newton_steps=base.controller.ann.newton_steps)
+                                 newton_steps=base.controller.ann.newton_steps,
+                                 teacher_law=teacher)  # pbvs, ibvs2half, partitioned: its twist
     model, gain = ann.model, ann.gain
     obs_list = []
     rollout(task, teacher, kin, steps=60, on_frame=lambda k, o, c: obs_list.append(o))
@@ -138,9 +140,12 @@ def time_laws(checkpoint: str, base: Scenario, teacher_name: str, batch: int = 1
         "step_time_ibvs_us": _median_us(lambda: ibvs.command(obs, np.zeros(0)), repeats, 20),
         "step_time_by_phase": step_times_by_phase(ann, teacher, task, kin, repeats),
     }
+    out["newton_steps"] = ann.newton_steps
+    out["batch_size"] = batch
+    if "image" not in ann.gains:  # the cores time the IBVS path (image and joint networks)
+        return out
     core_one, core_batch = network_cores(ann, model, cam, gain, obs, obs_b)
     alone_one, alone_batch = network_cores(ann, model, cam, gain, obs, obs_b, newton_steps=0)
-    out["newton_steps"] = ann.newton_steps
     out["core_time_ann_us"] = _median_us(core_one, repeats, 20)
     out["core_time_ann_alone_us"] = _median_us(alone_one, repeats, 20)
     out["core_time_analytic_us"] = _median_us(
@@ -152,7 +157,6 @@ def time_laws(checkpoint: str, base: Scenario, teacher_name: str, batch: int = 1
         lambda: analytic_batch(obs_b, kin, cam, gain), reps) / batch
     out["batch_step_time_teacher_loop_us"] = _median_us(
         lambda: [teacher.command(o, mem) for o in obs_b], 3) / batch
-    out["batch_size"] = batch
     return out
 
 

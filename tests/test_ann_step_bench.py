@@ -53,3 +53,18 @@ def test_network_core_is_the_laws_map_and_near_the_analytic_one(setting, dq6):
                        atol=1e-12)
     assert not np.allclose(a0, laws[1].command(o, laws[1].initial_memory()).qdot, rtol=1e-6,
                            atol=0)  # the Newton step changes the command
+
+
+def test_time_laws_runs_a_partitioned_taught_checkpoint_by_its_teachers_phase():
+    """A partitioned-taught network runs its teacher's own twist (the law needs the analytic
+    teacher); its steps are grouped under the teacher's name, and it has no IBVS core."""
+    from benchmarks.ann_step import time_laws
+
+    base = load_scenario("partitioned")
+    t = time_laws(str(PROJECT_ROOT / "controllers/ann/partitioned_taught.pt"), base,
+                  "partitioned", batch=4, repeats=3)
+    assert list(t["step_time_by_phase"]) == ["partitioned"]
+    ph = t["step_time_by_phase"]["partitioned"]
+    assert ph["frames"] == 250 and ph["ann_us"] > 0 and ph["teacher_us"] > 0
+    assert t["newton_steps"] == base.controller.ann.newton_steps == 1
+    assert "core_time_ann_us" not in t
