@@ -162,11 +162,11 @@ def time_laws(checkpoint: str, base: Scenario, teacher_name: str, batch: int = 1
 
 def network_cores(ann, model, cam, gain: float, obs, obs_b, newton_steps: int | None = None):
     """(one-sample core, batch core) of an AnnLaw: the joint and image gain networks and their
-    products (the IBVS path), as the law forms them: the wrist roll factor G(q6)
-    (wrist_roll_map) for a joint network on q2..q5, then `newton_steps` refinements with the
+    products (the IBVS path), as the law forms them: the wrist roll factor G(q6)^-1
+    (the law's WristRollMap) for a joint network on q2..q5, then `newton_steps` refinements with the
     forward J_C (default: the law's; 0: the network alone). One sample through the law's numpy
     forward passes (ann.gains), a batch through torch (model.gain)."""
-    from controllers.ann.inputs import image_inputs, joint_inputs, wrist_roll_map
+    from controllers.ann.inputs import image_inputs, joint_inputs
 
     steps = ann.newton_steps if newton_steps is None else newton_steps
     roll = ann.roll_analytic
@@ -181,7 +181,7 @@ def network_cores(ann, model, cam, gain: float, obs, obs_b, newton_steps: int | 
         q = np.stack([o.q for o in o_list])
         M = model.gain("joint", joint_inputs(q, roll))
         if roll:
-            M = M @ np.stack([wrist_roll_map(ann._X_FC, qi[5]) for qi in q])
+            M = M @ np.stack([ann._roll(qi[5]) for qi in q])
         qdot = np.einsum("bij,bj->bi", M, V)
         if steps:
             J = np.stack([ann.kin.J_C(qi) for qi in q])  # the plant has no batch Jacobian
@@ -196,7 +196,7 @@ def network_cores(ann, model, cam, gain: float, obs, obs_b, newton_steps: int | 
         V = -gain * ann.gains["image"](x) @ (xy - xyd).reshape(-1)
         M = ann.gains["joint"](joint_inputs(o.q[None], roll)[0])
         if roll:
-            M = M @ wrist_roll_map(ann._X_FC, o.q[5])
+            M = M @ ann._roll(o.q[5])
         qdot = M @ V
         for _ in range(steps):
             qdot = qdot + M @ (V - ann.kin.J_C(o.q) @ qdot)
