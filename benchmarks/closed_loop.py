@@ -78,7 +78,11 @@ def full_simulator(task, law, epipolar=None):
 
 
 CLOCKS = {"cpu": time.process_time, "wall": time.perf_counter}
-SCENARIOS = {"ibvs": "case_study", "rives": "rives", "ann": "ann"}
+SCENARIOS = {"ibvs": "case_study", "rives": "rives", "ann": "ann", "ann_no_newton": "ann"}
+# The network without issue 22's Newton step (controller.ann.newton_steps: 0), the law the
+# issues' baselines (2.23 in issues 21 and 25) measured: the like-for-like row for the
+# sensing path's cost; "ann" is the shipped law (one Newton step, one forward J_C a frame).
+EXTRA_OVERRIDES = {"ann_no_newton": ["controller.ann.newton_steps=0"]}
 
 
 def timed(make, duration: float, clock=time.process_time) -> float:
@@ -92,7 +96,7 @@ def timed(make, duration: float, clock=time.process_time) -> float:
 def worker(names: list[str], overrides: list[str], duration: float, clock) -> dict:
     """One sample of the floor and of each controller's full loop (s), this process's code."""
     kin = PumaKinematics()
-    cases = {n: load_scenario(SCENARIOS[n], overrides) for n in names}
+    cases = {n: load_scenario(SCENARIOS[n], overrides + EXTRA_OVERRIDES.get(n, [])) for n in names}
     tasks = {n: resolve_task(s, kin) for n, s in cases.items()}
     makes = {"floor": lambda: floor_simulator(tasks[names[0]])}
     for n, s in cases.items():
@@ -161,7 +165,7 @@ def main() -> None:
     kin = PumaKinematics()
     cases = {}
     for name in names:
-        s = load_scenario(SCENARIOS[name], overrides)
+        s = load_scenario(SCENARIOS[name], overrides + EXTRA_OVERRIDES.get(name, []))
         cases[name] = (s, resolve_task(s, kin))
     task0 = cases[names[0]][1]
 
@@ -187,22 +191,22 @@ def main() -> None:
     f = float(np.median(floor))
     print(f"closed loop, {args.duration:.1f} sim s, camera {args.rate:.0f} Hz, plant 1 kHz, "
           f"median of {args.repeats}, {args.clock} time")
-    print(f"{'':26s}{'time (s)':>10s}{'RTF':>8s}{'ratio':>8s}  target <= 1.5 (1.8)")
-    print(f"{'floor (IDC, no vision)':26s}{f:10.3f}{args.duration / f:8.2f}{1.0:8.2f}")
+    print(f"{'':31s}{'time (s)':>10s}{'RTF':>8s}{'ratio':>8s}  target <= 1.5 (1.8)")
+    print(f"{'floor (IDC, no vision)':31s}{f:10.3f}{args.duration / f:8.2f}{1.0:8.2f}")
     for name in names:
         g = float(np.median(full[name]))
         verdict = "met" if g / f <= 1.5 else ("<= 1.8 met" if g / f <= 1.8 else "NOT met")
-        print(f"{f'full loop ({name})':26s}{g:10.3f}{args.duration / g:8.2f}{g / f:8.2f}  "
+        print(f"{f'full loop ({name})':31s}{g:10.3f}{args.duration / g:8.2f}{g / f:8.2f}  "
               f"{verdict}")
         if name in full_f:
             h = float(np.median(full_f[name]))
-            print(f"{'  same, estimating F':26s}{h:10.3f}{args.duration / h:8.2f}"
+            print(f"{'  same, estimating F':31s}{h:10.3f}{args.duration / h:8.2f}"
                   f"{h / f:8.2f}  (F not read by {name}: {100 * (1 - g / h):.1f} % saved)")
     print("a whole run as run.py does it (simulate_task: build, run with its watch, logs, "
           "summary):")
     for name in names:
         g = float(np.median(run[name]))
-        print(f"{f'simulate_task ({name})':26s}{g:10.3f}{args.duration / g:8.2f}{g / f:8.2f}")
+        print(f"{f'simulate_task ({name})':31s}{g:10.3f}{args.duration / g:8.2f}{g / f:8.2f}")
     if args.no_profile:
         return
 
