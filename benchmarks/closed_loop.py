@@ -109,10 +109,15 @@ def worker(names: list[str], overrides: list[str], duration: float, clock) -> di
 def _sample_of(code_dir: Path, args, names: list[str]) -> dict:
     """worker() run by `code_dir`'s copy of this script's code, in a process of its own."""
     env = {**os.environ, "CLOSED_LOOP_CODE": str(code_dir)}
-    out = subprocess.run(
+    proc = subprocess.run(
         [sys.executable, str(Path(__file__).resolve()), "--worker", ",".join(names),
          "--duration", str(args.duration), "--rate", str(args.rate), "--clock", args.clock],
-        cwd=code_dir, env=env, check=True, capture_output=True, text=True).stdout
+        cwd=code_dir, env=env, check=False, capture_output=True, text=True)
+    if proc.returncode != 0:  # e.g. an older checkout without the ann_no_newton row
+        last = (proc.stderr.strip().splitlines() or ["(no output)"])[-1]
+        raise SystemExit(f"error: the code in {code_dir} could not measure {names}: {last} "
+                         "(pick the rows it has with --controller)")
+    out = proc.stdout
     return json.loads(out.strip().splitlines()[-1])
 
 
