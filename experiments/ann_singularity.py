@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from common.io import atomic_write_text
+
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
 LAWS = {
     "ibvs (DLS)": {"controller.name": "ibvs"},
@@ -70,7 +72,7 @@ def main(argv: list[str]) -> int:
               f"min sigma(J_C) {v['min_sigma_J_C']:.4f}, max |qdot| "
               f"{v['max_joint_rate_rad_s']:.2f} rad/s, faults {', '.join(v['faults']) or '-'}")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
+    atomic_write_text(args.out, json.dumps(out, indent=2) + "\n")  # (no half-written file)
     return 0
 
 
