@@ -1,0 +1,211 @@
+"""Tests for the killable survivors of experiments/' held-out mutation sample of seed 5
+(docs/mutation.md), written after that sample was measured (so not in its figure): what
+each command, statistic and file does, against answers known by construction."""
+
+from __future__ import annotations
+
+import io
+import json
+import sys
+
+import numpy as np
+import pytest
+
+from simulation.scenario import load_scenario
+
+
+class _Stop(Exception):
+    """Raised by a recorder where the command would start its work."""
+
+
+# ----------------------------------------------------------------------------- calibrate
+def test_calibrate_run_as_a_module_reads_its_flags_from_the_command_line(monkeypatch):
+    """`python -m experiments.calibrate --trials 0` (main() without argv reads sys.argv):
+    the bad flag is argparse's usage error, exit 2."""
+    from experiments import calibrate
+
+    monkeypatch.setattr(sys, "argv", ["calibrate", "--trials", "0"])
+    with pytest.raises(SystemExit) as e:
+        calibrate.main()
+    assert e.value.code == 2
+
+
+class _Terminal(io.StringIO):
+    """A stderr that says it is a terminal (tqdm draws on a terminal unless disabled)."""
+
+    def isatty(self) -> bool:
+        return True
+
+
+def test_the_noise_sweep_draws_no_progress_bar_when_quiet_even_on_a_terminal(monkeypatch,
+                                                                              kin):
+    from experiments.calibrate import noise_sweep
+
+    s = load_scenario("case_study")
+    err = _Terminal()
+    monkeypatch.setattr(sys, "stderr", err)
+    noise_sweep(s, kin, 6, 1, 0, levels=(0.0,), progress=False)
+    assert err.getvalue() == ""
+    noise_sweep(s, kin, 6, 1, 0, levels=(0.0,), progress=True)  # the bar is there otherwise
+    assert "calib" in err.getvalue()
+
+
+def test_an_interrupted_command_records_how_it_ended(tmp_path, monkeypatch):
+    """run.py: a command stopped by Ctrl-C exits 130 and its record file (record_stop_in)
+    says so, with the command, its details and both times."""
+    import run
+    from experiments import calibrate
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(calibrate, "noise_sweep", interrupted)
+    out = tmp_path / "cal"
+    assert run.main(["calibrate", "--poses", "6", "--quiet", "--out", str(out)]) == 130
+    rec = json.loads((out / "calibration.json").read_text())
+    assert {k: rec[k] for k in ("command", "status", "scenario")} == {
+        "command": "calibrate", "status": "interrupted", "scenario": "case_study"}
+    assert rec["started"] <= rec["stopped"]
+
+
+# ----------------------------------------------------------------------------- compare
+def test_compare_passes_the_ray_address_on(tmp_path, monkeypatch):
+    """`compare --backend ray --address A`: the executor's default backend is Ray at A."""
+    from experiments import compare, parallel
+
+    monkeypatch.setattr(parallel.DEFAULTS, "backend", "local")
+    monkeypatch.setattr(parallel.DEFAULTS, "address", None)
+
+    def recorder(*a, **k):
+        raise _Stop
+
+    monkeypatch.setattr(compare, "run_jobs", recorder)
+    with pytest.raises(_Stop):
+        compare.main(["--backend", "ray", "--address", "10.1.2.3:6379", "--no-drake",
+                      "--quiet", "--out", str(tmp_path / "c")])
+    assert (parallel.DEFAULTS.backend, parallel.DEFAULTS.address) == ("ray", "10.1.2.3:6379")
+
+
+# ----------------------------------------------------------------------------- evaluation
+def _task(stream, dq_net, dq_teacher, index=0):
+    dq_net, dq_teacher = np.asarray(dq_net, float), np.asarray(dq_teacher, float)
+    return {"index": index, "stream": stream, "err_net": np.array([5.0, 0.1]),
+            "status_net": "converged", "err_teacher": np.array([5.0, 0.1]),
+            "status_teacher": "converged", "converge_px": 1.0,
+            "dq_net": dq_net, "dq_teacher": dq_teacher,
+            "q_net": np.cumsum(dq_net, axis=0), "q_teacher": np.cumsum(dq_teacher, axis=0),
+            "label_err": dq_net - dq_teacher, "ood_max": 0.0, "ood_frames": 0}
+
+
+def test_the_bootstrap_intervals_use_the_resamples_asked_for():
+    """One resample: both percentiles of one value, so each bootstrap interval is a point
+    (with 1000 resamples of three different tasks it is not)."""
+    from experiments.evaluation import summarize_streams
+
+    z = np.zeros((3, 6))
+    res = [_task(1000, z + a, z, index=i) for i, a in enumerate((1e-3, 2e-3, 5e-3))]
+    ci = summarize_streams(res, seed=3, resamples=1)["pooled"]["ci95"]
+    for key in ("dq_step_error_rms_rad", "joint_traj_diff_median_rad"):
+        lo, hi = ci[key]
+        assert lo == hi, key
+
+
+def test_a_switch_on_the_first_frame_is_a_switch():
+    """The network's loop in RIVES phase 2 from frame 0, its teacher never: a mismatch
+    (frame 0 is in the window); both from frame 0: none."""
+    from experiments.evaluation import switch_mismatch
+
+    r = {"phase_net": np.array([2.0, 2.0, 2.0]), "phase_teacher": np.array([1.0, 1.0, 1.0])}
+    assert switch_mismatch(r, n_iter=3)
+    r = {"phase_net": np.array([2.0, 2.0, 2.0]), "phase_teacher": np.array([2.0, 2.0, 3.0])}
+    assert not switch_mismatch(r, n_iter=3)
+
+
+# ----------------------------------------------------------------------------- montecarlo
+def test_a_run_of_exactly_the_trial_limit_is_accepted(tmp_path, monkeypatch):
+    """MAX_TOTAL_TRIALS (200 000) a run: 2 configurations x 100 000 trials reach the
+    controllers' check; one more trial per configuration is refused, exit 2."""
+    from experiments.montecarlo import cli as mc_cli
+
+    assert mc_cli.MAX_TOTAL_TRIALS == 2 * mc_cli.MAX_TRIALS == 200_000
+
+    def recorder(*a, **k):
+        raise _Stop
+
+    monkeypatch.setattr(mc_cli, "check_controllers", recorder)
+    args = ["--quiet", "--out", str(tmp_path / "mc"), "--sweep", "faults.pixel_noise_px=0,0.5"]
+    with pytest.raises(_Stop):
+        mc_cli.main([*args, "--trials", "100000"])
+    assert mc_cli.main([*args, "--sweep", "faults.dropout_probability=0.1",
+                        "--trials", "66667"]) == 2  # 3 x 66 667 = 200 001
+
+
+def test_a_set_value_may_hold_an_equals_sign():
+    """--set description=a=b: the key is the part before the first '='."""
+    from experiments.montecarlo.cli import split_special
+
+    assert split_special(["description=a=b", "target.speed_mps=0.25"], "--set") == (
+        ["description=a=b"], {"target.speed_mps": 0.25})
+
+
+def test_reading_a_clean_stream_leaves_the_file_as_it_is(tmp_path):
+    """read_stream rewrites trials.jsonl only to cut a torn last line: a clean file keeps
+    its inode (no atomic rewrite)."""
+    from experiments.montecarlo.stream import read_stream
+
+    p = tmp_path / "trials.jsonl"
+    rows = [{"config": "baseline", "controller": "ibvs", "trial": i, "status": "converged"}
+            for i in range(2)]
+    p.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    ino = p.stat().st_ino
+    assert read_stream(p) == rows
+    assert p.stat().st_ino == ino
+    p.write_text(p.read_text() + '{"config": "base')  # a torn last line is cut
+    assert read_stream(p) == rows
+    assert p.read_text() == "".join(json.dumps(r) + "\n" for r in rows)
+
+
+# ----------------------------------------------------------------------------- report_depth
+def test_each_folders_bars_sit_at_its_own_ticks(tmp_path, monkeypatch):
+    """Two folders x three depth sources: the bars of folder j, source s at j * 4 + s (a
+    group of three ticks per folder, one tick apart), none on another folder's ticks."""
+    from experiments import report_depth
+
+    seen = []
+    monkeypatch.setattr(report_depth, "figure_depth",
+                        lambda labels, controllers, groups_at, out: seen.extend(groups_at))
+    folders = []
+    for name in ("a", "b"):
+        d = tmp_path / name
+        d.mkdir()
+        d.joinpath("trials.jsonl").write_text("".join(
+            json.dumps({"controller": "ibvs", "sweep_value": src, "converged": True,
+                        "status": "converged", "iterations": 9, "final_true_error_px": 0.1})
+            + "\n" for src in ("true", "desired", "estimated")))
+        folders.append(str(d))
+    assert report_depth.main([str(tmp_path / "f.png"), *folders]) == 0
+    assert [(x0, src) for x0, _, src, _ in seen] == [
+        (0, "true"), (1, "desired"), (2, "estimated"),
+        (4, "true"), (5, "desired"), (6, "estimated")]
+
+
+# ----------------------------------------------------------------------------- training
+def test_a_start_inside_the_limit_margin_is_drawn_again(monkeypatch, kin):
+    """sample_task keeps q0 LIMIT_MARGIN_RAD (0.1 rad) inside the joint limits: a first draw
+    whose start is 0.05 rad inside q6's upper limit is refused, the next one is taken."""
+    from experiments.sampling import LIMIT_MARGIN_RAD, TaskDraw, TaskRanges
+    from experiments.training import patterns
+
+    base = load_scenario("case_study")
+    hi6 = kin.joint_limits[5, 1]
+    q_des = np.array(base.task.desired_q, float)
+    q_des[5] = hi6 - 0.25  # itself inside the margin
+    ranges = TaskRanges(displacement_rad=[0, 0, 0, 0, 0, 0.2])
+    units = iter([np.array([0, 0, 0, 0, 0, 1.0]), np.array([0, 0, 0, 0, 0, -1.0])])
+    xyz = np.array(base.task.target_xyz_in_camera, float)
+    rpy = np.array(base.task.target_rpy_deg_in_camera, float)
+    monkeypatch.setattr(patterns, "draw_task_values",
+                        lambda task, r, rng: TaskDraw(q_des.copy(), xyz, rpy, next(units)))
+    assert hi6 - (q_des[5] + 0.2) < LIMIT_MARGIN_RAD  # the first start: 0.05 rad inside
+    _, info = patterns.sample_task(base, ranges, np.random.default_rng(0), kin)
+    np.testing.assert_allclose(info["q0"][5], q_des[5] - 0.2, atol=1e-12)
