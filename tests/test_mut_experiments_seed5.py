@@ -209,3 +209,92 @@ def test_a_start_inside_the_limit_margin_is_drawn_again(monkeypatch, kin):
     assert hi6 - (q_des[5] + 0.2) < LIMIT_MARGIN_RAD  # the first start: 0.05 rad inside
     _, info = patterns.sample_task(base, ranges, np.random.default_rng(0), kin)
     np.testing.assert_allclose(info["q0"][5], q_des[5] - 0.2, atol=1e-12)
+
+
+def test_the_label_error_is_the_network_minus_its_teacher_at_the_first_frame():
+    """label_err: the network's dq minus the teacher's label at the network's own states. On
+    frame 0 both loops are at the same start, so the label there is the teacher's own first
+    step: label_err[0] = dq_net[0] - dq_teacher[0]."""
+    from common.paths import PROJECT_ROOT
+    from controllers.ann.checkpoint import load_checkpoint
+    from experiments.evaluation import EVAL_RANGES, EvalJob, eval_job
+
+    ck = str(PROJECT_ROOT / "controllers/ann/default.pt")
+    teacher = load_checkpoint(ck)[1]["teacher"]
+    r = eval_job(EvalJob(ck, load_scenario("case_study"), teacher, EVAL_RANGES, 0, -1, 3,
+                         case_study=True))
+    assert np.max(np.abs(r["dq_teacher"][0])) > 1e-4  # a step, not zero
+    np.testing.assert_allclose(r["label_err"][0], r["dq_net"][0] - r["dq_teacher"][0],
+                               rtol=0, atol=1e-12)
+
+
+# ----------------------------------------------------------------------------- train
+def _tiny_pipeline(tmp_path, monkeypatch, dtype: str):
+    """train_pipeline on two 8-frame RIVES rollouts whose phases and visibility are set by
+    hand (job 0: phases 1 1 2 2 2 3 3 3; job 1: phase 3 with mark 0 hidden on frame 0);
+    returns (the fit jobs, the model handed to save_checkpoint)."""
+    from controllers.ann import checkpoint
+    from experiments.training import shards, train
+    from experiments.training.train import NetworkParams, OptimParams, TrainConfig
+
+    real_sharded, real_jobs = shards.run_sharded, train.run_jobs
+
+    def sharded(*a, **k):
+        res = real_sharded(*a, **k)
+        for r, phases in zip(res, ([1, 1, 2, 2, 2, 3, 3, 3], [3] * 8), strict=True):
+            assert len(r["phase"]) == 8
+            r["phase"] = np.asarray(phases, float)
+            r["visible"] = np.ones_like(r["visible"], bool)
+        res[1]["visible"][0, 0] = False
+        return res
+
+    fits, models = [], []
+
+    def jobs(fit_jobs, *a, **k):
+        fits.extend(fit_jobs)
+        return real_jobs(fit_jobs, *a, **k)
+
+    def save(path, model, meta):
+        models.append(model)
+        raise _Stop
+
+    monkeypatch.setattr(shards, "run_sharded", sharded)
+    monkeypatch.setattr(train, "run_jobs", jobs)
+    monkeypatch.setattr(checkpoint, "save_checkpoint", save)
+    cfg = TrainConfig(teacher="rives", patterns=2, steps=8, noise=0.0, workers=1, seed=1,
+                      networks=NetworkParams(hidden=[8], joint_hidden=[8], joint_samples=40,
+                                             epochs=1, joint_epochs=1, augment=2),
+                      optim=OptimParams(dtype=dtype))
+    with pytest.raises(_Stop):
+        train.train_pipeline(cfg, tmp_path, workers=1, progress=False)
+    return {f.name: f for f in fits}, models[0]
+
+
+def test_the_trans_network_trains_on_the_phase_2_and_phase_1_states_with_every_mark(
+        tmp_path, monkeypatch):
+    """trans: the states with all marks visible in phase 2, and in phase 1 for coverage
+    (not phase 3), each with 2 jittered copies: job 0's frames 0-4, 5 x 3 rows. A state of
+    another task with a hidden mark changes nothing."""
+    fits, _ = _tiny_pipeline(tmp_path, monkeypatch, "float32")
+    assert len(fits["trans"].x) == 5 * 3
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_the_checkpointed_networks_have_the_configured_dtype(tmp_path, monkeypatch, dtype):
+    _, model = _tiny_pipeline(tmp_path, monkeypatch, dtype)
+    want = {"float32": "torch.float32", "float64": "torch.float64"}[dtype]
+    assert {str(t.dtype) for t in model.state_dict().values()} == {want}
+
+
+# ----------------------------------------------------------------------------- runner
+def test_camera_animation_reaches_the_camera_figures(tmp_path, monkeypatch):
+    """camera.animation: true asks the camera figures for the GIF too."""
+    from experiments import report_camera
+    from experiments.runner import run_scenario
+
+    calls = []
+    monkeypatch.setattr(report_camera, "write_camera_figures",
+                        lambda *a, **k: calls.append(k.get("animation", False)))
+    s = load_scenario("case_study", ["duration_s=0.06", "camera.animation=true"])
+    run_scenario(s, "case_study", tmp_path, progress=False, figures=True)
+    assert calls == [True]
