@@ -298,3 +298,20 @@ def test_camera_animation_reaches_the_camera_figures(tmp_path, monkeypatch):
     s = load_scenario("case_study", ["duration_s=0.06", "camera.animation=true"])
     run_scenario(s, "case_study", tmp_path, progress=False, figures=True)
     assert calls == [True]
+
+
+def test_compares_drake_case_study_runs_the_network_beside_its_teacher():
+    """compare's Drake-loop case study (0.2 s of it): both laws run from the same start,
+    too short to converge; the network imitates its teacher, so their feature errors after
+    0.2 s agree to well under a pixel (both about 49 px, from 99 px at the start)."""
+    from common.paths import PROJECT_ROOT
+    from controllers.ann.checkpoint import load_checkpoint
+    from experiments.evaluation import drake_case_study
+
+    ck = str(PROJECT_ROOT / "controllers/ann/default.pt")
+    teacher = load_checkpoint(ck)[1]["teacher"]
+    out = drake_case_study(ck, load_scenario("case_study", ["duration_s=0.2"]), teacher)
+    assert sorted(out) == sorted({"ann", teacher})
+    assert [out[k]["status"] for k in ("ann", teacher)] == ["not_converged"] * 2
+    assert abs(out["ann"]["final_feature_error_px"]
+               - out[teacher]["final_feature_error_px"]) < 0.5
