@@ -303,7 +303,7 @@ def test_camera_animation_reaches_the_camera_figures(tmp_path, monkeypatch):
 def test_compares_drake_case_study_runs_the_network_beside_its_teacher():
     """compare's Drake-loop case study (0.2 s of it): both laws run from the same start,
     too short to converge; the network imitates its teacher, so their feature errors after
-    0.2 s agree to well under a pixel (both about 49 px, from 99 px at the start)."""
+    0.2 s agree to well under a pixel (both about 49 px here)."""
     from common.paths import PROJECT_ROOT
     from controllers.ann.checkpoint import load_checkpoint
     from experiments.evaluation import drake_case_study
