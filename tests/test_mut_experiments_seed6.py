@@ -104,3 +104,64 @@ def test_the_code_version_is_text():
 
     v = code_version()
     assert isinstance(v, str) and v
+
+
+class _FlagsJointLimitFrom:
+    """The case study's own law, plus a JOINT_LIMIT flag from frame `k0` on."""
+
+    def __init__(self, law, k0: int):
+        self.law, self.k0, self.k = law, k0, 0
+
+    def __getattr__(self, name):
+        return getattr(self.law, name)
+
+    def command(self, obs, memory):
+        from controllers.base import Command, Fault, add_fault
+
+        c = self.law.command(obs, memory)
+        d = np.array(c.diagnostics, float)
+        if self.k >= self.k0:
+            add_fault(d, Fault.JOINT_LIMIT)
+        self.k += 1
+        return Command(qdot=c.qdot, memory=c.memory, diagnostics=d)
+
+
+def test_a_kinematic_trial_reports_when_each_fault_first_showed(kin):
+    """A law that flags a clamped joint rate from frame 3 on: the kinematic trial's row
+    names `joint_limit` first at 3 frame periods."""
+    from experiments.montecarlo.judge import _run_kinematic
+    from simulation.build import make_law, resolve_task
+
+    s = load_scenario("case_study")
+    s.controller.name = "ibvs"
+    task = resolve_task(s, kin)
+    law = _FlagsJointLimitFrom(make_law(s, task, kin), 3)
+    row = _run_kinematic(task, law, kin)
+    assert set(row["faults"]) >= {"joint_limit"}
+    assert np.isclose(row["faults"]["joint_limit"], 3 * task.period_s, rtol=1e-12)
+
+
+def test_each_epoch_trains_on_every_training_sample_once():
+    """At lr = 0 the network never changes, so each epoch's training loss (the mean over
+    its batches, weighted by their sizes) is the untrained network's mean squared
+    normalized error over all 16 training samples, 4 batches of 4."""
+    from types import SimpleNamespace
+
+    import torch
+
+    from controllers.ann.network import GainNet
+    from experiments.training.fit import fit_gain
+
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(16, 2))
+    y = rng.normal(size=(16, 2, 1))
+    torch.manual_seed(0)
+    net = GainNet(2, 2, 1, hidden=[4], activation="tanh").double()
+    hist = fit_gain(net, x, y, np.zeros(16, bool),
+                    SimpleNamespace(batch_size=4, lr=0.0, lr_min=0.0), epochs=2, seed=1,
+                    label="t", threads=1)
+    with torch.no_grad():
+        out = net(torch.as_tensor(x)).numpy().reshape(16, -1)  # physical units
+        scale = net.out_scale.numpy()
+    want = np.mean(((out - y.reshape(16, -1)) / scale) ** 2)
+    assert np.allclose(hist["train"], want, rtol=1e-9, atol=0)
