@@ -7,6 +7,7 @@ from __future__ import annotations
 import copy
 
 import numpy as np
+import pytest
 
 from simulation.scenario import load_scenario
 
@@ -165,3 +166,39 @@ def test_each_epoch_trains_on_every_training_sample_once():
         scale = net.out_scale.numpy()
     want = np.mean(((out - y.reshape(16, -1)) / scale) ** 2)
     assert np.allclose(hist["train"], want, rtol=1e-9, atol=0)
+
+
+class _Stop(Exception):
+    """Raised by a recorder where the command would start its work."""
+
+
+def test_the_joint_network_with_an_analytic_roll_learns_the_gain_at_q6_zero(
+        tmp_path, monkeypatch, kin):
+    """joint_roll_analytic: the joint network's inputs are [sin, cos] of q2..q5 (8
+    columns) and its labels the joint gains at q6 = 0. J_C in the camera frame does not
+    depend on q1, so each label is the gain at (0, q2..q5 read back from the inputs, 0)."""
+    from experiments.training import train
+    from experiments.training.labels import joint_gain_labels
+    from experiments.training.train import NetworkParams, OptimParams, TrainConfig
+
+    fits = []
+
+    def jobs(fit_jobs, *a, **k):
+        fits.extend(fit_jobs)
+        raise _Stop
+
+    monkeypatch.setattr(train, "run_jobs", jobs)
+    cfg = TrainConfig(teacher="ibvs", patterns=2, steps=4, noise=0.0, workers=1, seed=1,
+                      networks=NetworkParams(hidden=[8], joint_hidden=[8], joint_samples=20,
+                                             epochs=1, joint_epochs=1, augment=1,
+                                             joint_roll_analytic=True),
+                      optim=OptimParams(dtype="float64"))
+    with pytest.raises(_Stop):
+        train.train_pipeline(cfg, tmp_path, workers=1, progress=False)
+    joint = next(f for f in fits if f.name == "joint")
+    assert joint.x.shape[1] == 8
+    q = np.zeros((len(joint.x), 6))
+    q[:, 1:5] = np.arctan2(joint.x[:, :4], joint.x[:, 4:])
+    ctl = load_scenario(cfg.scenario).controller
+    want = joint_gain_labels(kin, q, float(ctl.sigma_threshold), float(ctl.max_damping))
+    np.testing.assert_allclose(joint.y, want, rtol=1e-9, atol=1e-9)
