@@ -202,3 +202,21 @@ def test_the_joint_network_with_an_analytic_roll_learns_the_gain_at_q6_zero(
     ctl = load_scenario(cfg.scenario).controller
     want = joint_gain_labels(kin, q, float(ctl.sigma_threshold), float(ctl.max_damping))
     np.testing.assert_allclose(joint.y, want, rtol=1e-9, atol=1e-9)
+
+
+# ----------------------------------------------------------------------------- runner
+def test_a_rives_runs_figures_use_the_camera_the_law_believes(tmp_path, monkeypatch):
+    """With a 10 % fx error the law computes its epipolar lines with fx x 1.1: its
+    figures get that camera, not the true one (fx 800 px)."""
+    from experiments import law_reports
+    from experiments.law_reports import LawReport
+    from experiments.runner import run_scenario
+
+    cams = []
+    monkeypatch.setitem(law_reports.LAW_REPORTS, "rives", lambda: LawReport(
+        metrics=lambda logs, T: {}, figures=lambda *a: cams.append(a[4:])))
+    s = load_scenario("case_study", ["duration_s=0.06", "controller.name=rives",
+                                     "camera.fx=800", "faults.intrinsics_error=[0.1,0,0,0]"])
+    run_scenario(s, "case_study", tmp_path, progress=False, figures=True)
+    assert len(cams) == 1 and len(cams[0]) == 1
+    assert np.isclose(cams[0][0].K[0, 0], 880.0, rtol=1e-12)
