@@ -220,3 +220,34 @@ def test_a_rives_runs_figures_use_the_camera_the_law_believes(tmp_path, monkeypa
     run_scenario(s, "case_study", tmp_path, progress=False, figures=True)
     assert len(cams) == 1 and len(cams[0]) == 1
     assert np.isclose(cams[0][0].K[0, 0], 880.0, rtol=1e-12)
+
+
+def test_an_augmented_state_loses_one_or_two_distinct_marks_evenly(tmp_path, monkeypatch):
+    """dropout_fraction 1: every jittered copy hides k ~ U{1, 2} distinct marks of the 8.
+    Over the ~4000 copies of 2 x 50 fully visible IBVS states (40 copies each), the share
+    hiding 2 is 0.5 (sd 0.008); hiding k marks drawn with replacement would make it
+    0.5 x 7/8 = 0.4375. Seeded: the same copies every run."""
+    from experiments.training import train
+    from experiments.training.train import NetworkParams, OptimParams, TrainConfig
+
+    fits = []
+
+    def jobs(fit_jobs, *a, **k):
+        fits.extend(fit_jobs)
+        raise _Stop
+
+    monkeypatch.setattr(train, "run_jobs", jobs)
+    cfg = TrainConfig(teacher="ibvs", patterns=2, steps=50, noise=0.0, workers=1, seed=1,
+                      networks=NetworkParams(hidden=[8], joint_hidden=[8], joint_samples=20,
+                                             epochs=1, joint_epochs=1, augment=40,
+                                             dropout_fraction=1.0),
+                      optim=OptimParams(dtype="float64"))
+    with pytest.raises(_Stop):
+        train.train_pipeline(cfg, tmp_path, workers=1, progress=False)
+    image = next(f for f in fits if f.name == "image")
+    hidden = 8 - image.x[:, -8:].sum(1)  # image_inputs' last N columns: the mask
+    assert len(image.x) == 2 * 50 * 41
+    assert np.sum(hidden == 0) == 2 * 50  # the originals (every mark visible)
+    assert set(np.unique(hidden[hidden > 0])) == {1, 2}
+    share = np.mean(hidden[hidden > 0] == 2)
+    assert 0.475 < share < 0.525, share
