@@ -251,3 +251,27 @@ def test_an_augmented_state_loses_one_or_two_distinct_marks_evenly(tmp_path, mon
     assert set(np.unique(hidden[hidden > 0])) == {1, 2}
     share = np.mean(hidden[hidden > 0] == 2)
     assert 0.475 < share < 0.525, share
+
+
+def test_a_rives_teachers_states_take_f_from_the_loops_estimate(monkeypatch, kin):
+    """A law that reads F (RIVES) is recorded with the loop's 8-point F: with all 8 marks
+    visible and a baseline, each frame's Fn comes from the estimator, not the pencil
+    fallback normalized_fundamental uses when the loop gave no F."""
+    from experiments.training import patterns
+    from simulation.build import make_law, resolve_task
+
+    sources = []
+    real = patterns.normalized_fundamental
+
+    def spy(*a, **k):
+        Fn, src = real(*a, **k)
+        sources.append(src)
+        return Fn, src
+
+    monkeypatch.setattr(patterns, "normalized_fundamental", spy)
+    s = load_scenario("case_study")
+    s.controller.name = "rives"
+    task = resolve_task(s, kin)
+    rows = patterns.record_states(task, make_law(s, task, kin), kin, 3, skip_epipolar=False)
+    assert sources == ["estimator"] * 3
+    assert rows["has_Fn"].all()
