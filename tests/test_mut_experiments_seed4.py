@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+from study_records import compare_metrics
 
 from common import seeds
 
@@ -26,19 +27,9 @@ def test_a_checkpoint_without_recorded_streams_was_trained_on_the_two_training_s
 def test_the_displacement_lines_print_each_rate_in_percent():
     from experiments.report_ann import format_compare
 
-    m = {"teacher": "rives", "tasks": 4, "convergence_rate": 1.0,
-         "teacher_convergence_rate": 1.0, "dq_step_error_rms_rad": 1e-6,
-         "dq_step_error_max_rad": 2e-6,
-         "dq_step_error_by_joint": {"median_abs_rad": [0.0] * 6,
-                                    "within_chapter_fraction": [1.0] * 6},
-         "dq_label_error_rms_rad": None, "dq_label_error_max_rad": None,
-         "joint_traj_diff_median_rad": 0.0, "checkpoint_generation_time_s": None,
-         "checkpoint_train_time_s": None,
-         "displacement_sweep": {"0.5": {"convergence_rate": 1.0,
-                                        "teacher_convergence_rate": 0.25},
-                                "3.0": {"convergence_rate": 0.75,
-                                        "teacher_convergence_rate": 1.0}},
-         "drake_case_study": {}}
+    m = compare_metrics(displacement_sweep={
+        "0.5": {"convergence_rate": 1.0, "teacher_convergence_rate": 0.25},
+        "3.0": {"convergence_rate": 0.75, "teacher_convergence_rate": 1.0}})
     lines = format_compare(m).split("\n")
     assert lines[-2:] == ["displacement x0.5   network 100%, teacher 25%",
                           "displacement x3.0   network 75%, teacher 100%"]

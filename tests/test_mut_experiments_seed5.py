@@ -10,6 +10,7 @@ import sys
 
 import numpy as np
 import pytest
+from study_records import eval_result
 
 from simulation.scenario import load_scenario
 
@@ -87,14 +88,7 @@ def test_compare_passes_the_ray_address_on(tmp_path, monkeypatch):
 
 
 # ----------------------------------------------------------------------------- evaluation
-def _task(stream, dq_net, dq_teacher, index=0):
-    dq_net, dq_teacher = np.asarray(dq_net, float), np.asarray(dq_teacher, float)
-    return {"index": index, "stream": stream, "err_net": np.array([5.0, 0.1]),
-            "status_net": "converged", "err_teacher": np.array([5.0, 0.1]),
-            "status_teacher": "converged", "converge_px": 1.0,
-            "dq_net": dq_net, "dq_teacher": dq_teacher,
-            "q_net": np.cumsum(dq_net, axis=0), "q_teacher": np.cumsum(dq_teacher, axis=0),
-            "label_err": dq_net - dq_teacher, "ood_max": 0.0, "ood_frames": 0}
+_task = eval_result
 
 
 def test_the_bootstrap_intervals_use_the_resamples_asked_for():

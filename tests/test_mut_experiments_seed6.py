@@ -8,6 +8,7 @@ import copy
 
 import numpy as np
 import pytest
+from study_records import compare_metrics, eval_result
 
 from simulation.scenario import load_scenario
 
@@ -26,14 +27,7 @@ def test_compare_exits_2_on_an_unreadable_checkpoint(tmp_path, capsys):
 
 
 # ----------------------------------------------------------------------------- evaluation
-def _task(stream, dq_net, dq_teacher, index=0):
-    dq_net, dq_teacher = np.asarray(dq_net, float), np.asarray(dq_teacher, float)
-    return {"index": index, "stream": stream, "err_net": np.array([5.0, 0.1]),
-            "status_net": "converged", "err_teacher": np.array([5.0, 0.1]),
-            "status_teacher": "converged", "converge_px": 1.0,
-            "dq_net": dq_net, "dq_teacher": dq_teacher,
-            "q_net": np.cumsum(dq_net, axis=0), "q_teacher": np.cumsum(dq_teacher, axis=0),
-            "label_err": dq_net - dq_teacher, "ood_max": 0.0, "ood_frames": 0}
+_task = eval_result
 
 
 def test_the_step_rms_interval_covers_the_chapters_60_iterations_only():
@@ -58,19 +52,10 @@ def test_the_step_rms_interval_covers_the_chapters_60_iterations_only():
 def test_a_baselines_worst_stream_rate_prints_in_percent():
     from experiments.report_ann import format_compare
 
-    m = {"teacher": "rives", "tasks": 4, "convergence_rate": 1.0,
-         "teacher_convergence_rate": 1.0, "dq_step_error_rms_rad": 1e-6,
-         "dq_step_error_max_rad": 2e-6,
-         "dq_step_error_by_joint": {"median_abs_rad": [0.0] * 6,
-                                    "within_chapter_fraction": [1.0] * 6},
-         "dq_label_error_rms_rad": None, "dq_label_error_max_rad": None,
-         "joint_traj_diff_median_rad": 0.0, "checkpoint_generation_time_s": None,
-         "checkpoint_train_time_s": None,
-         "baselines": {"mean_gain": {"convergence_rate": 0.75,
-                                     "worst_stream": {"convergence_rate": 1.0},
-                                     "dq_step_error_rms_rad": 1e-3,
-                                     "joint_traj_diff_median_rad": 2e-3}},
-         "displacement_sweep": {}, "drake_case_study": {}}
+    m = compare_metrics(baselines={"mean_gain": {"convergence_rate": 0.75,
+                                                 "worst_stream": {"convergence_rate": 1.0},
+                                                 "dq_step_error_rms_rad": 1e-3,
+                                                 "joint_traj_diff_median_rad": 2e-3}})
     line = next(s for s in format_compare(m).split("\n") if s.startswith("baseline"))
     assert "converged 75.0% (worst stream 100%)" in line
 
