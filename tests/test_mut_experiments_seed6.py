@@ -156,15 +156,9 @@ def test_each_epoch_trains_on_every_training_sample_once():
 class _Stop(Exception):
     """Raised by a recorder where the command would start its work."""
 
-
-def test_the_joint_network_with_an_analytic_roll_learns_the_gain_at_q6_zero(
-        tmp_path, monkeypatch, kin):
-    """joint_roll_analytic: the joint network's inputs are [sin, cos] of q2..q5 (8
-    columns) and its labels the joint gains at q6 = 0. J_C in the camera frame does not
-    depend on q1, so each label is the gain at (0, q2..q5 read back from the inputs, 0)."""
+def _fit_jobs(cfg, out_dir, monkeypatch) -> list:
+    """The fit jobs train_pipeline hands its executor for cfg (the pipeline is stopped there)."""
     from experiments.training import train
-    from experiments.training.labels import joint_gain_labels
-    from experiments.training.train import NetworkParams, OptimParams, TrainConfig
 
     fits = []
 
@@ -173,13 +167,25 @@ def test_the_joint_network_with_an_analytic_roll_learns_the_gain_at_q6_zero(
         raise _Stop
 
     monkeypatch.setattr(train, "run_jobs", jobs)
+    with pytest.raises(_Stop):
+        train.train_pipeline(cfg, out_dir, workers=1, progress=False)
+    return fits
+
+
+def test_the_joint_network_with_an_analytic_roll_learns_the_gain_at_q6_zero(
+        tmp_path, monkeypatch, kin):
+    """joint_roll_analytic: the joint network's inputs are [sin, cos] of q2..q5 (8
+    columns) and its labels the joint gains at q6 = 0. J_C in the camera frame does not
+    depend on q1, so each label is the gain at (0, q2..q5 read back from the inputs, 0)."""
+    from experiments.training.labels import joint_gain_labels
+    from experiments.training.train import NetworkParams, OptimParams, TrainConfig
+
     cfg = TrainConfig(teacher="ibvs", patterns=2, steps=4, noise=0.0, workers=1, seed=1,
                       networks=NetworkParams(hidden=[8], joint_hidden=[8], joint_samples=20,
                                              epochs=1, joint_epochs=1, augment=1,
                                              joint_roll_analytic=True),
                       optim=OptimParams(dtype="float64"))
-    with pytest.raises(_Stop):
-        train.train_pipeline(cfg, tmp_path, workers=1, progress=False)
+    fits = _fit_jobs(cfg, tmp_path, monkeypatch)
     joint = next(f for f in fits if f.name == "joint")
     assert joint.x.shape[1] == 8
     q = np.zeros((len(joint.x), 6))
@@ -212,23 +218,14 @@ def test_an_augmented_state_loses_one_or_two_distinct_marks_evenly(tmp_path, mon
     Over the ~4000 copies of 2 x 50 fully visible IBVS states (40 copies each), the share
     hiding 2 is 0.5 (sd 0.008); hiding k marks drawn with replacement would make it
     0.5 x 7/8 = 0.4375. Seeded: the same copies every run."""
-    from experiments.training import train
     from experiments.training.train import NetworkParams, OptimParams, TrainConfig
 
-    fits = []
-
-    def jobs(fit_jobs, *a, **k):
-        fits.extend(fit_jobs)
-        raise _Stop
-
-    monkeypatch.setattr(train, "run_jobs", jobs)
     cfg = TrainConfig(teacher="ibvs", patterns=2, steps=50, noise=0.0, workers=1, seed=1,
                       networks=NetworkParams(hidden=[8], joint_hidden=[8], joint_samples=20,
                                              epochs=1, joint_epochs=1, augment=40,
                                              dropout_fraction=1.0),
                       optim=OptimParams(dtype="float64"))
-    with pytest.raises(_Stop):
-        train.train_pipeline(cfg, tmp_path, workers=1, progress=False)
+    fits = _fit_jobs(cfg, tmp_path, monkeypatch)
     image = next(f for f in fits if f.name == "image")
     hidden = 8 - image.x[:, -8:].sum(1)  # image_inputs' last N columns: the mask
     assert len(image.x) == 2 * 50 * 41
