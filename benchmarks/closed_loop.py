@@ -85,6 +85,11 @@ SCENARIOS = {"ibvs": "case_study", "rives": "rives", "ann": "ann", "ann_no_newto
 EXTRA_OVERRIDES = {"ann_no_newton": ["controller.ann.newton_steps=0"]}
 
 
+def scenario_of(name: str, overrides: list[str]):
+    """The scenario a benchmark row `name` (a SCENARIOS key) runs, with the run's overrides."""
+    return load_scenario(SCENARIOS[name], overrides + EXTRA_OVERRIDES.get(name, []))
+
+
 def timed(make, duration: float, clock=time.process_time) -> float:
     sim = make()
     sim.Initialize()
@@ -96,7 +101,7 @@ def timed(make, duration: float, clock=time.process_time) -> float:
 def worker(names: list[str], overrides: list[str], duration: float, clock) -> dict:
     """One sample of the floor and of each controller's full loop (s), this process's code."""
     kin = PumaKinematics()
-    cases = {n: load_scenario(SCENARIOS[n], overrides + EXTRA_OVERRIDES.get(n, [])) for n in names}
+    cases = {n: scenario_of(n, overrides) for n in names}
     tasks = {n: resolve_task(s, kin) for n, s in cases.items()}
     makes = {"floor": lambda: floor_simulator(tasks[names[0]])}
     for n, s in cases.items():
@@ -170,7 +175,7 @@ def main() -> None:
     kin = PumaKinematics()
     cases = {}
     for name in names:
-        s = load_scenario(SCENARIOS[name], overrides + EXTRA_OVERRIDES.get(name, []))
+        s = scenario_of(name, overrides)
         cases[name] = (s, resolve_task(s, kin))
     task0 = cases[names[0]][1]
 
