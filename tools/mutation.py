@@ -154,15 +154,17 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_rives.py", "tests/test_new_law_registry.py",
                   # the tests of the survivors of seed 1 and the others that reach
                   # experiments/ code in-process (run.py, the training pipeline, the
-                  # checkpoints compare loads, shard loading); not test_meshcat_page.py
-                  # (Chromium: 8 s a run), not test_signals.py (subprocesses only)
+                  # checkpoints compare loads, shard loading), test_meshcat_page.py (the
+                  # runner's live-Meshcat lines; Chromium, ~10 s, reached only by the
+                  # runner's functions); not test_signals.py (subprocesses only)
                   "tests/test_gaps_compare_training.py",
                   "tests/test_gaps_montecarlo_watch.py", "tests/test_mut_experiments_gaps.py",
                   "tests/test_mut_experiments_seed4.py", "tests/test_mut_experiments_seed5.py",
                   "tests/test_mut_experiments_seed6.py",
                   "tests/test_ann_teachers.py", "tests/test_ann_chapter.py",
                   "tests/test_ann_scenario_params.py", "tests/test_ann_checkpoint_strict.py",
-                  "tests/test_scenarios.py", "tests/test_security.py"],
+                  "tests/test_scenarios.py", "tests/test_security.py",
+                  "tests/test_meshcat_page.py"],
         "deselect": "not ray and not token_head and not serve_keeps and not meshcat_host",
     },
 }
