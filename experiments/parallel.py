@@ -215,13 +215,7 @@ def run(fn: Callable, jobs: Iterable, *, workers: int | None = None,
         src = _Source(jobs, window=1)
         if src.exhausted():
             return
-        ray = ensure_ray(address, workers)
-        cpus = int(ray.cluster_resources().get("CPU", 1))
-        workers = workers or cpus
-        limit = workers if workers < cpus else 2 * cpus  # a queue of one per CPU hides latency
-        src.window = 4 * limit
-        where = f"ray, {min(workers, cpus)} of {cpus} CPUs"
-        gen = _run_ray(ray, fn, src, limit)
+        where, gen = _start_ray(fn, src, address, workers)
     bar = tqdm(total=total, desc=f"{desc} [{where}]", unit=unit, disable=not progress,
                smoothing=0.05, leave=False)
     failed = 0
@@ -240,6 +234,17 @@ def run(fn: Callable, jobs: Iterable, *, workers: int | None = None,
     finally:
         gen.close()
         bar.close()
+
+
+def _start_ray(fn: Callable, src: _Source, address: str | None, workers: int | None
+               ) -> tuple[str, Iterator[Outcome]]:
+    """Join (or start) Ray and run fn over src on it: (where, the outcomes as they finish)."""
+    ray = ensure_ray(address, workers)
+    cpus = int(ray.cluster_resources().get("CPU", 1))
+    workers = workers or cpus
+    limit = workers if workers < cpus else 2 * cpus  # a queue of one per CPU hides latency
+    src.window = 4 * limit
+    return f"ray, {min(workers, cpus)} of {cpus} CPUs", _run_ray(ray, fn, src, limit)
 
 
 def run_ordered(fn: Callable, jobs: Sequence, **kwargs) -> list[Outcome]:

@@ -137,7 +137,7 @@ PACKAGES: dict[str, dict] = {
             r"|_save)",
             r"experiments\.parallel\.(runtime_env|ensure_ray|running_head|token_available"
             r"|_is_loopback_address|join_ray|start_local_ray|_token_mode|token_auth_enabled"
-            r"|stop_ray|_run_ray)",
+            r"|stop_ray|_run_ray|_start_ray)",
         ],
         "tests": ["tests/test_mut_montecarlo_summary.py", "tests/test_mut_report_text.py",
                   "tests/test_mut_study_stats.py", "tests/test_mut_montecarlo_args.py",
