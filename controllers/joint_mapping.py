@@ -63,17 +63,21 @@ def limit_joint_rates(
     joint stops at the margin. Velocity limits scale the whole vector uniformly (the direction
     of motion in joint space is kept). Returns (qdot, clamped?).
     """
-    qdot = np.array(qdot, dtype=float)
-    lo = limits[:, 0] + margin_rad
-    hi = limits[:, 1] - margin_rad
-    q_next = q + qdot * period_s
-    clamped = bool(((q_next > hi) | (q_next < lo)).any())
+    # Six joints: scalar Python (the same IEEE operations as the array form, in a few
+    # microseconds instead of ~15 numpy calls on the per-frame path).
+    qs, rates = np.asarray(q, dtype=float).tolist(), np.asarray(qdot, dtype=float).tolist()
+    bounds = [(lo + margin_rad, hi - margin_rad) for lo, hi in limits.tolist()]
+    clamped = False
+    for qi, ri, (lo, hi) in zip(qs, rates, bounds, strict=True):
+        q_next = qi + ri * period_s
+        if q_next > hi or q_next < lo:
+            clamped = True
+            break
     if clamped:
-        max_up = np.maximum(hi - q, 0.0) / period_s
-        max_down = np.minimum(lo - q, 0.0) / period_s
-        qdot = np.clip(qdot, max_down, max_up)
+        rates = [min(max(ri, min(lo - qi, 0.0) / period_s), max(hi - qi, 0.0) / period_s)
+                 for qi, ri, (lo, hi) in zip(qs, rates, bounds, strict=True)]
     if velocity_limits is not None:
-        ratio = float((np.abs(qdot) / velocity_limits).max())
+        ratio = max(abs(ri) / vi for ri, vi in zip(rates, velocity_limits.tolist(), strict=True))
         if ratio > 1.0:
-            qdot = qdot / ratio
-    return qdot, clamped
+            rates = [ri / ratio for ri in rates]
+    return np.array(rates), clamped
