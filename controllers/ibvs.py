@@ -116,8 +116,8 @@ def least_squares(L: np.ndarray, e: np.ndarray) -> np.ndarray:
     if m >= n:
         qr, x, info = _GELS(L, e)
         if info == 0:
-            r = np.abs(qr.diagonal())
-            if r.min() > 1e-8 * r.max():
+            r = [abs(ri) for ri in qr.diagonal().tolist()]  # (n <= 6: scalars are cheaper)
+            if min(r) > 1e-8 * max(r):
                 return x[:n]
     return np.linalg.pinv(L) @ e
 

@@ -24,7 +24,7 @@ from diagrams.ports import (
 )
 from vision.camera import PinholeCamera
 from vision.frame_pipeline import FrameFaults, advance_frames, initial_frames
-from vision.marks import observe_marks_unchecked
+from vision.marks import marks_in_world, project_marks_unchecked
 
 
 class CameraFeatureProjector(LeafSystem):
@@ -53,6 +53,8 @@ class CameraFeatureProjector(LeafSystem):
         self.seed = self.faults.seed
         self._no_buffer = np.zeros(0)
         self._faultless = self.faults == FrameFaults(seed=self.faults.seed)
+        # (X_WT's bytes, p_WM (N, 3)): the marks in W of the last target pose (a pure memo).
+        self._marks: tuple[bytes, np.ndarray] = (b"", np.zeros((0, 3)))
 
         self.body_poses_port = self.DeclareAbstractInputPort(
             "body_poses", AbstractValue.Make([RigidTransform()])
@@ -83,10 +85,14 @@ class CameraFeatureProjector(LeafSystem):
         """The exact projection of the marks now: (uv (N, 2) px, Z (N,) m, visible (N,))."""
         X_WT = self.target_pose_port.Eval(context).GetAsMatrix4()
         X_WC = self.X_WC(context)
-        if not (np.isfinite(X_WT).all() and np.isfinite(X_WC).all()):  # name the port
-            check_port_value(self, self.target_pose_port, context, X_WT)
+        key = X_WT.tobytes()
+        if key != self._marks[0]:  # the marks in W, kept while the target does not move
+            if not np.isfinite(X_WT).all():  # (a kept pose was finite)
+                check_port_value(self, self.target_pose_port, context, X_WT)  # names the port
+            self._marks = (key, marks_in_world(X_WT, self.p_TM))
+        if not np.isfinite(X_WC).all():
             check_port_value(self, self.body_poses_port, context, X_WC)
-        return observe_marks_unchecked(self.camera, X_WC, X_WT, self.p_TM)
+        return project_marks_unchecked(self.camera, X_WC, self._marks[1])
 
     def _frame_index(self, context: Context) -> int:
         return int(round(context.get_time() / self.period_s))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numbers
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 
@@ -81,6 +82,23 @@ class PinholeCamera:
             ]
         )
 
+    # Read-only constants of the per-frame paths, made once per camera (a fresh K costs a
+    # nested-list conversion, a tuple operand a conversion per call).
+    @cached_property
+    def K_readonly(self) -> np.ndarray:
+        """:attr:`K` (3, 3), made once and read-only."""
+        return _read_only(self.K)
+
+    @cached_property
+    def focal_xy(self) -> np.ndarray:
+        """(fx, fy) (2,) px, read-only."""
+        return _read_only(np.array([self.fx, self.fy]))
+
+    @cached_property
+    def principal_xy(self) -> np.ndarray:
+        """(cx, cy) (2,) px, read-only."""
+        return _read_only(np.array([self.cx, self.cy]))
+
     def projection_matrix(self, X_WC: np.ndarray) -> np.ndarray:
         """3x4 projection matrix P = K [R_CW | p_CW] of a camera at pose X_WC (world W)."""
         X_CW = invert_pose(X_WC)
@@ -138,7 +156,7 @@ class PinholeCamera:
     def to_normalized_unchecked(self, uv: np.ndarray) -> np.ndarray:
         """to_normalized for finite uv (..., 2) px without the checks (the per-frame path;
         the same arithmetic)."""
-        return (uv - (self.cx, self.cy)) / (self.fx, self.fy)
+        return (uv - self.principal_xy) / self.focal_xy
 
     def to_pixels(self, xy: np.ndarray) -> np.ndarray:
         """Normalized coordinates (..., 2) -> pixels uv = (fx x + cx, fy y + cy)."""
@@ -168,3 +186,8 @@ class PinholeCamera:
     ) -> PinholeCamera:
         """Same as :meth:`with_intrinsics_error` with the four fractions as arguments."""
         return self.with_intrinsics_error(np.array([err_fx, err_fy, err_cx, err_cy], float))
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a

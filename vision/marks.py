@@ -32,21 +32,36 @@ def observe_marks_unchecked(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """observe_marks for finite 4x4 poses and marks (N, 3) (the per-frame path): the same
     projection and visibility rule (PinholeCamera.project / visible) in a few array ops."""
-    R_WC = X_WC[:3, :3]
-    p_CM = (p_TM @ X_WT[:3, :3].T + X_WT[:3, 3] - X_WC[:3, 3]) @ R_WC  # as observe_marks
+    return project_marks_unchecked(camera, X_WC, marks_in_world(X_WT, p_TM), min_depth)
+
+
+def marks_in_world(X_WT: np.ndarray, p_TM: np.ndarray) -> np.ndarray:
+    """p_WM (N, 3) m of marks p_TM (N, 3) on a target at X_WT (4x4), as observe_marks forms
+    them (constant for a static target: the projector keeps them)."""
+    return p_TM @ X_WT[:3, :3].T + X_WT[:3, 3]
+
+
+def project_marks_unchecked(
+    camera: PinholeCamera, X_WC: np.ndarray, p_WM: np.ndarray, min_depth: float = 1e-6
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """observe_marks_unchecked from the marks' world positions p_WM (N, 3) m (finite):
+    (uv (N, 2) px, Z (N,) m, visible (N,) bool)."""
+    p_CM = (p_WM - X_WC[:3, 3]) @ X_WC[:3, :3]  # as observe_marks
     Z = p_CM[:, 2].copy()
-    uv = p_CM[:, :2] * (camera.fx, camera.fy)
+    uv = p_CM[:, :2] * camera.focal_xy
     uv /= np.maximum(Z, min_depth)[:, None]
-    uv += (camera.cx, camera.cy)
+    uv += camera.principal_xy
     if not np.isfinite(uv).all():
         raise NonFiniteInputError("p_CP: coordinates too large, projection overflowed")
     return uv, Z, _visible(camera, uv, Z, min_depth)
 
 
 def _visible(camera: PinholeCamera, uv: np.ndarray, Z: np.ndarray, min_depth: float):
-    """PinholeCamera.visible without its checks: in front and inside [0, w) x [0, h)."""
-    u, v = uv[:, 0], uv[:, 1]
-    return (Z > min_depth) & (u >= 0.0) & (u < camera.width) & (v >= 0.0) & (v < camera.height)
+    """PinholeCamera.visible without its checks: in front and inside [0, w) x [0, h), for
+    finite uv (N, 2) and Z (N,) (scalar comparisons: cheaper than nine array ops for N ~ 8)."""
+    w, h = camera.width, camera.height
+    return np.array([z > min_depth and 0.0 <= u < w and 0.0 <= v < h
+                     for (u, v), z in zip(uv.tolist(), Z.tolist(), strict=True)], dtype=bool)
 
 
 def measure_marks(
