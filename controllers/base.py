@@ -97,9 +97,10 @@ class Observation:
     def feature_error_px(self) -> float:
         """RMS over visible marks of the pixel distance to the desired features."""
         m = self.visible
-        if m.all():
+        n_vis = np.count_nonzero(m)
+        if n_vis == m.size:
             d = self.uv - self.uv_desired
-        elif not m.any():
+        elif n_vis == 0:
             return float("inf")
         else:
             d = self.uv[m] - self.uv_desired[m]

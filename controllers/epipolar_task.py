@@ -52,10 +52,9 @@ def epipolar_rows(Fn: np.ndarray, xy: np.ndarray,
         raise ValueError(f"epipolar_rows: form {form!r}, expected 'exact' or 'egt'")
     xh = np.ones(xy.shape[:-1] + (3,))
     xh[..., :2] = xy
-    if Fn.ndim == 2:
-        lines = np.dot(xh, Fn.T)  # l_i = Fn x~_i, (N, 3)
-    else:
-        lines = np.matmul(xh, np.swapaxes(Fn, -1, -2))
+    if Fn.ndim == 2 and xy.ndim == 2:
+        return _frame_rows(np.dot(xh, Fn.T), xy, form == "exact")
+    lines = np.matmul(xh, np.swapaxes(Fn, -1, -2))
     e = (xh * lines).sum(axis=-1)
     x, y = xy[..., 0], xy[..., 1]
     xy_ = x * y
@@ -68,6 +67,25 @@ def epipolar_rows(Fn: np.ndarray, xy: np.ndarray,
         L[..., 0] += e * y
         L[..., 1] -= e * x
     return e, L
+
+
+def _frame_rows(lines: np.ndarray, xy: np.ndarray,
+                exact: bool) -> tuple[np.ndarray, np.ndarray]:
+    """epipolar_rows of one frame from its lines l_i = Fn x~_i (N, 3) and points xy (N, 2):
+    the same operations in the same order on Python floats (N ~ 8: cheaper than ~30 array
+    operations on the per-frame path; bit-identical)."""
+    e, L = [], []
+    for (x, y), (lu, lv, lw) in zip(xy.tolist(), lines.tolist(), strict=True):
+        ei = (x * lu + y * lv) + lw
+        xy_ = x * y
+        r0 = lu * xy_ + lv * (1.0 + y * y)
+        r1 = lu * -(1.0 + x * x) + lv * -xy_
+        if exact:
+            r0 += ei * y
+            r1 -= ei * x
+        e.append(ei)
+        L.append((r0, r1, lu * y + lv * -x))
+    return np.array(e), np.array(L).reshape(len(L), 3)
 
 
 def rotation_error(Fn: np.ndarray, xy: np.ndarray,
@@ -163,13 +181,14 @@ def normalized_fundamental(
     there). "": neither is usable (Fn is None).
     """
     m = np.asarray(visible, dtype=bool)
-    n_vis = int(m.sum())
+    n_vis = int(np.count_nonzero(m))
     if n_vis < MIN_EPIPOLAR_POINTS:
         return None, ""
     if epipolar_valid and F is not None:
         F = np.asarray(F, float)
-        if np.isfinite(F).all() and (F != 0.0).any():
-            K = camera.K
+        f = F.reshape(9).tolist()
+        if all(map(math.isfinite, f)) and any(f):
+            K = camera.K_readonly
             Fn = np.dot(np.dot(K.T, F), K)  # fundamental_to_normalized, F and K known good
             f = Fn.reshape(9)
             return Fn / math.sqrt(float(np.dot(f, f))), "estimator"
