@@ -49,7 +49,7 @@ def estimate_epipolar_unchecked(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """estimate_epipolar for inputs already checked: uv, uv_desired (N, 2) finite float px,
     visible (N,) bool (the per-frame path; the diagram checks its ports)."""
-    n_vis = int(visible.sum())
+    n_vis = int(np.count_nonzero(visible))
     if n_vis < MIN_POINTS:
         return np.zeros((3, 3)), np.zeros(3), np.zeros(3), np.array([0.0, 1.0, 0.0, n_vis])
     if n_vis < visible.shape[0]:

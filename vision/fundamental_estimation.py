@@ -262,15 +262,14 @@ def fundamental_kernel(
          c2 - sb * (bx * c0 + by * c1)]
     norm = math.sqrt(sum(x * x for x in f))
     k = (1.0 if max(f, key=abs) >= 0 else -1.0) / (norm if norm > 0.0 else 1.0)
-    F = np.array(f).reshape(3, 3)
-    F *= k
+    F = np.array([x * k for x in f]).reshape(3, 3)
     # Sampson residual (px), from the normalized quantities (see the docstring).
     r = np.dot(A, G.reshape(9))
     Y = np.empty((n, 4))
     Y[:, :2] = np.dot(H[:, :3], G[:2].T)
     Y[:, 2:] = np.dot(H[:, 3:], G[:, :2])
-    den = np.dot(Y * Y, (sb * sb, sb * sb, sa * sa, sa * sa))
-    if float(den.min()) > 0.0:
+    den = np.dot(Y * Y, np.array((sb * sb, sb * sb, sa * sa, sa * sa)))
+    if min(den.tolist()) > 0.0:
         residual = math.sqrt(float(np.dot(r, r / den)) / n)
     else:
         residual = float(np.sqrt(np.mean(sampson_residual(F, a, b) ** 2)))

@@ -66,7 +66,8 @@ def hartley_normalize_pair(
     ok = (da > rel_tol * (1.0 + max(abs(ax), abs(ay)))
           and db > rel_tol * (1.0 + max(abs(bx), abs(by))))
     sa, sb = (_SQRT2 / da, _SQRT2 / db) if ok else (1.0, 1.0)
-    Q *= (sa, sa, sb, sb)
+    Q[:, :2] *= sa
+    Q[:, 2:] *= sb
     H = np.concatenate((Q[:, :2], ones, Q[:, 2:], ones), axis=1)
     return H, (ax, ay, bx, by), sa, sb, ok
 
