@@ -234,3 +234,19 @@ def test_projector_with_latency_delivers_the_first_frame_until_its_pipeline_fill
                                    atol=1e-9, err_msg=f"after frame {k}")
         np.testing.assert_allclose(proj.depth_port.Eval(ctx), Z, atol=1e-12)
         np.testing.assert_array_equal(proj.visible_port.Eval(ctx), np.ones(3))
+
+
+def test_projector_follows_a_target_that_moves_between_frames():
+    """The marks' world positions are kept while X_WT is unchanged: a new X_WT must give the
+    new target's projection (against Drake's transforms and K by hand), and the old one's
+    back again."""
+    q = np.array([0.1, 0.6, -2.9, 0.2, -0.5, 1.4])
+    X_WCam = plant_camera_pose(q)
+    poses = [(X_WCam @ RigidTransform(RollPitchYaw(0.1 * k, -0.2, 0.05), [0.01 * k, 0.0, 0.4]))
+             .GetAsMatrix4() for k in range(3)]
+    proj, ctx, p_TM, X_WCam2 = _projector_with_plant(q, poses[0])
+    for X_WT in poses + poses[:1]:
+        proj.target_pose_port.FixValue(ctx, AbstractValue.Make(RigidTransform(X_WT)))
+        uv, Z, vis = proj.capture(ctx)
+        np.testing.assert_allclose(uv, _clean_uv(X_WCam2, X_WT, p_TM), atol=1e-9)
+        np.testing.assert_array_equal(vis, [True, True, True])

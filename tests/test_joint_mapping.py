@@ -172,3 +172,32 @@ def test_velocity_limits_scale_a_command_just_over_them():
     at_limit = np.array([2.0, 1.0, 0, 0, 0, 0])  # exactly at the limit: unchanged
     np.testing.assert_array_equal(limit_joint_rates(np.zeros(6), at_limit, limits, 0.01,
                                                     velocity_limits=vmax)[0], at_limit)
+
+
+def test_limit_joint_rates_equals_the_array_rule_on_random_states():
+    """Against the rule written with arrays (clip each rate so q + qdot T stays within the
+    margins, then scale by the largest |qdot_i| / limit_i above 1), on random states near and
+    past the limits, with and without velocity limits: the same values and clamp flags."""
+    lim, T, margin = JOINT_LIMITS_RAD, 0.02, 0.05
+    lo, hi = lim[:, 0] + margin, lim[:, 1] - margin
+    rng = np.random.default_rng(17)
+    n_clamped = n_scaled = 0
+    for _ in range(400):
+        q = rng.uniform(lim[:, 0] - 0.1, lim[:, 1] + 0.1)
+        qdot = rng.normal(0.0, 10.0 ** rng.uniform(-1, 1.5), 6)
+        q_next = q + qdot * T
+        want_clamped = bool(np.any((q_next > hi) | (q_next < lo)))
+        ref = np.clip(qdot, np.minimum(lo - q, 0.0) / T, np.maximum(hi - q, 0.0) / T) \
+            if want_clamped else qdot.copy()
+        out, clamped = limit_joint_rates(q, qdot, lim, T, margin_rad=margin)
+        assert clamped == want_clamped
+        np.testing.assert_allclose(out, ref, rtol=1e-15, atol=0.0)
+        ratio = np.max(np.abs(ref) / VELOCITY_LIMITS)
+        scaled = ref / ratio if ratio > 1.0 else ref
+        out, clamped = limit_joint_rates(q, qdot, lim, T, margin_rad=margin,
+                                         velocity_limits=VELOCITY_LIMITS)
+        assert clamped == want_clamped
+        np.testing.assert_allclose(out, scaled, rtol=1e-15, atol=0.0)
+        n_clamped += want_clamped
+        n_scaled += ratio > 1.0
+    assert 50 < n_clamped < 350 and 50 < n_scaled < 350  # both branches exercised

@@ -144,6 +144,45 @@ def test_marks_kernels_are_bit_identical_to_the_checked_ones():
         np.testing.assert_array_equal(a, b)
 
 
+def test_marks_kernels_visibility_at_the_image_borders_and_the_depth_limit():
+    """The scalar visibility rule of the per-frame path equals PinholeCamera.visible (the
+    checked one) at and around every border of [0, w) x [0, h) and at Z = min_depth; the
+    static-target split (marks_in_world, then project_marks_unchecked) equals the whole."""
+    from vision.marks import _visible, marks_in_world, project_marks_unchecked
+
+    uv = np.array([[0.0, 0.0], [640.0, 10.0], [639.999, 479.999], [-1e-9, 5.0], [5.0, 480.0],
+                   [5.0, 479.5], [700.0, -3.0], [320.0, 240.0], [320.0, 240.0]])
+    Z = np.array([1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1e-6, -2.0])
+    expected = CAM.visible(uv, Z)
+    np.testing.assert_array_equal(expected, [1, 0, 1, 0, 0, 1, 0, 0, 0])
+    got = _visible(CAM, uv, Z, 1e-6)
+    assert got.dtype == bool
+    np.testing.assert_array_equal(got, expected)
+    rng = np.random.default_rng(12)
+    X_WT = make_pose(Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix(), [0.05, -0.02, 0.1])
+    X_WC = _look_at(np.array([0.2, 0.1, -0.6]), np.zeros(3), np.array([0.0, -1.0, 0.0]))
+    p = rng.uniform(-0.3, 0.3, (40, 3))
+    whole = observe_marks(CAM, X_WC, X_WT, p)
+    assert 0 < whole[2].sum() < 40  # some marks out of view
+    for a, b in zip(whole, project_marks_unchecked(CAM, X_WC, marks_in_world(X_WT, p)),
+                    strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+
+
+def test_camera_constants_of_the_per_frame_path_are_its_intrinsics_read_only():
+    np.testing.assert_array_equal(CAM.K_readonly, [[800.0, 0.0, 320.0], [0.0, 780.0, 240.0],
+                                                   [0.0, 0.0, 1.0]])
+    np.testing.assert_array_equal(CAM.focal_xy, [800.0, 780.0])
+    np.testing.assert_array_equal(CAM.principal_xy, [320.0, 240.0])
+    for a in (CAM.K_readonly, CAM.focal_xy, CAM.principal_xy):
+        assert not a.flags.writeable
+    uv = np.random.default_rng(13).uniform(0, 640, (8, 2))
+    np.testing.assert_array_equal(CAM.to_normalized_unchecked(uv), CAM.to_normalized(uv))
+    other = CAM.with_intrinsics_error(np.array([0.1, 0.0, 0.0, -0.1]))  # not CAM's cache
+    np.testing.assert_allclose(other.focal_xy, [880.0, 780.0])
+    np.testing.assert_allclose(other.principal_xy, [320.0, 216.0])
+
+
 def test_interaction_kernel_equals_the_checked_matrix():
     rng = np.random.default_rng(5)
     uv, Z = rng.uniform(0, 640, (8, 2)), rng.uniform(0.3, 2.0, 8)
