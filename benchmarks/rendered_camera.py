@@ -66,7 +66,7 @@ def worker(renderer: str, repeats: int, duration: float) -> dict:
     from simulation.scenario import load_scenario
     from simulation.simulate import simulate_task
     from simulation.x_display import ensure_x_display
-    from vision.mark_detection import DetectorParams, detect_marks, predict_regions
+    from vision.mark_detection import detect_marks, predict_regions
     from vision.transforms import invert_pose
 
     kin = PumaKinematics()
@@ -92,7 +92,7 @@ def worker(renderer: str, repeats: int, duration: float) -> dict:
     e = np.linalg.norm((logs["uv"] - logs["uv_projected"]).reshape(frames, n, 2), axis=2)[vis]
     # Per frame, on the logged postures: render, detect (regions as in the loop; full frame).
     static = StaticRenderer(task.camera, task.p_TM, task.target_size_m, renderer=renderer)
-    params = DetectorParams(mark_radius_m=MARK_RADIUS_M)
+    params = static.params  # the loop's (unfaulted camera)
     step = max(1, int(round(task.period_s / np.min(np.diff(logs["state_t"])))))
     t_render, c_render, c_depth, t_roi, t_full, t_depth = [], [], [], [], [], []
     full_searches = 0

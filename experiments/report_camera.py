@@ -4,7 +4,9 @@ detected marks (x) and the desired ones (o); optionally an animated GIF of the w
 The images are re-rendered from the logged postures with the loop's renderer, lights and
 perception geometry (`simulation.render_camera.StaticRenderer`, target only: the arm is never
 in this camera's view in the scenarios here), and the loop's image faults are replayed with
-the same seeds, so they are the frames the detector saw.
+the same seeds, so they are the frames the detector saw. The unfaulted camera's images are
+dim (its light keeps VTK's FXAA from acting, simulation/render_camera.py), so the figures
+show them brightened by `CameraReplay.gain` (to the faulted camera's brightness).
 """
 
 from __future__ import annotations
@@ -20,7 +22,11 @@ import numpy as np  # noqa: E402
 from common.io import atomic_savefig  # noqa: E402
 from diagrams.mark_detector import image_noise_rng  # noqa: E402
 from models.kinematics import PumaKinematics  # noqa: E402
-from simulation.render_camera import StaticRenderer  # noqa: E402
+from simulation.render_camera import (  # noqa: E402
+    LIGHT_INTENSITY_IMAGE_FAULTS,
+    StaticRenderer,
+    light_intensity,
+)
 from simulation.task import ServoTask  # noqa: E402
 from vision.mark_detection import apply_image_faults, mark_colors  # noqa: E402
 from vision.transforms import invert_pose  # noqa: E402
@@ -34,8 +40,10 @@ class CameraReplay:
     def __init__(self, task: ServoTask, logs: dict[str, np.ndarray],
                  kinematics: PumaKinematics) -> None:
         self.task, self.logs, self.kin = task, logs, kinematics
+        light = light_intensity(task.faults)
         self.renderer = StaticRenderer(task.camera, task.p_TM, task.target_size_m,
-                                       task.faults.image_lighting_change)
+                                       task.faults.image_lighting_change, light=light)
+        self.gain = LIGHT_INTENSITY_IMAGE_FAULTS / light  # display brightening (>= 1)
         dt = np.min(np.diff(logs["state_t"])) if len(logs["state_t"]) > 1 else task.period_s
         self.step = max(1, int(round(task.period_s / dt)))
         self.frames = len(logs["uv_t"])
@@ -48,6 +56,13 @@ class CameraReplay:
         f = self.task.faults
         rng = image_noise_rng(self.task.seed, k) if f.image_noise_std > 0 else None
         return apply_image_faults(rgba, f.image_noise_std, f.image_blur_px, rng)
+
+    def shown(self, k: int) -> np.ndarray:
+        """image(k) brightened by `gain` for display (H, W, 3) uint8."""
+        img = self.image(k)
+        if self.gain == 1.0:
+            return img
+        return np.clip(np.rint(img * self.gain), 0, 255).astype(np.uint8)
 
     def detected(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Logged features (N, 2) px of frame k and their visibility (N,) bool."""
@@ -82,10 +97,11 @@ def write_camera_figures(out_dir: Path, task: ServoTask, logs: dict[str, np.ndar
         uv, vis = replay.detected(k)
         err = np.linalg.norm(uv - task.uv_desired, axis=1)[vis]
         rms = float(np.sqrt(np.mean(err**2))) if len(err) else float("nan")
-        _draw(ax, replay.image(k), uv, vis, task.uv_desired,
+        _draw(ax, replay.shown(k), uv, vis, task.uv_desired,
               f"{label}: {when}, t = {k * task.period_s:.2f} s, {int(vis.sum())} marks, "
               f"RMS error {rms:.2f} px")
-    fig.text(0.5, 0.02, "x detected   o desired", ha="center", fontsize=9)
+    shown = "" if replay.gain == 1.0 else f"   (image shown {replay.gain:.1f}x brighter)"
+    fig.text(0.5, 0.02, f"x detected   o desired{shown}", ha="center", fontsize=9)
     fig.tight_layout(rect=(0, 0.04, 1, 0.97))
     paths = [Path(out_dir) / "camera_view.png"]
     atomic_savefig(fig, paths[0], dpi=120)
@@ -105,7 +121,7 @@ def write_camera_gif(path: Path, replay: CameraReplay) -> Path:
               for c in mark_colors(task.num_points)]
     frames = []
     for k in range(0, replay.frames, stride):
-        img = Image.fromarray(replay.image(k))
+        img = Image.fromarray(replay.shown(k))
         draw = ImageDraw.Draw(img)
         uv, vis = replay.detected(k)
         for i, (d, c) in enumerate(zip(task.uv_desired, colors, strict=True)):

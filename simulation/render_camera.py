@@ -8,7 +8,7 @@
   the marks sit on corners, edges and faces, and the box would cut them);
 - a render engine, RenderEngineGl ("gl") or RenderEngineVtk ("vtk") (`camera.renderer`:
   auto | gl | vtk, resolved by `choose_renderer`), with one point light at the camera centre
-  (frame "camera") and a near-black background;
+  (frame "camera", dim: `LIGHT_INTENSITY`, see below) and a near-black background;
 - an RgbdSensor on the camera body at X_BC. The camera is described by Drake's own
   `CameraConfig` (`camera_config`: intrinsics (fx, fy, cx, cy) and size from the same
   PinholeCamera, clipping and depth range, the renderer's name, class and parameters, the
@@ -23,6 +23,17 @@ process starts and always stops); RenderEngineVtk renders headless (EGL). One pr
 renders with one of them: GL's GLX context and VTK's EGL one in the same process fail
 (X_GLXMakeCurrent: BadAccess, which ends the process), so once a process has rendered with
 one, `auto` keeps it and asking for the other is an error.
+FXAA: RenderEngineVtk's colour pass ends with VTK's FXAA anti-aliasing, which no
+RenderEngineVtkParams switches off; RenderEngineGl has none. FXAA leaves a pixel alone when
+the luma range of it and its 4 neighbours is below max(1/16, 1/8 x their largest luma)
+(vtkFXAAFilterFS.glsl, VTK's default thresholds). The marks are painted at one luma
+(`vision.mark_detection.MARK_LUMA`, 0.26) and the light is dim (LIGHT_INTENSITY 0.23), so a
+mark renders at luma <= 0.060, the core and background below that: every luma range in the
+image is below 1/16, FXAA never acts, and both engines give the same image (measured: the
+same detections to 0.03 px along the case study). With image faults the light is
+LIGHT_INTENSITY_IMAGE_FAULTS (0.8, the marks' brightest channel at 204 grey levels): the
+noise fault is in grey levels, and the dim marks' brightest channels reach only 21-59.
+The detector's minimum value follows the light (`detector_params`).
 The camera frustum drawn for Meshcat is removed from the perception role (it lies on the
 image's corner rays). The arm's own visual geometry keeps its perception role: if the arm
 ever enters the view, it occludes, as it would.
@@ -56,14 +67,19 @@ from pydrake.systems.sensors import CameraConfig, CameraInfo, RgbdSensor
 
 from simulation.x_display import DisplayError, ensure_x_display
 from vision.camera import PinholeCamera
-from vision.mark_detection import mark_colors
+from vision.mark_detection import DetectorParams, mark_colors
 
 RENDERERS = ("auto", "gl", "vtk")  # camera.renderer
 ENGINE_CLASS = {"gl": "RenderEngineGl", "vtk": "RenderEngineVtk"}
 MARK_RADIUS_M = 0.0025
 CORE_SCALE = 0.5  # the rendered core block has this fraction of the box's edge lengths
-CORE_COLOR = np.array([0.45, 0.45, 0.45, 1.0])  # neutral grey: no hue, never a mark
-BACKGROUND = np.array([0.06, 0.06, 0.06])
+CORE_COLOR = np.array([0.2, 0.2, 0.2, 1.0])  # neutral grey: no hue, never a mark
+BACKGROUND = np.array([0.02, 0.02, 0.02])  # luma 0.02 (the clear colour is not lit)
+# The light's intensity (module doc): dim, so that FXAA never acts, without image faults;
+# brighter with them.
+LIGHT_INTENSITY = 0.23
+LIGHT_INTENSITY_IMAGE_FAULTS = 0.8
+MIN_VALUE_PER_LIGHT = 0.1  # the detector's min_value is this x the light's intensity
 CLIPPING_M = (0.02, 10.0)
 DEPTH_RANGE_M = (0.03, 8.0)
 
@@ -115,18 +131,37 @@ def core_size(size_m: np.ndarray) -> np.ndarray:
     return CORE_SCALE * np.asarray(size_m, float)
 
 
-def _light(lighting_change: float) -> LightParameter:
+def light_intensity(faults) -> float:
+    """The light's intensity for a run with these faults (`faults.image_noise_std`,
+    `image_blur_px`, `image_lighting_change`): LIGHT_INTENSITY without image faults (FXAA
+    never acts), LIGHT_INTENSITY_IMAGE_FAULTS with any."""
+    faulted = (faults.image_noise_std > 0 or faults.image_blur_px > 0
+               or faults.image_lighting_change != 0)
+    return LIGHT_INTENSITY_IMAGE_FAULTS if faulted else LIGHT_INTENSITY
+
+
+def detector_params(light: float = LIGHT_INTENSITY) -> DetectorParams:
+    """The detector's parameters for images lit by a light of intensity `light`: the marks'
+    radius, and min_value MIN_VALUE_PER_LIGHT x light (6 grey levels under the dim light, 21
+    under the bright one: above the noise fault's background speckle)."""
+    return DetectorParams(mark_radius_m=MARK_RADIUS_M, min_value=MIN_VALUE_PER_LIGHT * light)
+
+
+def _light(lighting_change: float, intensity: float = LIGHT_INTENSITY) -> LightParameter:
     if not -1.0 < lighting_change <= 4.0:
         raise ValueError(f"lighting_change must be in (-1, 4], got {lighting_change}")
+    if not 0.0 < intensity <= 1.0:
+        raise ValueError(f"light intensity must be in (0, 1], got {intensity}")
     return LightParameter(type="point", frame="camera", position=[0.0, 0.0, 0.0],
-                          intensity=1.0 + lighting_change)
+                          intensity=intensity * (1.0 + lighting_change))
 
 
-def make_render_engine_params(lighting_change: float = 0.0, renderer: str = "vtk"
+def make_render_engine_params(lighting_change: float = 0.0, renderer: str = "vtk",
+                              light: float = LIGHT_INTENSITY
                               ) -> RenderEngineVtkParams | RenderEngineGlParams:
     """The engine's parameters: one point light at the camera centre, intensity
-    1 + lighting_change, the near-black background. renderer: "vtk" | "gl"."""
-    light = _light(lighting_change)
+    light x (1 + lighting_change), the near-black background. renderer: "vtk" | "gl"."""
+    light = _light(lighting_change, light)
     if renderer == "gl":
         return RenderEngineGlParams(default_clear_color=Rgba(*BACKGROUND), lights=[light])
     if renderer == "vtk":
@@ -135,10 +170,10 @@ def make_render_engine_params(lighting_change: float = 0.0, renderer: str = "vtk
 
 
 def camera_config(camera: PinholeCamera, rate_hz: float, renderer: str = "vtk",
-                  lighting_change: float = 0.0) -> CameraConfig:
+                  lighting_change: float = 0.0, light: float = LIGHT_INTENSITY) -> CameraConfig:
     """Drake's CameraConfig of the rendered camera: the PinholeCamera's size and
     intrinsics, colour and depth, clipping and depth range, and the render engine's name
-    (= `renderer`), class and parameters."""
+    (= `renderer`), class and parameters (`make_render_engine_params`)."""
     return CameraConfig(
         width=camera.width, height=camera.height,
         focal=CameraConfig.FocalLength(x=camera.fx, y=camera.fy),
@@ -146,7 +181,7 @@ def camera_config(camera: PinholeCamera, rate_hz: float, renderer: str = "vtk",
         clipping_near=CLIPPING_M[0], clipping_far=CLIPPING_M[1],
         z_near=DEPTH_RANGE_M[0], z_far=DEPTH_RANGE_M[1],
         renderer_name=renderer,
-        renderer_class=make_render_engine_params(lighting_change, renderer),
+        renderer_class=make_render_engine_params(lighting_change, renderer, light),
         background=Rgba(*BACKGROUND, 1.0), name="camera", fps=float(rate_hz),
         rgb=True, depth=True, label=False)
 
@@ -252,16 +287,18 @@ class StaticRenderer:
     render(X_CT) -> (rgba (H, W, 4) uint8, depth (H, W) float32 m) for the target at X_CT
     (4x4) in the camera frame; render_color(X_CT) -> rgba only (no depth pass, as the loop
     without measured depth). renderer: camera.renderer (auto | gl | vtk); the engine used
-    is `self.renderer` (a RendererChoice).
+    is `self.renderer` (a RendererChoice). light: the light's intensity (`light_intensity`;
+    default the unfaulted loop's); `self.params` the detector's parameters for it.
     """
 
     def __init__(self, camera: PinholeCamera, p_TM: np.ndarray, size_m: np.ndarray,
                  lighting_change: float = 0.0, renderer: str = "auto",
-                 rate_hz: float = 50.0) -> None:
+                 rate_hz: float = 50.0, light: float = LIGHT_INTENSITY) -> None:
         from pydrake.geometry import FramePoseVector, GeometryFrame
 
         self.renderer = choose_renderer(renderer)
-        config = camera_config(camera, rate_hz, self.renderer.name, lighting_change)
+        self.params = detector_params(light)
+        config = camera_config(camera, rate_hz, self.renderer.name, lighting_change, light)
         builder = DiagramBuilder()
         self.scene_graph = builder.AddSystem(SceneGraph())
         add_renderer(self.scene_graph, config)
@@ -300,16 +337,16 @@ def add_rendered_detector(builder: DiagramBuilder, scene_graph: SceneGraph, plan
     RendererChoice of task.camera_renderer).
     """
     from diagrams.mark_detector import MarkDetector
-    from vision.mark_detection import DetectorParams
 
     choice = choose_renderer(task.camera_renderer)
+    light = light_intensity(task.faults)
     config = camera_config(task.camera, task.rate_hz, choice.name,
-                           task.faults.image_lighting_change)
+                           task.faults.image_lighting_change, light)
     sensor = add_rendered_camera(builder, scene_graph, plant, camera_body, X_BC, config,
                                  target, task.p_TM, task.target_size_m)
     f = task.faults
     detector = builder.AddSystem(MarkDetector(
-        task.camera, task.num_points, task.rate_hz, DetectorParams(mark_radius_m=MARK_RADIUS_M),
+        task.camera, task.num_points, task.rate_hz, detector_params(light),
         f.image_noise_std, f.image_blur_px, f.pixel_noise_px, f.latency_frames, f.dropout,
         task.seed, depth_image=needs_depth_image(task)))
     builder.Connect(sensor.color_image_output_port(), detector.color_image_port)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
@@ -15,7 +17,13 @@ from experiments.report_camera import write_camera_figures
 from models.kinematics import PumaKinematics
 from models.target import target_marks
 from simulation.build import make_law, resolve_task
-from simulation.render_camera import MARK_RADIUS_M, StaticRenderer, core_size
+from simulation.render_camera import (
+    LIGHT_INTENSITY_IMAGE_FAULTS,
+    MARK_RADIUS_M,
+    StaticRenderer,
+    core_size,
+    detector_params,
+)
 from simulation.scenario import ScenarioError, load_scenario
 from simulation.simulate import simulate_task
 from vision.camera import PinholeCamera
@@ -33,12 +41,18 @@ def renderer() -> StaticRenderer:
     return StaticRenderer(CAM, P_TM, SIZE)
 
 
+@pytest.fixture(scope="module")
+def bright_renderer() -> StaticRenderer:
+    """The camera as the loop renders it with image faults (the brighter light)."""
+    return StaticRenderer(CAM, P_TM, SIZE, light=LIGHT_INTENSITY_IMAGE_FAULTS)
+
+
 def test_drake_pixel_convention_matches_pinhole_camera():
     # A red mark on the optical axis and an orange one off it, nothing else in view: the
     # rendered blobs' area centroids (pixel j covers [j, j+1)) are the projections, so
     # Drake's CameraInfo(cx, cy) and PinholeCamera's (cx, cy) mean the same thing.
     p = np.array([[0.0, 0.0, 0.0], [0.06, 0.04, 0.0]] + [[0.0, 0.0, -1.0]] * 6)
-    r = StaticRenderer(CAM, p, np.full(3, 1e-3))
+    r = StaticRenderer(CAM, p, np.full(3, 1e-3), light=LIGHT_INTENSITY_IMAGE_FAULTS)
     rgba, _ = r.render(make_pose(np.eye(3), [0.0, 0.0, 0.40]))
     uv, _ = CAM.project(p[:2] + [0.0, 0.0, 0.40])
     red, green, blue = (rgba[..., i].astype(int) for i in range(3))
@@ -208,6 +222,7 @@ def test_detector_pixel_noise_is_seeded_as_the_projectors(renderer):
 # measure_marks), dropout default_rng([seed, frame, 1]) (as the projector), image noise
 # default_rng([seed, frame, 11]).
 PARAMS = DetectorParams(mark_radius_m=MARK_RADIUS_M)
+BRIGHT_PARAMS = detector_params(LIGHT_INTENSITY_IMAGE_FAULTS)  # the loop's, with image faults
 RATE = 50.0  # Hz: frames at t = k / RATE
 VIEW_POSES = {
     "A": make_pose(rotation_from_rpy(np.deg2rad([20.0, 45.0, 0.0])), np.array([0.0, 0.0, 0.45])),
@@ -216,8 +231,7 @@ VIEW_POSES = {
 }
 
 
-@pytest.fixture(scope="module")
-def views(renderer):
+def _views(renderer, params):
     out = {}
     for name, X_CT in VIEW_POSES.items():
         rgba, depth = renderer.render(X_CT)
@@ -229,9 +243,20 @@ def views(renderer):
         uv, Z = project_by_hand(CAM, np.eye(4), p_CM)
         blocked = np.array([_ray_blocked_by_core(P_TM, i, X_CT) for i in range(8)])
         out[name] = dict(rgba=rgba, depth=depth, color=color, depth_image=depth_image,
-                         uv=uv, Z=Z, visible=~blocked, det=detect_marks(rgba, depth, CAM, PARAMS))
+                         uv=uv, Z=Z, visible=~blocked, det=detect_marks(rgba, depth, CAM, params))
     assert out["A"]["visible"].sum() == 7 and out["B"]["visible"].all()
     return out
+
+
+@pytest.fixture(scope="module")
+def views(renderer):
+    return _views(renderer, PARAMS)
+
+
+@pytest.fixture(scope="module")
+def bright_views(bright_renderer):
+    """The views as the loop renders them with image faults."""
+    return _views(bright_renderer, BRIGHT_PARAMS)
 
 
 def _detector(views, view, **kwargs):
@@ -340,60 +365,65 @@ def _faulted_by_hand(rgba, noise_std, blur_px, seed, frame):
     return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
 
-def test_detect_frame_applies_the_seeded_image_faults_and_pixel_noise(views):
-    v = views["A"]
+def test_detect_frame_applies_the_seeded_image_faults_and_pixel_noise(bright_views):
+    v = bright_views["A"]
     rgba, depth = v["rgba"], v["depth"]
     # Defaults: no fault at all, the image and detections unchanged.
-    img, uv, Z, vis = detect_frame(rgba, depth, CAM, 8, PARAMS)
+    img, uv, Z, vis = detect_frame(rgba, depth, CAM, 8, BRIGHT_PARAMS)
     np.testing.assert_array_equal(img, rgba[..., :3])
     np.testing.assert_array_equal(uv, v["det"].uv)
     np.testing.assert_array_equal(Z, v["det"].depth)
     np.testing.assert_array_equal(vis, v["det"].visible)
     # Asked for 6 marks: the first six colours' detections, nothing of marks 6 and 7.
-    _, uv6, Z6, vis6 = detect_frame(rgba, depth, CAM, 6, PARAMS)
+    _, uv6, Z6, vis6 = detect_frame(rgba, depth, CAM, 6, BRIGHT_PARAMS)
     assert uv6.shape == (6, 2) and Z6.shape == vis6.shape == (6,)
     np.testing.assert_array_equal(uv6, v["det"].uv[:6])
     np.testing.assert_array_equal(vis6, v["det"].visible[:6])
     # Pixel noise with the default seed and frame (0, 0); the hidden mark stays at 0.
-    _, uv, _, vis = detect_frame(rgba, depth, CAM, 8, PARAMS, pixel_noise_px=0.5)
+    _, uv, _, vis = detect_frame(rgba, depth, CAM, 8, BRIGHT_PARAMS, pixel_noise_px=0.5)
     noise = np.random.default_rng([0, 0]).normal(0.0, 0.5, (8, 2))
     assert not vis.all()
     np.testing.assert_allclose(uv, np.where(vis[:, None], v["det"].uv + noise, 0.0), atol=1e-12)
     # Image noise below one grey level, and blur: the image is the hand-faulted one, and the
     # detections are detect_marks' on it.
     for noise_std, blur_px in ((0.5, 0.0), (0.0, 1.2), (2.0, 0.8)):
-        img, uv, Z, vis = detect_frame(rgba, depth, CAM, 8, PARAMS, image_noise_std=noise_std,
-                                       image_blur_px=blur_px, seed=5, frame_index=3)
+        img, uv, Z, vis = detect_frame(rgba, depth, CAM, 8, BRIGHT_PARAMS,
+                                       image_noise_std=noise_std, image_blur_px=blur_px,
+                                       seed=5, frame_index=3)
         ref = _faulted_by_hand(rgba, noise_std, blur_px, 5, 3)
         assert np.abs(ref.astype(int) - rgba[..., :3]).max() > 0  # the faults change pixels
         np.testing.assert_array_equal(img, ref)
-        d = detect_marks(ref, depth, CAM, PARAMS)
+        d = detect_marks(ref, depth, CAM, BRIGHT_PARAMS)
+        assert d.visible.sum() == 7  # the 7 marks of view A in sight are found in the faults
         np.testing.assert_array_equal(uv, d.uv)
         np.testing.assert_array_equal(vis, d.visible)
 
 
-def test_mark_detector_passes_its_image_faults_params_and_frame_index_to_detection(views):
+def test_mark_detector_passes_its_image_faults_params_and_frame_index_to_detection(
+        bright_views):
     """image noise 2 grey levels, blur 0.8 px, seed 5, and non-default DetectorParams (plain
     centroids): each frame's outputs are detect_marks' (with those params) on the image
     faulted by hand with that frame's seed."""
-    params = DetectorParams(mark_radius_m=MARK_RADIUS_M, cone_correction=False)
+    params = dataclasses.replace(BRIGHT_PARAMS, cone_correction=False)
     det = MarkDetector(CAM, 8, RATE, params, image_noise_std=2.0, image_blur_px=0.8, seed=5)
     ctx = det.CreateDefaultContext()
-    _show(det, ctx, views["B"])
+    _show(det, ctx, bright_views["B"])
     sim = Simulator(det, ctx)
     sim.Initialize()
     for k in (0, 1, 2):
         if k:
             sim.AdvanceTo(k / RATE + 1e-4)
-        ref = detect_marks(_faulted_by_hand(views["B"]["rgba"], 2.0, 0.8, 5, k),
-                           views["B"]["depth"], CAM, params)
+        ref = detect_marks(_faulted_by_hand(bright_views["B"]["rgba"], 2.0, 0.8, 5, k),
+                           bright_views["B"]["depth"], CAM, params)
         uv, Z, visible = _outputs(det, ctx)
+        assert ref.visible.all()  # all 8 found in the faulted view B
         np.testing.assert_array_equal(visible, ref.visible.astype(float))
         np.testing.assert_array_equal(uv, ref.uv)
         np.testing.assert_array_equal(Z, ref.depth)
         # The params matter here: the default (cone-corrected) centres differ.
-        assert np.abs(uv - detect_marks(_faulted_by_hand(views["B"]["rgba"], 2.0, 0.8, 5, k),
-                                        views["B"]["depth"], CAM).uv).max() > 1e-3
+        assert np.abs(uv - detect_marks(_faulted_by_hand(bright_views["B"]["rgba"], 2.0, 0.8, 5, k),
+                                        bright_views["B"]["depth"], CAM,
+                                        BRIGHT_PARAMS).uv).max() > 1e-3
 
 
 @pytest.mark.parametrize("camera_model", ["projected", "rendered"])

@@ -2,8 +2,14 @@
 
 Drake's GL and VTK engines cannot share a process (GLX against EGL), so each renders the
 same case-study postures in its own subprocess (gl under the virtual X display the project
-starts itself); the detections are compared here, against each other and against the
-analytic projection of the mark centres."""
+starts itself) and detects the marks there; the detections are compared here, against each
+other and against the analytic projection of the mark centres.
+
+RenderEngineVtk ends its colour pass with FXAA, which RenderEngineGl does not have; FXAA
+leaves a pixel alone when the luma range of it and its 4 neighbours is below 1/16 (VTK's
+hard contrast threshold). The unfaulted camera keeps every pixel's luma below that (marks of
+one luma, a dim light: simulation/render_camera.py), so the two images are the same.
+"""
 
 from __future__ import annotations
 
@@ -18,13 +24,14 @@ import pytest
 
 from models.kinematics import PumaKinematics
 from simulation.build import resolve_task
-from simulation.render_camera import MARK_RADIUS_M
 from simulation.scenario import load_scenario
-from vision.mark_detection import DetectorParams, detect_marks
 from vision.marks import observe_marks
 from vision.transforms import invert_pose
 
 ROOT = Path(__file__).resolve().parent.parent
+DATA = Path(__file__).resolve().parent / "data"
+STRIDE = 2  # every other camera frame of the case study (125 of 250)
+PIXEL_FRAMES = (0, 5, 20, 60, 124)  # of those, the ones compared pixel by pixel
 RENDER = """
 import json, sys
 import numpy as np
@@ -32,13 +39,20 @@ from simulation.render_camera import StaticRenderer
 from simulation.scenario import load_scenario
 from simulation.build import resolve_task
 from models.kinematics import PumaKinematics
+from vision.mark_detection import detect_marks
 poses = np.array(json.loads(sys.argv[2]))
+keep = json.loads(sys.argv[4])
 task = resolve_task(load_scenario("case_study", []), PumaKinematics())
 r = StaticRenderer(task.camera, task.p_TM, task.target_size_m, renderer=sys.argv[1])
 assert r.renderer.name == sys.argv[1], r.renderer
-out = {}
+out = {"uv": [], "visible": [], "depth": [], "max_luma": []}
 for i, X_CT in enumerate(poses):
-    out[f"rgba{i}"], out[f"depth{i}"] = r.render(X_CT)
+    rgba, depth = r.render(X_CT)
+    det = detect_marks(rgba, depth, task.camera, r.params)
+    out["uv"].append(det.uv); out["visible"].append(det.visible); out["depth"].append(det.depth)
+    out["max_luma"].append((rgba[..., :3] / 255.0 @ [0.299, 0.587, 0.114]).max())
+    if i in keep:
+        out[f"rgb{i}"] = rgba[..., :3]
 np.savez(sys.argv[3], **out)
 print(r.renderer)
 """
@@ -46,46 +60,51 @@ print(r.renderer)
 
 @pytest.fixture(scope="module")
 def case():
+    """The IBVS case study's camera-rate postures (the stored reference trajectory: 250
+    frames of tests/data/case_study_reference.npz, every STRIDE-th) as target poses X_CT in
+    the camera."""
     kin = PumaKinematics()
     task = resolve_task(load_scenario("case_study", []), kin)
-    poses = [invert_pose(kin.X_WC((1 - a) * task.q0 + a * task.q_desired)) @ task.X_WT(0.0)
-             for a in np.linspace(0.0, 1.0, 5)]
-    return task, np.array(poses)
+    with np.load(DATA / "case_study_reference.npz") as f:
+        q = f["ibvs_kinematic_q"]
+    assert len(q) == 250
+    poses = [invert_pose(kin.X_WC(qk)) @ task.X_WT(k * task.period_s) for k, qk in enumerate(q)]
+    return task, np.array(poses[::STRIDE])
 
 
 def _render(renderer: str, poses: np.ndarray, path: Path) -> tuple[str, dict]:
     env = {k: v for k, v in os.environ.items() if k != "DISPLAY"}  # gl: our own Xvfb
     done = subprocess.run([sys.executable, "-c", RENDER, renderer, json.dumps(poses.tolist()),
-                           str(path)], cwd=ROOT, env=env, capture_output=True, text=True,
-                          timeout=300)
+                           str(path), json.dumps(PIXEL_FRAMES)], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
     with np.load(path) as f:
         return done.stdout.strip(), {k: f[k] for k in f.files}
 
 
-def test_gl_and_vtk_detections_agree(case, tmp_path):
+def test_gl_and_vtk_detect_the_same_marks_along_the_case_study(case, tmp_path):
     task, poses = case
     gl_name, gl = _render("gl", poses, tmp_path / "gl.npz")
     vtk_name, vtk = _render("vtk", poses, tmp_path / "vtk.npz")
     assert gl_name.startswith("gl (RenderEngineGl") and vtk_name.startswith("vtk")
-    params = DetectorParams(mark_radius_m=MARK_RADIUS_M)
-    diffs, errors = [], {"gl": [], "vtk": []}
-    for i, X_CT in enumerate(poses):
-        uv, _, _ = observe_marks(task.camera, np.eye(4), X_CT, task.p_TM)
-        dets = {name: detect_marks(images[f"rgba{i}"], images[f"depth{i}"], task.camera,
-                                   params) for name, images in (("gl", gl), ("vtk", vtk))}
-        assert dets["gl"].visible.all() and dets["vtk"].visible.all()  # all 8 on this path
-        diffs.extend(np.linalg.norm(dets["gl"].uv - dets["vtk"].uv, axis=1))
-        for name, d in dets.items():
-            errors[name].extend(np.linalg.norm(d.uv - uv, axis=1))
-            np.testing.assert_allclose(d.depth, dets["vtk"].depth, rtol=0, atol=1e-5)
-        # The images themselves differ only in a few edge pixels of the marks.
-        a, b = gl[f"rgba{i}"][..., :3].astype(int), vtk[f"rgba{i}"][..., :3].astype(int)
-        assert np.mean(np.any(a != b, axis=-1)) < 0.01
-    diffs = np.array(diffs)
-    # Measured: RMS 0.04-0.05 px, max 0.08-0.12 px (the engines shade and tessellate the
-    # 2.5 mm balls differently); each engine meets the accuracy goals against the truth.
-    assert np.sqrt(np.mean(diffs**2)) <= 0.06 and diffs.max() <= 0.15
-    for name, e in errors.items():
-        e = np.array(e)
+    # Every pixel's luma below FXAA's hard threshold 1/16, in both engines' images.
+    assert max(gl["max_luma"].max(), vtk["max_luma"].max()) < 1.0 / 16.0
+    assert gl["max_luma"].min() > 0.04  # and the marks lit: their luma is 0.06 at the peak
+    # All 8 marks in every frame (the case study never hides one), in both images.
+    assert gl["visible"].all() and vtk["visible"].all()
+    diffs = np.linalg.norm(gl["uv"] - vtk["uv"], axis=2)
+    # Measured: 0 px on all 250 frames (RIVES' trajectory: max 0.039 px, two frames with a
+    # pixel one grey level apart), against RMS 0.038 / max 0.117 px while FXAA acted on the
+    # marks' edges (the old bright colours). The issue asks <= 0.05 px.
+    assert diffs.max() <= 0.05, np.unravel_index(np.argmax(diffs), diffs.shape)
+    np.testing.assert_allclose(gl["depth"], vtk["depth"], rtol=0, atol=1e-5)
+    for name, d in (("gl", gl), ("vtk", vtk)):  # each against the truth: the accuracy goals
+        e = np.concatenate([np.linalg.norm(uv - observe_marks(task.camera, np.eye(4), X_CT,
+                                                              task.p_TM)[0], axis=1)
+                            for uv, X_CT in zip(d["uv"], poses, strict=True)])
         assert np.sqrt(np.mean(e**2)) <= 0.1 and e.max() <= 0.3, name
+    # The images themselves: the same but for a handful of pixels (measured: 0-1 a frame;
+    # 600 a frame, up to 67 grey levels apart, while FXAA acted).
+    for i in PIXEL_FRAMES:
+        a, b = gl[f"rgb{i}"].astype(int), vtk[f"rgb{i}"].astype(int)
+        assert np.count_nonzero(np.any(a != b, axis=-1)) <= 20, i

@@ -29,6 +29,7 @@ from vision.mark_detection import (
     detect_marks,
     hue_rgb,
     level_set_center,
+    luma,
     mark_colors,
     moments_conic,
     pixel_conic,
@@ -66,13 +67,20 @@ def test_hue_rgb_just_below_zero_wraps_to_red() -> None:
     np.testing.assert_allclose(hue_rgb(-1e-14), [0.8, 0.0, 0.0], atol=1e-12)
 
 
-def test_mark_colors_are_the_hues_45_degrees_apart_opaque() -> None:
+def test_mark_colors_are_the_hues_45_degrees_apart_opaque_at_one_luma() -> None:
     cols = mark_colors()  # all 8 by default
     assert cols.shape == (8, 4)
     np.testing.assert_array_equal(cols[:, 3], 1.0)
     for k in range(8):
-        expected = 0.8 * np.array(colorsys.hsv_to_rgb(k * 45.0 / 360.0, 1.0, 1.0))
+        # Hue k x 45 deg, fully saturated, scaled to luma 0.26 (Rec. 601 weights, as VTK's
+        # FXAA pass computes luma): red (0.26 / 0.299, 0, 0), azure (0, 0.25, 1) x 0.26 /
+        # 0.26125.
+        pure = np.array(colorsys.hsv_to_rgb(k * 45.0 / 360.0, 1.0, 1.0))
+        expected = pure * 0.26 / (0.299 * pure[0] + 0.587 * pure[1] + 0.114 * pure[2])
         np.testing.assert_allclose(cols[k, :3], expected, atol=1e-12)
+        np.testing.assert_allclose(luma(cols[k, :3]), 0.26, atol=1e-12)
+    np.testing.assert_allclose(cols[0, :3], [0.26 / 0.299, 0.0, 0.0], atol=1e-12)
+    assert cols[:, :3].max() <= 1.0  # every paint a real colour (azure is the brightest)
     assert mark_colors(1).shape == (1, 4)
     np.testing.assert_array_equal(mark_colors(3), cols[:3])
     for n in (0, 9):
@@ -418,9 +426,10 @@ def test_detect_marks_without_depth_reports_visible_discs_at_their_centres() -> 
     assert det.visible.tolist() == [True, False, True]
     assert det.area[0] == det.area[2] > 100 and det.area[1] == 0
     # Without depth, the distance of a ball of the default radius (2.5 mm) whose first level
-    # contour (grey 38.5 of a flat 200) is this disc: Z ~ r f k / rho, rho = sqrt(area / pi)
-    # px, k = sqrt(1 - (38.5 / 200)^2) (the contour's size against the silhouette's).
-    k = math.sqrt(1.0 - (38.5 / 200.0) ** 2)
+    # contour (grey 5.5 of a flat 200: half a level below ceil(0.023 * 255) = 6, the default
+    # min_value) is this disc: Z ~ r f k / rho, rho = sqrt(area / pi) px,
+    # k = sqrt(1 - (5.5 / 200)^2) (the contour's size against the silhouette's).
+    k = math.sqrt(1.0 - (5.5 / 200.0) ** 2)
     Z = 0.0025 * 100.0 * k / math.sqrt(det.area[0] / math.pi)
     np.testing.assert_allclose(det.depth[[0, 2]], Z, rtol=6e-3)
     assert det.depth[1] == 0.0
@@ -435,15 +444,19 @@ def _tan2_of_contour(s: float, grey: float, peak: float) -> float:
 
 @pytest.mark.parametrize("s, peak", [(0.02, 204.0), (0.006, 102.0), (0.05, 60.0)])
 def test_angular_radius_inverts_the_lambert_contour_of_the_first_level(s, peak) -> None:
-    # The first level's contour lies half a grey level below ceil(0.15 * 255) = 39 (the
-    # default levels start at 0).
-    got, k = angular_radius(_tan2_of_contour(s, 38.5, peak), peak, DetectorParams())
+    # The first level's contour lies half a grey level below ceil(0.023 * 255) = 6 (the
+    # default min_value; the default levels start at 0), or ceil(0.15 * 255) = 39.
+    got, k = angular_radius(_tan2_of_contour(s, 5.5, peak), peak, DetectorParams())
+    assert got == pytest.approx(s, rel=1e-12)
+    assert k == pytest.approx(math.sqrt(1.0 - (5.5 / peak) ** 2), rel=1e-12)
+    got, k = angular_radius(_tan2_of_contour(s, 38.5, peak), peak,
+                            DetectorParams(min_value=0.15))
     assert got == pytest.approx(s, rel=1e-12)
     assert k == pytest.approx(math.sqrt(1.0 - (38.5 / peak) ** 2), rel=1e-12)
     # A first level at half the peak: the larger of its bound and 39, less half a grey level.
     grey = max(math.ceil(0.5 * peak), 39) - 0.5
     got, _ = angular_radius(_tan2_of_contour(s, grey, peak), peak,
-                            DetectorParams(levels=(0.5, 0.7)))
+                            DetectorParams(levels=(0.5, 0.7), min_value=0.15))
     assert got == pytest.approx(s, rel=1e-12)
 
 

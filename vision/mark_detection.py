@@ -46,9 +46,15 @@ from scipy import ndimage
 
 from vision.camera import PinholeCamera
 
-# One hue per mark, 45 degrees apart; rendered at value 0.8 so a brighter light has headroom.
+# One hue per mark, 45 degrees apart.
 MARK_HUES_DEG = np.arange(8) * 45.0
 MARK_VALUE = 0.8
+# Luma as VTK's FXAA pass computes it (vtkFXAAFilterFS.glsl: Rec. 601 weights on RGB in [0, 1]).
+LUMA_WEIGHTS = np.array([0.299, 0.587, 0.114])
+# The marks' paint: every hue at this one luma, the most the bluest hues reach (azure, 225
+# deg, is (0, 0.25, 1) at luma 0.261), so that one light renders all eight at the same luma
+# and a dim one keeps the whole image below FXAA's contrast threshold (docs/rendered_camera.md).
+MARK_LUMA = 0.26
 EIGHT_CONNECTED = np.ones((3, 3), dtype=bool)
 
 
@@ -60,12 +66,20 @@ def hue_rgb(hue_deg: float, value: float = MARK_VALUE) -> np.ndarray:
     return value * np.array(table[int(h) % 6], float)
 
 
+def luma(rgb: np.ndarray) -> np.ndarray:
+    """Luma (...,) of colours rgb (..., 3) in [0, 1], with FXAA's weights (LUMA_WEIGHTS)."""
+    return np.asarray(rgb, float)[..., :3] @ LUMA_WEIGHTS
+
+
 def mark_colors(n: int = 8) -> np.ndarray:
-    """The perception colours (n, 4) RGBA of the n marks."""
+    """The perception colours (n, 4) RGBA of the n marks: hue MARK_HUES_DEG[k], fully
+    saturated, scaled to luma MARK_LUMA (so the HSV value differs by hue: red 0.87, orange
+    and chartreuse 0.35, azure 1.0)."""
     if not 1 <= n <= len(MARK_HUES_DEG):
         raise ValueError(f"mark_colors: at most {len(MARK_HUES_DEG)} distinguishable marks, "
                          f"got {n}")
-    return np.array([[*hue_rgb(h), 1.0] for h in MARK_HUES_DEG[:n]])
+    pure = np.array([hue_rgb(h, 1.0) for h in MARK_HUES_DEG[:n]])
+    return np.hstack([pure * (MARK_LUMA / luma(pure))[:, None], np.ones((n, 1))])
 
 
 class Reason(enum.IntEnum):
@@ -93,7 +107,7 @@ class DetectorParams:
     mark_radius_m: float = 0.0025
     hue_tolerance_deg: float = 15.0
     min_saturation: float = 0.5
-    min_value: float = 0.15
+    min_value: float = 0.023  # 6 grey levels: 0.1 x the rendered camera's light (0.23)
     min_area_px: int = 20
     border_margin_px: float = 1.0
     min_fill: float = 0.5
