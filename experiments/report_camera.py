@@ -72,7 +72,8 @@ class CameraReplay:
 def _draw(ax, image: np.ndarray, uv: np.ndarray, visible: np.ndarray, uv_desired: np.ndarray,
           title: str) -> None:
     ax.imshow(image, extent=(0, image.shape[1], image.shape[0], 0), interpolation="nearest")
-    colors = mark_colors(len(uv_desired))[:, :3] / mark_colors(len(uv_desired))[:, :3].max()
+    paint = mark_colors(len(uv_desired))[:, :3]
+    colors = paint / paint.max(axis=1, keepdims=True)  # each hue at full value
     for i, (d, c) in enumerate(zip(uv_desired, colors, strict=True)):
         ax.plot(*d, "o", mfc="none", mec=c, ms=16, mew=1.2)
         if visible[i]:
