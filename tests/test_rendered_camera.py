@@ -18,16 +18,20 @@ from models.kinematics import PumaKinematics
 from models.target import target_marks
 from simulation.build import make_law, resolve_task
 from simulation.render_camera import (
+    BACKGROUND,
+    CORE_COLOR,
+    LIGHT_INTENSITY,
     LIGHT_INTENSITY_IMAGE_FAULTS,
     MARK_RADIUS_M,
     StaticRenderer,
     core_size,
     detector_params,
+    light_intensity,
 )
 from simulation.scenario import ScenarioError, load_scenario
 from simulation.simulate import simulate_task
 from vision.camera import PinholeCamera
-from vision.mark_detection import DetectorParams, Reason, detect_marks
+from vision.mark_detection import DetectorParams, Reason, detect_marks, luma, mark_colors
 from vision.marks import observe_marks
 from vision.transforms import make_pose, rotation_from_rpy
 
@@ -157,6 +161,42 @@ def test_the_loop_renders_depth_only_when_something_reads_it():
         read = {sensor.get_output_port(i).get_name()
                 for src, i in sd.diagram.connection_map().values() if src is sensor}
         assert read == ({"color_image", "depth_image_32f"} if want else {"color_image"}), read
+
+
+def test_the_light_is_dim_without_image_faults_and_brighter_with_any():
+    # Dim (0.23) so that every pixel's luma stays below FXAA's hard threshold 1/16: marks of
+    # luma 0.26 x 0.23 = 0.0598, rounded up by at most half a grey level (0.5 / 255 = 0.002),
+    # the core 0.2 x 0.23, the unlit background 0.02. Any image fault: 0.8, and the
+    # detector's min_value is 0.1 x the light (6 grey levels dim, 21 bright).
+    assert 0.26 * 0.23 + 0.5 / 255.0 < 1.0 / 16.0
+    assert luma(mark_colors()[:, :3]).max() * LIGHT_INTENSITY < 1.0 / 16.0 - 0.5 / 255.0
+    assert luma(CORE_COLOR[:3]) * LIGHT_INTENSITY < 1.0 / 16.0 and luma(BACKGROUND) < 1.0 / 16.0
+    from simulation.servo import build_servo_diagram
+
+    kin = PumaKinematics()
+    for overrides, light in (([], 0.23), (["faults.image_noise_std=1"], 0.8),
+                             (["faults.image_blur_px=0.5"], 0.8),
+                             (["faults.image_lighting_change=-0.3"], 0.8),
+                             (["faults.image_lighting_change=0.2"], 0.8)):
+        s = load_scenario("case_study", ["camera.model=rendered", *overrides])
+        task = resolve_task(s, kin)
+        assert light_intensity(task.faults) == light, overrides
+        sd = build_servo_diagram(task, make_law(s, task, kin))
+        assert sd.detector.params.min_value == pytest.approx(0.1 * light), overrides
+    assert DetectorParams().min_value == pytest.approx(0.1 * 0.23)  # the default: the dim camera
+
+
+def test_the_light_scales_the_rendered_image(renderer, bright_renderer):
+    # The same view under the dim and the bright light: each mark's pixels scale by 0.8 / 0.23
+    # (Lambert shading is linear in the light), to within the 8-bit rounding of both images.
+    X_CT = VIEW_POSES["B"]
+    dim, _ = renderer.render(X_CT)
+    bright, _ = bright_renderer.render(X_CT)
+    lit = dim[..., :3].max(axis=-1) >= 20
+    assert lit.sum() > 200
+    ratio = bright[..., :3][lit].astype(float) / np.maximum(dim[..., :3][lit], 1)
+    strong = dim[..., :3][lit] >= 20
+    np.testing.assert_allclose(ratio[strong], 0.8 / 0.23, rtol=0.04)
 
 
 def test_rendered_case_study_converges_below_a_pixel(tmp_path):
