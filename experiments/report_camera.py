@@ -5,8 +5,8 @@ The images are re-rendered from the logged postures with the loop's renderer, li
 perception geometry (`simulation.render_camera.StaticRenderer`, target only: the arm is never
 in this camera's view in the scenarios here), and the loop's image faults are replayed with
 the same seeds, so they are the frames the detector saw. The unfaulted camera's images are
-dim (its light keeps VTK's FXAA from acting, simulation/render_camera.py), so the figures
-show them brightened by `CameraReplay.gain` (to the faulted camera's brightness).
+dim (the DIM look keeps VTK's FXAA from acting, simulation/render_camera.py), so the figures
+show them brightened by `CameraReplay.gain`.
 """
 
 from __future__ import annotations
@@ -22,11 +22,7 @@ import numpy as np  # noqa: E402
 from common.io import atomic_savefig  # noqa: E402
 from diagrams.mark_detector import image_noise_rng  # noqa: E402
 from models.kinematics import PumaKinematics  # noqa: E402
-from simulation.render_camera import (  # noqa: E402
-    LIGHT_INTENSITY_IMAGE_FAULTS,
-    StaticRenderer,
-    light_intensity,
-)
+from simulation.render_camera import StaticRenderer, scene_look  # noqa: E402
 from simulation.task import ServoTask  # noqa: E402
 from vision.mark_detection import apply_image_faults, mark_colors  # noqa: E402
 from vision.transforms import invert_pose  # noqa: E402
@@ -40,10 +36,10 @@ class CameraReplay:
     def __init__(self, task: ServoTask, logs: dict[str, np.ndarray],
                  kinematics: PumaKinematics) -> None:
         self.task, self.logs, self.kin = task, logs, kinematics
-        light = light_intensity(task.faults)
+        look = scene_look(task.faults)
         self.renderer = StaticRenderer(task.camera, task.p_TM, task.target_size_m,
-                                       task.faults.image_lighting_change, light=light)
-        self.gain = LIGHT_INTENSITY_IMAGE_FAULTS / light  # display brightening (>= 1)
+                                       task.faults.image_lighting_change, look=look)
+        self.gain = look.display_gain  # display brightening (>= 1)
         dt = np.min(np.diff(logs["state_t"])) if len(logs["state_t"]) > 1 else task.period_s
         self.step = max(1, int(round(task.period_s / dt)))
         self.frames = len(logs["uv_t"])
@@ -72,7 +68,7 @@ class CameraReplay:
 def _draw(ax, image: np.ndarray, uv: np.ndarray, visible: np.ndarray, uv_desired: np.ndarray,
           title: str) -> None:
     ax.imshow(image, extent=(0, image.shape[1], image.shape[0], 0), interpolation="nearest")
-    paint = mark_colors(len(uv_desired))[:, :3]
+    paint = mark_colors(len(uv_desired))[:, :3]  # the hues (either look's)
     colors = paint / paint.max(axis=1, keepdims=True)  # each hue at full value
     for i, (d, c) in enumerate(zip(uv_desired, colors, strict=True)):
         ax.plot(*d, "o", mfc="none", mec=c, ms=16, mew=1.2)

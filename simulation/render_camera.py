@@ -8,7 +8,7 @@
   the marks sit on corners, edges and faces, and the box would cut them);
 - a render engine, RenderEngineGl ("gl") or RenderEngineVtk ("vtk") (`camera.renderer`:
   auto | gl | vtk, resolved by `choose_renderer`), with one point light at the camera centre
-  (frame "camera", dim: `LIGHT_INTENSITY`, see below) and a near-black background;
+  (frame "camera") and a near-black background, in one of two looks (`SceneLook`, below);
 - an RgbdSensor on the camera body at X_BC. The camera is described by Drake's own
   `CameraConfig` (`camera_config`: intrinsics (fx, fy, cx, cy) and size from the same
   PinholeCamera, clipping and depth range, the renderer's name, class and parameters, the
@@ -26,14 +26,17 @@ one, `auto` keeps it and asking for the other is an error.
 FXAA: RenderEngineVtk's colour pass ends with VTK's FXAA anti-aliasing, which no
 RenderEngineVtkParams switches off; RenderEngineGl has none. FXAA leaves a pixel alone when
 the luma range of it and its 4 neighbours is below max(1/16, 1/8 x their largest luma)
-(vtkFXAAFilterFS.glsl, VTK's default thresholds). The marks are painted at one luma
-(`vision.mark_detection.MARK_LUMA`, 0.26) and the light is dim (LIGHT_INTENSITY 0.23), so a
-mark renders at luma <= 0.060, the core and background below that: every luma range in the
-image is below 1/16, FXAA never acts, and both engines give the same image (measured: the
-same detections to 0.03 px along the case study). With image faults the light is
-LIGHT_INTENSITY_IMAGE_FAULTS (0.8, the marks' brightest channel at 204 grey levels): the
-noise fault is in grey levels, and the dim marks' brightest channels reach only 21-59.
-The detector's minimum value follows the light (`detector_params`).
+(vtkFXAAFilterFS.glsl, VTK's default thresholds). Without image faults the scene has the
+DIM look: the marks painted at one luma (`vision.mark_detection.MARK_LUMA`, 0.26), a dark
+core and background, a light of 0.23, so a mark renders at luma <= 0.060 and the rest below
+that: every luma range in the image is below 1/16, FXAA never acts, and both engines give
+the same image (measured: the same detections to 0.03 px along the case study). With any
+image fault it has the BRIGHT look, the one before (every hue at HSV value 0.8, light 1, the
+marks' channels at 204 grey levels): the faults are in grey levels (noise) or act on the
+light, and the dim marks' brightest channels reach only 21-59 levels (with noise 3 a third
+of the mark views were lost, measured), so a faulted run renders and detects as before.
+`scene_look(faults)` picks the look; the detector's parameters come with it
+(`detector_params`).
 The camera frustum drawn for Meshcat is removed from the perception role (it lies on the
 image's corner rays). The arm's own visual geometry keeps its perception role: if the arm
 ever enters the view, it occludes, as it would.
@@ -67,21 +70,42 @@ from pydrake.systems.sensors import CameraConfig, CameraInfo, RgbdSensor
 
 from simulation.x_display import DisplayError, ensure_x_display
 from vision.camera import PinholeCamera
-from vision.mark_detection import DetectorParams, mark_colors
+from vision.mark_detection import MARK_HUES_DEG, DetectorParams, hue_rgb, mark_colors
 
 RENDERERS = ("auto", "gl", "vtk")  # camera.renderer
 ENGINE_CLASS = {"gl": "RenderEngineGl", "vtk": "RenderEngineVtk"}
 MARK_RADIUS_M = 0.0025
 CORE_SCALE = 0.5  # the rendered core block has this fraction of the box's edge lengths
-CORE_COLOR = np.array([0.2, 0.2, 0.2, 1.0])  # neutral grey: no hue, never a mark
-BACKGROUND = np.array([0.02, 0.02, 0.02])  # luma 0.02 (the clear colour is not lit)
-# The light's intensity (module doc): dim, so that FXAA never acts, without image faults;
-# brighter with them.
-LIGHT_INTENSITY = 0.23
-LIGHT_INTENSITY_IMAGE_FAULTS = 0.8
-MIN_VALUE_PER_LIGHT = 0.1  # the detector's min_value is this x the light's intensity
 CLIPPING_M = (0.02, 10.0)
 DEPTH_RANGE_M = (0.03, 8.0)
+
+
+@dataclass(frozen=True)
+class SceneLook:
+    """How the rendered target looks (module doc): the marks' paint (8, 4) RGBA, the core
+    block's (4,) (neutral grey: no hue, never a mark), the background (3,) (the clear colour,
+    not lit), the light's intensity at the camera, the detector's min_value (HSV value in
+    [0, 1]) for these images, and the gain the figures show the image with."""
+
+    name: str
+    marks: np.ndarray
+    core: np.ndarray
+    background: np.ndarray
+    light: float
+    min_value: float
+    display_gain: float = 1.0
+
+
+# No image faults: every pixel's luma < 1/16 (marks 0.26 x 0.23 = 0.0598, core 0.046,
+# background 0.02), so VTK's FXAA never acts; min_value 6 grey levels (the marks' brightest
+# channels peak at 21-59).
+DIM = SceneLook("dim", mark_colors(), np.array([0.2, 0.2, 0.2, 1.0]), np.full(3, 0.02),
+                light=0.23, min_value=0.023, display_gain=3.5)
+# Image faults: the look before issue 25's fourth round (each hue at HSV value 0.8, peaks at
+# 204 grey levels), so faulted runs render and detect as they did.
+BRIGHT = SceneLook("bright", np.array([[*hue_rgb(h), 1.0] for h in MARK_HUES_DEG]),
+                   np.array([0.45, 0.45, 0.45, 1.0]), np.full(3, 0.06), light=1.0,
+                   min_value=0.15)
 
 
 @dataclass(frozen=True)
@@ -131,46 +155,42 @@ def core_size(size_m: np.ndarray) -> np.ndarray:
     return CORE_SCALE * np.asarray(size_m, float)
 
 
-def light_intensity(faults) -> float:
-    """The light's intensity for a run with these faults (`faults.image_noise_std`,
-    `image_blur_px`, `image_lighting_change`): LIGHT_INTENSITY without image faults (FXAA
-    never acts), LIGHT_INTENSITY_IMAGE_FAULTS with any."""
+def scene_look(faults) -> SceneLook:
+    """The look of a run with these faults (`faults.image_noise_std`, `image_blur_px`,
+    `image_lighting_change`): DIM without image faults (FXAA never acts), BRIGHT with any."""
     faulted = (faults.image_noise_std > 0 or faults.image_blur_px > 0
                or faults.image_lighting_change != 0)
-    return LIGHT_INTENSITY_IMAGE_FAULTS if faulted else LIGHT_INTENSITY
+    return BRIGHT if faulted else DIM
 
 
-def detector_params(light: float = LIGHT_INTENSITY) -> DetectorParams:
-    """The detector's parameters for images lit by a light of intensity `light`: the marks'
-    radius, and min_value MIN_VALUE_PER_LIGHT x light (6 grey levels under the dim light, 21
-    under the bright one: above the noise fault's background speckle)."""
-    return DetectorParams(mark_radius_m=MARK_RADIUS_M, min_value=MIN_VALUE_PER_LIGHT * light)
+def detector_params(look: SceneLook = DIM) -> DetectorParams:
+    """The detector's parameters for images of `look`: the marks' radius, the look's
+    min_value."""
+    return DetectorParams(mark_radius_m=MARK_RADIUS_M, min_value=look.min_value)
 
 
-def _light(lighting_change: float, intensity: float = LIGHT_INTENSITY) -> LightParameter:
+def _light(lighting_change: float, intensity: float = 1.0) -> LightParameter:
     if not -1.0 < lighting_change <= 4.0:
         raise ValueError(f"lighting_change must be in (-1, 4], got {lighting_change}")
-    if not 0.0 < intensity <= 1.0:
-        raise ValueError(f"light intensity must be in (0, 1], got {intensity}")
     return LightParameter(type="point", frame="camera", position=[0.0, 0.0, 0.0],
                           intensity=intensity * (1.0 + lighting_change))
 
 
 def make_render_engine_params(lighting_change: float = 0.0, renderer: str = "vtk",
-                              light: float = LIGHT_INTENSITY
+                              look: SceneLook = DIM
                               ) -> RenderEngineVtkParams | RenderEngineGlParams:
     """The engine's parameters: one point light at the camera centre, intensity
-    light x (1 + lighting_change), the near-black background. renderer: "vtk" | "gl"."""
-    light = _light(lighting_change, light)
+    look.light x (1 + lighting_change), the look's background. renderer: "vtk" | "gl"."""
+    light = _light(lighting_change, look.light)
     if renderer == "gl":
-        return RenderEngineGlParams(default_clear_color=Rgba(*BACKGROUND), lights=[light])
+        return RenderEngineGlParams(default_clear_color=Rgba(*look.background), lights=[light])
     if renderer == "vtk":
-        return RenderEngineVtkParams(default_clear_color=BACKGROUND, lights=[light])
+        return RenderEngineVtkParams(default_clear_color=look.background, lights=[light])
     raise ValueError(f"renderer: expected gl or vtk, got {renderer!r}")
 
 
 def camera_config(camera: PinholeCamera, rate_hz: float, renderer: str = "vtk",
-                  lighting_change: float = 0.0, light: float = LIGHT_INTENSITY) -> CameraConfig:
+                  lighting_change: float = 0.0, look: SceneLook = DIM) -> CameraConfig:
     """Drake's CameraConfig of the rendered camera: the PinholeCamera's size and
     intrinsics, colour and depth, clipping and depth range, and the render engine's name
     (= `renderer`), class and parameters (`make_render_engine_params`)."""
@@ -181,8 +201,8 @@ def camera_config(camera: PinholeCamera, rate_hz: float, renderer: str = "vtk",
         clipping_near=CLIPPING_M[0], clipping_far=CLIPPING_M[1],
         z_near=DEPTH_RANGE_M[0], z_far=DEPTH_RANGE_M[1],
         renderer_name=renderer,
-        renderer_class=make_render_engine_params(lighting_change, renderer, light),
-        background=Rgba(*BACKGROUND, 1.0), name="camera", fps=float(rate_hz),
+        renderer_class=make_render_engine_params(lighting_change, renderer, look),
+        background=Rgba(*look.background, 1.0), name="camera", fps=float(rate_hz),
         rgb=True, depth=True, label=False)
 
 
@@ -214,15 +234,19 @@ def perception_properties(rgba: np.ndarray, label: int) -> PerceptionProperties:
 
 
 def add_target_perception_geometry(
-    scene_graph: SceneGraph, source_id, frame_id, p_TM: np.ndarray, size_m: np.ndarray
+    scene_graph: SceneGraph, source_id, frame_id, p_TM: np.ndarray, size_m: np.ndarray,
+    look: SceneLook = DIM,
 ) -> None:
-    """Register the marks (spheres) and the core block on frame_id with the perception role
-    and the illustration role (Meshcat then draws exactly what the camera renders)."""
+    """Register the marks (spheres) and the core block on frame_id, painted as `look` says,
+    with the perception role and the illustration role (Meshcat then draws exactly what the
+    camera renders)."""
+    if not 1 <= len(p_TM) <= len(look.marks):
+        raise ValueError(f"at most {len(look.marks)} distinguishable marks, got {len(p_TM)}")
     core = GeometryInstance(RigidTransform(), Box(*core_size(size_m)), "target::core_render")
-    core.set_perception_properties(perception_properties(CORE_COLOR, 100))
-    core.set_illustration_properties(MakePhongIllustrationProperties(CORE_COLOR))
+    core.set_perception_properties(perception_properties(look.core, 100))
+    core.set_illustration_properties(MakePhongIllustrationProperties(look.core))
     scene_graph.RegisterGeometry(source_id, frame_id, core)
-    for i, (p, rgba) in enumerate(zip(p_TM, mark_colors(len(p_TM)), strict=True)):
+    for i, (p, rgba) in enumerate(zip(p_TM, look.marks[:len(p_TM)], strict=True)):
         geom = GeometryInstance(RigidTransform(p), Sphere(MARK_RADIUS_M), f"target::mark{i}_render")
         geom.set_perception_properties(perception_properties(rgba, 101 + i))
         geom.set_illustration_properties(MakePhongIllustrationProperties(np.asarray(rgba, float)))
@@ -261,8 +285,10 @@ def add_rendered_camera(
     target,
     p_TM: np.ndarray,
     size_m: np.ndarray,
+    look: SceneLook = DIM,
 ) -> RgbdSensor:
-    """Renderer + perception geometry + RgbdSensor on the camera; returns the sensor.
+    """Renderer + perception geometry (painted as `look`) + RgbdSensor on the camera; returns
+    the sensor.
 
     `config` is the camera's CameraConfig (`camera_config`); `target` is the diagram's
     TargetPose (its source_id and frame_id carry the geometry). The sensor's images are
@@ -270,7 +296,8 @@ def add_rendered_camera(
     update, so the scene is rendered at the camera rate.
     """
     add_renderer(scene_graph, config)
-    add_target_perception_geometry(scene_graph, target.source_id, target.frame_id, p_TM, size_m)
+    add_target_perception_geometry(scene_graph, target.source_id, target.frame_id, p_TM, size_m,
+                                   look)
     remove_frustum_from_perception(scene_graph, plant)
     frame_id = plant.GetBodyFrameIdOrThrow(camera_body.index())
     sensor = builder.AddNamedSystem("rgbd_sensor",
@@ -287,25 +314,26 @@ class StaticRenderer:
     render(X_CT) -> (rgba (H, W, 4) uint8, depth (H, W) float32 m) for the target at X_CT
     (4x4) in the camera frame; render_color(X_CT) -> rgba only (no depth pass, as the loop
     without measured depth). renderer: camera.renderer (auto | gl | vtk); the engine used
-    is `self.renderer` (a RendererChoice). light: the light's intensity (`light_intensity`;
-    default the unfaulted loop's); `self.params` the detector's parameters for it.
+    is `self.renderer` (a RendererChoice). look: the scene's look (`scene_look`; default the
+    unfaulted loop's, DIM); `self.params` the detector's parameters for it.
     """
 
     def __init__(self, camera: PinholeCamera, p_TM: np.ndarray, size_m: np.ndarray,
                  lighting_change: float = 0.0, renderer: str = "auto",
-                 rate_hz: float = 50.0, light: float = LIGHT_INTENSITY) -> None:
+                 rate_hz: float = 50.0, look: SceneLook = DIM) -> None:
         from pydrake.geometry import FramePoseVector, GeometryFrame
 
         self.renderer = choose_renderer(renderer)
-        self.params = detector_params(light)
-        config = camera_config(camera, rate_hz, self.renderer.name, lighting_change, light)
+        self.look = look
+        self.params = detector_params(look)
+        config = camera_config(camera, rate_hz, self.renderer.name, lighting_change, look)
         builder = DiagramBuilder()
         self.scene_graph = builder.AddSystem(SceneGraph())
         add_renderer(self.scene_graph, config)
         self.source_id = self.scene_graph.RegisterSource("target")
         self.frame_id = self.scene_graph.RegisterFrame(self.source_id, GeometryFrame("target"))
         add_target_perception_geometry(self.scene_graph, self.source_id, self.frame_id,
-                                       np.asarray(p_TM, float), size_m)
+                                       np.asarray(p_TM, float), size_m, look)
         self.sensor = builder.AddSystem(
             make_rgbd_sensor(self.scene_graph.world_frame_id(), RigidTransform(), config))
         builder.Connect(self.scene_graph.get_query_output_port(),
@@ -339,14 +367,14 @@ def add_rendered_detector(builder: DiagramBuilder, scene_graph: SceneGraph, plan
     from diagrams.mark_detector import MarkDetector
 
     choice = choose_renderer(task.camera_renderer)
-    light = light_intensity(task.faults)
+    look = scene_look(task.faults)
     config = camera_config(task.camera, task.rate_hz, choice.name,
-                           task.faults.image_lighting_change, light)
+                           task.faults.image_lighting_change, look)
     sensor = add_rendered_camera(builder, scene_graph, plant, camera_body, X_BC, config,
-                                 target, task.p_TM, task.target_size_m)
+                                 target, task.p_TM, task.target_size_m, look)
     f = task.faults
     detector = builder.AddSystem(MarkDetector(
-        task.camera, task.num_points, task.rate_hz, detector_params(light),
+        task.camera, task.num_points, task.rate_hz, detector_params(look),
         f.image_noise_std, f.image_blur_px, f.pixel_noise_px, f.latency_frames, f.dropout,
         task.seed, depth_image=needs_depth_image(task)))
     builder.Connect(sensor.color_image_output_port(), detector.color_image_port)

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import colorsys
 import dataclasses
 
 import numpy as np
 import pytest
+from pydrake.geometry import Role
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
 from references import project_by_hand
@@ -18,15 +20,13 @@ from models.kinematics import PumaKinematics
 from models.target import target_marks
 from simulation.build import make_law, resolve_task
 from simulation.render_camera import (
-    BACKGROUND,
-    CORE_COLOR,
-    LIGHT_INTENSITY,
-    LIGHT_INTENSITY_IMAGE_FAULTS,
+    BRIGHT,
+    DIM,
     MARK_RADIUS_M,
     StaticRenderer,
     core_size,
     detector_params,
-    light_intensity,
+    scene_look,
 )
 from simulation.scenario import ScenarioError, load_scenario
 from simulation.simulate import simulate_task
@@ -47,8 +47,8 @@ def renderer() -> StaticRenderer:
 
 @pytest.fixture(scope="module")
 def bright_renderer() -> StaticRenderer:
-    """The camera as the loop renders it with image faults (the brighter light)."""
-    return StaticRenderer(CAM, P_TM, SIZE, light=LIGHT_INTENSITY_IMAGE_FAULTS)
+    """The camera as the loop renders it with image faults (the BRIGHT look)."""
+    return StaticRenderer(CAM, P_TM, SIZE, look=BRIGHT)
 
 
 def test_drake_pixel_convention_matches_pinhole_camera():
@@ -56,7 +56,7 @@ def test_drake_pixel_convention_matches_pinhole_camera():
     # rendered blobs' area centroids (pixel j covers [j, j+1)) are the projections, so
     # Drake's CameraInfo(cx, cy) and PinholeCamera's (cx, cy) mean the same thing.
     p = np.array([[0.0, 0.0, 0.0], [0.06, 0.04, 0.0]] + [[0.0, 0.0, -1.0]] * 6)
-    r = StaticRenderer(CAM, p, np.full(3, 1e-3), light=LIGHT_INTENSITY_IMAGE_FAULTS)
+    r = StaticRenderer(CAM, p, np.full(3, 1e-3), look=BRIGHT)
     rgba, _ = r.render(make_pose(np.eye(3), [0.0, 0.0, 0.40]))
     uv, _ = CAM.project(p[:2] + [0.0, 0.0, 0.40])
     red, green, blue = (rgba[..., i].astype(int) for i in range(3))
@@ -163,40 +163,61 @@ def test_the_loop_renders_depth_only_when_something_reads_it():
         assert read == ({"color_image", "depth_image_32f"} if want else {"color_image"}), read
 
 
-def test_the_light_is_dim_without_image_faults_and_brighter_with_any():
-    # Dim (0.23) so that every pixel's luma stays below FXAA's hard threshold 1/16: marks of
-    # luma 0.26 x 0.23 = 0.0598, rounded up by at most half a grey level (0.5 / 255 = 0.002),
-    # the core 0.2 x 0.23, the unlit background 0.02. Any image fault: 0.8, and the
-    # detector's min_value is 0.1 x the light (6 grey levels dim, 21 bright).
+def test_the_scene_is_dim_without_image_faults_and_as_before_with_any():
+    # DIM: every pixel's luma below FXAA's hard threshold 1/16: marks of luma 0.26 under a
+    # light of 0.23 (0.0598, rounded up by at most half a grey level, 0.002), the core 0.2 x
+    # 0.23, the unlit background 0.02; the detector's min_value 0.023 (6 grey levels).
     assert 0.26 * 0.23 + 0.5 / 255.0 < 1.0 / 16.0
-    assert luma(mark_colors()[:, :3]).max() * LIGHT_INTENSITY < 1.0 / 16.0 - 0.5 / 255.0
-    assert luma(CORE_COLOR[:3]) * LIGHT_INTENSITY < 1.0 / 16.0 and luma(BACKGROUND) < 1.0 / 16.0
+    assert luma(DIM.marks[:, :3]).max() * DIM.light < 1.0 / 16.0 - 0.5 / 255.0
+    np.testing.assert_allclose(DIM.marks, mark_colors(), atol=0)
+    assert luma(DIM.core[:3]) * DIM.light < 1.0 / 16.0 and luma(DIM.background) < 1.0 / 16.0
+    # BRIGHT, with any image fault: the look before (every hue at HSV value 0.8, a grey 0.45
+    # core, background 0.06, light 1, min_value 0.15), so faulted runs are unchanged.
+    for k in range(8):
+        np.testing.assert_allclose(
+            BRIGHT.marks[k, :3], 0.8 * np.array(colorsys.hsv_to_rgb(k / 8.0, 1.0, 1.0)),
+            atol=1e-12)
+    np.testing.assert_array_equal(BRIGHT.core, [0.45, 0.45, 0.45, 1.0])
+    np.testing.assert_array_equal(BRIGHT.background, [0.06, 0.06, 0.06])
+    assert (BRIGHT.light, BRIGHT.min_value, DIM.light, DIM.min_value) == (1.0, 0.15, 0.23, 0.023)
     from simulation.servo import build_servo_diagram
 
     kin = PumaKinematics()
-    for overrides, light in (([], 0.23), (["faults.image_noise_std=1"], 0.8),
-                             (["faults.image_blur_px=0.5"], 0.8),
-                             (["faults.image_lighting_change=-0.3"], 0.8),
-                             (["faults.image_lighting_change=0.2"], 0.8)):
+    for overrides, look in (([], DIM), (["faults.image_noise_std=1"], BRIGHT),
+                            (["faults.image_blur_px=0.5"], BRIGHT),
+                            (["faults.image_lighting_change=-0.3"], BRIGHT),
+                            (["faults.image_lighting_change=0.2"], BRIGHT),
+                            (["faults.pixel_noise_px=0.3"], DIM)):  # not an image fault
         s = load_scenario("case_study", ["camera.model=rendered", *overrides])
         task = resolve_task(s, kin)
-        assert light_intensity(task.faults) == light, overrides
+        assert scene_look(task.faults) is look, overrides
         sd = build_servo_diagram(task, make_law(s, task, kin))
-        assert sd.detector.params.min_value == pytest.approx(0.1 * light), overrides
-    assert DetectorParams().min_value == pytest.approx(0.1 * 0.23)  # the default: the dim camera
+        assert sd.detector.params.min_value == look.min_value, overrides
+        sg = next(sys for sys in sd.diagram.GetSystems() if sys.get_name() == "scene_graph")
+        insp = sg.model_inspector()
+        paint = {insp.GetName(g): insp.GetPerceptionProperties(g).GetProperty("phong",
+                                                                           "diffuse").rgba
+                 for g in insp.GetGeometries(sd.target.frame_id, Role.kPerception)}
+        np.testing.assert_allclose(paint["target::mark1_render"], look.marks[1], atol=1e-12)
+        np.testing.assert_allclose(paint["target::core_render"], look.core, atol=1e-12)
+    assert DetectorParams().min_value == DIM.min_value  # the default: the unfaulted camera
 
 
-def test_the_light_scales_the_rendered_image(renderer, bright_renderer):
-    # The same view under the dim and the bright light: each mark's pixels scale by 0.8 / 0.23
-    # (Lambert shading is linear in the light), to within the 8-bit rounding of both images.
-    X_CT = VIEW_POSES["B"]
-    dim, _ = renderer.render(X_CT)
-    bright, _ = bright_renderer.render(X_CT)
-    lit = dim[..., :3].max(axis=-1) >= 20
-    assert lit.sum() > 200
-    ratio = bright[..., :3][lit].astype(float) / np.maximum(dim[..., :3][lit], 1)
-    strong = dim[..., :3][lit] >= 20
-    np.testing.assert_allclose(ratio[strong], 0.8 / 0.23, rtol=0.04)
+def test_each_look_renders_its_paint_times_its_light(renderer, bright_renderer):
+    # At the centre of a mark facing the light (at the camera) the incidence is ~0, so its
+    # brightest pixel is 255 x paint x light per channel (Lambert): within 2.5 % (the pixel
+    # centre nearest the ball's sits up to 0.7 px off it, ~10 degrees of incidence at 4 px
+    # radius) and a grey level.
+    X_CT = make_pose(np.eye(3), np.array([0.0, 0.0, 0.45]))
+    uv, _, _ = observe_marks(CAM, np.eye(4), X_CT, P_TM)
+    for r, look in ((renderer, DIM), (bright_renderer, BRIGHT)):
+        rgba, _ = r.render(X_CT)
+        for k in range(8):
+            u, v = np.round(uv[k]).astype(int)
+            patch = rgba[v - 3:v + 4, u - 3:u + 4, :3].reshape(-1, 3).astype(float)
+            peak = patch[np.argmax(patch.max(axis=1))]
+            np.testing.assert_allclose(peak, 255.0 * look.marks[k, :3] * look.light,
+                                       rtol=0.025, atol=1.0, err_msg=f"{look.name} mark {k}")
 
 
 def test_rendered_case_study_converges_below_a_pixel(tmp_path):
@@ -262,7 +283,7 @@ def test_detector_pixel_noise_is_seeded_as_the_projectors(renderer):
 # measure_marks), dropout default_rng([seed, frame, 1]) (as the projector), image noise
 # default_rng([seed, frame, 11]).
 PARAMS = DetectorParams(mark_radius_m=MARK_RADIUS_M)
-BRIGHT_PARAMS = detector_params(LIGHT_INTENSITY_IMAGE_FAULTS)  # the loop's, with image faults
+BRIGHT_PARAMS = detector_params(BRIGHT)  # the loop's, with image faults
 RATE = 50.0  # Hz: frames at t = k / RATE
 VIEW_POSES = {
     "A": make_pose(rotation_from_rpy(np.deg2rad([20.0, 45.0, 0.0])), np.array([0.0, 0.0, 0.45])),
