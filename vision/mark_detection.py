@@ -48,7 +48,7 @@ from vision.camera import PinholeCamera
 
 # One hue per mark, 45 degrees apart.
 MARK_HUES_DEG = np.arange(8) * 45.0
-MARK_VALUE = 0.8
+MARK_VALUE = 0.8  # hue_rgb's default value (the rendered camera's BRIGHT look, with faults)
 # Luma as VTK's FXAA pass computes it (vtkFXAAFilterFS.glsl: Rec. 601 weights on RGB in [0, 1]).
 LUMA_WEIGHTS = np.array([0.299, 0.587, 0.114])
 # The marks' paint: every hue at this one luma, the most the bluest hues reach (azure, 225
@@ -107,7 +107,7 @@ class DetectorParams:
     mark_radius_m: float = 0.0025
     hue_tolerance_deg: float = 15.0
     min_saturation: float = 0.5
-    min_value: float = 0.023  # 6 grey levels: 0.1 x the rendered camera's light (0.23)
+    min_value: float = 0.023  # 6 grey levels: the rendered camera's DIM look (no faults)
     min_area_px: int = 20
     border_margin_px: float = 1.0
     min_fill: float = 0.5
