@@ -215,7 +215,8 @@ def format_summary(name: str, m: dict) -> str:
         *[f"parameter           {note}" for note in m.get("controller_parameters", [])],
         *([f"tracking lag        {m['tracking_lag_px']:.2f} px (max over the last half)"]
           if m.get("tracking_lag_px") is not None else []),
-        *([f"rendered camera     {m['camera_renderer']} ({m['camera_renderer_reason']})"]
+        *([f"rendered camera     {m['camera_renderer']} ({m['camera_renderer_reason']}), "
+           f"look {m.get('camera_look', 'n/a')}"]
           if m.get("camera_renderer") else []),
         f"wall time           {m['wall_time_s']:.2f} s for {m['end_time_s']:.2f} sim s "
         f"(real-time factor {m['real_time_factor'] or 0:.2f})",

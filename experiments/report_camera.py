@@ -36,7 +36,7 @@ class CameraReplay:
     def __init__(self, task: ServoTask, logs: dict[str, np.ndarray],
                  kinematics: PumaKinematics) -> None:
         self.task, self.logs, self.kin = task, logs, kinematics
-        look = scene_look(task.faults)
+        look = scene_look(task.faults, task.camera_look)
         self.renderer = StaticRenderer(task.camera, task.p_TM, task.target_size_m,
                                        task.faults.image_lighting_change, look=look)
         self.gain = look.display_gain  # display brightening (>= 1)

@@ -45,6 +45,7 @@ def resolve_task(s: Scenario, kinematics: PumaKinematics | None = None) -> Servo
         duration_s=s.duration_s,
         camera_model=s.camera.model,
         camera_renderer=s.camera.renderer,
+        camera_look=s.camera.look,
         converge_px=s.converge_px,
         divergence_frames=s.divergence_frames,
         seed=s.seed,

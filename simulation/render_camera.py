@@ -155,9 +155,16 @@ def core_size(size_m: np.ndarray) -> np.ndarray:
     return CORE_SCALE * np.asarray(size_m, float)
 
 
-def scene_look(faults) -> SceneLook:
-    """The look of a run with these faults (`faults.image_noise_std`, `image_blur_px`,
-    `image_lighting_change`): DIM without image faults (FXAA never acts), BRIGHT with any."""
+def scene_look(faults, requested: str = "auto") -> SceneLook:
+    """The look of a run (camera.look): "dim" DIM, "bright" BRIGHT; "auto" picks by these
+    faults (`faults.image_noise_std`, `image_blur_px`, `image_lighting_change`): DIM without
+    image faults (FXAA never acts), BRIGHT with any."""
+    if requested == "dim":
+        return DIM
+    if requested == "bright":
+        return BRIGHT
+    if requested != "auto":
+        raise ValueError(f"camera.look: must be one of auto, dim, bright, got {requested!r}")
     faulted = (faults.image_noise_std > 0 or faults.image_blur_px > 0
                or faults.image_lighting_change != 0)
     return BRIGHT if faulted else DIM
@@ -367,7 +374,7 @@ def add_rendered_detector(builder: DiagramBuilder, scene_graph: SceneGraph, plan
     from diagrams.mark_detector import MarkDetector
 
     choice = choose_renderer(task.camera_renderer)
-    look = scene_look(task.faults)
+    look = scene_look(task.faults, task.camera_look)
     config = camera_config(task.camera, task.rate_hz, choice.name,
                            task.faults.image_lighting_change, look)
     sensor = add_rendered_camera(builder, scene_graph, plant, camera_body, X_BC, config,

@@ -30,6 +30,7 @@ GAIN_SCHEDULES = ("constant", "adaptive")
 POSE_SOURCES = ("estimated", "ground_truth")
 CAMERA_MODELS = ("projected", "rendered")
 CAMERA_RENDERERS = ("auto", "gl", "vtk")  # camera.renderer (simulation.render_camera)
+CAMERA_LOOKS = ("auto", "dim", "bright")  # camera.look (simulation.render_camera.scene_look)
 
 
 class ScenarioError(ValueError):
@@ -62,6 +63,10 @@ class CameraParams:
     # rendered only: the render engine, auto | gl (RenderEngineGl, needs an X display; a
     # virtual one is started when there is none) | vtk (RenderEngineVtk, headless)
     renderer: str = "auto"
+    # rendered only: the target's paint and light, auto (dim without image faults, bright
+    # with any) | dim (every pixel's luma < 1/16: VTK's FXAA never acts, gl = vtk) | bright
+    # (the marks at HSV value 0.8: the look to sweep image faults from zero with)
+    look: str = "auto"
     animation: bool = False  # also write camera_view.gif (the camera's images over the run)
 
 
@@ -493,6 +498,8 @@ def validate(s: Scenario, source: str = "<scenario>") -> None:
              f"must be one of {CAMERA_MODELS}, got {c.model!r}")
     _require(c.renderer in CAMERA_RENDERERS, source, "camera.renderer",
              f"must be one of {CAMERA_RENDERERS}, got {c.renderer!r}")
+    _require(c.look in CAMERA_LOOKS, source, "camera.look",
+             f"must be one of {CAMERA_LOOKS}, got {c.look!r}")
     f = s.faults
     for key, hi in (("image_noise_std", 100.0), ("image_blur_px", 10.0)):
         v = getattr(f, key)

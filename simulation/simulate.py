@@ -191,6 +191,9 @@ def simulate_task(
     if servo.renderer is not None:  # the rendered camera: which engine, and why
         metrics["camera_renderer"] = servo.renderer.name
         metrics["camera_renderer_reason"] = servo.renderer.reason
+        from simulation.render_camera import scene_look
+
+        metrics["camera_look"] = scene_look(task.faults, task.camera_look).name
     return RunResult(metrics["status"], metrics["message"], context.get_time(), logs, metrics,
                      wall, servo)
 

@@ -48,6 +48,7 @@ class ServoTask:
     torque_control: TorqueControlParams = field(default_factory=TorqueControlParams)
     camera_model: str = "projected"  # projected | rendered (simulation.render_camera)
     camera_renderer: str = "auto"  # auto | gl | vtk, for camera_model rendered
+    camera_look: str = "auto"  # auto | dim | bright, for camera_model rendered
     rate_hz: float = 50.0
     duration_s: float = 5.0
     converge_px: float = 1.0

@@ -53,7 +53,7 @@ def test_the_optional_lines_appear_with_their_metrics():
                 first_below_threshold_s=None, iterations=None, joint_limit_violated=True,
                 faults={}, real_time_factor=None, tracking_lag_px=1.234,
                 controller_parameters=["ibvs.gain 4 (scenario)"], camera_renderer="vtk",
-                camera_renderer_reason="asked for", sensing_depth="estimated",
+                camera_look="bright", camera_renderer_reason="asked for", sensing_depth="estimated",
                 depth_relative_error={"median": 0.01234, "p95": 0.05678},
                 depth_estimate_failed_frames=3)
     lines = format_summary("x", m).splitlines()
@@ -66,7 +66,7 @@ def test_the_optional_lines_appear_with_their_metrics():
                          "p95 5.68 %, 3 frames without a pose (fallback)")
     assert lines[12] == "parameter           ibvs.gain 4 (scenario)"
     assert lines[13] == "tracking lag        1.23 px (max over the last half)"
-    assert lines[14] == "rendered camera     vtk (asked for)"
+    assert lines[14] == "rendered camera     vtk (asked for), look bright"
     assert lines[15] == "wall time           3.50 s for 7.00 sim s (real-time factor 0.00)"
     assert len(lines) == 16
 

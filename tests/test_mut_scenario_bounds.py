@@ -45,6 +45,7 @@ CASES = [
     one("camera.rate_hz", [500.0], [500.5], extra={"torque_control.plant_time_step_s": 1e-3}),
     one("camera.model", ["rendered", "projected"], ["analytic"]),
     one("camera.renderer", ["auto", "gl", "vtk"], ["egl"]),
+    one("camera.look", ["auto", "dim", "bright"], ["dark", "DIM"]),
     one("faults.image_noise_std", [0.0, 100.0], [-0.01, 100.01], extra=RENDERED),
     one("faults.image_blur_px", [0.0, 10.0], [-0.01, 10.01], extra=RENDERED),
     one("faults.image_lighting_change", [-0.9, 2.0], [-0.901, 2.001], extra=RENDERED),

@@ -187,10 +187,14 @@ def test_the_scene_is_dim_without_image_faults_and_as_before_with_any():
                             (["faults.image_blur_px=0.5"], BRIGHT),
                             (["faults.image_lighting_change=-0.3"], BRIGHT),
                             (["faults.image_lighting_change=0.2"], BRIGHT),
-                            (["faults.pixel_noise_px=0.3"], DIM)):  # not an image fault
+                            (["faults.pixel_noise_px=0.3"], DIM),  # not an image fault
+                            # camera.look chosen: whatever the faults
+                            (["camera.look=bright"], BRIGHT),
+                            (["camera.look=dim", "faults.image_noise_std=1"], DIM),
+                            (["camera.look=auto", "faults.image_blur_px=0.5"], BRIGHT)):
         s = load_scenario("case_study", ["camera.model=rendered", *overrides])
         task = resolve_task(s, kin)
-        assert scene_look(task.faults) is look, overrides
+        assert scene_look(task.faults, task.camera_look) is look, overrides
         sd = build_servo_diagram(task, make_law(s, task, kin))
         assert sd.detector.params.min_value == look.min_value, overrides
         sg = next(sys for sys in sd.diagram.GetSystems() if sys.get_name() == "scene_graph")
@@ -201,6 +205,9 @@ def test_the_scene_is_dim_without_image_faults_and_as_before_with_any():
         np.testing.assert_allclose(paint["target::mark1_render"], look.marks[1], atol=1e-12)
         np.testing.assert_allclose(paint["target::core_render"], look.core, atol=1e-12)
     assert DetectorParams().min_value == DIM.min_value  # the default: the unfaulted camera
+    assert load_scenario("case_study", []).camera.look == "auto"
+    with pytest.raises(ValueError, match="camera.look"):
+        scene_look(task.faults, "shiny")
 
 
 def test_each_look_renders_its_paint_times_its_light(renderer, bright_renderer):
@@ -234,6 +241,7 @@ def test_rendered_case_study_converges_below_a_pixel(tmp_path):
     err = np.linalg.norm((logs["uv"] - logs["uv_projected"]).reshape(len(vis), 8, 2), axis=2)
     assert err.max() < 0.3
     assert result.servo.detector is not None and result.servo.renderer.name in ("gl", "vtk")
+    assert result.metrics["camera_look"] == "dim"  # no image faults
     # The camera-view figure and the animation of this run.
     png, gif = write_camera_figures(tmp_path, task, logs, "test", kin, animation=True)
     assert png.stat().st_size > 10_000
