@@ -220,7 +220,7 @@ def test_the_chapter_network_trains_on_the_states_with_every_mark_visible():
          "xy_desired": rng.normal(size=(n, 2 * N)), "q": rng.normal(size=(n, 6)),
          "dq": rng.normal(size=(n, 6)), "stream": np.full(n, 3), "task": np.arange(n) // 2}
     cfg = TrainConfig(form="chapter", seed=21)
-    [job], ood = _chapter_fit(cfg, S, N)
+    [job], ood = _chapter_fit(cfg, S)
     keep = [0, 2, 3, 5, 6, 7]
     x = chapter_inputs(S["dq_prev"][keep], S["xy"][keep], S["xy_desired"][keep], S["q"][keep])
     assert job.name == "dq" and job.seed == 26 and job.epochs == cfg.networks.epochs

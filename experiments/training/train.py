@@ -199,7 +199,7 @@ def train_pipeline(cfg: TrainConfig, out_dir: Path, workers: int | None = None,
     fits: list[FitJob] = []
     ood: dict[str, list] = {}
     if cfg.form == CHAPTER_FORM:
-        fits, ood = _chapter_fit(cfg, S, N)
+        fits, ood = _chapter_fit(cfg, S)
     else:
         # --- joint: postures from the states (with jitter) and uniform in the joint box
         lo, hi = _joint_box(base, cfg.ranges, p.joint_box_scale, kin)
@@ -327,7 +327,7 @@ def train_pipeline(cfg: TrainConfig, out_dir: Path, workers: int | None = None,
     return summary
 
 
-def _chapter_fit(cfg: TrainConfig, S: dict, N: int) -> tuple[list, dict]:
+def _chapter_fit(cfg: TrainConfig, S: dict) -> tuple[list, dict]:
     """The chapter's one network (controllers.ann.chapter): the states with every mark
     visible, inputs (dq_prev, e, s, q), label the teacher's dq (Eq. 38 on z-scored units)."""
     from controllers.ann.chapter import chapter_inputs
