@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -148,15 +149,18 @@ def test_the_ray_branch_joins_the_address_given_else_the_default(given, default,
 # ----------------------------------------------------------------------------- report_depth
 def test_the_depth_table_has_a_line_per_controller_and_source_with_trials(tmp_path, capsys,
                                                                           monkeypatch):
-    """One folder, two controllers: `ann` has trials only with estimated depths, `ibvs`
-    with all three sources. Every (controller, source) with trials is a line, in source
-    order then controller order, whatever groups are missing before it; the true depths'
-    error is an exact 0 (0.00 %), a small one is in scientific notation."""
+    """One folder, two controllers: `ann` has trials with desired and estimated depths,
+    `ibvs` with all three sources. Every (controller, source) with trials is a line, in
+    source order then controller order, whatever groups are missing before it; the true
+    depths' error is an exact 0 (0.00 %), a small one is in scientific notation; a group
+    with no converged trial has no iterations (nan). Run as `python -m` (no argv), main
+    reads the command line."""
     from experiments import report_depth
 
     monkeypatch.setattr(report_depth, "figure_depth", lambda *a: None)
     rows = [("ann", "estimated", True, 0.01, 0.03, 40),
             ("ibvs", "true", True, 0.0, 0.0, 50), ("ibvs", "true", False, 0.0, 0.0, None),
+            ("ann", "desired", False, 0.02, 0.04, None),
             ("ibvs", "desired", True, 2e-7, 5e-7, 70),
             ("ibvs", "estimated", True, 0.02, 0.05, 60)]
     d = tmp_path / "runs"
@@ -166,11 +170,14 @@ def test_the_depth_table_has_a_line_per_controller_and_source_with_trials(tmp_pa
          "status": "converged" if ok else "target_lost", "depth_rel_err_p50": p50,
          "depth_rel_err_p95": p95, "iterations": it, "final_true_error_px": 0.25}) + "\n"
         for c, src, ok, p50, p95, it in rows))
-    assert report_depth.main([str(tmp_path / "f.png"), f"{d}:F"]) == 0
+    monkeypatch.setattr(sys, "argv", ["report_depth.py", str(tmp_path / "f.png"), f"{d}:F"])
+    assert report_depth.main() == 0
     lines = [s for s in capsys.readouterr().out.splitlines() if s.startswith("| F |")]
     assert lines == [
         "| F | ibvs | true | 2 | 50.0 % (target_lost) | 0.250 | 50 | "
         "0.00 % / 0.00 % / 0.00 % |",
+        "| F | ann | desired | 1 | 0.0 % (target_lost) | 0.250 | nan | "
+        "2.00 % / 4.00 % / 4.00 % |",
         "| F | ibvs | desired | 1 | 100.0 % | 0.250 | 70 | 2.0e-05 % / 5.0e-05 % / 5.0e-05 % |",
         "| F | ann | estimated | 1 | 100.0 % | 0.250 | 40 | 1.00 % / 3.00 % / 3.00 % |",
         "| F | ibvs | estimated | 1 | 100.0 % | 0.250 | 60 | 2.00 % / 5.00 % / 5.00 % |",
