@@ -146,29 +146,31 @@ def figure_errors(stats: dict, poses: int, trials: int):
     return fig
 
 
-def parse_args(argv: list[str]) -> argparse.Namespace:
+def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="run.py calibrate", description=__doc__.split("\n\n")[0])
-    p.add_argument("--scenario", default=DEFAULT_SCENARIO)
-    p.add_argument("--poses", type=int_in(1, 100), default=None,
-                   help="views (default: the scenario's)")
-    p.add_argument("--noise", type=float_in(0.0, 100.0), default=None,
+    p.add_argument("--scenario", default=DEFAULT_SCENARIO,
+                   help="scenario name or YAML path (default: %(default)s)")
+    p.add_argument("--poses", type=int_in(1, 100),
+                   help="views, 1..100 (default: the scenario's calibration.poses)")
+    p.add_argument("--noise", type=float_in(0.0, 100.0),
                    help="pixel noise std in px (default: the scenario's calibration.noise_px)")
-    p.add_argument("--method", choices=("lsq", "dlt"), default=None)
-    p.add_argument("--seed", type=int_in(0, SEED_LIMIT - 1), default=None,
-                   help="default: the scenario's seed")
+    p.add_argument("--method", choices=("lsq", "dlt"),
+                   help="least squares (Eq. 20-23) or DLT (default: the scenario's "
+                        "calibration.method)")
+    p.add_argument("--seed", type=int_in(0, SEED_LIMIT - 1),
+                   help="seed of the views' noise (default: the scenario's seed)")
     p.add_argument("--trials", type=int_in(1, 10_000), default=10,
-                   help="trials per noise level of the sweep (at most 10000)")
+                   help="trials per noise level of the sweep (default: %(default)s; at most "
+                        "10000)")
     add_overrides(p)
     add_output(p, "out/calibrate")
     add_meshcat(p, starts_meshcat=False)
-    args = p.parse_args(argv)
-    if args.poses is not None and args.poses < 1:
-        p.error(f"--poses must be >= 1, got {args.poses}")
-    if args.noise is not None and not (np.isfinite(args.noise) and args.noise >= 0):
-        p.error(f"--noise must be >= 0 px, got {args.noise}")
-    if args.trials < 1:
-        p.error(f"--trials must be >= 1, got {args.trials}")
-    return args
+    return p
+
+
+def parse_args(argv: list[str]) -> argparse.Namespace:
+    """The flags; their `type=` validators refuse what is out of range (exit 2)."""
+    return parser().parse_args(argv)
 
 
 def main(argv: list[str] | None = None) -> int:

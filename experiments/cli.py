@@ -165,7 +165,7 @@ def meshcat_host_arg(text: str) -> str:
 def add_output(p: argparse.ArgumentParser, default: str | None) -> None:
     p.add_argument("--out", default=default, type=out_dir_arg,
                    help=f"output folder (default: {default or 'see above'})")
-    p.add_argument("--quiet", "--no-progress", dest="quiet", action="store_true",
+    p.add_argument("--quiet", "--no-progress", action="store_true",
                    help="no progress bars")
 
 
@@ -201,7 +201,7 @@ def add_batch(p: argparse.ArgumentParser, workers: int | None = None,
     p.add_argument("--backend", choices=("local", "ray"), default="local",
                    help="local process pool (default) or Ray (a local one on 127.0.0.1 with "
                         "token authentication, or the cluster of --address / $RAY_ADDRESS)")
-    p.add_argument("--address", default=None,
+    p.add_argument("--address",
                    help="Ray cluster to join, e.g. HEAD_IP:6379, or 'local' for a private "
                         "Ray on 127.0.0.1 (default: $RAY_ADDRESS, else the head `ray start` "
                         "runs on this machine, else a private one)")

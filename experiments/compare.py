@@ -66,24 +66,29 @@ def sweep_offset(scale: float) -> int:
 
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="run.py compare", description=__doc__.split("\n\n")[0])
-    p.add_argument("--checkpoint", default=str(PROJECT_ROOT / "controllers/ann/default.pt"))
+    p.add_argument("--checkpoint", default=str(PROJECT_ROOT / "controllers/ann/default.pt"),
+                   help="the trained networks (default: %(default)s)")
     p.add_argument("--tasks", type=int_in(1, MAX_TASKS), default=50,
-                   help=f"held-out tasks per stream (at most {MAX_TASKS})")
+                   help=f"held-out tasks per stream (default: %(default)s; at most {MAX_TASKS})")
     p.add_argument("--streams", type=int_in(1, seeds.MAX_EVAL_STREAMS), default=3,
-                   help=f"disjoint held-out seed streams (1..{seeds.MAX_EVAL_STREAMS})")
+                   help=f"disjoint held-out seed streams (1..{seeds.MAX_EVAL_STREAMS}; "
+                        "default: %(default)s)")
     p.add_argument("--family", choices=FAMILIES, default="training",
                    help="held-out family: training (the case-study ranges) or rotation (the "
-                   "start turned 60-120 deg about the optical axis)")
+                   "start turned 60-120 deg about the optical axis) (default: %(default)s)")
     p.add_argument("--sweep-tasks", type=int_in(1, MAX_TASKS), default=20,
-                   help="tasks per displacement scale")
+                   help="tasks per displacement scale (default: %(default)s)")
     p.add_argument("--scales", type=float_in(0.0, 10.0, lo_open=True), nargs="+",
                    default=[0.5, 1.0, 1.5, 2.0, 3.0],
-                   help="displacement scales in (0, 10] (1 = the training range)")
+                   help="displacement scales in (0, 10] (1 = the training range; default: "
+                        "%(default)s)")
     p.add_argument("--steps", type=int_in(1, MAX_STEPS), default=250,
-                   help=f"frames per rollout (at most {MAX_STEPS})")
+                   help=f"frames per rollout (default: %(default)s; at most {MAX_STEPS})")
     add_batch(p, workers=2)  # --workers, --backend, --address (experiments.parallel)
-    p.add_argument("--seed", type=int, default=12345, help="evaluation seed")
-    p.add_argument("--out", default="out/compare", type=out_dir_arg)
+    p.add_argument("--seed", type=int, default=12345,
+                   help="evaluation seed, in [0, 2^32) (default: %(default)s)")
+    p.add_argument("--out", default="out/compare", type=out_dir_arg,
+                   help="output folder (default: %(default)s)")
     p.add_argument("--no-drake", action="store_true", help="skip the Drake-loop case study")
     p.add_argument("--newton-steps", type=int, default=AnnParams().newton_steps,
                    choices=range(4), metavar="0..3",
@@ -94,9 +99,9 @@ def parser() -> argparse.ArgumentParser:
                    help="skip the constant mean-gain baseline (every network replaced by its "
                    "mean training label) on the same held-out tasks")
     p.add_argument("--ranges", choices=("fixed", "checkpoint"), default="fixed",
-                   help="held-out task ranges: fixed (EVAL_RANGES, default) or the "
-                   "checkpoint's training ranges")
-    p.add_argument("--quiet", action="store_true")
+                   help="held-out task ranges: fixed (EVAL_RANGES) or the checkpoint's "
+                        "training ranges (default: %(default)s)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
 
 

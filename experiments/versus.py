@@ -73,9 +73,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--controllers", default=DEFAULT_CONTROLLERS,
                    help=f"comma-separated, from {CONTROLLERS}, or all "
                         f"(default {DEFAULT_CONTROLLERS})")
-    p.add_argument("--scenario", default="case_study", help="scenario name or YAML path")
-    p.add_argument("--duration", type=float_in(0.0, MAX_DURATION_S, lo_open=True), default=None,
-                   help="override duration_s (s)")
+    p.add_argument("--scenario", default="case_study",
+                   help="scenario name or YAML path (default: %(default)s)")
+    p.add_argument("--duration", type=float_in(0.0, MAX_DURATION_S, lo_open=True),
+                   help="override duration_s (s; default: the scenario's)")
     add_output(p, None)
     add_overrides(p)
     add_meshcat(p, starts_meshcat=False)

@@ -50,25 +50,29 @@ USAGE = f"""\
         [--quiet] [--no-progress] [--no-meshcat]"""
 
 
-def parse_args(argv: list[str]) -> argparse.Namespace:
+def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="run.py montecarlo", usage=USAGE.strip(),
         description="Monte Carlo evaluation: N seeded random servo tasks per controller, with "
                     "fault sweeps. Trials stream to OUT/trials.jsonl as they finish; --resume "
                     "redoes only the missing ones.")
-    p.add_argument("--controller", default="ibvs", choices=(*CONTROLLERS, "all"))
+    p.add_argument("--controller", default="ibvs", choices=(*CONTROLLERS, "all"),
+                   help="the law to run, or all of them (default: %(default)s)")
     p.add_argument("--trials", type=int_in(1, MAX_TRIALS), default=50,
-                   help=f"random tasks per configuration (at most {MAX_TRIALS}; a run holds at "
-                        f"most {MAX_TOTAL_TRIALS} trials in all)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--scenario", default=DEFAULT_SCENARIO)
+                   help=f"random tasks per configuration (default: %(default)s; at most "
+                        f"{MAX_TRIALS}; a run holds at most {MAX_TOTAL_TRIALS} trials in all)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the trials' draws, in [0, 2^32) (default: %(default)s)")
+    p.add_argument("--scenario", default=DEFAULT_SCENARIO,
+                   help="scenario name or YAML path (default: %(default)s)")
     add_overrides(p)  # also faults.intrinsics_error=F and target.speed_mps=S (see the package)
     p.add_argument("--sweep", action="append", default=[], metavar="KEY=v1,v2,...",
                    help="vary KEY over the values, the others at the baseline (repeatable)")
-    p.add_argument("--duration", type=float_in(0.0, MAX_DURATION_S, lo_open=True), default=None,
+    p.add_argument("--duration", type=float_in(0.0, MAX_DURATION_S, lo_open=True),
                    help="simulated seconds per trial at most (default: the scenario's)")
     p.add_argument("--stop-after", type=float_in(0.0, MAX_DURATION_S), default=0.2,
-                   help="stop a trial once the error stayed below converge_px this long (s)")
+                   help="stop a trial once the error stayed below converge_px this long "
+                        "(s; default: %(default)s)")
     p.add_argument("--kinematic", action="store_true",
                    help="dynamics-free fast path (simulation.kinematic_loop): the Drake "
                         "loop's sensing path (pixel noise, latency, dropout, intrinsics and "
@@ -80,6 +84,11 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted run in --out: redo only its missing trials "
                         "(refused if the folder was made with other options)")
+    return p
+
+
+def parse_args(argv: list[str]) -> argparse.Namespace:
+    p = parser()
     args = p.parse_args(argv)
     if not 0 <= args.seed < SEED_LIMIT:  # one 32-bit word in trial_rng: no overlap of streams
         p.error(f"--seed must be in [0, 2^32), got {args.seed}")

@@ -40,18 +40,20 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="run.py train", description=__doc__.split("\n\n")[0])
     p.add_argument("--config", default=str(TRAINING_DIR / "default.yaml"), type=yaml_file_arg,
                    help="training config YAML (default: scenarios/training/default.yaml)")
-    p.add_argument("--teacher", choices=TEACHERS, default=None,
-                   help="the law whose inverse maps the networks learn (not ann)")
-    p.add_argument("--patterns", type=int_in(1, MAX_TASKS), default=None,
-                   help="teacher rollouts (tasks)")
-    p.add_argument("--epochs", type=int_in(1, MAX_STEPS), default=None,
-                   help="epochs of the image and trans networks")
+    p.add_argument("--teacher", choices=TEACHERS,
+                   help="the law whose inverse maps the networks learn (not ann; default: "
+                        "the config's teacher)")
+    p.add_argument("--patterns", type=int_in(1, MAX_TASKS),
+                   help=f"teacher rollouts (tasks; at most {MAX_TASKS}; default: the config's "
+                        "patterns)")
+    p.add_argument("--epochs", type=int_in(1, MAX_STEPS),
+                   help="epochs of the image and trans networks (default: the config's "
+                        "networks.epochs)")
     add_batch(p, default_help="the config's workers")  # and --backend, --address
-    p.add_argument("--out", default=None, type=out_dir_arg,
+    p.add_argument("--out", type=out_dir_arg,
                    help="output directory (default: config's out_dir)")
-    p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--install", nargs="?", const=str(DEFAULT_CHECKPOINT), default=None,
-                   type=out_file_arg,
+    p.add_argument("--seed", type=int, help="training seed (default: the config's seed)")
+    p.add_argument("--install", nargs="?", const=str(DEFAULT_CHECKPOINT), type=out_file_arg,
                    metavar="PATH", help="copy the checkpoint to PATH "
                    "(default controllers/ann/default.pt)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
