@@ -141,7 +141,7 @@ def main(argv: list[str]) -> int:
     out.mkdir(parents=True, exist_ok=True)
     record_stop_in(out / "compare.json", "compare", checkpoint=args.checkpoint)
     print(f"compare: {args.checkpoint}, {args.tasks} held-out tasks x {len(streams)} streams "
-          f"{streams} -> {out}/", flush=True)
+          f"{streams}, seed {args.seed} -> {out}/", flush=True)
     progress = not args.quiet
     ck = str(Path(args.checkpoint).resolve())
 

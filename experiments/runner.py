@@ -137,15 +137,15 @@ def run_named(
         meshcat, note = start_meshcat(meshcat_host)
         if note:
             print(note, file=sys.stderr)
-        print(f"Meshcat live view: {meshcat.web_url()}")
+        print(f"Meshcat live view: {meshcat.web_url()}", flush=True)
     described = f"{label}: {scenario.description}".rstrip(": ")
     # The description is the scenario file's; say what the overrides changed in it.
-    print(described + (f" [with {', '.join(overrides)}]" if overrides else ""))
+    print(described + (f" [with {', '.join(overrides)}]" if overrides else ""), flush=True)
     result = run_scenario(scenario, run_title(label, overrides), out_dir, meshcat)
     print(format_summary(label, result.metrics))
     print(f"outputs             {out_dir}/")
     if serve and meshcat is not None:
-        print(f"Serving {meshcat.web_url()} until Ctrl-C ...")
+        print(f"Serving {meshcat.web_url()} until Ctrl-C ...", flush=True)
         try:
             while True:
                 time.sleep(1.0)

@@ -162,6 +162,7 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_mut_experiments_seed4.py", "tests/test_mut_experiments_seed5.py",
                   "tests/test_mut_experiments_seed6.py",
                   "tests/test_mut_experiments_seed100.py", "tests/test_mut_experiments_classes.py",
+                  "tests/test_mut_experiments_classes_io.py",
                   "tests/test_ann_teachers.py", "tests/test_ann_chapter.py",
                   "tests/test_ann_scenario_params.py", "tests/test_ann_checkpoint_strict.py",
                   "tests/test_scenarios.py", "tests/test_security.py",

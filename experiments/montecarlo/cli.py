@@ -348,8 +348,9 @@ def main(argv: list[str] | None = None) -> int:
     wall0 = time.perf_counter()
     resumed = f", {len(rows)} done before (resumed)" if args.resume else ""
     print(f"montecarlo: {len(jobs)} trials ({len(configs)} configuration(s) x "
-          f"{len(controllers)} controller(s) x {args.trials}){resumed}, {meta['loop']} loop, "
-          f"backend {args.backend}, {args.workers or 'all'} worker(s)")
+          f"{len(controllers)} controller(s) x {args.trials}){resumed}: "
+          f"{'/'.join(controllers)} on {args.scenario}, seed {args.seed}, {meta['loop']} loop, "
+          f"backend {args.backend}, {args.workers or 'all'} worker(s) -> {out_dir}/", flush=True)
     status = "finished"
     stream = TrialStream(stream_path, fresh=not args.resume)
     try:
