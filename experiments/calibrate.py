@@ -168,7 +168,7 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def parse_args(argv: list[str]) -> argparse.Namespace:
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
     """The flags; their `type=` validators refuse what is out of range (exit 2)."""
     return parser().parse_args(argv)
 
@@ -177,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
     from common.io import atomic_savefig, atomic_write_json, atomic_write_text
     from simulation.scenario import load_scenario
 
-    args = parse_args(list(sys.argv[1:] if argv is None else argv))
+    args = parse_args(argv)  # None: argparse reads sys.argv[1:]
     items = list(args.overrides)
     for key, val in (("calibration.poses", args.poses), ("calibration.noise_px", args.noise),
                      ("calibration.method", args.method), ("seed", args.seed)):

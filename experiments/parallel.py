@@ -379,7 +379,7 @@ def _pool(workers: int) -> ProcessPoolExecutor:
 def _shutdown(pool: ProcessPoolExecutor) -> None:
     """Stop the pool now: cancel what is queued and end the worker processes."""
     procs = list(getattr(pool, "_processes", {}).values())  # no public handle on them
-    pool.shutdown(wait=False, cancel_futures=True)
+    pool.shutdown(wait=False)  # the queued jobs die with the workers below; nothing reads them
     for p in procs:
         if p.is_alive():
             p.terminate()

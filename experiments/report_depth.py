@@ -51,7 +51,7 @@ def summarize(rows: list[dict]) -> dict:
             "failures": sorted({r["status"] for r in rows if not r.get("converged")}),
             "err_p50": float(np.median(err)) if err else float("nan"),
             "iterations_p50": float(np.median(it)) if it else float("nan"),
-            "depth_p50": np.asarray(p50, float), "depth_p95": np.asarray(p95, float)}
+            "depth_p50": np.asarray(p50), "depth_p95": np.asarray(p95)}
 
 
 def _pct(x: float) -> str:

@@ -61,7 +61,7 @@ def format_table(summary: dict) -> str:
     lines = [f"Monte Carlo on {meta['scenario']} ({meta['loop']} loop, seed {meta['seed']}, "
              f"{meta['trials_per_config']} trials per configuration, backend "
              f"{meta.get('backend', 'local')}, {meta['workers'] or 'all'} workers, "
-             f"status {meta['status']}, wall {meta.get('wall_time_s', 0.0):.1f} s)"]
+             f"status {meta['status']}, wall {meta['wall_time_s']:.1f} s)"]
     configs = summary["configs"]
     if len(configs) == 1:
         if configs[0]["overrides"]:

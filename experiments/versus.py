@@ -238,7 +238,7 @@ def run_versus(
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(sys.argv[1:] if argv is None else argv)
+    args = parser().parse_args(argv)  # None: argparse reads sys.argv[1:]
     overrides = list(args.overrides)
     if args.duration is not None:
         overrides.append(f"duration_s={args.duration}")

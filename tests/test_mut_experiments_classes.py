@@ -368,3 +368,25 @@ def test_the_workers_help_states_this_machines_cpus(cpus, shown, monkeypatch, ca
     (line,) = [ln for ln in capsys.readouterr().out.splitlines() if "--workers" in ln
                and "worker processes" in ln]
     assert f"({shown}; ray: the cluster's CPUs; at most 1024" in line
+
+
+@pytest.mark.parametrize("cmd,argv,says", [
+    ("run.py train", ["--config", "{dup}"], "duplicate key"),
+    ("run.py train", ["--config", "{tmp}"], "is not a file"),
+    ("run.py train", ["--install", "{tmp}/file/x.pt"], "cannot write"),
+    ("run.py montecarlo", ["--out", " "], "expected a folder, got an empty path"),
+    ("run.py montecarlo", ["--out", "{tmp}/file/sub"], "cannot write a folder at"),
+    ("run.py montecarlo", ["--trials", "many"], "expected an integer, got 'many'"),
+    ("run.py montecarlo", ["--stop-after", "soon"], "expected a number, got 'soon'"),
+    ("run.py montecarlo", ["--duration", "nan"], "must be a finite number in (0, "),
+    ("run.py", ["--meshcat-host", "nohost.invalid"], "is not localhost, this machine's name"),
+])
+def test_each_validators_refusal_names_the_flag_and_why(cmd, argv, says, tmp, capsys):
+    (tmp / "dup.yaml").write_text("teacher: ibvs\nteacher: rives\n")
+    argv = [a.replace("{dup}", str(tmp / "dup.yaml")).replace("{tmp}", str(tmp))
+            for a in argv]
+    with pytest.raises(SystemExit) as e:
+        COMMANDS[cmd]["parse"](argv)
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert f"{cmd}: error: argument {argv[0]}" in err and says in err, err

@@ -118,27 +118,27 @@ def test_montecarlo_names_what_runs_first_flushed_and_times_itself(tmp_path, mon
                                                                     out_log):
     out = tmp_path / "mc"
     code, seen, wall = _montecarlo(monkeypatch, [
-        "--kinematic", "--trials", "2", "--controller", "rives", "--seed", "9",
+        "--kinematic", "--trials", "3", "--controller", "rives", "--seed", "9",
         "--duration", "0.3", "--workers", "1", "--quiet", "--out", str(out)], out_log,
         sleep_s=0.25)
     assert code in (0, 1)
     first = _first_line(seen["flushed"])  # on the pipe before any trial ran
-    assert first.startswith("montecarlo: 2 trials")
+    assert first.startswith("montecarlo: 3 trials")
     for fact in ("rives", "seed 9", "kinematic loop", f"{out}/", "1 worker(s)"):
         assert fact in first, (fact, first)
-    assert seen["n"] == 2
+    assert seen["n"] == 3
     assert seen["kw"]["unit"] == "trial" and seen["kw"]["progress"] is False
     assert seen["kw"]["desc"] == "montecarlo rives (kinematic)"
     summary = json.loads((out / "summary.json").read_text())
     wall_s = summary["meta"]["wall_time_s"]
     assert 0.25 <= wall_s <= wall
     rows = [json.loads(x) for x in (out / "trials.jsonl").read_text().splitlines()]
-    assert len(rows) == 2
+    assert len(rows) == 3  # three: their mean is not their median
     for r in rows:
         assert 0 < r["wall_time_s"] <= wall
     assert list(summary["controllers"]) == ["rives"]
     assert summary["controllers"]["rives"]["wall_time_s_mean"] == pytest.approx(
-        sum(r["wall_time_s"] for r in rows) / 2)
+        sum(r["wall_time_s"] for r in rows) / 3)
     lines = out_log.text().splitlines()
     assert lines[-1] == f"wall time {wall_s:.1f} s; outputs in {out}/"
     assert f"status finished, wall {wall_s:.1f} s)" in out_log.text()
@@ -191,11 +191,12 @@ def test_compare_names_what_runs_first_flushed_and_times_its_evaluation(tmp_path
     with out_log:
         code = compare.main(["--tasks", "1", "--streams", "1", "--steps", "4", "--sweep-tasks",
                          "1", "--scales", "1", "--no-drake", "--no-baselines", "--workers",
-                         "1", "--seed", "77", "--quiet", "--out", str(out)])
+                         "1", "--seed", "77", "--out", str(out)])  # bars on: the case
+    # study's stays off
     wall = time.perf_counter() - t0
     assert code == 0
     assert [(d, w, p) for d, w, p, _ in calls] == [("case study", 1, False),
-                                                   ("held-out tasks (1 streams)", 1, False)]
+                                                   ("held-out tasks (1 streams)", 1, True)]
     first = _first_line(calls[0][3])
     ckpt = str(PROJECT_ROOT / "controllers/ann/default.pt")
     for fact in (ckpt, "1 held-out tasks x 1 streams", "seed 77", f"{out}/"):
@@ -238,7 +239,7 @@ def test_train_times_its_stages(tmp_path, monkeypatch):
     real_sharded, real_jobs = shards.run_sharded, train.run_jobs
 
     def sharded(*a, **k):
-        time.sleep(0.2)
+        time.sleep(1.0)  # longer than the fits: a label time that included it would show
         return real_sharded(*a, **k)
 
     def jobs(*a, **k):
@@ -251,7 +252,7 @@ def test_train_times_its_stages(tmp_path, monkeypatch):
     t0 = time.perf_counter()
     s = train.train_pipeline(cfg, tmp_path / "t", workers=1, progress=False)
     wall = time.perf_counter() - t0
-    assert 0.2 <= s["generation_time_s"] and 0.2 <= s["train_time_s"]
+    assert 1.0 <= s["generation_time_s"] and 0.2 <= s["train_time_s"]
     assert s["pipeline_time_s"] == pytest.approx(s["generation_time_s"] + s["train_time_s"])
     assert s["pipeline_time_s"] <= s["total_time_s"] <= wall
     assert 0 < s["cpu_time_s"]
@@ -261,6 +262,8 @@ def test_train_times_its_stages(tmp_path, monkeypatch):
     assert prov["generation_time_s"] == s["generation_time_s"]
     assert prov["train_time_s"] == s["train_time_s"]
     assert 0 < prov["label_time_s"] <= s["train_time_s"] - 0.2
+    # the labels stage is between the states and the fits, neither's sleep in it
+    assert s["generation_time_s"] + prov["label_time_s"] <= s["total_time_s"] - 0.2
 
 
 # ----------------------------------------------------------------------------- calibrate

@@ -87,7 +87,7 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def parse_args(argv: list[str]) -> argparse.Namespace:
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = parser()
     args = p.parse_args(argv)
     if not 0 <= args.seed < SEED_LIMIT:  # one 32-bit word in trial_rng: no overlap of streams
@@ -274,7 +274,7 @@ def failed_row(out: parallel.Outcome) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parse_args(list(sys.argv[1:] if argv is None else argv))
+    args = parse_args(argv)  # None: argparse reads sys.argv[1:]
     if args.workers is None and args.backend == "local":
         args.workers = max(1, os.cpu_count() or 1)
     out_dir = Path(args.out)

@@ -33,7 +33,7 @@ def _kinematics():
 
 
 def _has_nan(arrays) -> bool:
-    return any(np.isnan(np.asarray(a, float)).any() for a in arrays)
+    return any(np.isnan(np.asarray(a)).any() for a in arrays)
 
 
 def run_trial(job: Job) -> dict:

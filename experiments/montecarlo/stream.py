@@ -31,7 +31,7 @@ class ResumeError(ValueError):
 
 
 def encode_row(row: dict) -> str:
-    return json.dumps(to_plain(row), allow_nan=True, separators=(",", ":"))
+    return json.dumps(to_plain(row), separators=(",", ":"))
 
 
 class TrialStream:
@@ -119,7 +119,7 @@ def check_fingerprint(out_dir: Path, fingerprint: dict) -> None:
         old = json.loads(path.read_text())["fingerprint"]
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise ResumeError(f"--resume: {path} cannot be read ({e})") from e
-    new = json.loads(json.dumps(to_plain(fingerprint), allow_nan=True))
+    new = json.loads(json.dumps(to_plain(fingerprint)))
     if old != new:
         keys = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
         detail = "; ".join(f"{k}: {_short(old.get(k))} there, {_short(new.get(k))} now"

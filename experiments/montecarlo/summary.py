@@ -35,7 +35,7 @@ def summarize_rows(rows: list[dict]) -> dict:
     for r in rows:
         for f in r.get("faults", {}) or {}:
             flags[f] = flags.get(f, 0) + 1
-    conv = [r for r in rows if r.get("converged", False)]
+    conv = [r for r in rows if r.get("converged")]
     its = [r["iterations"] for r in conv if r.get("iterations") is not None]
     times = [r["time_to_converge_s"] for r in conv if r.get("time_to_converge_s") is not None]
     final = np.array([r.get("final_true_error_px", np.inf) for r in rows], float)
@@ -50,7 +50,7 @@ def summarize_rows(rows: list[dict]) -> dict:
         "measured_final_error_px_p50": _quantile(measured, 0.5),
         "iterations_to_converge_median": float(np.median(its)) if its else None,
         "time_to_converge_s_median": float(np.median(times)) if times else None,
-        "nan_count": int(sum(bool(r.get("nan", False)) for r in rows)),
+        "nan_count": int(sum(bool(r.get("nan")) for r in rows)),
         "uncaught_exceptions": int(sum(st in EXCEPTION_STATUSES for st in status)),
         "worker_deaths": int(sum(st == WORKER_DIED_STATUS for st in status)),
         "failures": dict(sorted(failures.items())),

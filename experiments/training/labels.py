@@ -25,10 +25,10 @@ def image_gain_labels(xy: np.ndarray, Z: np.ndarray, visible: np.ndarray, fx: fl
     phase 2's L_v; XY_COLUMNS: partitioned IBVS's L_xy). Hidden marks get
     zero rows in L, hence zero columns in the result, set as exact zeros (the SVD leaves
     rounding-level values there that differ between CPUs)."""
-    xy = np.asarray(xy, float).reshape(len(xy), -1, 2)
+    xy = np.asarray(xy).reshape(len(xy), -1, 2)
     B, N = xy.shape[:2]
     m = np.asarray(visible, bool).reshape(B, N)
-    Zs = np.where(m, np.asarray(Z, float).reshape(B, N), 1.0)
+    Zs = np.where(m, np.asarray(Z).reshape(B, N), 1.0)
     D = np.tile([fx, fy], N)
     L = interaction_matrix_normalized(xy, Zs) * D[None, :, None]
     cols = np.repeat(m, 2, axis=1)
@@ -43,14 +43,14 @@ def point_gain_labels(x: np.ndarray) -> np.ndarray:
     (B, 3) = (x, y, Z m) (controllers.ibvs2half, 2 1/2-D's translation map)."""
     from controllers.ibvs2half import point_translation_inverse
 
-    return np.stack([point_translation_inverse(*row) for row in np.asarray(x, float)])
+    return np.stack([point_translation_inverse(*row) for row in np.asarray(x)])
 
 
 def joint_gain_labels(kin: PumaKinematics, q: np.ndarray, sigma_threshold: float,
                       max_damping: float) -> np.ndarray:
     """The teacher's DLS inverse of J_C(q) (B, 6, 6) (controllers.joint_mapping)."""
     out = np.empty((len(q), 6, 6))
-    for i, qi in enumerate(np.asarray(q, float)):
+    for i, qi in enumerate(np.asarray(q)):
         J = kin.J_C(qi)
         s = np.linalg.svd(J, compute_uv=False)
         out[i] = damped_pinv(J, dls_damping(float(s[-1]), sigma_threshold, max_damping))

@@ -288,7 +288,7 @@ def code_version() -> str:
     """`git describe --always --dirty` of the project, or the package version."""
     try:
         r = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=PROJECT_ROOT,
-                           capture_output=True, text=True, timeout=5, check=False)
+                           capture_output=True, text=True, timeout=5)
         if r.returncode == 0 and r.stdout.strip():
             return r.stdout.strip()
     except (OSError, subprocess.SubprocessError):
