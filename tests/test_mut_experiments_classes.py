@@ -390,3 +390,16 @@ def test_each_validators_refusal_names_the_flag_and_why(cmd, argv, says, tmp, ca
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert f"{cmd}: error: argument {argv[0]}" in err and says in err, err
+
+
+def test_a_number_flag_is_finite_even_under_an_infinite_bound():
+    """float_in's contract is a finite number: inf and nan are refused whatever the bounds."""
+    import math
+
+    from experiments.cli import float_in
+
+    parse = float_in(0.0, math.inf)
+    assert parse("1e300") == 1e300
+    for text in ("inf", "nan", "-inf"):
+        with pytest.raises(argparse.ArgumentTypeError, match="must be a finite number"):
+            parse(text)

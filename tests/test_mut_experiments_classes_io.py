@@ -262,8 +262,10 @@ def test_train_times_its_stages(tmp_path, monkeypatch):
     assert prov["generation_time_s"] == s["generation_time_s"]
     assert prov["train_time_s"] == s["train_time_s"]
     assert 0 < prov["label_time_s"] <= s["train_time_s"] - 0.2
-    # the labels stage is between the states and the fits, neither's sleep in it
+    # the labels stage is between the states and the fits, neither's sleep in it (the
+    # labels of 4 tiny rollouts take well under the states' 1 s sleep)
     assert s["generation_time_s"] + prov["label_time_s"] <= s["total_time_s"] - 0.2
+    assert prov["label_time_s"] < s["generation_time_s"]
 
 
 # ----------------------------------------------------------------------------- calibrate
