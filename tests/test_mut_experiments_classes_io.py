@@ -188,21 +188,23 @@ def test_compare_names_what_runs_first_flushed_and_times_its_evaluation(tmp_path
     monkeypatch.setattr(compare, "run_jobs", wrapped)
     out = tmp_path / "c"
     t0 = time.perf_counter()
-    with out_log:
-        code = compare.main(["--tasks", "1", "--streams", "1", "--steps", "4", "--sweep-tasks",
-                         "1", "--scales", "1", "--no-drake", "--no-baselines", "--workers",
-                         "1", "--seed", "77", "--out", str(out)])  # bars on: the case
-    # study's stays off
+    with out_log:  # bars on: every batch's but the one-task case study's
+        code = compare.main(["--tasks", "1", "--streams", "1", "--steps", "4",
+                             "--sweep-tasks", "1", "--scales", "0.5", "1", "--no-drake",
+                             "--workers", "1", "--seed", "77", "--out", str(out)])
     wall = time.perf_counter() - t0
     assert code == 0
-    assert [(d, w, p) for d, w, p, _ in calls] == [("case study", 1, False),
-                                                   ("held-out tasks (1 streams)", 1, True)]
+    assert [(d, w, p) for d, w, p, _ in calls] == [
+        ("case study", 1, False), ("held-out tasks (1 streams)", 1, True),
+        ("scale 0.5", 1, True), ("mean-gain baseline", 1, True)]
     first = _first_line(calls[0][3])
     ckpt = str(PROJECT_ROOT / "controllers/ann/default.pt")
     for fact in (ckpt, "1 held-out tasks x 1 streams", "seed 77", f"{out}/"):
         assert fact in first, (fact, first)
     metrics = json.loads((out / "compare.json").read_text())
-    assert 0.3 <= metrics["evaluation_time_s"] <= wall
+    # the case study, the held-out tasks and scale 0.5 (x1.0 reuses the held-out tasks) are
+    # timed; the baseline after them is not
+    assert 0.45 <= metrics["evaluation_time_s"] <= wall - 0.15
     assert out_log.text().splitlines()[-1] == f"outputs             {out}/"
 
 
@@ -480,3 +482,50 @@ def test_report_depth_usage_and_a_missing_folder_go_to_stderr(tmp_path, capsys):
     assert report_depth.main([str(tmp_path / "x.png"), str(tmp_path / "none")]) == 2
     out, err = capsys.readouterr()
     assert f"error: {tmp_path / 'none'}/trials.jsonl does not exist" in err and out == ""
+
+
+@pytest.mark.parametrize("progress", [True, False])
+def test_the_fits_bar_counts_every_networks_epochs(progress, tmp_path, monkeypatch):
+    """The driver's bar over the fit workers' epoch files: total the sum of the epochs,
+    polled until the last epoch is in."""
+    from types import SimpleNamespace
+
+    from experiments.training.fit import write_progress
+    from experiments.training.train import epoch_bar
+
+    fits = [SimpleNamespace(name=n, epochs=e, progress_path=str(tmp_path / n))
+            for n, e in (("joint", 3), ("image", 2))]
+    for f in fits:
+        write_progress(f.progress_path, 0, f.epochs)
+    err = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", err)
+    with epoch_bar(fits, progress) as bar:
+        write_progress(fits[0].progress_path, 3, 3)
+        write_progress(fits[1].progress_path, 1, 2)
+        time.sleep(0.7)  # the bar polls twice a second
+        assert bar.n == (4 if progress else 0)  # a disabled bar counts nothing
+    text = err.getvalue()
+    if progress:
+        assert "fit 2 gain networks (joint, image)" in text and "4/5 [" in text
+        assert re.search(r"epoch/s|s/epoch", text), text
+    else:
+        assert text == ""
+
+
+@pytest.mark.parametrize("progress", [True, False])
+def test_a_scenario_run_hands_its_progress_flag_and_name_to_the_simulator(progress, tmp_path,
+                                                                           monkeypatch):
+    import experiments.runner as runner
+    from simulation.scenario import load_scenario
+
+    seen = {}
+
+    def stand_in(task, law, **kw):
+        seen.update(kw)
+        raise _Stop
+
+    monkeypatch.setattr(runner, "simulate_task", stand_in)
+    with pytest.raises(_Stop):
+        runner.run_scenario(load_scenario("case_study"), "the label", tmp_path / "r",
+                            progress=progress)
+    assert seen["progress"] is progress and seen["desc"] == "the label"
