@@ -502,7 +502,7 @@ def test_the_fits_bar_counts_every_networks_epochs(progress, tmp_path, monkeypat
     with epoch_bar(fits, progress) as bar:
         write_progress(fits[0].progress_path, 3, 3)
         write_progress(fits[1].progress_path, 1, 2)
-        time.sleep(0.7)  # the bar polls twice a second
+        time.sleep(1.2)  # the bar polls twice a second: three polls see the same count
         assert bar.n == (4 if progress else 0)  # a disabled bar counts nothing
     text = err.getvalue()
     if progress:
