@@ -375,7 +375,7 @@ def test_the_workers_help_states_this_machines_cpus(cpus, shown, monkeypatch, ca
     ("run.py train", ["--config", "{tmp}"], "is not a file"),
     ("run.py train", ["--install", "{tmp}/file/x.pt"], "cannot write"),
     ("run.py montecarlo", ["--out", " "], "expected a folder, got an empty path"),
-    ("run.py montecarlo", ["--out", "{tmp}/file/sub"], "cannot write a folder at"),
+    ("run.py montecarlo", ["--out", "{tmp}/file/sub"], "/file is not a directory)"),
     ("run.py montecarlo", ["--trials", "many"], "expected an integer, got 'many'"),
     ("run.py montecarlo", ["--stop-after", "soon"], "expected a number, got 'soon'"),
     ("run.py montecarlo", ["--duration", "nan"], "must be a finite number in (0, "),
