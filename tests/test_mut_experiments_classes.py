@@ -236,6 +236,13 @@ def _fill(tokens, tmp: Path):
     return tokens
 
 
+@pytest.fixture(autouse=True)
+def _private_cwd(tmp_path, monkeypatch):
+    """A default --out (out/montecarlo, ...) is probed by creating it and removing it again:
+    in a folder of this test's own, not in one that a parallel test probes at once."""
+    monkeypatch.chdir(tmp_path)
+
+
 @pytest.fixture
 def tmp(tmp_path):
     (tmp_path / "file").write_text("not a folder")
