@@ -69,10 +69,20 @@ def workers_arg(text: str) -> int:
     return int_in(1, MAX_WORKERS)(text)
 
 
-def _probe_dir(path: Path) -> None:
+def _probe_dir(path: Path, attempts: int = 3) -> None:
     """Create `path` (and its missing parents) and a file in it, then remove what was made;
-    OSError if that cannot be done."""
-    path = path.absolute()
+    OSError if that cannot be done. Two runs may probe one new folder at once (a batch of
+    commands with one default --out): a folder another probe made is used and left to it, and
+    a folder its cleanup removed underneath this one is probed again."""
+    for attempt in range(attempts):
+        try:
+            return _probe_once(path.absolute())
+        except FileNotFoundError:  # a folder removed underneath by another probe's cleanup
+            if attempt == attempts - 1:
+                raise
+
+
+def _probe_once(path: Path) -> None:
     missing = []
     p = path
     while not p.exists() and not p.is_symlink():
@@ -80,14 +90,20 @@ def _probe_dir(path: Path) -> None:
         p = p.parent
     if not p.is_dir():
         raise NotADirectoryError(f"{p} is not a directory")
+    made = []  # only what this call made is removed: another run may probe the same folder
     try:
         for d in reversed(missing):
-            d.mkdir()
+            try:
+                d.mkdir()
+                made.append(d)
+            except FileExistsError:  # made meanwhile by another process
+                if not d.is_dir():
+                    raise
         fd, probe = tempfile.mkstemp(dir=path, prefix=".write-probe-")
         os.close(fd)
         os.unlink(probe)
     finally:
-        for d in missing:
+        for d in reversed(made):
             try:
                 d.rmdir()
             except OSError:
