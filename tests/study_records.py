@@ -34,3 +34,23 @@ def compare_metrics(**extra) -> dict:
          "checkpoint_train_time_s": None, "displacement_sweep": {}, "drake_case_study": {}}
     m.update(extra)
     return m
+
+
+def judged_kinematic_trial(monkeypatch, cfg, trial: int, seed: int):
+    """judge.run_trial of an ibvs --kinematic trial (Monte Carlo `seed`, stop-after 0.2 s) of
+    config `cfg`, with the rollout it judged recorded: (row, the trial's task, its rollout;
+    None, None without a rollout)."""
+    from experiments.montecarlo import judge
+    from experiments.montecarlo.trials import Job
+    from experiments.sampling import MONTECARLO_RANGES
+
+    seen = {}
+    real = judge._rollout
+
+    def recording(task, law, k):
+        seen["task"], seen["r"] = task, real(task, law, k)
+        return seen["r"]
+
+    monkeypatch.setattr(judge, "_rollout", recording)
+    row = judge.run_trial(Job(0, "ibvs", trial, cfg, MONTECARLO_RANGES, seed, 0.2, True))
+    return row, seen.get("task"), seen.get("r")

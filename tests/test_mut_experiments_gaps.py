@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from study_records import judged_kinematic_trial
 
 from common import seeds
 from common.paths import PROJECT_ROOT
@@ -336,22 +337,10 @@ def test_a_kinematic_trials_row_is_its_rollout_by_hand(monkeypatch, kin):
     at or above converge_px); the sweep point, controller and trial are the job's."""
     from controllers.base import DIAG_INDEX
     from experiments.montecarlo import cli as mc_cli
-    from experiments.montecarlo import judge
-    from experiments.montecarlo.trials import Job
-    from experiments.sampling import MONTECARLO_RANGES
 
     cfg = mc_cli.make_config("case_study", [], 4.0, "controller.ibvs.gain=2",
                              ("controller.ibvs.gain", 2))
-    seen = {}
-    real = judge._rollout
-
-    def recording(task, law, k):
-        seen["task"], seen["r"] = task, real(task, law, k)
-        return seen["r"]
-
-    monkeypatch.setattr(judge, "_rollout", recording)
-    row = judge.run_trial(Job(0, "ibvs", 3, cfg, MONTECARLO_RANGES, 4, 0.2, True))
-    task, r = seen["task"], seen["r"]
+    row, task, r = judged_kinematic_trial(monkeypatch, cfg, 3, 4)
     assert row["status"] == r.status and row["message"] == r.message
     assert (row["config"], row["sweep_key"], row["sweep_value"], row["controller"],
             row["trial"]) == ("controller.ibvs.gain=2", "controller.ibvs.gain", 2, "ibvs", 3)

@@ -11,6 +11,7 @@ import sys
 
 import numpy as np
 import pytest
+from study_records import judged_kinematic_trial
 
 from simulation.scenario import load_scenario
 
@@ -24,21 +25,9 @@ def _kinematic_trial(monkeypatch, items: list[str], duration_s: float, trial: in
     """judge.run_trial of a --kinematic case-study trial with --set `items`; returns (row,
     the trial's task, its rollout)."""
     from experiments.montecarlo import cli as mc_cli
-    from experiments.montecarlo import judge
-    from experiments.montecarlo.trials import Job
-    from experiments.sampling import MONTECARLO_RANGES
 
     cfg = mc_cli.make_config("case_study", items, duration_s, "c")
-    seen = {}
-    real = judge._rollout
-
-    def recording(task, law, k):
-        seen["task"], seen["r"] = task, real(task, law, k)
-        return seen["r"]
-
-    monkeypatch.setattr(judge, "_rollout", recording)
-    row = judge.run_trial(Job(0, "ibvs", trial, cfg, MONTECARLO_RANGES, 5, 0.2, True))
-    return row, seen.get("task"), seen.get("r")
+    return judged_kinematic_trial(monkeypatch, cfg, trial, 5)
 
 
 def test_a_moving_targets_trial_is_judged_where_the_target_is_at_the_end(monkeypatch, kin):
