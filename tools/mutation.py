@@ -66,7 +66,8 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_vision_observation.py", "tests/test_vision_calibration_edges.py",
                   "tests/test_pose_estimation.py", "tests/test_homography.py",
                   "tests/test_sensing_path.py", "tests/test_fault_wiring.py",
-                  "tests/test_mark_roi.py", "tests/test_rendered_camera.py"],
+                  "tests/test_mark_roi.py", "tests/test_rendered_camera.py",
+                  "tests/test_mut_seed5_vision.py"],
     },
     "laws": {
         "source_paths": ["controllers/"],
@@ -81,7 +82,8 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_law_ibvs.py", "tests/test_law_rives.py",
                   "tests/test_law_pbvs.py", "tests/test_law_ibvs2half.py",
                   "tests/test_law_partitioned.py", "tests/test_gain_schedule.py",
-                  "tests/test_large_rotation_laws.py", "tests/test_law_inputs.py"],
+                  "tests/test_large_rotation_laws.py", "tests/test_law_inputs.py",
+                  "tests/test_mut_seed5_laws.py"],
     },
     "diagrams": {
         "source_paths": ["diagrams/"],
@@ -89,7 +91,8 @@ PACKAGES: dict[str, dict] = {
         "tests": ["tests/test_leaf_systems.py", "tests/test_feature_projector.py",
                   "tests/test_epipolar_estimator.py", "tests/test_rendered_camera.py",
                   "tests/test_speed_kernels.py", "tests/test_diagram_ports.py",
-                  "tests/test_sensing_path.py", "tests/test_fault_wiring.py"],
+                  "tests/test_sensing_path.py", "tests/test_fault_wiring.py",
+                  "tests/test_mut_seed5_diagrams.py"],
     },
     # simulation/ without the three modules whose behaviour is a process or a picture, not a
     # value (docs/mutation.md): x_display.py (Xvfb's process handling, tested by killing
