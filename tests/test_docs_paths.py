@@ -3,15 +3,23 @@
 Checked: markdown link targets; backticked paths (`a/b.py`, `dir/`, globs, `file.py::Name`);
 backticked dotted names under a project package (`vision.marks.measure_marks`,
 `controllers.ann.law.AnnLaw.from_checkpoint`: the module file and each name defined in it);
-and the commands of `run.py ...`, `python -m ...` and `make ...` lines. Output folders
-(`out/...`) and placeholders (`<...>`) are not files of the tree and are skipped.
+the commands of `run.py ...`, `python -m ...` and `make ...` lines; the flags given to a
+`run.py` command (against that command's own argparse parser) and to a script of the tree
+(`benchmarks/x.py --repeats 3`: the flags its `add_argument` calls declare); the Makefile
+variables set on a `make` line; and the scenario and training-config keys (`--set K=V`,
+`--sweep K=...`, `key: value` / `key=value` spans and bare dotted keys such as
+`controller.ibvs.secondary_gain`) against the dataclasses `yaml_load_typed` reads. Output
+folders (`out/...`) and placeholders (`<...>`, `KEY`, `COMMAND`) are not of the tree and are
+skipped, and so is a span quoting an `error:` (it shows a refused input on purpose).
 """
 
 from __future__ import annotations
 
 import ast
+import dataclasses
 import importlib.util
 import re
+import typing
 from functools import cache
 from pathlib import Path
 
@@ -180,12 +188,139 @@ def missing_commands(doc: Path) -> list[str]:
         name = m.group(1) or m.group(2)
         if name not in targets:
             bad.append(f"make {name}: no such target")
+    variables = set(re.findall(r"^([A-Z][A-Z0-9_]*)\s*[?:]?=", (ROOT / "Makefile").read_text(),
+                               re.M))
+    for m in re.finditer(r"make [a-z][\w-]*((?: [A-Z][A-Z0-9_]*=\S+)+)", text):
+        for var in re.findall(r"([A-Z][A-Z0-9_]*)=", m.group(1)):
+            if var not in variables:
+                bad.append(f"make ... {var}=: no such Makefile variable")
+    return bad
+
+
+def _units(doc: Path) -> list[str]:
+    """The backticked spans and the lines of the fenced blocks, each without a # comment."""
+    text = _text(doc)
+    units = _spans(doc) + [line for block in FENCE.findall(text) for line in block.splitlines()]
+    return [u.split(" #")[0] for u in units]
+
+
+@cache
+def _command_flags() -> dict[str, set[str]]:
+    """The option strings of run.py's scenario parser ("") and of each command's parser."""
+    import run
+
+    flags = {"": set(run.scenario_parser()._option_string_actions)}
+    for name, (module, _) in run.COMMANDS.items():
+        mod = importlib.import_module(module)
+        if not hasattr(mod, "parser"):  # a package: its parser is in its cli module
+            mod = importlib.import_module(f"{module}.cli")
+        flags[name] = set(mod.parser()._option_string_actions)
+    return flags
+
+
+def _script_flags(path: Path) -> set[str]:
+    """The flags a script declares: the string arguments of its add_argument calls."""
+    flags = {"-h", "--help"}
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Call) and getattr(node.func, "attr", "") == "add_argument":
+            flags |= {a.value for a in node.args
+                      if isinstance(a, ast.Constant) and str(a.value).startswith("-")}
+    return flags
+
+
+FLAG = re.compile(r"(?<![\w-])(--[a-z][\w-]*)")
+
+
+def unknown_flags(doc: Path) -> list[str]:
+    """Flags on `run.py CMD ...` lines (or spans opening with a command, `compare --tasks`)
+    that CMD's parser does not have, and flags a named script of the tree does not declare."""
+    commands = _command_flags()
+    bad = []
+    for unit in _units(doc):
+        if "error:" in unit:
+            continue
+        calls = [m.group(1) for m in re.finditer(r"(?:^|[\s/])run\.py((?:\s+[^\s|;&]+)*)", unit)]
+        if unit.split(" ")[0] in commands and FLAG.search(unit):
+            calls.append(" " + unit)
+        for call in calls:
+            words = call.split()
+            command = words[0] if words and words[0] in commands else ""
+            bad += [f"run.py {command or 'SCENARIO'} {flag}: no such flag ({unit.strip()!r})"
+                    for flag in FLAG.findall(call) if flag not in commands[command]]
+        for m in re.finditer(r"((?:benchmarks|tools|experiments)/[\w/]+\.py)((?:\s+[^\s|;&]+)*)",
+                             unit):
+            if (ROOT / m.group(1)).is_file():
+                known = _script_flags(ROOT / m.group(1))
+                bad += [f"{m.group(1)} {flag}: no such flag ({unit.strip()!r})"
+                        for flag in FLAG.findall(m.group(2)) if flag not in known]
+    return bad
+
+
+def _dotted_keys(schema: type, prefix: str = "") -> set[str]:
+    keys = set()
+    for f in dataclasses.fields(schema):
+        kind = typing.get_type_hints(schema)[f.name]
+        keys.add(prefix + f.name)
+        if dataclasses.is_dataclass(kind):
+            keys |= _dotted_keys(kind, f"{prefix}{f.name}.")
+    return keys
+
+
+@cache
+def _config_keys() -> tuple[set[str], set[str]]:
+    """Every dotted key of a scenario (and Monte Carlo's own keys) or a training config, and
+    the sections (the first parts of the dotted ones)."""
+    from experiments.montecarlo.trials import INTRINSICS_KEY, SPEED_KEY
+    from experiments.training.train import TrainConfig
+    from simulation.scenario import Scenario
+
+    keys = _dotted_keys(Scenario) | _dotted_keys(TrainConfig) | {INTRINSICS_KEY, SPEED_KEY}
+    return keys, {k.split(".")[0] for k in keys if "." in k}
+
+
+def _is_fault_name(name: str) -> bool:
+    """A runtime fault (metrics.json's `faults` is keyed by them): a law's Fault flag or one
+    the simulation adds (`torque_saturated`)."""
+    from controllers.base import Fault
+
+    return name.upper() in Fault.__members__ or any(
+        re.search(rf"[\"']{re.escape(name)}[\"']", p.read_text())
+        for p in (ROOT / "simulation").glob("*.py"))
+
+
+def _is_module_name(dotted: str) -> bool:
+    """`task.observe`, `calibration._dlt`: a name in a module of that stem, not a key."""
+    first, second = dotted.split(".")[:2]
+    return any(re.search(rf"\b{re.escape(second)}\b", p.read_text())
+               for pkg in PACKAGES for p in (ROOT / pkg).glob(f"**/{first}.py"))
+
+
+def unknown_keys(doc: Path) -> list[str]:
+    keys, sections = _config_keys()
+    bad = []
+    for unit in _units(doc):
+        if "error:" in unit:
+            continue
+        for m in re.finditer(r"--(?:set|sweep)\s+'?([A-Za-z_][\w.]*)\s*=", unit):
+            if m.group(1) not in keys and not m.group(1).isupper():
+                bad.append(f"--set {m.group(1)}=: no such scenario key ({unit.strip()!r})")
+        m = re.fullmatch(r"([a-z_]+(?:\.\w+)+)(\s*(?::|=(?!=)).*)?", unit.strip())
+        if not m or m.group(1).split(".")[0] not in sections or m.group(1) in keys:
+            continue
+        key, value = m.groups()
+        if re.search(r"\.(?:" + "|".join(s.lstrip(".") for s in PATH_SUFFIXES) + r")$", key):
+            continue  # a file (`target.py`), checked as a path
+        if not value and (_is_module_name(key) or (key.startswith("faults.")
+                                                     and _is_fault_name(key.split(".")[1]))):
+            continue
+        bad.append(f"{key}: no such scenario or training-config key ({unit.strip()!r})")
     return bad
 
 
 @pytest.mark.parametrize("doc", DOCS, ids=lambda p: p.name)
 def test_named_paths_modules_and_commands_exist(doc):
-    bad = missing_paths(doc) + missing_modules(doc) + missing_commands(doc)
+    bad = (missing_paths(doc) + missing_modules(doc) + missing_commands(doc)
+           + unknown_flags(doc) + unknown_keys(doc))
     assert not bad, f"{doc.name} names what does not exist:\n  " + "\n  ".join(bad)
 
 
@@ -216,3 +351,30 @@ def test_a_tool_counts_when_installed_or_named_by_an_extra(tmp_path, monkeypatch
                         lambda name, *a: None if name == "mutmut" else real(name, *a))
     bad = missing_commands(page)
     assert bad == ["python -m nosuchtool: no such module"]
+
+
+def test_the_checks_find_unknown_flags_keys_and_variables(tmp_path):
+    """Negative control of the flag, key and Makefile-variable checks: each planted wrong name
+    is found, and the right names beside them (a command's own flag, a scenario key, Monte
+    Carlo's speed key, a training-config key, a module name, a fault name, a quoted error)
+    are not."""
+    page = tmp_path / "page.md"
+    page.write_text(
+        "`run.py montecarlo --controller all --trails 5`, `run.py case_study --sett x=1`,\n"
+        "`run.py versus --controller ibvs`, `compare --taks 3`, `montecarlo --trials 9`,\n"
+        "`benchmarks/closed_loop.py --repeat 3`, `benchmarks/closed_loop.py --repeats 3`,\n"
+        "`run.py case_study --set camera.fxx=900`, `--sweep sensing.dept=true,desired`,\n"
+        "`controller.nme: ibvs`, `controller.ibvs.secondary_gian`, `controller.ibvs.gain`,\n"
+        "`sensing.depth: estimated`, `--set target.speed_mps=0.01`, `networks.epochs`,\n"
+        "`task.observe`, `faults.torque_saturated`, `faults.few_visible`,\n"
+        "`error: --set 'camera.fy0=1': unknown key 'camera.fy0'`, `--set KEY=VALUE`,\n"
+        "`make demo TORCH_SPEC=torch==2.5.1`, `make demo TORCH_SPECS=torch`.\n"
+        "```bash\nrun.py calibrate --poses 8 --nois 0.5   # a comment --notaflag\n```\n")
+    _text.cache_clear()
+    heads = sorted(b.split(":")[0] for b in
+                   unknown_flags(page) + unknown_keys(page) + missing_commands(page))
+    assert heads == sorted([
+        "run.py montecarlo --trails", "run.py SCENARIO --sett", "run.py versus --controller",
+        "run.py compare --taks", "benchmarks/closed_loop.py --repeat", "run.py calibrate --nois",
+        "--set camera.fxx=", "--set sensing.dept=", "controller.nme",
+        "controller.ibvs.secondary_gian", "make ... TORCH_SPECS="]), heads
