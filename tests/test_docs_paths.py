@@ -198,9 +198,11 @@ def missing_commands(doc: Path) -> list[str]:
 
 
 def _units(doc: Path) -> list[str]:
-    """The backticked spans and the lines of the fenced blocks, each without a # comment."""
+    """The backticked spans, the lines of the fenced blocks and the command lines of indented
+    code blocks (`    python run.py ...`), each without a # comment."""
     text = _text(doc)
     units = _spans(doc) + [line for block in FENCE.findall(text) for line in block.splitlines()]
+    units += re.findall(r"^ {4,}((?:\.venv/bin/)?python3? .*)$", FENCE.sub("", text), re.M)
     return [u.split(" #")[0] for u in units]
 
 
@@ -369,7 +371,8 @@ def test_the_checks_find_unknown_flags_keys_and_variables(tmp_path):
         "`task.observe`, `faults.torque_saturated`, `faults.few_visible`,\n"
         "`error: --set 'camera.fy0=1': unknown key 'camera.fy0'`, `--set KEY=VALUE`,\n"
         "`make demo TORCH_SPEC=torch==2.5.1`, `make demo TORCH_SPECS=torch`.\n"
-        "```bash\nrun.py calibrate --poses 8 --nois 0.5   # a comment --notaflag\n```\n")
+        "```bash\nrun.py calibrate --poses 8 --nois 0.5   # a comment --notaflag\n```\n\n"
+        "    python run.py versus --controllers all --scenari large_rotation\n")
     _text.cache_clear()
     heads = sorted(b.split(":")[0] for b in
                    unknown_flags(page) + unknown_keys(page) + missing_commands(page))
@@ -377,4 +380,5 @@ def test_the_checks_find_unknown_flags_keys_and_variables(tmp_path):
         "run.py montecarlo --trails", "run.py SCENARIO --sett", "run.py versus --controller",
         "run.py compare --taks", "benchmarks/closed_loop.py --repeat", "run.py calibrate --nois",
         "--set camera.fxx=", "--set sensing.dept=", "controller.nme",
-        "controller.ibvs.secondary_gian", "make ... TORCH_SPECS="]), heads
+        "controller.ibvs.secondary_gian", "make ... TORCH_SPECS=",
+        "run.py versus --scenari"]), heads
