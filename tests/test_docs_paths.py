@@ -382,3 +382,33 @@ def test_the_checks_find_unknown_flags_keys_and_variables(tmp_path):
         "--set camera.fxx=", "--set sensing.dept=", "controller.nme",
         "controller.ibvs.secondary_gian", "make ... TORCH_SPECS=",
         "run.py versus --scenari"]), heads
+
+
+def readme_listing_gaps(text: str) -> list[str]:
+    """What README's lists leave out or add: the Scenarios table against scenarios/*.yaml, the
+    Running-things block against run.py's commands."""
+    shipped = {p.stem for p in (ROOT / "scenarios").glob("*.yaml")}
+    section = re.search(r"^## Scenarios\n(.*?)^## ", text, re.S | re.M)
+    rows = re.findall(r"^\| ([^|]+) \|", section.group(1), re.M) if section else []
+    tabled = {name for row in rows for name in re.findall(r"`([\w.-]+)`", row)}
+    bad = [f"scenario {n}: shipped, not in the Scenarios table" for n in sorted(shipped - tabled)]
+    bad += [f"scenario {n}: in the Scenarios table, not shipped" for n in sorted(tabled - shipped)]
+    block = re.search(r"^## Running things\n+```bash\n(.*?)```", text, re.S | re.M)
+    shown = set(re.findall(r"run\.py (\w+)", block.group(1))) if block else set()
+    bad += [f"run.py {c}: not shown under Running things" for c in sorted(_commands() - shown)]
+    return bad
+
+
+def test_readme_lists_every_scenario_and_command():
+    assert readme_listing_gaps(_text(ROOT / "README.md")) == []
+
+
+def test_the_listing_check_finds_a_missing_and_an_extra_name():
+    """Negative control: README's text with one scenario row renamed and one command line
+    dropped."""
+    text = _text(ROOT / "README.md").replace("| `wrist_singularity` |", "| `wrist_singular` |", 1)
+    text = re.sub(r"^\.venv/bin/python run\.py calibrate .*\n", "", text, flags=re.M)
+    assert sorted(readme_listing_gaps(text)) == [
+        "run.py calibrate: not shown under Running things",
+        "scenario wrist_singular: in the Scenarios table, not shipped",
+        "scenario wrist_singularity: shipped, not in the Scenarios table"]
