@@ -412,3 +412,28 @@ def test_the_listing_check_finds_a_missing_and_an_extra_name():
         "run.py calibrate: not shown under Running things",
         "scenario wrist_singular: in the Scenarios table, not shipped",
         "scenario wrist_singularity: shipped, not in the Scenarios table"]
+
+
+def orphan_figures(docs: list[Path], folder: Path) -> list[str]:
+    """Files of `folder` no page links to or names in a backticked span (a figure no page
+    shows or explains is a stale one)."""
+    linked = {(doc.parent / t.split("#")[0]).resolve() for doc in docs
+              for t in LINK.findall(doc.read_text()) if not t.startswith(("http", "#"))}
+    named = {Path(t.strip()).name for doc in docs for t in CODE.findall(doc.read_text())}
+    return sorted(p.name for p in folder.iterdir()
+                  if p.resolve() not in linked and p.name not in named)
+
+
+def test_every_figure_in_docs_figures_is_shown_or_named_by_a_page():
+    assert orphan_figures(DOCS, ROOT / "docs" / "figures") == []
+
+
+def test_the_orphan_check_finds_an_unlinked_figure(tmp_path):
+    """Negative control: a page linking one figure and naming another; the third, which it
+    only mentions unquoted, is reported."""
+    (tmp_path / "figures").mkdir()
+    for name in ("shown.png", "named.png", "stale.png"):
+        (tmp_path / "figures" / name).write_bytes(b"")
+    page = tmp_path / "page.md"
+    page.write_text("![a](figures/shown.png), [b](figures/shown.png#x), `named.png`, stale.png\n")
+    assert orphan_figures([page], tmp_path / "figures") == ["stale.png"]
