@@ -259,6 +259,7 @@ def unknown_flags(doc: Path) -> list[str]:
 
 
 def _dotted_keys(schema: type, prefix: str = "") -> set[str]:
+    """Every key of a dataclass schema as YAML and --set name it: `controller.ibvs.gain`."""
     keys = set()
     for f in dataclasses.fields(schema):
         kind = typing.get_type_hints(schema)[f.name]
@@ -298,6 +299,8 @@ def _is_module_name(dotted: str) -> bool:
 
 
 def unknown_keys(doc: Path) -> list[str]:
+    """Keys given to --set / --sweep, and spans that are a dotted key of a scenario section
+    (bare, or `key: value` / `key=value`), that no scenario or training config has."""
     keys, sections = _config_keys()
     bad = []
     for unit in _units(doc):
