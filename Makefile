@@ -63,7 +63,8 @@ bench: $(STAMP)
 
 # Mutation testing (tools/mutation.py, docs/mutation.md): a sample of MUTATION_SAMPLE mutants
 # per package (0 = all) drawn with MUTATION_SEED (several: one run of their union), MUTATION_JOBS
-# workers, under nice. Tens of minutes for the five packages on 2 idle cores; not CI.
+# workers, under nice. An hour or more for the five packages on 2 cores (vision, the laws and
+# diagrams 1-2 min each; experiments/ 40 min and more: docs/mutation.md); not CI.
 MUTATION_PACKAGES ?= vision laws diagrams simulation experiments
 MUTATION_SAMPLE ?= 200
 MUTATION_SEED ?= 0
