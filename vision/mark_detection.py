@@ -40,6 +40,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy import ndimage
@@ -228,12 +229,11 @@ def classify_pixels(rgb: np.ndarray, params: DetectorParams, n_marks: int = 8
     # Integer pre-screen (value and saturation), then exact float tests on the few left.
     cand = (mx >= int(np.ceil(params.min_value * 255.0))) & (mx - mn >= (mx >> 2))
     rows, cols = np.nonzero(cand)
-    px = img[rows, cols].astype(float)
-    vmax = px.max(axis=1)
-    vmin = px.min(axis=1)
-    chroma = vmax - vmin
+    vmax = mx[rows, cols].astype(float)
+    chroma = vmax - mn[rows, cols]
     keep = chroma >= params.min_saturation * vmax
-    rows, cols, px, vmax, chroma = rows[keep], cols[keep], px[keep], vmax[keep], chroma[keep]
+    rows, cols, vmax, chroma = rows[keep], cols[keep], vmax[keep], chroma[keep]
+    px = img[rows, cols].astype(float)
     r, g, b = px[:, 0], px[:, 1], px[:, 2]
     hue = np.where(vmax == r, ((g - b) / chroma) % 6.0,
                    np.where(vmax == g, (b - r) / chroma + 2.0, (r - g) / chroma + 4.0)) * 60.0
@@ -305,34 +305,62 @@ def _weighted_center(m: np.ndarray, centers: np.ndarray) -> np.ndarray:
     return (n[:, None] * centers).sum(axis=0) / n.sum()
 
 
+def _segments(seg: np.ndarray, n: int) -> np.ndarray:
+    """Starts (n + 1,) of the n runs of a sorted group index seg (P,) with values 0..n-1:
+    group s is [starts[s], starts[s + 1])."""
+    return np.searchsorted(seg, np.arange(n + 1))
+
+
 def _level_moments(rows: np.ndarray, cols: np.ndarray, values: np.ndarray,
                    levels: tuple[float, ...], min_area_px: int) -> np.ndarray | None:
     """Rows [n, cu, cv, cuu, cuv, cvv] (L, 6) of the blob's level sets (level_set_center):
     area (px), area centroid (px) and covariance (px^2, each pixel square's 1/12 included);
-    None when there is no level. The level sets are prefixes of the pixels sorted by
-    brightness, so all their moments come from one cumulative sum."""
+    None when there is no level. One blob of `_level_moments_batch`."""
     values = np.asarray(values)
     if not len(levels) or not len(values):
         return None
-    peak = float(values.max())
-    order = np.argsort(-values, kind="stable")  # brightest first: each level set a prefix
-    asc = values[order[::-1]]
-    counts = len(values) - np.searchsorted(asc, np.asarray(levels, float) * peak, side="left")
-    # Levels in order until one has fewer than min_area_px pixels (the first always counts).
-    small = np.flatnonzero(counts[1:] < min_area_px)
-    if len(small):
-        counts = counts[:small[0] + 1]
-    if counts[0] == 0:
-        return None
+    m, valid = _level_moments_batch(np.zeros(len(values), dtype=int), np.asarray(rows),
+                                    np.asarray(cols), values, 1, levels, min_area_px)
+    return m[0][valid[0]] if valid[0, 0] else None
+
+
+def _level_moments_batch(seg: np.ndarray, rows: np.ndarray, cols: np.ndarray,
+                         values: np.ndarray, n: int, levels: tuple[float, ...],
+                         min_area_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """The level sets' moments of n blobs at once, from their pixels (rows, cols, values)
+    (P,) grouped by blob (seg (P,): each pixel's blob, sorted). Returns m (n, L, 6), rows as
+    `_level_moments`', and valid (n, L) bool, the levels `_level_moments` keeps: the first
+    when the blob has a pixel, then each while it has min_area_px pixels.
+
+    A blob's level sets are prefixes of its pixels sorted by brightness, so their moments
+    come from one cumulative sum (over every blob: the sums of integer pixel offsets are
+    exact, so a blob's moments do not depend on the other blobs)."""
+    lv = np.asarray(levels, float)
+    starts = _segments(seg, n)
+    st = starts[:-1]
+    values = np.asarray(values, float)
+    peak = np.maximum.reduceat(values, st)
+    order = np.lexsort((-values, seg))  # per blob, brightest first (stable)
+    vals = values[order]
     u = cols[order].astype(float) + 0.5
     v = rows[order].astype(float) + 0.5
-    u_ref, v_ref = u[0], v[0]  # moments about a blob pixel: no cancellation
-    du, dv = u - u_ref, v - v_ref
-    sums = np.cumsum(np.stack([du, dv, du * du, du * dv, dv * dv], axis=1), axis=0)[counts - 1]
-    n = counts.astype(float)
-    mu, mv = sums[:, 0] / n, sums[:, 1] / n
-    return np.stack([n, mu + u_ref, mv + v_ref, sums[:, 2] / n - mu * mu + 1.0 / 12.0,
-                     sums[:, 3] / n - mu * mv, sums[:, 4] / n - mv * mv + 1.0 / 12.0], axis=1)
+    u_ref, v_ref = u[st], v[st]  # moments about a blob pixel: no cancellation
+    du, dv = u - u_ref[seg], v - v_ref[seg]
+    cum = np.cumsum(np.stack([du, dv, du * du, du * dv, dv * dv], axis=1), axis=0)
+    counts = np.add.reduceat(vals[:, None] >= (lv[None, :] * peak[:, None])[seg], st, axis=0)
+    valid = counts >= min_area_px
+    if len(lv):
+        valid[:, 0] = counts[:, 0] > 0  # the first level always counts
+    valid = np.logical_and.accumulate(valid, axis=1)  # until the first too small one
+    end = st[:, None] + np.maximum(counts, 1) - 1
+    base = np.where((st > 0)[:, None], cum[np.maximum(st - 1, 0)], 0.0)
+    sums = cum[end] - base[:, None, :]
+    k = np.where(valid, counts, 1).astype(float)
+    mu, mv = sums[..., 0] / k, sums[..., 1] / k
+    m = np.stack([k, mu + u_ref[:, None], mv + v_ref[:, None],
+                  sums[..., 2] / k - mu * mu + 1.0 / 12.0, sums[..., 3] / k - mu * mv,
+                  sums[..., 4] / k - mv * mv + 1.0 / 12.0], axis=-1)
+    return m, valid
 
 
 def _cone_axis_centers(camera: PinholeCamera, m: np.ndarray
@@ -370,6 +398,47 @@ def _cone_axis_centers(camera: PinholeCamera, m: np.ndarray
                      camera.fy * a[:, 1] / az + camera.cy], axis=1), ok, tan2
 
 
+
+
+def _level_centres(camera: PinholeCamera, m: np.ndarray, valid: np.ndarray,
+                   p: DetectorParams, need_angle: bool
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The n blobs' centres (n, 2) px from their level moments (`_level_moments_batch`: m
+    (n, L, 6), valid (n, L)), every level's cone solved in one batched eigh: the levels'
+    cone axes (plain centroids without p.cone_correction) averaged by area. ok (n,): the
+    blob has a level, and every level's conic is a real cone's (with the cone correction)
+    and so is the first level's (need_angle); tan2 (n,): tan^2 of the first level's cone's
+    half-angle (`angular_radius`; 0 where not needed or not ok)."""
+    n = len(m)
+    per = valid.sum(axis=1)
+    rows = m[valid]  # (K, 6), blob-major
+    first = np.cumsum(per) - per
+    owner = np.repeat(np.arange(n), per)
+    ok = per > 0
+    tan2 = np.zeros(n)
+    if len(rows) and (p.cone_correction or need_angle):
+        finite = np.isfinite(rows).all(axis=1)
+        centres, ok_rows, tan2_rows = _cone_axis_centers(
+            camera, np.where(finite[:, None], rows, [[1.0, camera.cx, camera.cy, 1.0, 0.0, 1.0]]))
+        ok_rows &= finite
+        if p.cone_correction:
+            ok &= np.bincount(owner, weights=~ok_rows, minlength=n) == 0
+        if need_angle:
+            ok &= ok_rows[np.minimum(first, len(rows) - 1)]
+            tan2 = np.where(ok, tan2_rows[np.minimum(first, len(rows) - 1)], 0.0)
+    if not p.cone_correction:
+        centres = rows[:, 1:3]
+    uv = np.zeros((n, 2))
+    if len(rows):
+        w = rows[:, 0]
+        total = np.bincount(owner, weights=w, minlength=n)
+        total = np.where(total > 0, total, 1.0)
+        uv = np.stack([np.bincount(owner, weights=w * centres[:, 0], minlength=n),
+                       np.bincount(owner, weights=w * centres[:, 1], minlength=n)],
+                      axis=1) / total[:, None]
+    return uv, ok, tan2
+
+
 def detect_marks(
     rgb: np.ndarray,
     depth: np.ndarray,
@@ -391,6 +460,10 @@ def detect_marks(
     window. Marks without a window, and marks whose window fails (not visible there, or the
     blob reaches the window's edge), are searched for in the whole frame.
     `MarkDetections.searched_full` says which marks needed the whole frame.
+
+    Every mark of one search (the windows, then the whole frame) is measured at once
+    (`_measure_blobs`): one labelling, one cumulative sum, one batched eigh, one occluder
+    test for all of them.
     """
     p = params or DetectorParams()
     rgb = np.asarray(rgb)
@@ -412,74 +485,75 @@ def detect_marks(
     area = np.zeros(n_marks, dtype=int)
     full = np.ones(n_marks, dtype=bool)  # marks still to search in the whole frame
     if regions is not None:
-        regions = np.asarray(regions, dtype=int).reshape(n_marks, 4)
-        pending = []  # (mark, window, area, level moments) of the blobs found in windows
-        windows = []
-        for i, (u0, v0, u1, v1) in enumerate(regions):
-            u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, W), min(v1, H)
-            if u1 - u0 >= 3 and v1 - v0 >= 3:
-                windows.append((i, u0, v0, u1, v1))
-        if windows:  # every window's pixels classified in one call
-            crops = [rgb[v0:v1, u0:u1].reshape(-1, rgb.shape[2]) for _, u0, v0, u1, v1 in windows]
-            sizes = np.array([len(c) for c in crops])
-            starts = np.concatenate([[0], np.cumsum(sizes)])
-            idx, _, k_all, value_all = classify_pixels(
-                np.concatenate(crops)[:, None, :], p, n_marks)
-            owner = np.searchsorted(starts, idx, side="right") - 1
-            for w, (i, u0, v0, u1, v1) in enumerate(windows):
-                sel = (owner == w) & (k_all == i)
-                if not sel.any():
-                    continue
-                local = idx[sel] - starts[w]
-                r_i, c_i = local // (u1 - u0), local % (u1 - u0)
-                # A blob on the window's edge may go on outside it (an early exit: the
-                # silhouette test in _finish_one would send it to the full frame too).
-                if (r_i.min() == 0 and v0 > 0) or (c_i.min() == 0 and u0 > 0) or (
-                        r_i.max() == v1 - v0 - 1 and v1 < H) or (
-                        c_i.max() == u1 - u0 - 1 and u1 < W):
-                    continue
-                blob = _main_blob(r_i + v0, c_i + u0, value_all[sel], p)
-                if blob[0] != Reason.VISIBLE:
-                    continue
-                moments = _level_moments(blob[1], blob[2], blob[3], p.levels, p.min_area_px)
-                if moments is not None:
-                    pending.append((i, (u0, v0, u1, v1), blob, moments))
-        if pending:  # every window's levels in one batch
-            stacked = np.concatenate([m for *_, m in pending])
-            if p.cone_correction or depth is None:  # without depth: the cones' angles
-                centers, ok, tan2 = _cone_axis_centers(camera, stacked)
-            if not p.cone_correction:
-                centers = stacked[:, 1:3]
-                ok = np.ones(len(stacked), bool) if depth is not None else ok
-            start = 0
-            for i, window, blob, m in pending:
-                sl = slice(start, start + len(m))
-                start += len(m)
-                if not ok[sl].all():
-                    continue
-                angular = (None if depth is not None else
-                           angular_radius(float(tan2[sl.start]), float(blob[3].max()), p))
-                result = _finish_one(_weighted_center(m, centers[sl]), blob[4], depth,
-                                     camera, p, window, blob[1:3], angular)
-                if result is not None and result[0] == Reason.VISIBLE:
-                    reason[i], uv[i], Z[i], area[i] = result
-                    full[i] = False
+        for i, result in _search_windows(rgb, depth, camera, p, n_marks, regions):
+            if result is not None and result[0] == Reason.VISIBLE:
+                reason[i], uv[i], Z[i], area[i] = result
+                full[i] = False
     if full.any():
         rows, cols, k, value = classify_pixels(rgb, p, n_marks)
+        keep = full[k]
+        rows, cols, k, value = rows[keep], cols[keep], k[keep], value[keep]
         order = np.argsort(k, kind="stable")
         rows, cols, k, value = rows[order], cols[order], k[order], value[order]
-        bounds = np.searchsorted(k, np.arange(n_marks + 1))
-        for i in np.flatnonzero(full):
-            sl = slice(bounds[i], bounds[i + 1])
-            r_i, c_i, v_i = rows[sl], cols[sl], value[sl]
-            if len(r_i) == 0:
-                continue
-            reason[i], uv[i], Z[i], area[i] = _measure_one(r_i, c_i, v_i, depth, camera, p)
+        marks = np.unique(k)
+        if len(marks):
+            results = _measure_blobs(np.searchsorted(marks, k), rows, cols, value, len(marks),
+                                     depth, camera, p)
+            for i, result in zip(marks, results, strict=True):
+                reason[i], uv[i], Z[i], area[i] = result
     visible = reason == Reason.VISIBLE
     uv[~visible] = 0.0
     Z[~visible] = 0.0
     return MarkDetections(uv=uv, depth=Z, visible=visible, reason=reason, area=area,
                           searched_full=full if regions is not None else np.ones(n_marks, bool))
+
+
+def _search_windows(rgb: np.ndarray, depth, camera: PinholeCamera, p: DetectorParams,
+                    n_marks: int, regions: np.ndarray) -> list[tuple[int, tuple | None]]:
+    """(mark, result) for the marks whose window (regions (n_marks, 4) [u0, v0, u1, v1) px,
+    clipped to the image) holds pixels of their colour away from the window's edge: result
+    as `_measure_blobs`' (None: the window does not hold the tests' region). Every window's
+    pixels are classified in one call and measured in one `_measure_blobs`."""
+    H, W = rgb.shape[:2]
+    win = np.asarray(regions, dtype=int).reshape(n_marks, 4).copy()
+    win[:, :2] = np.maximum(win[:, :2], 0)
+    win[:, 2] = np.minimum(win[:, 2], W)
+    win[:, 3] = np.minimum(win[:, 3], H)
+    marks = np.flatnonzero((win[:, 2] - win[:, 0] >= 3) & (win[:, 3] - win[:, 1] >= 3))
+    if not len(marks):
+        return []
+    u0, v0, u1, v1 = win[marks].T
+    ww, hh = u1 - u0, v1 - v0
+    starts = np.concatenate([[0], np.cumsum(ww * hh)])
+    crops = np.concatenate([rgb[b:d, a:c].reshape(-1, rgb.shape[2]) for a, b, c, d in win[marks]])
+    idx, _, k, value = classify_pixels(crops[:, None, :], p, n_marks)
+    owner = np.searchsorted(starts, idx, side="right") - 1  # the window of each pixel
+    mine = k == marks[owner]  # a window looks for its own mark's colour only
+    idx, owner, value = idx[mine], owner[mine], value[mine]
+    if not len(idx):
+        return []
+    local = idx - starts[owner]
+    r, c = local // ww[owner], local % ww[owner]
+    present = np.unique(owner)
+    seg = np.searchsorted(present, owner)
+    st = _segments(seg, len(present))[:-1]
+    # A blob on the window's edge may go on outside it (an early exit: the silhouette test
+    # in _sphere_checks would send it to the full frame too).
+    pu0, pv0, pu1, pv1, pw, ph = u0[present], v0[present], u1[present], v1[present], \
+        ww[present], hh[present]
+    edge = (((np.minimum.reduceat(r, st) == 0) & (pv0 > 0))
+            | ((np.minimum.reduceat(c, st) == 0) & (pu0 > 0))
+            | ((np.maximum.reduceat(r, st) == ph - 1) & (pv1 < H))
+            | ((np.maximum.reduceat(c, st) == pw - 1) & (pu1 < W)))
+    if edge.all():
+        return []
+    inner = ~edge[seg]
+    renumber = np.cumsum(~edge) - 1
+    found = present[~edge]
+    results = _measure_blobs(renumber[seg[inner]], r[inner] + v0[owner[inner]],
+                             c[inner] + u0[owner[inner]], value[inner], len(found), depth,
+                             camera, p, win[marks[found]])
+    return list(zip(marks[found].tolist(), results, strict=True))
 
 
 ROI_MARGIN_PX = 4.0  # added to a window's half size beyond the mark's predicted silhouette
@@ -519,67 +593,157 @@ def predict_regions(
     return out
 
 
-def _main_blob(rows, cols, values, p: DetectorParams):
-    """(reason, rows, cols, values, area) of the largest 8-connected piece of one mark's
-    classified pixels; reason VISIBLE when it may be measured, else TOO_SMALL or OCCLUDED
-    (a second piece of real size: the blob is cut, e.g. by a thin occluder)."""
-    r0, c0 = rows.min(), cols.min()
-    mask = np.zeros((rows.max() - r0 + 1, cols.max() - c0 + 1), dtype=bool)
-    mask[rows - r0, cols - c0] = True
-    labels, n = ndimage.label(mask, structure=EIGHT_CONNECTED)
-    if n == 1:
-        return int(Reason.VISIBLE) if len(rows) >= p.min_area_px else int(Reason.TOO_SMALL), \
-            rows, cols, values, len(rows)
-    sizes = np.bincount(labels.ravel())[1:]
+
+
+def _pieces(labels: np.ndarray, p: DetectorParams) -> tuple[int, int, np.ndarray | None]:
+    """(reason, area, in_main) of one mark's classified pixels from the labels (P,) 1..n of
+    their 8-connected pieces: the largest piece is the mark, of `area` px; reason VISIBLE
+    when it may be measured (in_main (P,) bool: its pixels), else TOO_SMALL or OCCLUDED (a
+    second piece of real size: the blob is cut, e.g. by a thin occluder; in_main None)."""
+    sizes = np.bincount(labels)[1:]
     main = int(np.argmax(sizes)) + 1
     area = int(sizes[main - 1])
     if area < p.min_area_px:
-        return int(Reason.TOO_SMALL), rows, cols, values, area
-    if np.sort(sizes)[-2] >= max(p.min_area_px // 4, 0.05 * area):
-        return int(Reason.OCCLUDED), rows, cols, values, area
-    in_main = labels[rows - r0, cols - c0] == main
-    return int(Reason.VISIBLE), rows[in_main], cols[in_main], values[in_main], area
+        return int(Reason.TOO_SMALL), area, None
+    if len(sizes) > 1 and np.sort(sizes)[-2] >= max(p.min_area_px // 4, 0.05 * area):
+        return int(Reason.OCCLUDED), area, None
+    return int(Reason.VISIBLE), area, labels == main
 
 
-def _measure_one(rows, cols, values, depth, camera: PinholeCamera, p: DetectorParams):
-    """(reason, uv (2,), Z, area) of one mark from its classified pixels."""
-    reason, rr, cc, vals, area = _main_blob(rows, cols, values, p)
-    if reason != Reason.VISIBLE:
-        return (reason, np.zeros(2), 0.0, area)
-    try:
-        uv = level_set_center(camera, rr, cc, vals, p.levels, p.min_area_px, p.cone_correction)
-    except (ValueError, np.linalg.LinAlgError):
-        return (int(Reason.OCCLUDED), np.zeros(2), 0.0, area)
-    angular = None
-    if depth is None:  # the ball's angular size from its first level set's cone
-        m = _level_moments(rr, cc, vals, p.levels, p.min_area_px)
-        _, ok, tan2 = _cone_axis_centers(camera, m[:1])
-        if not ok[0]:
-            return (int(Reason.OCCLUDED), np.zeros(2), 0.0, area)
-        angular = angular_radius(float(tan2[0]), float(vals.max()), p)
-    return _finish_one(uv, area, depth, camera, p, None, (rr, cc), angular)
+def _main_blob(rows, cols, values, p: DetectorParams):
+    """(reason, rows, cols, values, area) of the largest 8-connected piece of one mark's
+    classified pixels (`_pieces`); the pixels are the piece's when VISIBLE, else all."""
+    r0, c0 = rows.min(), cols.min()
+    mask = np.zeros((rows.max() - r0 + 1, cols.max() - c0 + 1), dtype=bool)
+    mask[rows - r0, cols - c0] = True
+    labels = ndimage.label(mask, structure=EIGHT_CONNECTED)[0]
+    reason, area, in_main = _pieces(labels[rows - r0, cols - c0], p)
+    if in_main is None:
+        return reason, rows, cols, values, area
+    return reason, rows[in_main], cols[in_main], values[in_main], area
+
+
+def _components(seg: np.ndarray, rows: np.ndarray, cols: np.ndarray, n: int,
+                p: DetectorParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`_main_blob` of n marks at once, from their classified pixels (rows, cols) (P,)
+    grouped by mark (seg (P,), sorted): reason (n,), area (n,) px and main (P,) bool, the
+    pixels of each mark's largest piece. One labelling: the marks' bounding boxes stacked in
+    one image, a blank row between two, so that a mark's pieces are consecutive labels."""
+    starts = _segments(seg, n)
+    st = starts[:-1]
+    r0, c0 = np.minimum.reduceat(rows, st), np.minimum.reduceat(cols, st)
+    h = np.maximum.reduceat(rows, st) - r0 + 2  # + the blank row
+    w = np.maximum.reduceat(cols, st) - c0 + 1
+    at = ((np.cumsum(h) - h)[seg] + rows - r0[seg], cols - c0[seg])
+    mask = np.zeros((int(h.sum()), int(w.max())), dtype=bool)
+    mask[at] = True
+    labels = ndimage.label(mask, structure=EIGHT_CONNECTED)[0][at]
+    lo, hi = np.minimum.reduceat(labels, st), np.maximum.reduceat(labels, st)
+    area = np.diff(starts)
+    reason = np.where(area >= p.min_area_px, int(Reason.VISIBLE), int(Reason.TOO_SMALL))
+    main = np.ones(len(seg), dtype=bool)
+    for s in np.flatnonzero(hi > lo):  # a mark in pieces (cut by an occluder): rare
+        sl = slice(starts[s], starts[s + 1])
+        reason[s], area[s], in_main = _pieces(labels[sl] - lo[s] + 1, p)
+        main[sl] = False if in_main is None else in_main
+    return reason, area, main
+
+
+def _measure_blobs(seg: np.ndarray, rows: np.ndarray, cols: np.ndarray, values: np.ndarray,
+                   n: int, depth, camera: PinholeCamera, p: DetectorParams,
+                   windows: np.ndarray | None = None) -> list[tuple | None]:
+    """(reason, uv (2,) px, Z m, area px) of each of n marks from its classified pixels
+    (rows, cols, values) (P,), grouped by mark (seg (P,), sorted): the largest piece, its
+    level sets' centre, then `_sphere_checks` and the occluder test. With search windows
+    (n, 4) [u0, v0, u1, v1) px: None for a mark whose window does not hold the region the
+    tests look at (then only a full-frame search decides)."""
+    reason, area, main = _components(seg, rows, cols, n, p)
+    none = np.zeros(2)
+    out: list[tuple | None] = [(int(reason[s]), none, 0.0, int(area[s])) for s in range(n)]
+    blobs = np.flatnonzero(reason == Reason.VISIBLE)
+    if not len(blobs):
+        return out
+    keep = main & (reason == Reason.VISIBLE)[seg]
+    bseg = (np.cumsum(reason == Reason.VISIBLE) - 1)[seg[keep]]
+    rows, cols, values = rows[keep], cols[keep], values[keep]
+    m, valid = _level_moments_batch(bseg, rows, cols, values, len(blobs), p.levels,
+                                    p.min_area_px)
+    uv, ok, tan2 = _level_centres(camera, m, valid, p, depth is None)
+    peak = np.maximum.reduceat(values, _segments(bseg, len(blobs))[:-1])
+    tests = []
+    for j, s in enumerate(blobs):
+        if not ok[j]:
+            out[s] = (int(Reason.OCCLUDED), none, 0.0, int(area[s]))
+            continue
+        angular = None if depth is not None else angular_radius(float(tan2[j]),
+                                                                float(peak[j]), p)
+        window = None if windows is None else tuple(int(x) for x in windows[s])
+        checked = _sphere_checks(uv[j], int(area[s]), depth, camera, p, window, angular)
+        if isinstance(checked, _Sphere):
+            tests.append((s, j, checked))
+        else:
+            out[s] = checked
+    if tests:
+        test_of = np.full(len(blobs), -1)
+        test_of[[j for _, j, _ in tests]] = np.arange(len(tests))
+        occluded = _occluded([t for *_, t in tests], depth, camera, p, test_of[bseg], rows,
+                             cols)
+        for (s, j, t), occ in zip(tests, occluded, strict=True):
+            out[s] = ((int(Reason.OCCLUDED), none, 0.0, int(area[s])) if occ
+                      else (int(Reason.VISIBLE), uv[j], float(t.Zc), int(area[s])))
+    return out
+
+
+class _Sphere(NamedTuple):
+    """A mark that passed `_sphere_checks`, for the occluder test: its centre's depth Zc (m)
+    and the ball's centre C (3,) m in the camera frame, the image ellipse's centre (eu, ev)
+    px and area px^2, the first level's contour size relative to the silhouette's (colour
+    test; None with depth), and the pixel box [u0, u1) x [v0, v1) px that holds its
+    silhouette."""
+
+    Zc: float
+    C: tuple[float, float, float]
+    eu: float
+    ev: float
+    pred_area: float
+    contour: float | None
+    box: tuple[int, int, int, int]
 
 
 def _finish_one(uv: np.ndarray, area: int, depth, camera: PinholeCamera, p: DetectorParams,
                 window: tuple[int, int, int, int] | None = None,
                 blob: tuple[np.ndarray, np.ndarray] | None = None,
                 angular: tuple[float, float] | None = None):
-    """(reason, uv (2,), Z, area) of a blob of `area` px whose centre is uv: its depth, the
-    border, fill and occluder tests; or None when a search `window` (u0, v0, u1, v1) px does
-    not hold the region these tests look at (the predicted silhouette with its ring): then
-    only a full-frame search decides.
+    """(reason, uv (2,), Z, area) of one blob of `area` px whose centre is uv:
+    `_sphere_checks` and the occluder test (`_occluded`, by colour on the blob's pixels
+    `blob` (rows, cols) when depth is None); None when the search `window` does not hold the
+    tests' region."""
+    checked = _sphere_checks(uv, area, depth, camera, p, window, angular)
+    if not isinstance(checked, _Sphere):
+        return checked
+    rows, cols = (np.zeros(0, int), np.zeros(0, int)) if blob is None else blob
+    if _occluded([checked], depth, camera, p, np.zeros(len(rows), int), rows, cols)[0]:
+        return (int(Reason.OCCLUDED), np.zeros(2), 0.0, area)
+    return (int(Reason.VISIBLE), uv, float(checked.Zc), area)
+
+
+def _sphere_checks(uv: np.ndarray, area: int, depth, camera: PinholeCamera, p: DetectorParams,
+                   window: tuple[int, int, int, int] | None = None,
+                   angular: tuple[float, float] | None = None):
+    """The tests of a blob of `area` px whose centre is uv before the occluder test: its
+    depth, the border and fill tests. A mark that passes them is returned as a `_Sphere`
+    for `_occluded`; one that fails, as (reason, uv (2,), Z, area); None when a search
+    `window` (u0, v0, u1, v1) px does not hold the region the occluder test looks at (the
+    predicted silhouette with its ring): then only a full-frame search decides.
 
     Without a depth image (depth None) the centre's distance is r / (r/|c|) (`angular`: r/|c|
-    from the blob's colour and its first level's contour size, `angular_radius`) and the
-    occluder test is the blob's own pixels `blob` (rows, cols): every pixel whose centre lies
-    INNER_MARGIN_PX inside the predicted first level's contour must have the mark's colour
-    (what is inside a ball's silhouette is the ball, or something in front of it)."""
+    from the blob's colour and its first level's contour size, `angular_radius`)."""
     none = (np.zeros(2), 0.0, area)
     r = p.mark_radius_m
     fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy
     W, H = camera.width, camera.height
-    # Scalar arithmetic from here on (a handful of numbers per mark; numpy's per-call cost
-    # on 3x3 matrices would dominate): the ray, the sphere's centre, its image ellipse.
+    # Scalar arithmetic (a handful of numbers per mark; numpy's per-call cost on 3x3
+    # matrices would dominate): the ray, the sphere's centre, its image ellipse.
     rx, ry = (float(uv[0]) - cx) / fx, (float(uv[1]) - cy) / fy
     m_z = 1.0 / math.sqrt(rx * rx + ry * ry + 1.0)
     if depth is None:
@@ -603,28 +767,19 @@ def _finish_one(uv: np.ndarray, area: int, depth, camera: PinholeCamera, p: Dete
         return (int(Reason.BORDER), *none)
     if area < p.min_fill * pred_area:
         return (int(Reason.OCCLUDED), *none)
-    # Every pixel whose ray meets the predicted sphere must see it, not something nearer.
+    # The occluder test's region: the silhouette and a ring around it.
     rad = math.sqrt(pred_area / math.pi) * 1.5 + 2.0
     u0, u1 = int(max(0, math.floor(eu - rad))), int(min(W, math.ceil(eu + rad)))
     v0, v1 = int(max(0, math.floor(ev - rad))), int(min(H, math.ceil(ev + rad)))
     if window is not None and (u0 < window[0] or v0 < window[1] or u1 > window[2]
                                or v1 > window[3]):  # both are clipped to the image
         return None
-    if depth is None:
-        if not _fills_inner_silhouette(blob, eu, ev, pred_area, angular[1], (u0, v0, u1, v1),
-                                       (fx, fy, cx, cy, Cx, Cy, Cz, r)):
-            return (int(Reason.OCCLUDED), *none)
-        return (int(Reason.VISIBLE), uv, float(Zc), area)
-    dx = ((np.arange(u0, u1) + 0.5 - cx) / fx)[None, :]  # rays (dx, dy, 1): t = Z
-    dy = ((np.arange(v0, v1) + 0.5 - cy) / fy)[:, None]
-    dc = dx * Cx + dy * Cy + Cz
-    dd = dx * dx + dy * dy + 1.0
-    disc = dc * dc - dd * (Cx * Cx + Cy * Cy + Cz * Cz - r * r)
-    hit = disc > 0.0
-    z_hit = (dc[hit] - np.sqrt(disc[hit])) / dd[hit]
-    if np.any(depth[v0:v1, u0:u1][hit] < z_hit - p.occluder_tolerance_m):
-        return (int(Reason.OCCLUDED), *none)
-    return (int(Reason.VISIBLE), uv, float(Zc), area)
+    # The occluder tests read only pixels whose centre's ray meets the ball (inside the
+    # silhouette): its bounding box, a pixel wider on each side, within that region.
+    box = (max(u0, math.floor(eu - hu) - 1), max(v0, math.floor(ev - hv) - 1),
+           min(u1, math.ceil(eu + hu) + 1), min(v1, math.ceil(ev + hv) + 1))
+    return _Sphere(Zc, (Cx, Cy, Cz), eu, ev, pred_area,
+                   None if depth is not None else angular[1], box)
 
 
 # The colour occluder test looks this far inside the first contour (px): at 0.1 px it flags
@@ -632,33 +787,63 @@ def _finish_one(uv: np.ndarray, area: int, depth, camera: PinholeCamera, p: Dete
 INNER_MARGIN_PX = 0.2
 
 
-def _fills_inner_silhouette(blob: tuple[np.ndarray, np.ndarray], eu: float, ev: float,
-                            pred_area: float, contour: float, bounds: tuple[int, int, int, int],
-                            sphere: tuple[float, ...]) -> bool:
-    """True when every pixel whose centre lies about INNER_MARGIN_PX inside the predicted
-    silhouette scaled by `contour` (the first level set's contour; the silhouette is the image
-    of `sphere` = (fx, fy, cx, cy, Cx, Cy, Cz, r): intrinsics px, the ball's centre in the
-    camera frame and radius m; its ellipse's centre (eu, ev) px and area pred_area px^2) is
-    one of the blob's pixels (rows, cols); bounds (u0, v0, u1, v1) px hold the silhouette."""
-    rows, cols = blob
-    u0, v0, u1, v1 = bounds
-    fx, fy, cx, cy, Cx, Cy, Cz, r = sphere
+def _occluded(spheres: list[_Sphere], depth, camera: PinholeCamera, p: DetectorParams,
+              owner: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """The occluder test of K marks at once (`spheres`, from `_sphere_checks`): occluded (K,)
+    bool. With a depth image: some pixel of a mark's box whose ray meets its predicted ball
+    sees something nearer than the ball's surface along that ray by more than
+    p.occluder_tolerance_m. Without (depth None), by colour: some pixel whose centre lies
+    about INNER_MARGIN_PX inside the predicted first level's contour (the silhouette scaled
+    by `contour`) is not one of the mark's own pixels, the blobs' pixels (rows, cols) (P,)
+    with owner (P,) the index in `spheres` of each (-1: none): what is inside a ball's
+    silhouette is the ball, or something in front of it.
+
+    The marks' boxes are laid end to end as one flat run of pixels, so the ray-sphere
+    arithmetic is one numpy expression for all of them (per pixel the same as for one)."""
+    K = len(spheres)
+    box = np.array([s.box for s in spheres]).reshape(K, 4)
+    u0, v0 = box[:, 0], box[:, 1]
+    w, h = box[:, 2] - u0, box[:, 3] - v0
+    size = w * h
+    start = np.cumsum(size) - size
+    t = np.repeat(np.arange(K), size)  # each pixel's mark
+    local = np.arange(int(size.sum())) - start[t]
+    col, row = u0[t] + local % w[t], v0[t] + local // w[t]
+    r = p.mark_radius_m
+    C = np.array([s.C for s in spheres]).reshape(K, 3)
+    k2 = C[:, 0] * C[:, 0] + C[:, 1] * C[:, 1] + C[:, 2] * C[:, 2] - r * r
+    Cx, Cy, Cz, k2 = C[t, 0], C[t, 1], C[t, 2], k2[t]
+    fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy
+    if depth is not None:
+        dx, dy = (col + 0.5 - cx) / fx, (row + 0.5 - cy) / fy  # rays (dx, dy, 1): t = Z
+        dc = dx * Cx + dy * Cy + Cz
+        dd = dx * dx + dy * dy + 1.0
+        disc = dc * dc - dd * k2
+        hit = disc > 0.0
+        z_hit = (dc[hit] - np.sqrt(disc[hit])) / dd[hit]
+        nearer = depth[row[hit], col[hit]] < z_hit - p.occluder_tolerance_m
+        return np.bincount(t[hit][nearer], minlength=K) > 0
     # The silhouette is {pixel centres whose ray meets the ball}; its mean radius is
     # sqrt(area / pi), so shrinking it by the margin scales it by (1 - margin / radius).
-    scale = contour * (1.0 - INNER_MARGIN_PX / (contour * math.sqrt(pred_area / math.pi)))
-    if scale <= 0.0:
-        return True
-    uu = np.arange(u0, u1) + 0.5
-    vv = np.arange(v0, v1) + 0.5
-    du = (uu - eu)[None, :] / scale + eu  # the inner ellipse scaled out to the silhouette
-    dv = (vv - ev)[:, None] / scale + ev
+    contour = np.array([s.contour for s in spheres], float)
+    pred_area = np.array([s.pred_area for s in spheres])
+    scale = contour * (1.0 - INNER_MARGIN_PX / (contour * np.sqrt(pred_area / math.pi)))
+    eu = np.array([s.eu for s in spheres])
+    ev = np.array([s.ev for s in spheres])
+    s_t = np.where(scale > 0.0, scale, 1.0)[t]
+    du = (col + 0.5 - eu[t]) / s_t + eu[t]  # the inner ellipse scaled out to the silhouette
+    dv = (row + 0.5 - ev[t]) / s_t + ev[t]
     dx, dy = (du - cx) / fx, (dv - cy) / fy
     dc = dx * Cx + dy * Cy + Cz
-    inside = dc * dc - (dx * dx + dy * dy + 1.0) * (Cx * Cx + Cy * Cy + Cz * Cz - r * r) > 0.0
-    mine = np.zeros(inside.shape, dtype=bool)
-    sel = (rows >= v0) & (rows < v1) & (cols >= u0) & (cols < u1)
-    mine[rows[sel] - v0, cols[sel] - u0] = True
-    return bool(np.all(mine[inside]))
+    inside = dc * dc - (dx * dx + dy * dy + 1.0) * k2 > 0.0
+    mine = np.zeros(len(t), dtype=bool)
+    o = np.asarray(owner)
+    sel = o >= 0
+    o, rr, cc = o[sel], np.asarray(rows)[sel], np.asarray(cols)[sel]
+    sel = (rr >= v0[o]) & (rr < box[o, 3]) & (cc >= u0[o]) & (cc < box[o, 2])
+    o, rr, cc = o[sel], rr[sel], cc[sel]
+    mine[start[o] + (rr - v0[o]) * w[o] + (cc - u0[o])] = True
+    return (np.bincount(t[inside & ~mine], minlength=K) > 0) & (scale > 0.0)
 
 
 def _bilinear(img: np.ndarray, uv: np.ndarray) -> float:
