@@ -202,8 +202,10 @@ def main() -> None:
               f"(mean {o['render_cpu_ms_mean']:.1f}), the depth pass it skips "
               f"{o['depth_pass_cpu_ms_mean']:.1f} ms CPU (mean); "
               f"detect colour only {o['detect_roi_cpu_ms_median']:.2f} ms CPU with regions "
-              f"(p95 {o['detect_roi_cpu_ms_p95']:.2f}), {o['detect_full_cpu_ms_median']:.2f} ms "
-              f"full frame, {o['detect_with_depth_cpu_ms_median']:.2f} ms with the depth "
+              f"(p95 {o['detect_roi_cpu_ms_p95']:.2f}; goal <= 2), "
+              f"{o['detect_full_cpu_ms_median']:.2f} ms full frame (ratio "
+              f"{o['detect_roi_cpu_ms_median'] / o['detect_full_cpu_ms_median']:.2f}), "
+              f"{o['detect_with_depth_cpu_ms_median']:.2f} ms full frame with the depth "
               f"image; {o['full_frame_searches_after_the_first']} full-frame mark "
               f"searches after the first frame")
         z = o["depth_from_size_rel_error"]

@@ -279,9 +279,9 @@ def level_set_center(camera: PinholeCamera, rows: np.ndarray, cols: np.ndarray,
     return _weighted_center(m, centers)
 
 
-def angular_radius(tan2_level0: float, peak: float, p: DetectorParams
-                   ) -> tuple[float, float]:
-    """(r / |c|, k): the sine of a ball's angular radius (|c| its centre's distance, m) from
+def angular_radius(tan2_level0: float | np.ndarray, peak: float | np.ndarray,
+                   p: DetectorParams) -> tuple[float | np.ndarray, float | np.ndarray]:
+    """(r / |c|, k), elementwise for arrays (K,) of blobs: the sine of a ball's angular radius (|c| its centre's distance, m) from
     the half-angle beta of its first level set's cone (tan^2 beta, `_cone_axis_centers`) and
     the blob's peak brightness (0-255), the depth of a mark of known size from colour alone;
     and k = sqrt(1 - f^2), the first level's contour's size relative to the silhouette's.
@@ -292,10 +292,10 @@ def angular_radius(tan2_level0: float, peak: float, p: DetectorParams
     holds the pixels at least max(levels[0] peak, min_value 255) bright, 8-bit values
     rounded: its contour lies half a grey level below that bound.
     """
-    bound = max(math.ceil(p.levels[0] * peak), math.ceil(p.min_value * 255.0))
-    f = min((bound - 0.5) / peak, 0.999)
-    sin_beta = math.sqrt(tan2_level0 / (1.0 + tan2_level0))
-    k = math.sqrt(1.0 - f * f)
+    bound = np.maximum(np.ceil(p.levels[0] * peak), math.ceil(p.min_value * 255.0))
+    f = np.minimum((bound - 0.5) / peak, 0.999)
+    sin_beta = np.sqrt(tan2_level0 / (1.0 + tan2_level0))
+    k = np.sqrt(1.0 - f * f)
     return sin_beta / k, k
 
 
@@ -485,10 +485,12 @@ def detect_marks(
     area = np.zeros(n_marks, dtype=int)
     full = np.ones(n_marks, dtype=bool)  # marks still to search in the whole frame
     if regions is not None:
-        for i, result in _search_windows(rgb, depth, camera, p, n_marks, regions):
-            if result is not None and result[0] == Reason.VISIBLE:
-                reason[i], uv[i], Z[i], area[i] = result
-                full[i] = False
+        marks, (r_w, uv_w, Z_w, area_w, held) = _search_windows(rgb, depth, camera, p,
+                                                                 n_marks, regions)
+        found = (r_w == Reason.VISIBLE) & held
+        i = marks[found]
+        reason[i], uv[i], Z[i], area[i] = r_w[found], uv_w[found], Z_w[found], area_w[found]
+        full[i] = False
     if full.any():
         rows, cols, k, value = classify_pixels(rgb, p, n_marks)
         keep = full[k]
@@ -497,10 +499,8 @@ def detect_marks(
         rows, cols, k, value = rows[order], cols[order], k[order], value[order]
         marks = np.unique(k)
         if len(marks):
-            results = _measure_blobs(np.searchsorted(marks, k), rows, cols, value, len(marks),
-                                     depth, camera, p)
-            for i, result in zip(marks, results, strict=True):
-                reason[i], uv[i], Z[i], area[i] = result
+            reason[marks], uv[marks], Z[marks], area[marks], _ = _measure_blobs(
+                np.searchsorted(marks, k), rows, cols, value, len(marks), depth, camera, p)
     visible = reason == Reason.VISIBLE
     uv[~visible] = 0.0
     Z[~visible] = 0.0
@@ -509,19 +509,21 @@ def detect_marks(
 
 
 def _search_windows(rgb: np.ndarray, depth, camera: PinholeCamera, p: DetectorParams,
-                    n_marks: int, regions: np.ndarray) -> list[tuple[int, tuple | None]]:
-    """(mark, result) for the marks whose window (regions (n_marks, 4) [u0, v0, u1, v1) px,
-    clipped to the image) holds pixels of their colour away from the window's edge: result
-    as `_measure_blobs`' (None: the window does not hold the tests' region). Every window's
-    pixels are classified in one call and measured in one `_measure_blobs`."""
+                    n_marks: int, regions: np.ndarray) -> tuple[np.ndarray, tuple]:
+    """(marks (M,), `_measure_blobs`' arrays for them) for the marks whose window (regions
+    (n_marks, 4) [u0, v0, u1, v1) px, clipped to the image) holds pixels of their colour
+    away from the window's edge. Every window's pixels are classified in one call and
+    measured in one `_measure_blobs`."""
     H, W = rgb.shape[:2]
     win = np.asarray(regions, dtype=int).reshape(n_marks, 4).copy()
     win[:, :2] = np.maximum(win[:, :2], 0)
     win[:, 2] = np.minimum(win[:, 2], W)
     win[:, 3] = np.minimum(win[:, 3], H)
     marks = np.flatnonzero((win[:, 2] - win[:, 0] >= 3) & (win[:, 3] - win[:, 1] >= 3))
+    nothing = (np.zeros(0, int), (np.zeros(0, int), np.zeros((0, 2)), np.zeros(0),
+                                  np.zeros(0, int), np.zeros(0, bool)))
     if not len(marks):
-        return []
+        return nothing
     u0, v0, u1, v1 = win[marks].T
     ww, hh = u1 - u0, v1 - v0
     starts = np.concatenate([[0], np.cumsum(ww * hh)])
@@ -531,7 +533,7 @@ def _search_windows(rgb: np.ndarray, depth, camera: PinholeCamera, p: DetectorPa
     mine = k == marks[owner]  # a window looks for its own mark's colour only
     idx, owner, value = idx[mine], owner[mine], value[mine]
     if not len(idx):
-        return []
+        return nothing
     local = idx - starts[owner]
     r, c = local // ww[owner], local % ww[owner]
     present = np.unique(owner)
@@ -546,14 +548,13 @@ def _search_windows(rgb: np.ndarray, depth, camera: PinholeCamera, p: DetectorPa
             | ((np.maximum.reduceat(r, st) == ph - 1) & (pv1 < H))
             | ((np.maximum.reduceat(c, st) == pw - 1) & (pu1 < W)))
     if edge.all():
-        return []
+        return nothing
     inner = ~edge[seg]
     renumber = np.cumsum(~edge) - 1
     found = present[~edge]
-    results = _measure_blobs(renumber[seg[inner]], r[inner] + v0[owner[inner]],
-                             c[inner] + u0[owner[inner]], value[inner], len(found), depth,
-                             camera, p, win[marks[found]])
-    return list(zip(marks[found].tolist(), results, strict=True))
+    return marks[found], _measure_blobs(renumber[seg[inner]], r[inner] + v0[owner[inner]],
+                                        c[inner] + u0[owner[inner]], value[inner], len(found),
+                                        depth, camera, p, win[marks[found]])
 
 
 ROI_MARGIN_PX = 4.0  # added to a window's half size beyond the mark's predicted silhouette
@@ -651,135 +652,124 @@ def _components(seg: np.ndarray, rows: np.ndarray, cols: np.ndarray, n: int,
 
 def _measure_blobs(seg: np.ndarray, rows: np.ndarray, cols: np.ndarray, values: np.ndarray,
                    n: int, depth, camera: PinholeCamera, p: DetectorParams,
-                   windows: np.ndarray | None = None) -> list[tuple | None]:
-    """(reason, uv (2,) px, Z m, area px) of each of n marks from its classified pixels
-    (rows, cols, values) (P,), grouped by mark (seg (P,), sorted): the largest piece, its
-    level sets' centre, then `_sphere_checks` and the occluder test. With search windows
-    (n, 4) [u0, v0, u1, v1) px: None for a mark whose window does not hold the region the
-    tests look at (then only a full-frame search decides)."""
+                   windows: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """n marks measured from their classified pixels (rows, cols, values) (P,), grouped by
+    mark (seg (P,), sorted): the largest piece, its level sets' centre, the silhouette's
+    tests (`_silhouettes`) and the occluder test (`_occluded`), all marks at once.
+
+    Returns reason (n,) Reason codes, uv (n, 2) px, Z (n,) m (0 where not visible), area
+    (n,) px and held (n,) bool: with search windows (n, 4) [u0, v0, u1, v1) px, False for a
+    mark whose window does not hold the region the tests look at (then only a full-frame
+    search decides); all True without."""
     reason, area, main = _components(seg, rows, cols, n, p)
-    none = np.zeros(2)
-    out: list[tuple | None] = [(int(reason[s]), none, 0.0, int(area[s])) for s in range(n)]
+    uv, Z, held = np.zeros((n, 2)), np.zeros(n), np.ones(n, dtype=bool)
     blobs = np.flatnonzero(reason == Reason.VISIBLE)
     if not len(blobs):
-        return out
+        return reason, uv, Z, area, held
     keep = main & (reason == Reason.VISIBLE)[seg]
     bseg = (np.cumsum(reason == Reason.VISIBLE) - 1)[seg[keep]]
     rows, cols, values = rows[keep], cols[keep], values[keep]
     m, valid = _level_moments_batch(bseg, rows, cols, values, len(blobs), p.levels,
                                     p.min_area_px)
-    uv, ok, tan2 = _level_centres(camera, m, valid, p, depth is None)
+    centres, ok, tan2 = _level_centres(camera, m, valid, p, depth is None)
+    reason[blobs[~ok]] = Reason.OCCLUDED
+    if not ok.any():
+        return reason, uv, Z, area, held
     peak = np.maximum.reduceat(values, _segments(bseg, len(blobs))[:-1])
-    tests = []
-    for j, s in enumerate(blobs):
-        if not ok[j]:
-            out[s] = (int(Reason.OCCLUDED), none, 0.0, int(area[s]))
-            continue
-        angular = None if depth is not None else angular_radius(float(tan2[j]),
-                                                                float(peak[j]), p)
-        window = None if windows is None else tuple(int(x) for x in windows[s])
-        checked = _sphere_checks(uv[j], int(area[s]), depth, camera, p, window, angular)
-        if isinstance(checked, _Sphere):
-            tests.append((s, j, checked))
-        else:
-            out[s] = checked
-    if tests:
-        test_of = np.full(len(blobs), -1)
-        test_of[[j for _, j, _ in tests]] = np.arange(len(tests))
-        occluded = _occluded([t for *_, t in tests], depth, camera, p, test_of[bseg], rows,
-                             cols)
-        for (s, j, t), occ in zip(tests, occluded, strict=True):
-            out[s] = ((int(Reason.OCCLUDED), none, 0.0, int(area[s])) if occ
-                      else (int(Reason.VISIBLE), uv[j], float(t.Zc), int(area[s])))
-    return out
+    j = np.flatnonzero(ok)  # the blobs measured on, and their marks s
+    s = blobs[j]
+    angular = None if depth is not None else angular_radius(tan2[j], peak[j], p)
+    sil = _silhouettes(centres[j], area[s], depth, camera, p,
+                       None if windows is None else windows[s], angular)
+    reason[s] = sil.reason
+    held[s] = sil.held
+    test = np.flatnonzero((sil.reason == Reason.VISIBLE) & sil.held)
+    if len(test):
+        test_of = np.full(len(blobs), -1)  # each blob's index among the tested ones
+        test_of[j[test]] = np.arange(len(test))
+        occluded = _occluded(sil, test, depth, camera, p, test_of[bseg], rows, cols)
+        reason[s[test[occluded]]] = Reason.OCCLUDED
+        seen = test[~occluded]
+        uv[s[seen]] = centres[j[seen]]
+        Z[s[seen]] = sil.Zc[seen]
+    return reason, uv, Z, area, held
 
 
-class _Sphere(NamedTuple):
-    """A mark that passed `_sphere_checks`, for the occluder test: its centre's depth Zc (m)
-    and the ball's centre C (3,) m in the camera frame, the image ellipse's centre (eu, ev)
-    px and area px^2, the first level's contour size relative to the silhouette's (colour
-    test; None with depth), and the pixel box [u0, u1) x [v0, v1) px that holds its
-    silhouette."""
+class _Silhouettes(NamedTuple):
+    """`_silhouettes` of K blobs, arrays (K, ...): reason (Reason codes; VISIBLE: passed so
+    far), held (the search window holds the tests' region), Zc (m) and C (K, 3) m the
+    ball's centre in the camera frame, the image ellipse's centre (eu, ev) px and area px^2,
+    the first level's contour size relative to the silhouette's (`contour`: colour test;
+    None with depth) and box (K, 4) [u0, v0, u1, v1) px, which holds the silhouette."""
 
-    Zc: float
-    C: tuple[float, float, float]
-    eu: float
-    ev: float
-    pred_area: float
-    contour: float | None
-    box: tuple[int, int, int, int]
-
-
-def _finish_one(uv: np.ndarray, area: int, depth, camera: PinholeCamera, p: DetectorParams,
-                window: tuple[int, int, int, int] | None = None,
-                blob: tuple[np.ndarray, np.ndarray] | None = None,
-                angular: tuple[float, float] | None = None):
-    """(reason, uv (2,), Z, area) of one blob of `area` px whose centre is uv:
-    `_sphere_checks` and the occluder test (`_occluded`, by colour on the blob's pixels
-    `blob` (rows, cols) when depth is None); None when the search `window` does not hold the
-    tests' region."""
-    checked = _sphere_checks(uv, area, depth, camera, p, window, angular)
-    if not isinstance(checked, _Sphere):
-        return checked
-    rows, cols = (np.zeros(0, int), np.zeros(0, int)) if blob is None else blob
-    if _occluded([checked], depth, camera, p, np.zeros(len(rows), int), rows, cols)[0]:
-        return (int(Reason.OCCLUDED), np.zeros(2), 0.0, area)
-    return (int(Reason.VISIBLE), uv, float(checked.Zc), area)
+    reason: np.ndarray
+    held: np.ndarray
+    Zc: np.ndarray
+    C: np.ndarray
+    eu: np.ndarray
+    ev: np.ndarray
+    pred_area: np.ndarray
+    contour: np.ndarray | None
+    box: np.ndarray
 
 
-def _sphere_checks(uv: np.ndarray, area: int, depth, camera: PinholeCamera, p: DetectorParams,
-                   window: tuple[int, int, int, int] | None = None,
-                   angular: tuple[float, float] | None = None):
-    """The tests of a blob of `area` px whose centre is uv before the occluder test: its
-    depth, the border and fill tests. A mark that passes them is returned as a `_Sphere`
-    for `_occluded`; one that fails, as (reason, uv (2,), Z, area); None when a search
-    `window` (u0, v0, u1, v1) px does not hold the region the occluder test looks at (the
-    predicted silhouette with its ring): then only a full-frame search decides.
+def _silhouettes(uv: np.ndarray, area: np.ndarray, depth, camera: PinholeCamera,
+                 p: DetectorParams, windows: np.ndarray | None = None,
+                 angular: tuple[np.ndarray, np.ndarray] | None = None) -> _Silhouettes:
+    """The tests of K blobs of `area` (K,) px whose centres are uv (K, 2) px, before the
+    occluder test: each centre's depth, the border and fill tests (reason), and whether the
+    search window (windows (K, 4) [u0, v0, u1, v1) px, clipped to the image) holds the
+    region the occluder test may look at (the predicted silhouette with a ring around it).
 
-    Without a depth image (depth None) the centre's distance is r / (r/|c|) (`angular`: r/|c|
-    from the blob's colour and its first level's contour size, `angular_radius`)."""
-    none = (np.zeros(2), 0.0, area)
+    Depth: sampled from the depth image (bilinear at the centre: the ball's front along the
+    ray m (unit) to its centre, |C| - r), or without one (depth None) |c| = r / (r/|c|)
+    (`angular`: r/|c| and the first level's contour size, `angular_radius`)."""
+    K = len(uv)
     r = p.mark_radius_m
     fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy
     W, H = camera.width, camera.height
-    # Scalar arithmetic (a handful of numbers per mark; numpy's per-call cost on 3x3
-    # matrices would dominate): the ray, the sphere's centre, its image ellipse.
-    rx, ry = (float(uv[0]) - cx) / fx, (float(uv[1]) - cy) / fy
-    m_z = 1.0 / math.sqrt(rx * rx + ry * ry + 1.0)
-    if depth is None:
-        if angular is None or not 0.0 < angular[0] < 1.0:
-            return (int(Reason.OCCLUDED), *none)
-        Zc = r / angular[0] * m_z  # |c| m_z
-    else:
-        # Depth of the sphere's front along the ray through the recovered centre
-        # (bilinear), then the centre's depth: the ray m (unit) meets the sphere at |C| - r.
-        z_s = _bilinear(depth, uv)
-        if not np.isfinite(z_s):
-            return (int(Reason.NO_DEPTH), *none)
-        Zc = z_s + r * m_z
-    Cx, Cy, Cz = rx * Zc, ry * Zc, Zc  # C_sphere, the centre in the camera frame (m)
-    ellipse = _sphere_ellipse(fx, fy, cx, cy, Cx, Cy, Cz, r)
-    if ellipse is None:
-        return (int(Reason.BORDER), *none)
-    eu, ev, hu, hv, pred_area = ellipse
-    margin = p.border_margin_px
-    if eu - hu < margin or eu + hu > W - margin or ev - hv < margin or ev + hv > H - margin:
-        return (int(Reason.BORDER), *none)
-    if area < p.min_fill * pred_area:
-        return (int(Reason.OCCLUDED), *none)
-    # The occluder test's region: the silhouette and a ring around it.
-    rad = math.sqrt(pred_area / math.pi) * 1.5 + 2.0
-    u0, u1 = int(max(0, math.floor(eu - rad))), int(min(W, math.ceil(eu + rad)))
-    v0, v1 = int(max(0, math.floor(ev - rad))), int(min(H, math.ceil(ev + rad)))
-    if window is not None and (u0 < window[0] or v0 < window[1] or u1 > window[2]
-                               or v1 > window[3]):  # both are clipped to the image
-        return None
+    reason = np.full(K, int(Reason.VISIBLE))
+    with np.errstate(all="ignore"):  # failed rows are flagged, their numbers not used
+        rx, ry = (uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy
+        m_z = 1.0 / np.sqrt(rx * rx + ry * ry + 1.0)
+        if depth is None:
+            good = (0.0 < angular[0]) & (angular[0] < 1.0)
+            Zc = r / np.where(good, angular[0], 1.0) * m_z  # |c| m_z
+            failed = int(Reason.OCCLUDED)
+        else:
+            z_s = _bilinear(depth, uv)
+            good = np.isfinite(z_s)
+            Zc = np.where(good, z_s, 1.0) + r * m_z
+            failed = int(Reason.NO_DEPTH)
+        Cx, Cy, Cz = rx * Zc, ry * Zc, Zc
+        eu, ev, hu, hv, pred_area, bounded = _sphere_ellipses(fx, fy, cx, cy, Cx, Cy, Cz, r)
+        margin = p.border_margin_px
+        border = ~bounded | (eu - hu < margin) | (eu + hu > W - margin) | (
+            ev - hv < margin) | (ev + hv > H - margin)
+        reason[area < p.min_fill * pred_area] = Reason.OCCLUDED
+        reason[border] = Reason.BORDER
+        reason[~good] = failed
+        ok = reason == Reason.VISIBLE
+        eu, ev, hu, hv = (np.where(ok, x, 0.0) for x in (eu, ev, hu, hv))
+        rad = np.sqrt(np.where(ok, pred_area, 0.0) / math.pi) * 1.5 + 2.0
+    # The region the tests may look at: the silhouette and a ring around it.
+    u0 = np.maximum(0, np.floor(eu - rad)).astype(int)
+    u1 = np.minimum(W, np.ceil(eu + rad)).astype(int)
+    v0 = np.maximum(0, np.floor(ev - rad)).astype(int)
+    v1 = np.minimum(H, np.ceil(ev + rad)).astype(int)
+    held = np.ones(K, dtype=bool)
+    if windows is not None:
+        held = ~((u0 < windows[:, 0]) | (v0 < windows[:, 1]) | (u1 > windows[:, 2])
+                 | (v1 > windows[:, 3]))
     # The occluder tests read only pixels whose centre's ray meets the ball (inside the
     # silhouette): its bounding box, a pixel wider on each side, within that region.
-    box = (max(u0, math.floor(eu - hu) - 1), max(v0, math.floor(ev - hv) - 1),
-           min(u1, math.ceil(eu + hu) + 1), min(v1, math.ceil(ev + hv) + 1))
-    return _Sphere(Zc, (Cx, Cy, Cz), eu, ev, pred_area,
-                   None if depth is not None else angular[1], box)
+    box = np.stack([np.maximum(u0, np.floor(eu - hu).astype(int) - 1),
+                    np.maximum(v0, np.floor(ev - hv).astype(int) - 1),
+                    np.minimum(u1, np.ceil(eu + hu).astype(int) + 1),
+                    np.minimum(v1, np.ceil(ev + hv).astype(int) + 1)], axis=1)
+    return _Silhouettes(reason, held, Zc, np.stack([Cx, Cy, Cz], axis=1), eu, ev, pred_area,
+                        None if depth is not None else angular[1], box)
 
 
 # The colour occluder test looks this far inside the first contour (px): at 0.1 px it flags
@@ -787,32 +777,33 @@ def _sphere_checks(uv: np.ndarray, area: int, depth, camera: PinholeCamera, p: D
 INNER_MARGIN_PX = 0.2
 
 
-def _occluded(spheres: list[_Sphere], depth, camera: PinholeCamera, p: DetectorParams,
-              owner: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-    """The occluder test of K marks at once (`spheres`, from `_sphere_checks`): occluded (K,)
-    bool. With a depth image: some pixel of a mark's box whose ray meets its predicted ball
-    sees something nearer than the ball's surface along that ray by more than
-    p.occluder_tolerance_m. Without (depth None), by colour: some pixel whose centre lies
-    about INNER_MARGIN_PX inside the predicted first level's contour (the silhouette scaled
-    by `contour`) is not one of the mark's own pixels, the blobs' pixels (rows, cols) (P,)
-    with owner (P,) the index in `spheres` of each (-1: none): what is inside a ball's
-    silhouette is the ball, or something in front of it.
+def _occluded(sil: _Silhouettes, test: np.ndarray, depth, camera: PinholeCamera,
+              p: DetectorParams, owner: np.ndarray, rows: np.ndarray, cols: np.ndarray
+              ) -> np.ndarray:
+    """The occluder test of the K blobs sil[test] (`_silhouettes`; test (K,) indices):
+    occluded (K,) bool. With a depth image: some pixel of a blob's box whose ray meets its
+    predicted ball sees something nearer than the ball's surface along that ray by more
+    than p.occluder_tolerance_m. Without (depth None), by colour: some pixel whose centre
+    lies about INNER_MARGIN_PX inside the predicted first level's contour (the silhouette
+    scaled by `contour`) is not one of the blob's own pixels, the blobs' pixels (rows,
+    cols) (P,) with owner (P,) the index in `test` of each (-1: none): what is inside a
+    ball's silhouette is the ball, or something in front of it.
 
-    The marks' boxes are laid end to end as one flat run of pixels, so the ray-sphere
-    arithmetic is one numpy expression for all of them (per pixel the same as for one)."""
-    K = len(spheres)
-    box = np.array([s.box for s in spheres]).reshape(K, 4)
+    The blobs' boxes are laid end to end as one flat run of pixels, so the ray-sphere
+    arithmetic is one numpy expression for all of them."""
+    K = len(test)
+    box = sil.box[test]
     u0, v0 = box[:, 0], box[:, 1]
     w, h = box[:, 2] - u0, box[:, 3] - v0
     size = w * h
     start = np.cumsum(size) - size
-    t = np.repeat(np.arange(K), size)  # each pixel's mark
+    t = np.repeat(np.arange(K), size)  # each pixel's blob
     local = np.arange(int(size.sum())) - start[t]
     col, row = u0[t] + local % w[t], v0[t] + local // w[t]
+    C = sil.C[test]
     r = p.mark_radius_m
-    C = np.array([s.C for s in spheres]).reshape(K, 3)
-    k2 = C[:, 0] * C[:, 0] + C[:, 1] * C[:, 1] + C[:, 2] * C[:, 2] - r * r
-    Cx, Cy, Cz, k2 = C[t, 0], C[t, 1], C[t, 2], k2[t]
+    k2 = (C[:, 0] * C[:, 0] + C[:, 1] * C[:, 1] + C[:, 2] * C[:, 2] - r * r)[t]
+    Cx, Cy, Cz = C[t, 0], C[t, 1], C[t, 2]
     fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy
     if depth is not None:
         dx, dy = (col + 0.5 - cx) / fx, (row + 0.5 - cy) / fy  # rays (dx, dy, 1): t = Z
@@ -825,43 +816,49 @@ def _occluded(spheres: list[_Sphere], depth, camera: PinholeCamera, p: DetectorP
         return np.bincount(t[hit][nearer], minlength=K) > 0
     # The silhouette is {pixel centres whose ray meets the ball}; its mean radius is
     # sqrt(area / pi), so shrinking it by the margin scales it by (1 - margin / radius).
-    contour = np.array([s.contour for s in spheres], float)
-    pred_area = np.array([s.pred_area for s in spheres])
+    contour, pred_area, eu, ev = sil.contour[test], sil.pred_area[test], sil.eu[test], \
+        sil.ev[test]
     scale = contour * (1.0 - INNER_MARGIN_PX / (contour * np.sqrt(pred_area / math.pi)))
-    eu = np.array([s.eu for s in spheres])
-    ev = np.array([s.ev for s in spheres])
     s_t = np.where(scale > 0.0, scale, 1.0)[t]
-    du = (col + 0.5 - eu[t]) / s_t + eu[t]  # the inner ellipse scaled out to the silhouette
-    dv = (row + 0.5 - ev[t]) / s_t + ev[t]
+    eu_t, ev_t = eu[t], ev[t]
+    du = (col + 0.5 - eu_t) / s_t + eu_t  # the inner ellipse scaled out to the silhouette
+    dv = (row + 0.5 - ev_t) / s_t + ev_t
     dx, dy = (du - cx) / fx, (dv - cy) / fy
     dc = dx * Cx + dy * Cy + Cz
     inside = dc * dc - (dx * dx + dy * dy + 1.0) * k2 > 0.0
-    mine = np.zeros(len(t), dtype=bool)
     o = np.asarray(owner)
     sel = o >= 0
     o, rr, cc = o[sel], np.asarray(rows)[sel], np.asarray(cols)[sel]
     sel = (rr >= v0[o]) & (rr < box[o, 3]) & (cc >= u0[o]) & (cc < box[o, 2])
     o, rr, cc = o[sel], rr[sel], cc[sel]
+    mine = np.zeros(len(t), dtype=bool)
     mine[start[o] + (rr - v0[o]) * w[o] + (cc - u0[o])] = True
     return (np.bincount(t[inside & ~mine], minlength=K) > 0) & (scale > 0.0)
 
 
-def _bilinear(img: np.ndarray, uv: np.ndarray) -> float:
-    """img (H, W) sampled at continuous pixel coordinates uv (2,) (pixel centres at +0.5)."""
+def _bilinear(img: np.ndarray, uv: np.ndarray) -> float | np.ndarray:
+    """img (H, W) sampled at continuous pixel coordinates uv (2,) or (K, 2) (pixel centres
+    at +0.5), extrapolated from the nearest 2x2 cell beyond the outer centres: a float, or
+    (K,)."""
     H, W = img.shape
-    x, y = float(uv[0]) - 0.5, float(uv[1]) - 0.5
-    j0, i0 = min(max(math.floor(x), 0), W - 2), min(max(math.floor(y), 0), H - 2)
+    uv = np.asarray(uv, float)
+    x, y = uv[..., 0] - 0.5, uv[..., 1] - 0.5
+    j0 = np.clip(np.floor(x), 0, W - 2).astype(int)
+    i0 = np.clip(np.floor(y), 0, H - 2).astype(int)
     fx, fy = x - j0, y - i0
-    (q00, q01), (q10, q11) = img[i0:i0 + 2, j0:j0 + 2].tolist()
-    return float((1 - fy) * ((1 - fx) * q00 + fx * q01) + fy * ((1 - fx) * q10 + fx * q11))
+    q00, q01 = img[i0, j0].astype(float), img[i0, j0 + 1].astype(float)
+    q10, q11 = img[i0 + 1, j0].astype(float), img[i0 + 1, j0 + 1].astype(float)
+    out = (1 - fy) * ((1 - fx) * q00 + fx * q01) + fy * ((1 - fx) * q10 + fx * q11)
+    return float(out) if uv.ndim == 1 else out
 
 
-def _sphere_ellipse(fx: float, fy: float, cx: float, cy: float, Cx: float, Cy: float,
-                    Cz: float, r: float) -> tuple[float, float, float, float, float] | None:
-    """The image of the sphere (centre (Cx, Cy, Cz) m in the camera frame, radius r m):
-    (centre u, v px, half extents along u, v px, area px^2), or None when it is not a
-    bounded ellipse. Scalar form of pixel_conic(sphere_cone(...)) with conic_center,
-    conic_area and the extents of _silhouette_touches_border."""
+def _sphere_ellipses(fx: float, fy: float, cx: float, cy: float, Cx: np.ndarray,
+                     Cy: np.ndarray, Cz: np.ndarray, r: float) -> tuple[np.ndarray, ...]:
+    """The images of K spheres (centres (Cx, Cy, Cz) (K,) m in the camera frame, radius r
+    m): centre u, v px, half extents along u, v px, area px^2 (K,) each, and bounded (K,)
+    bool (False: not a bounded ellipse; the other numbers are then meaningless). Closed
+    form of pixel_conic(sphere_cone(...)) with conic_center, conic_area and the extents of
+    _silhouette_touches_border."""
     k2 = Cx * Cx + Cy * Cy + Cz * Cz - r * r  # Q = c c^T - k2 I, K^-1 = diag-affine
     ix, iy = 1.0 / fx, 1.0 / fy
     ox, oy = -cx / fx, -cy / fy  # normalized x = ix u + ox, y = iy v + oy
@@ -873,18 +870,16 @@ def _sphere_ellipse(fx: float, fy: float, cx: float, cy: float, Cx: float, Cy: f
     b2 = iy * (q12 * ox + q22 * oy + q23)
     c = (ox * (q11 * ox + q12 * oy + q13) + oy * (q12 * ox + q22 * oy + q23)
          + (q13 * ox + q23 * oy + q33))
-    if a11 < 0:  # normalize: A positive definite
-        a11, a12, a22, b1, b2, c = -a11, -a12, -a22, -b1, -b2, -c
+    sign = np.where(a11 < 0, -1.0, 1.0)  # normalize: A positive definite
+    a11, a12, a22, b1, b2, c = (sign * x for x in (a11, a12, a22, b1, b2, c))
     det = a11 * a22 - a12 * a12
-    if det <= 0:
-        return None
-    eu = -(a22 * b1 - a12 * b2) / det
-    ev = -(a11 * b2 - a12 * b1) / det
-    k = a11 * eu * eu + 2 * a12 * eu * ev + a22 * ev * ev - c
-    if k <= 0:
-        return None
-    return (eu, ev, math.sqrt(k * a22 / det), math.sqrt(k * a11 / det),
-            math.pi * k / math.sqrt(det))
+    with np.errstate(all="ignore"):
+        eu = -(a22 * b1 - a12 * b2) / det
+        ev = -(a11 * b2 - a12 * b1) / det
+        k = a11 * eu * eu + 2 * a12 * eu * ev + a22 * ev * ev - c
+        bounded = (det > 0) & (k > 0)
+        return (eu, ev, np.sqrt(k * a22 / det), np.sqrt(k * a11 / det),
+                math.pi * k / np.sqrt(det), bounded)
 
 
 def _silhouette_touches_border(C_px: np.ndarray, W: int, H: int, margin: float) -> bool:
