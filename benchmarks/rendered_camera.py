@@ -58,6 +58,16 @@ def _rel_error(Z: np.ndarray, Z_true: np.ndarray, visible: np.ndarray) -> dict:
     return {"mean": float(e.mean()), "max": float(e.max())}
 
 
+def _timed(thread_s: list, process_s: list, f, *args):
+    """f(*args), appending its CPU time on this thread (the detector's own: it runs here) and
+    the process's (which also counts the render engine's threads, e.g. VTK's llvmpipe)."""
+    t0, c0 = time.thread_time(), time.process_time()
+    out = f(*args)
+    thread_s.append(time.thread_time() - t0)
+    process_s.append(time.process_time() - c0)
+    return out
+
+
 def worker(renderer: str, repeats: int, duration: float) -> dict:
     """One process, one engine: projected and rendered runs interleaved, then per frame."""
     from models.kinematics import PumaKinematics
@@ -95,6 +105,7 @@ def worker(renderer: str, repeats: int, duration: float) -> dict:
     params = static.params  # the loop's (unfaulted camera)
     step = max(1, int(round(task.period_s / np.min(np.diff(logs["state_t"])))))
     t_render, c_render, c_depth, t_roi, t_full, t_depth = [], [], [], [], [], []
+    p_roi, p_full, p_depth = [], [], []  # the same detections' CPU time of the process
     full_searches = 0
     last = prev = None
     uv_frames = []
@@ -112,15 +123,10 @@ def worker(renderer: str, repeats: int, duration: float) -> dict:
         regions = None if last is None else predict_regions(
             last.uv, last.visible, last.depth, prev.uv, prev.visible, task.camera,
             MARK_RADIUS_M)
-        t0 = time.process_time()
-        det = detect_marks(rgba, None, task.camera, params, n, regions)  # as the loop
-        t_roi.append(time.process_time() - t0)
-        t0 = time.process_time()
-        full = detect_marks(rgba, None, task.camera, params, n)
-        t_full.append(time.process_time() - t0)
-        t0 = time.process_time()
-        with_depth = detect_marks(rgba, depth, task.camera, params, n)
-        t_depth.append(time.process_time() - t0)
+        det = _timed(t_roi, p_roi, detect_marks, rgba, None, task.camera, params, n,
+                     regions)  # as the loop
+        full = _timed(t_full, p_full, detect_marks, rgba, None, task.camera, params, n)
+        with_depth = _timed(t_depth, p_depth, detect_marks, rgba, depth, task.camera, params, n)
         if not np.array_equal(with_depth.visible, full.visible):
             raise RuntimeError(f"frame {k}: colour-only and depth visibility differ")
         full_searches += int(det.searched_full.sum()) if k else 0
@@ -146,6 +152,8 @@ def worker(renderer: str, repeats: int, duration: float) -> dict:
         "detect_roi_cpu_ms_median": 1e3 * float(np.median(t_roi)),
         "detect_roi_cpu_ms_p95": 1e3 * float(np.percentile(t_roi, 95)),
         "detect_full_cpu_ms_median": 1e3 * float(np.median(t_full)),
+        "detect_roi_process_cpu_ms_median": 1e3 * float(np.median(p_roi)),
+        "detect_full_process_cpu_ms_median": 1e3 * float(np.median(p_full)),
         "full_frame_searches_after_the_first": full_searches,
         "detection_rms_px": rms(e), "detection_max_px": float(e.max()),
         "depth_from_size_rel_error": _rel_error(logs["depth_detected"], logs["depth_projected"],
@@ -206,7 +214,10 @@ def main() -> None:
               f"{o['detect_full_cpu_ms_median']:.2f} ms full frame (ratio "
               f"{o['detect_roi_cpu_ms_median'] / o['detect_full_cpu_ms_median']:.2f}), "
               f"{o['detect_with_depth_cpu_ms_median']:.2f} ms full frame with the depth "
-              f"image; {o['full_frame_searches_after_the_first']} full-frame mark "
+              f"image (CPU of this thread; of the process: "
+              f"{o['detect_roi_process_cpu_ms_median']:.2f} / "
+              f"{o['detect_full_process_cpu_ms_median']:.2f} ms); "
+              f"{o['full_frame_searches_after_the_first']} full-frame mark "
               f"searches after the first frame")
         z = o["depth_from_size_rel_error"]
         print(f"  depths from the marks' size (colour only): mean {100 * z['mean']:.2f} %, "

@@ -9,7 +9,13 @@ import pytest
 from models.target import target_marks
 from simulation.render_camera import MARK_RADIUS_M, StaticRenderer
 from vision.camera import PinholeCamera
-from vision.mark_detection import DetectorParams, detect_marks, predict_regions
+from vision.mark_detection import (
+    DetectorParams,
+    Reason,
+    classify_pixels,
+    detect_marks,
+    predict_regions,
+)
 from vision.transforms import make_pose, rotation_from_rpy
 
 CAM = PinholeCamera(800.0, 800.0, 320.0, 240.0, 640, 480)
@@ -91,3 +97,29 @@ def test_a_mark_that_left_its_window_is_still_found(frames):
     assert roi.searched_full[full.visible].all()
     np.testing.assert_array_equal(roi.visible, full.visible)
     np.testing.assert_allclose(roi.uv, full.uv, rtol=0, atol=1e-12)
+
+
+def test_a_lost_mark_is_searched_in_the_whole_frame_until_found_again(frames):
+    """The loop's sequence (windows from the last two detections, as MarkDetector's track):
+    frame A, the first: the whole frame for every mark; frame B, mark 3 painted out: its
+    window holds nothing of its colour, so it is searched in the whole frame (MISSING there
+    too); frame C, mark 3 back: it was not visible in the last frame, so it has no window
+    and the whole frame finds it. Every frame's answer is the full-frame search's."""
+    (rgba0, depth0), _ = frames
+    rows, cols, k, _ = classify_pixels(rgba0, PARAMS)
+    lost = rgba0.copy()
+    lost[rows[k == 3], cols[k == 3], :3] = 2  # below min_value: not a mark's pixel
+    track = []
+    for name, image in (("A", rgba0), ("B", lost), ("C", rgba0)):
+        last, prev = (track[-1], track[-2 if len(track) > 1 else -1]) if track else (None, None)
+        regions = None if last is None else predict_regions(
+            last.uv, last.visible, last.depth, prev.uv, prev.visible, CAM, MARK_RADIUS_M)
+        det = detect_marks(image, None, CAM, PARAMS, regions=regions)
+        full = detect_marks(image, None, CAM, PARAMS)
+        np.testing.assert_array_equal(det.reason, full.reason, err_msg=name)
+        np.testing.assert_allclose(det.uv, full.uv, rtol=0, atol=1e-12, err_msg=name)
+        searched = {"A": [True] * 8, "B": [False] * 3 + [True] + [False] * 4,
+                    "C": [False] * 3 + [True] + [False] * 4}[name]
+        np.testing.assert_array_equal(det.searched_full, searched, err_msg=name)
+        track.append(det)
+    assert track[1].reason[3] == Reason.MISSING and track[2].visible.all()

@@ -222,25 +222,31 @@ def classify_pixels(rgb: np.ndarray, params: DetectorParams, n_marks: int = 8
 
     rgb: (H, W, 3|4) uint8. Only saturated, bright pixels are classified.
     """
-    img = rgb[..., :3]
-    r8, g8, b8 = img[..., 0], img[..., 1], img[..., 2]
+    idx, k, value = _classify_flat(rgb.reshape(-1, rgb.shape[-1]), params, n_marks)
+    rows, cols = np.divmod(idx, rgb.shape[1])
+    return rows, cols, k, value
+
+
+def _classify_flat(px: np.ndarray, params: DetectorParams, n_marks: int
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`classify_pixels` of pixels px (P, 3|4) uint8: (index in px, mark index, value)."""
+    r8, g8, b8 = px[:, 0], px[:, 1], px[:, 2]
     mx = np.maximum(np.maximum(r8, g8), b8)
     mn = np.minimum(np.minimum(r8, g8), b8)
     # Integer pre-screen (value and saturation), then exact float tests on the few left.
     cand = (mx >= int(np.ceil(params.min_value * 255.0))) & (mx - mn >= (mx >> 2))
-    rows, cols = np.nonzero(cand)
-    vmax = mx[rows, cols].astype(float)
-    chroma = vmax - mn[rows, cols]
+    idx = np.flatnonzero(cand)
+    vmax = mx[idx].astype(float)
+    chroma = vmax - mn[idx]
     keep = chroma >= params.min_saturation * vmax
-    rows, cols, vmax, chroma = rows[keep], cols[keep], vmax[keep], chroma[keep]
-    px = img[rows, cols].astype(float)
-    r, g, b = px[:, 0], px[:, 1], px[:, 2]
+    idx, vmax, chroma = idx[keep], vmax[keep], chroma[keep]
+    r, g, b = r8[idx].astype(float), g8[idx].astype(float), b8[idx].astype(float)
     hue = np.where(vmax == r, ((g - b) / chroma) % 6.0,
                    np.where(vmax == g, (b - r) / chroma + 2.0, (r - g) / chroma + 4.0)) * 60.0
     k = np.round(hue / 45.0).astype(int) % 8
     off = np.abs((hue - MARK_HUES_DEG[k] + 180.0) % 360.0 - 180.0)
     ok = (off <= params.hue_tolerance_deg) & (k < n_marks)
-    return rows[ok], cols[ok], k[ok], vmax[ok]
+    return idx[ok], k[ok], vmax[ok]
 
 
 def _blob_moments(rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -281,10 +287,11 @@ def level_set_center(camera: PinholeCamera, rows: np.ndarray, cols: np.ndarray,
 
 def angular_radius(tan2_level0: float | np.ndarray, peak: float | np.ndarray,
                    p: DetectorParams) -> tuple[float | np.ndarray, float | np.ndarray]:
-    """(r / |c|, k), elementwise for arrays (K,) of blobs: the sine of a ball's angular radius (|c| its centre's distance, m) from
-    the half-angle beta of its first level set's cone (tan^2 beta, `_cone_axis_centers`) and
-    the blob's peak brightness (0-255), the depth of a mark of known size from colour alone;
-    and k = sqrt(1 - f^2), the first level's contour's size relative to the silhouette's.
+    """(r / |c|, k), elementwise for arrays (K,) of blobs: the sine of a ball's angular
+    radius (|c| its centre's distance, m) from the half-angle beta of its first level set's
+    cone (tan^2 beta, `_cone_axis_centers`) and the blob's peak brightness (0-255), the
+    depth of a mark of known size from colour alone; and k = sqrt(1 - f^2), the first
+    level's contour's size relative to the silhouette's.
 
     Lambert shading from a light at the camera centre is peak cos(incidence), and a ray at
     angle beta from the centre's ray meets the ball at sin(incidence) = |c| sin(beta) / r, so
@@ -340,7 +347,8 @@ def _level_moments_batch(seg: np.ndarray, rows: np.ndarray, cols: np.ndarray,
     st = starts[:-1]
     values = np.asarray(values, float)
     peak = np.maximum.reduceat(values, st)
-    order = np.lexsort((-values, seg))  # per blob, brightest first (stable)
+    # Per blob, brightest first (stable); one sort key: blobs apart by more than any value.
+    order = np.argsort(seg * (2.0 * np.abs(values).max() + 1.0) - values, kind="stable")
     vals = values[order]
     u = cols[order].astype(float) + 0.5
     v = rows[order].astype(float) + 0.5
@@ -373,18 +381,17 @@ def _cone_axis_centers(camera: PinholeCamera, m: np.ndarray
     A circular cone of axis a (unit) and half-angle beta is m^T (a a^T - cos^2 beta I) m = 0:
     eigenvalue sin^2 beta along a, -cos^2 beta twice, so tan^2 beta = -w_odd / w_pair (the
     pair's mean, for a cone made elliptical by pixel quantization)."""
-    cu, cv, cuu, cuv, cvv = m[:, 1], m[:, 2], m[:, 3], m[:, 4], m[:, 5]
-    det = 4.0 * (cuu * cvv - cuv * cuv)  # det(4 cov) / 4, so A = inv(4 cov) below
-    a11, a12, a22 = cvv / det, -cuv / det, cuu / det
-    b1, b2 = -(a11 * cu + a12 * cv), -(a12 * cu + a22 * cv)
-    c = cu * (a11 * cu + a12 * cv) + cv * (a12 * cu + a22 * cv) - 1.0
-    C = np.empty((len(cu), 3, 3))
-    C[:, 0, 0], C[:, 0, 1], C[:, 0, 2] = a11, a12, b1
-    C[:, 1, 0], C[:, 1, 1], C[:, 1, 2] = a12, a22, b2
-    C[:, 2, 0], C[:, 2, 1], C[:, 2, 2] = b1, b2, c
-    K = camera.K
-    Q = K.T @ C @ K
-    w, V = np.linalg.eigh(0.5 * (Q + np.swapaxes(Q, 1, 2)))
+    # The moment ellipse in normalized coordinates (x, y) = ((u - cx) / fx, (v - cy) / fy)
+    # is the conic K^T C K of its pixel conic C: the cone itself, Q = [[A, b], [b^T, c]].
+    fx, fy = camera.fx, camera.fy
+    x, y = (m[:, 1] - camera.cx) / fx, (m[:, 2] - camera.cy) / fy
+    sxx, sxy, syy = m[:, 3] / (fx * fx), m[:, 4] / (fx * fy), m[:, 5] / (fy * fy)
+    det = 4.0 * (sxx * syy - sxy * sxy)  # det(4 cov) / 4, so A = inv(4 cov) below
+    a11, a12, a22 = syy / det, -sxy / det, sxx / det
+    b1, b2 = -(a11 * x + a12 * y), -(a12 * x + a22 * y)
+    c = -(x * b1 + y * b2) - 1.0
+    Q = np.stack([a11, a12, b1, a12, a22, b2, b1, b2, c], axis=1).reshape(-1, 3, 3)
+    w, V = np.linalg.eigh(Q)
     s = np.sign(w)
     ok = ~((s[:, 0] == s[:, 1]) & (s[:, 1] == s[:, 2]))
     odd = np.where((s[:, 0] != s[:, 1]) & (s[:, 1] == s[:, 2]), 0, 2)
@@ -396,8 +403,6 @@ def _cone_axis_centers(camera: PinholeCamera, m: np.ndarray
     tan2 = np.where(ok, -w[rows, odd] / np.where(ok, pair, 1.0), 0.0)
     return np.stack([camera.fx * a[:, 0] / az + camera.cx,
                      camera.fy * a[:, 1] / az + camera.cy], axis=1), ok, tan2
-
-
 
 
 def _level_centres(camera: PinholeCamera, m: np.ndarray, valid: np.ndarray,
@@ -528,7 +533,7 @@ def _search_windows(rgb: np.ndarray, depth, camera: PinholeCamera, p: DetectorPa
     ww, hh = u1 - u0, v1 - v0
     starts = np.concatenate([[0], np.cumsum(ww * hh)])
     crops = np.concatenate([rgb[b:d, a:c].reshape(-1, rgb.shape[2]) for a, b, c, d in win[marks]])
-    idx, _, k, value = classify_pixels(crops[:, None, :], p, n_marks)
+    idx, k, value = _classify_flat(crops, p, n_marks)
     owner = np.searchsorted(starts, idx, side="right") - 1  # the window of each pixel
     mine = k == marks[owner]  # a window looks for its own mark's colour only
     idx, owner, value = idx[mine], owner[mine], value[mine]
