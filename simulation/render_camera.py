@@ -392,8 +392,13 @@ def add_rendered_detector(builder: DiagramBuilder, scene_graph: SceneGraph, plan
 
 def needs_depth_image(task) -> bool:
     """Whether the rendered loop of a ServoTask renders depth: when a law reads measured
-    depth (sensing.depth: measured), or with image faults (blur or noise: the detector's
-    colour-only occluder test is exact only on unfaulted images; measured:
-    docs/rendered_camera.md). Else colour only (the depth pass costs ~2 ms a frame with gl)."""
+    depth (sensing.depth: measured), with any image fault (blur, noise or a lighting change)
+    or the BRIGHT look (`camera.look`): the detector's colour-only occluder test is exact
+    only on the unfaulted DIM images. Under blur or noise it misfires; on BRIGHT images
+    VTK's FXAA darkens the marks' edges (with a lighting change of -50 % it hid 50 of 2000
+    mark views of the case study, none with the depth test; measured:
+    docs/rendered_camera.md). Else colour only (the depth pass costs ~2-4 ms a frame with gl).
+    """
     f = task.faults
-    return task.sensing.depth == "measured" or f.image_noise_std > 0 or f.image_blur_px > 0
+    return (task.sensing.depth == "measured" or f.image_noise_std > 0 or f.image_blur_px > 0
+            or f.image_lighting_change != 0 or scene_look(f, task.camera_look) is BRIGHT)

@@ -141,13 +141,19 @@ def test_detector_ports_are_the_projectors():
 
 def test_the_loop_renders_depth_only_when_something_reads_it():
     # Colour only by default: the detector has no depth_image port, so the RgbdSensor's depth
-    # output is connected to nothing and never rendered; with sensing.depth: measured (or an
-    # image fault) it is there and fed by the sensor.
+    # output is connected to nothing and never rendered; with sensing.depth: measured, an
+    # image fault (a lighting change alone too) or the bright look it is there and fed by
+    # the sensor.
     from simulation.servo import build_servo_diagram
 
     kin = PumaKinematics()
     for overrides, want in (([], False), (["sensing.depth=measured"], True),
                             (["faults.image_blur_px=0.5"], True),
+                            (["faults.image_noise_std=2"], True),
+                            (["faults.image_lighting_change=-0.5"], True),
+                            (["camera.look=bright"], True),
+                            (["camera.look=dim", "faults.image_lighting_change=0.25"], True),
+                            (["faults.pixel_noise_px=0.3"], False),  # not an image fault
                             (["sensing.depth=desired"], False)):
         s = load_scenario("case_study", ["camera.model=rendered", *overrides])
         task = resolve_task(s, kin)

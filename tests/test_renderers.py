@@ -108,3 +108,55 @@ def test_gl_and_vtk_detect_the_same_marks_along_the_case_study(case, tmp_path):
     for i in PIXEL_FRAMES:
         a, b = gl[f"rgb{i}"].astype(int), vtk[f"rgb{i}"].astype(int)
         assert np.count_nonzero(np.any(a != b, axis=-1)) <= 20, i
+
+
+LIGHTING = """
+import json, sys
+import numpy as np
+from models.kinematics import PumaKinematics
+from simulation.build import resolve_task
+from simulation.render_camera import StaticRenderer, needs_depth_image, scene_look
+from simulation.scenario import load_scenario
+from vision.mark_detection import detect_marks
+poses = np.array(json.loads(sys.argv[2]))
+task = resolve_task(load_scenario("case_study", ["camera.model=rendered",
+                                                 "faults.image_lighting_change=-0.5"]),
+                    PumaKinematics())
+look = scene_look(task.faults, task.camera_look)
+r = StaticRenderer(task.camera, task.p_TM, task.target_size_m, renderer=sys.argv[1],
+                   lighting_change=task.faults.image_lighting_change, look=look)
+assert r.renderer.name == sys.argv[1], r.renderer
+out = {"visible": [], "visible_colour_only": [], "look": look.name,
+       "depth_image": needs_depth_image(task)}
+for X_CT in poses:
+    rgba, depth = r.render(X_CT)
+    loop = detect_marks(rgba, depth if out["depth_image"] else None, task.camera, r.params)
+    out["visible"].append(loop.visible.tolist())
+    out["visible_colour_only"].append(detect_marks(rgba, None, task.camera,
+                                                   r.params).visible.tolist())
+print(json.dumps(out))
+"""
+
+
+def test_vtk_with_a_lighting_fault_alone_hides_no_mark():
+    """A lighting change alone gives the bright look, whose marks' edges VTK's FXAA darkens:
+    the colour-only occluder test then hides marks that are in full view (measured along the
+    case study at -50 % light: 50 of 2000 mark views; none with gl, none with the depth
+    test). So the loop renders depth for it, as for the other image faults: on 4 of those
+    frames of the IBVS reference (0, 5, 18, 75: 1-3 such marks each) every mark is
+    visible, as the projection says (the case study never hides one)."""
+    frames = np.array([0, 5, 18, 75])  # of the reference's 250 camera frames
+    kin = PumaKinematics()
+    task = resolve_task(load_scenario("case_study", []), kin)
+    with np.load(DATA / "case_study_reference.npz") as f:
+        q = f["ibvs_kinematic_q"][frames]
+    picked = np.array([invert_pose(kin.X_WC(qk)) @ task.X_WT(k * task.period_s)
+                       for k, qk in zip(frames, q, strict=True)])
+    done = subprocess.run([sys.executable, "-c", LIGHTING, "vtk", json.dumps(picked.tolist())],
+                          cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    assert out["look"] == "bright" and out["depth_image"] is True
+    assert np.all(out["visible"]), out["visible"]
+    # Without the depth image the colour test would hide some (what the loop did before).
+    assert not np.all(out["visible_colour_only"])
