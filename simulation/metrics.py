@@ -109,3 +109,29 @@ def depth_relative_error(depth: np.ndarray, depth_true: np.ndarray,
     r = np.abs(depth[m] - depth_true[m]) / depth_true[m]
     return {"median": float(np.median(r)), "p95": float(np.percentile(r, 95)),
             "max": float(np.max(r))}
+
+
+def received_depth_error(logs: dict[str, np.ndarray], sensing_depth: str
+                         ) -> dict[str, float | None] | None:
+    """`depth_relative_error` of the depths the law received (the log `depth`, (K, N) m)
+    against the truth: `depth_true` where a depth source changed them (sensing.depth other
+    than true, or a depth fault); else, with the rendered camera's measured depths
+    (sensing.depth: measured, no fault), against its analytic projection
+    `depth_projected`. None when the law received the truth itself (sensing.depth: true
+    without a fault: the simulator's exact depths, whichever camera)."""
+    if "depth_true" in logs:
+        return depth_relative_error(logs["depth"], logs["depth_true"], logs["visible"])
+    if sensing_depth == "true" or "depth_projected" not in logs:
+        return None
+    return depth_relative_error(logs["depth"], logs["depth_projected"], logs["visible"])
+
+
+def detected_depth_error(logs: dict[str, np.ndarray]) -> dict[str, float | None] | None:
+    """`depth_relative_error` of the rendered camera's own depths of the marks
+    (`depth_detected`: from the depth image, or from the marks' size without one) against
+    the analytic projection (`depth_projected`), whether or not the law received them; None
+    without the rendered camera's logs."""
+    if "depth_detected" not in logs or "depth_projected" not in logs:
+        return None
+    return depth_relative_error(logs["depth_detected"], logs["depth_projected"],
+                                logs["visible"])

@@ -22,13 +22,14 @@ from models.kinematics import PumaKinematics
 from models.puma560 import EFFORT_LIMITS, JOINT_LIMITS_RAD, VELOCITY_LIMITS
 from simulation.metrics import (
     camera_positions,
-    depth_relative_error,
+    detected_depth_error,
     event_times,
     feature_error_px,
     first_below,
     first_fault_times,
     growing_run,
     path_length,
+    received_depth_error,
     time_to_converge,
     tracking_lag_px,
 )
@@ -301,19 +302,14 @@ def summarize(
         "seed": int(task.seed),
         # What the controller received as depths (sensing.depth) and how far from the truth.
         "sensing_depth": task.sensing.depth,
-        "depth_relative_error": _depth_error(logs),
+        "depth_relative_error": received_depth_error(logs, task.sensing.depth),
+        # The rendered camera's own depths of the marks (depth image or the marks' size),
+        # whatever the law received (None with the projected camera).
+        "detected_depth_relative_error": detected_depth_error(logs),
         "depth_estimate_failed_frames": int(np.sum(logs["depth_status"][:, 0] < 0.5))
         if task.sensing.depth == "estimated" and "depth_status" in logs else None,
     }
 
-
-
-def _depth_error(logs: dict[str, np.ndarray]) -> dict | None:
-    """The received depths against the truth (None when they are the truth itself)."""
-    for got, truth in (("depth", "depth_true"), ("depth_detected", "depth_projected")):
-        if got in logs and truth in logs:
-            return depth_relative_error(logs[got], logs[truth], logs["visible"])
-    return None
 
 
 def _max_abs(x: np.ndarray) -> float:
