@@ -94,6 +94,10 @@ class Reason(enum.IntEnum):
     NO_DEPTH = 5  # no finite depth on the blob
 
 
+# The codes as plain ints for the array code (numpy compares an IntEnum member slowly).
+_VISIBLE, _MISSING, _TOO_SMALL, _BORDER, _OCCLUDED, _NO_DEPTH = (int(r) for r in Reason)
+
+
 @dataclass(frozen=True)
 class DetectorParams:
     """Thresholds of `detect_marks`.
@@ -486,13 +490,13 @@ def detect_marks(
                          f"{camera.width}x{camera.height}")
     uv = np.zeros((n_marks, 2))
     Z = np.zeros(n_marks)
-    reason = np.full(n_marks, int(Reason.MISSING))
+    reason = np.full(n_marks, _MISSING)
     area = np.zeros(n_marks, dtype=int)
     full = np.ones(n_marks, dtype=bool)  # marks still to search in the whole frame
     if regions is not None:
         marks, (r_w, uv_w, Z_w, area_w, held) = _search_windows(rgb, depth, camera, p,
                                                                  n_marks, regions)
-        found = (r_w == Reason.VISIBLE) & held
+        found = (r_w == _VISIBLE) & held
         i = marks[found]
         reason[i], uv[i], Z[i], area[i] = r_w[found], uv_w[found], Z_w[found], area_w[found]
         full[i] = False
@@ -506,7 +510,7 @@ def detect_marks(
         if len(marks):
             reason[marks], uv[marks], Z[marks], area[marks], _ = _measure_blobs(
                 np.searchsorted(marks, k), rows, cols, value, len(marks), depth, camera, p)
-    visible = reason == Reason.VISIBLE
+    visible = reason == _VISIBLE
     uv[~visible] = 0.0
     Z[~visible] = 0.0
     return MarkDetections(uv=uv, depth=Z, visible=visible, reason=reason, area=area,
@@ -610,10 +614,10 @@ def _pieces(labels: np.ndarray, p: DetectorParams) -> tuple[int, int, np.ndarray
     main = int(np.argmax(sizes)) + 1
     area = int(sizes[main - 1])
     if area < p.min_area_px:
-        return int(Reason.TOO_SMALL), area, None
+        return _TOO_SMALL, area, None
     if len(sizes) > 1 and np.sort(sizes)[-2] >= max(p.min_area_px // 4, 0.05 * area):
-        return int(Reason.OCCLUDED), area, None
-    return int(Reason.VISIBLE), area, labels == main
+        return _OCCLUDED, area, None
+    return _VISIBLE, area, labels == main
 
 
 def _main_blob(rows, cols, values, p: DetectorParams):
@@ -646,7 +650,7 @@ def _components(seg: np.ndarray, rows: np.ndarray, cols: np.ndarray, n: int,
     labels = ndimage.label(mask, structure=EIGHT_CONNECTED)[0][at]
     lo, hi = np.minimum.reduceat(labels, st), np.maximum.reduceat(labels, st)
     area = np.diff(starts)
-    reason = np.where(area >= p.min_area_px, int(Reason.VISIBLE), int(Reason.TOO_SMALL))
+    reason = np.where(area >= p.min_area_px, _VISIBLE, _TOO_SMALL)
     main = np.ones(len(seg), dtype=bool)
     for s in np.flatnonzero(hi > lo):  # a mark in pieces (cut by an occluder): rare
         sl = slice(starts[s], starts[s + 1])
@@ -669,16 +673,17 @@ def _measure_blobs(seg: np.ndarray, rows: np.ndarray, cols: np.ndarray, values: 
     search decides); all True without."""
     reason, area, main = _components(seg, rows, cols, n, p)
     uv, Z, held = np.zeros((n, 2)), np.zeros(n), np.ones(n, dtype=bool)
-    blobs = np.flatnonzero(reason == Reason.VISIBLE)
+    vis = reason == _VISIBLE
+    blobs = np.flatnonzero(vis)
     if not len(blobs):
         return reason, uv, Z, area, held
-    keep = main & (reason == Reason.VISIBLE)[seg]
-    bseg = (np.cumsum(reason == Reason.VISIBLE) - 1)[seg[keep]]
+    keep = main & vis[seg]
+    bseg = (np.cumsum(vis) - 1)[seg[keep]]
     rows, cols, values = rows[keep], cols[keep], values[keep]
     m, valid = _level_moments_batch(bseg, rows, cols, values, len(blobs), p.levels,
                                     p.min_area_px)
     centres, ok, tan2 = _level_centres(camera, m, valid, p, depth is None)
-    reason[blobs[~ok]] = Reason.OCCLUDED
+    reason[blobs[~ok]] = _OCCLUDED
     if not ok.any():
         return reason, uv, Z, area, held
     peak = np.maximum.reduceat(values, _segments(bseg, len(blobs))[:-1])
@@ -689,12 +694,12 @@ def _measure_blobs(seg: np.ndarray, rows: np.ndarray, cols: np.ndarray, values: 
                        None if windows is None else windows[s], angular)
     reason[s] = sil.reason
     held[s] = sil.held
-    test = np.flatnonzero((sil.reason == Reason.VISIBLE) & sil.held)
+    test = np.flatnonzero((sil.reason == _VISIBLE) & sil.held)
     if len(test):
         test_of = np.full(len(blobs), -1)  # each blob's index among the tested ones
         test_of[j[test]] = np.arange(len(test))
         occluded = _occluded(sil, test, depth, camera, p, test_of[bseg], rows, cols)
-        reason[s[test[occluded]]] = Reason.OCCLUDED
+        reason[s[test[occluded]]] = _OCCLUDED
         seen = test[~occluded]
         uv[s[seen]] = centres[j[seen]]
         Z[s[seen]] = sil.Zc[seen]
@@ -734,28 +739,28 @@ def _silhouettes(uv: np.ndarray, area: np.ndarray, depth, camera: PinholeCamera,
     r = p.mark_radius_m
     fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy
     W, H = camera.width, camera.height
-    reason = np.full(K, int(Reason.VISIBLE))
+    reason = np.full(K, _VISIBLE)
     with np.errstate(all="ignore"):  # failed rows are flagged, their numbers not used
         rx, ry = (uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy
         m_z = 1.0 / np.sqrt(rx * rx + ry * ry + 1.0)
         if depth is None:
             good = (0.0 < angular[0]) & (angular[0] < 1.0)
             Zc = r / np.where(good, angular[0], 1.0) * m_z  # |c| m_z
-            failed = int(Reason.OCCLUDED)
+            failed = _OCCLUDED
         else:
             z_s = _bilinear(depth, uv)
             good = np.isfinite(z_s)
             Zc = np.where(good, z_s, 1.0) + r * m_z
-            failed = int(Reason.NO_DEPTH)
+            failed = _NO_DEPTH
         Cx, Cy, Cz = rx * Zc, ry * Zc, Zc
         eu, ev, hu, hv, pred_area, bounded = _sphere_ellipses(fx, fy, cx, cy, Cx, Cy, Cz, r)
         margin = p.border_margin_px
         border = ~bounded | (eu - hu < margin) | (eu + hu > W - margin) | (
             ev - hv < margin) | (ev + hv > H - margin)
-        reason[area < p.min_fill * pred_area] = Reason.OCCLUDED
-        reason[border] = Reason.BORDER
+        reason[area < p.min_fill * pred_area] = _OCCLUDED
+        reason[border] = _BORDER
         reason[~good] = failed
-        ok = reason == Reason.VISIBLE
+        ok = reason == _VISIBLE
         eu, ev, hu, hv = (np.where(ok, x, 0.0) for x in (eu, ev, hu, hv))
         rad = np.sqrt(np.where(ok, pred_area, 0.0) / math.pi) * 1.5 + 2.0
     # The region the tests may look at: the silhouette and a ring around it.
