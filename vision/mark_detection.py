@@ -545,8 +545,8 @@ def _search_windows(rgb: np.ndarray, depth, camera: PinholeCamera, p: DetectorPa
         return nothing
     local = idx - starts[owner]
     r, c = local // ww[owner], local % ww[owner]
-    present = np.unique(owner)
-    seg = np.searchsorted(present, owner)
+    first = np.concatenate([[True], owner[1:] != owner[:-1]])  # owner is sorted
+    present, seg = owner[first], np.cumsum(first) - 1
     st = _segments(seg, len(present))[:-1]
     # A blob on the window's edge may go on outside it (an early exit: the silhouette test
     # in _sphere_checks would send it to the full frame too).
@@ -755,29 +755,26 @@ def _silhouettes(uv: np.ndarray, area: np.ndarray, depth, camera: PinholeCamera,
         Cx, Cy, Cz = rx * Zc, ry * Zc, Zc
         eu, ev, hu, hv, pred_area, bounded = _sphere_ellipses(fx, fy, cx, cy, Cx, Cy, Cz, r)
         margin = p.border_margin_px
-        border = ~bounded | (eu - hu < margin) | (eu + hu > W - margin) | (
-            ev - hv < margin) | (ev + hv > H - margin)
+        E, half = np.stack([eu, ev], axis=1), np.stack([hu, hv], axis=1)  # (K, 2) px
+        size = np.array([W, H])
+        border = ~bounded | ((E - half < margin) | (E + half > size - margin)).any(axis=1)
         reason[area < p.min_fill * pred_area] = _OCCLUDED
         reason[border] = _BORDER
         reason[~good] = failed
-        ok = reason == _VISIBLE
-        eu, ev, hu, hv = (np.where(ok, x, 0.0) for x in (eu, ev, hu, hv))
-        rad = np.sqrt(np.where(ok, pred_area, 0.0) / math.pi) * 1.5 + 2.0
+        ok = (reason == _VISIBLE)[:, None]
+        E, half = np.where(ok, E, 0.0), np.where(ok, half, 0.0)
+        rad = np.sqrt(np.where(ok, pred_area[:, None], 0.0) / math.pi) * 1.5 + 2.0
     # The region the tests may look at: the silhouette and a ring around it.
-    u0 = np.maximum(0, np.floor(eu - rad)).astype(int)
-    u1 = np.minimum(W, np.ceil(eu + rad)).astype(int)
-    v0 = np.maximum(0, np.floor(ev - rad)).astype(int)
-    v1 = np.minimum(H, np.ceil(ev + rad)).astype(int)
+    lo = np.maximum(0, np.floor(E - rad)).astype(int)
+    hi = np.minimum(size, np.ceil(E + rad)).astype(int)
     held = np.ones(K, dtype=bool)
     if windows is not None:
-        held = ~((u0 < windows[:, 0]) | (v0 < windows[:, 1]) | (u1 > windows[:, 2])
-                 | (v1 > windows[:, 3]))
+        held = (lo >= windows[:, :2]).all(axis=1) & (hi <= windows[:, 2:]).all(axis=1)
     # The occluder tests read only pixels whose centre's ray meets the ball (inside the
     # silhouette): its bounding box, a pixel wider on each side, within that region.
-    box = np.stack([np.maximum(u0, np.floor(eu - hu).astype(int) - 1),
-                    np.maximum(v0, np.floor(ev - hv).astype(int) - 1),
-                    np.minimum(u1, np.ceil(eu + hu).astype(int) + 1),
-                    np.minimum(v1, np.ceil(ev + hv).astype(int) + 1)], axis=1)
+    box = np.concatenate([np.maximum(lo, np.floor(E - half).astype(int) - 1),
+                          np.minimum(hi, np.ceil(E + half).astype(int) + 1)], axis=1)
+    eu, ev = E[:, 0], E[:, 1]
     return _Silhouettes(reason, held, Zc, np.stack([Cx, Cy, Cz], axis=1), eu, ev, pred_area,
                         None if depth is not None else angular[1], box)
 
@@ -883,13 +880,12 @@ def _sphere_ellipses(fx: float, fy: float, cx: float, cy: float, Cx: np.ndarray,
     sign = np.where(a11 < 0, -1.0, 1.0)  # normalize: A positive definite
     a11, a12, a22, b1, b2, c = (sign * x for x in (a11, a12, a22, b1, b2, c))
     det = a11 * a22 - a12 * a12
-    with np.errstate(all="ignore"):
-        eu = -(a22 * b1 - a12 * b2) / det
-        ev = -(a11 * b2 - a12 * b1) / det
-        k = a11 * eu * eu + 2 * a12 * eu * ev + a22 * ev * ev - c
-        bounded = (det > 0) & (k > 0)
-        return (eu, ev, np.sqrt(k * a22 / det), np.sqrt(k * a11 / det),
-                math.pi * k / np.sqrt(det), bounded)
+    eu = -(a22 * b1 - a12 * b2) / det  # (the caller ignores the floating-point warnings)
+    ev = -(a11 * b2 - a12 * b1) / det
+    k = a11 * eu * eu + 2 * a12 * eu * ev + a22 * ev * ev - c
+    bounded = (det > 0) & (k > 0)
+    return (eu, ev, np.sqrt(k * a22 / det), np.sqrt(k * a11 / det),
+            math.pi * k / np.sqrt(det), bounded)
 
 
 def _silhouette_touches_border(C_px: np.ndarray, W: int, H: int, margin: float) -> bool:
