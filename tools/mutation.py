@@ -119,7 +119,7 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_new_law_registry.py", "tests/test_large_rotation_laws.py",
                   "tests/test_ann_scenario_params.py", "tests/test_gain_schedule.py",
                   "tests/test_versus.py", "tests/test_loop_logging.py",
-                  "tests/test_mut_simulation_seed4.py"],
+                  "tests/test_mut_simulation_seed4.py", "tests/test_rendered_metrics.py"],
         "deselect": "not ray",
     },
     # experiments/ without what is a process, a Ray cluster or a picture (docs/mutation.md):
@@ -169,7 +169,7 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_ann_teachers.py", "tests/test_ann_chapter.py",
                   "tests/test_ann_scenario_params.py", "tests/test_ann_checkpoint_strict.py",
                   "tests/test_scenarios.py", "tests/test_security.py",
-                  "tests/test_meshcat_page.py"],
+                  "tests/test_meshcat_page.py", "tests/test_meshcat_host_warning.py"],
         "deselect": "not ray and not token_head and not serve_keeps and not meshcat_host",
     },
 }
