@@ -138,9 +138,9 @@ def _worker_init(driver_pid: int) -> None:
     from tqdm import tqdm
 
     from common.signals import ignore_stop_signals
-    from experiments.parent_death import die_with_parent
+    from experiments.parent_death import arm_worker
 
-    die_with_parent(driver_pid)
+    arm_worker(driver_pid)
     ignore_stop_signals()  # Ctrl-C reaches the whole process group: the driver handles it
     tqdm.set_lock(threading.RLock())  # no multiprocessing semaphore to leak on terminate
 
@@ -325,7 +325,8 @@ def _run_local(fn: Callable, src: _Source, workers: int) -> Iterator[Outcome]:
 
 # The local pool outlives a `run`: its workers stay started, with their imports and
 # per-process caches (kinematics, checkpoints), for the next `run` of the same size (as Ray's
-# workers do). It is ended when a run leaves it busy or broken, and at exit.
+# workers do). It is ended when a run leaves it busy or broken, and at exit. It belongs to
+# the process that made it: a child forked from that process forgets it (`_after_fork`).
 _SHARED: dict[str, Any] = {"pool": None, "size": 0}
 
 
@@ -347,16 +348,45 @@ def _drop_shared(pool: ProcessPoolExecutor) -> None:
 
 
 def close_pool() -> None:
-    """End the kept local pool (at exit; also callable, e.g. before a fork)."""
+    """End the kept local pool (at exit; also callable)."""
     pool, _SHARED["pool"], _SHARED["size"] = _SHARED["pool"], None, 0
     if pool is not None:
         _shutdown(pool)
+
+
+def _after_fork() -> None:
+    """In a child forked (os.fork) from a process that has run a pool, e.g. mutmut's child
+    per mutant: the kept pool, its executor thread, its forkserver, its workers and the
+    resource tracker are the parent's. A job given to the inherited pool waits for ever (the
+    executor's thread did not survive the fork), the stdlib's waitpid on the inherited
+    forkserver raises ChildProcessError (not this child's child), and at exit
+    multiprocessing would join the parent's workers. So the child forgets them all, touching
+    none (they go on serving the parent), and its next `run` starts a forkserver, workers
+    and resource tracker of its own, which die with it (the tracker then unlinks the
+    semaphores a child ended by os._exit or SIGKILL left, not the parent's at its exit)."""
+    import threading
+    from multiprocessing import forkserver, process, resource_tracker
+
+    _SHARED.update(pool=None, size=0)
+    process._children.clear()  # the parent's processes (this set is the child's copy)
+    fs = forkserver._forkserver
+    rt = resource_tracker._resource_tracker
+    for fd in (fs._forkserver_alive_fd, rt._fd):  # the parent's ends: their EOF ends them
+        if fd is not None:
+            os.close(fd)
+    fs._forkserver_alive_fd = fs._forkserver_pid = fs._forkserver_address = None
+    rt._fd = rt._pid = None
+    fs._lock = threading.Lock()  # in case another thread of the parent held one at the fork
+    rt._lock = threading.RLock()
 
 
 def _pool(workers: int) -> ProcessPoolExecutor:
     """A forkserver pool whose workers use one math thread each."""
     from experiments.parent_death import DRIVER_ENV
 
+    if not _SHARED.get("at_fork"):
+        os.register_at_fork(after_in_child=_after_fork)
+        _SHARED["at_fork"] = True
     saved = {k: os.environ.get(k) for k in (*THREAD_VARS, DRIVER_ENV)}
     os.environ.update({k: "1" for k in THREAD_VARS})
     os.environ[DRIVER_ENV] = str(os.getpid())  # the forkserver dies with this process
