@@ -184,14 +184,16 @@ PHASE_NAMES = {1: "phase 1 (rotation)", 2: "phase 2 (translation)", 3: "phase 3 
 
 def phase_error_table(results: list[dict], n_iter: int = 60) -> dict[int, np.ndarray]:
     """Per teacher phase p: (tasks, n_iter) max-over-joints |dq_net - dq_teacher| (rad), NaN
-    where the teacher was not in phase p at that iteration. IBVS teachers count as phase 3."""
+    where the teacher was not in phase p at that iteration. IBVS teachers count as phase 3;
+    an iteration whose phase is not a finite number belongs to no phase."""
     out: dict[int, np.ndarray] = {}
     for i, r in enumerate(results):
         m = min(n_iter, len(r["dq_net"]), len(r["dq_teacher"]))
         err = np.max(np.abs(r["dq_net"][:m] - r["dq_teacher"][:m]), axis=1)
-        ph = np.asarray(r.get("phase_teacher", np.zeros(m)))[:m]
-        ph = np.where(ph < 0.5, 3, np.round(ph)).astype(int)
-        for p in np.unique(ph):
+        ph = np.asarray(r.get("phase_teacher", np.zeros(m)), float)[:m]
+        known = np.isfinite(ph)
+        ph = np.where(ph < 0.5, 3.0, np.round(ph))  # NaN stays NaN: equal to no phase
+        for p in np.unique(ph[known]).astype(int):
             E = out.setdefault(int(p), np.full((len(results), n_iter), np.nan))
             E[i, :m] = np.where(ph == p, err, np.nan)
     return out
