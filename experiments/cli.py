@@ -178,9 +178,12 @@ def meshcat_host_arg(text: str) -> str:
     return str(addr)
 
 
-def add_output(p: argparse.ArgumentParser, default: str | None) -> None:
+def add_output(p: argparse.ArgumentParser, default: str | None,
+               default_help: str | None = None) -> None:
+    """--out (probed for writing) and --quiet (alias --no-progress). default_help: what the
+    help says the default is when it is not a fixed folder (default: `default`)."""
     p.add_argument("--out", default=default, type=out_dir_arg,
-                   help=f"output folder (default: {default or 'see above'})")
+                   help=f"output folder (default: {default_help or default or 'see above'})")
     p.add_argument("--quiet", "--no-progress", action="store_true",
                    help="no progress bars")
 

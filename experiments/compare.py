@@ -34,9 +34,9 @@ from experiments.cli import (
     MAX_STEPS,
     MAX_TASKS,
     add_batch,
+    add_output,
     float_in,
     int_in,
-    out_dir_arg,
     record_stop_in,
 )
 from experiments.evaluation import (
@@ -87,8 +87,7 @@ def parser() -> argparse.ArgumentParser:
     add_batch(p, workers=2)  # --workers, --backend, --address (experiments.parallel)
     p.add_argument("--seed", type=int, default=12345,
                    help="evaluation seed, in [0, 2^32) (default: %(default)s)")
-    p.add_argument("--out", default="out/compare", type=out_dir_arg,
-                   help="output folder (default: %(default)s)")
+    add_output(p, "out/compare")  # --out, --quiet (alias --no-progress)
     p.add_argument("--no-drake", action="store_true", help="skip the Drake-loop case study")
     p.add_argument("--newton-steps", type=int, default=AnnParams().newton_steps,
                    choices=range(4), metavar="0..3",
@@ -101,7 +100,6 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--ranges", choices=("fixed", "checkpoint"), default="fixed",
                    help="held-out task ranges: fixed (EVAL_RANGES) or the checkpoint's "
                         "training ranges (default: %(default)s)")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
 
 

@@ -64,8 +64,6 @@ def _set():
 
 QUIET_ALIASED = Opt(["--quiet", "--no-progress"], "quiet", False, TRUE, bad=["=1"],
                     says="ignored explicit argument", shows="no progress bars")
-QUIET = Opt(["--quiet"], "quiet", False, TRUE, bad=["=1"], says="ignored explicit argument",
-            shows="no progress bars")
 NO_MESHCAT_IDLE = Opt(["--no-meshcat"], "no_meshcat", False, TRUE,
                       shows="this command does not start Meshcat")
 
@@ -181,7 +179,7 @@ COMMANDS = {
             Opt(["--ranges"], "ranges", "fixed", given=["checkpoint"], value="checkpoint",
                 choices=("fixed", "checkpoint"), bad=["wide"], says="invalid choice: 'wide'",
                 shows="default: fixed"),
-            QUIET,
+            QUIET_ALIASED,
         ]),
     "run.py versus": dict(
         parse=lambda argv: versus.parser().parse_args(argv), parser=versus.parser,
@@ -214,13 +212,14 @@ COMMANDS = {
             Opt(["--epochs"], "epochs", None, given=["1"], value=1, bad=["0"],
                 says="must be in [1, 100000], got 0", shows="default: the config's"),
             *_batch(None, "default the config's workers"),
-            _out(shows="default: config's out_dir"),
-            Opt(["--seed"], "seed", None, given=["3"], value=3, bad=["1.5"],
-                says="invalid int value: '1.5'", shows="default: the config's seed"),
+            _out(shows="default: the config's out_dir"),
+            Opt(["--seed"], "seed", None, given=["4294967295"], value=4294967295,
+                bad=["4294967296"], says="must be in [0, 4294967295], got 4294967296",
+                shows="default: the config's seed"),
             Opt(["--install"], "install", None, given=[], value=CKPT, nargs="?",
                 metavar="PATH", bad=["{tmp}"], says="is a folder, expected a file path",
                 shows="default controllers/ann/default.pt"),
-            QUIET,
+            QUIET_ALIASED,
         ]),
 }
 

@@ -20,13 +20,14 @@ import sys
 from pathlib import Path
 
 from common.paths import PROJECT_ROOT
+from common.seeds import SEED_LIMIT
 from controllers.ann.teachers import TEACHERS
 from experiments.cli import (
     MAX_STEPS,
     MAX_TASKS,
     add_batch,
+    add_output,
     int_in,
-    out_dir_arg,
     out_file_arg,
     record_stop_in,
     yaml_file_arg,
@@ -50,13 +51,12 @@ def parser() -> argparse.ArgumentParser:
                    help="epochs of the image and trans networks (default: the config's "
                         "networks.epochs)")
     add_batch(p, default_help="the config's workers")  # and --backend, --address
-    p.add_argument("--out", type=out_dir_arg,
-                   help="output directory (default: config's out_dir)")
-    p.add_argument("--seed", type=int, help="training seed (default: the config's seed)")
+    add_output(p, None, "the config's out_dir")  # --out, --quiet (alias --no-progress)
+    p.add_argument("--seed", type=int_in(0, SEED_LIMIT - 1),
+                   help="training seed, in [0, 2^32) (default: the config's seed)")
     p.add_argument("--install", nargs="?", const=str(DEFAULT_CHECKPOINT), type=out_file_arg,
                    metavar="PATH", help="copy the checkpoint to PATH "
                    "(default controllers/ann/default.pt)")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
 
 
