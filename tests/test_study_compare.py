@@ -115,8 +115,11 @@ def test_a_seed_beyond_one_word_is_refused_everywhere(capsys):
             check_config(TrainConfig(seed=bad), "cfg.yaml")
         assert run.main(["compare", "--seed", str(bad)]) == 2
         assert f"--seed must be in [0, 2^32), got {bad}" in capsys.readouterr().err
-        assert run.main(["train", "--seed", str(bad)]) == 2
-        assert f"'seed' must be in [0, 2^32), got {bad}" in capsys.readouterr().err
+        with pytest.raises(SystemExit) as ex:  # refused as it is parsed, like calibrate's
+            run.main(["train", "--seed", str(bad)])
+        assert ex.value.code == 2
+        assert f"argument --seed: must be in [0, 4294967295], got {bad}" in \
+            capsys.readouterr().err
         with pytest.raises(SystemExit) as ex:  # Monte Carlo's trial streams: the same words
             run.main(["montecarlo", "--seed", str(bad)])
         assert ex.value.code == 2
