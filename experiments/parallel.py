@@ -18,7 +18,9 @@ Backends
   jobs. One BLAS/OpenMP/torch thread per worker. The pool is kept between runs of the same
   size (its workers stay warm, with their caches) and ended when a run leaves it busy or
   broken, and at exit. Its forkserver and workers die with the driver, even a SIGKILLed one
-  (`experiments.parent_death`); they ignore SIGINT (the driver decides and ends them).
+  (`experiments.parent_death`); they ignore SIGINT (the driver decides and ends them). A
+  child forked from the driver (os.fork; mutmut forks one per mutant) leaves the parent's
+  pool alone and starts its own on its first `run` (`_after_fork`).
 - `ray`: joins the cluster at `address` (or $RAY_ADDRESS, or the head `ray start` runs on
   this machine, said on stderr); with none, or address "local", it starts a private Ray
   for this process (num_cpus = workers) that listens on 127.0.0.1 only, with token
