@@ -163,7 +163,7 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_gaps_compare_training.py",
                   "tests/test_gaps_montecarlo_watch.py", "tests/test_mut_experiments_gaps.py",
                   "tests/test_mut_experiments_seed4.py", "tests/test_mut_experiments_seed5.py",
-                  "tests/test_mut_experiments_seed6.py",
+                  "tests/test_mut_experiments_seed6.py", "tests/test_mut_experiments_seed7.py",
                   "tests/test_mut_experiments_seed100.py", "tests/test_mut_experiments_classes.py",
                   "tests/test_mut_experiments_classes_io.py",
                   "tests/test_ann_teachers.py", "tests/test_ann_chapter.py",
