@@ -197,7 +197,7 @@ def main(argv: list[str]) -> int:
         "family": args.family,
         "streams": by_stream["streams"], "worst_stream": by_stream["worst_stream"],
         "pooled": summary, "baselines": baselines, "form": meta["form"],
-        "newton_steps": args.newton_steps,
+        "newton_steps": args.newton_steps, "rollout_steps": args.steps,
         "network_metrics": meta.get("metrics", {}),
         "case_study": summarize_tasks([case]),
         "displacement_sweep": {str(k): v for k, v in sweep.items()},

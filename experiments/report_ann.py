@@ -245,6 +245,8 @@ def format_compare(m: dict) -> str:
     def f(x, fmt=".3g"):
         return "n/a" if x is None else format(x, fmt)
 
+    window = min(ITERATIONS, m.get("rollout_steps", ITERATIONS))  # a shorter --steps: its own
+
     lines = [
         f"network vs teacher  teacher {m['teacher']}, {m['tasks']} held-out tasks"
         + (f" ({m['family']} family, streams {m['evaluation_streams']}; pooled below)"
@@ -252,7 +254,7 @@ def format_compare(m: dict) -> str:
         f"convergence (<1px)  network {100 * m['convergence_rate']:.0f}%, teacher "
         f"{100 * m['teacher_convergence_rate']:.0f}% (in the training range)",
         f"dq step error       RMS {f(m['dq_step_error_rms_rad'])} rad, max "
-        f"{f(m['dq_step_error_max_rad'])} rad over {ITERATIONS} iterations (chapter: 4e-6)",
+        f"{f(m['dq_step_error_max_rad'])} rad over {window} iterations (chapter: 4e-6)",
         "dq step error/joint median |diff| " + " ".join(
             f"{f(v)}" for v in m["dq_step_error_by_joint"]["median_abs_rad"]) + " rad (q1..q6); "
         "within 4e-6: " + " ".join(

@@ -26,7 +26,7 @@ COLUMNS = (
     ("died", "worker_deaths", "{:d}"),
 )
 WIDTH = 13
-NAME = 10
+NAME = 10  # the controller column's least width (wider for a longer name)
 
 
 def _fmt(fmt: str, v) -> str:
@@ -39,18 +39,19 @@ def _fmt(fmt: str, v) -> str:
 
 def format_rows(stats: dict[str, dict]) -> list[str]:
     """One line per controller: the COLUMNS and the failures by cause."""
-    head = f"{'controller':{NAME}s}" + "".join(f"{h:>{WIDTH}s}" for h, _, _ in COLUMNS) \
+    name_w = max([NAME, *(len(n) + 1 for n in stats)])
+    head = f"{'controller':{name_w}s}" + "".join(f"{h:>{WIDTH}s}" for h, _, _ in COLUMNS) \
         + "  failures"
     lines = [head]
     for name, st in stats.items():
         if "error" in st:
-            lines.append(f"{name:{NAME}s}  NOT BUILT: {st['error']}")
+            lines.append(f"{name:{name_w}s}  NOT BUILT: {st['error']}")
             continue
         cells = "".join(f"{_fmt(f, st.get(k)):>{WIDTH}s}" for _, k, f in COLUMNS)
         fails = ", ".join(f"{k} {v}" for k, v in st["failures"].items()) or "none"
-        lines.append(f"{name:{NAME}s}{cells}  {fails}")
+        lines.append(f"{name:{name_w}s}{cells}  {fails}")
         if st.get("fault_flags"):
-            lines.append(f"{'':{NAME}s}  trials with runtime faults: "
+            lines.append(f"{'':{name_w}s}  trials with runtime faults: "
                          + ", ".join(f"{k} {v}" for k, v in st["fault_flags"].items()))
     return lines
 
@@ -60,7 +61,7 @@ def format_table(summary: dict) -> str:
     meta = summary["meta"]
     lines = [f"Monte Carlo on {meta['scenario']} ({meta['loop']} loop, seed {meta['seed']}, "
              f"{meta['trials_per_config']} trials per configuration, backend "
-             f"{meta.get('backend', 'local')}, {meta['workers'] or 'all'} workers, "
+             f"{meta.get('backend', 'local')}, {meta['workers'] or 'all'} worker(s), "
              f"status {meta['status']}, wall {meta['wall_time_s']:.1f} s)"]
     configs = summary["configs"]
     if len(configs) == 1:

@@ -225,7 +225,7 @@ def test_train_names_what_runs_first_flushed(tmp_path, monkeypatch, out_log):
         train_cli.main(["--config", str(cfg), "--teacher", "ibvs", "--patterns", "3",
                         "--seed", "5", "--out", str(tmp_path / "t")])
     first = _first_line(seen["flushed"])
-    for fact in ("teacher ibvs", "3 tasks x 8 steps", "seed 5", "1 workers",
+    for fact in ("teacher ibvs", "3 tasks x 8 steps", "seed 5", "1 worker(s)",
                  f"{tmp_path / 't'}/"):
         assert fact in first, (fact, first)
     assert seen["kw"] == {"progress": True}

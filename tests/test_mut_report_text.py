@@ -122,7 +122,7 @@ def test_the_table_pools_then_lists_each_configuration():
                         "controllers": {"ibvs": stats()}}]}
     lines = format_table(one).splitlines()
     assert lines[0] == ("Monte Carlo on case_study (kinematic loop, seed 3, 20 trials per "
-                        "configuration, backend local, all workers, status complete, "
+                        "configuration, backend local, all worker(s), status complete, "
                         "wall 12.3 s)")
     assert lines[1] == "overrides: faults.dropout=0.1"
     assert len(lines) == 5  # header, overrides, the column heads, the row, its faults
@@ -131,7 +131,7 @@ def test_the_table_pools_then_lists_each_configuration():
                              {"label": "p=1", "overrides": [],
                               "controllers": {"ibvs": stats(trials=7)}}])
     lines = format_table(dict(two, meta=dict(meta, backend="ray", workers=4))).splitlines()
-    assert "backend ray, 4 workers" in lines[0]
+    assert "backend ray, 4 worker(s)" in lines[0]
     assert lines[1] == "all configurations pooled:"
     assert lines[3].split()[1] == "20"
     assert lines[5:7] == ["", "[p=0]"]

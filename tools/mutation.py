@@ -169,7 +169,8 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_ann_teachers.py", "tests/test_ann_chapter.py",
                   "tests/test_ann_scenario_params.py", "tests/test_ann_checkpoint_strict.py",
                   "tests/test_scenarios.py", "tests/test_security.py",
-                  "tests/test_meshcat_page.py", "tests/test_meshcat_host_warning.py"],
+                  "tests/test_meshcat_page.py", "tests/test_meshcat_host_warning.py",
+                  "tests/test_report_text_widths.py"],
         "deselect": "not ray and not token_head and not serve_keeps and not meshcat_host",
     },
 }

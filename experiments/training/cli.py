@@ -86,7 +86,7 @@ def main(argv: list[str]) -> int:
     record_stop_in(out / "train.json", "train", config=str(args.config), note="the finished "
                    "pattern shards in shards/ are kept; a rerun with the same config reuses them")
     print(f"training: teacher {cfg.teacher}, {cfg.patterns} tasks x {cfg.steps} steps, "
-          f"seed {cfg.seed}, {cfg.workers} workers -> {out}/", flush=True)
+          f"seed {cfg.seed}, {cfg.workers} worker(s) -> {out}/", flush=True)
     s = train_pipeline(cfg, out, progress=not args.quiet)
     print(format_train_summary(s))
     if args.install:
