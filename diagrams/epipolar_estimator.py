@@ -1,6 +1,7 @@
 """`EpipolarEstimator`: the fundamental matrix between the current and the desired view.
 
-Inputs   uv (2N px, current), uv_desired (2N px), visible (N)
+Inputs   uv (2N px, current), uv_desired (2N px; given at construction: not read, left
+         unconnected), visible (N)
 Outputs  fundamental (9, row-major, uv_desired^T F uv = 0, ||F|| = 1),
          epipole_current, epipole_desired (3 each, homogeneous unit vectors: an epipole at
          infinity has a zero last entry, so nothing is ever NaN),
@@ -21,7 +22,9 @@ from vision.epipolar_estimate import EPIPOLAR_STATUS, estimate_epipolar_unchecke
 
 
 class EpipolarEstimator(LeafSystem):
-    def __init__(self, num_points: int, period_s: float, offset_s: float = 5e-4) -> None:
+    def __init__(self, num_points: int, period_s: float, offset_s: float = 5e-4,
+                 uv_desired: np.ndarray | None = None) -> None:
+        """uv_desired (N, 2) px: the desired features, a constant (the input is not read)."""
         super().__init__()
         self.set_name("epipolar_estimator")
         n = num_points
@@ -33,7 +36,14 @@ class EpipolarEstimator(LeafSystem):
         self._groups, ports = declare_state_outputs(self, {
             "fundamental": np.zeros(9), "epipole_current": np.zeros(3),
             "epipole_desired": np.zeros(3), "status": np.zeros(ns)})
+        self._uv_desired = None
         self._inputs = [self.uv_port, self.uv_desired_port, self.visible_port]
+        if uv_desired is not None:
+            self._uv_desired = np.array(uv_desired, dtype=float).reshape(n, 2)
+            if not np.isfinite(self._uv_desired).all():
+                raise ValueError(f"{self.get_name()}: uv_desired must be finite")
+            self._uv_desired.setflags(write=False)
+            self._inputs = [self.uv_port, self.visible_port]
         self.DeclareInitializationDiscreteUpdateEvent(self._update)
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, offset_s, self._update)
         self.fundamental_port = ports["fundamental"]
@@ -43,9 +53,12 @@ class EpipolarEstimator(LeafSystem):
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
         n = self.N
-        uv, uv_d, vis = read_finite_inputs(self, self._inputs, context)
-        F, e_cur, e_des, status = estimate_epipolar_unchecked(
-            uv.reshape(n, 2), uv_d.reshape(n, 2), vis > 0.5)
+        if self._uv_desired is None:
+            uv, uv_d, vis = read_finite_inputs(self, self._inputs, context)
+            uv_d = uv_d.reshape(n, 2)
+        else:
+            (uv, vis), uv_d = read_finite_inputs(self, self._inputs, context), self._uv_desired
+        F, e_cur, e_des, status = estimate_epipolar_unchecked(uv.reshape(n, 2), uv_d, vis > 0.5)
         g = self._groups
         discrete_state.set_value(g["fundamental"], F.reshape(9))
         discrete_state.set_value(g["epipole_current"], e_cur)

@@ -1,6 +1,7 @@
 """`CameraFeatureProjector`: the eye-in-hand camera, sampling the target's marks.
 
-Inputs   body_poses (the plant's body poses, abstract), X_WT (target pose, abstract)
+Inputs   body_poses (the plant's body poses, abstract), X_WT (target pose, abstract; not
+         read, and left unconnected, when a static target's X_WT is given at construction)
 Outputs  uv (2N px, rows u1 v1 u2 v2 ...), depth (N m), visible (N, 1 = in view and in front)
 
 A frame is taken every 1/rate_hz s and held until the next one, as a real camera does.
@@ -39,7 +40,9 @@ class CameraFeatureProjector(LeafSystem):
         latency_frames: int = 0,
         dropout: float = 0.0,
         seed: int = 0,
+        X_WT: np.ndarray | None = None,
     ) -> None:
+        """X_WT (4x4): a static target's pose (the X_WT input is then not read)."""
         super().__init__()
         self.set_name("camera_feature_projector")
         self.camera = camera
@@ -55,6 +58,13 @@ class CameraFeatureProjector(LeafSystem):
         self._faultless = self.faults == FrameFaults(seed=self.faults.seed)
         # (X_WT's bytes, p_WM (N, 3)): the marks in W of the last target pose (a pure memo).
         self._marks: tuple[bytes, np.ndarray] = (b"", np.zeros((0, 3)))
+        self._static_X_WT = None
+        if X_WT is not None:
+            X_WT = np.array(X_WT, dtype=float)
+            if X_WT.shape != (4, 4) or not np.isfinite(X_WT).all():
+                raise ValueError(f"{self.get_name()}: X_WT must be a finite 4x4 pose")
+            self._static_X_WT = X_WT
+            self._marks = (X_WT.tobytes(), marks_in_world(X_WT, self.p_TM))
 
         self.body_poses_port = self.DeclareAbstractInputPort(
             "body_poses", AbstractValue.Make([RigidTransform()])
@@ -83,8 +93,12 @@ class CameraFeatureProjector(LeafSystem):
 
     def capture(self, context: Context) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The exact projection of the marks now: (uv (N, 2) px, Z (N,) m, visible (N,))."""
-        X_WT = self.target_pose_port.Eval(context).GetAsMatrix4()
         X_WC = self.X_WC(context)
+        if self._static_X_WT is not None:  # (its marks in W are computed once)
+            if not np.isfinite(X_WC).all():
+                check_port_value(self, self.body_poses_port, context, X_WC)
+            return project_marks_unchecked(self.camera, X_WC, self._marks[1])
+        X_WT = self.target_pose_port.Eval(context).GetAsMatrix4()
         key = X_WT.tobytes()
         if key != self._marks[0]:  # the marks in W, kept while the target does not move
             if not np.isfinite(X_WT).all():  # (a kept pose was finite)

@@ -1,6 +1,7 @@
 """`CameraPoseError`: ground-truth 6-D error between the camera and its desired pose.
 
-Inputs   body_poses (the plant's, abstract), X_WT (target pose, abstract)
+Inputs   body_poses (the plant's, abstract), X_WT (target pose, abstract; not read, and left
+         unconnected, when a static target's X_WT is given at construction)
 Output   camera_pose_error (6): [p_CdC expressed in C (m), theta*u of R_CdC (rad)],
          sampled at the camera rate together with the camera's frame.
 
@@ -23,13 +24,16 @@ from vision.transforms import camera_pose_error_unchecked
 
 class CameraPoseError(LeafSystem):
     def __init__(
-        self, camera_body_index: BodyIndex, X_BC: np.ndarray, X_TCd: np.ndarray, period_s: float
+        self, camera_body_index: BodyIndex, X_BC: np.ndarray, X_TCd: np.ndarray, period_s: float,
+        X_WT: np.ndarray | None = None,
     ):
+        """X_WT (4x4): a static target's pose (the X_WT input is then not read)."""
         super().__init__()
         self.set_name("camera_pose_error")
         self.camera_body_index = camera_body_index
         self.X_BC = np.asarray(X_BC, dtype=float)
         self.X_TCd = np.asarray(X_TCd, dtype=float)
+        self._static_X_WT = None if X_WT is None else np.array(X_WT, dtype=float)
         self.body_poses_port = self.DeclareAbstractInputPort(
             "body_poses", AbstractValue.Make([RigidTransform()])
         )
@@ -47,8 +51,10 @@ class CameraPoseError(LeafSystem):
         )
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        X_WT = check_port_value(self, self.target_pose_port, context,
-                                self.target_pose_port.Eval(context).GetAsMatrix4())
+        X_WT = self._static_X_WT
+        if X_WT is None:
+            X_WT = check_port_value(self, self.target_pose_port, context,
+                                    self.target_pose_port.Eval(context).GetAsMatrix4())
         X_WC = check_port_value(self, self.body_poses_port, context, self.X_WC(context))
         discrete_state.set_value(self._state,
                                  camera_pose_error_unchecked(X_WC, X_WT @ self.X_TCd))

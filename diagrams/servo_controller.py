@@ -7,7 +7,8 @@ inputs   uv (2N px), uv_desired (2N px), depth (N m), visible (N, 0/1),
          robot_state (12: q rad, v rad/s), camera_pose_error (6, ground truth)
          (fundamental, epipolar_status and camera_pose_error are optional: left unconnected,
          for a law that does not read them, the law sees F = 0, not valid, and a zero pose
-         error; so the diagram needs no constant source for them)
+         error; so the diagram needs no constant source for them; uv_desired given at
+         construction is not read, and left unconnected, likewise)
 outputs  joint_velocity_command (6 rad/s, held between frames), diagnostics (see
          controllers.base.DIAGNOSTICS), memory (the law's memory_size() floats)
 
@@ -41,7 +42,9 @@ from vision.epipolar_estimate import EPIPOLAR_STATUS
 
 class VisualServoController(LeafSystem):
     def __init__(self, law: ServoLaw, num_points: int, offset_s: float = 1e-3,
-                 boundary_offset_s: float | None = None) -> None:
+                 boundary_offset_s: float | None = None,
+                 uv_desired: np.ndarray | None = None) -> None:
+        """uv_desired (N, 2) px: the desired features, a constant (the input is not read)."""
         super().__init__()
         self.law = law
         self.N = num_points
@@ -73,8 +76,16 @@ class VisualServoController(LeafSystem):
         self.command_port = ports["joint_velocity_command"]
         self.memory_port = ports["memory"]
         self.diagnostics_port = ports["diagnostics"]
+        self._uv_desired = None
+        if uv_desired is not None:
+            self._uv_desired = np.array(uv_desired, dtype=float).reshape(num_points, 2)
+            if not np.isfinite(self._uv_desired).all():
+                raise ValueError(f"{self.get_name()}: uv_desired must be finite")
+            self._uv_desired.setflags(write=False)
         required = [self.uv_port, self.uv_desired_port, self.depth_port, self.visible_port,
                     self.robot_state_port]
+        if self._uv_desired is not None:
+            required.remove(self.uv_desired_port)
         # The optional inputs and what the law sees when one is not connected (read-only),
         # and the ports read for each combination of them connected.
         self._optional_ports = (self.fundamental_port, self.epipolar_status_port,
@@ -100,14 +111,20 @@ class VisualServoController(LeafSystem):
         connected = (F_port.HasValue(context), status_port.HasValue(context),
                      pose_port.HasValue(context))
         values = read_finite_inputs(self, self._ports_when[connected], context)
-        uv, uv_d, depth, visible, x = values[:5]
-        given = iter(values[5:])
+        if self._uv_desired is None:
+            uv, uv_d, depth, visible, x = values[:5]
+            uv_d = uv_d.reshape(self.N, 2)
+            given = iter(values[5:])
+        else:
+            uv, depth, visible, x = values[:4]
+            uv_d = self._uv_desired
+            given = iter(values[4:])
         F, status, pose_error = (next(given) if c else default for c, default in
                                  zip(connected, self._defaults, strict=True))
         n = self.N
         return Observation(
             uv=uv.reshape(n, 2),
-            uv_desired=uv_d.reshape(n, 2),
+            uv_desired=uv_d,
             Z=depth,
             visible=visible > 0.5,
             q=x[:6],

@@ -7,6 +7,10 @@ the input (the last input's RigidTransform is reused while the input is unchange
 by Drake's output port; the system keeps no state of its own. A static target's pose can be
 given at construction instead (`static_pose`): both outputs then depend on nothing, so Drake
 computes them once per context, not at every frame.
+
+`StaticTarget` is the same geometry for a target that never moves, anchored in SceneGraph at
+X_WT (no system in the diagram: every system costs the simulator something at every plant
+step, and a static target's X_WT is a constant its consumers take at construction).
 """
 
 from __future__ import annotations
@@ -97,16 +101,12 @@ class TargetPose(LeafSystem):
         )
 
     def _register_geometry(self, scene_graph: SceneGraph, p_TM: np.ndarray, size_m) -> None:
-        self.register_visual(scene_graph, RigidTransform(), Box(*size_m), "body", TARGET_COLOR)
-        for i, p in enumerate(p_TM):
-            color = MARK_COLORS[i % len(MARK_COLORS)]
-            self.register_visual(scene_graph, RigidTransform(p), Sphere(0.008), f"mark{i}", color)
+        register_target_visuals(self, scene_graph, p_TM, size_m)
 
     def register_visual(self, scene_graph: SceneGraph, X_TG: RigidTransform, shape, name, rgba):
         """Attach illustration geometry to the target frame (used for the desired-pose marker)."""
-        geom = GeometryInstance(X_TG, shape, f"target::{name}")
-        geom.set_illustration_properties(MakePhongIllustrationProperties(np.asarray(rgba)))
-        scene_graph.RegisterGeometry(self.source_id, self.frame_id, geom)
+        scene_graph.RegisterGeometry(self.source_id, self.frame_id,
+                                     _illustration(X_TG, shape, name, rgba))
 
     def _X_WT(self, context: Context) -> RigidTransform:
         if self._static is not None:
@@ -124,3 +124,40 @@ class TargetPose(LeafSystem):
         poses = output.get_mutable_value()
         poses.clear()
         poses.set_value(self.frame_id, self._X_WT(context))
+
+
+def _illustration(X_PG: RigidTransform, shape, name: str, rgba) -> GeometryInstance:
+    """Illustration geometry "target::<name>" at X_PG in its parent frame P."""
+    geom = GeometryInstance(X_PG, shape, f"target::{name}")
+    geom.set_illustration_properties(MakePhongIllustrationProperties(np.asarray(rgba)))
+    return geom
+
+
+def register_target_visuals(target, scene_graph: SceneGraph, p_TM: np.ndarray, size_m) -> None:
+    """The box and its marks (models.target's colours) through `target.register_visual`."""
+    target.register_visual(scene_graph, RigidTransform(), Box(*size_m), "body", TARGET_COLOR)
+    for i, p in enumerate(p_TM):
+        color = MARK_COLORS[i % len(MARK_COLORS)]
+        target.register_visual(scene_graph, RigidTransform(p), Sphere(0.008), f"mark{i}", color)
+
+
+class StaticTarget:
+    """A target that does not move: TargetPose's geometry anchored at X_WT, no system.
+
+    pose_vector: [p_WT (3) m, rpy_WT (3) rad]; X_WT (4x4) the pose its consumers (the
+    projector, the pose error) take at construction; the target_pose log is this constant.
+    """
+
+    def __init__(self, scene_graph: SceneGraph, p_TM: np.ndarray, size_m: np.ndarray,
+                 pose_vector: np.ndarray, illustrate: bool = True) -> None:
+        self.pose_vector = np.array(pose_vector, dtype=float).reshape(6)
+        self._X_WT = pose_from_vector(self.pose_vector)
+        self.X_WT = self._X_WT.GetAsMatrix4()
+        self.source_id = scene_graph.RegisterSource("target")
+        if illustrate:
+            register_target_visuals(self, scene_graph, p_TM, size_m)
+
+    def register_visual(self, scene_graph: SceneGraph, X_TG: RigidTransform, shape, name, rgba):
+        """Illustration geometry at X_TG in the target frame, anchored at X_WT X_TG."""
+        scene_graph.RegisterAnchoredGeometry(
+            self.source_id, _illustration(self._X_WT @ X_TG, shape, name, rgba))

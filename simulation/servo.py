@@ -41,7 +41,6 @@ from pydrake.multibody.plant import (
 from pydrake.systems.controllers import InverseDynamicsController
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import (
-    ConstantVectorSource,
     FirstOrderLowPassFilter,
     Integrator,
     Multiplexer,
@@ -56,7 +55,12 @@ from diagrams.epipolar_estimator import EpipolarEstimator
 from diagrams.feature_projector import CameraFeatureProjector
 from diagrams.pose_error import CameraPoseError
 from diagrams.servo_controller import VisualServoController
-from diagrams.target_pose import TargetPose, pose_from_vector, target_pose_trajectory
+from diagrams.target_pose import (
+    StaticTarget,
+    TargetPose,
+    pose_from_vector,
+    target_pose_trajectory,
+)
 from models.puma560 import EFFORT_LIMITS, add_puma560, camera_mount
 from simulation.log_bundle import LogBundle
 from simulation.task import ServoTask
@@ -81,7 +85,7 @@ class ServoDiagram:
     projector: CameraFeatureProjector
     estimator: EpipolarEstimator | None  # None when the law does not read F
     controller: VisualServoController
-    target: TargetPose
+    target: TargetPose | StaticTarget
     integrator: Integrator
     loggers: dict[str, VectorLogSink] = field(default_factory=dict)  # one per log bundle
     log_bundles: tuple[LogBundle, ...] = ()  # what each logger records (signal names)
@@ -96,6 +100,7 @@ class ServoDiagram:
     camera_body_index: object | None = None  # the camera's plant body, with X_BC and X_TCd:
     X_BC: np.ndarray | None = None  # what camera_pose_errors needs
     X_TCd: np.ndarray | None = None
+    target_pose_constant: np.ndarray | None = None  # a static target's [p_WT, rpy_WT] (6,)
 
     def logged_port(self, name: str):
         """The output port whose values the log `name` records (e.g. "depth")."""
@@ -125,6 +130,17 @@ class ServoDiagram:
         self.integrator.set_integral_value(
             self.integrator.GetMyMutableContextFromRoot(root_context), q0
         )
+
+
+def frame_sample_stride(period_s: float, dt: float, duration_s: float) -> int | None:
+    """m when every frame time k T (k up to the run's end, and one frame beyond) is exactly
+    the plant-step logger's sample time (k m) dt, as Drake computes both (a periodic event's
+    times are k x period); else None (e.g. T = 0.05 s: 3 x 0.05 != 150 x 0.001)."""
+    m = round(period_s / dt)
+    if m < 1 or abs(period_s / dt - m) > 1e-9:
+        return None
+    k = np.arange(int(np.ceil(duration_s / period_s)) + 2, dtype=float)
+    return m if np.array_equal(k * period_s, (k * m) * dt) else None
 
 
 def make_controller_plant(time_step: float) -> MultibodyPlant:
@@ -209,29 +225,37 @@ def build_servo_diagram(
     plant, scene_graph, model, camera_body = add_arm(builder, task)
     X_BC = camera_mount()
 
-    # Target: TrajectorySource -> TargetPose (X_WT and geometry poses).
+    # Target: TrajectorySource -> TargetPose (X_WT and geometry poses). A static target's pose
+    # is a constant (the same values as its trajectory's: a first-order hold through equal
+    # samples): with the projected camera it is anchored geometry and no system at all (its
+    # consumers take X_WT at construction); the rendered camera keeps TargetPose, given the
+    # pose at construction, for the geometry it attaches to the target's frame. Either way
+    # no source feeds it and the target_pose log is that constant, filled after the run.
     n = task.num_points
     rendered = task.camera_model == "rendered"  # then the rendered geometry is the one drawn
     traj = target_pose_trajectory(
         task.X_WT0, task.target.motion, task.duration_s, task.target.velocity_mps,
         task.target.radius_m, task.target.period_s,
     )
-    # A static target's pose is a constant (the same values as its trajectory's: a first-order
-    # hold through equal samples): TargetPose takes it at construction, so X_WT and the
-    # geometry poses are computed once, and the constant source only feeds the log.
     static = task.target.motion == "static"
     pose0 = traj.value(0.0).reshape(-1)
-    target = builder.AddSystem(TargetPose(scene_graph, task.p_TM, task.target_size_m,
-                                          illustrate=not rendered,
-                                          static_pose=pose0 if static else None))
+    target_source = None
+    if static and not rendered:
+        target = StaticTarget(scene_graph, task.p_TM, task.target_size_m, pose0)
+        static_X_WT = target.X_WT
+    else:
+        target = builder.AddSystem(TargetPose(scene_graph, task.p_TM, task.target_size_m,
+                                              illustrate=not rendered,
+                                              static_pose=pose0 if static else None))
+        static_X_WT = None
+        if not static:
+            target_source = builder.AddNamedSystem("target_trajectory", TrajectorySource(traj))
+            builder.Connect(target_source.get_output_port(), target.pose_vector_port)
+        builder.Connect(target.geometry_pose_port,
+                        scene_graph.get_source_pose_port(target.source_id))
     add_desired_pose_marker(target, scene_graph, task.X_TCd, task.camera)
     lowest = np.min((task.X_WT0[:3, :3] @ task.p_TM.T)[2]) + task.X_WT0[2, 3]
     add_pedestal(scene_graph, target.source_id, np.r_[task.X_WT0[:2, 3], lowest - 0.01])
-    source = ConstantVectorSource(pose0) if static else TrajectorySource(traj)
-    target_source = builder.AddNamedSystem("target_trajectory", source)
-    if not static:
-        builder.Connect(target_source.get_output_port(), target.pose_vector_port)
-    builder.Connect(target.geometry_pose_port, scene_graph.get_source_pose_port(target.source_id))
 
     # Camera -> epipolar estimator -> controller.
     projector = builder.AddSystem(
@@ -240,11 +264,12 @@ def build_servo_diagram(
             # rendered: the projector is the ground truth, delivered as the detector's frames
             0.0 if rendered else task.faults.pixel_noise_px, task.faults.latency_frames,
             task.faults.dropout,
-            task.seed,
+            task.seed, X_WT=static_X_WT,
         )
     )
     builder.Connect(plant.get_body_poses_output_port(), projector.body_poses_port)
-    builder.Connect(target.X_WT_port, projector.target_pose_port)
+    if static_X_WT is None:
+        builder.Connect(target.X_WT_port, projector.target_pose_port)
     camera_out = projector  # the system whose uv / depth / visible the loop uses
     renderer = None
     if rendered:
@@ -252,17 +277,16 @@ def build_servo_diagram(
 
         camera_out, renderer = add_rendered_detector(builder, scene_graph, plant, camera_body,
                                                      X_BC, task, target)
-    desired = builder.AddNamedSystem(
-        "desired_features", ConstantVectorSource(task.uv_desired.reshape(-1))
-    )
+    # The desired features are a constant the estimator and the controller take at
+    # construction (no source system).
     # The estimator runs half a plant step after the camera's sample, the controller a whole
     # step after it, so each frame flows through the pipeline within one plant step.
     dt = task.torque_control.plant_time_step_s
     estimator = None
     if epipolar:
-        estimator = builder.AddSystem(EpipolarEstimator(n, task.period_s, offset_s=0.5 * dt))
+        estimator = builder.AddSystem(EpipolarEstimator(n, task.period_s, offset_s=0.5 * dt,
+                                                        uv_desired=task.uv_desired))
         builder.Connect(camera_out.uv_port, estimator.uv_port)
-        builder.Connect(desired.get_output_port(), estimator.uv_desired_port)
         builder.Connect(camera_out.visible_port, estimator.visible_port)
         fundamental_port, epipolar_status_port = estimator.fundamental_port, estimator.status_port
     else:
@@ -292,18 +316,20 @@ def build_servo_diagram(
     pose_error = None
     if with_pose_error:
         pose_error = builder.AddSystem(
-            CameraPoseError(camera_body.index(), X_BC, task.X_TCd, task.period_s)
+            CameraPoseError(camera_body.index(), X_BC, task.X_TCd, task.period_s,
+                            X_WT=static_X_WT)
         )
         builder.Connect(plant.get_body_poses_output_port(), pose_error.body_poses_port)
-        builder.Connect(target.X_WT_port, pose_error.target_pose_port)
+        if static_X_WT is None:
+            builder.Connect(target.X_WT_port, pose_error.target_pose_port)
         pose_error_port = pose_error.error_port
     else:
         pose_error_port = None  # unconnected: the law sees zeros
 
     controller = builder.AddSystem(VisualServoController(
-        law, n, offset_s=dt, boundary_offset_s=None if epipolar else 0.5 * dt))
+        law, n, offset_s=dt, boundary_offset_s=None if epipolar else 0.5 * dt,
+        uv_desired=task.uv_desired))
     builder.Connect(camera_out.uv_port, controller.uv_port)
-    builder.Connect(desired.get_output_port(), controller.uv_desired_port)
     builder.Connect(depth_port, controller.depth_port)
     builder.Connect(camera_out.visible_port, controller.visible_port)
     builder.Connect(plant.get_state_output_port(model), controller.robot_state_port)
@@ -317,25 +343,37 @@ def build_servo_diagram(
         builder, plant, model, task, controller.command_port
     )
 
-    # Loggers: one per period (simulation.log_bundle), the signals multiplexed into it.
+    # Loggers: one per period (simulation.log_bundle), the signals multiplexed into it; the
+    # frame's signals join the plant-step logger when every frame time k T is exactly one of
+    # its sample times (then its sample at k T is the one a camera-rate logger takes: one
+    # logger and one Multiplexer less, each of which the simulator pays at every step).
     T = task.period_s
     plant_rate, camera_rate = LogBundle("plant_step", dt), LogBundle("frame", T)
     state_every = (T / 4) / dt  # the state at T / 4: every few plant steps when it divides
     if abs(state_every - round(state_every)) < 1e-9:
         plant_rate.add("state", plant.get_state_output_port(model), round(state_every))
-        log_bundles = (plant_rate, camera_rate)
+        log_bundles = [plant_rate, camera_rate]
     else:
         state_rate = LogBundle("state", T / 4)
         state_rate.add("state", plant.get_state_output_port(model))
-        log_bundles = (state_rate, plant_rate, camera_rate)
+        log_bundles = [state_rate, plant_rate, camera_rate]
     plant_rate.add("torque", saturation.get_output_port())
     plant_rate.add("torque_requested", idc.get_output_port_control())
+    frame_every = frame_sample_stride(T, dt, task.duration_s)
+    if frame_every is not None:
+        log_bundles.remove(camera_rate)
+
+        def frame_add(name: str, port) -> None:
+            plant_rate.add(name, port, frame_every)
+    else:
+        frame_add = camera_rate.add
     frame_signals = {
         "uv": camera_out.uv_port, "visible": camera_out.visible_port,
         "command": controller.command_port, "diagnostics": controller.diagnostics_port,
-        "memory": controller.memory_port, "target_pose": target_source.get_output_port(),
-        "depth": depth_port,  # what the law used
+        "memory": controller.memory_port, "depth": depth_port,  # (depth: what the law used)
     }
+    if target_source is not None:  # (a static target's log is its constant pose)
+        frame_signals["target_pose"] = target_source.get_output_port()
     if pose_error is not None:
         frame_signals["pose_error"] = pose_error.error_port
     if depth_source is not None:  # the truth beside it (else they are the frame's own)
@@ -355,7 +393,7 @@ def build_servo_diagram(
         frame_loggers += ("uv_projected", "visible_projected", "depth_detected",
                           "depth_projected")
     for name, port in frame_signals.items():
-        camera_rate.add(name, port)
+        frame_add(name, port)
     loggers = {bundle.name: bundle.build(builder) for bundle in log_bundles}
 
     visualizer = None
@@ -368,9 +406,10 @@ def build_servo_diagram(
     return ServoDiagram(
         diagram=diagram, plant=plant, model=model, projector=projector, estimator=estimator,
         controller=controller, target=target, integrator=integrator, loggers=loggers,
-        log_bundles=log_bundles, visualizer=visualizer,
+        log_bundles=tuple(log_bundles), visualizer=visualizer,
         effort_limits=EFFORT_LIMITS * task.faults.torque_limit_scale,
         frame_loggers=frame_loggers, frame_period_s=task.period_s,
+        target_pose_constant=pose0 if static else None,
         detector=camera_out if rendered else None, renderer=renderer,
         depth_source=depth_source, pose_error=pose_error,
         camera_body_index=camera_body.index(), X_BC=X_BC, X_TCd=task.X_TCd,

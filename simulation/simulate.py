@@ -204,11 +204,15 @@ def collect_logs(servo: ServoDiagram, root_context) -> dict[str, np.ndarray]:
 
     Drake runs a periodic publish at t before the discrete updates at t, so a camera-rate
     logger's sample at k T holds frame k - 1 (and its sample at 0 repeats frame 0, taken at
-    initialization). Those logs are re-stamped here: row k is frame k, taken at k T.
+    initialization). Those logs are re-stamped here: row k is frame k, taken at k T. A static
+    target's pose (no system logs it) is its constant at the camera-rate samples.
     """
     logs = {}
     for bundle in servo.log_bundles:
         for name, (t, data) in bundle.read(root_context).items():
+            if name == "uv" and servo.target_pose_constant is not None:
+                logs["target_pose_t"] = t.copy()  # (the samples' own times, as logged)
+                logs["target_pose"] = np.tile(servo.target_pose_constant, (len(t), 1))
             if name in servo.frame_loggers and len(t) > 1:
                 t, data = t[1:] - servo.frame_period_s, data[1:]
             logs[f"{name}_t"] = t

@@ -29,15 +29,24 @@ def test_ibvs_case_study_converges_within_limits(case_study, case_task, kin):
 
 
 def test_diagram_has_the_named_parts(case_study, case_task, kin):
+    """The loop's systems, and no more: every system costs the simulator something at every
+    plant step, so a static target, the desired features and the frame's logger are no
+    systems of their own (anchored geometry, constructor constants, the plant-step logger)."""
     from simulation.servo import build_servo_diagram
 
+    floor = {"plant", "scene_graph", "command_filter", "command_integrator", "desired_state",
+             "inverse_dynamics_controller", "effort_limits"}
     servo = build_servo_diagram(case_task, make_law(case_study, case_task, kin))
     names = {s.get_name() for s in servo.diagram.GetSystems()}
-    for expected in ("camera_feature_projector", "ibvs_controller",
-                     "inverse_dynamics_controller", "effort_limits", "target",
-                     "target_trajectory", "command_integrator"):
-        assert expected in names
+    assert names == floor | {"camera_feature_projector", "ibvs_controller", "log_plant_step",
+                             "log_plant_step_mux"}
     assert "camera_feature_projector" in servo.diagram.GetGraphvizString()
+    # A moving target keeps its trajectory source and TargetPose.
+    s = load_scenario("moving_target", ["duration_s=0.1"])
+    task = resolve_task(s, kin)
+    names = {x.get_name() for x in build_servo_diagram(task, make_law(s, task, kin))
+             .diagram.GetSystems()}
+    assert {"target", "target_trajectory"} <= names
 
 
 def _tracking_bound(kin, scenario: str) -> tuple[float, np.ndarray]:
