@@ -76,6 +76,10 @@ class Observation:
        only ground-truth variants (rives/egt) may read it.
     t: s, frame time.
     qdot_prev: (6,) rad/s, the command of the previous frame (Delta q_{k-1} = qdot_prev * T).
+    epipolar_deferred: F was not estimated for this frame because the law said it does not
+       read it (`reads_fundamental(law, memory)` False; F is then 0, not valid): the law
+       leaves out what it only records of F, and the loop fills that in after the run
+       (the law's `complete_deferred_epipolar`).
     """
 
     uv: np.ndarray
@@ -89,6 +93,7 @@ class Observation:
     camera_pose_error: np.ndarray = field(default_factory=lambda: np.zeros(6))
     t: float = 0.0
     qdot_prev: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    epipolar_deferred: bool = False
 
     @property
     def num_points(self) -> int:
@@ -150,6 +155,11 @@ class ServoLaw(Protocol):
     needs_fundamental: whether the law reads Observation.F / epipolar_valid. A law that
     declares False gets no F estimate (F None or 0, not valid): the Drake loop then has no
     EpipolarEstimator. A law that does not declare it is given F (`needs_fundamental`).
+    A law that reads F may also say, frame by frame, whether the next command reads it
+    (`reads_fundamental(memory) -> bool`, e.g. RIVES: not in its IBVS phase 3): the Drake loop
+    then does not estimate F for that frame (Observation.epipolar_deferred), computes the F
+    and status logs after the run from the logged frames, and has the law fill in its own
+    records of F there (`complete_deferred_epipolar`).
     needs_pose_error: whether the law reads Observation.camera_pose_error (the ground truth);
     with False the Drake loop has no CameraPoseError (its log is computed from the logged
     states after the run). A law that does not declare it is given it (`needs_pose_error`).
@@ -169,6 +179,13 @@ class ServoLaw(Protocol):
 def needs_fundamental(law: ServoLaw) -> bool:
     """Whether `law` reads the fundamental matrix (True unless it declares otherwise)."""
     return bool(getattr(law, "needs_fundamental", True))
+
+
+def reads_fundamental(law: ServoLaw, memory: np.ndarray) -> bool:
+    """Whether `law`'s next command, from `memory`, reads F (its `reads_fundamental(memory)`
+    if it declares one, else `needs_fundamental(law)`)."""
+    f = getattr(law, "reads_fundamental", None)
+    return needs_fundamental(law) if f is None else bool(f(memory))
 
 
 def needs_pose_error(law: ServoLaw) -> bool:

@@ -37,6 +37,7 @@ from pydrake.common.containers import namedview
 
 from controllers.base import (
     DIAG_INDEX,
+    EPIPOLAR_VALID,
     Command,
     Fault,
     Observation,
@@ -82,6 +83,7 @@ MEMORY = (
     "best_frame",  # phase 2: frame of the last 1 % improvement
 )
 RivesMemory = namedview("RivesMemory", MEMORY)
+_PHASE, _PENCIL = MEMORY.index("phase"), MEMORY.index("pencil_frames")
 
 
 class _FrameMemory:
@@ -229,28 +231,40 @@ class RivesLaw:
         mem.final_time_s = t
         mem.final_reason = reason
 
+    def reads_fundamental(self, memory: np.ndarray) -> bool:
+        """Whether the next frame, from `memory`, reads F: phases 1-2 do; phase 3 (IBVS,
+        latched) only records it (pencil_frames, e_norm, phi1_norm, epipolar_valid), which
+        `complete_deferred_epipolar` fills in after the run when the loop did not estimate
+        F for those frames."""
+        return float(memory[_PHASE]) < 2.5
+
     def camera_twist(
         self, obs: Observation, memory: np.ndarray, diag: np.ndarray
     ) -> tuple[np.ndarray | None, np.ndarray]:
         """One frame of the law for a free-flying camera: (V_C (6,) or None, new memory).
 
         Fills diag (feature error, n_visible, phase, epipolar_valid, faults). None means too
-        few marks (TARGET_LOST). Never returns a non-finite twist.
+        few marks (TARGET_LOST). Never returns a non-finite twist. With
+        obs.epipolar_deferred (phase 3 only) the frame's record of F is left out: e_norm and
+        phi1_norm 0, pencil_frames unchanged, epipolar_valid 0 (complete_deferred_epipolar).
         """
         mem = _FrameMemory(memory)  # (a copy: the caller's memory is left as it is)
         k = int(mem.frame)
         mem.frame = k + 1
         m = np.asarray(obs.visible, dtype=bool)
         n_vis = int(np.count_nonzero(m))
+        if obs.epipolar_deferred:
+            if mem.phase < 2.5:
+                raise ValueError(f"{self.name}: F deferred in phase {mem.phase:g}: only "
+                                 "phase 3 does not read it (reads_fundamental)")
+            mem.e_norm = mem.phi1_norm = 0.0
+            if mem.recovering > 0.5:
+                add_fault(diag, Fault.SPURIOUS_EQUILIBRIUM)
+            diag[DIAG_INDEX["phase"]] = 3
+            return self.final_twist(obs, diag), mem.vector()
         err = obs.feature_error_px()
-        Fn, source = normalized_fundamental(obs.F, obs.epipolar_valid, obs.uv, obs.uv_desired,
-                                            m, self.camera)
-        valid = Fn is not None
-        mem.pencil_frames += float(source == "pencil")
-        mem.e_norm = mem.phi1_norm = 0.0
-        diag[DIAG_INDEX["epipolar_valid"]] = float(valid)
-        if not valid:
-            add_fault(diag, Fault.EPIPOLAR_DEGENERATE)
+        Fn, valid = self._epipolar_frame(mem, obs.F, obs.epipolar_valid, obs.uv,
+                                         obs.uv_desired, m, diag)
         if mem.recovering > 0.5:
             add_fault(diag, Fault.SPURIOUS_EQUILIBRIUM)
         phase = int(round(mem.phase))
@@ -308,6 +322,55 @@ class RivesLaw:
             mem.best_error_px = err
             mem.best_frame = k
         return k - mem.best_frame >= STALL_FRAMES
+
+    def _epipolar_frame(self, mem: _FrameMemory, F: np.ndarray | None, epipolar_valid: bool,
+                        uv: np.ndarray, uv_desired: np.ndarray, m: np.ndarray,
+                        diag: np.ndarray) -> tuple[np.ndarray | None, bool]:
+        """The frame's Fn (the loop's F, or the pencil fallback) and its record in mem
+        (pencil_frames, e_norm = phi1_norm = 0) and diag (epipolar_valid, the
+        EPIPOLAR_DEGENERATE fault): (Fn or None, valid)."""
+        Fn, source = normalized_fundamental(F, epipolar_valid, uv, uv_desired, m, self.camera)
+        valid = Fn is not None
+        mem.pencil_frames += float(source == "pencil")
+        mem.e_norm = mem.phi1_norm = 0.0
+        diag[DIAG_INDEX["epipolar_valid"]] = float(valid)
+        if not valid:
+            add_fault(diag, Fault.EPIPOLAR_DEGENERATE)
+        return Fn, valid
+
+    def final_epipolar_valid(self, valid: bool, estimated_valid: bool) -> float:
+        """Phase 3's diagnostics epipolar_valid: whether the frame's Fn was usable."""
+        return float(valid)
+
+    def complete_deferred_epipolar(self, uv: np.ndarray, visible: np.ndarray,
+                                   uv_desired: np.ndarray, fundamental: np.ndarray,
+                                   status: np.ndarray, memory: np.ndarray,
+                                   diagnostics: np.ndarray) -> None:
+        """Fill in, in place, the phase-3 record of F for the frames whose F was deferred
+        (row k >= 1 with reads_fundamental(memory[k - 1]) False), exactly as an undeferred
+        frame computes it (_epipolar_frame, _record_epipolar).
+
+        Logs of K frames: uv (K, 2N) px, visible (K, N), uv_desired (N, 2) px, fundamental
+        (K, 9) and status (K, 4) (controllers.base.EpipolarStatus: the loop's estimate of
+        each frame), memory (K, len(MEMORY)) and diagnostics (K, len(DIAGNOSTICS)), changed
+        in place.
+        """
+        n = uv_desired.shape[0]
+        for k in range(1, len(memory)):
+            if self.reads_fundamental(memory[k - 1]):
+                continue
+            uv_k, m = uv[k].reshape(n, 2), visible[k] > 0.5
+            estimated_valid = bool(status[k, EPIPOLAR_VALID] > 0.5)
+            mem = _FrameMemory(memory[k])
+            mem.pencil_frames = float(memory[k - 1, _PENCIL])
+            d = diagnostics[k]
+            Fn, valid = self._epipolar_frame(mem, fundamental[k].reshape(3, 3),
+                                             estimated_valid, uv_k, uv_desired, m, d)
+            if valid:
+                self._record_epipolar(mem, Fn, self.camera.to_normalized_unchecked(
+                    uv_k if m.all() else uv_k[m]))
+            d[DIAG_INDEX["epipolar_valid"]] = self.final_epipolar_valid(valid, estimated_valid)
+            memory[k] = mem.vector()
 
     def _record_epipolar(self, mem: _FrameMemory, Fn: np.ndarray, xy: np.ndarray) -> np.ndarray:
         phi1, e, _ = rotation_error(Fn, xy, self.rows)

@@ -5,25 +5,30 @@ Inputs   uv (2N px, current), uv_desired (2N px; given at construction: not read
 Outputs  fundamental (9, row-major, uv_desired^T F uv = 0, ||F|| = 1),
          epipole_current, epipole_desired (3 each, homogeneous unit vectors: an epipole at
          infinity has a zero last entry, so nothing is ever NaN),
-         status (diagrams.ports.EPIPOLAR_STATUS: valid, degeneracy, residual_px, num_points)
+         status (vision.epipolar_estimate.EPIPOLAR_STATUS: valid, degeneracy, residual_px,
+         num_points)
 
-The estimate (normalized 8-point, vision.epipolar) runs at the camera rate just after the
-camera samples. Degenerate geometry, such as the zero baseline at the goal, is reported with
-valid = 0 and F = 0, never as NaN.
+The outputs are the estimate (normalized 8-point, vision.epipolar_estimate) of the inputs
+as they are: computed when a port is read, once per new frame (Drake caches them until an
+input changes; the four ports share one estimate), and never when nobody reads them. In the
+loop the camera's frame is held between samples, so the controller reading F one plant
+step after the sample gets the estimate of that frame, and a law that does not read F in
+a frame (controllers.base.reads_fundamental, e.g. RIVES's phase 3) costs no estimate.
+Degenerate geometry, such as the zero baseline at the goal, is reported with valid = 0 and
+F = 0, never as NaN.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
+from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
-from diagrams.ports import declare_state_outputs, read_finite_inputs
+from diagrams.ports import read_finite_inputs
 from vision.epipolar_estimate import EPIPOLAR_STATUS, estimate_epipolar_unchecked
 
 
 class EpipolarEstimator(LeafSystem):
-    def __init__(self, num_points: int, period_s: float, offset_s: float = 5e-4,
-                 uv_desired: np.ndarray | None = None) -> None:
+    def __init__(self, num_points: int, uv_desired: np.ndarray | None = None) -> None:
         """uv_desired (N, 2) px: the desired features, a constant (the input is not read)."""
         super().__init__()
         self.set_name("epipolar_estimator")
@@ -32,10 +37,6 @@ class EpipolarEstimator(LeafSystem):
         self.uv_port = self.DeclareVectorInputPort("uv", 2 * n)
         self.uv_desired_port = self.DeclareVectorInputPort("uv_desired", 2 * n)
         self.visible_port = self.DeclareVectorInputPort("visible", n)
-        ns = len(EPIPOLAR_STATUS)
-        self._groups, ports = declare_state_outputs(self, {
-            "fundamental": np.zeros(9), "epipole_current": np.zeros(3),
-            "epipole_desired": np.zeros(3), "status": np.zeros(ns)})
         self._uv_desired = None
         self._inputs = [self.uv_port, self.uv_desired_port, self.visible_port]
         if uv_desired is not None:
@@ -44,23 +45,44 @@ class EpipolarEstimator(LeafSystem):
                 raise ValueError(f"{self.get_name()}: uv_desired must be finite")
             self._uv_desired.setflags(write=False)
             self._inputs = [self.uv_port, self.visible_port]
-        self.DeclareInitializationDiscreteUpdateEvent(self._update)
-        self.DeclarePeriodicDiscreteUpdateEvent(period_s, offset_s, self._update)
+        # (the inputs' bytes, the estimate (F (9,), e_cur, e_des, status)): a pure memo, so
+        # the four ports of one frame share one estimate
+        self._memo: tuple[bytes, tuple] = (b"", ())
+        inputs = {self.input_port_ticket(p.get_index()) for p in self._inputs}
+        ports = {}
+        for i, (name, size) in enumerate((("fundamental", 9), ("epipole_current", 3),
+                                          ("epipole_desired", 3),
+                                          ("status", len(EPIPOLAR_STATUS)))):
+            ports[name] = self.DeclareVectorOutputPort(
+                name, BasicVector(size), self._calc(i), prerequisites_of_calc=inputs)
         self.fundamental_port = ports["fundamental"]
         self.epipole_current_port = ports["epipole_current"]
         self.epipole_desired_port = ports["epipole_desired"]
         self.status_port = ports["status"]
 
-    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+    @property
+    def uv_desired(self) -> np.ndarray | None:
+        """The desired features (N, 2) px given at construction (None: read from the input)."""
+        return self._uv_desired
+
+    def estimate(self, context: Context) -> tuple[np.ndarray, ...]:
+        """(F (9,), e_cur (3,), e_des (3,), status (4,)) of the inputs now (checked finite)."""
         n = self.N
-        if self._uv_desired is None:
-            uv, uv_d, vis = read_finite_inputs(self, self._inputs, context)
-            uv_d = uv_d.reshape(n, 2)
-        else:
-            (uv, vis), uv_d = read_finite_inputs(self, self._inputs, context), self._uv_desired
-        F, e_cur, e_des, status = estimate_epipolar_unchecked(uv.reshape(n, 2), uv_d, vis > 0.5)
-        g = self._groups
-        discrete_state.set_value(g["fundamental"], F.reshape(9))
-        discrete_state.set_value(g["epipole_current"], e_cur)
-        discrete_state.set_value(g["epipole_desired"], e_des)
-        discrete_state.set_value(g["status"], status)
+        values = read_finite_inputs(self, self._inputs, context)
+        key = b"".join(v.tobytes() for v in values)
+        if key != self._memo[0]:
+            if self._uv_desired is None:
+                uv, uv_d, vis = values
+                uv_d = uv_d.reshape(n, 2)
+            else:
+                (uv, vis), uv_d = values, self._uv_desired
+            F, e_cur, e_des, status = estimate_epipolar_unchecked(uv.reshape(n, 2), uv_d,
+                                                                  vis > 0.5)
+            self._memo = (key, (F.reshape(9), e_cur, e_des, status))
+        return self._memo[1]
+
+    def _calc(self, i: int):
+        def calc(context: Context, output: BasicVector) -> None:
+            output.SetFromVector(self.estimate(context)[i])
+
+        return calc

@@ -12,6 +12,13 @@ inputs   uv (2N px), uv_desired (2N px), depth (N m), visible (N, 0/1),
 outputs  joint_velocity_command (6 rad/s, held between frames), diagnostics (see
          controllers.base.DIAGNOSTICS), memory (the law's memory_size() floats)
 
+A law that reads F may say frame by frame that the next command does not
+(`controllers.base.reads_fundamental(law, memory)`, e.g. RIVES's phase 3): the controller
+then does not read the fundamental and epipolar_status inputs for that frame, so a lazily
+computed estimate (diagrams.epipolar_estimator) is not computed at all, and the law sees
+Observation.epipolar_deferred (the loop fills in the law's record of F after the run). The
+first frame always reads them.
+
 The law runs in a periodic discrete update at the camera rate. Its offset defaults to one
 plant step after the camera's sample, so the command uses the frame just taken.
 `boundary_offset_s` adds a no-op periodic publish at that offset: a simulator step boundary
@@ -35,6 +42,7 @@ from controllers.base import (
     ServoLaw,
     add_fault,
     finite_or_zero,
+    needs_fundamental,
 )
 from diagrams.ports import declare_state_outputs, read_finite_inputs
 from vision.epipolar_estimate import EPIPOLAR_STATUS
@@ -93,6 +101,10 @@ class VisualServoController(LeafSystem):
         self._defaults = (np.zeros(9), np.zeros(len(EPIPOLAR_STATUS)), np.zeros(6))
         for default in self._defaults:
             default.setflags(write=False)
+        # The law's per-frame say on F (None: it reads F on every frame, or on none).
+        self._reads_fundamental = getattr(law, "reads_fundamental", None) \
+            if needs_fundamental(law) else None
+        self._first_update_s = offset_s + 0.5 * law.period_s  # (before the second frame)
         self._ports_when = {
             c: required + [p for p, ci in zip(self._optional_ports, c, strict=True) if ci]
             for c in itertools.product((False, True), repeat=3)}
@@ -104,12 +116,20 @@ class VisualServoController(LeafSystem):
         """Start the law from `memory` (e.g. a RIVES phase) instead of its initial memory."""
         context.SetDiscreteState(self._memory, np.asarray(memory, dtype=float))
 
-    def observation(self, context: Context) -> Observation:
+    def observation(self, context: Context, memory: np.ndarray | None = None) -> Observation:
         """Read and check every input (a non-finite value raises, naming port and system);
-        an unconnected optional input is its default (F = 0, not valid; zero pose error)."""
+        an unconnected optional input is its default (F = 0, not valid; zero pose error).
+        memory: the law's memory, if its `reads_fundamental` is to decide whether F is read
+        (not read: F = 0, not valid, epipolar_deferred)."""
         F_port, status_port, pose_port = self._optional_ports
-        connected = (F_port.HasValue(context), status_port.HasValue(context),
-                     pose_port.HasValue(context))
+        deferred = (memory is not None and self._reads_fundamental is not None
+                    and context.get_time() > self._first_update_s
+                    and not self._reads_fundamental(memory))
+        if deferred:
+            connected = (False, False, pose_port.HasValue(context))
+        else:
+            connected = (F_port.HasValue(context), status_port.HasValue(context),
+                         pose_port.HasValue(context))
         values = read_finite_inputs(self, self._ports_when[connected], context)
         if self._uv_desired is None:
             uv, uv_d, depth, visible, x = values[:5]
@@ -134,11 +154,12 @@ class VisualServoController(LeafSystem):
             camera_pose_error=pose_error,
             t=context.get_time(),
             qdot_prev=context.get_discrete_state(self._command).get_value().copy(),
+            epipolar_deferred=deferred,
         )
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
         memory = context.get_discrete_state(self._memory).get_value()
-        cmd = self.law.command(self.observation(context), memory.copy())
+        cmd = self.law.command(self.observation(context, memory), memory.copy())
         # Whatever the law, a non-finite command never reaches the arm: zero rates, the old
         # memory and the NONFINITE flag (the run monitor stops on it, naming the time).
         diagnostics = np.array(cmd.diagnostics, dtype=float)

@@ -278,26 +278,25 @@ def build_servo_diagram(
         camera_out, renderer = add_rendered_detector(builder, scene_graph, plant, camera_body,
                                                      X_BC, task, target)
     # The desired features are a constant the estimator and the controller take at
-    # construction (no source system).
-    # The estimator runs half a plant step after the camera's sample, the controller a whole
-    # step after it, so each frame flows through the pipeline within one plant step.
+    # construction (no source system). The controller runs a plant step after the camera's
+    # sample and reads F then (the estimator computes it when read: not in a frame whose
+    # law does not read it); a step boundary half a plant step after the sample (the
+    # controller's no-op publish, or the DepthSource's update) is the instant the estimator
+    # once sampled at: the simulator's steps, and with them the integration of the command
+    # filter and integrator, are those of the stored reference trajectories.
     dt = task.torque_control.plant_time_step_s
     estimator = None
     if epipolar:
-        estimator = builder.AddSystem(EpipolarEstimator(n, task.period_s, offset_s=0.5 * dt,
-                                                        uv_desired=task.uv_desired))
+        estimator = builder.AddSystem(EpipolarEstimator(n, uv_desired=task.uv_desired))
         builder.Connect(camera_out.uv_port, estimator.uv_port)
         builder.Connect(camera_out.visible_port, estimator.visible_port)
         fundamental_port, epipolar_status_port = estimator.fundamental_port, estimator.status_port
     else:
         # The controller's fundamental and epipolar_status inputs stay unconnected: the law
-        # sees F = 0, not valid (what the estimator reports when F is undefined), and the
-        # controller keeps a step boundary at the estimator's instant (a no-op publish), so
-        # the simulator's steps, and with them the integration of the command filter and
-        # integrator, are exactly those of the loop with the estimator.
+        # sees F = 0, not valid (what the estimator reports when F is undefined).
         fundamental_port = epipolar_status_port = None
-    # The depths the controller receives (sensing.depth and the depth fault), at the
-    # estimator's instant: true from the projector, measured from the detector. When they
+    # The depths the controller receives (sensing.depth and the depth fault), half a plant
+    # step after the sample: true from the projector, measured from the detector. When they
     # are the frame's own unchanged (true or measured, no depth fault) the frame's depth
     # port feeds the controller directly (the same values, one Python event less a frame).
     frame_depth = camera_out if task.sensing.depth == "measured" else projector
@@ -327,7 +326,7 @@ def build_servo_diagram(
         pose_error_port = None  # unconnected: the law sees zeros
 
     controller = builder.AddSystem(VisualServoController(
-        law, n, offset_s=dt, boundary_offset_s=None if epipolar else 0.5 * dt,
+        law, n, offset_s=dt, boundary_offset_s=None if depth_source is not None else 0.5 * dt,
         uv_desired=task.uv_desired))
     builder.Connect(camera_out.uv_port, controller.uv_port)
     builder.Connect(depth_port, controller.depth_port)
@@ -379,12 +378,9 @@ def build_servo_diagram(
     if depth_source is not None:  # the truth beside it (else they are the frame's own)
         frame_signals["depth_true"] = projector.depth_port
         frame_signals["depth_status"] = depth_status_port
-    frame_loggers = FRAME_LOGGERS
-    if estimator is not None:
-        frame_signals["epipolar_status"] = estimator.status_port
-        frame_signals["fundamental"] = estimator.fundamental_port
-    else:
-        frame_loggers = tuple(k for k in FRAME_LOGGERS if k not in EPIPOLAR_LOGGERS)
+    # (F and its status are no logged signals: logging them would estimate F on every frame;
+    # simulation.simulate.collect_logs computes them from the logged frames, the same numbers)
+    frame_loggers = tuple(k for k in FRAME_LOGGERS if k not in EPIPOLAR_LOGGERS)
     if rendered:  # the analytic projection alongside the detections
         frame_signals.update(uv_projected=projector.uv_port,
                              visible_projected=projector.visible_port,

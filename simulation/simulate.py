@@ -35,6 +35,7 @@ from simulation.metrics import (
 )
 from simulation.servo import ServoDiagram, build_servo_diagram
 from simulation.task import ServoTask
+from vision.epipolar_estimate import EPIPOLAR_STATUS, estimate_epipolar_unchecked
 
 # Statuses a run can end with.
 CONVERGED = "converged"
@@ -217,6 +218,8 @@ def collect_logs(servo: ServoDiagram, root_context) -> dict[str, np.ndarray]:
                 t, data = t[1:] - servo.frame_period_s, data[1:]
             logs[f"{name}_t"] = t
             logs[name] = data
+    if servo.estimator is not None:  # F and its status: of the logged frames (see below)
+        epipolar_logs(servo, logs)
     if servo.pose_error is None:  # not in the loop: from the states at the frame times
         t = logs["uv_t"]
         rows = np.minimum(np.searchsorted(logs["state_t"], t - 1e-9), len(logs["state_t"]) - 1)
@@ -224,6 +227,27 @@ def collect_logs(servo: ServoDiagram, root_context) -> dict[str, np.ndarray]:
         logs["pose_error"] = servo.camera_pose_errors(logs["state"][rows, :6],
                                                       logs["target_pose"][: len(t)])
     return logs
+
+
+def epipolar_logs(servo: ServoDiagram, logs: dict[str, np.ndarray]) -> None:
+    """Add the 'fundamental' (K, 9) and 'epipolar_status' (K, 4) logs to `logs`: the
+    estimator's F of each logged frame (its uv and visible, the desired features), computed
+    by the same function on the same numbers as the loop's EpipolarEstimator, which computes
+    it only when the law reads it; then the law fills in its records of F for the frames
+    whose F it did not read (`complete_deferred_epipolar`, e.g. RIVES's phase 3)."""
+    n = servo.estimator.N
+    uv, visible, t = logs["uv"], logs["visible"], logs["uv_t"]
+    uv_desired = servo.estimator.uv_desired
+    F, status = np.zeros((len(t), 9)), np.zeros((len(t), len(EPIPOLAR_STATUS)))
+    for k in range(len(t)):
+        Fk, _, _, status[k] = estimate_epipolar_unchecked(uv[k].reshape(n, 2), uv_desired,
+                                                          visible[k] > 0.5)
+        F[k] = Fk.reshape(9)
+    logs["epipolar_status_t"], logs["epipolar_status"] = t.copy(), status
+    logs["fundamental_t"], logs["fundamental"] = t.copy(), F
+    complete = getattr(servo.controller.law, "complete_deferred_epipolar", None)
+    if complete is not None and len(t) > 1:
+        complete(uv, visible, uv_desired, F, status, logs["memory"], logs["diagnostics"])
 
 
 def summarize(

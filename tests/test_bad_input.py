@@ -216,7 +216,7 @@ def test_projector_rejects_nonfinite_poses_naming_the_port(case_task, port):
 @pytest.mark.parametrize("port, bad", [("uv", np.nan), ("uv_desired", np.inf),
                                        ("visible", -np.inf)])
 def test_estimator_rejects_nonfinite_inputs_naming_the_port(case_task, port, bad):
-    est = EpipolarEstimator(8, 0.02)
+    est = EpipolarEstimator(8)
     ctx = est.CreateDefaultContext()
     values = {"uv": case_task.uv_desired.reshape(-1) + 5.0,
               "uv_desired": case_task.uv_desired.reshape(-1), "visible": np.ones(8)}
@@ -226,7 +226,7 @@ def test_estimator_rejects_nonfinite_inputs_naming_the_port(case_task, port, bad
         est.GetInputPort(name).FixValue(ctx, v)
     with pytest.raises(NonFiniteInputError, match=rf"epipolar_estimator: input port '{port}' "
                                                   r"has non-finite values at indices \[3\]"):
-        _simulate_until_update(est, ctx)
+        est.status_port.Eval(ctx)
 
 
 CONTROLLER_PORTS = ["uv", "uv_desired", "depth", "visible", "fundamental", "epipolar_status",

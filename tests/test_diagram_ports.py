@@ -11,7 +11,7 @@ from diagrams.ports import NonFiniteInputError, check_port_value
 
 
 def test_check_port_value_returns_a_float_array_and_refuses_nan_naming_system_port_time():
-    est = EpipolarEstimator(8, period_s=0.02)
+    est = EpipolarEstimator(8)
     ctx = est.CreateDefaultContext()
     for name, size in (("uv", 16), ("uv_desired", 16), ("visible", 8)):
         est.GetInputPort(name).FixValue(ctx, np.ones(size))

@@ -27,7 +27,7 @@ def _views(X_WC1, X_WC2, p_TM=P_TM):
 
 
 def _run(uv, uv_d, vis):
-    est = EpipolarEstimator(len(uv), period_s=0.02)
+    est = EpipolarEstimator(len(uv))
     ctx = est.CreateDefaultContext()
     est.uv_port.FixValue(ctx, uv.reshape(-1))
     est.uv_desired_port.FixValue(ctx, uv_d.reshape(-1))

@@ -357,13 +357,11 @@ def test_epipolar_estimator_every_output_against_opencv():
     vis = np.ones(9)
     vis[4] = 0.0
     uv[4] += 50.0  # a wild invisible mark would spoil F if it were used
-    est = EpipolarEstimator(9, period_s=PERIOD)
+    est = EpipolarEstimator(9)
     ctx = est.CreateDefaultContext()
     est.uv_port.FixValue(ctx, uv.reshape(-1))
     est.uv_desired_port.FixValue(ctx, uv_d.reshape(-1))
     est.visible_port.FixValue(ctx, vis)
-    sim = Simulator(est, ctx)
-    sim.Initialize()
     m = vis > 0.5
     F_cv, _ = cv2.findFundamentalMat(uv[m], uv_d[m], cv2.FM_8POINT)  # uv_d^T F uv = 0
     F_cv = F_cv / np.linalg.norm(F_cv)
@@ -386,13 +384,9 @@ def test_epipolar_estimator_every_output_against_opencv():
     assert status[2] == pytest.approx(np.sqrt(np.mean(d**2)), rel=1e-9)
     assert 0.01 < status[2] < 1.0  # 0.3 px noise: the rank-2 F no longer fits 8 points
     assert status[3] == 8.0
-    # Held between frames; the next frame (t = period + 0.5 ms) sees the new input.
-    sim.AdvanceTo(1e-3)
-    assert est.status_port.Eval(ctx)[3] == 8.0
+    # The estimate of the inputs as they are (computed when read; the camera holds its frame
+    # between samples): four visible marks are at once too few, F = 0 and no epipoles.
     est.visible_port.FixValue(ctx, np.r_[np.ones(4), np.zeros(5)])
-    sim.AdvanceTo(PERIOD)
-    assert est.status_port.Eval(ctx)[3] == 8.0
-    sim.AdvanceTo(PERIOD + 6e-4)
     np.testing.assert_array_equal(est.status_port.Eval(ctx), [0.0, 1.0, 0.0, 4.0])
     np.testing.assert_array_equal(est.fundamental_port.Eval(ctx), np.zeros(9))
     np.testing.assert_array_equal(est.epipole_current_port.Eval(ctx), np.zeros(3))
@@ -798,7 +792,7 @@ def test_controller_with_the_shipped_ibvs_taught_network_matches_a_numpy_forward
 def test_estimator_and_projector_refuse_nonfinite_inputs_naming_system_port_and_time():
     uv = np.linspace(100.0, 400.0, 16)
     for port in ("uv", "uv_desired"):
-        est = EpipolarEstimator(8, period_s=PERIOD)
+        est = EpipolarEstimator(8)
         ctx = est.CreateDefaultContext()
         values = {"uv": uv.copy(), "uv_desired": uv[::-1].copy(), "visible": np.ones(8)}
         values[port][3] = np.inf
@@ -806,7 +800,7 @@ def test_estimator_and_projector_refuse_nonfinite_inputs_naming_system_port_and_
             est.GetInputPort(name).FixValue(ctx, v)
         with pytest.raises(NonFiniteInputError,
                            match=f"epipolar_estimator: input port '{port}'.*t = 0.0000 s"):
-            Simulator(est, ctx).Initialize()
+            est.fundamental_port.Eval(ctx)
     ref, X_WT, p_TM, _ = scene()
     poses = ref.body_poses()
     poses[ref.link6.index()] = RigidTransform(poses[ref.link6.index()].rotation(),

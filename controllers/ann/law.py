@@ -109,6 +109,10 @@ class LearnedRivesLaw(RivesLaw):
     def translation_gradient(self, obs, uv, uv_d, Z, diag) -> np.ndarray:
         return self._law.translation_gradient(obs, diag)
 
+    def final_epipolar_valid(self, valid: bool, estimated_valid: bool) -> float:
+        """Phase 3 is AnnLaw.ibvs_twist, which reports the estimate's own validity."""
+        return float(estimated_valid)
+
 
 MAX_NEWTON_STEPS = 3  # controller.ann.newton_steps's bound
 
@@ -232,6 +236,20 @@ class AnnLaw:
     def needs_fundamental(self) -> bool:
         """The RIVES-taught law reads F (RivesLaw's phases); the others do not."""
         return self.rives is not None
+
+    def reads_fundamental(self, memory: np.ndarray) -> bool:
+        """Whether the next frame reads F: RivesLaw's phases 1-2 (its phase 3 only records
+        it: complete_deferred_epipolar); every frame when an out-of-distribution frame may
+        run the analytic teacher instead (on_out_of_distribution "teacher")."""
+        if self.rives is None:
+            return False
+        return self.on_ood == "teacher" or self.rives.reads_fundamental(memory)
+
+    def complete_deferred_epipolar(self, *logs: np.ndarray) -> None:
+        """RivesLaw.complete_deferred_epipolar, for the RIVES-taught law (the others never
+        defer F)."""
+        if self.rives is not None:
+            self.rives.complete_deferred_epipolar(*logs)
 
     @property
     def needs_pose_error(self) -> bool:
