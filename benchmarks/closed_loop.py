@@ -3,9 +3,10 @@
 
 Floor: the same plant, command filter, integrator, InverseDynamicsController and effort
 limits, driven by a constant zero joint-rate command (no camera, estimator or controller).
-Full: the case-study diagram (projector, epipolar estimator when the law reads F, pose
-error, controller, loggers) with the IBVS, RIVES or network controller at the camera rate;
-for a law that does not read F (IBVS), the same loop estimating F is measured beside it.
+Full: the case-study diagram (projector, epipolar estimator when the law reads F, which
+computes F only for the frames whose command reads it, controller, the logger) with the
+IBVS, RIVES or network controller at the camera rate; for a law that does not read F (IBVS),
+the same loop estimating F every frame is measured beside it.
 Targets: full / floor <= 1.5 (issue 12), <= 1.8 (issue 25) for each controller. Times are
 CPU seconds of this process (time.process_time) by default, which on a shared machine track
 the unloaded wall time far better than the wall clock (--clock wall for the wall clock);

@@ -9,7 +9,10 @@
 The EpipolarEstimator is in the diagram only when the law reads F
 (`controllers.base.needs_fundamental`, e.g. RIVES); for a law that does not (IBVS), the
 controller's fundamental and epipolar_status inputs are left unconnected (the law sees F = 0,
-not valid) and nothing is estimated or logged per frame.
+not valid) and nothing is estimated per frame. The estimator computes F when the controller
+reads it, and the controller does not for a frame whose law says it does not
+(`controllers.base.reads_fundamental`: RIVES's phase 3); F and its status are not logged
+signals but computed from the logged frames after the run (simulation.simulate).
 
 With task.camera_model == "rendered" the loop's features come from an RgbdSensor and a
 MarkDetector instead (simulation.render_camera.add_rendered_detector, same output ports); the
@@ -21,10 +24,12 @@ Likewise the CameraPoseError (ground truth) is there only for a law that reads i
 camera_pose_error input is unconnected (zeros) and the pose_error log is computed after the
 run from the logged states (`ServoDiagram.camera_pose_errors`, the same numbers).
 
-The target is kinematic geometry driven by a TrajectorySource (a constant source when it is
-static). The loop logs q, v, torques, features, controller diagnostics and the ground-truth
-camera pose error through one logger per period (simulation.log_bundle): every system costs
-the simulator something at every plant step, whatever its rate.
+The target is kinematic geometry driven by a TrajectorySource; a static one is anchored
+geometry and no system (the rendered camera's keeps TargetPose, given its constant pose).
+The loop logs q, v, torques, features, controller diagnostics and the ground-truth camera
+pose error through one logger per period (simulation.log_bundle), the frame's signals in the
+plant-step logger when the frame times are its sample times: every system costs the
+simulator something at every plant step, whatever its rate.
 """
 
 from __future__ import annotations
