@@ -74,10 +74,9 @@ from vision.transforms import camera_pose_error_unchecked
 
 # Loggers sampled at the camera rate (simulation.simulate.collect_logs aligns them to frames).
 # (depth_true, depth_status: logged only with a DepthSource in the diagram, i.e. not for the
-# frame's own unchanged depths)
-FRAME_LOGGERS = ("uv", "visible", "command", "diagnostics", "memory", "epipolar_status",
-                 "fundamental", "pose_error", "depth", "depth_true", "depth_status")
-EPIPOLAR_LOGGERS = ("epipolar_status", "fundamental")  # only when the estimator is there
+# frame's own unchanged depths; F and its status are computed after the run, not logged)
+FRAME_LOGGERS = ("uv", "visible", "command", "diagnostics", "memory", "pose_error", "depth",
+                 "depth_true", "depth_status")
 
 
 @dataclass
@@ -385,7 +384,7 @@ def build_servo_diagram(
         frame_signals["depth_status"] = depth_status_port
     # (F and its status are no logged signals: logging them would estimate F on every frame;
     # simulation.simulate.collect_logs computes them from the logged frames, the same numbers)
-    frame_loggers = tuple(k for k in FRAME_LOGGERS if k not in EPIPOLAR_LOGGERS)
+    frame_loggers = FRAME_LOGGERS
     if rendered:  # the analytic projection alongside the detections
         frame_signals.update(uv_projected=projector.uv_port,
                              visible_projected=projector.visible_port,
