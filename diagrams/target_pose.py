@@ -154,6 +154,7 @@ class StaticTarget:
         self._X_WT = pose_from_vector(self.pose_vector)
         self.X_WT = self._X_WT.GetAsMatrix4()
         self.source_id = scene_graph.RegisterSource("target")
+        self.frame_id = scene_graph.world_frame_id()  # (anchored geometry: the world frame)
         if illustrate:
             register_target_visuals(self, scene_graph, p_TM, size_m)
 
