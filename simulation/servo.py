@@ -136,12 +136,19 @@ class ServoDiagram:
         )
 
 
+# The frame's signals share the plant-step logger only in runs up to this long: the shared
+# logger stores them at every plant step (m times over, ~60 floats more a step: 29 MB for
+# 60 s), a logger of its own at the camera rate only.
+SHARED_FRAME_LOG_MAX_S = 60.0
+
+
 def frame_sample_stride(period_s: float, dt: float, duration_s: float) -> int | None:
     """m when every frame time k T (k up to the run's end, and one frame beyond) is exactly
     the plant-step logger's sample time (k m) dt, as Drake computes both (a periodic event's
-    times are k x period); else None (e.g. T = 0.05 s: 3 x 0.05 != 150 x 0.001)."""
+    times are k x period), in a run of at most SHARED_FRAME_LOG_MAX_S; else None (e.g.
+    T = 0.05 s: 3 x 0.05 != 150 x 0.001)."""
     m = round(period_s / dt)
-    if m < 1 or abs(period_s / dt - m) > 1e-9:
+    if m < 1 or abs(period_s / dt - m) > 1e-9 or duration_s > SHARED_FRAME_LOG_MAX_S:
         return None
     k = np.arange(int(np.ceil(duration_s / period_s)) + 2, dtype=float)
     return m if np.array_equal(k * period_s, (k * m) * dt) else None

@@ -143,7 +143,8 @@ def test_the_frame_signals_in_the_plant_step_logger_log_what_a_camera_rate_logge
 
 def test_frame_sample_stride_only_where_every_frame_time_is_a_plant_sample_time():
     assert frame_sample_stride(0.02, 0.001, 5.0) == 20
-    assert frame_sample_stride(0.01, 0.001, 100.0) == 10
+    assert frame_sample_stride(0.01, 0.001, 60.0) == 10
+    assert frame_sample_stride(0.01, 0.001, 61.0) is None  # (a long run: memory)
     # 3 x 0.05 = 0.15000000000000002 but 150 x 0.001 = 0.15: not the same instant
     assert 3 * 0.05 != 150 * 0.001
     assert frame_sample_stride(0.05, 0.001, 5.0) is None
