@@ -18,14 +18,19 @@ the floor and the full loops of this code and of DIR's, each repeat in two proce
 own, alternated (so load drifts hit both alike), and prints both codes' ratios and their
 change instead (no profile).
 
+`--lower-bound` adds, for each controller, the same diagram with the projector's and the
+controller's per-frame updates no-ops (no_op_updates): what the diagram's systems, events and
+logger cost without the frame's Python work.
+
     python benchmarks/closed_loop.py [--controller ibvs|rives|ann|all] [--repeats 5]
                                      [--duration 5] [--rate 50] [--clock cpu|wall]
-                                     [--no-profile] [--against DIR]
+                                     [--no-profile] [--lower-bound] [--against DIR]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import cProfile
 import json
 import os
@@ -76,6 +81,23 @@ def full_simulator(task, law, epipolar=None):
     sim = Simulator(servo.diagram)
     servo.set_initial_conditions(sim.get_mutable_context(), task.q0)
     return sim
+
+
+@contextlib.contextmanager
+def no_op_updates():
+    """Diagrams built inside have the projector's and the controller's per-frame updates as
+    no-ops (so the estimator, which computes F when the controller reads it, is idle too):
+    the diagram's own cost without the frame's Python work. A measurement only."""
+    from diagrams.feature_projector import CameraFeatureProjector
+    from diagrams.servo_controller import VisualServoController
+
+    saved = CameraFeatureProjector._sample, VisualServoController._update
+    CameraFeatureProjector._sample = VisualServoController._update = (
+        lambda self, context, discrete_state: None)
+    try:
+        yield
+    finally:
+        CameraFeatureProjector._sample, VisualServoController._update = saved
 
 
 CLOCKS = {"cpu": time.process_time, "wall": time.perf_counter}
@@ -158,6 +180,8 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=50.0)
     ap.add_argument("--clock", default="cpu", choices=list(CLOCKS))
     ap.add_argument("--no-profile", action="store_true")
+    ap.add_argument("--lower-bound", action="store_true",
+                    help="also the diagrams with the per-frame updates no-ops")
     ap.add_argument("--against", type=Path, default=None,
                     help="a checkout of other code to measure in the same run")
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
@@ -187,6 +211,7 @@ def main() -> None:
     with_f = [name for name, (s, task) in cases.items()
               if not needs_fundamental(make_law(s, task, kin))]
     full_f = {name: [] for name in with_f}
+    no_op = {name: [] for name in names} if args.lower_bound else {}
     for _ in range(args.repeats):  # interleaved, so drifts in machine load hit all alike
         floor.append(timed(lambda: floor_simulator(task0), args.duration, clock))
         for name, (s, task) in cases.items():
@@ -195,6 +220,10 @@ def main() -> None:
             if name in full_f:
                 full_f[name].append(timed(lambda s=s, task=task: full_simulator(
                     task, make_law(s, task, kin), epipolar=True), args.duration, clock))
+            if name in no_op:
+                with no_op_updates():
+                    no_op[name].append(timed(lambda s=s, task=task: full_simulator(
+                        task, make_law(s, task, kin)), args.duration, clock))
             law = make_law(s, task, kin)
             t0 = clock()
             simulate_task(task, law, kinematics=kin)
@@ -213,6 +242,10 @@ def main() -> None:
             h = float(np.median(full_f[name]))
             print(f"{'  same, estimating F':31s}{h:10.3f}{args.duration / h:8.2f}"
                   f"{h / f:8.2f}  (F not read by {name}: {100 * (1 - g / h):.1f} % saved)")
+        if name in no_op:
+            h = float(np.median(no_op[name]))
+            print(f"{'  same, updates no-op':31s}{h:10.3f}{args.duration / h:8.2f}"
+                  f"{h / f:8.2f}  (the diagram's own cost: the lower bound)")
     print("a whole run as run.py does it (simulate_task: build, run with its watch, logs, "
           "summary):")
     for name in names:
