@@ -13,11 +13,11 @@ outputs  joint_velocity_command (6 rad/s, held between frames), diagnostics (see
          controllers.base.DIAGNOSTICS), memory (the law's memory_size() floats)
 
 A law that reads F may say frame by frame that the next command does not
-(`controllers.base.reads_fundamental(law, memory)`, e.g. RIVES's phase 3): the controller
-then does not read the fundamental and epipolar_status inputs for that frame, so a lazily
-computed estimate (diagrams.epipolar_estimator) is not computed at all, and the law sees
-Observation.epipolar_deferred (the loop fills in the law's record of F after the run). The
-first frame always reads them.
+(`controllers.base.reads_fundamental(law, memory)`, e.g. RIVES's phase 3): with
+`defer_fundamental` the controller then does not read the fundamental and epipolar_status
+inputs for that frame, so a lazily computed estimate (diagrams.epipolar_estimator) is not
+computed at all, and the law sees Observation.epipolar_deferred (the loop fills in the
+law's record of F after the run). The first frame always reads them.
 
 The law runs in a periodic discrete update at the camera rate. Its offset defaults to one
 plant step after the camera's sample, so the command uses the frame just taken.
@@ -51,8 +51,11 @@ from vision.epipolar_estimate import EPIPOLAR_STATUS
 class VisualServoController(LeafSystem):
     def __init__(self, law: ServoLaw, num_points: int, offset_s: float = 1e-3,
                  boundary_offset_s: float | None = None,
-                 uv_desired: np.ndarray | None = None) -> None:
-        """uv_desired (N, 2) px: the desired features, a constant (the input is not read)."""
+                 uv_desired: np.ndarray | None = None,
+                 defer_fundamental: bool = False) -> None:
+        """uv_desired (N, 2) px: the desired features, a constant (the input is not read).
+        defer_fundamental: skip F for the frames whose law says it does not read it (for a
+        diagram that fills in the law's records of F after the run, simulation.servo)."""
         super().__init__()
         self.law = law
         self.N = num_points
@@ -103,7 +106,7 @@ class VisualServoController(LeafSystem):
             default.setflags(write=False)
         # The law's per-frame say on F (None: it reads F on every frame, or on none).
         self._reads_fundamental = getattr(law, "reads_fundamental", None) \
-            if needs_fundamental(law) else None
+            if needs_fundamental(law) and defer_fundamental else None
         self._first_update_s = offset_s + 0.5 * law.period_s  # (before the second frame)
         self._ports_when = {
             c: required + [p for p, ci in zip(self._optional_ports, c, strict=True) if ci]

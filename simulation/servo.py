@@ -338,7 +338,7 @@ def build_servo_diagram(
 
     controller = builder.AddSystem(VisualServoController(
         law, n, offset_s=dt, boundary_offset_s=None if depth_source is not None else 0.5 * dt,
-        uv_desired=task.uv_desired))
+        uv_desired=task.uv_desired, defer_fundamental=estimator is not None))
     builder.Connect(camera_out.uv_port, controller.uv_port)
     builder.Connect(depth_port, controller.depth_port)
     builder.Connect(camera_out.visible_port, controller.visible_port)

@@ -150,3 +150,42 @@ def test_frame_sample_stride_only_where_every_frame_time_is_a_plant_sample_time(
     assert frame_sample_stride(0.05, 0.001, 5.0) is None
     assert frame_sample_stride(0.05, 0.001, 0.05) == 50  # (frames 0-2 only: 0.15 is the 4th)
     assert frame_sample_stride(1 / 30, 0.001, 5.0) is None  # not a whole number of steps
+
+
+@pytest.mark.parametrize("defer", [False, True])
+def test_the_controller_skips_f_only_when_deferring_and_the_law_does_not_read_it(kin, defer):
+    """In phase 3 a controller built with defer_fundamental does not read its F inputs (a
+    NaN there is never seen) and the law sees epipolar_deferred; one built without reads
+    them, as any standalone controller does (the NaN is refused, naming the port)."""
+    from pydrake.systems.analysis import Simulator
+
+    from diagrams.ports import NonFiniteInputError
+    from diagrams.servo_controller import VisualServoController
+
+    s = load_scenario("rives")
+    task = resolve_task(s, kin)
+    law = make_law(s, task, kin)
+    ctl = VisualServoController(law, task.num_points, defer_fundamental=defer)
+    ctx = ctl.CreateDefaultContext()
+    uv_d = task.uv_desired.reshape(-1)
+    for name, v in {"uv": uv_d + 2.0, "uv_desired": uv_d, "depth": task.Z_desired,
+                    "visible": np.ones(8), "robot_state": np.r_[task.q0, np.zeros(6)],
+                    "fundamental": np.full(9, np.nan), "epipolar_status": np.zeros(4)}.items():
+        ctl.GetInputPort(name).FixValue(ctx, v)
+    memory = law.initial_memory()
+    memory[0] = 3.0  # phase 3
+    ctl.set_memory(ctx, memory)
+    sim = Simulator(ctl, ctx)
+    if not defer:
+        with pytest.raises(NonFiniteInputError, match="input port 'fundamental'"):
+            sim.AdvanceTo(0.03)
+        return
+    ctx.SetTime(0.001)  # the first frame reads F, whatever the phase
+    with pytest.raises(NonFiniteInputError, match="input port 'fundamental'"):
+        ctl.observation(ctx, memory)
+    ctx.SetTime(0.021)
+    obs = ctl.observation(ctx, memory)
+    assert obs.epipolar_deferred and not obs.epipolar_valid and not obs.F.any()
+    memory[0] = 2.0
+    with pytest.raises(NonFiniteInputError, match="input port 'fundamental'"):
+        ctl.observation(ctx, memory)  # phase 2 reads F
