@@ -92,7 +92,8 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_epipolar_estimator.py", "tests/test_rendered_camera.py",
                   "tests/test_speed_kernels.py", "tests/test_diagram_ports.py",
                   "tests/test_sensing_path.py", "tests/test_fault_wiring.py",
-                  "tests/test_mut_seed5_diagrams.py", "tests/test_leaf_depth_source.py"],
+                  "tests/test_mut_seed5_diagrams.py", "tests/test_leaf_depth_source.py",
+                  "tests/test_lean_loop.py"],
     },
     # simulation/ without the three modules whose behaviour is a process or a picture, not a
     # value (docs/mutation.md): x_display.py (Xvfb's process handling, tested by killing
