@@ -83,7 +83,8 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_law_pbvs.py", "tests/test_law_ibvs2half.py",
                   "tests/test_law_partitioned.py", "tests/test_gain_schedule.py",
                   "tests/test_large_rotation_laws.py", "tests/test_law_inputs.py",
-                  "tests/test_mut_seed5_laws.py"],
+                  "tests/test_mut_seed5_laws.py", "tests/test_lean_loop.py",
+                  "tests/test_mut_laws_seed6.py"],
     },
     "diagrams": {
         "source_paths": ["diagrams/"],
