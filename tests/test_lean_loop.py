@@ -149,6 +149,8 @@ def test_frame_sample_stride_only_where_every_frame_time_is_a_plant_sample_time(
     assert 3 * 0.05 != 150 * 0.001
     assert frame_sample_stride(0.05, 0.001, 5.0) is None
     assert frame_sample_stride(0.05, 0.001, 0.05) == 50  # (frames 0-2 only: 0.15 is the 4th)
+    # a 0.1 s run: frames 0-2 and the one beyond, k = 3 at 0.15 s: not the same instant
+    assert frame_sample_stride(0.05, 0.001, 0.1) is None
     assert frame_sample_stride(1 / 30, 0.001, 5.0) is None  # not a whole number of steps
 
 

@@ -122,7 +122,8 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_ann_scenario_params.py", "tests/test_gain_schedule.py",
                   "tests/test_versus.py", "tests/test_loop_logging.py",
                   "tests/test_mut_simulation_seed4.py", "tests/test_rendered_metrics.py",
-                  "tests/test_scenarios_case_study_task.py", "tests/test_lean_loop.py"],
+                  "tests/test_scenarios_case_study_task.py", "tests/test_lean_loop.py",
+                  "tests/test_mut_simulation_seed7.py"],
         "deselect": "not ray",
     },
     # experiments/ without what is a process, a Ray cluster or a picture (docs/mutation.md):
