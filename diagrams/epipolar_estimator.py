@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
-from diagrams.ports import read_finite_inputs
+from diagrams.ports import constant_features, read_finite_inputs
 from vision.epipolar_estimate import EPIPOLAR_STATUS, estimate_epipolar_unchecked
 
 
@@ -37,13 +37,9 @@ class EpipolarEstimator(LeafSystem):
         self.uv_port = self.DeclareVectorInputPort("uv", 2 * n)
         self.uv_desired_port = self.DeclareVectorInputPort("uv_desired", 2 * n)
         self.visible_port = self.DeclareVectorInputPort("visible", n)
-        self._uv_desired = None
+        self._uv_desired = constant_features(self, uv_desired, n)
         self._inputs = [self.uv_port, self.uv_desired_port, self.visible_port]
-        if uv_desired is not None:
-            self._uv_desired = np.array(uv_desired, dtype=float).reshape(n, 2)
-            if not np.isfinite(self._uv_desired).all():
-                raise ValueError(f"{self.get_name()}: uv_desired must be finite")
-            self._uv_desired.setflags(write=False)
+        if self._uv_desired is not None:
             self._inputs = [self.uv_port, self.visible_port]
         # (the inputs' bytes, the estimate (F (9,), e_cur, e_des, status)): a pure memo, so
         # the four ports of one frame share one estimate

@@ -23,6 +23,18 @@ def check_port_value(system: LeafSystem, port: InputPort, context: Context, valu
     return value
 
 
+def constant_features(system: LeafSystem, uv_desired, num_points: int) -> np.ndarray | None:
+    """The desired features given at construction, (N, 2) px read-only (None: not given,
+    read from the uv_desired input); a non-finite value is refused naming `system`."""
+    if uv_desired is None:
+        return None
+    uv = np.array(uv_desired, dtype=float).reshape(num_points, 2)
+    if not np.isfinite(uv).all():
+        raise ValueError(f"{system.get_name()}: uv_desired must be finite")
+    uv.setflags(write=False)
+    return uv
+
+
 def read_finite_inputs(
     system: LeafSystem, ports: list[InputPort], context: Context
 ) -> list[np.ndarray]:

@@ -44,7 +44,7 @@ from controllers.base import (
     finite_or_zero,
     needs_fundamental,
 )
-from diagrams.ports import declare_state_outputs, read_finite_inputs
+from diagrams.ports import constant_features, declare_state_outputs, read_finite_inputs
 from vision.epipolar_estimate import EPIPOLAR_STATUS
 
 
@@ -87,12 +87,7 @@ class VisualServoController(LeafSystem):
         self.command_port = ports["joint_velocity_command"]
         self.memory_port = ports["memory"]
         self.diagnostics_port = ports["diagnostics"]
-        self._uv_desired = None
-        if uv_desired is not None:
-            self._uv_desired = np.array(uv_desired, dtype=float).reshape(num_points, 2)
-            if not np.isfinite(self._uv_desired).all():
-                raise ValueError(f"{self.get_name()}: uv_desired must be finite")
-            self._uv_desired.setflags(write=False)
+        self._uv_desired = constant_features(self, uv_desired, num_points)
         required = [self.uv_port, self.uv_desired_port, self.depth_port, self.visible_port,
                     self.robot_state_port]
         if self._uv_desired is not None:

@@ -191,3 +191,20 @@ def test_the_controller_skips_f_only_when_deferring_and_the_law_does_not_read_it
     memory[0] = 2.0
     with pytest.raises(NonFiniteInputError, match="input port 'fundamental'"):
         ctl.observation(ctx, memory)  # phase 2 reads F
+
+
+def test_constant_desired_features_are_checked_and_read_only(kin):
+    from diagrams.epipolar_estimator import EpipolarEstimator
+    from diagrams.servo_controller import VisualServoController
+
+    s = load_scenario("rives")
+    task = resolve_task(s, kin)
+    bad = task.uv_desired.copy()
+    bad[3, 1] = np.nan
+    est = EpipolarEstimator(task.num_points, uv_desired=task.uv_desired)
+    np.testing.assert_array_equal(est.uv_desired, task.uv_desired.reshape(-1, 2))
+    assert not est.uv_desired.flags.writeable
+    with pytest.raises(ValueError, match="uv_desired must be finite"):
+        EpipolarEstimator(task.num_points, uv_desired=bad)
+    with pytest.raises(ValueError, match="rives_controller: uv_desired must be finite"):
+        VisualServoController(make_law(s, task, kin), task.num_points, uv_desired=bad)
