@@ -21,8 +21,15 @@ from pathlib import Path
 
 import numpy as np
 
-from common.seeds import SEED_LIMIT
-from experiments.cli import add_meshcat, add_output, add_overrides, float_in, int_in, record_stop_in
+from experiments.cli import (
+    add_meshcat,
+    add_output,
+    add_overrides,
+    float_in,
+    int_in,
+    record_stop_in,
+    seed_arg,
+)
 from models.kinematics import PumaKinematics
 from simulation.calibration import (
     INTRINSICS,
@@ -157,8 +164,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=("lsq", "dlt"),
                    help="least squares (Eq. 20-23) or DLT (default: the scenario's "
                         "calibration.method)")
-    p.add_argument("--seed", type=int_in(0, SEED_LIMIT - 1),
-                   help="seed of the views' noise (default: the scenario's seed)")
+    p.add_argument("--seed", type=seed_arg,
+                   help="seed of the views' noise, in [0, 2^32) (default: the scenario's seed)")
     p.add_argument("--trials", type=int_in(1, 10_000), default=10,
                    help="trials per noise level of the sweep (default: %(default)s; at most "
                         "10000)")

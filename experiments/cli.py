@@ -8,6 +8,7 @@
     --set KEY=VALUE      override a scenario key (repeatable)
     --workers N          worker processes of a batch job
     --backend local|ray  where a batch job runs;  --address ADDR  a Ray cluster to join
+    --seed S             a command's seed: one 32-bit word, [0, 2^32) (common.seeds)
 
 Every flag is checked by its `type=` validator before a command starts any work: a bad value
 is exit 2 with argparse's `error: argument --flag: ...` naming the flag, the value and the
@@ -26,6 +27,8 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
+
+from common.seeds import SEED_LIMIT
 
 LOCAL_HOST = "localhost"
 MAX_WORKERS = 1024  # --workers above this is refused; the local pool uses at most the CPUs
@@ -62,6 +65,18 @@ def float_in(lo: float, hi: float, lo_open: bool = False) -> Callable[[str], flo
         return v
     parse.__name__ = "number"
     return parse
+
+
+def seed_arg(text: str) -> int:
+    """argparse type of --seed: an integer in [0, 2^32), one 32-bit word (common.seeds:
+    numpy would split a larger seed into words that alias another stream)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if not 0 <= v < SEED_LIMIT:
+        raise argparse.ArgumentTypeError(f"must be in [0, 2^32), got {v}")
+    return v
 
 
 def workers_arg(text: str) -> int:

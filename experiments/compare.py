@@ -29,7 +29,6 @@ from pathlib import Path
 
 from common import seeds
 from common.paths import PROJECT_ROOT
-from common.seeds import SEED_LIMIT
 from experiments.cli import (
     MAX_STEPS,
     MAX_TASKS,
@@ -38,6 +37,7 @@ from experiments.cli import (
     float_in,
     int_in,
     record_stop_in,
+    seed_arg,
 )
 from experiments.evaluation import (
     EVAL_RANGES,
@@ -85,7 +85,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int_in(1, MAX_STEPS), default=250,
                    help=f"frames per rollout (default: %(default)s; at most {MAX_STEPS})")
     add_batch(p, workers=2)  # --workers, --backend, --address (experiments.parallel)
-    p.add_argument("--seed", type=int, default=12345,
+    p.add_argument("--seed", type=seed_arg, default=12345,
                    help="evaluation seed, in [0, 2^32) (default: %(default)s)")
     add_output(p, "out/compare")  # --out, --quiet (alias --no-progress)
     p.add_argument("--no-drake", action="store_true", help="skip the Drake-loop case study")
@@ -105,9 +105,6 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str]) -> int:
     args = parser().parse_args(argv)
-    if not 0 <= args.seed < SEED_LIMIT:  # one word (common.seeds.SEED_LIMIT)
-        print(f"error: --seed must be in [0, 2^32), got {args.seed}", file=sys.stderr)
-        return 2
     milli = [int(round(SCALE_RESOLUTION * s)) for s in args.scales]
     if len(set(milli)) < len(milli) or min(milli) < 1:
         print(f"error: --scales {args.scales}: scales must be >= 0.001 and differ by at least "

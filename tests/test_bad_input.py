@@ -337,7 +337,7 @@ def _refused(capsys, argv: list[str]) -> str:
     (["montecarlo", "--trials", "0"], "argument --trials: must be in [1, 100000], got 0"),
     (["montecarlo", "--duration", "inf"], "argument --duration: must be a finite number"),
     (["montecarlo", "--stop-after", "nan"], "argument --stop-after: must be a finite number"),
-    (["montecarlo", "--seed", "-1"], "--seed must be in [0, 2^32), got -1"),
+    (["montecarlo", "--seed", "-1"], "argument --seed: must be in [0, 2^32), got -1"),
     (["compare", "--tasks", "0"], "argument --tasks: must be in [1, 100000], got 0"),
     (["compare", "--tasks", "-3"], "argument --tasks: must be in [1, 100000], got -3"),
     (["compare", "--sweep-tasks", "0"], "argument --sweep-tasks: must be in [1, 100000]"),
@@ -355,6 +355,34 @@ def _refused(capsys, argv: list[str]) -> str:
 ])
 def test_sizes_and_values_are_refused_by_name_before_any_work(capsys, argv, what):
     assert what in _refused(capsys, argv)
+
+
+SEED_COMMANDS = ("montecarlo", "compare", "train", "calibrate")
+
+
+@pytest.mark.parametrize("bad, says", [
+    ("-1", "must be in [0, 2^32), got -1"),
+    ("4294967296", "must be in [0, 2^32), got 4294967296"),  # 2^32: one past the last word
+    ("x", "expected an integer, got 'x'"),
+])
+@pytest.mark.parametrize("cmd", SEED_COMMANDS)
+def test_every_commands_seed_is_checked_at_parse_time_with_one_message(capsys, cmd, bad, says):
+    """--seed of each command is one 32-bit word, refused by its parser (SystemExit 2 from
+    argparse, before main does anything) with the same words, naming the flag and the bound."""
+    err = _refused(capsys, [cmd, "--seed", bad])
+    assert f"run.py {cmd}: error: argument --seed: {says}" in err, err
+
+
+@pytest.mark.parametrize("cmd", SEED_COMMANDS)
+def test_every_commands_seed_takes_both_ends_of_the_word(cmd):
+    from experiments import calibrate, compare
+    from experiments.montecarlo import cli as mc_cli
+    from experiments.training import cli as train_cli
+
+    parse = {"montecarlo": mc_cli.parse_args, "calibrate": calibrate.parse_args,
+             "compare": compare.parser().parse_args, "train": train_cli.parser().parse_args}[cmd]
+    assert parse(["--seed", "0"]).seed == 0
+    assert parse(["--seed", "4294967295"]).seed == 2**32 - 1
 
 
 def test_a_meshcat_host_that_is_not_this_machine_is_refused_at_once(capsys):

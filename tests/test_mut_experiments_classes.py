@@ -108,7 +108,7 @@ COMMANDS = {
             Opt(["--trials"], "trials", 50, given=["7"], value=7, bad=["100001"],
                 says="must be in [1, 100000], got 100001", shows="default: 50"),
             Opt(["--seed"], "seed", 0, given=["4294967295"], value=4294967295, bad=["x"],
-                says="invalid int value: 'x'", shows="default: 0"),
+                says="expected an integer, got 'x'", shows="default: 0"),
             Opt(["--scenario"], "scenario", "case_study", given=["rives"], value="rives",
                 shows="default: case_study"),
             _set(),
@@ -139,7 +139,7 @@ COMMANDS = {
                 choices=("lsq", "dlt"), bad=["svd"], says="invalid choice: 'svd'",
                 shows="default: the scenario's"),
             Opt(["--seed"], "seed", None, given=["0"], value=0, bad=["4294967296"],
-                says="must be in [0, 4294967295], got 4294967296",
+                says="must be in [0, 2^32), got 4294967296",
                 shows="default: the scenario's seed"),
             Opt(["--trials"], "trials", 10, given=["10000"], value=10000, bad=["0"],
                 says="must be in [1, 10000], got 0", shows="default: 10"),
@@ -169,7 +169,7 @@ COMMANDS = {
                 says="must be in [1, 100000], got 0", shows="default: 250"),
             *_batch(2, "default 2;"),
             Opt(["--seed"], "seed", 12345, given=["7"], value=7, bad=["x"],
-                says="invalid int value: 'x'", shows="default: 12345"),
+                says="expected an integer, got 'x'", shows="default: 12345"),
             _out(default="out/compare"),
             Opt(["--no-drake"], "no_drake", False, TRUE, shows="skip the Drake-loop"),
             Opt(["--newton-steps"], "newton_steps", 1, given=["0"], value=0, metavar="0..3",
@@ -214,7 +214,7 @@ COMMANDS = {
             *_batch(None, "default the config's workers"),
             _out(shows="default: the config's out_dir"),
             Opt(["--seed"], "seed", None, given=["4294967295"], value=4294967295,
-                bad=["4294967296"], says="must be in [0, 4294967295], got 4294967296",
+                bad=["4294967296"], says="must be in [0, 2^32), got 4294967296",
                 shows="default: the config's seed"),
             Opt(["--install"], "install", None, given=[], value=CKPT, nargs="?",
                 metavar="PATH", bad=["{tmp}"], says="is a folder, expected a file path",
@@ -352,8 +352,8 @@ def test_an_unknown_flag_is_exit_2_naming_the_command_and_the_flag(cmd, capsys):
 
 
 @pytest.mark.parametrize("argv,says", [
-    (["--seed", "4294967296"], "--seed must be in [0, 2^32), got 4294967296"),
-    (["--seed", "-1"], "--seed must be in [0, 2^32), got -1"),
+    (["--seed", "4294967296"], "argument --seed: must be in [0, 2^32), got 4294967296"),
+    (["--seed", "-1"], "argument --seed: must be in [0, 2^32), got -1"),
     (["--address", "10.0.0.1:6379"], "--address '10.0.0.1:6379' joins a Ray cluster: it "
                                      "needs --backend ray"),
 ])

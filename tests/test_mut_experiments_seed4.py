@@ -137,7 +137,7 @@ def test_montecarlo_seed_is_one_32_bit_word(capsys):
             assert e.code == 2
         else:
             raise AssertionError(f"--seed {bad} was accepted")
-        assert f"--seed must be in [0, 2^32), got {bad}" in capsys.readouterr().err
+        assert f"argument --seed: must be in [0, 2^32), got {bad}" in capsys.readouterr().err
 
 
 def test_the_live_view_host_is_an_address_of_this_machine():

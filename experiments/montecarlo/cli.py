@@ -14,10 +14,17 @@ from pathlib import Path
 import numpy as np
 
 import experiments.montecarlo.judge as judge
-from common.seeds import SEED_LIMIT
 from common.signals import stop_exit_code, stop_status
 from experiments import parallel
-from experiments.cli import add_batch, add_meshcat, add_output, add_overrides, float_in, int_in
+from experiments.cli import (
+    add_batch,
+    add_meshcat,
+    add_output,
+    add_overrides,
+    float_in,
+    int_in,
+    seed_arg,
+)
 from experiments.montecarlo.stream import (
     STREAM_NAME,
     ResumeError,
@@ -61,7 +68,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--trials", type=int_in(1, MAX_TRIALS), default=50,
                    help=f"random tasks per configuration (default: %(default)s; at most "
                         f"{MAX_TRIALS}; a run holds at most {MAX_TOTAL_TRIALS} trials in all)")
-    p.add_argument("--seed", type=int, default=0,
+    p.add_argument("--seed", type=seed_arg, default=0,
                    help="seed of the trials' draws, in [0, 2^32) (default: %(default)s)")
     p.add_argument("--scenario", default=DEFAULT_SCENARIO,
                    help="scenario name or YAML path (default: %(default)s)")
@@ -90,12 +97,9 @@ def parser() -> argparse.ArgumentParser:
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = parser()
     args = p.parse_args(argv)
-    if not 0 <= args.seed < SEED_LIMIT:  # one 32-bit word in trial_rng: no overlap of streams
-        p.error(f"--seed must be in [0, 2^32), got {args.seed}")
     if args.address is not None and args.backend != "ray":
         p.error(f"--address {args.address!r} joins a Ray cluster: it needs --backend ray")
     return args
-
 
 
 def split_special(items: list[str], source: str) -> tuple[list[str], dict]:

@@ -20,7 +20,6 @@ import sys
 from pathlib import Path
 
 from common.paths import PROJECT_ROOT
-from common.seeds import SEED_LIMIT
 from controllers.ann.teachers import TEACHERS
 from experiments.cli import (
     MAX_STEPS,
@@ -30,6 +29,7 @@ from experiments.cli import (
     int_in,
     out_file_arg,
     record_stop_in,
+    seed_arg,
     yaml_file_arg,
 )
 from experiments.training.train import TRAINING_DIR
@@ -52,7 +52,7 @@ def parser() -> argparse.ArgumentParser:
                         "networks.epochs)")
     add_batch(p, default_help="the config's workers")  # and --backend, --address
     add_output(p, None, "the config's out_dir")  # --out, --quiet (alias --no-progress)
-    p.add_argument("--seed", type=int_in(0, SEED_LIMIT - 1),
+    p.add_argument("--seed", type=seed_arg,
                    help="training seed, in [0, 2^32) (default: the config's seed)")
     p.add_argument("--install", nargs="?", const=str(DEFAULT_CHECKPOINT), type=out_file_arg,
                    metavar="PATH", help="copy the checkpoint to PATH "
