@@ -477,15 +477,10 @@ def token_available() -> bool:
 
 
 def _is_loopback_address(address: str) -> bool:
-    import ipaddress
+    """Whether a Ray address ([scheme://]host:port) is on this machine (common.net)."""
+    from common.net import is_loopback_host
 
-    host = address.split("://")[-1].rsplit(":", 1)[0].strip("[]")
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
+    return is_loopback_host(address.split("://")[-1].rsplit(":", 1)[0].strip("[]"))
 
 
 def join_ray(address: str) -> None:

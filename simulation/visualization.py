@@ -14,6 +14,7 @@ from pydrake.geometry import (
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.plant import MultibodyPlant
 
+from common.net import is_loopback_host
 from vision.camera import PinholeCamera
 
 FRUSTUM_COLOR = np.array([0.1, 0.5, 1.0, 0.9])
@@ -86,7 +87,6 @@ def add_pedestal(scene_graph: SceneGraph, source_id, p_W_top: np.ndarray) -> Non
     scene_graph.RegisterAnchoredGeometry(source_id, geom)
 
 
-LOOPBACK_HOSTS = ("localhost", "127.0.0.1", "::1")
 ALL_INTERFACES = ("*", "0.0.0.0", "::")
 
 
@@ -111,7 +111,7 @@ def meshcat_params(host: str = "localhost", port: int | None = None):
     note = ""
     if host in ALL_INTERFACES:
         params.web_url_pattern = "http://localhost:{port}"
-    if host not in LOOPBACK_HOSTS:
+    if not is_loopback_host(host):  # 127.0.0.0/8 and ::1 too (common.net)
         note = (f"warning: the Meshcat live view listens on {host}, not only on this machine: "
                 "anyone who can reach it can open the scene and its controls")
     return params, note
