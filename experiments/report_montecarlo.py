@@ -125,18 +125,16 @@ def figure_all_sweeps(summary: dict, keys: list[str]):
     return fig
 
 
-def figure_final_error(rows: list[dict], summary: dict):
-    """Empirical CDF of the final RMS feature error per controller (log x)."""
-    fig, ax = plt.subplots(figsize=(6.0, 3.8))
-    controllers = [c for c, st in summary["controllers"].items() if "error" not in st]
-    for i, name in enumerate(controllers):
-        e = np.sort([float(r.get("final_true_error_px", np.inf)) for r in rows
-                     if r["controller"] == name])
+def plot_final_error_cdf(ax, errors: dict[str, list[float]]) -> None:
+    """On `ax`: the empirical CDF of each label's final RMS feature errors (px, log x; a
+    non-finite error is drawn at 1e4 px), colour C<i> for the i-th label, and the 1 px line."""
+    for i, (label, values) in enumerate(errors.items()):
+        e = np.sort(np.asarray(values, float))
         if len(e) == 0:
             continue
         e = np.where(np.isfinite(e), e, 1e4)
         ax.step(np.maximum(e, 1e-4), np.arange(1, len(e) + 1) / len(e), where="post",
-                color=f"C{i}", label=f"{name} ({len(e)} trials)")
+                color=f"C{i}", label=f"{label} ({len(e)} trials)")
     thr = 1.0
     ax.axvline(thr, color="k", ls="--", lw=0.8, label=f"{thr} px")
     ax.set_xscale("log")
@@ -144,6 +142,14 @@ def figure_final_error(rows: list[dict], summary: dict):
     ax.set_ylabel("fraction of trials")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
+
+
+def figure_final_error(rows: list[dict], summary: dict):
+    """Empirical CDF of the final RMS feature error per controller (log x)."""
+    fig, ax = plt.subplots(figsize=(6.0, 3.8))
+    controllers = [c for c, st in summary["controllers"].items() if "error" not in st]
+    plot_final_error_cdf(ax, {name: [float(r.get("final_true_error_px", np.inf)) for r in rows
+                                     if r["controller"] == name] for name in controllers})
     ax.set_title("final feature error, all trials")
     return fig
 

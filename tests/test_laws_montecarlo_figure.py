@@ -1,0 +1,156 @@
+"""tools/laws_montecarlo_figure.py: the new laws' Monte Carlo figure is drawn from result files.
+
+Known answers: small result files written here (a summary and the trials.csv that
+`run.py montecarlo` writes, through its own CSV writer) with hand-picked final errors, whose
+empirical CDF is the sorted errors against 1/n, 2/n, ..., 1; a trials file that is not its
+summary's run is refused by name; and on the six stored runs docs/laws.md's table (200
+trials each, its p50 / p95 final errors) is what the figure plots.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib.util
+import json
+import math
+import subprocess
+import sys
+
+import matplotlib.image
+import matplotlib.pyplot as plt
+import numpy as np
+import pytest
+
+from common.paths import PROJECT_ROOT
+from experiments.montecarlo.stream import rows_to_csv
+
+TOOL = PROJECT_ROOT / "tools" / "laws_montecarlo_figure.py"
+FAULTS = ["faults.pixel_noise_px=0.5", "faults.latency_frames=1"]
+
+
+@functools.cache
+def _tool():
+    """The script as a module (registered, as its dataclass needs)."""
+    spec = importlib.util.spec_from_file_location("laws_montecarlo_figure", TOOL)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _write_run(folder, law, errors, overrides=(), p50=None, trials=None, as_folder=True):
+    """A run's summary.json and trials.csv (`run.py montecarlo`'s layout, or NAME.json and
+    NAME.trials.csv); an error None is a trial that failed before it measured one."""
+    rows = [{"config": "baseline", "controller": law, "trial": i,
+             "status": "converged" if e is not None else "exception",
+             **({"final_true_error_px": e} if e is not None else {})}
+            for i, e in enumerate(errors)]
+    summary = {"meta": {"scenario": "case_study", "trials_per_config": len(errors), "seed": 0,
+                        "loop": "drake", "overrides": list(overrides)},
+               "controllers": {law: {"trials": len(errors) if trials is None else trials,
+                                     "final_error_px_p50": p50}}}
+    if as_folder:
+        folder.mkdir(parents=True)
+        summary_path, trials_path = folder / "summary.json", folder / "trials.csv"
+    else:
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        summary_path, trials_path = folder.with_suffix(".json"), folder.with_suffix(".trials.csv")
+    summary_path.write_text(json.dumps(summary))
+    trials_path.write_text(rows_to_csv(rows))
+    return folder if as_folder else summary_path
+
+
+def _no_trials(summary_path):
+    summary_path.with_suffix(".trials.csv").unlink()
+    return summary_path
+
+
+@pytest.fixture
+def runs(tmp_path):
+    """A folder run without faults and a stored NAME.json run with them (hand-picked p50s:
+    the middle trial of 3; the 2nd smallest of 4, a failed trial counting as inf)."""
+    a = _write_run(tmp_path / "mc_a", "pbvs", [0.3, 0.1, 0.2], p50=0.2)
+    b = _write_run(tmp_path / "results" / "montecarlo_pbvs_faults", "pbvs",
+                   [0.5, None, 0.05, 0.4], FAULTS, p50=0.4, as_folder=False)
+    return a, b
+
+
+def test_the_command_draws_the_runs_cdfs_from_small_result_files(runs, tmp_path, capsys):
+    tool = _tool()
+    out = tmp_path / "fig" / "laws.png"
+    assert tool.main([str(runs[0]), str(runs[1]), "--out", str(out)]) == 0
+    image = matplotlib.image.imread(out)
+    assert image.ndim == 3 and image.shape[0] > 100 and image.shape[1] > 100
+    printed = capsys.readouterr().out
+    assert "pbvs, faults" in printed and "4 trials, final error p50 0.400 px" in printed
+
+    fig = tool.figure([tool.load_run(r) for r in runs])
+    (ax,) = fig.axes
+    lines = {ln.get_label(): ln for ln in ax.get_lines()}
+    assert set(lines) == {"pbvs (3 trials)", "pbvs, faults (4 trials)", "1.0 px"}
+    np.testing.assert_allclose(lines["pbvs (3 trials)"].get_xdata(), [0.1, 0.2, 0.3])
+    np.testing.assert_allclose(lines["pbvs (3 trials)"].get_ydata(), [1 / 3, 2 / 3, 1.0])
+    # the failed trial sits at the right edge (1e4 px, as run.py montecarlo's own figure)
+    np.testing.assert_allclose(lines["pbvs, faults (4 trials)"].get_xdata(),
+                               [0.05, 0.4, 0.5, 1e4])
+    np.testing.assert_allclose(lines["pbvs, faults (4 trials)"].get_ydata(),
+                               [0.25, 0.5, 0.75, 1.0])
+    assert lines["pbvs (3 trials)"].get_drawstyle() == "steps-post"
+    assert ax.get_xscale() == "log"
+    assert ax.get_title() == ("final feature error, 3/4 Drake-loop trials per law\n"
+                              "(faults: pixel_noise_px=0.5, latency_frames=1)")
+    plt.close(fig)
+
+
+def test_the_script_runs_as_the_docs_write_it(runs, tmp_path):
+    out = tmp_path / "laws.png"
+    r = subprocess.run([sys.executable, str(TOOL), *map(str, runs), "--out", str(out)],
+                       capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("make, says", [
+    (lambda d: _write_run(d, "pbvs", [0.3, 0.1, 0.2], p50=0.2, trials=4),
+     "trials.csv: 3 trials of pbvs, its summary"),
+    (lambda d: _write_run(d, "pbvs", [0.3, 0.1, 0.2], p50=0.3),
+     "trials.csv: the p50 final error of pbvs is 0.2, its summary"),
+    (lambda d: d / "none", "mc/none: no such file"),
+    (lambda d: _no_trials(_write_run(d / "x", "pbvs", [0.1], p50=0.1, as_folder=False)),
+     "x.trials.csv: no such file"),
+])
+def test_a_run_whose_trials_are_not_its_summarys_is_refused_by_name(make, says, tmp_path,
+                                                                     capsys):
+    run = make(tmp_path / "mc")
+    out = tmp_path / "laws.png"
+    assert _tool().main([str(run), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and says in err, err
+    assert not out.exists()
+
+
+def test_out_must_be_a_png(runs, tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        _tool().main([str(runs[0]), "--out", str(tmp_path / "laws.txt")])
+    assert e.value.code == 2
+    assert "argument --out: " in capsys.readouterr().err
+
+
+# docs/laws.md's Monte Carlo table: final error p50 / p95 (px), 200 trials per law and
+# condition, seed 0 (the combined faults: 0.5 px noise, 5 % intrinsics, 1 frame latency)
+LAWS_TABLE = {
+    "pbvs": (0.353, 0.385), "pbvs, faults": (0.174, 0.285),
+    "ibvs2half": (0.354, 0.388), "ibvs2half, faults": (0.195, 0.392),
+    "partitioned": (0.354, 0.387), "partitioned, faults": (0.190, 0.298),
+}
+
+
+def test_the_stored_runs_plot_the_table_of_docs_laws():
+    tool = _tool()
+    curves = tool.curves([tool.load_run(p) for p in tool.DEFAULT_RUNS])
+    assert list(curves) == list(LAWS_TABLE)
+    for label, (p50, p95) in LAWS_TABLE.items():
+        e = np.asarray(curves[label])
+        assert len(e) == 200 and np.all(np.isfinite(e)) and e.max() < 1.0, label
+        assert math.isclose(np.quantile(e, 0.5, method="inverted_cdf"), p50, abs_tol=5e-4)
+        assert math.isclose(np.quantile(e, 0.95, method="inverted_cdf"), p95, abs_tol=5e-4)
