@@ -445,7 +445,6 @@ def _bad_train_config(tmp_path):
 
 
 @pytest.mark.parametrize("command,argv,says", [
-    ("compare", ["--seed", "4294967296"], "error: --seed must be in [0, 2^32)"),
     ("compare", ["--scales", "0.5", "0.5004"], "error: --scales [0.5, 0.5004]: scales must"),
     ("compare", ["--checkpoint", "{tmp}/none.pt"], "error: "),
     ("montecarlo", ["--trials", "100000", "--controller", "all"],

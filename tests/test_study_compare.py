@@ -113,17 +113,12 @@ def test_a_seed_beyond_one_word_is_refused_everywhere(capsys):
             patterns.task_rng(bad, 0, 0)
         with pytest.raises(ValueError, match=r"'seed' must be in \[0, 2\^32\)"):
             check_config(TrainConfig(seed=bad), "cfg.yaml")
-        assert run.main(["compare", "--seed", str(bad)]) == 2
-        assert f"--seed must be in [0, 2^32), got {bad}" in capsys.readouterr().err
-        with pytest.raises(SystemExit) as ex:  # refused as it is parsed, like calibrate's
-            run.main(["train", "--seed", str(bad)])
-        assert ex.value.code == 2
-        assert f"argument --seed: must be in [0, 4294967295], got {bad}" in \
-            capsys.readouterr().err
-        with pytest.raises(SystemExit) as ex:  # Monte Carlo's trial streams: the same words
-            run.main(["montecarlo", "--seed", str(bad)])
-        assert ex.value.code == 2
-        assert f"--seed must be in [0, 2^32), got {bad}" in capsys.readouterr().err
+        for cmd in ("compare", "train", "montecarlo"):  # refused as it is parsed, same words
+            with pytest.raises(SystemExit) as ex:
+                run.main([cmd, "--seed", str(bad)])
+            assert ex.value.code == 2
+            assert f"run.py {cmd}: error: argument --seed: must be in [0, 2^32), got {bad}" \
+                in capsys.readouterr().err
     with pytest.raises(ValueError, match="task stream must be in"):
         patterns.task_rng(0, 2**32, 0)
     with pytest.raises(ValueError, match="task task index must be in"):
