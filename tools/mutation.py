@@ -111,6 +111,7 @@ PACKAGES: dict[str, dict] = {
         # rendering) nor the subprocess-heavy test_cli_flags.py: each mutant of scenario.py
         # reaches nearly every test, so the list is kept to tests of a second or two
         "tests": ["tests/test_mut_scenario_bounds.py", "tests/test_mut_build_wiring.py",
+                  "tests/test_loopback_hosts.py",
                   "tests/test_mut_run_summary.py", "tests/test_mut_observe.py",
                   "tests/test_mut_calibration_rig.py", "tests/test_scenarios.py",
                   "tests/test_bad_input.py", "tests/test_fault_wiring.py",
@@ -174,7 +175,8 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_ann_scenario_params.py", "tests/test_ann_checkpoint_strict.py",
                   "tests/test_scenarios.py", "tests/test_security.py",
                   "tests/test_meshcat_page.py", "tests/test_meshcat_host_warning.py",
-                  "tests/test_report_text_widths.py"],
+                  "tests/test_report_text_widths.py",
+                  "tests/test_laws_montecarlo_figure.py", "tests/test_loopback_hosts.py"],
         "deselect": "not ray and not token_head and not serve_keeps and not meshcat_host",
     },
 }
