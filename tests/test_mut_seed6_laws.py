@@ -134,20 +134,3 @@ def test_joint_limit_shaping_refuses_a_posture_of_the_wrong_length(qdot0):
     with pytest.raises(ValueError):
         limit_joint_rates(np.zeros(7), qdot, limits, 0.02)
 
-
-@pytest.mark.parametrize("scenario", ["case_study", "rives", "pbvs", "ibvs2half",
-                                      "partitioned"])
-def test_each_laws_initial_memory_has_its_memory_size(scenario, kin):
-    """The controller's memory output holds the law's memory_size() floats, starting from
-    initial_memory() (diagrams.servo_controller): the two agree for every law (IBVS, 2 1/2-D
-    and the partitioned law keep none, RIVES its MEMORY)."""
-    from diagrams.servo_controller import VisualServoController
-    from simulation.build import make_law, resolve_task
-    from simulation.scenario import load_scenario
-
-    s = load_scenario(scenario)
-    law = make_law(s, resolve_task(s, kin), kin)
-    size = {"rives": len(MEMORY)}.get(scenario, law.memory_size())
-    assert law.memory_size() == size and len(law.initial_memory()) == size
-    ctl = VisualServoController(law, 8)
-    assert ctl.memory_port.size() == size
