@@ -281,7 +281,7 @@ def load_scenario(name_or_path: str, overrides: list[str] | tuple[str, ...] = ()
     path = resolve_scenario_path(name_or_path)
     try:
         text = path.read_text()
-    except OSError as e:
+    except (OSError, UnicodeDecodeError) as e:
         raise ScenarioError(f"cannot read scenario file {path}: {e}") from e
     if not text.strip():
         raise ScenarioError(f"scenario file {path} is empty")
