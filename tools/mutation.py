@@ -67,7 +67,8 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_pose_estimation.py", "tests/test_homography.py",
                   "tests/test_sensing_path.py", "tests/test_fault_wiring.py",
                   "tests/test_mark_roi.py", "tests/test_rendered_camera.py",
-                  "tests/test_mut_seed5_vision.py"],
+                  "tests/test_mut_seed5_vision.py",
+                  "tests/test_mut_seed6_vision.py"],
     },
     "laws": {
         "source_paths": ["controllers/"],
@@ -84,7 +85,8 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_law_partitioned.py", "tests/test_gain_schedule.py",
                   "tests/test_large_rotation_laws.py", "tests/test_law_inputs.py",
                   "tests/test_mut_seed5_laws.py", "tests/test_lean_loop.py",
-                  "tests/test_mut_laws_seed6.py"],
+                  "tests/test_mut_laws_seed6.py",
+                  "tests/test_mut_seed6_laws.py", "tests/test_mut_seed7_laws.py"],
     },
     "diagrams": {
         "source_paths": ["diagrams/"],
@@ -94,7 +96,8 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_speed_kernels.py", "tests/test_diagram_ports.py",
                   "tests/test_sensing_path.py", "tests/test_fault_wiring.py",
                   "tests/test_mut_seed5_diagrams.py", "tests/test_leaf_depth_source.py",
-                  "tests/test_lean_loop.py"],
+                  "tests/test_lean_loop.py",
+                  "tests/test_mut_seed6_diagrams.py"],
     },
     # simulation/ without the three modules whose behaviour is a process or a picture, not a
     # value (docs/mutation.md): x_display.py (Xvfb's process handling, tested by killing
@@ -124,7 +127,8 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_versus.py", "tests/test_loop_logging.py",
                   "tests/test_mut_simulation_seed4.py", "tests/test_rendered_metrics.py",
                   "tests/test_scenarios_case_study_task.py", "tests/test_lean_loop.py",
-                  "tests/test_mut_simulation_seed7.py"],
+                  "tests/test_mut_simulation_seed7.py",
+                  "tests/test_mut_seed7_simulation.py", "tests/test_mut_seed8_simulation.py"],
         "deselect": "not ray",
     },
     # experiments/ without what is a process, a Ray cluster or a picture (docs/mutation.md):
