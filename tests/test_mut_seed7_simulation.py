@@ -99,3 +99,12 @@ def test_an_unreadable_scenario_file_is_refused_naming_it_and_why(tmp_path):
     with pytest.raises(ScenarioError,
                        match=f"cannot read scenario file {path}: .*codec can't decode"):
         load_scenario(str(path))
+
+
+def test_a_frame_every_plant_step_shares_the_plant_step_logger():
+    """frame_sample_stride's documented m for T = dt: every frame time k T is k x 1 x dt
+    (a run cannot ask for it: validate keeps T >= 2 dt; the function is exact either way)."""
+    from simulation.servo import frame_sample_stride
+
+    assert frame_sample_stride(0.001, 0.001, 0.5) == 1
+    assert frame_sample_stride(0.002, 0.001, 0.5) == 2
