@@ -50,7 +50,7 @@ def test_coplanar_marks_away_from_the_origin_are_refused():
 
 def test_a_pose_refused_for_its_rms_says_so_with_the_bound():
     """The case study's marks 0.40 m in front, 3 px of seeded noise: the RMS at the best pose
-    is ~2 px (> the 0.5 px asked), so the estimate is refused and its reason names it."""
+    is ~3.8 px (> the 0.5 px asked), so the estimate is refused and its reason names it."""
     p = target_marks(np.array([0.14, 0.10, 0.08]))
     X_CT = make_pose(rotation_from_rpy(np.deg2rad([15.0, -10.0, 30.0])),
                      np.array([0.03, -0.02, 0.40]))
