@@ -152,6 +152,39 @@ def main_piece(rows, cols, min_area: int):
 
 # ----------------------------------------------------------------------------- moments
 @njit
+def brightest_first(vals):
+    """The order (P,) int64 of vals (P,) by decreasing value, ties in their given order (a
+    stable bottom-up merge sort)."""
+    P = len(vals)
+    order = np.arange(P)
+    tmp = np.empty(P, np.int64)
+    width = 1
+    while width < P:
+        for lo in range(0, P, 2 * width):
+            mid, hi = min(lo + width, P), min(lo + 2 * width, P)
+            a, b, k = lo, mid, lo
+            while a < mid and b < hi:
+                if vals[order[b]] > vals[order[a]]:  # strictly brighter: stable
+                    tmp[k] = order[b]
+                    b += 1
+                else:
+                    tmp[k] = order[a]
+                    a += 1
+                k += 1
+            while a < mid:
+                tmp[k] = order[a]
+                a += 1
+                k += 1
+            while b < hi:
+                tmp[k] = order[b]
+                b += 1
+                k += 1
+        order, tmp = tmp, order
+        width *= 2
+    return order
+
+
+@njit
 def level_moments(rows, cols, vals, levels, min_area: int):
     """Rows [n, cu, cv, cuu, cuv, cvv] (L, 6) of one blob's level sets (the pixels at least
     levels[l] x its peak bright): area (px), area centroid (px), covariance (px^2, each pixel
@@ -164,20 +197,20 @@ def level_moments(rows, cols, vals, levels, min_area: int):
     valid = np.zeros(L, np.bool_)
     if P == 0 or L == 0:
         return m, valid
-    order = np.argsort(-vals, kind="mergesort")  # brightest first, stable
+    order = brightest_first(vals)
     peak = vals[order[0]]
     u_ref, v_ref = cols[order[0]] + 0.5, rows[order[0]] + 0.5
-    cum = np.zeros((P, 5))
-    s = np.zeros(5)
+    cum = np.empty((P, 5))
+    s0 = s1 = s2 = s3 = s4 = 0.0
     for q in range(P):
         du = (cols[order[q]] + 0.5) - u_ref
         dv = (rows[order[q]] + 0.5) - v_ref
-        s[0] += du
-        s[1] += dv
-        s[2] += du * du
-        s[3] += du * dv
-        s[4] += dv * dv
-        cum[q] = s
+        s0 += du
+        s1 += dv
+        s2 += du * du
+        s3 += du * dv
+        s4 += dv * dv
+        cum[q, 0], cum[q, 1], cum[q, 2], cum[q, 3], cum[q, 4] = s0, s1, s2, s3, s4
     ok = True
     for lev in range(L):
         bound = levels[lev] * peak
@@ -185,15 +218,18 @@ def level_moments(rows, cols, vals, levels, min_area: int):
         for q in range(P):
             if vals[q] >= bound:
                 count += 1
-        ok = ok and (count > 0 if lev == 0 else count >= min_area)
+        if lev == 0:
+            ok = count > 0
+        else:
+            ok = ok and count >= min_area
         valid[lev] = ok
-        s = cum[max(count, 1) - 1]
+        e = max(count, 1) - 1
         k = float(count) if ok else 1.0
-        mu, mv = s[0] / k, s[1] / k
+        mu, mv = cum[e, 0] / k, cum[e, 1] / k
         m[lev, 0], m[lev, 1], m[lev, 2] = k, mu + u_ref, mv + v_ref
-        m[lev, 3] = s[2] / k - mu * mu + 1.0 / 12.0
-        m[lev, 4] = s[3] / k - mu * mv
-        m[lev, 5] = s[4] / k - mv * mv + 1.0 / 12.0
+        m[lev, 3] = cum[e, 2] / k - mu * mu + 1.0 / 12.0
+        m[lev, 4] = cum[e, 3] / k - mu * mv
+        m[lev, 5] = cum[e, 4] / k - mv * mv + 1.0 / 12.0
     return m, valid
 
 
@@ -208,7 +244,8 @@ def eigh3(A):
         diag = a[0, 0] * a[0, 0] + a[1, 1] * a[1, 1] + a[2, 2] * a[2, 2]
         if off <= 1e-36 * diag or off == 0.0:
             break
-        for p, q in ((0, 1), (0, 2), (1, 2)):
+        for pq in range(3):  # the pairs (0, 1), (0, 2), (1, 2)
+            p, q = (0, 0, 1)[pq], (1, 2, 2)[pq]
             apq = a[p, q]
             if apq == 0.0:
                 continue
@@ -229,7 +266,12 @@ def eigh3(A):
                 vkp, vkq = V[k, p], V[k, q]
                 V[k, p], V[k, q] = c * vkp - s * vkq, s * vkp + c * vkq
     w = np.array([a[0, 0], a[1, 1], a[2, 2]])
-    idx = np.argsort(w)
+    idx = np.arange(3)
+    for i in range(1, 3):  # ascending (insertion sort of three)
+        j = i
+        while j > 0 and w[idx[j]] < w[idx[j - 1]]:
+            idx[j], idx[j - 1] = idx[j - 1], idx[j]
+            j -= 1
     return w[idx], V[:, idx]
 
 
