@@ -210,3 +210,27 @@ def test_a_window_classifies_as_the_whole_frame_does(only: int) -> None:
     assert sel.sum() > 100
     for a, b in zip(got, full, strict=True):
         np.testing.assert_array_equal(a, b[sel])
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_brightest_first_is_numpys_stable_descending_order(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    vals = rng.integers(0, 6, rng.integers(1, 200)).astype(float)  # many ties
+    np.testing.assert_array_equal(mk.brightest_first(vals), np.argsort(-vals, kind="stable"))
+
+
+def test_a_pixel_exactly_at_a_level_belongs_to_it() -> None:
+    rows, cols = _pixels_of(np.ones((4, 6), bool))
+    vals = np.full(24, 10.0)
+    vals[0], vals[5:11] = 40.0, 20.0  # the peak, and 6 pixels at exactly half of it
+    m, valid = mk.level_moments(rows, cols, vals, np.array([0.0, 0.5]), 5)
+    np.testing.assert_array_equal(valid, [True, True])
+    np.testing.assert_array_equal(m[:, 0], [24.0, 7.0])
+
+
+def test_the_saturation_pre_screen_is_a_quarter() -> None:
+    # saturation (max - min) / max: 0.4 and 0.26 kept at min_saturation 0.25, 0.24 dropped.
+    rgb = np.array([[[200, 120, 120], [200, 148, 148], [200, 152, 152]]], np.uint8)
+    prm = _prm(DetectorParams(min_saturation=0.25))
+    rows, cols, k, v = mk.classify_window(rgb, 0, 0, 1, 3, -1, prm, 8)
+    assert cols.tolist() == [0, 1] and k.tolist() == [0, 0] and v.tolist() == [200.0, 200.0]

@@ -123,3 +123,22 @@ def test_a_lost_mark_is_searched_in_the_whole_frame_until_found_again(frames):
         np.testing.assert_array_equal(det.searched_full, searched, err_msg=name)
         track.append(det)
     assert track[1].reason[3] == Reason.MISSING and track[2].visible.all()
+
+
+@pytest.mark.parametrize("side", ["left", "top", "right", "bottom"])
+def test_a_window_holding_the_blob_but_not_its_ring_falls_back(frames, side):
+    """Mark 0's window cut on one side to a pixel beyond its blob: the blob is inside and off
+    the window's edge, but the ring the tests may look at (1.5 r_px + 2 px around the
+    silhouette) is not, so the mark is searched in the whole frame; the others in windows."""
+    (rgba0, depth0), _ = frames
+    full = detect_marks(rgba0, None, CAM, PARAMS)
+    regions = predict_regions(full.uv, full.visible, full.depth, full.uv, full.visible, CAM,
+                              MARK_RADIUS_M)
+    rows, cols, k, _ = classify_pixels(rgba0, PARAMS)
+    r, c = rows[k == 0], cols[k == 0]
+    i = ["left", "top", "right", "bottom"].index(side)
+    regions[0, i] = [c.min() - 1, r.min() - 1, c.max() + 2, r.max() + 2][i]
+    roi = detect_marks(rgba0, None, CAM, PARAMS, regions=regions)
+    np.testing.assert_array_equal(roi.searched_full, [True] + [False] * 7)
+    np.testing.assert_array_equal(roi.visible, full.visible)
+    np.testing.assert_allclose(roi.uv, full.uv, rtol=0, atol=1e-12)
