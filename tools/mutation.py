@@ -66,7 +66,7 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_vision_observation.py", "tests/test_vision_calibration_edges.py",
                   "tests/test_pose_estimation.py", "tests/test_homography.py",
                   "tests/test_sensing_path.py", "tests/test_fault_wiring.py",
-                  "tests/test_mark_roi.py", "tests/test_rendered_camera.py",
+                  "tests/test_mark_roi.py", "tests/test_rendered_camera.py", "tests/test_mark_kernels.py",
                   "tests/test_mut_seed5_vision.py",
                   "tests/test_mut_seed6_vision.py"],
     },
