@@ -134,14 +134,17 @@ def test_estimate_epipolar_checked_and_unchecked_agree_and_check():
         np.testing.assert_array_equal(a, b)
 
 
-def test_marks_kernels_are_bit_identical_to_the_checked_ones():
+def test_marks_kernels_equal_the_checked_ones_to_rounding():
     rng = np.random.default_rng(4)
     X_WC = _look_at(np.array([0.2, 0.1, -0.6]), np.zeros(3), np.array([0.0, -1.0, 0.0]))
     p = rng.uniform(-0.2, 0.2, (30, 3))
     p[0] = [0.0, 0.0, -2.0]  # behind the camera
-    for a, b in zip(observe_marks(CAM, X_WC, np.eye(4), p),
-                    observe_marks_unchecked(CAM, X_WC, np.eye(4), p), strict=True):
-        np.testing.assert_array_equal(a, b)
+    checked = observe_marks(CAM, X_WC, np.eye(4), p)
+    kernel = observe_marks_unchecked(CAM, X_WC, np.eye(4), p)
+    np.testing.assert_allclose(kernel[0], checked[0], rtol=1e-14)  # uv: sums in another order
+    np.testing.assert_allclose(kernel[1], checked[1], rtol=1e-14, atol=1e-15)  # Z
+    np.testing.assert_array_equal(kernel[2], checked[2])  # visible
+    assert kernel[2].dtype == bool and 0 < kernel[2].sum() < 30
 
 
 def test_marks_kernels_visibility_at_the_image_borders_and_the_depth_limit():

@@ -141,18 +141,18 @@ def test_kernel_epipoles_are_the_images_of_the_other_camera_centre() -> None:
 
 
 def test_orient_by_hand() -> None:
-    np.testing.assert_allclose(fe._orient((0.0, 3.0, 4.0), 1e-9), [0, 0.6, 0.8])
-    np.testing.assert_allclose(fe._orient((0.0, 3.0, -4.0), 1e-9), [0, -0.6, 0.8])
+    np.testing.assert_allclose(fe._orient(0.0, 3.0, 4.0, 1e-9), [0, 0.6, 0.8])
+    np.testing.assert_allclose(fe._orient(0.0, 3.0, -4.0, 1e-9), [0, -0.6, 0.8])
     # At infinity (z = 0): the largest-magnitude entry positive.
-    np.testing.assert_allclose(fe._orient((3.0, -4.0, 0.0), 1e-9), [-0.6, 0.8, 0.0])
-    np.testing.assert_allclose(fe._orient((-4.0, 3.0, 1e-12), 1e-9), [0.8, -0.6, -2e-13])
-    np.testing.assert_allclose(fe._orient((4.0, -3.0, 0.0), 1e-9), [0.8, -0.6, 0.0])
+    np.testing.assert_allclose(fe._orient(3.0, -4.0, 0.0, 1e-9), [-0.6, 0.8, 0.0])
+    np.testing.assert_allclose(fe._orient(-4.0, 3.0, 1e-12, 1e-9), [0.8, -0.6, -2e-13])
+    np.testing.assert_allclose(fe._orient(4.0, -3.0, 0.0, 1e-9), [0.8, -0.6, 0.0])
     # The sign test is on the largest entry's sign, whatever its size.
-    np.testing.assert_allclose(fe._orient((0.4, -0.3, 0.0), 1e-9), [0.8, -0.6, 0.0])
+    np.testing.assert_allclose(fe._orient(0.4, -0.3, 0.0, 1e-9), [0.8, -0.6, 0.0])
     # |z| / |e| = 0.6 is "finite" for tol 0.6 (>=) and "at infinity" for tol 0.61.
     tol = 3.0 * (1.0 / math.sqrt(25.0))
-    np.testing.assert_allclose(fe._orient((4.0, 0.0, -3.0), tol), [-0.8, 0.0, 0.6])
-    np.testing.assert_allclose(fe._orient((4.0, 0.0, -3.0), 0.61), [0.8, 0.0, -0.6])
+    np.testing.assert_allclose(fe._orient(4.0, 0.0, -3.0, tol), [-0.8, 0.0, 0.6])
+    np.testing.assert_allclose(fe._orient(4.0, 0.0, -3.0, 0.61), [0.8, 0.0, -0.6])
 
 
 def test_degeneracy_formula_by_hand() -> None:
@@ -306,33 +306,6 @@ def test_batch_equals_the_single_estimates_and_flags_coincident_points() -> None
     _, _, flag = estimate_fundamental_batch(np.stack([uv1]), np.stack([uv2]),
                                             degeneracy_tol=0.5 * deg[0])
     assert flag.tolist() == [True]
-
-
-def test_kernel_falls_back_to_numpy_when_lapack_reports_no_convergence(
-        monkeypatch: pytest.MonkeyPatch) -> None:
-    # LAPACK's info != 0 (no convergence) is simulated on the real decomposition: the numpy
-    # SVD then used must give the same estimate (up to the signs of singular vectors, which
-    # the result does not depend on).
-    uv1, uv2, _, _ = two_views(12, seed=17, noise=0.4)
-    ref = fundamental_kernel(uv1.copy(), uv2.copy())
-    real = fe._GESVD
-    calls = []
-
-    def failing(*args, **kw):
-        calls.append(args[0].shape)
-        u, s_, vt, _ = real(*args, **kw)
-        return u, s_, vt, 1
-
-    monkeypatch.setattr(fe, "_GESVD", failing)
-    k = fundamental_kernel(uv1.copy(), uv2.copy())
-    assert calls == [(12, 9), (3, 3)]
-    np.testing.assert_allclose(k.F, ref.F, atol=1e-12)
-    np.testing.assert_allclose(k.singular_values, ref.singular_values, rtol=1e-12)
-    assert k.degeneracy == pytest.approx(ref.degeneracy, rel=1e-9)
-    assert k.residual == pytest.approx(ref.residual, rel=1e-9)
-    assert k.rank2
-    for e, e_ref in zip(kernel_epipoles(k), kernel_epipoles(ref), strict=True):
-        np.testing.assert_allclose(e, e_ref, atol=1e-12)
 
 
 def test_checked_estimates_refuse_the_other_one_s_dimensions() -> None:

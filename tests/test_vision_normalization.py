@@ -12,7 +12,6 @@ import math
 import numpy as np
 import pytest
 
-from vision import normalization
 from vision.normalization import hartley_normalize, hartley_normalize_pair, similarity_matrix
 
 
@@ -176,27 +175,9 @@ def test_pair_degeneracy_threshold_per_image(which: str) -> None:
     assert ok(1.05, 9.0) and not ok(0.95, 9.0)   # threshold 0.1 x 10 = 1.0
 
 
-def test_pair_constants_fill_fresh_cache(monkeypatch: pytest.MonkeyPatch) -> None:
-    # Start from an empty cache (the module's is filled by any earlier 8-point call): a fresh
-    # fill must give w = 1/n, ones (n, 1), both read-only, stored and reused per n.
-    monkeypatch.setattr(normalization, "_PAIR_CACHE", {})
-    w, ones = normalization._pair_constants(5)
-    np.testing.assert_array_equal(w, np.full(5, 0.2))
-    assert w.shape == (5,) and ones.shape == (5, 1)
-    np.testing.assert_array_equal(ones, 1.0)
-    assert not w.flags.writeable and not ones.flags.writeable
-    assert normalization._PAIR_CACHE[5][0] is w and normalization._PAIR_CACHE[5][1] is ones
-    w2, ones2 = normalization._pair_constants(5)
-    assert w2 is w and ones2 is ones  # made once per n
-    w3, _ = normalization._pair_constants(4)
-    np.testing.assert_array_equal(w3, np.full(4, 0.25))
-    assert set(normalization._PAIR_CACHE) == {4, 5}
-
-
-def test_pair_from_empty_cache_matches_hand_values(monkeypatch: pytest.MonkeyPatch) -> None:
-    # The pair path with an empty cache (first call for this N): a square of side 2 (s = 1)
-    # and one of side 4 about (10, 0) (corners at 2 sqrt(2), s = 1/2).
-    monkeypatch.setattr(normalization, "_PAIR_CACHE", {})
+def test_pair_matches_hand_values() -> None:
+    # A square of side 2 (s = 1) and one of side 4 about (10, 0) (corners at 2 sqrt(2),
+    # s = 1/2).
     a = np.array([[2.0, 3.0], [4.0, 3.0], [4.0, 5.0], [2.0, 5.0]])
     b = np.array([[8.0, -2.0], [12.0, -2.0], [12.0, 2.0], [8.0, 2.0]])
     H, c, sa, sb, ok = hartley_normalize_pair(a, b)

@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from common.jit import njit
 from vision._checks import check_finite
 from vision.errors import VisionError
-from vision.fundamental_estimation import fundamental_kernel, kernel_epipoles
+from vision.fundamental_estimation import epipoles_kernel, fundamental_core
 
 # The layout of the epipolar status vector (the EpipolarEstimator's `status` output).
 EPIPOLAR_STATUS: tuple[str, ...] = (
@@ -48,15 +49,36 @@ def estimate_epipolar_unchecked(
     uv: np.ndarray, uv_desired: np.ndarray, visible: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """estimate_epipolar for inputs already checked: uv, uv_desired (N, 2) finite float px,
-    visible (N,) bool (the per-frame path; the diagram checks its ports)."""
-    n_vis = int(np.count_nonzero(visible))
-    if n_vis < MIN_POINTS:
-        return np.zeros((3, 3)), np.zeros(3), np.zeros(3), np.array([0.0, 1.0, 0.0, n_vis])
-    if n_vis < visible.shape[0]:
-        uv, uv_desired = uv[visible], uv_desired[visible]
-    k = fundamental_kernel(uv, uv_desired)
-    if k.degenerate or not k.rank2:
-        return (np.zeros((3, 3)), np.zeros(3), np.zeros(3),
-                np.array([0.0, k.degeneracy, 0.0, n_vis]))
-    e1, e2 = kernel_epipoles(k)
-    return k.F, e1, e2, np.array([1.0, k.degeneracy, k.residual, n_vis])
+    visible (N,) bool (the per-frame path; the diagram checks its ports). One compiled call
+    (epipolar_frame_kernel)."""
+    return epipolar_frame_kernel(uv, uv_desired, visible, MIN_POINTS)
+
+
+@njit
+def epipolar_frame_kernel(uv: np.ndarray, uv_desired: np.ndarray, visible: np.ndarray,
+                          min_points: int):
+    """The frame's (F (3, 3), e_current (3,), e_desired (3,), status (4,)): the visible
+    correspondences' fundamental_core and epipoles_kernel; fewer than min_points visible,
+    a degenerate estimate or an F without two clear singular values gives F = 0, zero
+    epipoles and valid = 0 (status (valid, degeneracy, residual_px, num_points))."""
+    n_vis = 0
+    for v in visible:
+        n_vis += 1 if v else 0
+    zero3 = np.zeros(3)
+    if n_vis < min_points:
+        return np.zeros((3, 3)), zero3, zero3.copy(), np.array([0.0, 1.0, 0.0, n_vis])
+    a = np.empty((n_vis, 2))
+    b = np.empty((n_vis, 2))
+    j = 0
+    for i in range(visible.shape[0]):
+        if visible[i]:
+            a[j, 0], a[j, 1] = uv[i, 0], uv[i, 1]
+            b[j, 0], b[j, 1] = uv_desired[i, 0], uv_desired[i, 1]
+            j += 1
+    F, _, degeneracy, residual, degenerate, _, rank2, _, null, sim = fundamental_core(
+        a, b, 1e-6, 0.5, 1e-9)
+    if degenerate or not rank2:
+        return (np.zeros((3, 3)), zero3, zero3.copy(),
+                np.array([0.0, degeneracy, 0.0, n_vis]))
+    e1, e2 = epipoles_kernel(null, sim, 1e-9)
+    return F, e1, e2, np.array([1.0, degeneracy, residual, n_vis])

@@ -25,12 +25,11 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from scipy.linalg import lapack
 
+from common.jit import njit
 from vision._checks import as_array
-from vision.epipolar_distances import sampson_residual
 from vision.errors import DegenerateGeometryError, InsufficientPointsError, VisionError
-from vision.normalization import hartley_normalize, hartley_normalize_pair, similarity_matrix
+from vision.normalization import hartley_normalize, normalize_pair_kernel, similarity_matrix
 
 __all__ = [
     "FundamentalEstimate",
@@ -205,88 +204,157 @@ class FundamentalKernel(NamedTuple):
     similarity: tuple  # (ax, ay, bx, by, sa, sb): the two images' Hartley normalizations
 
 
-_GESVD = lapack.dgesvd
-_ZEROS9 = np.zeros(9)
-
-
-def _orient(e: tuple[float, float, float], tol: float) -> np.ndarray:
-    """e (3,) scaled to unit norm; sign: last entry > 0, or at infinity largest entry > 0."""
-    x, y, z = e
-    k = 1.0 / math.sqrt(x * x + y * y + z * z)
-    if abs(z) * k >= tol:
-        return np.array((x * k, y * k, z * k)) if z > 0 else np.array((-x * k, -y * k, -z * k))
-    big = max(e, key=abs)
-    return np.array((x * k, y * k, z * k)) if big > 0 else np.array((-x * k, -y * k, -z * k))
-
-
 def fundamental_kernel(
     a: np.ndarray, b: np.ndarray, rank_tol: float = 1e-6, degeneracy_tol: float = 0.5,
     epipole_rank_tol: float = 1e-9,
 ) -> FundamentalKernel:
     """The unchecked normalized 8-point estimate (the per-frame path): uv a, b (N, 2) px,
     finite, N >= 8 (the caller checks; estimate_fundamental is the checked API).
-
-    One SVD of the N x 9 design matrix A gives f and the singular values; one 3x3 SVD of the
-    normalized F0 gives its rank-2 projection G and both epipoles (kernel_epipoles:
-    e1 = T1^-1 v3, e2 = T2^-1 u3), so no third SVD is needed. F = k T2^T G T1 is formed in
-    scalars. The Sampson residual needs no pixel-space products: x2^T F x1 = k (A vec(G)),
-    and the line terms are k sb (G x1n)_xy and k sa (G^T x2n)_xy (k cancels in the ratio).
+    The compiled fundamental_core (see there) as a FundamentalKernel.
     """
-    n = a.shape[0]
-    H, (ax, ay, bx, by), sa, sb, ok = hartley_normalize_pair(a, b)
-    if not ok:
-        return FundamentalKernel(np.zeros((3, 3)), np.zeros(9), 1.0, 0.0, True, True, False,
-                                 H[:, :2], H[:, 3:5], (), ())
-    A = (H[:, 3:, None] * H[:, None, :3]).reshape(n, 9)  # rows x2n (x) x1n, row-major vec(F)
-    _, sv, Vt, info = _GESVD(A, compute_uv=1, full_matrices=1)
-    if info != 0:
-        _, sv, Vt = np.linalg.svd(A)
-    if n < 9:
-        sv = np.concatenate((sv, _ZEROS9[: 9 - n]))
-    svl = sv.tolist()
-    s1_, s8_, s9_ = svl[0], svl[7], svl[8]
-    num = max(s9_, rank_tol * s1_)
-    degeneracy = num / s8_ if s8_ > num else 1.0
-    U3, S3, V3t, info = _GESVD(Vt[8].reshape(3, 3))
-    if info != 0:
-        U3, S3, V3t = np.linalg.svd(Vt[8].reshape(3, 3))
-    G = np.dot(U3[:, :2] * S3[:2], V3t[:2])  # the closest rank-2 matrix
-    # F = T2^T G T1 with T = [[s, 0, -s cx], [0, s, -s cy], [0, 0, 1]], in scalars.
-    (g00, g01, g02), (g10, g11, g12), (g20, g21, g22) = G.tolist()
-    c0 = g02 - sa * (ax * g00 + ay * g01)
-    c1 = g12 - sa * (ax * g10 + ay * g11)
-    c2 = g22 - sa * (ax * g20 + ay * g21)
-    f = [sb * sa * g00, sb * sa * g01, sb * c0,
-         sb * sa * g10, sb * sa * g11, sb * c1,
-         sa * (g20 - sb * (bx * g00 + by * g10)), sa * (g21 - sb * (bx * g01 + by * g11)),
-         c2 - sb * (bx * c0 + by * c1)]
-    norm = math.sqrt(sum(x * x for x in f))
-    k = (1.0 if max(f, key=abs) >= 0 else -1.0) / (norm if norm > 0.0 else 1.0)
-    F = np.array([x * k for x in f]).reshape(3, 3)
-    # Sampson residual (px), from the normalized quantities (see the docstring).
-    r = np.dot(A, G.reshape(9))
-    Y = np.empty((n, 4))
-    Y[:, :2] = np.dot(H[:, :3], G[:2].T)
-    Y[:, 2:] = np.dot(H[:, 3:], G[:, :2])
-    den = np.dot(Y * Y, np.array((sb * sb, sb * sb, sa * sa, sa * sa)))
-    if min(den.tolist()) > 0.0:
-        residual = math.sqrt(float(np.dot(r, r / den)) / n)
-    else:
-        residual = float(np.sqrt(np.mean(sampson_residual(F, a, b) ** 2)))
-    s31, s32, _ = S3.tolist()
-    return FundamentalKernel(F, sv, degeneracy, residual, degeneracy > degeneracy_tol, False,
-                             s32 > epipole_rank_tol * s31, H[:, :2], H[:, 3:5],
-                             (V3t[2], U3[:, 2]), (ax, ay, bx, by, sa, sb))
+    (F, sv, degeneracy, residual, degenerate, not_normalizable, rank2, H, null, sim
+     ) = fundamental_core(a, b, rank_tol, degeneracy_tol, epipole_rank_tol)
+    if not_normalizable:
+        return FundamentalKernel(F, sv, degeneracy, residual, True, True, False, H[:, :2],
+                                 H[:, 3:5], (), ())
+    return FundamentalKernel(F, sv, degeneracy, residual, degenerate, False, rank2, H[:, :2],
+                             H[:, 3:5], (null[:3], null[3:]), tuple(sim.tolist()))
 
 
 def kernel_epipoles(k: FundamentalKernel, tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
     """Epipoles (e1, e2) (3,) of a rank-2 kernel estimate, from its normalized null vectors:
     e1 = T1^-1 v3, e2 = T2^-1 u3 (unit norm; last entry > 0, or at infinity the largest
     entry > 0, as vision.epipolar.epipoles orients them)."""
-    (v0, v1, v2), (u0, u1, u2) = (x.tolist() for x in k.null_vectors)
-    ax, ay, bx, by, sa, sb = k.similarity
-    return (_orient((v0 / sa + ax * v2, v1 / sa + ay * v2, v2), tol),
-            _orient((u0 / sb + bx * u2, u1 / sb + by * u2, u2), tol))
+    return epipoles_kernel(np.concatenate(k.null_vectors), np.array(k.similarity), tol)
+
+
+@njit
+def fundamental_core(a: np.ndarray, b: np.ndarray, rank_tol: float, degeneracy_tol: float,
+                     epipole_rank_tol: float):
+    """The normalized 8-point estimate, compiled: a, b (N, 2) px finite, N >= 8.
+
+    H = [x1n 1 x2n 1] (vision.normalization.normalize_pair_kernel); the design matrix
+    A (N, 9) has rows x2n (x) x1n (row-major vec(F)); one SVD of A gives f = Vt[8] and the
+    singular values s (zero-padded to 9), degeneracy = min(1, max(s9, rank_tol s1) / s8);
+    the 3x3 SVD F0 = U3 S3 V3^T of f gives the rank-2 G = U3[:, :2] S3[:2] V3[:2] and the
+    null vectors (v3, u3) (the epipoles: epipoles_kernel), rank2 = s3_2 > epipole_rank_tol
+    s3_1. F = T2^T G T1 (T = [[s, 0, -s cx], [0, s, -s cy], [0, 0, 1]]), scaled to
+    ||F||_F = 1 with its first largest-magnitude entry positive. The RMS Sampson residual
+    (px) uses no pixel-space products: x2^T F x1 = k (A vec(G)), the line terms are
+    k sb (G x1n)_xy and k sa (G^T x2n)_xy (k cancels); if a denominator vanishes it is
+    computed in pixels with such terms 0 (vision.epipolar_distances.sampson_residual).
+
+    Returns (F (3, 3), s (9,), degeneracy, residual, degenerate, not_normalizable, rank2,
+    H (N, 6), null (6,) = (v3, u3), sim (6,) = (ax, ay, bx, by, sa, sb)); when an image's
+    points coincide (not_normalizable), F, s, null and sim are zeros, degeneracy 1.
+    """
+    n = a.shape[0]
+    H, ax, ay, bx, by, sa, sb, ok = normalize_pair_kernel(a, b, 1e-12)
+    F = np.zeros((3, 3))
+    sv = np.zeros(9)
+    null = np.zeros(6)
+    sim = np.zeros(6)
+    if not ok:
+        return F, sv, 1.0, 0.0, True, True, False, H, null, sim
+    A = np.empty((n, 9))
+    for i in range(n):
+        for r in range(3):
+            for c in range(3):
+                A[i, 3 * r + c] = H[i, 3 + r] * H[i, c]
+    _, s, Vt = np.linalg.svd(A)
+    for i in range(min(n, 9)):
+        sv[i] = s[i]
+    num = max(sv[8], rank_tol * sv[0])
+    degeneracy = num / sv[7] if sv[7] > num else 1.0
+    F0 = np.empty((3, 3))
+    for j in range(9):
+        F0[j // 3, j % 3] = Vt[8, j]
+    U3, S3, V3t = np.linalg.svd(F0)
+    G = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            G[i, j] = U3[i, 0] * S3[0] * V3t[0, j] + U3[i, 1] * S3[1] * V3t[1, j]
+    c0 = G[0, 2] - sa * (ax * G[0, 0] + ay * G[0, 1])
+    c1 = G[1, 2] - sa * (ax * G[1, 0] + ay * G[1, 1])
+    c2 = G[2, 2] - sa * (ax * G[2, 0] + ay * G[2, 1])
+    f = np.array([sb * sa * G[0, 0], sb * sa * G[0, 1], sb * c0,
+                  sb * sa * G[1, 0], sb * sa * G[1, 1], sb * c1,
+                  sa * (G[2, 0] - sb * (bx * G[0, 0] + by * G[1, 0])),
+                  sa * (G[2, 1] - sb * (bx * G[0, 1] + by * G[1, 1])),
+                  c2 - sb * (bx * c0 + by * c1)])
+    norm2 = 0.0
+    big = f[0]
+    for x in f:
+        norm2 += x * x
+        if abs(x) > abs(big):
+            big = x
+    norm = math.sqrt(norm2)
+    k = (1.0 if big >= 0 else -1.0) / (norm if norm > 0.0 else 1.0)
+    for i in range(9):
+        F[i // 3, i % 3] = f[i] * k
+    # Sampson residual (px), from the normalized quantities (see the docstring).
+    total = 0.0
+    zero_den = False
+    for i in range(n):
+        r = 0.0
+        for j in range(9):
+            r += A[i, j] * G[j // 3, j % 3]
+        y0 = H[i, 0] * G[0, 0] + H[i, 1] * G[0, 1] + H[i, 2] * G[0, 2]
+        y1 = H[i, 0] * G[1, 0] + H[i, 1] * G[1, 1] + H[i, 2] * G[1, 2]
+        y2 = H[i, 3] * G[0, 0] + H[i, 4] * G[1, 0] + H[i, 5] * G[2, 0]
+        y3 = H[i, 3] * G[0, 1] + H[i, 4] * G[1, 1] + H[i, 5] * G[2, 1]
+        den = sb * sb * (y0 * y0 + y1 * y1) + sa * sa * (y2 * y2 + y3 * y3)
+        if not den > 0.0:
+            zero_den = True
+            break
+        total += r * (r / den)
+    if zero_den:
+        total = 0.0
+        for i in range(n):
+            u1, v1, u2, v2 = a[i, 0], a[i, 1], b[i, 0], b[i, 1]
+            l0 = F[0, 0] * u1 + F[0, 1] * v1 + F[0, 2]  # F x1
+            l1 = F[1, 0] * u1 + F[1, 1] * v1 + F[1, 2]
+            l2 = F[2, 0] * u1 + F[2, 1] * v1 + F[2, 2]
+            m0 = F[0, 0] * u2 + F[1, 0] * v2 + F[2, 0]  # F^T x2
+            m1 = F[0, 1] * u2 + F[1, 1] * v2 + F[2, 1]
+            r = u2 * l0 + v2 * l1 + l2
+            den = l0 * l0 + l1 * l1 + m0 * m0 + m1 * m1
+            if den > 0.0:
+                total += r * r / den
+    residual = math.sqrt(total / n)
+    for i in range(3):
+        null[i] = V3t[2, i]
+        null[3 + i] = U3[i, 2]
+    sim[0], sim[1], sim[2], sim[3], sim[4], sim[5] = ax, ay, bx, by, sa, sb
+    return (F, sv, degeneracy, residual, degeneracy > degeneracy_tol, False,
+            S3[1] > epipole_rank_tol * S3[0], H, null, sim)
+
+
+@njit
+def _orient(x: float, y: float, z: float, tol: float) -> np.ndarray:
+    """(x, y, z) scaled to unit norm; sign: last entry > 0, or at infinity (|z| < tol after
+    scaling) the first largest-magnitude entry > 0."""
+    k = 1.0 / math.sqrt(x * x + y * y + z * z)
+    if abs(z) * k >= tol:
+        sign = 1.0 if z > 0 else -1.0
+    else:
+        big = x
+        if abs(y) > abs(big):
+            big = y
+        if abs(z) > abs(big):
+            big = z
+        sign = 1.0 if big > 0 else -1.0
+    return np.array((sign * x * k, sign * y * k, sign * z * k))
+
+
+@njit
+def epipoles_kernel(null: np.ndarray, sim: np.ndarray, tol: float):
+    """(e1, e2) (3,) from fundamental_core's null = (v3, u3) and sim = (ax, ay, bx, by, sa,
+    sb): e1 = T1^-1 v3, e2 = T2^-1 u3, oriented by _orient."""
+    v0, v1, v2, u0, u1, u2 = null[0], null[1], null[2], null[3], null[4], null[5]
+    ax, ay, bx, by, sa, sb = sim[0], sim[1], sim[2], sim[3], sim[4], sim[5]
+    return (_orient(v0 / sa + ax * v2, v1 / sa + ay * v2, v2, tol),
+            _orient(u0 / sb + bx * u2, u1 / sb + by * u2, u2, tol))
 
 
 def _degenerate_reason(

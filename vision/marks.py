@@ -5,9 +5,12 @@ Frames: W world, C camera (X right, Y down, Z forward), T target; poses are 4x4 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from common import seeds
+from common.jit import njit
 from vision.camera import PinholeCamera
 from vision.errors import NonFiniteInputError
 
@@ -45,15 +48,47 @@ def project_marks_unchecked(
     camera: PinholeCamera, X_WC: np.ndarray, p_WM: np.ndarray, min_depth: float = 1e-6
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """observe_marks_unchecked from the marks' world positions p_WM (N, 3) m (finite):
-    (uv (N, 2) px, Z (N,) m, visible (N,) bool)."""
-    p_CM = (p_WM - X_WC[:3, 3]) @ X_WC[:3, :3]  # as observe_marks
-    Z = p_CM[:, 2].copy()
-    uv = p_CM[:, :2] * camera.focal_xy
-    uv /= np.maximum(Z, min_depth)[:, None]
-    uv += camera.principal_xy
-    if not np.isfinite(uv).all():
+    (uv (N, 2) px, Z (N,) m, visible (N,) bool). One compiled pass (_project_kernel)."""
+    uv, Z, visible, finite = _project_kernel(
+        X_WC, p_WM, camera.fx, camera.fy, camera.cx, camera.cy, camera.width, camera.height,
+        min_depth)
+    if not finite:
         raise NonFiniteInputError("p_CP: coordinates too large, projection overflowed")
-    return uv, Z, _visible(camera, uv, Z, min_depth)
+    return uv, Z, visible
+
+
+@njit
+def _project_kernel(X_WC: np.ndarray, p_WM: np.ndarray, fx: float, fy: float, cx: float,
+                    cy: float, width: int, height: int, min_depth: float):
+    """The pinhole projection of marks p_WM (N, 3) m seen from X_WC (4x4):
+
+        p_CM = R_WC^T (p_WM - p_WC),  Z = p_CM,z,
+        (u, v) = (fx X, fy Y) / max(Z, min_depth) + (cx, cy),
+        visible = Z > min_depth and 0 <= u < width and 0 <= v < height
+
+    (PinholeCamera.project and visible). Returns (uv (N, 2), Z (N,), visible (N,) bool,
+    finite: every uv finite; a non-finite Z propagates into uv, as np.maximum does)."""
+    n = p_WM.shape[0]
+    uv = np.empty((n, 2))
+    Z = np.empty(n)
+    visible = np.empty(n, dtype=np.bool_)
+    finite = True
+    for i in range(n):
+        d0 = p_WM[i, 0] - X_WC[0, 3]
+        d1 = p_WM[i, 1] - X_WC[1, 3]
+        d2 = p_WM[i, 2] - X_WC[2, 3]
+        x = d0 * X_WC[0, 0] + d1 * X_WC[1, 0] + d2 * X_WC[2, 0]
+        y = d0 * X_WC[0, 1] + d1 * X_WC[1, 1] + d2 * X_WC[2, 1]
+        z = d0 * X_WC[0, 2] + d1 * X_WC[1, 2] + d2 * X_WC[2, 2]
+        den = min_depth if z < min_depth else z  # np.maximum(z, min_depth): NaN stays NaN
+        u = x * fx / den + cx
+        v = y * fy / den + cy
+        uv[i, 0] = u
+        uv[i, 1] = v
+        Z[i] = z
+        finite = finite and math.isfinite(u) and math.isfinite(v)
+        visible[i] = z > min_depth and 0.0 <= u < width and 0.0 <= v < height
+    return uv, Z, visible, finite
 
 
 def _visible(camera: PinholeCamera, uv: np.ndarray, Z: np.ndarray, min_depth: float):

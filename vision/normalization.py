@@ -9,7 +9,11 @@ calibration (vision.calibration), d = 2 or 3.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+from common.jit import njit
 
 __all__ = ["hartley_normalize", "similarity_matrix"]
 
@@ -54,37 +58,43 @@ def hartley_normalize_pair(
 
     a, b (N, 2) finite. Returns (H (N, 6) = [xn_a, 1, xn_b, 1] homogeneous normalized points,
     centroids (ax, ay, bx, by), scales sa, sb, ok). Same normalization as hartley_normalize
-    (d = 2), computed with matrix products instead of reductions (a few calls for both).
+    (d = 2), in one compiled pass (normalize_pair_kernel).
     """
-    n = a.shape[0]
-    w, ones = _pair_constants(n)
-    Q = np.concatenate((a, b), axis=1)
-    c = np.dot(w, Q)
-    Q -= c
-    da, db = np.dot(w, np.sqrt(np.dot(Q * Q, _PAIR_SUM))).tolist()
-    ax, ay, bx, by = c.tolist()
-    ok = (da > rel_tol * (1.0 + max(abs(ax), abs(ay)))
-          and db > rel_tol * (1.0 + max(abs(bx), abs(by))))
-    sa, sb = (_SQRT2 / da, _SQRT2 / db) if ok else (1.0, 1.0)
-    Q[:, :2] *= sa
-    Q[:, 2:] *= sb
-    H = np.concatenate((Q[:, :2], ones, Q[:, 2:], ones), axis=1)
+    H, ax, ay, bx, by, sa, sb, ok = normalize_pair_kernel(a, b, rel_tol)
     return H, (ax, ay, bx, by), sa, sb, ok
 
 
-_PAIR_CACHE: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+@njit
+def normalize_pair_kernel(a: np.ndarray, b: np.ndarray, rel_tol: float):
+    """hartley_normalize (d = 2) of a and b (N, 2): centroids c = sum x_i / N, mean distances
+    d = sum |x_i - c| / N, ok = d > rel_tol (1 + max |c|) for both images, s = sqrt(2) / d
+    (1 if not ok). Returns (H (N, 6) = [s_a (a - c_a), 1, s_b (b - c_b), 1], ax, ay, bx, by,
+    sa, sb, ok)."""
+    n = a.shape[0]
+    w = 1.0 / n
+    ax = ay = bx = by = 0.0
+    for i in range(n):
+        ax += w * a[i, 0]
+        ay += w * a[i, 1]
+        bx += w * b[i, 0]
+        by += w * b[i, 1]
+    H = np.empty((n, 6))
+    da = db = 0.0
+    for i in range(n):
+        qx, qy, rx, ry = a[i, 0] - ax, a[i, 1] - ay, b[i, 0] - bx, b[i, 1] - by
+        H[i, 0], H[i, 1], H[i, 2] = qx, qy, 1.0
+        H[i, 3], H[i, 4], H[i, 5] = rx, ry, 1.0
+        da += w * math.sqrt(qx * qx + qy * qy)
+        db += w * math.sqrt(rx * rx + ry * ry)
+    ok = (da > rel_tol * (1.0 + max(abs(ax), abs(ay)))
+          and db > rel_tol * (1.0 + max(abs(bx), abs(by))))
+    sa, sb = (_SQRT2 / da, _SQRT2 / db) if ok else (1.0, 1.0)
+    for i in range(n):
+        H[i, 0] *= sa
+        H[i, 1] *= sa
+        H[i, 3] *= sb
+        H[i, 4] *= sb
+    return H, ax, ay, bx, by, sa, sb, ok
 
 
-def _pair_constants(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """(w (n,) = 1/n, ones (n, 1)) for N = n points, made once per n (read-only)."""
-    k = _PAIR_CACHE.get(n)
-    if k is None:
-        w, ones = np.full(n, 1.0 / n), np.ones((n, 1))
-        w.setflags(write=False)
-        ones.setflags(write=False)
-        k = _PAIR_CACHE[n] = (w, ones)
-    return k
-
-
-_SQRT2 = float(np.sqrt(2.0))
-_PAIR_SUM = np.array([[1.0, 0.0], [1.0, 0.0], [0.0, 1.0], [0.0, 1.0]])  # x^2 + y^2 per image
+_SQRT2 = math.sqrt(2.0)
