@@ -28,6 +28,7 @@ import math
 import numpy as np
 from scipy.linalg import lapack
 
+from common.jit import njit
 from controllers.ibvs import least_squares
 from vision.camera import PinholeCamera
 from vision.epipolar import relative_pose_from_essential
@@ -50,10 +51,10 @@ def epipolar_rows(Fn: np.ndarray, xy: np.ndarray,
     """
     if form not in ROW_FORMS:
         raise ValueError(f"epipolar_rows: form {form!r}, expected 'exact' or 'egt'")
+    if Fn.ndim == 2 and xy.ndim == 2:
+        return frame_rows_kernel(Fn, xy, form == "exact")
     xh = np.ones(xy.shape[:-1] + (3,))
     xh[..., :2] = xy
-    if Fn.ndim == 2 and xy.ndim == 2:
-        return _frame_rows(np.dot(xh, Fn.T), xy, form == "exact")
     lines = np.matmul(xh, np.swapaxes(Fn, -1, -2))
     e = (xh * lines).sum(axis=-1)
     x, y = xy[..., 0], xy[..., 1]
@@ -69,13 +70,20 @@ def epipolar_rows(Fn: np.ndarray, xy: np.ndarray,
     return e, L
 
 
-def _frame_rows(lines: np.ndarray, xy: np.ndarray,
-                exact: bool) -> tuple[np.ndarray, np.ndarray]:
-    """epipolar_rows of one frame from its lines l_i = Fn x~_i (N, 3) and points xy (N, 2):
-    the same operations in the same order on Python floats (N ~ 8: cheaper than ~30 array
-    operations on the per-frame path; bit-identical)."""
-    e, L = [], []
-    for (x, y), (lu, lv, lw) in zip(xy.tolist(), lines.tolist(), strict=True):
+@njit
+def frame_rows_kernel(Fn: np.ndarray, xy: np.ndarray, exact: bool):
+    """epipolar_rows of one frame, compiled: Fn (3, 3), xy (N, 2) -> (e (N,), L (N, 3)).
+    Per mark, l = Fn (x, y, 1), e = (x l_u + y l_v) + l_w and
+    L = (l_u x y + l_v (1 + y^2), -l_u (1 + x^2) - l_v x y, l_u y - l_v x), plus
+    (e y, -e x, 0) for the exact form."""
+    n = xy.shape[0]
+    e = np.empty(n)
+    L = np.empty((n, 3))
+    for i in range(n):
+        x, y = xy[i, 0], xy[i, 1]
+        lu = Fn[0, 0] * x + Fn[0, 1] * y + Fn[0, 2]
+        lv = Fn[1, 0] * x + Fn[1, 1] * y + Fn[1, 2]
+        lw = Fn[2, 0] * x + Fn[2, 1] * y + Fn[2, 2]
         ei = (x * lu + y * lv) + lw
         xy_ = x * y
         r0 = lu * xy_ + lv * (1.0 + y * y)
@@ -83,9 +91,9 @@ def _frame_rows(lines: np.ndarray, xy: np.ndarray,
         if exact:
             r0 += ei * y
             r1 -= ei * x
-        e.append(ei)
-        L.append((r0, r1, lu * y + lv * -x))
-    return np.array(e), np.array(L).reshape(len(L), 3)
+        e[i] = ei
+        L[i, 0], L[i, 1], L[i, 2] = r0, r1, lu * y + lv * -x
+    return e, L
 
 
 def rotation_error(Fn: np.ndarray, xy: np.ndarray,
