@@ -193,15 +193,47 @@ def normalized_fundamental(
     if n_vis < MIN_EPIPOLAR_POINTS:
         return None, ""
     if epipolar_valid and F is not None:
-        F = np.asarray(F, float)
-        f = F.reshape(9).tolist()
-        if all(map(math.isfinite, f)) and any(f):
-            K = camera.K_readonly
-            Fn = np.dot(np.dot(K.T, F), K)  # fundamental_to_normalized, F and K known good
-            f = Fn.reshape(9)
-            return Fn / math.sqrt(float(np.dot(f, f))), "estimator"
+        Fn, usable = unit_normalized_fundamental_kernel(
+            np.asarray(F, float).reshape(3, 3), camera.fx, camera.fy, camera.cx, camera.cy)
+        if usable:
+            return Fn, "estimator"
     if n_vis < m.shape[0]:
         uv, uv_desired = uv[m], uv_desired[m]
     E = estimate_essential_pencil(camera.to_normalized_unchecked(uv),
                                   camera.to_normalized_unchecked(uv_desired))
     return (E / np.linalg.norm(E), "pencil") if E is not None else (None, "")
+
+
+@njit
+def unit_normalized_fundamental_kernel(F: np.ndarray, fx: float, fy: float, cx: float,
+                                       cy: float):
+    """(Fn (3, 3), usable): Fn = K^T F K / ||K^T F K||_F for F (3, 3) px and
+    K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (vision.epipolar.fundamental_to_normalized,
+    K known good), written out: M = F K has columns (fx F_0, fy F_1, cx F_0 + cy F_1 + F_2)
+    (F_j: F's column j), and Fn's rows are (fx M^0, fy M^1, cx M^0 + cy M^1 + M^2) (M^i: M's
+    row i). usable: F finite and not all zero (else Fn is zeros)."""
+    Fn = np.zeros((3, 3))
+    nonzero = False
+    for i in range(3):
+        for j in range(3):
+            if not math.isfinite(F[i, j]):
+                return Fn, False
+            nonzero = nonzero or F[i, j] != 0.0
+    if not nonzero:
+        return Fn, False
+    M = np.empty((3, 3))
+    for k in range(3):
+        M[k, 0] = fx * F[k, 0]
+        M[k, 1] = fy * F[k, 1]
+        M[k, 2] = cx * F[k, 0] + cy * F[k, 1] + F[k, 2]
+    norm2 = 0.0
+    for j in range(3):
+        Fn[0, j] = fx * M[0, j]
+        Fn[1, j] = fy * M[1, j]
+        Fn[2, j] = cx * M[0, j] + cy * M[1, j] + M[2, j]
+        norm2 += Fn[0, j] * Fn[0, j] + Fn[1, j] * Fn[1, j] + Fn[2, j] * Fn[2, j]
+    norm = math.sqrt(norm2)
+    for i in range(3):
+        for j in range(3):
+            Fn[i, j] /= norm
+    return Fn, True
