@@ -10,18 +10,19 @@ Outputs  fundamental (9, row-major, uv_desired^T F uv = 0, ||F|| = 1),
 
 The outputs are the estimate (normalized 8-point, vision.epipolar_estimate) of the inputs
 as they are: computed when a port is read, once per new frame (Drake caches them until an
-input changes; the four ports share one estimate), and never when nobody reads them. In the
-loop the camera's frame is held between samples, so the controller reading F one plant
-step after the sample gets the estimate of that frame, and a law that does not read F in
-a frame (controllers.base.reads_fundamental, e.g. RIVES's phase 3) costs no estimate.
-Degenerate geometry, such as the zero baseline at the goal, is reported with valid = 0 and
-F = 0, never as NaN.
+input changes; the four ports share one estimate, a cache entry), and never when nobody
+reads them. In the loop the camera's frame is held between samples, so the controller
+reading F one plant step after the sample gets the estimate of that frame, and a law that
+does not read F in a frame (controllers.base.reads_fundamental, e.g. RIVES's phase 3)
+costs no estimate. Degenerate geometry, such as the zero baseline at the goal, is reported
+with valid = 0 and F = 0, never as NaN.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, Context, LeafSystem
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, Context, LeafSystem, ValueProducer
 
 from diagrams.ports import constant_features, read_finite_inputs
 from vision.epipolar_estimate import EPIPOLAR_STATUS, estimate_epipolar_unchecked
@@ -41,16 +42,20 @@ class EpipolarEstimator(LeafSystem):
         self._inputs = [self.uv_port, self.uv_desired_port, self.visible_port]
         if self._uv_desired is not None:
             self._inputs = [self.uv_port, self.visible_port]
-        # (the inputs' bytes, the estimate (F (9,), e_cur, e_des, status)): a pure memo, so
-        # the four ports of one frame share one estimate
-        self._memo: tuple[bytes, tuple] = (b"", ())
+        # The estimate of the frame (F (9,), e_cur, e_des, status), computed when first read
+        # and kept by Drake's cache until an input changes: the four ports share it.
         inputs = {self.input_port_ticket(p.get_index()) for p in self._inputs}
+        self._estimate = self.DeclareCacheEntry(
+            "epipolar estimate", ValueProducer(allocate=lambda: AbstractValue.Make(()),
+                                               calc=self._calc_estimate),
+            prerequisites_of_calc=inputs)
+        ticket = {self._estimate.ticket()}
         ports = {}
         for i, (name, size) in enumerate((("fundamental", 9), ("epipole_current", 3),
                                           ("epipole_desired", 3),
                                           ("status", len(EPIPOLAR_STATUS)))):
             ports[name] = self.DeclareVectorOutputPort(
-                name, BasicVector(size), self._calc(i), prerequisites_of_calc=inputs)
+                name, BasicVector(size), self._calc(i), prerequisites_of_calc=ticket)
         self.fundamental_port = ports["fundamental"]
         self.epipole_current_port = ports["epipole_current"]
         self.epipole_desired_port = ports["epipole_desired"]
@@ -63,22 +68,21 @@ class EpipolarEstimator(LeafSystem):
 
     def estimate(self, context: Context) -> tuple[np.ndarray, ...]:
         """(F (9,), e_cur (3,), e_des (3,), status (4,)) of the inputs now (checked finite)."""
+        return self._estimate.Eval(context)
+
+    def _calc_estimate(self, context: Context, value: AbstractValue) -> None:
         n = self.N
         values = read_finite_inputs(self, self._inputs, context)
-        key = b"".join(v.tobytes() for v in values)
-        if key != self._memo[0]:
-            if self._uv_desired is None:
-                uv, uv_d, vis = values
-                uv_d = uv_d.reshape(n, 2)
-            else:
-                (uv, vis), uv_d = values, self._uv_desired
-            F, e_cur, e_des, status = estimate_epipolar_unchecked(uv.reshape(n, 2), uv_d,
-                                                                  vis > 0.5)
-            self._memo = (key, (F.reshape(9), e_cur, e_des, status))
-        return self._memo[1]
+        if self._uv_desired is None:
+            uv, uv_d, vis = values
+            uv_d = uv_d.reshape(n, 2)
+        else:
+            (uv, vis), uv_d = values, self._uv_desired
+        F, e_cur, e_des, status = estimate_epipolar_unchecked(uv.reshape(n, 2), uv_d, vis > 0.5)
+        value.set_value((F.reshape(9), e_cur, e_des, status))
 
     def _calc(self, i: int):
         def calc(context: Context, output: BasicVector) -> None:
-            output.SetFromVector(self.estimate(context)[i])
+            output.SetFromVector(self._estimate.Eval(context)[i])
 
         return calc
