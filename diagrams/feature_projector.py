@@ -24,6 +24,7 @@ from diagrams.ports import (
     declare_state_outputs,
 )
 from vision.camera import PinholeCamera
+from vision.errors import NonFiniteInputError as VisionNonFiniteError
 from vision.frame_pipeline import FrameFaults, advance_frames, initial_frames
 from vision.marks import marks_in_world, project_marks_unchecked
 
@@ -94,19 +95,18 @@ class CameraFeatureProjector(LeafSystem):
     def capture(self, context: Context) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The exact projection of the marks now: (uv (N, 2) px, Z (N,) m, visible (N,))."""
         X_WC = self.X_WC(context)
-        if self._static_X_WT is not None:  # (its marks in W are computed once)
-            if not np.isfinite(X_WC).all():
-                check_port_value(self, self.body_poses_port, context, X_WC)
+        if self._static_X_WT is None:
+            X_WT = self.target_pose_port.Eval(context).GetAsMatrix4()
+            key = X_WT.tobytes()
+            if key != self._marks[0]:  # the marks in W, kept while the target does not move
+                if not np.isfinite(X_WT).all():  # (a kept pose was finite)
+                    check_port_value(self, self.target_pose_port, context, X_WT)  # names it
+                self._marks = (key, marks_in_world(X_WT, self.p_TM))
+        try:  # (a non-finite X_WC makes the projection non-finite: checked only then)
             return project_marks_unchecked(self.camera, X_WC, self._marks[1])
-        X_WT = self.target_pose_port.Eval(context).GetAsMatrix4()
-        key = X_WT.tobytes()
-        if key != self._marks[0]:  # the marks in W, kept while the target does not move
-            if not np.isfinite(X_WT).all():  # (a kept pose was finite)
-                check_port_value(self, self.target_pose_port, context, X_WT)  # names the port
-            self._marks = (key, marks_in_world(X_WT, self.p_TM))
-        if not np.isfinite(X_WC).all():
-            check_port_value(self, self.body_poses_port, context, X_WC)
-        return project_marks_unchecked(self.camera, X_WC, self._marks[1])
+        except VisionNonFiniteError:
+            check_port_value(self, self.body_poses_port, context, X_WC)  # names the port
+            raise
 
     def _frame_index(self, context: Context) -> int:
         return int(round(context.get_time() / self.period_s))

@@ -241,8 +241,8 @@ def fundamental_core(a: np.ndarray, b: np.ndarray, rank_tol: float, degeneracy_t
     s3_1. F = T2^T G T1 (T = [[s, 0, -s cx], [0, s, -s cy], [0, 0, 1]]), scaled to
     ||F||_F = 1 with its first largest-magnitude entry positive. The RMS Sampson residual
     (px) uses no pixel-space products: x2^T F x1 = k (A vec(G)), the line terms are
-    k sb (G x1n)_xy and k sa (G^T x2n)_xy (k cancels); if a denominator vanishes it is
-    computed in pixels with such terms 0 (vision.epipolar_distances.sampson_residual).
+    k sb (G x1n)_xy and k sa (G^T x2n)_xy (k cancels); a term whose denominator vanishes
+    counts 0 (as in vision.epipolar_distances.sampson_residual).
 
     Returns (F (3, 3), s (9,), degeneracy, residual, degenerate, not_normalizable, rank2,
     H (N, 6), null (6,) = (v3, u3), sim (6,) = (ax, ay, bx, by, sa, sb)); when an image's
@@ -292,9 +292,9 @@ def fundamental_core(a: np.ndarray, b: np.ndarray, rank_tol: float, degeneracy_t
     k = (1.0 if big >= 0 else -1.0) / (norm if norm > 0.0 else 1.0)
     for i in range(9):
         F[i // 3, i % 3] = f[i] * k
-    # Sampson residual (px), from the normalized quantities (see the docstring).
+    # Sampson residual (px), from the normalized quantities (see the docstring); a term
+    # whose denominator vanishes (both points at the epipoles) counts 0.
     total = 0.0
-    zero_den = False
     for i in range(n):
         r = 0.0
         for j in range(9):
@@ -304,23 +304,8 @@ def fundamental_core(a: np.ndarray, b: np.ndarray, rank_tol: float, degeneracy_t
         y2 = H[i, 3] * G[0, 0] + H[i, 4] * G[1, 0] + H[i, 5] * G[2, 0]
         y3 = H[i, 3] * G[0, 1] + H[i, 4] * G[1, 1] + H[i, 5] * G[2, 1]
         den = sb * sb * (y0 * y0 + y1 * y1) + sa * sa * (y2 * y2 + y3 * y3)
-        if not den > 0.0:
-            zero_den = True
-            break
-        total += r * (r / den)
-    if zero_den:
-        total = 0.0
-        for i in range(n):
-            u1, v1, u2, v2 = a[i, 0], a[i, 1], b[i, 0], b[i, 1]
-            l0 = F[0, 0] * u1 + F[0, 1] * v1 + F[0, 2]  # F x1
-            l1 = F[1, 0] * u1 + F[1, 1] * v1 + F[1, 2]
-            l2 = F[2, 0] * u1 + F[2, 1] * v1 + F[2, 2]
-            m0 = F[0, 0] * u2 + F[1, 0] * v2 + F[2, 0]  # F^T x2
-            m1 = F[0, 1] * u2 + F[1, 1] * v2 + F[2, 1]
-            r = u2 * l0 + v2 * l1 + l2
-            den = l0 * l0 + l1 * l1 + m0 * m0 + m1 * m1
-            if den > 0.0:
-                total += r * r / den
+        if den > 0.0:
+            total += r * (r / den)
     residual = math.sqrt(total / n)
     for i in range(3):
         null[i] = V3t[2, i]

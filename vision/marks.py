@@ -67,7 +67,8 @@ def _project_kernel(X_WC: np.ndarray, p_WM: np.ndarray, fx: float, fy: float, cx
         visible = Z > min_depth and 0 <= u < width and 0 <= v < height
 
     (PinholeCamera.project and visible). Returns (uv (N, 2), Z (N,), visible (N,) bool,
-    finite: every uv finite; a non-finite Z propagates into uv, as np.maximum does)."""
+    finite: every uv and Z finite; a NaN Z propagates into uv, as np.maximum does, and an
+    infinite one is flagged too, so a non-finite X_WC is always caught)."""
     n = p_WM.shape[0]
     uv = np.empty((n, 2))
     Z = np.empty(n)
@@ -86,7 +87,7 @@ def _project_kernel(X_WC: np.ndarray, p_WM: np.ndarray, fx: float, fy: float, cx
         uv[i, 0] = u
         uv[i, 1] = v
         Z[i] = z
-        finite = finite and math.isfinite(u) and math.isfinite(v)
+        finite = finite and math.isfinite(u) and math.isfinite(v) and math.isfinite(z)
         visible[i] = z > min_depth and 0.0 <= u < width and 0.0 <= v < height
     return uv, Z, visible, finite
 
