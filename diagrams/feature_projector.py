@@ -26,7 +26,7 @@ from diagrams.ports import (
 from vision.camera import PinholeCamera
 from vision.errors import NonFiniteInputError as VisionNonFiniteError
 from vision.frame_pipeline import FrameFaults, advance_frames, initial_frames
-from vision.marks import marks_in_world, project_marks_unchecked
+from vision.marks import marks_in_world, project_marks_frame, split_frame
 
 
 class CameraFeatureProjector(LeafSystem):
@@ -94,6 +94,10 @@ class CameraFeatureProjector(LeafSystem):
 
     def capture(self, context: Context) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The exact projection of the marks now: (uv (N, 2) px, Z (N,) m, visible (N,))."""
+        return split_frame(self.capture_frame(context), self.N)
+
+    def capture_frame(self, context: Context) -> np.ndarray:
+        """capture as one frame vector (4N,) = [uv (2N) px, Z (N) m, visible (N) 1/0]."""
         X_WC = self.X_WC(context)
         if self._static_X_WT is None:
             X_WT = self.target_pose_port.Eval(context).GetAsMatrix4()
@@ -103,7 +107,7 @@ class CameraFeatureProjector(LeafSystem):
                     check_port_value(self, self.target_pose_port, context, X_WT)  # names it
                 self._marks = (key, marks_in_world(X_WT, self.p_TM))
         try:  # (a non-finite X_WC makes the projection non-finite: checked only then)
-            return project_marks_unchecked(self.camera, X_WC, self._marks[1])
+            return project_marks_frame(self.camera, X_WC, self._marks[1])
         except VisionNonFiniteError:
             check_port_value(self, self.body_poses_port, context, X_WC)  # names the port
             raise
@@ -117,10 +121,7 @@ class CameraFeatureProjector(LeafSystem):
 
     def _sample(self, context: Context, discrete_state: DiscreteValues) -> None:
         if self._faultless:  # the frame as taken (what advance_frames returns without faults)
-            uv, Z, visible = self.capture(context)
-            discrete_state.set_value(self._uv, uv.reshape(-1))
-            discrete_state.set_value(self._depth, Z)
-            discrete_state.set_value(self._visible, visible)
+            self._store(discrete_state, None, self.capture_frame(context))
             return
         k = self._frame_index(context)
         if self.latency:

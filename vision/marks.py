@@ -48,13 +48,27 @@ def project_marks_unchecked(
     camera: PinholeCamera, X_WC: np.ndarray, p_WM: np.ndarray, min_depth: float = 1e-6
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """observe_marks_unchecked from the marks' world positions p_WM (N, 3) m (finite):
-    (uv (N, 2) px, Z (N,) m, visible (N,) bool). One compiled pass (_project_kernel)."""
-    uv, Z, visible, finite = _project_kernel(
-        X_WC, p_WM, camera.fx, camera.fy, camera.cx, camera.cy, camera.width, camera.height,
-        min_depth)
+    (uv (N, 2) px, Z (N,) m, visible (N,) bool): project_marks_frame, split."""
+    return split_frame(project_marks_frame(camera, X_WC, p_WM, min_depth), p_WM.shape[0])
+
+
+def project_marks_frame(
+    camera: PinholeCamera, X_WC: np.ndarray, p_WM: np.ndarray, min_depth: float = 1e-6
+) -> np.ndarray:
+    """The projection of marks p_WM (N, 3) m (finite) from X_WC (4x4) as one frame vector
+    (4N,) = [uv rows (2N) px, Z (N) m, visible (N) 1/0] (vision.frame_pipeline's layout), in
+    one compiled pass (_project_kernel). Raises NonFiniteInputError if it overflowed."""
+    frame, finite = _project_kernel(X_WC, p_WM, camera.fx, camera.fy, camera.cx, camera.cy,
+                                    camera.width, camera.height, min_depth)
     if not finite:
         raise NonFiniteInputError("p_CP: coordinates too large, projection overflowed")
-    return uv, Z, visible
+    return frame
+
+
+def split_frame(frame: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(uv (n, 2), Z (n,), visible (n,) bool) of a frame (4n,) = [uv, Z, visible 1/0]
+    (uv and Z are views)."""
+    return frame[: 2 * n].reshape(n, 2), frame[2 * n : 3 * n], frame[3 * n :] > 0.5
 
 
 @njit
@@ -66,13 +80,11 @@ def _project_kernel(X_WC: np.ndarray, p_WM: np.ndarray, fx: float, fy: float, cx
         (u, v) = (fx X, fy Y) / max(Z, min_depth) + (cx, cy),
         visible = Z > min_depth and 0 <= u < width and 0 <= v < height
 
-    (PinholeCamera.project and visible). Returns (uv (N, 2), Z (N,), visible (N,) bool,
-    finite: every uv and Z finite; a NaN Z propagates into uv, as np.maximum does, and an
-    infinite one is flagged too, so a non-finite X_WC is always caught)."""
+    (PinholeCamera.project and visible). Returns (frame (4N,) = [u1 v1 u2 v2 ..., Z,
+    visible 1/0], finite: every uv and Z finite; a NaN Z propagates into uv, as np.maximum
+    does, and an infinite one is flagged too, so a non-finite X_WC is always caught)."""
     n = p_WM.shape[0]
-    uv = np.empty((n, 2))
-    Z = np.empty(n)
-    visible = np.empty(n, dtype=np.bool_)
+    frame = np.empty(4 * n)
     finite = True
     for i in range(n):
         d0 = p_WM[i, 0] - X_WC[0, 3]
@@ -84,12 +96,13 @@ def _project_kernel(X_WC: np.ndarray, p_WM: np.ndarray, fx: float, fy: float, cx
         den = min_depth if z < min_depth else z  # np.maximum(z, min_depth): NaN stays NaN
         u = x * fx / den + cx
         v = y * fy / den + cy
-        uv[i, 0] = u
-        uv[i, 1] = v
-        Z[i] = z
+        frame[2 * i] = u
+        frame[2 * i + 1] = v
+        frame[2 * n + i] = z
         finite = finite and math.isfinite(u) and math.isfinite(v) and math.isfinite(z)
-        visible[i] = z > min_depth and 0.0 <= u < width and 0.0 <= v < height
-    return uv, Z, visible, finite
+        visible = z > min_depth and 0.0 <= u < width and 0.0 <= v < height
+        frame[3 * n + i] = 1.0 if visible else 0.0
+    return frame, finite
 
 
 def _visible(camera: PinholeCamera, uv: np.ndarray, Z: np.ndarray, min_depth: float):
