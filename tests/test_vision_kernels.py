@@ -113,16 +113,15 @@ def test_projector_names_a_non_finite_body_pose():
     bad = RigidTransform(np.array([np.nan, 0.0, 0.0]))
     builder = DiagramBuilder()
     src = builder.AddSystem(ConstantValueSource(AbstractValue.Make([RigidTransform(), bad])))
-    proj = builder.AddSystem(CameraFeatureProjector(CAM, p_TM, 1, np.eye(4), 50.0,
-                                                    X_WT=np.eye(4)))
-    builder.Connect(src.get_output_port(), proj.body_poses_port)
-    diagram = builder.Build()
-    context = diagram.CreateDefaultContext()
+    good, broken = (builder.AddSystem(CameraFeatureProjector(CAM, p_TM, body, np.eye(4), 50.0,
+                                                              X_WT=np.eye(4)))
+                    for body in (0, 1))
+    for proj in (good, broken):
+        builder.Connect(src.get_output_port(), proj.body_poses_port)
+    context = builder.Build().CreateDefaultContext()
     with pytest.raises(PortNonFiniteError, match="body_poses"):
-        proj.capture(proj.GetMyContextFromRoot(context))
-    ok = proj.capture  # body 0 (the identity) projects
-    proj.camera_body_index = 0
-    uv, _, vis = ok(proj.GetMyContextFromRoot(context))
+        broken.capture(broken.GetMyContextFromRoot(context))
+    uv, _, vis = good.capture(good.GetMyContextFromRoot(context))  # body 0: the identity
     np.testing.assert_allclose(uv, [[320.0, 240.0], [400.0, 240.0]])
     assert vis.all()
 
