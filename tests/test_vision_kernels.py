@@ -116,10 +116,11 @@ def test_projector_names_a_non_finite_body_pose():
     good, broken = (builder.AddSystem(CameraFeatureProjector(CAM, p_TM, body, np.eye(4), 50.0,
                                                               X_WT=np.eye(4)))
                     for body in (0, 1))
-    for proj in (good, broken):
+    for proj, name in ((good, "good"), (broken, "broken")):
+        proj.set_name(name)
         builder.Connect(src.get_output_port(), proj.body_poses_port)
     context = builder.Build().CreateDefaultContext()
-    with pytest.raises(PortNonFiniteError, match="body_poses"):
+    with pytest.raises(PortNonFiniteError, match="broken: input port 'body_poses'"):
         broken.capture(broken.GetMyContextFromRoot(context))
     uv, _, vis = good.capture(good.GetMyContextFromRoot(context))  # body 0: the identity
     np.testing.assert_allclose(uv, [[320.0, 240.0], [400.0, 240.0]])
