@@ -28,6 +28,7 @@ import math
 import numpy as np
 from scipy.linalg import lapack
 
+from common.jit import njit
 from controllers.ibvs import least_squares
 from vision.camera import PinholeCamera
 from vision.epipolar import relative_pose_from_essential
@@ -50,10 +51,10 @@ def epipolar_rows(Fn: np.ndarray, xy: np.ndarray,
     """
     if form not in ROW_FORMS:
         raise ValueError(f"epipolar_rows: form {form!r}, expected 'exact' or 'egt'")
+    if Fn.ndim == 2 and xy.ndim == 2:
+        return frame_rows_kernel(Fn, xy, form == "exact")
     xh = np.ones(xy.shape[:-1] + (3,))
     xh[..., :2] = xy
-    if Fn.ndim == 2 and xy.ndim == 2:
-        return _frame_rows(np.dot(xh, Fn.T), xy, form == "exact")
     lines = np.matmul(xh, np.swapaxes(Fn, -1, -2))
     e = (xh * lines).sum(axis=-1)
     x, y = xy[..., 0], xy[..., 1]
@@ -69,13 +70,20 @@ def epipolar_rows(Fn: np.ndarray, xy: np.ndarray,
     return e, L
 
 
-def _frame_rows(lines: np.ndarray, xy: np.ndarray,
-                exact: bool) -> tuple[np.ndarray, np.ndarray]:
-    """epipolar_rows of one frame from its lines l_i = Fn x~_i (N, 3) and points xy (N, 2):
-    the same operations in the same order on Python floats (N ~ 8: cheaper than ~30 array
-    operations on the per-frame path; bit-identical)."""
-    e, L = [], []
-    for (x, y), (lu, lv, lw) in zip(xy.tolist(), lines.tolist(), strict=True):
+@njit
+def frame_rows_kernel(Fn: np.ndarray, xy: np.ndarray, exact: bool):
+    """epipolar_rows of one frame, compiled: Fn (3, 3), xy (N, 2) -> (e (N,), L (N, 3)).
+    Per mark, l = Fn (x, y, 1), e = (x l_u + y l_v) + l_w and
+    L = (l_u x y + l_v (1 + y^2), -l_u (1 + x^2) - l_v x y, l_u y - l_v x), plus
+    (e y, -e x, 0) for the exact form."""
+    n = xy.shape[0]
+    e = np.empty(n)
+    L = np.empty((n, 3))
+    for i in range(n):
+        x, y = xy[i, 0], xy[i, 1]
+        lu = Fn[0, 0] * x + Fn[0, 1] * y + Fn[0, 2]
+        lv = Fn[1, 0] * x + Fn[1, 1] * y + Fn[1, 2]
+        lw = Fn[2, 0] * x + Fn[2, 1] * y + Fn[2, 2]
         ei = (x * lu + y * lv) + lw
         xy_ = x * y
         r0 = lu * xy_ + lv * (1.0 + y * y)
@@ -83,9 +91,9 @@ def _frame_rows(lines: np.ndarray, xy: np.ndarray,
         if exact:
             r0 += ei * y
             r1 -= ei * x
-        e.append(ei)
-        L.append((r0, r1, lu * y + lv * -x))
-    return np.array(e), np.array(L).reshape(len(L), 3)
+        e[i] = ei
+        L[i, 0], L[i, 1], L[i, 2] = r0, r1, lu * y + lv * -x
+    return e, L
 
 
 def rotation_error(Fn: np.ndarray, xy: np.ndarray,
@@ -185,15 +193,47 @@ def normalized_fundamental(
     if n_vis < MIN_EPIPOLAR_POINTS:
         return None, ""
     if epipolar_valid and F is not None:
-        F = np.asarray(F, float)
-        f = F.reshape(9).tolist()
-        if all(map(math.isfinite, f)) and any(f):
-            K = camera.K_readonly
-            Fn = np.dot(np.dot(K.T, F), K)  # fundamental_to_normalized, F and K known good
-            f = Fn.reshape(9)
-            return Fn / math.sqrt(float(np.dot(f, f))), "estimator"
+        Fn, usable = unit_normalized_fundamental_kernel(
+            np.asarray(F, float).reshape(3, 3), camera.fx, camera.fy, camera.cx, camera.cy)
+        if usable:
+            return Fn, "estimator"
     if n_vis < m.shape[0]:
         uv, uv_desired = uv[m], uv_desired[m]
     E = estimate_essential_pencil(camera.to_normalized_unchecked(uv),
                                   camera.to_normalized_unchecked(uv_desired))
     return (E / np.linalg.norm(E), "pencil") if E is not None else (None, "")
+
+
+@njit
+def unit_normalized_fundamental_kernel(F: np.ndarray, fx: float, fy: float, cx: float,
+                                       cy: float):
+    """(Fn (3, 3), usable): Fn = K^T F K / ||K^T F K||_F for F (3, 3) px and
+    K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (vision.epipolar.fundamental_to_normalized,
+    K known good), written out: M = F K has columns (fx F_0, fy F_1, cx F_0 + cy F_1 + F_2)
+    (F_j: F's column j), and Fn's rows are (fx M^0, fy M^1, cx M^0 + cy M^1 + M^2) (M^i: M's
+    row i). usable: F finite and not all zero (else Fn is zeros)."""
+    Fn = np.zeros((3, 3))
+    nonzero = False
+    for i in range(3):
+        for j in range(3):
+            if not math.isfinite(F[i, j]):
+                return Fn, False
+            nonzero = nonzero or F[i, j] != 0.0
+    if not nonzero:
+        return Fn, False
+    M = np.empty((3, 3))
+    for k in range(3):
+        M[k, 0] = fx * F[k, 0]
+        M[k, 1] = fy * F[k, 1]
+        M[k, 2] = cx * F[k, 0] + cy * F[k, 1] + F[k, 2]
+    norm2 = 0.0
+    for j in range(3):
+        Fn[0, j] = fx * M[0, j]
+        Fn[1, j] = fy * M[1, j]
+        Fn[2, j] = cx * M[0, j] + cy * M[1, j] + M[2, j]
+        norm2 += Fn[0, j] * Fn[0, j] + Fn[1, j] * Fn[1, j] + Fn[2, j] * Fn[2, j]
+    norm = math.sqrt(norm2)
+    for i in range(3):
+        for j in range(3):
+            Fn[i, j] /= norm
+    return Fn, True
