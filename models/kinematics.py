@@ -17,6 +17,8 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
 from scipy.linalg import lapack
 
+from common.jit import njit
+
 from .puma560 import CAMERA_FRAME, FLANGE_FRAME, add_puma560
 
 __all__ = [
@@ -42,7 +44,9 @@ class PumaKinematics:
             of the model (``"link3"``, ...) is accepted too.
 
     ``X_WC``/``J_C``/``camera_pose_and_jacobian`` always refer to the camera frame and
-    ``X_WF``/``J_F`` to the flange (DH frame 6), whatever ``frame_name`` is.
+    ``X_WF``/``J_F`` to the flange (DH frame 6), whatever ``frame_name`` is. ``J_C`` (the
+    per-frame path) is the plant's joint chain in a compiled kernel; the others are the
+    plant's own calls; the two agree to rounding (~1e-15).
 
     Not thread-safe (one cached context); create one instance per thread.
     """
@@ -66,6 +70,7 @@ class PumaKinematics:
         self._default_frame = self._frame(frame_name)
         self._camera = self._frame(CAMERA_FRAME)
         self._flange = self._frame(FLANGE_FRAME)
+        self._chain = _revolute_chain(plant, self._context, self._camera)
 
     # ------------------------------------------------------------------ properties
     @property
@@ -154,9 +159,15 @@ class PumaKinematics:
         return self._pose(self._flange)
 
     def J_C(self, q) -> np.ndarray:
-        """Camera Jacobian (6, 6): qdot -> [v_WC_C; w_WC_C] (expressed in C, linear first)."""
-        self._set(q)
-        return self._jacobian(self._camera)
+        """Camera Jacobian (6, 6): qdot -> [v_WC_C; w_WC_C] (expressed in C, linear first).
+
+        The per-frame path: the plant's joint chain (its fixed transforms and axes, read once
+        from the plant) in one compiled kernel, chain_pose_and_jacobian; equal to the plant's
+        CalcJacobianSpatialVelocity (`jacobian(q, "camera")`) to rounding."""
+        q = np.asarray(q, dtype=float)
+        if q.shape != (6,):
+            raise ValueError(f"q must have shape (6,), got {q.shape}")
+        return chain_pose_and_jacobian(*self._chain, q)[1]
 
     def J_F(self, q) -> np.ndarray:
         """Flange Jacobian (6, 6): qdot -> [v_WF_F; w_WF_F] (expressed in F, linear first)."""
@@ -164,9 +175,81 @@ class PumaKinematics:
         return self._jacobian(self._flange)
 
     def camera_pose_and_jacobian(self, q):
-        """``(X_WC(q), J_C(q))`` with a single SetPositions."""
-        self._set(q)
-        return self._pose(self._camera), self._jacobian(self._camera)
+        """``(X_WC(q), J_C(q))``."""
+        return self.X_WC(q), self.J_C(q)
+
+
+# ---------------------------------------------------------------------- the compiled chain
+def _revolute_chain(plant: MultibodyPlant, context, frame) -> tuple[np.ndarray, np.ndarray]:
+    """The serial chain world -> `frame` of a plant of six revolute joints, in the form
+    chain_pose_and_jacobian takes: T (7, 4, 4), T[0] = X_WF1, T[i] = X_MiF(i+1) (joint i's
+    child frame M to joint i+1's parent frame F, rigid: welds only between them), T[6] =
+    X_M6E; axes (6, 3), joint i's unit axis in F_i (= in M_i). Read from the plant (at any q:
+    the transforms between consecutive joints do not depend on it)."""
+    joints = sorted((plant.get_joint(i) for i in plant.GetJointIndices()
+                     if plant.get_joint(i).num_positions() > 0),
+                    key=lambda j: j.position_start())
+    if [j.type_name() for j in joints] != ["revolute"] * 6:
+        raise ValueError("the compiled J_C needs six revolute joints, got "
+                         f"{[j.type_name() for j in joints]}")
+    ends = [plant.world_frame()]
+    for j in joints:
+        ends += [j.frame_on_parent(), j.frame_on_child()]
+    ends.append(frame)
+    T = np.stack([plant.CalcRelativeTransform(context, ends[2 * i], ends[2 * i + 1])
+                  .GetAsMatrix4() for i in range(7)])
+    axes = np.stack([j.revolute_axis() for j in joints])
+    return np.ascontiguousarray(T), np.ascontiguousarray(axes)
+
+
+@njit
+def chain_pose_and_jacobian(T: np.ndarray, axes: np.ndarray, q: np.ndarray):
+    """(X_WE (4, 4), J_E (6, 6)) of the serial revolute chain (T, axes) (_revolute_chain) at
+    q (6,) rad: X_WE = T0 R1(q1) T1 R2(q2) ... R6(q6) T6 with Ri(qi) the rotation about axis
+    a_i by q_i (Eigen's AngleAxis form, as Drake's RevoluteJoint: c I + (1 - c) a a^T +
+    s [a]x), and column i of J_E = [R_WE^T (w_i x (p_WE - o_i)); R_WE^T w_i], w_i = R_WFi a_i
+    the joint's axis and o_i = p_WFi a point on it, in W (linear rows first, expressed in E).
+    """
+    X = T[0].copy()
+    o = np.empty((6, 3))
+    w = np.empty((6, 3))
+    R = np.empty((3, 3))
+    for i in range(6):
+        ax, ay, az = axes[i, 0], axes[i, 1], axes[i, 2]
+        c, s = np.cos(q[i]), np.sin(q[i])
+        tx, ty, tz = (1.0 - c) * ax, (1.0 - c) * ay, (1.0 - c) * az
+        R[0, 0], R[0, 1], R[0, 2] = tx * ax + c, tx * ay - s * az, tx * az + s * ay
+        R[1, 0], R[1, 1], R[1, 2] = ty * ax + s * az, ty * ay + c, ty * az - s * ax
+        R[2, 0], R[2, 1], R[2, 2] = tz * ax - s * ay, tz * ay + s * ax, tz * az + c
+        for r in range(3):
+            o[i, r] = X[r, 3]
+            w[i, r] = X[r, 0] * ax + X[r, 1] * ay + X[r, 2] * az
+            x0, x1, x2 = X[r, 0], X[r, 1], X[r, 2]
+            for k in range(3):
+                X[r, k] = x0 * R[0, k] + x1 * R[1, k] + x2 * R[2, k]
+        X = _compose(X, T[i + 1])
+    J = np.empty((6, 6))
+    for i in range(6):
+        dx, dy, dz = X[0, 3] - o[i, 0], X[1, 3] - o[i, 1], X[2, 3] - o[i, 2]
+        vx = w[i, 1] * dz - w[i, 2] * dy
+        vy = w[i, 2] * dx - w[i, 0] * dz
+        vz = w[i, 0] * dy - w[i, 1] * dx
+        for r in range(3):
+            J[r, i] = X[0, r] * vx + X[1, r] * vy + X[2, r] * vz
+            J[3 + r, i] = X[0, r] * w[i, 0] + X[1, r] * w[i, 1] + X[2, r] * w[i, 2]
+    return X, J
+
+
+@njit
+def _compose(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A B of two rigid transforms (4, 4) (the last row kept [0 0 0 1])."""
+    C = np.empty((4, 4))
+    for r in range(3):
+        for k in range(4):
+            C[r, k] = A[r, 0] * B[0, k] + A[r, 1] * B[1, k] + A[r, 2] * B[2, k]
+        C[r, 3] += A[r, 3]
+    C[3, 0], C[3, 1], C[3, 2], C[3, 3] = 0.0, 0.0, 0.0, 1.0
+    return C
 
 
 # ---------------------------------------------------------------------- helpers
