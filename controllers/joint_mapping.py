@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from models.kinematics import dls_damping, svd_unchecked
+from common.jit import njit
+from models.kinematics import check_damping_parameters
 
 
 def task_function(W: np.ndarray, e1: np.ndarray, grad: np.ndarray, beta: float) -> np.ndarray:
@@ -31,22 +32,51 @@ def twist_to_joint_rates(
     float J_C (6, 6) (the plant's camera Jacobian) and V_C (6,). Returns (qdot, d, cond(J_C)).
 
     The damping d is 0 while the smallest singular value of J_C exceeds `sigma_threshold`
-    and grows smoothly to `max_damping` at a singularity (models.kinematics.dls_damping, which
-    refuses bad parameters). One SVD J = U S V^T gives cond(J), the damping and
-    qdot = V S (S^2 + d^2)^-1 U^T V_C (with d = 0 the pseudo-inverse, singular values below
-    1e-15 s1 dropped as numpy's pinv does).
+    and grows smoothly to `max_damping` at a singularity (models.kinematics.dls_damping's
+    rule; bad parameters are refused). One compiled kernel (dls_solve).
     """
-    U, s, Vt = svd_unchecked(J_C)
-    s0, s5 = float(s[0]), float(s[5])
-    d = dls_damping(s5, sigma_threshold, max_damping)
-    cond = s0 / s5 if s5 > 0.0 else float("inf")
-    if d == 0.0 and s5 > 1e-15 * s0:
-        inv = 1.0 / s
-    else:
-        den = s * s + d * d
-        keep = s > 1e-15 * s0 if d == 0.0 else den > 0.0
-        inv = np.where(keep, s / np.where(keep, den, 1.0), 0.0)
-    return Vt.T @ (inv * (V_C @ U)), d, cond
+    check_damping_parameters(sigma_threshold, max_damping)
+    qdot, d, cond = dls_solve(J_C, V_C, float(sigma_threshold), float(max_damping))
+    return qdot, d, cond
+
+
+@njit
+def dls_solve(J: np.ndarray, V: np.ndarray, sigma_threshold: float, max_damping: float):
+    """(qdot, d, cond) of twist_to_joint_rates for J (6, 6) finite, V (6,), checked
+    parameters. One SVD J = U S V^T (LAPACK gesdd) gives cond(J) = s1 / s6, the damping
+    d = max_damping sqrt(1 - (s6 / sigma_threshold)^2) below the threshold (else 0) and
+    qdot = V S (S^2 + d^2)^-1 U^T V_C; with d = 0 the pseudo-inverse, singular values
+    below 1e-15 s1 dropped as numpy's pinv does."""
+    U, s, Vt = np.linalg.svd(J)
+    n = s.shape[0]
+    s0, s5 = s[0], s[n - 1]
+    d = 0.0
+    if s5 < sigma_threshold:
+        r = s5 / sigma_threshold
+        d = max_damping * np.sqrt(1.0 - r * r)
+    cond = s0 / s5 if s5 > 0.0 else np.inf
+    y = np.zeros(n)  # S (S^2 + d^2)^-1 U^T V
+    for k in range(n):
+        if d == 0.0:
+            if s[k] <= 1e-15 * s0:
+                continue
+            inv = 1.0 / s[k]
+        else:
+            den = s[k] * s[k] + d * d
+            if not den > 0.0:
+                continue
+            inv = s[k] / den
+        acc = 0.0
+        for i in range(U.shape[0]):
+            acc += V[i] * U[i, k]
+        y[k] = inv * acc
+    qdot = np.zeros(Vt.shape[1])
+    for j in range(Vt.shape[1]):
+        acc = 0.0
+        for k in range(n):
+            acc += Vt[k, j] * y[k]
+        qdot[j] = acc
+    return qdot, d, cond
 
 
 def limit_joint_rates(
@@ -61,23 +91,44 @@ def limit_joint_rates(
 
     A rate that would carry joint i past (limit - margin) within `period_s` is clamped so the
     joint stops at the margin. Velocity limits scale the whole vector uniformly (the direction
-    of motion in joint space is kept). Returns (qdot, clamped?).
+    of motion in joint space is kept). Returns (qdot, clamped?). One compiled kernel
+    (limit_rates).
     """
-    # Six joints: scalar Python (the same IEEE operations as the array form, in a few
-    # microseconds instead of ~15 numpy calls on the per-frame path).
-    qs, rates = np.asarray(q, dtype=float).tolist(), np.asarray(qdot, dtype=float).tolist()
-    bounds = [(lo + margin_rad, hi - margin_rad) for lo, hi in limits.tolist()]
+    f = np.float64
+    v = _NO_VELOCITY_LIMITS if velocity_limits is None else np.asarray(velocity_limits, f)
+    qdot, clamped = limit_rates(np.asarray(q, f), np.asarray(qdot, f), np.asarray(limits, f),
+                                float(period_s), float(margin_rad), v)
+    return qdot, clamped
+
+
+_NO_VELOCITY_LIMITS = np.full(6, np.inf)
+_NO_VELOCITY_LIMITS.setflags(write=False)
+
+
+@njit
+def limit_rates(q: np.ndarray, qdot: np.ndarray, limits: np.ndarray, period_s: float,
+                margin_rad: float, velocity_limits: np.ndarray):
+    """(qdot, clamped) of limit_joint_rates, q, qdot (n,), limits (n, 2) rad, velocity
+    limits (n,) rad/s (inf: none). With lo, hi = limits -+ margin: if any q + qdot T leaves
+    [lo, hi], every rate is clipped to [min(lo - q, 0) / T, max(hi - q, 0) / T]; then the
+    vector is divided by max |qdot_i| / v_i when that exceeds 1."""
+    n = q.shape[0]
+    rates = qdot.copy()
     clamped = False
-    for qi, ri, (lo, hi) in zip(qs, rates, bounds, strict=True):
-        q_next = qi + ri * period_s
-        if q_next > hi or q_next < lo:
+    for i in range(n):
+        q_next = q[i] + rates[i] * period_s
+        if q_next > limits[i, 1] - margin_rad or q_next < limits[i, 0] + margin_rad:
             clamped = True
             break
     if clamped:
-        rates = [min(max(ri, min(lo - qi, 0.0) / period_s), max(hi - qi, 0.0) / period_s)
-                 for qi, ri, (lo, hi) in zip(qs, rates, bounds, strict=True)]
-    if velocity_limits is not None:
-        ratio = max(abs(ri) / vi for ri, vi in zip(rates, velocity_limits.tolist(), strict=True))
-        if ratio > 1.0:
-            rates = [ri / ratio for ri in rates]
-    return np.array(rates), clamped
+        for i in range(n):
+            lo, hi = limits[i, 0] + margin_rad, limits[i, 1] - margin_rad
+            rates[i] = min(max(rates[i], min(lo - q[i], 0.0) / period_s),
+                           max(hi - q[i], 0.0) / period_s)
+    ratio = 0.0
+    for i in range(n):
+        ratio = max(ratio, abs(rates[i]) / velocity_limits[i])
+    if ratio > 1.0:
+        for i in range(n):
+            rates[i] = rates[i] / ratio
+    return rates, clamped

@@ -15,7 +15,6 @@ from __future__ import annotations
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
-from scipy.linalg import lapack
 
 from common.jit import njit
 
@@ -27,12 +26,11 @@ __all__ = [
     "manipulability",
     "condition_number",
     "dls_damping",
-    "svd_unchecked",
+    "check_damping_parameters",
 ]
 
 _ZERO3 = np.zeros(3)
 _LINEAR_FIRST = np.array([3, 4, 5, 0, 1, 2])  # Drake's (w, v) rows -> (v, w)
-_GESDD = lapack.dgesdd
 
 
 class PumaKinematics:
@@ -287,20 +285,17 @@ def dls_damping(sigma_min: float, threshold: float, max_damping: float) -> float
     d = 0 for sigma_min >= threshold, else d^2 = (1 - (sigma_min/threshold)^2) * max_damping^2,
     i.e. d grows continuously from 0 at the threshold to ``max_damping`` at the singularity.
     """
-    if threshold <= 0.0:
-        raise ValueError(f"threshold must be > 0, got {threshold}")
-    if max_damping < 0.0:
-        raise ValueError(f"max_damping must be >= 0, got {max_damping}")
+    check_damping_parameters(threshold, max_damping)
     s = abs(float(sigma_min))
     if s >= threshold:
         return 0.0
     return float(max_damping * np.sqrt(1.0 - (s / threshold) ** 2))
 
 
-def svd_unchecked(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(U, s, Vt) of a finite matrix A (m, n), thin, by LAPACK gesdd without numpy.linalg's
-    per-call overhead (numpy's SVD if gesdd does not converge)."""
-    U, s, Vt, info = _GESDD(A, compute_uv=1, full_matrices=0)
-    if info != 0:
-        return np.linalg.svd(A, full_matrices=False)
-    return U, s, Vt
+def check_damping_parameters(threshold: float, max_damping: float) -> None:
+    """Refuse a singular-value threshold <= 0 or a max_damping < 0 (dls_damping's rule)."""
+    if threshold <= 0.0:
+        raise ValueError(f"threshold must be > 0, got {threshold}")
+    if max_damping < 0.0:
+        raise ValueError(f"max_damping must be >= 0, got {max_damping}")
+

@@ -201,3 +201,14 @@ def test_limit_joint_rates_equals_the_array_rule_on_random_states():
         n_clamped += want_clamped
         n_scaled += ratio > 1.0
     assert 50 < n_clamped < 350 and 50 < n_scaled < 350  # both branches exercised
+
+
+def test_dls_damping_below_the_threshold_is_the_hand_value():
+    """Diagonal J, s_min = 0.01 under the threshold 0.02: d = 0.05 sqrt(1 - (0.01/0.02)^2)
+    = 0.05 sqrt(0.75) by hand, cond = 2 / 0.01, and qdot_i = s_i V_i / (s_i^2 + d^2)."""
+    s = np.array([2.0, 1.5, 1.0, 0.8, 0.5, 0.01])
+    V = np.array([0.3, -1.0, 0.5, 2.0, -0.7, 1.0])
+    qdot, d, cond = twist_to_joint_rates(np.diag(s), V, sigma_threshold=0.02, max_damping=0.05)
+    assert d == pytest.approx(0.05 * np.sqrt(0.75), rel=1e-14)
+    assert cond == pytest.approx(200.0, rel=1e-14)
+    np.testing.assert_allclose(qdot, s * V / (s * s + 0.05**2 * 0.75), rtol=1e-13)
