@@ -9,8 +9,8 @@ from __future__ import annotations
 from enum import StrEnum
 
 import numpy as np
-from scipy.linalg import lapack
 
+from common.jit import njit
 from controllers.base import (
     DIAG_INDEX,
     Command,
@@ -31,8 +31,6 @@ from models.kinematics import PumaKinematics
 from models.puma560 import VELOCITY_LIMITS
 from vision.camera import PinholeCamera, interaction_matrix
 from vision.interaction import interaction_matrix_unchecked
-
-_GELS = lapack.dgels
 
 
 class DepthPolicy(StrEnum):
@@ -109,16 +107,66 @@ def ibvs_interaction_unchecked(
 
 
 def least_squares(L: np.ndarray, e: np.ndarray) -> np.ndarray:
-    """L^+ e for L (m, n), m >= n: QR least squares (LAPACK gels), the SVD pseudo-inverse
-    when L is (nearly) rank-deficient, i.e. |R_ii| <= 1e-8 max |R_jj| (same result as
-    np.linalg.pinv(L) @ e, where pinv's minimum-norm choice matters; far fewer calls)."""
+    """L^+ e for a finite L (m, n) and e (m,): Householder QR least squares, the SVD
+    pseudo-inverse when L is (nearly) rank-deficient, i.e. |R_ii| <= 1e-8 max |R_jj|, or
+    m < n (same result as np.linalg.pinv(L) @ e, where pinv's minimum-norm choice matters).
+    One compiled kernel (qr_least_squares)."""
+    return qr_least_squares(np.ascontiguousarray(L, dtype=float),
+                            np.ascontiguousarray(e, dtype=float))
+
+
+@njit
+def qr_least_squares(L: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """least_squares' kernel: Householder reflections H_k = I - tau v v^T (LAPACK's dlarfg
+    form, R_kk = -sign(a_kk) ||a_k||) triangularize L and are applied to e, then R x = (Q^T
+    e)[:n] by back substitution; np.linalg.pinv(L) @ e when the rank test fails."""
     m, n = L.shape
     if m >= n:
-        qr, x, info = _GELS(L, e)
-        if info == 0:
-            r = [abs(ri) for ri in qr.diagonal().tolist()]  # (n <= 6: scalars are cheaper)
-            if min(r) > 1e-8 * max(r):
-                return x[:n]
+        A = L.copy()
+        b = e.copy()
+        rank_ok = True
+        for k in range(n):
+            alpha = A[k, k]
+            xnorm = 0.0
+            for i in range(k + 1, m):
+                xnorm += A[i, k] * A[i, k]
+            xnorm = np.sqrt(xnorm)
+            if xnorm == 0.0:
+                continue  # H_k = I: the column is already triangular
+            beta = -np.copysign(np.sqrt(alpha * alpha + xnorm * xnorm), alpha)
+            tau = (beta - alpha) / beta
+            scale = 1.0 / (alpha - beta)
+            for i in range(k + 1, m):
+                A[i, k] *= scale
+            A[k, k] = beta
+            for j in range(k + 1, n):  # A[k:, j] -= tau v (v^T A[k:, j]), v = (1, A[k+1:, k])
+                dot = A[k, j]
+                for i in range(k + 1, m):
+                    dot += A[i, k] * A[i, j]
+                dot *= tau
+                A[k, j] -= dot
+                for i in range(k + 1, m):
+                    A[i, j] -= dot * A[i, k]
+            dot = b[k]
+            for i in range(k + 1, m):
+                dot += A[i, k] * b[i]
+            dot *= tau
+            b[k] -= dot
+            for i in range(k + 1, m):
+                b[i] -= dot * A[i, k]
+        r_max, r_min = 0.0, np.inf
+        for k in range(n):
+            r = abs(A[k, k])
+            r_max, r_min = max(r_max, r), min(r_min, r)
+        rank_ok = r_min > 1e-8 * r_max
+        if rank_ok:
+            x = np.empty(n)
+            for k in range(n - 1, -1, -1):
+                acc = b[k]
+                for j in range(k + 1, n):
+                    acc -= A[k, j] * x[j]
+                x[k] = acc / A[k, k]
+            return x
     return np.linalg.pinv(L) @ e
 
 

@@ -107,6 +107,38 @@ def test_least_squares_is_the_minimum_norm_solution_for_a_rank_deficient_L_at_an
     np.testing.assert_allclose(least_squares(A, b), np.linalg.pinv(A) @ b, rtol=1e-10)
 
 
+def test_least_squares_against_the_normal_equations_on_interaction_like_matrices():
+    """Tall L (2N x 6, N = 4..8, pixel-scale entries ~1e3 beside ~1) and wide / one-column
+    cases against independent solutions: the normal equations (L^T L) x = L^T e for full
+    column rank, pinv for m < n; a column already triangular below the diagonal (a zero
+    Householder step) and a zero e."""
+    rng = np.random.default_rng(5)
+    for n_pts in (4, 6, 8):
+        L = rng.normal(size=(2 * n_pts, 6)) * np.array([800, 800, 800, 1e3, 1e3, 500.0])
+        e = rng.normal(scale=30.0, size=2 * n_pts)
+        ref = np.linalg.solve(L.T @ L, L.T @ e)
+        np.testing.assert_allclose(least_squares(L, e), ref, rtol=1e-9)
+        np.testing.assert_allclose(least_squares(L[:, :3], e),
+                                   np.linalg.solve(L[:, :3].T @ L[:, :3], L[:, :3].T @ e),
+                                   rtol=1e-9)
+    L = rng.normal(size=(5, 3))
+    L[1:, 0] = 0.0  # the first column needs no reflection
+    e = rng.normal(size=5)
+    np.testing.assert_allclose(least_squares(L, e), np.linalg.solve(L.T @ L, L.T @ e),
+                               rtol=1e-10)
+    assert np.array_equal(least_squares(L, np.zeros(5)), np.zeros(3))
+    W = rng.normal(size=(3, 5))  # m < n: the minimum-norm solution
+    b = rng.normal(size=3)
+    np.testing.assert_allclose(least_squares(W, b), np.linalg.pinv(W) @ b, rtol=1e-10)
+    np.testing.assert_allclose(least_squares(np.array([[2.0], [0.0], [0.0]]), np.ones(3)),
+                               [0.5], rtol=1e-15)
+    # A column nearly triangular (sub-diagonal 1e-9 of the diagonal): the reflection must
+    # take beta = -sign(a_kk) ||a_k|| (the other sign cancels to a zero divisor).
+    L = np.array([[1.0, 0.0], [1e-9, 1.0], [0.0, 1.0]])
+    e = np.array([1.0, 2.0, 0.0])
+    np.testing.assert_allclose(least_squares(L, e), np.linalg.pinv(L) @ e, rtol=1e-12)
+
+
 # ----------------------------------------------------------------------------- IbvsLaw
 def test_ibvs_law_default_gain_is_4(case_task, kin):
     law = IbvsLaw(case_task.camera, kin, case_task.Z_desired, 0.02)

@@ -1,12 +1,11 @@
 """Interaction matrices (vision.interaction) against central finite differences of the
-projection of a point moved by the camera twist, and the monomial-map cache by hand."""
+projection of a point moved by the camera twist, and one point's rows by hand."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from vision import interaction
 from vision.camera import PinholeCamera
 from vision.errors import DegenerateGeometryError, NonFiniteInputError, VisionError
 from vision.interaction import (
@@ -105,27 +104,15 @@ def test_depth_shape_and_sign_are_checked() -> None:
         interaction_matrix(np.full((3, 2), 1e300), np.ones(3), CAM)  # x y overflows
 
 
-def test_monomial_maps_are_built_once_read_only_and_bounded(
-        monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(interaction, "_MONOMIAL_MAPS", {})
-    C, c0 = interaction._monomial_map(2.0, 3.0)
-    assert C.shape == (8, 12) and c0.shape == (12,)
-    assert not C.flags.writeable and not c0.flags.writeable
-    assert interaction._monomial_map(2.0, 3.0)[0] is C  # cached
-    # P = [1/Z, x/Z, y/Z, xy, x^2, y^2, x, y] for x = 1, y = 2, Z = 1 -> the rows of L times
-    # (fx, fy) = (2, 3): [-1, 0, 1, 2, -2, 2] * 2 and [0, -1, 2, 5, -2, -1] * 3.
-    P = np.array([1.0, 1.0, 2.0, 2.0, 1.0, 4.0, 1.0, 2.0])
-    np.testing.assert_allclose(P @ C + c0, [-2, 0, 2, 4, -4, 4, 0, -3, 6, 15, -6, -3])
-    for k in range(63):
-        interaction._monomial_map(10.0 + k, 1.0)
-    assert len(interaction._MONOMIAL_MAPS) == 64
-    interaction._monomial_map(500.0, 1.0)  # the 65th: the cache is emptied first
-    assert list(interaction._MONOMIAL_MAPS) == [(500.0, 1.0)]
+def test_unchecked_kernel_rows_for_one_point_by_hand() -> None:
+    """x = 1, y = 2, Z = 1 (u = fx + cx, v = 2 fy + cy) at (fx, fy) = (2, 3): the rows of the
+    module's L times fx and fy: [-1, 0, 1, 2, -2, 2] * 2 and [0, -1, 2, 5, -2, -1] * 3."""
+    uv = np.array([[2.0 + 5.0, 6.0 - 1.0]])
+    L = interaction_matrix_unchecked(uv, np.array([1.0]), 2.0, 3.0, 5.0, -1.0)
+    np.testing.assert_allclose(L, [[-2, 0, 2, 4, -4, 4], [0, -3, 6, 15, -6, -3]], atol=1e-15)
 
 
-def test_unchecked_kernel_with_empty_cache_matches_finite_differences(
-        monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(interaction, "_MONOMIAL_MAPS", {})
+def test_unchecked_kernel_at_other_intrinsics_matches_finite_differences() -> None:
     uv = np.stack([500.0 * POINTS[:, 0] / POINTS[:, 2] + 20.0,
                    400.0 * POINTS[:, 1] / POINTS[:, 2] - 10.0], -1)
     L = interaction_matrix_unchecked(uv, POINTS[:, 2], 500.0, 400.0, 20.0, -10.0)

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from common.jit import njit
 from vision._checks import as_array, finite_result
 from vision.errors import DegenerateGeometryError, VisionError
 
@@ -68,44 +69,35 @@ def interaction_matrix_unchecked(
     uv: np.ndarray, Z: np.ndarray, fx: float, fy: float, cx: float, cy: float
 ) -> np.ndarray:
     """interaction_matrix for finite uv (N, 2) px and depths Z (N,) m > 0 (the per-frame
-    path: the caller has checked them). Returns L (2N, 6), rows u1 v1 u2 v2 ...
+    path: the caller has checked them). Returns L (2N, 6), rows u1 v1 u2 v2 ... One compiled
+    kernel (pixel_interaction)."""
+    return pixel_interaction(uv, Z, float(fx), float(fy), float(cx), float(cy))
 
-    Each point's two rows are a fixed linear map of the monomials
-    P = [1/Z, x/Z, y/Z, xy, x^2, y^2, x, y] plus a constant, so L is one product P C + c0
-    (C, c0 built once per (fx, fy)).
+
+@njit
+def pixel_interaction(uv: np.ndarray, Z: np.ndarray, fx: float, fy: float, cx: float,
+                      cy: float) -> np.ndarray:
+    """L (2N, 6) px of the module's formula, per point with x = (u - cx) / fx,
+    y = (v - cy) / fy, iz = 1 / Z:
+
+        row u: [-fx iz, 0, fx (x iz), fx (x y), -fx (x x) - fx, fx y]
+        row v: [0, -fy iz, fy (y iz), fy (y y) + fy, -fy (x y), -fy x]
     """
     n = uv.shape[0]
-    C, c0 = _monomial_map(fx, fy)
-    xy = (uv - (cx, cy)) / (fx, fy)
-    iz = 1.0 / Z
-    P = np.empty((n, 8))
-    P[:, 0] = iz
-    P[:, 1:3] = xy * iz[:, None]
-    P[:, 3:6] = xy[:, _XX_LEFT] * xy[:, _XX_RIGHT]
-    P[:, 6:8] = xy
-    L = np.dot(P, C)
-    L += c0
-    return L.reshape(2 * n, 6)
-
-
-_XX_LEFT, _XX_RIGHT = np.array([0, 0, 1]), np.array([1, 0, 1])  # xy, x^2, y^2
-_MONOMIAL_MAPS: dict[tuple[float, float], tuple[np.ndarray, np.ndarray]] = {}
-
-
-def _monomial_map(fx: float, fy: float) -> tuple[np.ndarray, np.ndarray]:
-    """(C (8, 12), c0 (12,)): a point's [L_u | L_v] = P C + c0 (see the caller), px."""
-    key = (fx, fy)
-    m = _MONOMIAL_MAPS.get(key)
-    if m is None:
-        C = np.zeros((8, 12))
-        # Row u: [-iz, 0, x iz, xy, -(1 + x^2), y]; row v: [0, -iz, y iz, 1 + y^2, -xy, -x].
-        C[0, 0], C[1, 2], C[3, 3], C[4, 4], C[7, 5] = -fx, fx, fx, -fx, fx
-        C[0, 7], C[2, 8], C[5, 9], C[3, 10], C[6, 11] = -fy, fy, fy, -fy, -fy
-        c0 = np.zeros(12)
-        c0[4], c0[9] = -fx, fy
-        C.setflags(write=False)
-        c0.setflags(write=False)
-        if len(_MONOMIAL_MAPS) >= 64:  # a study sweeping intrinsics: keep the cache small
-            _MONOMIAL_MAPS.clear()
-        m = _MONOMIAL_MAPS[key] = (C, c0)
-    return m
+    L = np.zeros((2 * n, 6))
+    for i in range(n):
+        x = (uv[i, 0] - cx) / fx
+        y = (uv[i, 1] - cy) / fy
+        iz = 1.0 / Z[i]
+        xy = x * y
+        L[2 * i, 0] = -fx * iz
+        L[2 * i, 2] = fx * (x * iz)
+        L[2 * i, 3] = fx * xy
+        L[2 * i, 4] = -fx * (x * x) - fx
+        L[2 * i, 5] = fx * y
+        L[2 * i + 1, 1] = -fy * iz
+        L[2 * i + 1, 2] = fy * (y * iz)
+        L[2 * i + 1, 3] = fy * (y * y) + fy
+        L[2 * i + 1, 4] = -fy * xy
+        L[2 * i + 1, 5] = -fy * x
+    return L
