@@ -16,9 +16,9 @@ calls the one-sample builders below them, the same layout without the batch resh
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
+
+from common.jit import njit
 
 
 def joint_inputs(q: np.ndarray, roll_analytic: bool = False) -> np.ndarray:
@@ -62,13 +62,30 @@ class WristRollMap:
         self.A_CF = _adjoint(R.T, -R.T @ p)
 
     def __call__(self, q6: float) -> np.ndarray:
-        c, s = math.cos(q6), math.sin(q6)
-        A = np.zeros((6, 6))  # Ad(Rz(q6)) about the flange origin: diag(Rz, Rz)
-        A[0, 0] = A[1, 1] = A[3, 3] = A[4, 4] = c
-        A[1, 0] = A[4, 3] = s
-        A[0, 1] = A[3, 4] = -s
-        A[2, 2] = A[5, 5] = 1.0
-        return self.A_CF @ A @ self.A_FC
+        return roll_adjoint(self.A_CF, self.A_FC, float(q6))
+
+
+@njit
+def roll_adjoint(A_CF: np.ndarray, A_FC: np.ndarray, q6: float) -> np.ndarray:
+    """A_CF Ad(Rz(q6)) A_FC (6, 6), Ad(Rz(q6)) = diag(Rz, Rz) about the flange origin:
+    (A_CF Ad)[:, j] mixes columns j and j + 1 of A_CF in each 3-block (c, -s / s, c), then
+    the product with A_FC."""
+    c, s = np.cos(q6), np.sin(q6)
+    B = np.empty((6, 6))  # A_CF @ Ad(Rz)
+    for r in range(6):
+        for b in (0, 3):
+            x0, x1 = A_CF[r, b], A_CF[r, b + 1]
+            B[r, b] = x0 * c + x1 * s
+            B[r, b + 1] = -x0 * s + x1 * c
+            B[r, b + 2] = A_CF[r, b + 2]
+    G = np.empty((6, 6))
+    for r in range(6):
+        for k in range(6):
+            acc = 0.0
+            for j in range(6):
+                acc += B[r, j] * A_FC[j, k]
+            G[r, k] = acc
+    return G
 
 
 def image_inputs(xy: np.ndarray, Z: np.ndarray, visible: np.ndarray) -> np.ndarray:
@@ -94,9 +111,20 @@ def point_inputs(xy: np.ndarray, Z: np.ndarray) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- one sample
 def joint_input(q: np.ndarray, roll_analytic: bool = False) -> np.ndarray:
-    """joint_inputs of one posture q (6,) rad: (10,), or (8,) with roll_analytic."""
-    a = q[1:5] if roll_analytic else q[1:]
-    return np.concatenate((np.sin(a), np.cos(a)))
+    """joint_inputs of one posture q (6,) rad: (10,), or (8,) with roll_analytic. One
+    compiled kernel (sin_cos)."""
+    return sin_cos(np.asarray(q, dtype=float), 5 if roll_analytic else 6)
+
+
+@njit
+def sin_cos(q: np.ndarray, stop: int) -> np.ndarray:
+    """[sin q[1:stop], cos q[1:stop]] (2 (stop - 1),)."""
+    n = stop - 1
+    out = np.empty(2 * n)
+    for i in range(n):
+        out[i] = np.sin(q[1 + i])
+        out[n + i] = np.cos(q[1 + i])
+    return out
 
 
 def image_input(xy: np.ndarray, Z: np.ndarray, visible: np.ndarray,

@@ -70,6 +70,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from common.jit import njit
 from controllers.ann.checkpoint import load_checkpoint
 from controllers.ann.errors import CheckpointError
 from controllers.ann.inputs import WristRollMap, image_input, joint_input, trans_input
@@ -361,17 +362,55 @@ class AnnLaw:
                                memory, stop_memory=mem)
         if cmd is not None:
             return cmd
-        M = self.gains["joint"](xq)
-        if G is not None:
-            M = M @ G
-        qdot = M @ V
-        for _ in range(self.newton_steps):  # refine with the forward Jacobian (no inverse)
-            qdot = qdot + M @ (V - self.kin.J_C(q) @ qdot)
+        J = self.kin.J_C(q) if self.newton_steps else _NO_JACOBIAN
+        qdot = gain_joint_rates(self.gains["joint"](xq), _IDENTITY6 if G is None else G,
+                                np.asarray(V, dtype=float), J, self.newton_steps)
         qdot, clamped = limit_joint_rates(obs.q, qdot, self.kin.joint_limits, self.period_s,
                                           velocity_limits=VELOCITY_LIMITS)
         if clamped:
             add_fault(diag, Fault.JOINT_LIMIT)
         return Command(qdot=finite_or_zero(qdot, diag), memory=mem, diagnostics=diag)
+
+
+_IDENTITY6 = np.eye(6)
+_IDENTITY6.setflags(write=False)
+_NO_JACOBIAN = np.zeros((6, 6))  # (newton_steps 0: not read)
+_NO_JACOBIAN.setflags(write=False)
+
+
+@njit
+def gain_joint_rates(M: np.ndarray, G: np.ndarray, V: np.ndarray, J: np.ndarray,
+                     newton_steps: int) -> np.ndarray:
+    """The network's joint change: with N = M G (the joint net's map M (6, 6) times the
+    wrist roll factor G (6, 6), or the identity), qdot = N V, then `newton_steps` times
+    qdot <- qdot + N (V - J qdot) with the forward camera Jacobian J (6, 6) (no inverse);
+    V (6,) the camera twist, qdot (6,) rad/s."""
+    N = np.empty((6, 6))
+    for r in range(6):
+        for k in range(6):
+            acc = 0.0
+            for j in range(6):
+                acc += M[r, j] * G[j, k]
+            N[r, k] = acc
+    qdot = np.empty(6)
+    for r in range(6):
+        acc = 0.0
+        for k in range(6):
+            acc += N[r, k] * V[k]
+        qdot[r] = acc
+    res = np.empty(6)
+    for _ in range(newton_steps):
+        for r in range(6):
+            acc = V[r]
+            for k in range(6):
+                acc -= J[r, k] * qdot[k]
+            res[r] = acc
+        for r in range(6):
+            acc = qdot[r]
+            for k in range(6):
+                acc += N[r, k] * res[k]
+            qdot[r] = acc
+    return qdot
 
 
 def law_from_model(model: GainNetworks, meta: dict, camera: PinholeCamera,

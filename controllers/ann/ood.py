@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from common.jit import njit
 from controllers.base import DIAG_INDEX, Command, Fault, ServoLaw, add_fault
 
 OOD_MARGIN = 0.05  # an input may exceed its training box by 5 % of its span before a flag
@@ -13,11 +14,31 @@ OOD_POLICIES = ("continue", "teacher", "stop")
 
 def box_excess(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
     """Largest excess of x beyond [lo, hi] per entry, in units of the span hi - lo (an
-    entry with a zero span: of 1e-6), 0 inside; x, lo, hi (n,)."""
-    if not ((x < lo) | (x > hi)).any():
+    entry with a zero span: of 1e-6), 0 inside; x, lo, hi (n,) float. One compiled kernel
+    (box_excess_kernel)."""
+    return box_excess_kernel(np.asarray(x, dtype=float), np.asarray(lo, dtype=float),
+                             np.asarray(hi, dtype=float))
+
+
+@njit
+def box_excess_kernel(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    """0.0 when every x_i is inside [lo_i, hi_i], else max_i max(lo_i - x_i, x_i - hi_i) /
+    max(hi_i - lo_i, 1e-6) over every entry (a NaN entry then gives NaN, as numpy's max)."""
+    n = x.shape[0]
+    outside = False
+    for i in range(n):
+        if x[i] < lo[i] or x[i] > hi[i]:
+            outside = True
+            break
+    if not outside:
         return 0.0
-    span = np.maximum(hi - lo, 1e-6)
-    return float(np.max(np.maximum(lo - x, x - hi) / span))
+    score = -np.inf
+    for i in range(n):
+        below, above = lo[i] - x[i], x[i] - hi[i]
+        if np.isnan(below) or np.isnan(above):
+            return np.nan
+        score = max(score, max(below, above) / max(hi[i] - lo[i], 1e-6))
+    return score
 
 
 def apply_ood_policy(diag: np.ndarray, on_ood: str, ood_margin: float, teacher_law: ServoLaw | None,
