@@ -30,7 +30,7 @@ from controllers.joint_mapping import (
 from models.kinematics import PumaKinematics
 from models.puma560 import VELOCITY_LIMITS
 from vision.camera import PinholeCamera, interaction_matrix
-from vision.interaction import interaction_matrix_unchecked
+from vision.interaction import pixel_interaction
 
 
 class DepthPolicy(StrEnum):
@@ -88,22 +88,44 @@ def ibvs_twist(
     return -gain * task_function(L, e, secondary_gradient, secondary_gain), L
 
 
-def ibvs_interaction_unchecked(
+def ibvs_twist_unchecked(
     uv: np.ndarray,
     uv_desired: np.ndarray,
     Z: np.ndarray,
     Z_desired: np.ndarray,
     camera: PinholeCamera,
+    gain: float,
     policy: DepthPolicy,
 ) -> np.ndarray:
-    """ibvs_interaction for finite inputs with Z, Z_desired > 0 (the per-frame path)."""
-    k = (camera.fx, camera.fy, camera.cx, camera.cy)
-    if policy is DepthPolicy.CURRENT:
-        return interaction_matrix_unchecked(uv, Z, *k)
-    if policy is DepthPolicy.DESIRED:
-        return interaction_matrix_unchecked(uv_desired, Z_desired, *k)
-    return 0.5 * (interaction_matrix_unchecked(uv, Z, *k)
-                  + interaction_matrix_unchecked(uv_desired, Z_desired, *k))
+    """ibvs_twist without a secondary task for finite inputs with Z, Z_desired > 0 (the
+    per-frame path): V_C = -gain L^+ (s - s*) (6,). One compiled kernel (camera_twist)."""
+    return camera_twist(uv, uv_desired, Z, Z_desired, camera.fx, camera.fy, camera.cx,
+                        camera.cy, _POLICY_CODE[policy], float(gain))
+
+
+_POLICY_CODE = {DepthPolicy.CURRENT: 0, DepthPolicy.DESIRED: 1, DepthPolicy.MEAN: 2}
+
+
+@njit
+def camera_twist(uv: np.ndarray, uv_desired: np.ndarray, Z: np.ndarray, Z_desired: np.ndarray,
+                 fx: float, fy: float, cx: float, cy: float, policy: int,
+                 gain: float) -> np.ndarray:
+    """-gain L^+ e, e = (uv - uv_desired) row-major (2N,), L (2N, 6) the pixel interaction
+    matrix of (uv, Z) (policy 0, current), of (uv_desired, Z_desired) (1, desired) or their
+    mean 0.5 (L + L*) (2); L^+ e by qr_least_squares."""
+    if policy == 0:
+        L = pixel_interaction(uv, Z, fx, fy, cx, cy)
+    elif policy == 1:
+        L = pixel_interaction(uv_desired, Z_desired, fx, fy, cx, cy)
+    else:
+        L = 0.5 * (pixel_interaction(uv, Z, fx, fy, cx, cy)
+                   + pixel_interaction(uv_desired, Z_desired, fx, fy, cx, cy))
+    n = uv.shape[0]
+    e = np.empty(2 * n)
+    for i in range(n):
+        e[2 * i] = uv[i, 0] - uv_desired[i, 0]
+        e[2 * i + 1] = uv[i, 1] - uv_desired[i, 1]
+    return -gain * qr_least_squares(L, e)
 
 
 def least_squares(L: np.ndarray, e: np.ndarray) -> np.ndarray:
@@ -250,8 +272,7 @@ class IbvsLaw:
             V_C, _ = ibvs_twist(uv, uv_d, Z, Z_d, self.camera, gain, self.policy, g,
                                 self.secondary_gain)
             return V_C
-        L = ibvs_interaction_unchecked(uv, uv_d, Z, Z_d, self.camera, self.policy)
-        return -gain * least_squares(L, (uv - uv_d).reshape(-1))
+        return ibvs_twist_unchecked(uv, uv_d, Z, Z_d, self.camera, gain, self.policy)
 
     def command(self, obs: Observation, memory: np.ndarray) -> Command:
         diag = empty_diagnostics()

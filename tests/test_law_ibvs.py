@@ -65,6 +65,28 @@ def test_ibvs_twist_uses_the_policy_interaction_matrix(case_task, kin, policy):
     np.testing.assert_allclose(V, -1.5 * np.linalg.pinv(L_ref) @ e, rtol=RTOL, atol=ATOL)
 
 
+@pytest.mark.parametrize("policy", list(DepthPolicy))
+@pytest.mark.parametrize("hidden", [(), (1, 6)])
+def test_the_laws_compiled_twist_is_the_fd_interaction_least_squares(case_task, kin, policy,
+                                                                      hidden):
+    """IbvsLaw.twist (the per-frame kernel camera_twist) against -gain L^+ e with L from
+    finite differences of a hand projection, under each policy, on all marks and with two
+    hidden (their rows dropped)."""
+    uv, Z, vis = _scene(case_task, kin, case_task.q0)
+    vis = vis.copy()
+    vis[list(hidden)] = False
+    law = IbvsLaw(case_task.camera, kin, case_task.Z_desired, 0.02, gain=2.5,
+                  depth_policy=policy)
+    obs = Observation(uv=uv, uv_desired=case_task.uv_desired, Z=Z, visible=vis,
+                      q=case_task.q0)
+    V = law.twist(obs, empty_diagnostics())
+    Lc, Ld = _L_fd(case_task, case_task.q0), _L_fd(case_task, case_task.q_desired)
+    L = {"current": Lc, "desired": Ld, "mean": 0.5 * (Lc + Ld)}[policy]
+    rows = np.repeat(vis, 2)
+    e = (uv - case_task.uv_desired).reshape(-1)[rows]
+    np.testing.assert_allclose(V, -2.5 * np.linalg.pinv(L[rows]) @ e, rtol=RTOL, atol=ATOL)
+
+
 def test_ibvs_twist_secondary_gain_defaults_to_zero_and_acts_at_unit_gain(case_task, kin):
     """Two marks (L is 4 x 6, a 2-D null space): a gradient without a gain is ignored (the
     default gain is 0); with gain 1 the term (I - L^+ L) g is added (L from FD)."""
