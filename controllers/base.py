@@ -14,7 +14,6 @@ and ann/law.py open with the same import list: that is the shared contract, not 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from enum import IntFlag
 from typing import Protocol
@@ -22,6 +21,7 @@ from typing import Protocol
 import numpy as np
 from pydrake.common.containers import namedview
 
+from common.jit import njit
 from vision.epipolar_estimate import EPIPOLAR_STATUS, estimate_epipolar
 
 
@@ -100,17 +100,9 @@ class Observation:
         return int(self.uv.shape[0])
 
     def feature_error_px(self) -> float:
-        """RMS over visible marks of the pixel distance to the desired features."""
-        m = self.visible
-        n_vis = np.count_nonzero(m)
-        if n_vis == m.size:
-            d = self.uv - self.uv_desired
-        elif n_vis == 0:
-            return float("inf")
-        else:
-            d = self.uv[m] - self.uv_desired[m]
-        d = d.reshape(-1)
-        return math.sqrt(float(np.dot(d, d)) / (d.shape[0] // 2))
+        """RMS over visible marks of the pixel distance to the desired features (inf when
+        none is visible)."""
+        return visible_error(self.uv, self.uv_desired, self.visible)[1]
 
 
 def frame_observation(
@@ -205,12 +197,29 @@ def finite_or_zero(qdot: np.ndarray, diag: np.ndarray) -> np.ndarray:
 def record_visibility(diag: np.ndarray, obs: Observation, error_px: float | None = None) -> int:
     """Write n_visible and feature_error_px (error_px, or obs.feature_error_px()) into `diag`,
     flag FEW_VISIBLE when a mark is hidden; returns n_visible."""
-    n_vis = int(np.count_nonzero(obs.visible))
+    n_vis, rms = visible_error(obs.uv, obs.uv_desired, obs.visible)
     diag[DIAG_INDEX["n_visible"]] = n_vis
-    diag[DIAG_INDEX["feature_error_px"]] = obs.feature_error_px() if error_px is None else error_px
+    diag[DIAG_INDEX["feature_error_px"]] = rms if error_px is None else error_px
     if n_vis < obs.num_points:
         add_fault(diag, Fault.FEW_VISIBLE)
     return n_vis
+
+
+@njit
+def visible_error(uv: np.ndarray, uv_desired: np.ndarray, visible: np.ndarray):
+    """(n_visible, RMS px) over the visible marks of |uv_i - uv*_i|: sqrt(sum_visible
+    |uv_i - uv*_i|^2 / n_visible), inf when none is visible; uv, uv_desired (N, 2) px,
+    visible (N,) bool."""
+    n_vis = 0
+    acc = 0.0
+    for i in range(uv.shape[0]):
+        if visible[i]:
+            n_vis += 1
+            du, dv = uv[i, 0] - uv_desired[i, 0], uv[i, 1] - uv_desired[i, 1]
+            acc += du * du + dv * dv
+    if n_vis == 0:
+        return 0, np.inf
+    return n_vis, np.sqrt(acc / n_vis)
 
 
 def add_fault(diag: np.ndarray, fault: Fault) -> None:
