@@ -42,40 +42,68 @@ def twist_to_joint_rates(
 
 @njit
 def dls_solve(J: np.ndarray, V: np.ndarray, sigma_threshold: float, max_damping: float):
-    """(qdot, d, cond) of twist_to_joint_rates for J (6, 6) finite, V (6,), checked
-    parameters. One SVD J = U S V^T (LAPACK gesdd) gives cond(J) = s1 / s6, the damping
-    d = max_damping sqrt(1 - (s6 / sigma_threshold)^2) below the threshold (else 0) and
-    qdot = V S (S^2 + d^2)^-1 U^T V_C; with d = 0 the pseudo-inverse, singular values
-    below 1e-15 s1 dropped as numpy's pinv does."""
-    U, s, Vt = np.linalg.svd(J)
-    n = s.shape[0]
-    s0, s5 = s[0], s[n - 1]
+    """(qdot, d, cond) of twist_to_joint_rates for J (n, n) finite, V (n,), checked
+    parameters, by one-sided Jacobi SVD (Hestenes): plane rotations of J's columns, W = J R,
+    R orthogonal, until the columns of W are orthogonal (|w_p . w_q| <= 1e-15 |w_p| |w_q|),
+    so J = U S R^T with s_k = |w_k|, U = W S^-1. Then cond = s_max / s_min, the damping
+    d = max_damping sqrt(1 - (s_min / sigma_threshold)^2) below the threshold (else 0), and
+    qdot = R S (S^2 + d^2)^-1 U^T V = sum_k r_k (w_k . V) / (s_k^2 + d^2); with d = 0 the
+    pseudo-inverse, singular values at or below 1e-15 s_max dropped as numpy's pinv does."""
+    m, n = J.shape
+    W = J.copy()
+    R = np.eye(n)
+    for _ in range(60):
+        rotated = False
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                alpha = beta = gamma = 0.0
+                for i in range(m):
+                    alpha += W[i, p] * W[i, p]
+                    beta += W[i, q] * W[i, q]
+                    gamma += W[i, p] * W[i, q]
+                if not abs(gamma) > 1e-15 * np.sqrt(alpha * beta):
+                    continue
+                rotated = True
+                zeta = (beta - alpha) / (2.0 * gamma)
+                t = np.copysign(1.0, zeta) / (abs(zeta) + np.sqrt(1.0 + zeta * zeta))
+                c = 1.0 / np.sqrt(1.0 + t * t)
+                s = c * t
+                for i in range(m):
+                    wp, wq = W[i, p], W[i, q]
+                    W[i, p], W[i, q] = c * wp - s * wq, s * wp + c * wq
+                for i in range(n):
+                    rp, rq = R[i, p], R[i, q]
+                    R[i, p], R[i, q] = c * rp - s * rq, s * rp + c * rq
+        if not rotated:
+            break
+    s2 = np.empty(n)  # s_k^2
+    for k in range(n):
+        acc = 0.0
+        for i in range(m):
+            acc += W[i, k] * W[i, k]
+        s2[k] = acc
+    s_max, s_min = np.sqrt(s2.max()), np.sqrt(s2.min())
     d = 0.0
-    if s5 < sigma_threshold:
-        r = s5 / sigma_threshold
+    if s_min < sigma_threshold:
+        r = s_min / sigma_threshold
         d = max_damping * np.sqrt(1.0 - r * r)
-    cond = s0 / s5 if s5 > 0.0 else np.inf
-    y = np.zeros(n)  # S (S^2 + d^2)^-1 U^T V
+    cond = s_max / s_min if s_min > 0.0 else np.inf
+    qdot = np.zeros(n)
     for k in range(n):
         if d == 0.0:
-            if s[k] <= 1e-15 * s0:
+            if np.sqrt(s2[k]) <= 1e-15 * s_max:
                 continue
-            inv = 1.0 / s[k]
+            den = s2[k]
         else:
-            den = s[k] * s[k] + d * d
+            den = s2[k] + d * d
             if not den > 0.0:
                 continue
-            inv = s[k] / den
         acc = 0.0
-        for i in range(U.shape[0]):
-            acc += V[i] * U[i, k]
-        y[k] = inv * acc
-    qdot = np.zeros(Vt.shape[1])
-    for j in range(Vt.shape[1]):
-        acc = 0.0
-        for k in range(n):
-            acc += Vt[k, j] * y[k]
-        qdot[j] = acc
+        for i in range(m):
+            acc += W[i, k] * V[i]
+        y = acc / den
+        for j in range(n):
+            qdot[j] += R[j, k] * y
     return qdot, d, cond
 
 

@@ -212,3 +212,38 @@ def test_dls_damping_below_the_threshold_is_the_hand_value():
     assert d == pytest.approx(0.05 * np.sqrt(0.75), rel=1e-14)
     assert cond == pytest.approx(200.0, rel=1e-14)
     np.testing.assert_allclose(qdot, s * V / (s * s + 0.05**2 * 0.75), rtol=1e-13)
+
+
+def numpy_dls(J, V, threshold=0.02, max_damping=0.05):
+    """The DLS rule written with numpy's SVD: d from s_min, qdot = V S (S^2 + d^2)^-1 U^T V_C
+    (d = 0: numpy's pinv)."""
+    s = np.linalg.svd(J, compute_uv=False)
+    d = 0.0 if s[-1] >= threshold else max_damping * np.sqrt(1.0 - (s[-1] / threshold) ** 2)
+    qdot = np.linalg.pinv(J) @ V if d == 0.0 else J.T @ np.linalg.solve(J @ J.T + d * d *
+                                                                        np.eye(6), V)
+    return qdot, d, s[0] / s[-1]
+
+
+def test_jacobi_dls_is_numpys_svd_rule_on_camera_jacobians_regular_and_near_singular(kin):
+    """On 600 postures (a third with the wrist near q5 = 0, s_min well under the threshold;
+    a third with rank-deficient random J), the same d, cond and qdot as numpy's SVD and
+    pinv / normal equations."""
+    rng = np.random.default_rng(21)
+    n_damped = 0
+    for i in range(600):
+        q = rng.uniform(JOINT_LIMITS_RAD[:, 0], JOINT_LIMITS_RAD[:, 1])
+        if i % 3 == 0:
+            q[4] = rng.normal(scale=3e-3)
+        J = kin.J_C(q)
+        if i % 3 == 2:  # rank 5 at a random scale: exactly damped at full damping
+            U, _, Vt = np.linalg.svd(rng.normal(size=(6, 6)))
+            J = 10.0 ** rng.uniform(-2, 2) * (U[:, :5] * rng.uniform(0.5, 2.0, 5)) @ Vt[:5]
+        V = rng.normal(size=6)
+        qdot, d, cond = twist_to_joint_rates(J, V)
+        want, d_ref, cond_ref = numpy_dls(J, V)
+        n_damped += d > 0.0
+        assert d == pytest.approx(d_ref, rel=1e-9, abs=1e-12)
+        if i % 3 != 2:
+            assert cond == pytest.approx(cond_ref, rel=1e-6)
+        np.testing.assert_allclose(qdot, want, rtol=1e-9, atol=1e-9 * np.abs(want).max())
+    assert n_damped > 250
