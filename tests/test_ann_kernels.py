@@ -84,22 +84,39 @@ def test_joint_input_of_a_short_q_row_and_the_roll_layout():
     np.testing.assert_array_equal(joint_input(list(q)), np.r_[np.sin(q[1:]), np.cos(q[1:])])
 
 
+def _random_mount(rng):
+    a = rng.normal(size=3)
+    k = a / np.linalg.norm(a)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    th = np.linalg.norm(a)
+    R = np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
+    p = rng.normal(scale=0.1, size=3)
+    return _adjoint(R, p), _adjoint(R.T, -R.T @ p)
+
+
 @pytest.mark.parametrize("steps", [0, 1, 2, 3])
 def test_gain_joint_rates_is_the_newton_refinement_written_with_numpy(steps):
+    """N = M G(q6) with G = A_CF Ad(Rz(q6)) A_FC, qdot = N V, then qdot += N (V - J qdot)."""
     rng = np.random.default_rng(steps)
     for _ in range(20):
         J = rng.normal(size=(6, 6)) + 3.0 * np.eye(6)
         M = np.linalg.inv(J) + 0.01 * rng.normal(size=(6, 6))  # a network's near-inverse
-        G = rng.normal(size=(6, 6))
+        A_FC, A_CF = _random_mount(rng)
+        q6 = rng.uniform(-4.0, 4.0)
+        c, s = np.cos(q6), np.sin(q6)
+        Rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+        Ad = np.block([[Rz, np.zeros((3, 3))], [np.zeros((3, 3)), Rz]])
         V = rng.normal(size=6)
-        N = M @ G
+        N = M @ (A_CF @ Ad @ A_FC)
         want = N @ V
         for _ in range(steps):
             want = want + N @ (V - J @ want)
-        np.testing.assert_allclose(gain_joint_rates(M, G, V, J, steps), want, rtol=1e-12,
-                                   atol=1e-13)
-    # One step with N = J^-1 exactly solves J qdot = V from any start (here N V itself).
+        np.testing.assert_allclose(gain_joint_rates(M, A_CF, A_FC, q6, V, J, steps), want,
+                                   rtol=1e-12, atol=1e-13)
+    # One step with N = J^-1 exactly solves J qdot = V from any start (here N V itself);
+    # the identity mount at q6 = 0 is G = I exactly (a network that learned the roll).
     J = np.diag([1.0, 2.0, 4.0, 0.5, 0.25, 8.0])
     N = np.diag(1.0 / np.diag(J))
     V = np.arange(1.0, 7.0)
-    np.testing.assert_array_equal(gain_joint_rates(N, np.eye(6), V, J, steps), V / np.diag(J))
+    I6 = np.eye(6)
+    np.testing.assert_array_equal(gain_joint_rates(N, I6, I6, 0.0, V, J, steps), V / np.diag(J))

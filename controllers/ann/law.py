@@ -73,7 +73,13 @@ import torch
 from common.jit import njit
 from controllers.ann.checkpoint import load_checkpoint
 from controllers.ann.errors import CheckpointError
-from controllers.ann.inputs import WristRollMap, image_input, joint_input, trans_input
+from controllers.ann.inputs import (
+    WristRollMap,
+    image_input,
+    joint_input,
+    roll_adjoint,
+    trans_input,
+)
 from controllers.ann.network import GainNetworks, NumpyGain
 from controllers.ann.ood import OOD_MARGIN, OOD_POLICIES, apply_ood_policy, box_excess
 from controllers.ann.teacher_params import resolve_teacher_params
@@ -354,7 +360,6 @@ class AnnLaw:
         if V is None:
             return Command(qdot=np.zeros(6), memory=mem, diagnostics=diag)
         q = obs.q
-        G = self._roll(q[5]) if self.roll_analytic else None
         xq = joint_input(q, self.roll_analytic)
         diag[DIAG_INDEX["ood_score"]] = max(diag[DIAG_INDEX["ood_score"]],
                                             self._ood_score("joint", xq))
@@ -363,7 +368,9 @@ class AnnLaw:
         if cmd is not None:
             return cmd
         J = self.kin.J_C(q) if self.newton_steps else _NO_JACOBIAN
-        qdot = gain_joint_rates(self.gains["joint"](xq), _IDENTITY6 if G is None else G,
+        roll = self._roll if self.roll_analytic else _NO_ROLL
+        qdot = gain_joint_rates(self.gains["joint"](xq), roll.A_CF, roll.A_FC,
+                                float(q[5]) if self.roll_analytic else 0.0,
                                 np.asarray(V, dtype=float), J, self.newton_steps)
         qdot, clamped = limit_joint_rates(obs.q, qdot, self.kin.joint_limits, self.period_s,
                                           velocity_limits=VELOCITY_LIMITS)
@@ -372,19 +379,20 @@ class AnnLaw:
         return Command(qdot=finite_or_zero(qdot, diag), memory=mem, diagnostics=diag)
 
 
-_IDENTITY6 = np.eye(6)
-_IDENTITY6.setflags(write=False)
 _NO_JACOBIAN = np.zeros((6, 6))  # (newton_steps 0: not read)
 _NO_JACOBIAN.setflags(write=False)
+_NO_ROLL = WristRollMap(np.eye(4))  # the identity at q6 = 0: a learned wrist roll
 
 
 @njit
-def gain_joint_rates(M: np.ndarray, G: np.ndarray, V: np.ndarray, J: np.ndarray,
-                     newton_steps: int) -> np.ndarray:
+def gain_joint_rates(M: np.ndarray, A_CF: np.ndarray, A_FC: np.ndarray, q6: float,
+                     V: np.ndarray, J: np.ndarray, newton_steps: int) -> np.ndarray:
     """The network's joint change: with N = M G (the joint net's map M (6, 6) times the
-    wrist roll factor G (6, 6), or the identity), qdot = N V, then `newton_steps` times
-    qdot <- qdot + N (V - J qdot) with the forward camera Jacobian J (6, 6) (no inverse);
-    V (6,) the camera twist, qdot (6,) rad/s."""
+    wrist roll factor G = roll_adjoint(A_CF, A_FC, q6), G^-1 of controllers.ann.inputs'
+    WristRollMap; A_CF = A_FC = I, q6 = 0 for a network that learned the roll), qdot = N V,
+    then `newton_steps` times qdot <- qdot + N (V - J qdot) with the forward camera Jacobian
+    J (6, 6) (no inverse); V (6,) the camera twist, qdot (6,) rad/s."""
+    G = roll_adjoint(A_CF, A_FC, q6)
     N = np.empty((6, 6))
     for r in range(6):
         for k in range(6):
