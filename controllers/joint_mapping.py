@@ -123,9 +123,17 @@ def limit_joint_rates(
     (limit_rates).
     """
     f = np.float64
-    v = _NO_VELOCITY_LIMITS if velocity_limits is None else np.asarray(velocity_limits, f)
-    qdot, clamped = limit_rates(np.asarray(q, f), np.asarray(qdot, f), np.asarray(limits, f),
-                                float(period_s), float(margin_rad), v)
+    q, qdot, limits = np.asarray(q, f), np.asarray(qdot, f), np.asarray(limits, f)
+    n = limits.shape[0]
+    if velocity_limits is not None:
+        v = np.asarray(velocity_limits, f)
+    else:
+        v = _NO_VELOCITY_LIMITS if n == 6 else np.full(n, np.inf)
+    if q.shape != (n,) or qdot.shape != (n,) or limits.shape != (n, 2) or v.shape != (n,):
+        raise ValueError(f"limit_joint_rates: q {q.shape}, qdot {qdot.shape}, limits "
+                         f"{limits.shape} and velocity limits {v.shape} must be (n,), (n,), "
+                         f"(n, 2), (n,)")
+    qdot, clamped = limit_rates(q, qdot, limits, float(period_s), float(margin_rad), v)
     return qdot, clamped
 
 

@@ -247,3 +247,15 @@ def test_jacobi_dls_is_numpys_svd_rule_on_camera_jacobians_regular_and_near_sing
             assert cond == pytest.approx(cond_ref, rel=1e-6)
         np.testing.assert_allclose(qdot, want, rtol=1e-9, atol=1e-9 * np.abs(want).max())
     assert n_damped > 250
+
+
+def test_limit_joint_rates_refuses_mismatched_lengths_and_takes_any_joint_count():
+    lim = np.array([[-1.0, 1.0]] * 3)
+    out, clamped = limit_joint_rates(np.zeros(3), np.array([1.0, 100.0, 0.0]), lim, 0.01)
+    assert clamped
+    np.testing.assert_allclose(out, [1.0, 95.0, 0.0], rtol=1e-14)
+    for args in ((np.zeros(3), np.zeros(4), lim), (np.zeros(3), np.zeros(3), lim[:, :1])):
+        with pytest.raises(ValueError, match="limit_joint_rates"):
+            limit_joint_rates(*args, 0.01)
+    with pytest.raises(ValueError, match="velocity limits"):
+        limit_joint_rates(np.zeros(3), np.zeros(3), lim, 0.01, velocity_limits=np.ones(6))
