@@ -103,23 +103,44 @@ def ibvs_twist_unchecked(
                         camera.cy, _POLICY_CODE[policy], float(gain))
 
 
+def ibvs_interaction_unchecked(
+    uv: np.ndarray,
+    uv_desired: np.ndarray,
+    Z: np.ndarray,
+    Z_desired: np.ndarray,
+    camera: PinholeCamera,
+    policy: DepthPolicy,
+) -> np.ndarray:
+    """ibvs_interaction for finite inputs with Z, Z_desired > 0 (the per-frame path): the
+    (2N, 6) L of `policy`. One compiled kernel (policy_interaction)."""
+    return policy_interaction(uv, uv_desired, Z, Z_desired, camera.fx, camera.fy, camera.cx,
+                              camera.cy, _POLICY_CODE[policy])
+
+
 _POLICY_CODE = {DepthPolicy.CURRENT: 0, DepthPolicy.DESIRED: 1, DepthPolicy.MEAN: 2}
+
+
+@njit
+def policy_interaction(uv: np.ndarray, uv_desired: np.ndarray, Z: np.ndarray,
+                       Z_desired: np.ndarray, fx: float, fy: float, cx: float, cy: float,
+                       policy: int) -> np.ndarray:
+    """The pixel interaction matrix (2N, 6) of (uv, Z) (policy 0, current), of (uv_desired,
+    Z_desired) (1, desired) or their mean 0.5 (L + L*) (2)."""
+    if policy == 0:
+        return pixel_interaction(uv, Z, fx, fy, cx, cy)
+    if policy == 1:
+        return pixel_interaction(uv_desired, Z_desired, fx, fy, cx, cy)
+    return 0.5 * (pixel_interaction(uv, Z, fx, fy, cx, cy)
+                  + pixel_interaction(uv_desired, Z_desired, fx, fy, cx, cy))
 
 
 @njit
 def camera_twist(uv: np.ndarray, uv_desired: np.ndarray, Z: np.ndarray, Z_desired: np.ndarray,
                  fx: float, fy: float, cx: float, cy: float, policy: int,
                  gain: float) -> np.ndarray:
-    """-gain L^+ e, e = (uv - uv_desired) row-major (2N,), L (2N, 6) the pixel interaction
-    matrix of (uv, Z) (policy 0, current), of (uv_desired, Z_desired) (1, desired) or their
-    mean 0.5 (L + L*) (2); L^+ e by qr_least_squares."""
-    if policy == 0:
-        L = pixel_interaction(uv, Z, fx, fy, cx, cy)
-    elif policy == 1:
-        L = pixel_interaction(uv_desired, Z_desired, fx, fy, cx, cy)
-    else:
-        L = 0.5 * (pixel_interaction(uv, Z, fx, fy, cx, cy)
-                   + pixel_interaction(uv_desired, Z_desired, fx, fy, cx, cy))
+    """-gain L^+ e, e = (uv - uv_desired) row-major (2N,), L (2N, 6) the policy's pixel
+    interaction matrix (policy_interaction); L^+ e by qr_least_squares."""
+    L = policy_interaction(uv, uv_desired, Z, Z_desired, fx, fy, cx, cy, policy)
     n = uv.shape[0]
     e = np.empty(2 * n)
     for i in range(n):

@@ -349,3 +349,13 @@ def test_record_visibility_writes_the_count_the_error_and_flags_hidden_marks():
     assert record_visibility(diag, obs, error_px=7.5) == 3
     assert diag[DIAG_INDEX["feature_error_px"]] == 7.5
     assert int(diag[DIAG_INDEX["faults"]]) == 0
+
+
+@pytest.mark.parametrize("policy", list(DepthPolicy))
+def test_the_unchecked_policy_interaction_is_the_checked_one(case_task, kin, policy):
+    from controllers.ibvs import ibvs_interaction, ibvs_interaction_unchecked
+
+    uv, Z, _ = _scene(case_task, kin, case_task.q0)
+    args = (uv, case_task.uv_desired, Z, case_task.Z_desired, case_task.camera)
+    np.testing.assert_allclose(ibvs_interaction_unchecked(*args, policy),
+                               ibvs_interaction(*args, policy), rtol=1e-14, atol=1e-12)
