@@ -9,8 +9,8 @@ from __future__ import annotations
 from enum import StrEnum
 
 import numpy as np
-from scipy.linalg import lapack
 
+from common.jit import njit
 from controllers.base import (
     DIAG_INDEX,
     Command,
@@ -30,9 +30,7 @@ from controllers.joint_mapping import (
 from models.kinematics import PumaKinematics
 from models.puma560 import VELOCITY_LIMITS
 from vision.camera import PinholeCamera, interaction_matrix
-from vision.interaction import interaction_matrix_unchecked
-
-_GELS = lapack.dgels
+from vision.interaction import pixel_interaction
 
 
 class DepthPolicy(StrEnum):
@@ -90,6 +88,21 @@ def ibvs_twist(
     return -gain * task_function(L, e, secondary_gradient, secondary_gain), L
 
 
+def ibvs_twist_unchecked(
+    uv: np.ndarray,
+    uv_desired: np.ndarray,
+    Z: np.ndarray,
+    Z_desired: np.ndarray,
+    camera: PinholeCamera,
+    gain: float,
+    policy: DepthPolicy,
+) -> np.ndarray:
+    """ibvs_twist without a secondary task for finite inputs with Z, Z_desired > 0 (the
+    per-frame path): V_C = -gain L^+ (s - s*) (6,). One compiled kernel (camera_twist)."""
+    return camera_twist(uv, uv_desired, Z, Z_desired, camera.fx, camera.fy, camera.cx,
+                        camera.cy, _POLICY_CODE[policy], float(gain))
+
+
 def ibvs_interaction_unchecked(
     uv: np.ndarray,
     uv_desired: np.ndarray,
@@ -98,27 +111,105 @@ def ibvs_interaction_unchecked(
     camera: PinholeCamera,
     policy: DepthPolicy,
 ) -> np.ndarray:
-    """ibvs_interaction for finite inputs with Z, Z_desired > 0 (the per-frame path)."""
-    k = (camera.fx, camera.fy, camera.cx, camera.cy)
-    if policy is DepthPolicy.CURRENT:
-        return interaction_matrix_unchecked(uv, Z, *k)
-    if policy is DepthPolicy.DESIRED:
-        return interaction_matrix_unchecked(uv_desired, Z_desired, *k)
-    return 0.5 * (interaction_matrix_unchecked(uv, Z, *k)
-                  + interaction_matrix_unchecked(uv_desired, Z_desired, *k))
+    """ibvs_interaction for finite inputs with Z, Z_desired > 0 (the per-frame path): the
+    (2N, 6) L of `policy`. One compiled kernel (policy_interaction)."""
+    return policy_interaction(uv, uv_desired, Z, Z_desired, camera.fx, camera.fy, camera.cx,
+                              camera.cy, _POLICY_CODE[policy])
+
+
+_POLICY_CODE = {DepthPolicy.CURRENT: 0, DepthPolicy.DESIRED: 1, DepthPolicy.MEAN: 2}
+
+
+@njit
+def policy_interaction(uv: np.ndarray, uv_desired: np.ndarray, Z: np.ndarray,
+                       Z_desired: np.ndarray, fx: float, fy: float, cx: float, cy: float,
+                       policy: int) -> np.ndarray:
+    """The pixel interaction matrix (2N, 6) of (uv, Z) (policy 0, current), of (uv_desired,
+    Z_desired) (1, desired) or their mean 0.5 (L + L*) (2)."""
+    if policy == 0:
+        return pixel_interaction(uv, Z, fx, fy, cx, cy)
+    if policy == 1:
+        return pixel_interaction(uv_desired, Z_desired, fx, fy, cx, cy)
+    return 0.5 * (pixel_interaction(uv, Z, fx, fy, cx, cy)
+                  + pixel_interaction(uv_desired, Z_desired, fx, fy, cx, cy))
+
+
+@njit
+def camera_twist(uv: np.ndarray, uv_desired: np.ndarray, Z: np.ndarray, Z_desired: np.ndarray,
+                 fx: float, fy: float, cx: float, cy: float, policy: int,
+                 gain: float) -> np.ndarray:
+    """-gain L^+ e, e = (uv - uv_desired) row-major (2N,), L (2N, 6) the policy's pixel
+    interaction matrix (policy_interaction); L^+ e by qr_least_squares."""
+    L = policy_interaction(uv, uv_desired, Z, Z_desired, fx, fy, cx, cy, policy)
+    n = uv.shape[0]
+    e = np.empty(2 * n)
+    for i in range(n):
+        e[2 * i] = uv[i, 0] - uv_desired[i, 0]
+        e[2 * i + 1] = uv[i, 1] - uv_desired[i, 1]
+    return -gain * qr_least_squares(L, e)
 
 
 def least_squares(L: np.ndarray, e: np.ndarray) -> np.ndarray:
-    """L^+ e for L (m, n), m >= n: QR least squares (LAPACK gels), the SVD pseudo-inverse
-    when L is (nearly) rank-deficient, i.e. |R_ii| <= 1e-8 max |R_jj| (same result as
-    np.linalg.pinv(L) @ e, where pinv's minimum-norm choice matters; far fewer calls)."""
+    """L^+ e for a finite L (m, n) and e (m,): Householder QR least squares, the SVD
+    pseudo-inverse when L is (nearly) rank-deficient, i.e. |R_ii| <= 1e-8 max |R_jj|, or
+    m < n (same result as np.linalg.pinv(L) @ e, where pinv's minimum-norm choice matters).
+    One compiled kernel (qr_least_squares)."""
+    return qr_least_squares(np.ascontiguousarray(L, dtype=float),
+                            np.ascontiguousarray(e, dtype=float))
+
+
+@njit
+def qr_least_squares(L: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """least_squares' kernel: Householder reflections H_k = I - tau v v^T (LAPACK's dlarfg
+    form, R_kk = -sign(a_kk) ||a_k||) triangularize L and are applied to e, then R x = (Q^T
+    e)[:n] by back substitution; np.linalg.pinv(L) @ e when the rank test fails."""
     m, n = L.shape
     if m >= n:
-        qr, x, info = _GELS(L, e)
-        if info == 0:
-            r = [abs(ri) for ri in qr.diagonal().tolist()]  # (n <= 6: scalars are cheaper)
-            if min(r) > 1e-8 * max(r):
-                return x[:n]
+        A = L.copy()
+        b = e.copy()
+        rank_ok = True
+        for k in range(n):
+            alpha = A[k, k]
+            xnorm = 0.0
+            for i in range(k + 1, m):
+                xnorm += A[i, k] * A[i, k]
+            xnorm = np.sqrt(xnorm)
+            if xnorm == 0.0:
+                continue  # H_k = I: the column is already triangular
+            beta = -np.copysign(np.sqrt(alpha * alpha + xnorm * xnorm), alpha)
+            tau = (beta - alpha) / beta
+            scale = 1.0 / (alpha - beta)
+            for i in range(k + 1, m):
+                A[i, k] *= scale
+            A[k, k] = beta
+            for j in range(k + 1, n):  # A[k:, j] -= tau v (v^T A[k:, j]), v = (1, A[k+1:, k])
+                dot = A[k, j]
+                for i in range(k + 1, m):
+                    dot += A[i, k] * A[i, j]
+                dot *= tau
+                A[k, j] -= dot
+                for i in range(k + 1, m):
+                    A[i, j] -= dot * A[i, k]
+            dot = b[k]
+            for i in range(k + 1, m):
+                dot += A[i, k] * b[i]
+            dot *= tau
+            b[k] -= dot
+            for i in range(k + 1, m):
+                b[i] -= dot * A[i, k]
+        r_max, r_min = 0.0, np.inf
+        for k in range(n):
+            r = abs(A[k, k])
+            r_max, r_min = max(r_max, r), min(r_min, r)
+        rank_ok = r_min > 1e-8 * r_max
+        if rank_ok:
+            x = np.empty(n)
+            for k in range(n - 1, -1, -1):
+                acc = b[k]
+                for j in range(k + 1, n):
+                    acc -= A[k, j] * x[j]
+                x[k] = acc / A[k, k]
+            return x
     return np.linalg.pinv(L) @ e
 
 
@@ -202,8 +293,7 @@ class IbvsLaw:
             V_C, _ = ibvs_twist(uv, uv_d, Z, Z_d, self.camera, gain, self.policy, g,
                                 self.secondary_gain)
             return V_C
-        L = ibvs_interaction_unchecked(uv, uv_d, Z, Z_d, self.camera, self.policy)
-        return -gain * least_squares(L, (uv - uv_d).reshape(-1))
+        return ibvs_twist_unchecked(uv, uv_d, Z, Z_d, self.camera, gain, self.policy)
 
     def command(self, obs: Observation, memory: np.ndarray) -> Command:
         diag = empty_diagnostics()

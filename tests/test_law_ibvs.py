@@ -65,6 +65,28 @@ def test_ibvs_twist_uses_the_policy_interaction_matrix(case_task, kin, policy):
     np.testing.assert_allclose(V, -1.5 * np.linalg.pinv(L_ref) @ e, rtol=RTOL, atol=ATOL)
 
 
+@pytest.mark.parametrize("policy", list(DepthPolicy))
+@pytest.mark.parametrize("hidden", [(), (1, 6)])
+def test_the_laws_compiled_twist_is_the_fd_interaction_least_squares(case_task, kin, policy,
+                                                                      hidden):
+    """IbvsLaw.twist (the per-frame kernel camera_twist) against -gain L^+ e with L from
+    finite differences of a hand projection, under each policy, on all marks and with two
+    hidden (their rows dropped)."""
+    uv, Z, vis = _scene(case_task, kin, case_task.q0)
+    vis = vis.copy()
+    vis[list(hidden)] = False
+    law = IbvsLaw(case_task.camera, kin, case_task.Z_desired, 0.02, gain=2.5,
+                  depth_policy=policy)
+    obs = Observation(uv=uv, uv_desired=case_task.uv_desired, Z=Z, visible=vis,
+                      q=case_task.q0)
+    V = law.twist(obs, empty_diagnostics())
+    Lc, Ld = _L_fd(case_task, case_task.q0), _L_fd(case_task, case_task.q_desired)
+    L = {"current": Lc, "desired": Ld, "mean": 0.5 * (Lc + Ld)}[policy]
+    rows = np.repeat(vis, 2)
+    e = (uv - case_task.uv_desired).reshape(-1)[rows]
+    np.testing.assert_allclose(V, -2.5 * np.linalg.pinv(L[rows]) @ e, rtol=RTOL, atol=ATOL)
+
+
 def test_ibvs_twist_secondary_gain_defaults_to_zero_and_acts_at_unit_gain(case_task, kin):
     """Two marks (L is 4 x 6, a 2-D null space): a gradient without a gain is ignored (the
     default gain is 0); with gain 1 the term (I - L^+ L) g is added (L from FD)."""
@@ -105,6 +127,38 @@ def test_least_squares_is_the_minimum_norm_solution_for_a_rank_deficient_L_at_an
     A = rng.normal(size=(10, 6))
     b = rng.normal(size=10)
     np.testing.assert_allclose(least_squares(A, b), np.linalg.pinv(A) @ b, rtol=1e-10)
+
+
+def test_least_squares_against_the_normal_equations_on_interaction_like_matrices():
+    """Tall L (2N x 6, N = 4..8, pixel-scale entries ~1e3 beside ~1) and wide / one-column
+    cases against independent solutions: the normal equations (L^T L) x = L^T e for full
+    column rank, pinv for m < n; a column already triangular below the diagonal (a zero
+    Householder step) and a zero e."""
+    rng = np.random.default_rng(5)
+    for n_pts in (4, 6, 8):
+        L = rng.normal(size=(2 * n_pts, 6)) * np.array([800, 800, 800, 1e3, 1e3, 500.0])
+        e = rng.normal(scale=30.0, size=2 * n_pts)
+        ref = np.linalg.solve(L.T @ L, L.T @ e)
+        np.testing.assert_allclose(least_squares(L, e), ref, rtol=1e-9)
+        np.testing.assert_allclose(least_squares(L[:, :3], e),
+                                   np.linalg.solve(L[:, :3].T @ L[:, :3], L[:, :3].T @ e),
+                                   rtol=1e-9)
+    L = rng.normal(size=(5, 3))
+    L[1:, 0] = 0.0  # the first column needs no reflection
+    e = rng.normal(size=5)
+    np.testing.assert_allclose(least_squares(L, e), np.linalg.solve(L.T @ L, L.T @ e),
+                               rtol=1e-10)
+    assert np.array_equal(least_squares(L, np.zeros(5)), np.zeros(3))
+    W = rng.normal(size=(3, 5))  # m < n: the minimum-norm solution
+    b = rng.normal(size=3)
+    np.testing.assert_allclose(least_squares(W, b), np.linalg.pinv(W) @ b, rtol=1e-10)
+    np.testing.assert_allclose(least_squares(np.array([[2.0], [0.0], [0.0]]), np.ones(3)),
+                               [0.5], rtol=1e-15)
+    # A column nearly triangular (sub-diagonal 1e-9 of the diagonal): the reflection must
+    # take beta = -sign(a_kk) ||a_k|| (the other sign cancels to a zero divisor).
+    L = np.array([[1.0, 0.0], [1e-9, 1.0], [0.0, 1.0]])
+    e = np.array([1.0, 2.0, 0.0])
+    np.testing.assert_allclose(least_squares(L, e), np.linalg.pinv(L) @ e, rtol=1e-12)
 
 
 # ----------------------------------------------------------------------------- IbvsLaw
@@ -295,3 +349,13 @@ def test_record_visibility_writes_the_count_the_error_and_flags_hidden_marks():
     assert record_visibility(diag, obs, error_px=7.5) == 3
     assert diag[DIAG_INDEX["feature_error_px"]] == 7.5
     assert int(diag[DIAG_INDEX["faults"]]) == 0
+
+
+@pytest.mark.parametrize("policy", list(DepthPolicy))
+def test_the_unchecked_policy_interaction_is_the_checked_one(case_task, kin, policy):
+    from controllers.ibvs import ibvs_interaction, ibvs_interaction_unchecked
+
+    uv, Z, _ = _scene(case_task, kin, case_task.q0)
+    args = (uv, case_task.uv_desired, Z, case_task.Z_desired, case_task.camera)
+    np.testing.assert_allclose(ibvs_interaction_unchecked(*args, policy),
+                               ibvs_interaction(*args, policy), rtol=1e-14, atol=1e-12)
