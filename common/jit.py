@@ -16,7 +16,10 @@ is called with inputs already checked.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+import signal
+import threading
+from collections.abc import Callable, Iterator
 from typing import TypeVar
 
 import numba
@@ -26,6 +29,52 @@ F = TypeVar("F", bound=Callable)
 OPTIONS = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy"}
 
 
+# The signals a command stops on (common.signals): deferred while numba compiles a kernel.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextlib.contextmanager
+def stop_signals_deferred() -> Iterator[None]:
+    """In the main thread: a SIGINT or SIGTERM that arrives in the block is only noted, and
+    raised again (to the handler that was in place) when the block ends.
+
+    Why: numba compiles, and loads from its cache, through llvmlite's ctypes callbacks; an
+    exception raised in a ctypes callback is printed ("Exception ignored on calling ctypes
+    callback function") and lost, so a SIGTERM or Ctrl-C whose handler (common.signals)
+    ran there printed a traceback and the command ran on to its end with exit code 0.
+    (Python runs signal handlers in the main thread only, so other threads need nothing.)"""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending: list[int] = []
+
+    def note(signum: int, frame) -> None:  # noqa: ARG001 - the signal module's signature
+        pending.append(signum)
+
+    saved = {s: signal.getsignal(s) for s in STOP_SIGNALS}
+    saved = {s: h for s, h in saved.items() if h is not None}  # (None: not set from Python)
+    for s in saved:
+        signal.signal(s, note)
+    try:
+        yield
+    finally:
+        for s, h in saved.items():
+            signal.signal(s, h)
+        for s in pending:
+            signal.raise_signal(s)
+
+
 def njit(fn: F) -> F:
-    """`fn` compiled by numba in nopython mode with the project's OPTIONS."""
-    return numba.njit(**OPTIONS)(fn)
+    """`fn` compiled by numba in nopython mode with the project's OPTIONS; its compilations
+    (and cache loads: the first call for each argument type) run with the stop signals
+    deferred (stop_signals_deferred). A call of compiled code does not pass through this
+    wrapper."""
+    dispatcher = numba.njit(**OPTIONS)(fn)
+    compile_ = dispatcher.compile
+
+    def compile_with_stop_signals_deferred(sig):
+        with stop_signals_deferred():
+            return compile_(sig)
+
+    dispatcher.compile = compile_with_stop_signals_deferred  # numba calls self.compile(sig)
+    return dispatcher
