@@ -23,6 +23,7 @@ from collections.abc import Callable, Iterator
 from typing import TypeVar
 
 import numba
+from numba.core.registry import CPUDispatcher
 
 F = TypeVar("F", bound=Callable)
 
@@ -77,4 +78,38 @@ def njit(fn: F) -> F:
             return compile_(sig)
 
     dispatcher.compile = compile_with_stop_signals_deferred  # numba calls self.compile(sig)
+    dispatcher.__class__ = _StopSafeDispatcher  # (the same object, one Python call more)
     return dispatcher
+
+
+def _stop_cause(exc: BaseException) -> KeyboardInterrupt | None:
+    """The stop exception (common.signals' Terminated / Interrupted, a KeyboardInterrupt)
+    in `exc`'s chain of causes, or None."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return exc
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
+class _StopSafeDispatcher(CPUDispatcher):
+    """numba's dispatcher, whose call passes on a stop signal's exception as itself.
+
+    A compiled kernel boxes every array it returns through a Python callback
+    (numba.core.serialize._numba_unpickle); a SIGTERM or Ctrl-C that arrived while the
+    kernel ran has its handler run there, and numba reports the exception as "SystemError:
+    CPUDispatcher(...) returned a result with an exception set" (`run.py train` stopped by
+    SIGTERM exited 1 with that traceback instead of 143). The call re-raises the stop
+    exception found in the SystemError's causes; any other error is left as it is. Kernels
+    calling kernels in compiled code do not pass through here."""
+
+    def __call__(self, *args, **kwargs):
+        try:
+            return super().__call__(*args, **kwargs)
+        except SystemError as e:
+            stop = _stop_cause(e)
+            if stop is None:
+                raise
+            raise stop from None
