@@ -81,7 +81,7 @@ PACKAGES: dict[str, dict] = {
         "tests": ["tests/test_controller_system.py", "tests/test_rives.py",
                   "tests/test_joint_mapping.py", "tests/test_law_contracts.py",
                   "tests/test_leaf_systems.py", "tests/test_speed_kernels.py",
-                  "tests/test_law_ibvs.py", "tests/test_law_rives.py",
+                  "tests/test_law_ibvs.py", "tests/test_law_rives.py", "tests/test_ann_kernels.py",
                   "tests/test_law_pbvs.py", "tests/test_law_ibvs2half.py",
                   "tests/test_law_partitioned.py", "tests/test_gain_schedule.py",
                   "tests/test_large_rotation_laws.py", "tests/test_law_inputs.py",
