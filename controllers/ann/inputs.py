@@ -78,14 +78,20 @@ def roll_adjoint(A_CF: np.ndarray, A_FC: np.ndarray, q6: float) -> np.ndarray:
             B[r, b] = x0 * c + x1 * s
             B[r, b + 1] = -x0 * s + x1 * c
             B[r, b + 2] = A_CF[r, b + 2]
-    G = np.empty((6, 6))
+    return matmul_6x6(B, A_FC)
+
+
+@njit
+def matmul_6x6(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A B of two (6, 6) arrays, the sums in index order (no BLAS call in a kernel)."""
+    C = np.empty((6, 6))
     for r in range(6):
         for k in range(6):
             acc = 0.0
             for j in range(6):
-                acc += B[r, j] * A_FC[j, k]
-            G[r, k] = acc
-    return G
+                acc += A[r, j] * B[j, k]
+            C[r, k] = acc
+    return C
 
 
 def image_inputs(xy: np.ndarray, Z: np.ndarray, visible: np.ndarray) -> np.ndarray:

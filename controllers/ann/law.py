@@ -77,6 +77,7 @@ from controllers.ann.inputs import (
     WristRollMap,
     image_input,
     joint_input,
+    matmul_6x6,
     roll_adjoint,
     trans_input,
 )
@@ -392,14 +393,7 @@ def gain_joint_rates(M: np.ndarray, A_CF: np.ndarray, A_FC: np.ndarray, q6: floa
     WristRollMap; A_CF = A_FC = I, q6 = 0 for a network that learned the roll), qdot = N V,
     then `newton_steps` times qdot <- qdot + N (V - J qdot) with the forward camera Jacobian
     J (6, 6) (no inverse); V (6,) the camera twist, qdot (6,) rad/s."""
-    G = roll_adjoint(A_CF, A_FC, q6)
-    N = np.empty((6, 6))
-    for r in range(6):
-        for k in range(6):
-            acc = 0.0
-            for j in range(6):
-                acc += M[r, j] * G[j, k]
-            N[r, k] = acc
+    N = matmul_6x6(M, roll_adjoint(A_CF, A_FC, q6))
     qdot = np.empty(6)
     for r in range(6):
         acc = 0.0
