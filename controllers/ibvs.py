@@ -167,7 +167,6 @@ def qr_least_squares(L: np.ndarray, e: np.ndarray) -> np.ndarray:
     if m >= n:
         A = L.copy()
         b = e.copy()
-        rank_ok = True
         for k in range(n):
             alpha = A[k, k]
             xnorm = 0.0
@@ -201,8 +200,7 @@ def qr_least_squares(L: np.ndarray, e: np.ndarray) -> np.ndarray:
         for k in range(n):
             r = abs(A[k, k])
             r_max, r_min = max(r_max, r), min(r_min, r)
-        rank_ok = r_min > 1e-8 * r_max
-        if rank_ok:
+        if r_min > 1e-8 * r_max:
             x = np.empty(n)
             for k in range(n - 1, -1, -1):
                 acc = b[k]

@@ -36,8 +36,7 @@ def twist_to_joint_rates(
     rule; bad parameters are refused). One compiled kernel (dls_solve).
     """
     check_damping_parameters(sigma_threshold, max_damping)
-    qdot, d, cond = dls_solve(J_C, V_C, float(sigma_threshold), float(max_damping))
-    return qdot, d, cond
+    return dls_solve(J_C, V_C, float(sigma_threshold), float(max_damping))
 
 
 @njit
@@ -133,8 +132,7 @@ def limit_joint_rates(
         raise ValueError(f"limit_joint_rates: q {q.shape}, qdot {qdot.shape}, limits "
                          f"{limits.shape} and velocity limits {v.shape} must be (n,), (n,), "
                          f"(n, 2), (n,)")
-    qdot, clamped = limit_rates(q, qdot, limits, float(period_s), float(margin_rad), v)
-    return qdot, clamped
+    return limit_rates(q, qdot, limits, float(period_s), float(margin_rad), v)
 
 
 _NO_VELOCITY_LIMITS = np.full(6, np.inf)
