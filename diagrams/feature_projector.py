@@ -1,10 +1,14 @@
 """`CameraFeatureProjector`: the eye-in-hand camera, sampling the target's marks.
 
-Inputs   body_poses (the plant's body poses, abstract), X_WT (target pose, abstract; not
-         read, and left unconnected, when a static target's X_WT is given at construction)
+Inputs   robot_state (12: the arm's [q (rad); v (rad/s)], the plant's state output), X_WT
+         (target pose, abstract; not read, and left unconnected, when a static target's X_WT
+         is given at construction)
 Outputs  uv (2N px, rows u1 v1 u2 v2 ...), depth (N m), visible (N, 1 = in view and in front)
 
-A frame is taken every 1/rate_hz s and held until the next one, as a real camera does.
+The camera pose X_WC is the arm's joint chain to the camera frame at q (a
+models.kinematics.RevoluteChain read from the plant: the plant's own kinematics, in one
+compiled call). A frame is taken every 1/rate_hz s and held until the next one, as a real
+camera does.
 The frame faults (seeded pixel noise, latency in whole frames, dropout: a frame not delivered,
 the last one held) act through vision.frame_pipeline.advance_frames, the one pipeline the
 MarkDetector and the kinematic path use too.
@@ -15,14 +19,10 @@ from __future__ import annotations
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
-from diagrams.ports import (
-    camera_pose_from_body_poses,
-    check_port_value,
-    declare_state_outputs,
-)
+from diagrams.ports import camera_pose_from_state, check_port_value, declare_state_outputs
+from models.kinematics import RevoluteChain
 from vision.camera import PinholeCamera
 from vision.errors import NonFiniteInputError as VisionNonFiniteError
 from vision.frame_pipeline import FrameFaults, advance_frames, initial_frames
@@ -34,8 +34,7 @@ class CameraFeatureProjector(LeafSystem):
         self,
         camera: PinholeCamera,
         p_TM: np.ndarray,
-        camera_body_index: BodyIndex,
-        X_BC: np.ndarray,
+        camera_chain: RevoluteChain,
         rate_hz: float,
         noise_px: float = 0.0,
         latency_frames: int = 0,
@@ -43,14 +42,15 @@ class CameraFeatureProjector(LeafSystem):
         seed: int = 0,
         X_WT: np.ndarray | None = None,
     ) -> None:
-        """X_WT (4x4): a static target's pose (the X_WT input is then not read)."""
+        """camera_chain: the arm's chain world -> camera frame C (RevoluteChain.of_plant);
+        p_TM (N, 3) m: the marks in the target frame T; X_WT (4x4): a static target's pose
+        (the X_WT input is then not read)."""
         super().__init__()
         self.set_name("camera_feature_projector")
         self.camera = camera
         self.p_TM = np.asarray(p_TM, dtype=float)
         self.N = self.p_TM.shape[0]
-        self.camera_body_index = camera_body_index
-        self.X_BC = np.asarray(X_BC, dtype=float)
+        self.camera_chain = camera_chain
         self.period_s = 1.0 / rate_hz
         self.faults = FrameFaults(float(noise_px), int(latency_frames), float(dropout), int(seed))
         self.latency = self.faults.latency_frames
@@ -67,9 +67,7 @@ class CameraFeatureProjector(LeafSystem):
             self._static_X_WT = X_WT
             self._marks = (X_WT.tobytes(), marks_in_world(X_WT, self.p_TM))
 
-        self.body_poses_port = self.DeclareAbstractInputPort(
-            "body_poses", AbstractValue.Make([RigidTransform()])
-        )
+        self.robot_state_port = self.DeclareVectorInputPort("robot_state", 12)
         self.target_pose_port = self.DeclareAbstractInputPort(
             "X_WT", AbstractValue.Make(RigidTransform())
         )
@@ -87,10 +85,8 @@ class CameraFeatureProjector(LeafSystem):
         self.uv_port, self.depth_port, self.visible_port = ports.values()
 
     def X_WC(self, context: Context) -> np.ndarray:
-        """Camera pose in world (4x4) from the plant's body poses."""
-        return camera_pose_from_body_poses(
-            self.body_poses_port, context, self.camera_body_index, self.X_BC
-        )
+        """Camera pose in world (4x4) at the arm's joint positions (not checked)."""
+        return camera_pose_from_state(self.robot_state_port, context, self.camera_chain)
 
     def capture(self, context: Context) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The exact projection of the marks now: (uv (N, 2) px, Z (N,) m, visible (N,))."""
@@ -106,10 +102,11 @@ class CameraFeatureProjector(LeafSystem):
                 if not np.isfinite(X_WT).all():  # (a kept pose was finite)
                     check_port_value(self, self.target_pose_port, context, X_WT)  # names it
                 self._marks = (key, marks_in_world(X_WT, self.p_TM))
-        try:  # (a non-finite X_WC makes the projection non-finite: checked only then)
+        try:  # (a non-finite q makes the projection non-finite: checked only then)
             return project_marks_frame(self.camera, X_WC, self._marks[1])
-        except VisionNonFiniteError:
-            check_port_value(self, self.body_poses_port, context, X_WC)  # names the port
+        except VisionNonFiniteError:  # names the port (and the bad entries of the state)
+            check_port_value(self, self.robot_state_port, context,
+                             self.robot_state_port.Eval(context))
             raise
 
     def _frame_index(self, context: Context) -> int:

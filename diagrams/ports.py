@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import BasicVector, Context, InputPort, LeafSystem
 
+from models.kinematics import RevoluteChain
+
 
 class NonFiniteInputError(RuntimeError):
     """A LeafSystem received NaN or inf on an input port."""
@@ -88,9 +90,10 @@ def _slice_calc(state_index, start: int, size: int):
     return calc
 
 
-def camera_pose_from_body_poses(
-    body_poses_port: InputPort, context: Context, body_index, X_BC: np.ndarray
-) -> np.ndarray:
-    """X_WC (4x4) of a camera rigidly mounted at X_BC on the plant body `body_index`."""
-    X_WB = body_poses_port.Eval(context)[int(body_index)]
-    return X_WB.GetAsMatrix4() @ X_BC
+def camera_pose_from_state(state_port: InputPort, context: Context,
+                           chain: RevoluteChain) -> np.ndarray:
+    """X_WC (4x4) of a camera at the end of the arm's joint chain (`chain`, to the camera
+    frame C: models.kinematics.RevoluteChain), at the joint positions q = x[:6] rad of the
+    arm's state x = [q; v] (12,) on `state_port`. Not checked: a non-finite q gives NaNs
+    (the caller names the port, check_port_value)."""
+    return chain.pose(state_port.Eval(context)[:6])

@@ -12,6 +12,8 @@ velocity of frame C measured in the world W and EXPRESSED IN C, linear part firs
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
@@ -22,6 +24,8 @@ from .puma560 import CAMERA_FRAME, FLANGE_FRAME, add_puma560
 
 __all__ = [
     "PumaKinematics",
+    "RevoluteChain",
+    "chain_pose_and_jacobian",
     "damped_pinv",
     "manipulability",
     "condition_number",
@@ -68,7 +72,7 @@ class PumaKinematics:
         self._default_frame = self._frame(frame_name)
         self._camera = self._frame(CAMERA_FRAME)
         self._flange = self._frame(FLANGE_FRAME)
-        self._chain = _revolute_chain(plant, self._context, self._camera)
+        self._chain = RevoluteChain.of_plant(plant, self._camera, self._context)
 
     # ------------------------------------------------------------------ properties
     @property
@@ -165,7 +169,7 @@ class PumaKinematics:
         q = np.asarray(q, dtype=float)
         if q.shape != (6,):
             raise ValueError(f"q must have shape (6,), got {q.shape}")
-        return chain_pose_and_jacobian(*self._chain, q)[1]
+        return self._chain.pose_and_jacobian(q)[1]
 
     def J_F(self, q) -> np.ndarray:
         """Flange Jacobian (6, 6): qdot -> [v_WF_F; w_WF_F] (expressed in F, linear first)."""
@@ -178,31 +182,48 @@ class PumaKinematics:
 
 
 # ---------------------------------------------------------------------- the compiled chain
-def _revolute_chain(plant: MultibodyPlant, context, frame) -> tuple[np.ndarray, np.ndarray]:
-    """The serial chain world -> `frame` of a plant of six revolute joints, in the form
+@dataclass(frozen=True, eq=False)
+class RevoluteChain:
+    """The serial chain world W -> frame E of a plant of six revolute joints, in the form
     chain_pose_and_jacobian takes: T (7, 4, 4), T[0] = X_WF1, T[i] = X_MiF(i+1) (joint i's
     child frame M to joint i+1's parent frame F, rigid: welds only between them), T[6] =
-    X_M6E; axes (6, 3), joint i's unit axis in F_i (= in M_i). Read from the plant (at any q:
-    the transforms between consecutive joints do not depend on it)."""
-    joints = sorted((plant.get_joint(i) for i in plant.GetJointIndices()
-                     if plant.get_joint(i).num_positions() > 0),
-                    key=lambda j: j.position_start())
-    if [j.type_name() for j in joints] != ["revolute"] * 6:
-        raise ValueError("the compiled J_C needs six revolute joints, got "
-                         f"{[j.type_name() for j in joints]}")
-    ends = [plant.world_frame()]
-    for j in joints:
-        ends += [j.frame_on_parent(), j.frame_on_child()]
-    ends.append(frame)
-    T = np.stack([plant.CalcRelativeTransform(context, ends[2 * i], ends[2 * i + 1])
-                  .GetAsMatrix4() for i in range(7)])
-    axes = np.stack([j.revolute_axis() for j in joints])
-    return np.ascontiguousarray(T), np.ascontiguousarray(axes)
+    X_M6E; axes (6, 3), joint i's unit axis in F_i (= in M_i)."""
+
+    T: np.ndarray
+    axes: np.ndarray
+
+    @classmethod
+    def of_plant(cls, plant: MultibodyPlant, frame, context=None) -> RevoluteChain:
+        """The chain of the finalized `plant` to its `frame`, read from the plant (at any q:
+        the transforms between consecutive joints do not depend on it)."""
+        context = plant.CreateDefaultContext() if context is None else context
+        joints = sorted((plant.get_joint(i) for i in plant.GetJointIndices()
+                         if plant.get_joint(i).num_positions() > 0),
+                        key=lambda j: j.position_start())
+        if [j.type_name() for j in joints] != ["revolute"] * 6:
+            raise ValueError("the compiled chain needs six revolute joints, got "
+                             f"{[j.type_name() for j in joints]}")
+        ends = [plant.world_frame()]
+        for j in joints:
+            ends += [j.frame_on_parent(), j.frame_on_child()]
+        ends.append(frame)
+        T = np.stack([plant.CalcRelativeTransform(context, ends[2 * i], ends[2 * i + 1])
+                      .GetAsMatrix4() for i in range(7)])
+        axes = np.stack([j.revolute_axis() for j in joints])
+        return cls(np.ascontiguousarray(T), np.ascontiguousarray(axes))
+
+    def pose(self, q: np.ndarray) -> np.ndarray:
+        """X_WE (4, 4) at joint positions q (6,) rad (no checks: a NaN in q gives NaNs)."""
+        return chain_pose_and_jacobian(self.T, self.axes, q)[0]
+
+    def pose_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(X_WE (4, 4), J_E (6, 6)) at q (6,) rad: chain_pose_and_jacobian."""
+        return chain_pose_and_jacobian(self.T, self.axes, q)
 
 
 @njit
 def chain_pose_and_jacobian(T: np.ndarray, axes: np.ndarray, q: np.ndarray):
-    """(X_WE (4, 4), J_E (6, 6)) of the serial revolute chain (T, axes) (_revolute_chain) at
+    """(X_WE (4, 4), J_E (6, 6)) of the serial revolute chain (T, axes) (RevoluteChain) at
     q (6,) rad: X_WE = T0 R1(q1) T1 R2(q2) ... R6(q6) T6 with Ri(qi) the rotation about axis
     a_i by q_i (Eigen's AngleAxis form, as Drake's RevoluteJoint: c I + (1 - c) a a^T +
     s [a]x), and column i of J_E = [R_WE^T (w_i x (p_WE - o_i)); R_WE^T w_i], w_i = R_WFi a_i

@@ -66,7 +66,8 @@ from diagrams.target_pose import (
     pose_from_vector,
     target_pose_trajectory,
 )
-from models.puma560 import EFFORT_LIMITS, add_puma560, camera_mount
+from models.kinematics import RevoluteChain
+from models.puma560 import CAMERA_FRAME, EFFORT_LIMITS, add_puma560, camera_mount
 from simulation.log_bundle import LogBundle
 from simulation.task import ServoTask
 from simulation.visualization import add_camera_frustum, add_desired_pose_marker, add_pedestal
@@ -101,8 +102,7 @@ class ServoDiagram:
     renderer: object | None = None  # its RendererChoice (engine and why)
     depth_source: DepthSource | None = None
     pose_error: CameraPoseError | None = None  # None when the law does not read it
-    camera_body_index: object | None = None  # the camera's plant body, with X_BC and X_TCd:
-    X_BC: np.ndarray | None = None  # what camera_pose_errors needs
+    camera_chain: RevoluteChain | None = None  # the plant's chain to the camera, with X_TCd:
     X_TCd: np.ndarray | None = None
     target_pose_constant: np.ndarray | None = None  # a static target's [p_WT, rpy_WT] (6,)
 
@@ -116,13 +116,11 @@ class ServoDiagram:
     def camera_pose_errors(self, q: np.ndarray, target_pose: np.ndarray) -> np.ndarray:
         """The ground-truth camera pose errors (K, 6) at joint positions q (K, 6) rad and
         target poses (K, 6) [p_WT m, rpy_WT rad]: what CameraPoseError computes (the same
-        plant body pose, the same TargetPose X_WT and error function)."""
-        context = self.plant.CreateDefaultContext()
-        body = self.plant.get_body(self.camera_body_index)
+        camera chain, the same TargetPose X_WT and error function)."""
+        q = np.ascontiguousarray(q, dtype=float)
         out = np.zeros((len(q), 6))
         for k in range(len(q)):
-            self.plant.SetPositions(context, self.model, q[k])
-            X_WC = self.plant.EvalBodyPoseInWorld(context, body).GetAsMatrix4() @ self.X_BC
+            X_WC = self.camera_chain.pose(q[k])
             X_WT = pose_from_vector(target_pose[k]).GetAsMatrix4()
             out[k] = camera_pose_error_unchecked(X_WC, X_WT @ self.X_TCd)
         return out
@@ -235,6 +233,8 @@ def build_servo_diagram(
     builder = DiagramBuilder()
     plant, scene_graph, model, camera_body = add_arm(builder, task)
     X_BC = camera_mount()
+    # The camera pose at q (projector, pose error): the plant's chain to its camera frame.
+    camera_chain = RevoluteChain.of_plant(plant, plant.GetFrameByName(CAMERA_FRAME, model))
 
     # Target: TrajectorySource -> TargetPose (X_WT and geometry poses). A static target's pose
     # is a constant (the same values as its trajectory's: a first-order hold through equal
@@ -271,14 +271,14 @@ def build_servo_diagram(
     # Camera -> epipolar estimator -> controller.
     projector = builder.AddSystem(
         CameraFeatureProjector(
-            task.camera, task.p_TM, camera_body.index(), X_BC, task.rate_hz,
+            task.camera, task.p_TM, camera_chain, task.rate_hz,
             # rendered: the projector is the ground truth, delivered as the detector's frames
             0.0 if rendered else task.faults.pixel_noise_px, task.faults.latency_frames,
             task.faults.dropout,
             task.seed, X_WT=static_X_WT,
         )
     )
-    builder.Connect(plant.get_body_poses_output_port(), projector.body_poses_port)
+    builder.Connect(plant.get_state_output_port(model), projector.robot_state_port)
     if static_X_WT is None:
         builder.Connect(target.X_WT_port, projector.target_pose_port)
     camera_out = projector  # the system whose uv / depth / visible the loop uses
@@ -326,10 +326,10 @@ def build_servo_diagram(
     pose_error = None
     if with_pose_error:
         pose_error = builder.AddSystem(
-            CameraPoseError(camera_body.index(), X_BC, task.X_TCd, task.period_s,
+            CameraPoseError(camera_chain, task.X_TCd, task.period_s,
                             X_WT=static_X_WT)
         )
-        builder.Connect(plant.get_body_poses_output_port(), pose_error.body_poses_port)
+        builder.Connect(plant.get_state_output_port(model), pose_error.robot_state_port)
         if static_X_WT is None:
             builder.Connect(target.X_WT_port, pose_error.target_pose_port)
         pose_error_port = pose_error.error_port
@@ -419,5 +419,5 @@ def build_servo_diagram(
         target_pose_constant=pose0 if static else None,
         detector=camera_out if rendered else None, renderer=renderer,
         depth_source=depth_source, pose_error=pose_error,
-        camera_body_index=camera_body.index(), X_BC=X_BC, X_TCd=task.X_TCd,
+        camera_chain=camera_chain, X_TCd=task.X_TCd,
     )

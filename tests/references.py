@@ -8,14 +8,15 @@ from __future__ import annotations
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.multibody.tree import BodyIndex, JacobianWrtVariable
+from pydrake.multibody.tree import JacobianWrtVariable
 from scipy.spatial.transform import Rotation
 
+from models.kinematics import RevoluteChain
 from models.puma560 import add_puma560
 
 
 class PlantReference:
-    """A MultibodyPlant of the PUMA of its own: body poses, camera pose and camera Jacobian
+    """A MultibodyPlant of the PUMA of its own: its state, camera pose and camera Jacobian
     straight from Drake (CalcRelativeTransform / CalcJacobianSpatialVelocity)."""
 
     def __init__(self) -> None:
@@ -30,9 +31,13 @@ class PlantReference:
         self.plant.SetPositions(self.ctx, self.model, np.asarray(q, float))
         return self
 
-    def body_poses(self) -> list[RigidTransform]:
-        return [self.plant.EvalBodyPoseInWorld(self.ctx, self.plant.get_body(BodyIndex(i)))
-                for i in range(self.plant.num_bodies())]
+    def state(self) -> np.ndarray:
+        """The arm's state [q; v] (12,) as the plant's state output gives it."""
+        return self.plant.GetPositionsAndVelocities(self.ctx, self.model)
+
+    def camera_chain(self) -> RevoluteChain:
+        """The plant's chain to the camera frame (what the diagram's systems are given)."""
+        return RevoluteChain.of_plant(self.plant, self.camera)
 
     def X_WC(self) -> RigidTransform:
         return self.plant.CalcRelativeTransform(self.ctx, self.plant.world_frame(), self.camera)
@@ -43,6 +48,17 @@ class PlantReference:
             self.ctx, JacobianWrtVariable.kV, self.camera, np.zeros(3),
             self.plant.world_frame(), self.camera)
         return np.vstack([J[3:], J[:3]])
+
+
+def chain_at(X_WE) -> RevoluteChain:
+    """A RevoluteChain whose pose at q = 0 is X_WE (4x4, or a RigidTransform) exactly:
+    T[0] = X_WE, the other links identities, every axis z (a camera pose given by hand)."""
+    X = X_WE.GetAsMatrix4() if isinstance(X_WE, RigidTransform) else np.asarray(X_WE, float)
+    T = np.stack([X] + [np.eye(4)] * 6)
+    return RevoluteChain(T, np.tile([0.0, 0.0, 1.0], (6, 1)))
+
+
+STATE_AT_ZERO = np.zeros(12)  # [q; v] = 0: chain_at's pose
 
 
 def project_by_hand(cam, X_WC: np.ndarray, p_WM: np.ndarray):

@@ -15,8 +15,8 @@ import pytest
 import torch
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.analysis import Simulator
+from references import STATE_AT_ZERO, chain_at
 
 import run
 from common.io import atomic_write_text
@@ -27,7 +27,6 @@ from diagrams.epipolar_estimator import EpipolarEstimator
 from diagrams.feature_projector import CameraFeatureProjector
 from diagrams.ports import NonFiniteInputError
 from diagrams.servo_controller import VisualServoController
-from models.puma560 import camera_mount
 from simulation.build import make_law, resolve_task
 from simulation.scenario import ScenarioError, load_scenario
 
@@ -195,18 +194,17 @@ def _simulate_until_update(system, context, t: float = 0.002) -> None:
     sim.AdvanceTo(t)
 
 
-@pytest.mark.parametrize("port", ["body_poses", "X_WT"])
+@pytest.mark.parametrize("port", ["robot_state", "X_WT"])
 def test_projector_rejects_nonfinite_poses_naming_the_port(case_task, port):
-    n_bodies = 10
-    proj = CameraFeatureProjector(case_task.camera, case_task.p_TM, BodyIndex(7),
-                                  camera_mount(), 50.0)
+    proj = CameraFeatureProjector(case_task.camera, case_task.p_TM,
+                                  chain_at(RigidTransform(np.array([0.0, 0.0, -0.5]))), 50.0)
     ctx = proj.CreateDefaultContext()
-    good = RigidTransform(np.array([0.0, 0.0, -0.5]))
+    good = RigidTransform()
     bad = RigidTransform(np.array([np.nan, 0.0, 0.0]))
-    poses = [good] * n_bodies
-    if port == "body_poses":
-        poses[7] = bad
-    proj.body_poses_port.FixValue(ctx, AbstractValue.Make(poses))
+    state = STATE_AT_ZERO.copy()
+    if port == "robot_state":
+        state[3] = np.nan
+    proj.robot_state_port.FixValue(ctx, state)
     proj.target_pose_port.FixValue(ctx, AbstractValue.Make(bad if port == "X_WT" else good))
     with pytest.raises(NonFiniteInputError, match=rf"camera_feature_projector: input port "
                                                   rf"'{port}' has non-finite values .* t = 0"):

@@ -7,12 +7,12 @@ import pytest
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.analysis import Simulator
 
 from diagrams.feature_projector import CameraFeatureProjector
 from diagrams.ports import NonFiniteInputError
-from models.puma560 import add_puma560, camera_mount
+from models.kinematics import RevoluteChain
+from models.puma560 import add_puma560
 from vision.camera import PinholeCamera
 from vision.marks import measure_marks, observe_marks
 
@@ -88,13 +88,11 @@ def _projector_with_plant(q, X_WT, **kwargs):
     plant.Finalize()
     pc = plant.CreateDefaultContext()
     plant.SetPositions(pc, model, q)
-    body = plant.GetBodyByName("link6", model)
-    poses = [plant.EvalBodyPoseInWorld(pc, plant.get_body(BodyIndex(i)))
-             for i in range(plant.num_bodies())]
     p_TM = np.array([[0.02, -0.03, 0.0], [-0.04, 0.01, 0.03], [0.0, 0.0, -0.02]])
-    proj = CameraFeatureProjector(CAM, p_TM, body.index(), camera_mount(), rate_hz=50.0, **kwargs)
+    chain = RevoluteChain.of_plant(plant, plant.GetFrameByName("camera"))
+    proj = CameraFeatureProjector(CAM, p_TM, chain, rate_hz=50.0, **kwargs)
     ctx = proj.CreateDefaultContext()
-    proj.body_poses_port.FixValue(ctx, AbstractValue.Make(poses))
+    proj.robot_state_port.FixValue(ctx, plant.GetPositionsAndVelocities(pc, model))
     proj.target_pose_port.FixValue(ctx, AbstractValue.Make(RigidTransform(X_WT)))
     X_WCam = plant.CalcRelativeTransform(pc, plant.world_frame(), plant.GetFrameByName("camera"))
     return proj, ctx, p_TM, X_WCam
@@ -250,3 +248,34 @@ def test_projector_follows_a_target_that_moves_between_frames():
         uv, Z, vis = proj.capture(ctx)
         np.testing.assert_allclose(uv, _clean_uv(X_WCam2, X_WT, p_TM), atol=1e-9)
         np.testing.assert_array_equal(vis, [True, True, True])
+
+
+def test_the_servo_diagrams_projector_sees_the_plants_camera_frame(case_task, kin):
+    """In the built servo diagram the projector's camera pose is the simulated plant's camera
+    frame (link6's pose times the URDF's camera mount, from Drake) at the arm's posture: its
+    state port is wired to the arm and its chain read from that plant."""
+    from controllers.ibvs import IbvsLaw
+    from models.puma560 import camera_mount
+    from simulation.servo import build_servo_diagram
+
+    law = IbvsLaw(case_task.camera, kin, case_task.Z_desired, case_task.period_s)
+    servo = build_servo_diagram(case_task, law)
+    root = servo.diagram.CreateDefaultContext()
+    projector = next(s for s in servo.diagram.GetSystems()
+                     if isinstance(s, CameraFeatureProjector))
+    plant_context = servo.plant.GetMyMutableContextFromRoot(root)
+    link6 = servo.plant.GetBodyByName("link6", servo.model)
+    for q in (case_task.q0, np.array([0.4, -0.3, 0.2, -1.0, 0.7, 2.0])):
+        servo.plant.SetPositions(plant_context, servo.model, q)
+        X_WC = servo.plant.EvalBodyPoseInWorld(plant_context, link6).GetAsMatrix4() \
+            @ camera_mount()
+        np.testing.assert_allclose(projector.X_WC(projector.GetMyContextFromRoot(root)), X_WC,
+                                   rtol=0, atol=1e-14)
+    # The pose error's post-run path (ServoDiagram.camera_pose_errors) uses the same pose:
+    # its translation part is p_CdC in C, R_WC^T (p_WC - p_WCd), by hand.
+    X_WT = RigidTransform(case_task.X_WT0)
+    X_WCd = (X_WT @ RigidTransform(case_task.X_TCd)).GetAsMatrix4()
+    pose_vector = np.r_[X_WT.translation(), RollPitchYaw(X_WT.rotation()).vector()]
+    got = servo.camera_pose_errors(q[None, :], pose_vector[None, :])[0]
+    np.testing.assert_allclose(got[:3], X_WC[:3, :3].T @ (X_WC[:3, 3] - X_WCd[:3, 3]),
+                               rtol=0, atol=1e-12)

@@ -202,15 +202,14 @@ def test_dls_damping():
 def test_compiled_camera_jacobian_equals_the_plants_to_rounding(kin):
     """J_C (the compiled chain) against the plant's CalcJacobianSpatialVelocity, and the
     chain's pose against the plant's X_WC, on 500 postures over the joint ranges and beyond."""
-    from models.kinematics import chain_pose_and_jacobian
-
     q_all = np.vstack([random_q(250, seed=11),
                        np.random.default_rng(12).uniform(-7.0, 7.0, (250, 6))])
     for q in q_all:
         np.testing.assert_allclose(kin.J_C(q), kin.jacobian(q, "camera"), rtol=0, atol=2e-15)
-        X, J = chain_pose_and_jacobian(*kin._chain, q)
+        X, J = kin._chain.pose_and_jacobian(q)
         np.testing.assert_allclose(X, kin.X_WC(q), rtol=0, atol=2e-15)
         np.testing.assert_array_equal(J, kin.J_C(q))
+        np.testing.assert_array_equal(kin._chain.pose(q), X)
 
 
 def test_compiled_camera_jacobian_of_a_list_and_a_bad_shape(kin):
@@ -222,11 +221,11 @@ def test_compiled_camera_jacobian_of_a_list_and_a_bad_shape(kin):
 def test_compiled_chain_refuses_a_plant_without_six_revolute_joints():
     from pydrake.multibody.tree import PrismaticJoint, SpatialInertia
 
-    from models.kinematics import _revolute_chain
+    from models.kinematics import RevoluteChain
 
     plant = MultibodyPlant(time_step=0.0)
     body = plant.AddRigidBody("slider", SpatialInertia.SolidSphereWithMass(1.0, 0.1))
     plant.AddJoint(PrismaticJoint("x", plant.world_frame(), body.body_frame(), [1, 0, 0]))
     plant.Finalize()
     with pytest.raises(ValueError, match="six revolute joints"):
-        _revolute_chain(plant, plant.CreateDefaultContext(), body.body_frame())
+        RevoluteChain.of_plant(plant, body.body_frame())

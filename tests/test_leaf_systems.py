@@ -33,7 +33,7 @@ from diagrams.ports import NonFiniteInputError
 from diagrams.pose_error import CameraPoseError
 from diagrams.servo_controller import VisualServoController
 from diagrams.target_pose import TargetPose, pose_from_vector, target_pose_trajectory
-from models.puma560 import VELOCITY_LIMITS, camera_mount
+from models.puma560 import VELOCITY_LIMITS
 from models.target import MARK_COLORS, TARGET_COLOR, target_marks
 from vision.camera import PinholeCamera
 
@@ -55,9 +55,9 @@ def scene(q=Q, offset=(0.012, -0.02, 0.42), rpy=(0.25, -0.15, 0.35), size=(0.14,
 def test_camera_pose_error_against_plant_frames_and_scipy():
     ref, X_WT, _, _ = scene()
     X_TCd = RigidTransform(RollPitchYaw(0.3, -0.2, 0.5), [0.05, -0.04, -0.40])
-    sys = CameraPoseError(ref.link6.index(), camera_mount(), X_TCd.GetAsMatrix4(), PERIOD)
+    sys = CameraPoseError(ref.camera_chain(), X_TCd.GetAsMatrix4(), PERIOD)
     ctx = sys.CreateDefaultContext()
-    sys.body_poses_port.FixValue(ctx, AbstractValue.Make(ref.body_poses()))
+    sys.robot_state_port.FixValue(ctx, ref.state())
     sys.target_pose_port.FixValue(ctx, AbstractValue.Make(X_WT))
     sim = Simulator(sys, ctx)
     sim.Initialize()
@@ -82,7 +82,7 @@ def test_camera_pose_error_against_plant_frames_and_scipy():
     np.testing.assert_allclose(sys.error_port.Eval(ctx), e0, atol=1e-12)
     ref2 = PlantReference().set(Q + [0.05, -0.04, 0.03, 0.1, 0.08, -0.2])
     X_WT2 = RigidTransform(RollPitchYaw(0.1, 0.0, -0.2), [0.03, 0.0, 0.01]) @ X_WT
-    sys.body_poses_port.FixValue(ctx, AbstractValue.Make(ref2.body_poses()))
+    sys.robot_state_port.FixValue(ctx, ref2.state())
     sys.target_pose_port.FixValue(ctx, AbstractValue.Make(X_WT2))
     sim.AdvanceTo(0.5 * PERIOD)
     np.testing.assert_allclose(sys.error_port.Eval(ctx), e0, atol=1e-12)  # held
@@ -93,9 +93,9 @@ def test_camera_pose_error_against_plant_frames_and_scipy():
 def test_camera_pose_error_is_zero_at_the_desired_pose():
     ref, X_WT, _, _ = scene()
     X_TCd = X_WT.inverse() @ ref.X_WC()  # the camera is where it should be
-    sys = CameraPoseError(ref.link6.index(), camera_mount(), X_TCd.GetAsMatrix4(), PERIOD)
+    sys = CameraPoseError(ref.camera_chain(), X_TCd.GetAsMatrix4(), PERIOD)
     ctx = sys.CreateDefaultContext()
-    sys.body_poses_port.FixValue(ctx, AbstractValue.Make(ref.body_poses()))
+    sys.robot_state_port.FixValue(ctx, ref.state())
     sys.target_pose_port.FixValue(ctx, AbstractValue.Make(X_WT))
     Simulator(sys, ctx).Initialize()
     np.testing.assert_allclose(sys.error_port.Eval(ctx), np.zeros(6), atol=1e-12)
@@ -104,23 +104,22 @@ def test_camera_pose_error_is_zero_at_the_desired_pose():
 
 def test_camera_pose_error_refuses_nonfinite_poses_naming_system_port_and_time():
     """A NaN target pose (at the frame at t = period, after a finite first frame) and a NaN
-    camera-body pose each raise NonFiniteInputError naming the system, the port and the time
+    joint angle each raise NonFiniteInputError naming the system, the port and the time
     of the frame."""
     ref, X_WT, _, _ = scene()
     X_TCd = RigidTransform([0.0, 0.0, -0.4]).GetAsMatrix4()
     bad_X_WT = RigidTransform(X_WT.rotation(), [0.1, np.nan, 0.2])
-    poses = ref.body_poses()
-    poses[ref.link6.index()] = RigidTransform(poses[ref.link6.index()].rotation(),
-                                              [0.0, 0.0, np.nan])
-    for port, body_poses, X_WT_late in (("X_WT", ref.body_poses(), bad_X_WT),
-                                        ("body_poses", poses, X_WT)):
-        sys = CameraPoseError(ref.link6.index(), camera_mount(), X_TCd, PERIOD)
+    bad_state = ref.state()
+    bad_state[4] = np.nan  # q5
+    for port, state, X_WT_late in (("X_WT", ref.state(), bad_X_WT),
+                                   ("robot_state", bad_state, X_WT)):
+        sys = CameraPoseError(ref.camera_chain(), X_TCd, PERIOD)
         ctx = sys.CreateDefaultContext()
-        sys.body_poses_port.FixValue(ctx, AbstractValue.Make(ref.body_poses()))
+        sys.robot_state_port.FixValue(ctx, ref.state())
         sys.target_pose_port.FixValue(ctx, AbstractValue.Make(X_WT))
         sim = Simulator(sys, ctx)
         sim.AdvanceTo(1e-3)
-        sys.body_poses_port.FixValue(ctx, AbstractValue.Make(body_poses))
+        sys.robot_state_port.FixValue(ctx, state)
         sys.target_pose_port.FixValue(ctx, AbstractValue.Make(X_WT_late))
         with pytest.raises(NonFiniteInputError,
                            match=f"camera_pose_error: input port '{port}'.*t = 0.0200 s"):
@@ -293,9 +292,9 @@ def test_feature_projector_every_output_with_marks_behind_and_outside():
     X_TC = X_WT.inverse() @ ref.X_WC()
     extra = np.array([X_TC.multiply([0.0, 0.0, -0.3]), X_TC.multiply([1.2, 0.0, 0.5])])
     p_TM = np.vstack([p_TM, extra])
-    proj = CameraFeatureProjector(CAM, p_TM, ref.link6.index(), camera_mount(), rate_hz=50.0)
+    proj = CameraFeatureProjector(CAM, p_TM, ref.camera_chain(), rate_hz=50.0)
     ctx = proj.CreateDefaultContext()
-    proj.body_poses_port.FixValue(ctx, AbstractValue.Make(ref.body_poses()))
+    proj.robot_state_port.FixValue(ctx, ref.state())
     proj.target_pose_port.FixValue(ctx, AbstractValue.Make(X_WT))
     sim = Simulator(proj, ctx)
     sim.Initialize()
@@ -312,7 +311,7 @@ def test_feature_projector_every_output_with_marks_behind_and_outside():
     # sample at t = 0 first).
     sim.AdvanceTo(1e-3)
     ref.set(Q + 0.02)
-    proj.body_poses_port.FixValue(ctx, AbstractValue.Make(ref.body_poses()))
+    proj.robot_state_port.FixValue(ctx, ref.state())
     sim.AdvanceTo(0.02 - 1e-6)
     np.testing.assert_allclose(proj.uv_port.Eval(ctx).reshape(-1, 2)[:-2], uv_ref[:-2],
                                atol=1e-9)
@@ -326,10 +325,10 @@ def test_feature_projector_noise_is_zero_mean_with_the_set_std():
     ref, X_WT, p_TM, p_WM = scene()
     p_TM = np.random.default_rng(1).uniform(-0.05, 0.05, (400, 3))
     p_WM = X_WT.multiply(p_TM.T).T
-    proj = CameraFeatureProjector(CAM, p_TM, ref.link6.index(), camera_mount(), rate_hz=50.0,
+    proj = CameraFeatureProjector(CAM, p_TM, ref.camera_chain(), rate_hz=50.0,
                                   noise_px=0.7, seed=4)
     ctx = proj.CreateDefaultContext()
-    proj.body_poses_port.FixValue(ctx, AbstractValue.Make(ref.body_poses()))
+    proj.robot_state_port.FixValue(ctx, ref.state())
     proj.target_pose_port.FixValue(ctx, AbstractValue.Make(X_WT))
     Simulator(proj, ctx).Initialize()
     noise = proj.uv_port.Eval(ctx).reshape(-1, 2) - project_by_hand(
@@ -802,13 +801,12 @@ def test_estimator_and_projector_refuse_nonfinite_inputs_naming_system_port_and_
                            match=f"epipolar_estimator: input port '{port}'.*t = 0.0000 s"):
             est.fundamental_port.Eval(ctx)
     ref, X_WT, p_TM, _ = scene()
-    poses = ref.body_poses()
-    poses[ref.link6.index()] = RigidTransform(poses[ref.link6.index()].rotation(),
-                                              [np.nan, 0.0, 0.0])
-    proj = CameraFeatureProjector(CAM, p_TM, ref.link6.index(), camera_mount(), rate_hz=50.0)
+    state = ref.state()
+    state[2] = np.nan  # q3
+    proj = CameraFeatureProjector(CAM, p_TM, ref.camera_chain(), rate_hz=50.0)
     ctx = proj.CreateDefaultContext()
-    proj.body_poses_port.FixValue(ctx, AbstractValue.Make(poses))
+    proj.robot_state_port.FixValue(ctx, state)
     proj.target_pose_port.FixValue(ctx, AbstractValue.Make(X_WT))
-    with pytest.raises(NonFiniteInputError, match="camera_feature_projector: input port "
-                                                  "'body_poses'.*t = 0.0000 s"):
+    with pytest.raises(NonFiniteInputError, match=r"camera_feature_projector: input port "
+                                                  r"'robot_state'.*indices \[2\].*t = 0.0000 s"):
         Simulator(proj, ctx).Initialize()

@@ -10,10 +10,9 @@ import math
 
 import numpy as np
 import pytest
-from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.analysis import Simulator
+from references import STATE_AT_ZERO, chain_at
 
 from diagrams.feature_projector import CameraFeatureProjector
 from diagrams.ports import NonFiniteInputError
@@ -21,11 +20,6 @@ from diagrams.pose_error import CameraPoseError
 from vision.camera import PinholeCamera
 
 CAM = PinholeCamera(800.0, 780.0, 320.0, 240.0, 640, 480)
-
-
-def _body_poses(X_WB: RigidTransform) -> AbstractValue:
-    """The plant's body poses: the world body, then the camera's body (index 1)."""
-    return AbstractValue.Make([RigidTransform(), X_WB])
 
 
 def test_a_static_targets_pose_error_by_hand_with_its_input_unconnected():
@@ -37,10 +31,10 @@ def test_a_static_targets_pose_error_by_hand_with_its_input_unconnected():
     X_WT[:3, 3] = [0.3, 0.2, 0.9]
     X_TCd = np.eye(4)
     X_TCd[2, 3] = -0.5
-    err = CameraPoseError(BodyIndex(1), np.eye(4), X_TCd, 0.02, X_WT=X_WT)
-    ctx = err.CreateDefaultContext()
     X_WB = RigidTransform(RotationMatrix.MakeZRotation(math.pi / 2), [0.1, 0.2, 0.3])
-    err.body_poses_port.FixValue(ctx, _body_poses(X_WB))
+    err = CameraPoseError(chain_at(X_WB), X_TCd, 0.02, X_WT=X_WT)
+    ctx = err.CreateDefaultContext()
+    err.robot_state_port.FixValue(ctx, STATE_AT_ZERO)
     assert not err.target_pose_port.HasValue(ctx)
     Simulator(err, ctx).Initialize()
     np.testing.assert_allclose(err.error_port.Eval(ctx), [0.0, 0.2, -0.1, 0.0, 0.0, math.pi / 2],
@@ -54,18 +48,18 @@ def test_a_static_targets_projector_refuses_a_nonfinite_camera_pose_by_its_port(
     X_WT = np.eye(4)
     X_WT[2, 3] = 0.5
     proj = CameraFeatureProjector(CAM, np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]]),
-                                  BodyIndex(1), np.eye(4), 50.0, X_WT=X_WT)
+                                  chain_at(np.eye(4)), 50.0, X_WT=X_WT)
     ctx = proj.CreateDefaultContext()
-    proj.body_poses_port.FixValue(ctx, _body_poses(RigidTransform()))
+    proj.robot_state_port.FixValue(ctx, STATE_AT_ZERO)
     sim = Simulator(proj, ctx)
     sim.AdvanceTo(1e-3)  # the frames at t = 0 (finite until the frame at t = 0.02)
     np.testing.assert_allclose(proj.uv_port.Eval(ctx), [320.0, 240.0, 480.0, 240.0],
                                rtol=0, atol=1e-9)
-    bad = np.eye(4)
-    bad[0, 3] = np.nan
-    proj.body_poses_port.FixValue(ctx, _body_poses(RigidTransform(bad)))
+    bad = STATE_AT_ZERO.copy()
+    bad[0] = np.nan
+    proj.robot_state_port.FixValue(ctx, bad)
     with pytest.raises(NonFiniteInputError,
-                       match="camera_feature_projector: input port 'body_poses'.*t = 0.0200 s"):
+                       match="camera_feature_projector: input port 'robot_state'.*t = 0.0200 s"):
         sim.AdvanceTo(0.02 + 1e-6)
 
 

@@ -10,7 +10,7 @@ import pytest
 from pydrake.geometry import Role
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
-from references import project_by_hand
+from references import chain_at, project_by_hand
 from scipy import ndimage
 
 from diagrams.feature_projector import CameraFeatureProjector
@@ -130,7 +130,7 @@ def test_self_occlusion_and_leaving_the_view_are_flagged(renderer, with_depth):
 
 def test_detector_ports_are_the_projectors():
     detector = MarkDetector(CAM, 8, 50.0)
-    projector = CameraFeatureProjector(CAM, P_TM, 0, np.eye(4), 50.0)
+    projector = CameraFeatureProjector(CAM, P_TM, chain_at(np.eye(4)), 50.0)
 
     def ports(system):
         return [(system.get_output_port(i).get_name(), system.get_output_port(i).size())

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from references import STATE_AT_ZERO, chain_at
 
 from controllers.epipolar_task import normalized_fundamental, unit_normalized_fundamental_kernel
 from diagrams.ports import NonFiniteInputError as PortNonFiniteError
@@ -99,30 +100,30 @@ def test_projection_of_non_finite_input_raises(where):
         project_marks_unchecked(CAM, X_WC, p_WM)
 
 
-def test_projector_names_a_non_finite_body_pose():
-    """A NaN camera body pose reaches the projection kernel, which flags it; the projector
-    then names its body_poses port (not the kernel's overflow)."""
-    from pydrake.common.value import AbstractValue
-    from pydrake.math import RigidTransform
+def test_projector_names_a_non_finite_joint_angle():
+    """A NaN joint angle makes the camera pose NaN, which reaches the projection kernel,
+    which flags it; the projector then names its robot_state port (not the kernel's
+    overflow)."""
     from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import ConstantValueSource
+    from pydrake.systems.primitives import ConstantVectorSource
 
     from diagrams.feature_projector import CameraFeatureProjector
 
     p_TM = np.array([[0.0, 0.0, 1.0], [0.1, 0.0, 1.0]])
-    bad = RigidTransform(np.array([np.nan, 0.0, 0.0]))
+    bad = STATE_AT_ZERO.copy()
+    bad[1] = np.nan
     builder = DiagramBuilder()
-    src = builder.AddSystem(ConstantValueSource(AbstractValue.Make([RigidTransform(), bad])))
-    good, broken = (builder.AddSystem(CameraFeatureProjector(CAM, p_TM, body, np.eye(4), 50.0,
-                                                              X_WT=np.eye(4)))
-                    for body in (0, 1))
-    for proj, name in ((good, "good"), (broken, "broken")):
+    good, broken = (builder.AddSystem(CameraFeatureProjector(CAM, p_TM, chain_at(np.eye(4)),
+                                                              50.0, X_WT=np.eye(4)))
+                    for _ in range(2))
+    for proj, name, x in ((good, "good", STATE_AT_ZERO), (broken, "broken", bad)):
         proj.set_name(name)
-        builder.Connect(src.get_output_port(), proj.body_poses_port)
+        src = builder.AddSystem(ConstantVectorSource(x))
+        builder.Connect(src.get_output_port(), proj.robot_state_port)
     context = builder.Build().CreateDefaultContext()
-    with pytest.raises(PortNonFiniteError, match="broken: input port 'body_poses'"):
+    with pytest.raises(PortNonFiniteError, match=r"broken: input port 'robot_state'.*\[1\]"):
         broken.capture(broken.GetMyContextFromRoot(context))
-    uv, _, vis = good.capture(good.GetMyContextFromRoot(context))  # body 0: the identity
+    uv, _, vis = good.capture(good.GetMyContextFromRoot(context))  # X_WC = I
     np.testing.assert_allclose(uv, [[320.0, 240.0], [400.0, 240.0]])
     assert vis.all()
 
