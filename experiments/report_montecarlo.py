@@ -17,10 +17,13 @@ from common.io import atomic_savefig  # noqa: E402
 COLUMNS = (
     ("trials", "trials", "{:d}"),
     ("conv", "convergence_rate", "{:.1%}"),
-    ("true p50 px", "final_error_px_p50", "{:.3f}"),  # true (noise-free) final error
-    ("true p95 px", "final_error_px_p95", "{:.3f}"),
-    ("meas p50 px", "measured_final_error_px_p50", "{:.3f}"),
+    # The true (noise-free) final error: 3 significant digits, for the 1e-4 px of a run to a
+    # fixed horizon (--stop-after none) as for the tenths of one stopped at converge_px.
+    ("true p50 px", "final_error_px_p50", "{:.3g}"),
+    ("true p95 px", "final_error_px_p95", "{:.3g}"),
+    ("meas p50 px", "measured_final_error_px_p50", "{:.3g}"),
     ("iters p50", "iterations_to_converge_median", "{:.0f}"),
+    ("settle p50", "true_time_to_converge_s_p50", "{:.2f}"),  # s: the true error < 1 px
     ("NaN", "nan_count", "{:d}"),
     ("exc", "uncaught_exceptions", "{:d}"),
     ("died", "worker_deaths", "{:d}"),

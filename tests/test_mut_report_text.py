@@ -92,7 +92,8 @@ def test_a_fault_raised_before_converging_is_not_marked_expected():
 def stats(**kw) -> dict:
     st = {"trials": 20, "convergence_rate": 0.85, "final_error_px_p50": 0.1234,
           "final_error_px_p95": 1.5, "measured_final_error_px_p50": 0.25,
-          "iterations_to_converge_median": 41.6, "nan_count": 0, "uncaught_exceptions": 1,
+          "iterations_to_converge_median": 41.6, "true_time_to_converge_s_p50": 0.816,
+          "nan_count": 0, "uncaught_exceptions": 1,
           "worker_deaths": 2, "failures": {"diverged": 2, "exception": 1},
           "fault_flags": {"damping": 4}}
     st.update(kw)
@@ -102,10 +103,10 @@ def stats(**kw) -> dict:
 def test_the_monte_carlo_rows_hold_each_column_at_its_width():
     head, row, flags, unbuilt = format_rows({"ibvs": stats(), "ann": {"error": "no file"}})
     assert head.split() == ["controller", "trials", "conv", "true", "p50", "px", "true", "p95",
-                            "px", "meas", "p50", "px", "iters", "p50", "NaN", "exc", "died",
-                            "failures"]
+                            "px", "meas", "p50", "px", "iters", "p50", "settle", "p50",
+                            "NaN", "exc", "died", "failures"]
     assert row == ("ibvs" + " " * 6 + "".join(f"{c:>13s}" for c in (
-        "20", "85.0%", "0.123", "1.500", "0.250", "42", "0", "1", "2"))
+        "20", "85.0%", "0.123", "1.5", "0.25", "42", "0.82", "0", "1", "2"))
         + "  diverged 2, exception 1")
     assert flags == " " * 10 + "  trials with runtime faults: damping 4"
     assert unbuilt == "ann" + " " * 7 + "  NOT BUILT: no file"

@@ -57,6 +57,16 @@ USAGE = f"""\
         [--quiet] [--no-progress] [--no-meshcat]"""
 
 
+NO_STOP = "none"  # --stop-after none: no early stop, every trial runs to --duration
+
+
+def stop_after_arg(text: str) -> float | None:
+    """argparse type of --stop-after: seconds in [0, MAX_DURATION_S], or 'none' (None)."""
+    if text.strip().lower() == NO_STOP:
+        return None
+    return float_in(0.0, MAX_DURATION_S)(text)
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="run.py montecarlo", usage=USAGE.strip(),
@@ -77,9 +87,10 @@ def parser() -> argparse.ArgumentParser:
                    help="vary KEY over the values, the others at the baseline (repeatable)")
     p.add_argument("--duration", type=float_in(0.0, MAX_DURATION_S, lo_open=True),
                    help="simulated seconds per trial at most (default: the scenario's)")
-    p.add_argument("--stop-after", type=float_in(0.0, MAX_DURATION_S), default=0.2,
-                   help="stop a trial once the error stayed below converge_px this long "
-                        "(s; default: %(default)s)")
+    p.add_argument("--stop-after", type=stop_after_arg, default=0.2,
+                   help="stop a trial once the measured error stayed below converge_px this "
+                        "long (s; default: %(default)s), or 'none': run every trial to "
+                        "--duration, a common horizon at which every final error is taken")
     p.add_argument("--kinematic", action="store_true",
                    help="dynamics-free fast path (simulation.kinematic_loop): the Drake "
                         "loop's sensing path (pixel noise, latency, dropout, intrinsics and "

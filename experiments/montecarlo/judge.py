@@ -54,7 +54,7 @@ def run_trial(job: Job) -> dict:
         task = resolve_task(s, kin)
         law = make_law(s, task, kin)
         if job.kinematic:
-            row.update(_run_kinematic(task, law, kin))
+            row.update(_run_kinematic(task, law, kin, job.stop_after_converged_s is not None))
         else:
             row.update(_run_drake(task, law, kin, job.stop_after_converged_s))
     except Exception as e:  # noqa: BLE001 - counted as an uncaught exception, never lost
@@ -74,10 +74,36 @@ def true_feature_error_px(task, kin, q: np.ndarray, t: float) -> float:
     return float(feature_error_px(uv.reshape(1, -1), task.uv_desired, vis[None])[0])
 
 
+def true_time_to_converge(task, kin, q: np.ndarray, t: np.ndarray) -> float | None:
+    """First time (s) from which the TRUE error (true_feature_error_px of the postures q
+    (K, 6) rad at the times t (K,) s, the last one the run's end) stays below converge_px to
+    the end; None if the last one is not below. Unlike time_to_converge_s (of the measured
+    error, which pixel noise keeps near its floor and pushes over the line now and then),
+    this is the servo's own settling time to converge_px."""
+    from simulation.metrics import time_to_converge
+
+    err = np.array([true_feature_error_px(task, kin, qk, float(tk))
+                    for qk, tk in zip(q, t, strict=True)])
+    return time_to_converge(np.asarray(t, float), err, task.converge_px) if len(err) else None
+
+
 def _judge(task, kin, status: str, q_end: np.ndarray, t_end: float) -> dict:
     true_err = true_feature_error_px(task, kin, q_end, t_end)
     return {"final_true_error_px": true_err,
             "converged": bool(status in SETTLED_STATUSES and true_err < task.converge_px)}
+
+
+def frame_postures(logs: dict[str, np.ndarray], q0: np.ndarray, t_end: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """The arm's postures (K + 1, 6) rad at the K logged frame times and at the run's end
+    t_end, and those times (K + 1,) s, from a Drake run's state log (the sample at each
+    frame time; q0 when nothing was logged)."""
+    t_state, state = logs["state_t"], logs["state"]
+    if len(t_state) == 0:
+        return np.asarray(q0, float)[None], np.array([float(t_end)])
+    t = np.append(logs["uv_t"], float(t_end))
+    rows = np.minimum(np.searchsorted(t_state, t - 1e-9), len(t_state) - 1)
+    return state[rows, :6], t
 
 
 def _run_drake(task, law, kin, stop_after: float) -> dict:
@@ -90,12 +116,14 @@ def _run_drake(task, law, kin, stop_after: float) -> dict:
     logs = r.logs
     nan = _has_nan(logs[k] for k in ("state", "command", "diagnostics", "uv", "torque"))
     q_end = logs["state"][-1, :6] if len(logs["state"]) else task.q0
+    q_frames, t_frames = frame_postures(logs, task.q0, m["end_time_s"])
     return {
         "status": m["status"], "message": m["message"],
         **_judge(task, kin, m["status"], q_end, m["end_time_s"]),
         "initial_error_px": m["initial_feature_error_px"],
         "final_error_px": m["final_feature_error_px"],
         "iterations": m["iterations"], "time_to_converge_s": m["time_to_converge_s"],
+        "true_time_to_converge_s": true_time_to_converge(task, kin, q_frames, t_frames),
         "end_time_s": m["end_time_s"], "sim_wall_time_s": m["wall_time_s"],
         "torque_saturation_fraction": m["torque_saturation_fraction"],
         "max_jacobian_condition": m["max_jacobian_condition"],
@@ -108,11 +136,13 @@ def _run_drake(task, law, kin, stop_after: float) -> dict:
     }
 
 
-def _run_kinematic(task, law, kin) -> dict:
+def _run_kinematic(task, law, kin, stop: bool = True) -> dict:
+    """A --kinematic trial: stopped at its first frame below converge_px (stop), else run to
+    the task's duration."""
     from controllers.base import DIAG_INDEX
     from simulation.metrics import first_fault_times, time_to_converge
 
-    r = _rollout(task, law, kin)
+    r = _rollout(task, law, kin) if stop else _rollout(task, law, kin, stop_when_converged=False)
     err = r.feature_error_px() if len(r.t) else np.array([np.inf])
     t = r.t if len(r.t) else np.array([0.0])
     t_conv = time_to_converge(t, err, task.converge_px)
@@ -123,6 +153,8 @@ def _run_kinematic(task, law, kin) -> dict:
         "initial_error_px": float(err[0]), "final_error_px": float(err[-1]),
         "iterations": None if t_conv is None else int(round(t_conv / task.period_s)),
         "time_to_converge_s": t_conv, "end_time_s": float(t[-1]),
+        "true_time_to_converge_s": true_time_to_converge(task, kin, r.q, r.t)
+        if len(r.t) else None,
         "torque_saturation_fraction": 0.0,
         "max_jacobian_condition": float(np.max(diag[:, DIAG_INDEX["jacobian_condition"]]))
         if len(diag) else 0.0,
@@ -134,9 +166,9 @@ def _run_kinematic(task, law, kin) -> dict:
     }
 
 
-def _rollout(task, law, kin):
+def _rollout(task, law, kin, stop_when_converged: bool = True):
     from simulation.kinematic_loop import rollout
 
-    return rollout(task, law, kin, stop_when_converged=True)
+    return rollout(task, law, kin, stop_when_converged=stop_when_converged)
 
 

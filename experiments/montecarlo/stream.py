@@ -136,7 +136,7 @@ def _short(v: Any) -> str:
 CSV_FIELDS = (
     "config", "sweep_key", "sweep_value", "controller", "trial", "status", "converged",
     "initial_error_px", "final_error_px", "final_true_error_px", "iterations",
-    "time_to_converge_s", "end_time_s",
+    "time_to_converge_s", "true_time_to_converge_s", "end_time_s",
     "wall_time_s", "torque_saturation_fraction", "max_jacobian_condition", "max_damping",
     "joint_limit_violated", "nan", "faults", "task_seed", "draws", "offset_norm_rad",
     "target_depth_m", "desired_q", "initial_offset", "intrinsics_error", "target_velocity_mps",

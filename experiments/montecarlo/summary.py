@@ -22,6 +22,10 @@ def _quantile(x: np.ndarray, q: float) -> float | None:
     return float(np.quantile(x, q, method="inverted_cdf"))
 
 
+def _or_inf(v) -> float:
+    return np.inf if v is None else float(v)
+
+
 def summarize_rows(rows: list[dict]) -> dict:
     """The statistics of one controller's trials (see the module docstring)."""
     n = len(rows)
@@ -40,6 +44,9 @@ def summarize_rows(rows: list[dict]) -> dict:
     times = [r["time_to_converge_s"] for r in conv if r.get("time_to_converge_s") is not None]
     final = np.array([r.get("final_true_error_px", np.inf) for r in rows], float)
     measured = np.array([r.get("final_error_px", np.inf) for r in rows], float)
+    # The true settling time of every trial; one that never settled (or did not say) is inf.
+    settle = np.array([_or_inf(r.get("true_time_to_converge_s")) for r in rows], float)
+    ends = np.array([_or_inf(r.get("end_time_s")) for r in rows], float)
     sat = [r.get("torque_saturation_fraction", 0.0) for r in rows if "status" in r]
     return {
         "trials": n,
@@ -48,6 +55,10 @@ def summarize_rows(rows: list[dict]) -> dict:
         "final_error_px_p50": _quantile(final, 0.5),
         "final_error_px_p95": _quantile(final, 0.95),
         "measured_final_error_px_p50": _quantile(measured, 0.5),
+        "measured_final_error_px_p95": _quantile(measured, 0.95),
+        "true_time_to_converge_s_p50": _quantile(settle, 0.5),
+        "true_time_to_converge_s_p95": _quantile(settle, 0.95),
+        "end_time_s_p50": _quantile(ends, 0.5),  # when the trials stopped (s)
         "iterations_to_converge_median": float(np.median(its)) if its else None,
         "time_to_converge_s_median": float(np.median(times)) if times else None,
         "nan_count": int(sum(bool(r.get("nan")) for r in rows)),

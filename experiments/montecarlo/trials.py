@@ -46,7 +46,7 @@ class Job:
     config: Config
     family: TaskRanges
     seed: int
-    stop_after_converged_s: float
+    stop_after_converged_s: float | None  # None: no early stop (run to the duration)
     kinematic: bool
 
     @property
