@@ -9,6 +9,7 @@ trials each, its p50 / p95 final errors) is what the figure plots.
 
 from __future__ import annotations
 
+import csv
 import functools
 import importlib.util
 import json
@@ -38,15 +39,19 @@ def _tool():
     return mod
 
 
-def _write_run(folder, law, errors, overrides=(), p50=None, trials=None, as_folder=True):
+def _write_run(folder, law, errors, overrides=(), p50=None, trials=None, as_folder=True,
+               settle=None, meta=None):
     """A run's summary.json and trials.csv (`run.py montecarlo`'s layout, or NAME.json and
-    NAME.trials.csv); an error None is a trial that failed before it measured one."""
+    NAME.trials.csv); an error None is a trial that failed before it measured one, a
+    settling time None one that never settled; `meta` adds to the summary's meta."""
+    settle = settle or [None] * len(errors)
     rows = [{"config": "baseline", "controller": law, "trial": i,
              "status": "converged" if e is not None else "exception",
-             **({"final_true_error_px": e} if e is not None else {})}
-            for i, e in enumerate(errors)]
+             **({"final_true_error_px": e} if e is not None else {}),
+             **({"true_time_to_converge_s": t} if t is not None else {})}
+            for i, (e, t) in enumerate(zip(errors, settle, strict=True))]
     summary = {"meta": {"scenario": "case_study", "trials_per_config": len(errors), "seed": 0,
-                        "loop": "drake", "overrides": list(overrides)},
+                        "loop": "drake", "overrides": list(overrides), **(meta or {})},
                "controllers": {law: {"trials": len(errors) if trials is None else trials,
                                      "final_error_px_p50": p50}}}
     if as_folder:
@@ -69,9 +74,11 @@ def _no_trials(summary_path):
 def runs(tmp_path):
     """A folder run without faults and a stored NAME.json run with them (hand-picked p50s:
     the middle trial of 3; the 2nd smallest of 4, a failed trial counting as inf)."""
-    a = _write_run(tmp_path / "mc_a", "pbvs", [0.3, 0.1, 0.2], p50=0.2)
+    a = _write_run(tmp_path / "mc_a", "pbvs", [0.3, 0.1, 0.2], p50=0.2,
+                   settle=[1.2, 0.9, None])
     b = _write_run(tmp_path / "results" / "montecarlo_pbvs_faults", "pbvs",
-                   [0.5, None, 0.05, 0.4], FAULTS, p50=0.4, as_folder=False)
+                   [0.5, None, 0.05, 0.4], FAULTS, p50=0.4, as_folder=False,
+                   settle=[0.8, None, 1.0, 0.7])
     return a, b
 
 
@@ -82,10 +89,12 @@ def test_the_command_draws_the_runs_cdfs_from_small_result_files(runs, tmp_path,
     image = matplotlib.image.imread(out)
     assert image.ndim == 3 and image.shape[0] > 100 and image.shape[1] > 100
     printed = capsys.readouterr().out
-    assert "pbvs, faults" in printed and "4 trials, final error p50 0.400 px" in printed
+    assert "pbvs, faults" in printed and "4 trials, final error p50 0.4 px" in printed
+    # settling times 0.7, 0.8, 1.0, inf: p50 the 2nd (inverted CDF), max inf
+    assert "pbvs, faults" in printed and "settling time p50 0.80 s, max inf s" in printed
 
     fig = tool.figure([tool.load_run(r) for r in runs])
-    (ax,) = fig.axes
+    ax, ax_t = fig.axes
     lines = {ln.get_label(): ln for ln in ax.get_lines()}
     assert set(lines) == {"pbvs (3 trials)", "pbvs, faults (4 trials)", "1.0 px"}
     np.testing.assert_allclose(lines["pbvs (3 trials)"].get_xdata(), [0.1, 0.2, 0.3])
@@ -99,7 +108,75 @@ def test_the_command_draws_the_runs_cdfs_from_small_result_files(runs, tmp_path,
     assert ax.get_xscale() == "log"
     assert ax.get_title() == ("final feature error, 3/4 Drake-loop trials per law\n"
                               "(faults: pixel_noise_px=0.5, latency_frames=1)")
+    # the settling times: a trial that never settled counts in n but draws no step
+    steps = {ln.get_label(): ln for ln in ax_t.get_lines()}
+    assert set(steps) == {"pbvs", "pbvs, faults"}
+    np.testing.assert_allclose(steps["pbvs"].get_xdata(), [0.9, 1.2])
+    np.testing.assert_allclose(steps["pbvs"].get_ydata(), [1 / 3, 2 / 3])
+    np.testing.assert_allclose(steps["pbvs, faults"].get_xdata(), [0.7, 0.8, 1.0])
+    np.testing.assert_allclose(steps["pbvs, faults"].get_ydata(), [0.25, 0.5, 0.75])
+    assert steps["pbvs"].get_color() == lines["pbvs (3 trials)"].get_color()
     plt.close(fig)
+
+
+def _drop_settle_column(trials_csv):
+    """A trials.csv as runs made before the settling time was recorded wrote it."""
+    with open(trials_csv, newline="", encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    fields = [k for k in rows[0] if k != "true_time_to_converge_s"]
+    with open(trials_csv, "w", newline="", encoding="utf-8") as f:
+        w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+
+
+def test_a_run_without_settling_times_draws_the_errors_alone(tmp_path):
+    tool = _tool()
+    a = _write_run(tmp_path / "old", "pbvs", [0.3, 0.1, 0.2], p50=0.2)
+    _drop_settle_column(a / "trials.csv")
+    run = tool.load_run(a)
+    assert run.settle is None and run.errors == {"pbvs": [0.3, 0.1, 0.2]}
+    fig = tool.figure([run])
+    assert len(fig.axes) == 1
+    plt.close(fig)
+
+
+def test_the_title_says_when_the_final_errors_were_taken(tmp_path):
+    tool = _tool()
+    fixed = [_write_run(tmp_path / f"h{i}", "pbvs", [0.1], p50=0.1,
+                        meta={"stop_after_converged_s": None, "duration_s": 3.0},
+                        overrides=FAULTS if i else ()) for i in (0, 1)]
+    assert tool.title([tool.load_run(r) for r in fixed]) == (
+        "final feature error at the 3 s horizon, 1 Drake-loop trials per law\n"
+        "(faults: pixel_noise_px=0.5, latency_frames=1)")
+    stopped = _write_run(tmp_path / "s", "ibvs", [0.3], p50=0.3,
+                         meta={"stop_after_converged_s": 0.2, "duration_s": 3.0})
+    assert tool.title([tool.load_run(stopped)]).startswith(
+        "final feature error once held below converge_px for 0.2 s, 1 Drake-loop")
+    other = _write_run(tmp_path / "h5", "ibvs", [0.3], p50=0.3,
+                       meta={"stop_after_converged_s": None, "duration_s": 5.0})
+    assert tool.load_run(other).horizon == "at the 5 s horizon"
+    at_once = _write_run(tmp_path / "s0", "ibvs", [0.3], p50=0.3,
+                         meta={"stop_after_converged_s": 0.0, "duration_s": 3.0})
+    assert tool.load_run(at_once).horizon == "once held below converge_px for 0 s"
+
+
+@pytest.mark.parametrize("meta, says", [
+    ({"stop_after_converged_s": 0.2, "duration_s": 3.0},
+     "taken once held below converge_px for 0.2 s, those of"),
+    ({"stop_after_converged_s": None, "duration_s": 5.0}, "taken at the 5 s horizon, those of"),
+    ({}, "taken (not recorded), those of"),
+])
+def test_runs_whose_final_errors_were_taken_differently_are_refused(meta, says, tmp_path,
+                                                                   capsys):
+    a = _write_run(tmp_path / "a", "pbvs", [0.1], p50=0.1,
+                   meta={"stop_after_converged_s": None, "duration_s": 3.0})
+    b = _write_run(tmp_path / "b", "ibvs", [0.1], p50=0.1, meta=meta)
+    out = tmp_path / "laws.png"
+    assert _tool().main([str(a), str(b), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {b}: its final errors were ") and says in err, err
+    assert f"{a} at the 3 s horizon" in err and not out.exists()
 
 
 def test_the_script_runs_as_the_docs_write_it(runs, tmp_path):
