@@ -52,7 +52,7 @@ MAX_TOTAL_TRIALS = 200_000  # configurations x controllers x trials: rows held b
 USAGE = f"""\
     python run.py montecarlo [--controller {'|'.join(CONTROLLERS)}|all]
         [--trials N] [--seed S] [--scenario NAME] [--set KEY=VALUE ...]
-        [--sweep KEY=v1,v2,...] [--duration S] [--stop-after S] [--kinematic]
+        [--sweep KEY=v1,v2,...] [--duration S] [--stop-after S|none] [--kinematic]
         [--workers K] [--backend local|ray] [--address ADDR] [--out DIR] [--resume]
         [--quiet] [--no-progress] [--no-meshcat]"""
 
