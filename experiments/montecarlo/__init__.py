@@ -2,8 +2,8 @@
 
     python run.py montecarlo [--controller ibvs|rives|ann|all] [--trials N] [--seed S]
         [--scenario NAME] [--set KEY=VALUE ...] [--sweep KEY=v1,v2,...] [--duration S]
-        [--kinematic] [--workers K] [--backend local|ray] [--address ADDR] [--out DIR]
-        [--resume]
+        [--stop-after S|none] [--kinematic] [--workers K] [--backend local|ray]
+        [--address ADDR] [--out DIR] [--resume]
 
 Trial i draws its task from `np.random.default_rng([seed, 7, i])` around the scenario's
 task (`experiments.sampling.MONTECARLO_RANGES`): the desired posture, the target's pose in
@@ -19,7 +19,13 @@ per-trial random direction in the desired camera's image plane. Each `--sweep` k
 alone, the others staying at the baseline (scenario + --set).
 
 A trial has converged when it ended without a fault and its TRUE final error (noise-free
-projection from the final posture) is below the scenario's converge_px (`judge`).
+projection from the final posture) is below the scenario's converge_px (`judge`). A trial
+stops once its measured error held below converge_px for --stop-after s; that reads the
+measured error, which pixel noise keeps near its floor, so a noisy trial stops later and
+with a smaller true error than a clean one: to compare final errors across conditions, take
+them at one horizon (`--stop-after none`: every trial runs to --duration). Each row also
+holds the true settling time (`true_time_to_converge_s`: from when the true error stays
+below converge_px).
 
 The jobs of the package: `trials` (drawing), `judge` (running and judging one trial),
 `summary` (statistics), `stream` (trials.jsonl, run.json, CSV), `cli` (the command); the
