@@ -29,6 +29,9 @@ COLUMNS = (
     ("died", "worker_deaths", "{:d}"),
 )
 WIDTH = 13
+# The final-error CDF's left edge (px): below what a run to a fixed horizon reaches without
+# faults (3e-5 to 5e-4 px at 3 s on the case study's family).
+ERROR_FLOOR_PX = 1e-6
 NAME = 10  # the controller column's least width (wider for a longer name)
 
 
@@ -129,14 +132,15 @@ def figure_all_sweeps(summary: dict, keys: list[str]):
 
 
 def plot_final_error_cdf(ax, errors: dict[str, list[float]]) -> None:
-    """On `ax`: the empirical CDF of each label's final RMS feature errors (px, log x; a
-    non-finite error is drawn at 1e4 px), colour C<i> for the i-th label, and the 1 px line."""
+    """On `ax`: the empirical CDF of each label's final RMS feature errors (px, log x from
+    ERROR_FLOOR_PX, where smaller errors are drawn; a non-finite error is drawn at 1e4 px),
+    colour C<i> for the i-th label, and the 1 px line."""
     for i, (label, values) in enumerate(errors.items()):
         e = np.sort(np.asarray(values, float))
         if len(e) == 0:
             continue
         e = np.where(np.isfinite(e), e, 1e4)
-        ax.step(np.maximum(e, 1e-4), np.arange(1, len(e) + 1) / len(e), where="post",
+        ax.step(np.maximum(e, ERROR_FLOOR_PX), np.arange(1, len(e) + 1) / len(e), where="post",
                 color=f"C{i}", label=f"{label} ({len(e)} trials)")
     thr = 1.0
     ax.axvline(thr, color="k", ls="--", lw=0.8, label=f"{thr} px")

@@ -213,21 +213,28 @@ def test_out_must_be_a_png(runs, tmp_path, capsys):
     assert "argument --out: " in capsys.readouterr().err
 
 
-# docs/laws.md's Monte Carlo table: final error p50 / p95 (px), 200 trials per law and
+# docs/laws.md's Monte Carlo table: final error p50 / p95 (px) at the 3 s horizon
+# (--stop-after none) and the true settling time p50 / p95 (s), 200 trials per law and
 # condition, seed 0 (the combined faults: 0.5 px noise, 5 % intrinsics, 1 frame latency)
 LAWS_TABLE = {
-    "pbvs": (0.353, 0.385), "pbvs, faults": (0.174, 0.285),
-    "ibvs2half": (0.354, 0.388), "ibvs2half, faults": (0.195, 0.392),
-    "partitioned": (0.354, 0.387), "partitioned, faults": (0.190, 0.298),
+    "pbvs": (0.000216, 0.000377, 1.02, 1.16), "pbvs, faults": (0.0958, 0.153, 0.94, 1.08),
+    "ibvs2half": (0.000215, 0.000375, 1.02, 1.16),
+    "ibvs2half, faults": (0.181, 0.385, 0.96, 1.12),
+    "partitioned": (0.00022, 0.000381, 1.02, 1.16),
+    "partitioned, faults": (0.113, 0.188, 0.96, 1.08),
 }
 
 
 def test_the_stored_runs_plot_the_table_of_docs_laws():
     tool = _tool()
-    curves = tool.curves([tool.load_run(p) for p in tool.DEFAULT_RUNS])
-    assert list(curves) == list(LAWS_TABLE)
-    for label, (p50, p95) in LAWS_TABLE.items():
-        e = np.asarray(curves[label])
-        assert len(e) == 200 and np.all(np.isfinite(e)) and e.max() < 1.0, label
-        assert math.isclose(np.quantile(e, 0.5, method="inverted_cdf"), p50, abs_tol=5e-4)
-        assert math.isclose(np.quantile(e, 0.95, method="inverted_cdf"), p95, abs_tol=5e-4)
+    runs = [tool.load_run(p) for p in tool.DEFAULT_RUNS]
+    assert {r.horizon for r in runs} == {"at the 3 s horizon"}
+    errors, settle = tool.curves(runs), tool.curves(runs, settle=True)
+    assert list(errors) == list(settle) == list(LAWS_TABLE)
+    for label, (p50, p95, t50, t95) in LAWS_TABLE.items():
+        e, t = np.asarray(errors[label]), np.asarray(settle[label])
+        assert len(e) == len(t) == 200 and np.all(np.isfinite(e)) and e.max() < 1.0, label
+        assert np.all(np.isfinite(t)) and t.max() < 3.0, label  # every trial settled
+        for x, q, want in ((e, 0.5, p50), (e, 0.95, p95), (t, 0.5, t50), (t, 0.95, t95)):
+            got = np.quantile(x, q, method="inverted_cdf")
+            assert math.isclose(got, want, rel_tol=5e-3), (label, q, got, want)

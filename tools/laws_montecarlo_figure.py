@@ -221,10 +221,12 @@ def figure(runs: list[Run]):
         fig, (ax, ax_t) = plt.subplots(1, 2, figsize=(11.0, 4.6),
                                        gridspec_kw={"width_ratios": [1.4, 1.0]})
         plot_settle_cdf(ax_t, curves(runs, settle=True))
-        ax_t.set_title("true settling time (the noise-free error stays below it)", fontsize=9)
+        ax_t.set_title("true settling time (the noise-free error below converge_px from "
+                       "then on)", fontsize=9)
     else:
         fig, ax = plt.subplots(figsize=(7.0, 4.3))
     plot_final_error_cdf(ax, curves(runs))
+    ax.legend(fontsize=8, loc="center")  # the gap between the clean and the faulted runs
     ax.set_title(head, fontsize=9)
     fig.tight_layout()
     return fig
