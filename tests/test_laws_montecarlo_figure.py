@@ -3,8 +3,8 @@
 Known answers: small result files written here (a summary and the trials.csv that
 `run.py montecarlo` writes, through its own CSV writer) with hand-picked final errors, whose
 empirical CDF is the sorted errors against 1/n, 2/n, ..., 1; a trials file that is not its
-summary's run is refused by name; and on the six stored runs docs/laws.md's table (200
-trials each, its p50 / p95 final errors) is what the figure plots.
+summary's run is refused by name; and on the eight stored runs docs/laws.md's table (200
+trials each, its p50 / p95 final errors and settling times) is what the figure plots.
 """
 
 from __future__ import annotations
@@ -214,14 +214,16 @@ def test_out_must_be_a_png(runs, tmp_path, capsys):
 
 
 # docs/laws.md's Monte Carlo table: final error p50 / p95 (px) at the 3 s horizon
-# (--stop-after none) and the true settling time p50 / p95 (s), 200 trials per law and
-# condition, seed 0 (the combined faults: 0.5 px noise, 5 % intrinsics, 1 frame latency)
+# (--stop-after none) and the true settling time p50 / p95 (s), 200 trials per law (and the
+# baseline ibvs) and condition, seed 0 (the combined faults: 0.5 px noise, 5 % intrinsics,
+# 1 frame latency)
 LAWS_TABLE = {
     "pbvs": (0.000216, 0.000377, 1.02, 1.16), "pbvs, faults": (0.0958, 0.153, 0.94, 1.08),
     "ibvs2half": (0.000215, 0.000375, 1.02, 1.16),
     "ibvs2half, faults": (0.181, 0.385, 0.96, 1.12),
     "partitioned": (0.00022, 0.000381, 1.02, 1.16),
     "partitioned, faults": (0.113, 0.188, 0.96, 1.08),
+    "ibvs": (0.000212, 0.000368, 1.02, 1.16), "ibvs, faults": (0.0913, 0.143, 0.94, 1.08),
 }
 
 

@@ -11,11 +11,12 @@ settles leaves its curve below 1). The title says when the final errors were tak
 common horizon (runs with --stop-after none) or when each trial stopped; runs that took them
 differently are refused, as one figure must compare like with like. A RUN is a Monte Carlo
 output folder (its summary.json and trials.csv) or a stored summary docs/results/NAME.json
-with its trials beside it in NAME.trials.csv. Default: the six runs docs/laws.md's table
-quotes (pbvs, ibvs2half, partitioned; without and with the combined faults) -> the figure in
-docs/figures. Each run's trials are checked against its summary (the trial count and the
-p50 final error of every controller), so a trials file of another run is refused. Bad
-input is exit 2 with a message naming the file; the figure is written atomically.
+with its trials beside it in NAME.trials.csv. Default: the eight runs docs/laws.md's table
+quotes (pbvs, ibvs2half, partitioned and the baseline ibvs; without and with the combined
+faults) -> the figure in docs/figures. Each run's trials are checked against its summary
+(the trial count and the p50 final error of every controller), so a trials file of another
+run is refused. Bad input is exit 2 with a message naming the file; the figure is written
+atomically.
 """
 
 from __future__ import annotations
@@ -37,8 +38,9 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 RESULTS = ROOT / "docs" / "results"
 LAWS = ("pbvs", "ibvs2half", "partitioned")
+BASELINE = "ibvs"  # the project's baseline law, drawn beside them
 DEFAULT_RUNS = tuple(RESULTS / f"montecarlo_{law}{cond}.json"
-                     for law in LAWS for cond in ("", "_faults"))
+                     for law in (*LAWS, BASELINE) for cond in ("", "_faults"))
 DEFAULT_OUT = ROOT / "docs" / "figures" / "laws_montecarlo_final_error.png"
 MAX_RUNS = 20  # curves of one figure (matplotlib's colour cycle C0..C9, twice)
 P50_RTOL = 1e-9  # the summary's p50 is one trial's error (inverted CDF): the same float
@@ -246,7 +248,7 @@ def parser() -> argparse.ArgumentParser:
                                 description=__doc__.split("\n\n")[0])
     p.add_argument("runs", nargs="*", type=Path, metavar="RUN",
                    help=f"Monte Carlo output folders or stored summaries NAME.json (trials in "
-                        f"NAME.trials.csv), at most {MAX_RUNS} (default: the six of "
+                        f"NAME.trials.csv), at most {MAX_RUNS} (default: the eight of "
                         "docs/laws.md's table in docs/results)")
     p.add_argument("--out", type=png_arg, default=DEFAULT_OUT,
                    help=f"the PNG to write (default: {DEFAULT_OUT.relative_to(ROOT)})")
