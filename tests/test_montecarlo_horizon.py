@@ -46,8 +46,9 @@ def test_stop_after_takes_seconds_or_none(text, value):
                                         ("nan", "must be a finite number"),
                                         ("never", "expected a number, got 'never'")])
 def test_stop_after_refuses_anything_else_by_name(text, says):
-    with pytest.raises(argparse.ArgumentTypeError, match=says.replace("[", r"\[")):
+    with pytest.raises(argparse.ArgumentTypeError, match=says.replace("[", r"\[")) as e:
         stop_after_arg(text)
+    assert str(e.value).endswith(" (or 'none': no early stop)")
 
 
 def test_the_true_settling_time_is_the_first_frame_of_the_last_run_below(case_study):

@@ -64,7 +64,10 @@ def stop_after_arg(text: str) -> float | None:
     """argparse type of --stop-after: seconds in [0, MAX_DURATION_S], or 'none' (None)."""
     if text.strip().lower() == NO_STOP:
         return None
-    return float_in(0.0, MAX_DURATION_S)(text)
+    try:
+        return float_in(0.0, MAX_DURATION_S)(text)
+    except argparse.ArgumentTypeError as e:
+        raise argparse.ArgumentTypeError(f"{e} (or '{NO_STOP}': no early stop)") from None
 
 
 def parser() -> argparse.ArgumentParser:
