@@ -29,6 +29,7 @@ def _ckpt(name: str) -> list[str]:
     return [f"controller.ann.checkpoint=controllers/ann/{name}.pt"]
 
 
+PBVS_CKPT = "controller.ann.checkpoint=out/train_pbvs/ann.pt"
 INF = math.inf
 # name: (controller, seed, horizon s, overrides in the early-stop run's order,
 #        converged of 200, final error p50 / p95 px, settling p50 / p95 s) -- the docs' table
@@ -66,6 +67,11 @@ TABLE = {
                                                    200, 0.00023, 0.000403, 1.04, 1.16),
     "montecarlo_ann_partitioned_taught_faults_seed1_3s": (
         "ann", 1, 3, _ckpt("partitioned_taught") + FAULTS, 200, 0.113, 0.177, 0.96, 1.12),
+    # PBVS-taught: retrained by `run.py train --config scenarios/training/pbvs.yaml` (not shipped)
+    "montecarlo_ann_pbvs_taught_3s": ("ann", 0, 3, [PBVS_CKPT], 200, 0.000216, 0.000377,
+                                      1.02, 1.16),
+    "montecarlo_ann_pbvs_taught_faults_3s": ("ann", 0, 3, [PBVS_CKPT, *FAULTS], 200, 0.0958,
+                                             0.153, 0.94, 1.08),
 }
 # A trial's end time is the sum of its steps' floating-point times (5 s ends at 5 - 2e-15).
 END_TOL_S = 1e-9
