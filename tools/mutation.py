@@ -184,7 +184,21 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_laws_montecarlo_figure.py", "tests/test_loopback_hosts.py"],
         "deselect": "not ray and not token_head and not serve_keeps and not meshcat_host",
     },
+    # The compiled kernels (common/jit.py's @njit functions of vision/, models/, controllers/):
+    # mutmut does not mutate a decorated function, so none of the packages above has their
+    # mutants; tools/mutation_kernels.py makes them with mutmut's operators and runs each as
+    # numba compiles it (a fresh numba cache per mutant). The tests are those of vision's and
+    # the laws' lists and the kinematics' and the network law's that call a kernel.
+    "kernels": {
+        "mode": "kernels",
+        "source_paths": ["vision/", "models/", "controllers/"],
+        "only_mutate": [],
+        "tests": ["tests/test_jit.py", "tests/test_kinematics.py", "tests/test_ann_kernels.py",
+                  "tests/test_ann_law.py"],  # + vision's and the laws' lists (below)
+    },
 }
+PACKAGES["kernels"]["tests"] += [t for name in ("vision", "laws") for t in PACKAGES[name]["tests"]
+                                 if t not in PACKAGES["kernels"]["tests"]]
 COPY = ["common", "vision", "models", "controllers", "diagrams", "simulation", "experiments",
         "scenarios", "tests", "run.py", "pyproject.toml"]
 KILLED = ("killed", "timeout")
@@ -347,6 +361,8 @@ def main(argv=None) -> int:
                     help="only mutants of these modules, e.g. vision.mark_detection")
     ap.add_argument("--report-only", action="store_true",
                     help="summarize an existing out/mutation/<package> run")
+    ap.add_argument("--resume", action="store_true",
+                    help="kernels only: go on with the mutants of an interrupted run")
     ap.add_argument("--nice", type=int, default=19, choices=range(0, 20), metavar="0..19",
                     help="niceness of the mutmut runs (default 19)")
     args = ap.parse_args(argv)
@@ -354,6 +370,11 @@ def main(argv=None) -> int:
     NICE = args.nice
     OUT.mkdir(parents=True, exist_ok=True)
     for name in args.packages:
+        if PACKAGES[name].get("mode") == "kernels":
+            import mutation_kernels
+            mutation_kernels.run(PACKAGES[name], OUT, OUT / name, prepare, args.sample, args.seed,
+                                 args.only, NICE, resume=args.resume)
+            continue
         t0 = time.monotonic()
         work = OUT / name
         total, samples = None, {seed: None for seed in args.seed}
