@@ -129,7 +129,11 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_mut_simulation_seed4.py", "tests/test_rendered_metrics.py",
                   "tests/test_scenarios_case_study_task.py", "tests/test_lean_loop.py",
                   "tests/test_mut_simulation_seed7.py",
-                  "tests/test_mut_seed7_simulation.py", "tests/test_mut_seed8_simulation.py"],
+                  "tests/test_mut_seed7_simulation.py", "tests/test_mut_seed8_simulation.py",
+                  # one test of a file in experiments' list (53 s in all): it kills seed 8's
+                  # build.make_law 130 (the checkpoint's teacher's depth check)
+                  "tests/test_ann_teachers.py::test_a_2half_taught_network_is_refused_the_"
+                  "desired_depths_as_its_teacher_is"],
         "deselect": "not ray",
     },
     # experiments/ without what is a process, a Ray cluster or a picture (docs/mutation.md):
@@ -220,7 +224,7 @@ def prepare(name: str, spec: dict) -> Path:
                 "__pycache__", "*.pyc", ".hypothesis"))
         else:
             shutil.copy2(src, work / item)
-    tests = [t for t in spec["tests"] if (ROOT / t).exists()]
+    tests = [t for t in spec["tests"] if (ROOT / t.split("::")[0]).exists()]  # file or test
     if spec.get("deselect"):  # -k: the stats run collects the selection with it
         tests += ["-k", spec["deselect"]]
     section = [

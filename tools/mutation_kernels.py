@@ -291,7 +291,7 @@ def run(spec: dict, out: Path, work: Path, prepare, size: int, seeds: list[int],
     samples = {s: (sorted(random.Random(s).sample(names, size)) if size and size < len(names)
                    else names) for s in seeds}
     union = sorted(set().union(*samples.values()))
-    tests = [t for t in spec["tests"] if (ROOT / t).exists()]
+    tests = [t for t in spec["tests"] if (ROOT / t.split("::")[0]).exists()]
     log = open(out / "kernels.log", "a")
     if resume and (work / "kernel_map.json").exists():
         tmap = json.loads((work / "kernel_map.json").read_text())
