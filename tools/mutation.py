@@ -198,11 +198,12 @@ PACKAGES: dict[str, dict] = {
         "source_paths": ["vision/", "models/", "controllers/"],
         "only_mutate": [],
         "tests": ["tests/test_jit.py", "tests/test_kinematics.py", "tests/test_ann_kernels.py",
-                  "tests/test_ann_law.py"],  # + vision's and the laws' lists (below)
+                  "tests/test_ann_law.py",
+                  "tests/test_mut_seed9_kernels.py"],  # + vision's and the laws' lists (below)
     },
 }
-PACKAGES["kernels"]["tests"] += [t for name in ("vision", "laws") for t in PACKAGES[name]["tests"]
-                                 if t not in PACKAGES["kernels"]["tests"]]
+PACKAGES["kernels"]["tests"] = list(dict.fromkeys(
+    PACKAGES["kernels"]["tests"] + PACKAGES["vision"]["tests"] + PACKAGES["laws"]["tests"]))
 COPY = ["common", "vision", "models", "controllers", "diagrams", "simulation", "experiments",
         "scenarios", "tests", "run.py", "pyproject.toml"]
 KILLED = ("killed", "timeout")
