@@ -69,7 +69,7 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_mark_roi.py", "tests/test_rendered_camera.py",
                   "tests/test_mark_kernels.py", "tests/test_vision_kernels.py",
                   "tests/test_mut_seed5_vision.py",
-                  "tests/test_mut_seed6_vision.py"],
+                  "tests/test_mut_seed6_vision.py", "tests/test_mut_seed10_kernels.py"],
     },
     "laws": {
         "source_paths": ["controllers/"],
@@ -87,7 +87,8 @@ PACKAGES: dict[str, dict] = {
                   "tests/test_large_rotation_laws.py", "tests/test_law_inputs.py",
                   "tests/test_mut_seed5_laws.py", "tests/test_lean_loop.py",
                   "tests/test_mut_laws_seed6.py",
-                  "tests/test_mut_seed6_laws.py", "tests/test_mut_seed7_laws.py"],
+                  "tests/test_mut_seed6_laws.py", "tests/test_mut_seed7_laws.py",
+                  "tests/test_mut_seed9_kernels.py"],
     },
     "diagrams": {
         "source_paths": ["diagrams/"],
@@ -198,8 +199,7 @@ PACKAGES: dict[str, dict] = {
         "source_paths": ["vision/", "models/", "controllers/"],
         "only_mutate": [],
         "tests": ["tests/test_jit.py", "tests/test_kinematics.py", "tests/test_ann_kernels.py",
-                  "tests/test_ann_law.py",
-                  "tests/test_mut_seed9_kernels.py"],  # + vision's and the laws' lists (below)
+                  "tests/test_ann_law.py"],  # + vision's and the laws' lists (below)
     },
 }
 PACKAGES["kernels"]["tests"] = list(dict.fromkeys(
