@@ -3,6 +3,7 @@
     python tools/mutation.py                            # `make mutation`: all five packages
     python tools/mutation.py vision --jobs 1            # one package, one worker
     python tools/mutation.py simulation --seed 0 1 2    # three samples in one run
+    python tools/mutation.py kernels --seed 9 --sample 120   # the @njit kernels (not a default)
 
 mutmut 3 mutates a copy of the tree (`mutants/`) and reads its configuration from
 pyproject.toml, which has room for one configuration only; this script gives each package its
@@ -354,7 +355,8 @@ def summarize(name: str, work: Path, seconds: float, total: int | None = None,
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("packages", nargs="*", default=list(PACKAGES), choices=list(PACKAGES))
+    ap.add_argument("packages", nargs="*", choices=list(PACKAGES),
+                    default=[n for n in PACKAGES if PACKAGES[n].get("mode") != "kernels"])
     ap.add_argument("--jobs", type=int, default=2, help="mutmut --max-children")
     ap.add_argument("--sample", type=int, default=200,
                     help="run a seeded sample of this many mutants per package (0: all)")
@@ -378,7 +380,7 @@ def main(argv=None) -> int:
         if PACKAGES[name].get("mode") == "kernels":
             import mutation_kernels
             mutation_kernels.run(PACKAGES[name], OUT, OUT / name, prepare, args.sample, args.seed,
-                                 args.only, NICE, resume=args.resume)
+                                 args.only, NICE, resume=args.resume or args.report_only)
             continue
         t0 = time.monotonic()
         work = OUT / name
