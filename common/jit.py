@@ -2,9 +2,10 @@
 
 A kernel is a pure function of floats, ints, bools and numpy arrays of them (no Python
 objects). It is compiled to machine code on its first call for the argument types seen, and
-the code is cached on disk beside the source (`__pycache__`, or NUMBA_CACHE_DIR), so a later
-process loads it instead of compiling it again. The arithmetic is IEEE: no fastmath (no
-reassociation, no FMA contraction beyond what the compiler may prove exact), and
+the code is cached on disk (kernel_cache_dir: `__pycache__/numba/<digest>` at the tree's
+root, or under NUMBA_CACHE_DIR), so a later process loads it instead of compiling it again.
+The arithmetic is IEEE: no fastmath (no reassociation, no FMA contraction beyond what the
+compiler may prove exact), and
 error_model "numpy" (a division by zero gives inf or nan, as numpy's does, rather than
 raising), so a kernel returns numpy's answers up to the order of a few sums.
 
@@ -17,15 +18,77 @@ is called with inputs already checked.
 from __future__ import annotations
 
 import contextlib
+import hashlib
+import os
+import re
+import shutil
 import signal
 import threading
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import TypeVar
 
 import numba
 from numba.core.registry import CPUDispatcher
 
 F = TypeVar("F", bound=Callable)
+
+ROOT = Path(__file__).resolve().parents[1]
+# The packages whose modules define kernels (a module counts when its text has "@njit").
+KERNEL_PACKAGES = ("common", "vision", "models", "controllers", "diagrams", "simulation",
+                   "experiments")
+KEEP_OTHER_CACHES = 3  # the most recent caches of other sources kept (e.g. other branches)
+
+
+def kernel_sources_digest(root: Path = ROOT, packages: tuple[str, ...] = KERNEL_PACKAGES) -> str:
+    """A digest (16 hex digits) of the path and text of every module under root/PACKAGE that
+    defines a kernel: it changes whenever any kernel's source, or the source of a kernel it
+    calls, does."""
+    h = hashlib.sha256()
+    for package in packages:
+        for path in sorted((root / package).rglob("*.py")):
+            text = path.read_bytes()
+            if b"@njit" in text:
+                h.update(path.relative_to(root).as_posix().encode() + b"\0")
+                h.update(text + b"\0")
+    return h.hexdigest()[:16]
+
+
+def kernel_cache_dir(root: Path = ROOT, base: Path | None = None) -> Path:
+    """Where numba caches this tree's kernels: BASE/<kernel_sources_digest>, BASE =
+    NUMBA_CACHE_DIR/puma_ibvs_kernels if NUMBA_CACHE_DIR is set, else root/__pycache__/numba.
+
+    Why not numba's own place beside each source: numba checks a cached kernel against its
+    own file only, so after an edit of a kernel in one file, a kernel in another file that
+    calls it was served from the cache with the old callee compiled in (tests passed on
+    stale code; docs/mutation.md). One cache per digest of all the kernels' sources cannot
+    be stale. The caches of other digests (BASE's folders named by a digest, nothing else)
+    are removed but the KEEP_OTHER_CACHES newest."""
+    if base is None:
+        env = os.environ.get("NUMBA_CACHE_DIR")
+        base = Path(env) / "puma_ibvs_kernels" if env else root / "__pycache__" / "numba"
+    here = base / kernel_sources_digest(root)
+    here.mkdir(parents=True, exist_ok=True)
+    os.utime(here)  # (the newest: kept by other trees' processes sharing the base)
+    others = sorted((d for d in base.iterdir() if d.is_dir() and d != here
+                     and re.fullmatch(r"[0-9a-f]{16}", d.name)),
+                    key=lambda d: d.stat().st_mtime, reverse=True)
+    for old in others[KEEP_OTHER_CACHES:]:
+        shutil.rmtree(old, ignore_errors=True)
+    return here
+
+
+def _use_kernel_cache_dir() -> None:
+    """numba's cache directory for every kernel compiled in this process (set before the
+    first kernel is declared: numba picks a kernel's cache place when it is decorated); a
+    tree that cannot be written to keeps numba's own choice."""
+    try:
+        numba.config.CACHE_DIR = str(kernel_cache_dir())
+    except OSError:
+        pass
+
+
+_use_kernel_cache_dir()
 
 OPTIONS = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy"}
 

@@ -76,3 +76,70 @@ def test_a_signal_during_a_compile_is_raised_when_the_compile_is_over():
         assert twice(1.5) == 3.0
     finally:
         signal.signal(signal.SIGTERM, old)
+
+
+def _kernel_tree(root, callee_value: float) -> None:
+    """A tree laid out as this project's: common/jit.py (this one's), a kernel f in
+    vision/callee.py and a kernel g in controllers/caller.py that calls f."""
+    import shutil
+    from pathlib import Path
+
+    import common.jit as jit
+
+    for package in ("common", "vision", "controllers"):
+        (root / package).mkdir(exist_ok=True)
+        (root / package / "__init__.py").write_text("")
+    shutil.copy(Path(jit.__file__), root / "common" / "jit.py")
+    (root / "vision" / "callee.py").write_text(
+        "from common.jit import njit\n\n\n@njit\ndef f():\n"
+        f"    return {callee_value!r}\n")
+    (root / "controllers" / "caller.py").write_text(
+        "from common.jit import njit\nfrom vision.callee import f\n\n\n@njit\ndef g():\n"
+        "    return f() + 10.0\n")
+
+
+def _run_caller(root) -> float:
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    out = subprocess.run([sys.executable, "-c", "from controllers.caller import g; print(g())"],
+                         cwd=root, env=env, capture_output=True, text=True, timeout=300,
+                         check=True)
+    return float(out.stdout.strip())
+
+
+def test_a_kernel_sees_an_edit_of_the_kernel_it_calls_in_another_file(tmp_path):
+    """numba checks a cached kernel against its own file only: g (caller.py) cached with f
+    (callee.py) compiled in was served with the OLD f after f's file changed. The cache is
+    one per digest of all the kernels' sources (kernel_cache_dir), so the edit is seen, and
+    an unchanged tree loads its cache (one directory per digest)."""
+    _kernel_tree(tmp_path, 1.0)
+    assert _run_caller(tmp_path) == 11.0
+    _kernel_tree(tmp_path, 2.0)  # f edited; caller.py untouched
+    assert _run_caller(tmp_path) == 12.0
+    assert _run_caller(tmp_path) == 12.0
+    digests = sorted(p.name for p in (tmp_path / "__pycache__" / "numba").iterdir())
+    assert len(digests) == 2 and all(len(d) == 16 for d in digests)
+
+
+def test_the_kernel_cache_is_keyed_on_kernel_modules_only_and_keeps_a_few_others(tmp_path):
+    from common.jit import KEEP_OTHER_CACHES, kernel_cache_dir, kernel_sources_digest
+
+    _kernel_tree(tmp_path, 1.0)
+    d0 = kernel_sources_digest(tmp_path)
+    (tmp_path / "vision" / "plain.py").write_text("X = 1\n")  # no kernel: not in the digest
+    assert kernel_sources_digest(tmp_path) == d0
+    (tmp_path / "vision" / "plain.py").write_text("from common.jit import njit  # @njit\n")
+    assert kernel_sources_digest(tmp_path) != d0
+    base = tmp_path / "cache"
+    (base / "someone_elses").mkdir(parents=True)  # not a digest: never removed
+    made = []
+    for value in range(KEEP_OTHER_CACHES + 3):  # a new digest each time
+        _kernel_tree(tmp_path, float(value))
+        made.append(kernel_cache_dir(tmp_path, base))
+    kept = sorted(p for p in base.iterdir() if p.name != "someone_elses")
+    assert made[-1] in kept and len(kept) == KEEP_OTHER_CACHES + 1
+    assert set(kept) == set(made[-(KEEP_OTHER_CACHES + 1):])
+    assert (base / "someone_elses").is_dir()
