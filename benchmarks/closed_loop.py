@@ -11,7 +11,9 @@ Targets: full / floor <= 1.5 (issue 12), <= 1.8 (issue 25) for each controller. 
 CPU seconds of this process (time.process_time) by default, which on a shared machine track
 the unloaded wall time far better than the wall clock (--clock wall for the wall clock);
 floor and full runs are interleaved and medians are quoted. A cProfile pass then says where
-the full loop's time goes.
+the full loop's time goes. The default of 21 repeats: one sample is ~0.3 s of CPU, and on
+this project's 2-core machines the median of 7 moved from run to run by up to 0.25 for the
+same code (the network 1.67-1.92 in seven runs), the median of 21 by 0.02 (1.72-1.74).
 
 `--against DIR` (a checkout of other code, e.g. `git worktree add /tmp/base main`) measures
 the floor and the full loops of this code and of DIR's, each repeat in two processes of its
@@ -22,7 +24,7 @@ change instead (no profile).
 controller's per-frame updates no-ops (no_op_updates): what the diagram's systems, events and
 logger cost without the frame's Python work.
 
-    python benchmarks/closed_loop.py [--controller ibvs|rives|ann|all] [--repeats 5]
+    python benchmarks/closed_loop.py [--controller ibvs|rives|ann|all] [--repeats 21]
                                      [--duration 5] [--rate 50] [--clock cpu|wall]
                                      [--no-profile] [--lower-bound] [--against DIR]
 """
@@ -175,7 +177,7 @@ def against(args, names: list[str]) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--controller", default="all", choices=[*SCENARIOS, "all"])
-    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=21)
     ap.add_argument("--duration", type=float, default=5.0)
     ap.add_argument("--rate", type=float, default=50.0)
     ap.add_argument("--clock", default="cpu", choices=list(CLOCKS))
