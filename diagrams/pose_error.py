@@ -53,8 +53,8 @@ class CameraPoseError(LeafSystem):
         if X_WT is None:
             X_WT = check_port_value(self, self.target_pose_port, context,
                                     self.target_pose_port.Eval(context).GetAsMatrix4())
-        check_port_value(self, self.robot_state_port, context,
-                         self.robot_state_port.Eval(context))
-        X_WC = self.X_WC(context)
+        x = check_port_value(self, self.robot_state_port, context,
+                             self.robot_state_port.Eval(context))
+        X_WC = self.camera_chain.pose(x[:6])  # (X_WC of the state just checked)
         discrete_state.set_value(self._state,
                                  camera_pose_error_unchecked(X_WC, X_WT @ self.X_TCd))
