@@ -29,6 +29,9 @@ $(STAMP): pyproject.toml Makefile | $(PY)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q $(TORCH_PIP_ARGS) "$(TORCH_SPEC)"
 	$(PY) -m pip install -q -e ".[test,bench]"  # includes ray==2.60.0 (core): --backend ray
+	@# numba compiles the loop's kernels on their first call (~7 s; common/jit.py caches them):
+	@# done once here, so that the demo's wall time and real-time factor are the run's own.
+	$(PY) run.py --no-meshcat --out $(VENV)/kernel-warmup > /dev/null
 	@touch $(STAMP)
 
 # Headless Chromium for the Meshcat page test (Debian's package; needs root or sudo).
